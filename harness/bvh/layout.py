@@ -1,0 +1,56 @@
+"""BVH node layouts: each defined once here as a numpy dtype, mirrored exactly by a CUDA struct.
+
+Builders produce a :class:`harness.bvh.tree.BuildTree`; :func:`harness.bvh.flatten.flatten`
+turns it into the traversal array ``BVH_NODE``; the other layouts are derived from that array.
+"""
+
+import numpy as np
+
+# Builders stop splitting at this depth, so a traversal stack of STACK_SIZE entries never
+# overflows (a ray pushes at most one node per level). CUDA: #define STACK_SIZE in bvh.cuh.
+MAX_DEPTH = 60
+STACK_SIZE = 64
+
+# BVHNode, 32 bytes (the tinybvh / "How to build a BVH" layout; CUDA: struct BVHNode in bvh.cuh)
+#   0  float32[3] bmin
+#  12  int32      left_first  inner: index of the left child, the right child is left_first + 1
+#                             leaf:  first index into the leaf-ordered triangle arrays
+#  16  float32[3] bmax
+#  28  int32      count       0 for an inner node, else the number of triangles in the leaf
+BVH_NODE = np.dtype(
+    [("bmin", "<f4", (3,)), ("left_first", "<i4"), ("bmax", "<f4", (3,)), ("count", "<i4")], align=True
+)
+assert BVH_NODE.itemsize == 32
+
+# The thesis's GPU layout (chapter 4.2.2, Figure 4.3): three textures.
+# ThesisNodeBounds, 48 bytes (CUDA: struct ThesisNodeBounds in thesis.cu): float3s padded to float4,
+# as the thesis stored them (its chapter 6 complains that the padding is read anyway).
+#   0  float32[4] bmin   (w unused)
+#  16  float32[4] bmax   (w unused)
+#  32  float32[4] center (w unused) the slab test of Listing 4.5 works from centre and half size
+THESIS_BOUNDS = np.dtype([("bmin", "<f4", (4,)), ("bmax", "<f4", (4,)), ("center", "<f4", (4,))])
+assert THESIS_BOUNDS.itemsize == 48
+# ThesisNodeInfo, 16 bytes (CUDA: int4): is_leaf, then left/right child or first/count.
+#   0  int32 is_leaf
+#   4  int32 a        inner: left child;  leaf: first index into the triangle index list
+#   8  int32 b        inner: right child; leaf: number of triangles
+#  12  int32 pad
+THESIS_INFO = np.dtype([("is_leaf", "<i4"), ("a", "<i4"), ("b", "<i4"), ("pad", "<i4")])
+assert THESIS_INFO.itemsize == 16
+
+# WideNode2, 64 bytes (Aila & Laine 2009, "Understanding the efficiency of ray traversal on GPUs";
+# CUDA: struct Node64 in fast.cu): both children's boxes in the parent, read as four float4s.
+#   0  float32[4] lo_x_hi_x   left.lo.x, left.hi.x, right.lo.x, right.hi.x
+#  16  float32[4] lo_y_hi_y   left.lo.y, left.hi.y, right.lo.y, right.hi.y
+#  32  float32[4] lo_z_hi_z   left.lo.z, left.hi.z, right.lo.z, right.hi.z
+#  48  int32[4]   child       left, right (>= 0: node index; < 0: ~first triangle), left count,
+#                             right count (count > 0 marks a leaf child)
+NODE64 = np.dtype([("x", "<f4", (4,)), ("y", "<f4", (4,)), ("z", "<f4", (4,)), ("child", "<i4", (4,))])
+assert NODE64.itemsize == 64
+
+# Leaf-ordered triangle for Moeller-Trumbore, 48 bytes (CUDA: struct TriMT, three float4s):
+#   0  float32[4] v0 (w: the original triangle id, bit-cast)
+#  16  float32[4] e1 = v1 - v0
+#  32  float32[4] e2 = v2 - v0
+TRI_MT = np.dtype([("v0", "<f4", (4,)), ("e1", "<f4", (4,)), ("e2", "<f4", (4,))])
+assert TRI_MT.itemsize == 48

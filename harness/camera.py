@@ -1,0 +1,110 @@
+"""The camera of Listing 4.1, framing on a scene's bounds, and the one ray generator.
+
+Listing 4.1 makes a ray from parameters computed once on the CPU:
+
+    alpha = x / width;  beta = y / height
+    direction = camera.direction + camera.xDirection * alpha * camera.xScale
+                                 + camera.yDirection * beta  * camera.yScale
+
+We sample pixel centres (x + 0.5) and normalise the direction so that every backend reports t
+as a distance. The arithmetic is float32 in a fixed order, written so that the CUDA kernels
+(with non-fused intrinsics) produce bit-identical rays: every backend traces exactly these rays.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import RtbenchError
+
+F32 = np.float32
+
+# Direction from the scene centre towards the eye, and towards the light (from above).
+VIEW_FROM = (0.30, 0.55, 1.0)
+LIGHT_FROM = (0.25, 3.0, 0.6)
+FOV_Y_DEG = 40.0
+BACKGROUND = (0.08, 0.08, 0.12)
+AMBIENT = 0.12
+MAX_PIXELS = 16384 * 16384
+
+
+def check_resolution(width, height) -> tuple[int, int]:
+    try:
+        w, h = int(width), int(height)
+    except (TypeError, ValueError):
+        raise RtbenchError(f"resolution must be whole numbers, got {width}x{height}") from None
+    if w <= 0 or h <= 0:
+        raise RtbenchError(f"resolution must be positive, got {w}x{h}")
+    if w * h > MAX_PIXELS:
+        raise RtbenchError(f"resolution {w}x{h} is larger than rtbench supports ({MAX_PIXELS} pixels)")
+    return w, h
+
+
+@dataclass(frozen=True)
+class Camera:
+    """Listing 4.1's parameters, all float32: position, the direction to the image's top-left
+    corner, the unit x/y image axes and their scales (image-plane width/height at distance 1)."""
+
+    position: tuple
+    direction: tuple
+    x_direction: tuple
+    y_direction: tuple
+    x_scale: float
+    y_scale: float
+    light: tuple
+
+    def params(self) -> np.ndarray:
+        """20 float32, the GPU's copy: pos, corner dir, xdir, ydir (3 each), xscale, yscale,
+        light (3), 3 pad. Mirrored by ``struct CameraParams`` in the .cu files."""
+        return np.array(
+            [*self.position, *self.direction, *self.x_direction, *self.y_direction,
+             self.x_scale, self.y_scale, *self.light, 0.0, 0.0, 0.0], F32)
+
+    def rays(self, width: int, height: int):
+        """Origins (N,3) and unit directions (N,3), float32, row-major from the top-left pixel."""
+        width, height = check_resolution(width, height)
+        x = np.arange(width, dtype=F32)
+        y = np.arange(height, dtype=F32)
+        alpha = (x + F32(0.5)) / F32(width)
+        beta = (y + F32(0.5)) / F32(height)
+        sx = alpha * F32(self.x_scale)  # (W,)
+        sy = beta * F32(self.y_scale)  # (H,)
+        c = np.array(self.direction, F32)
+        xd = np.array(self.x_direction, F32)
+        yd = np.array(self.y_direction, F32)
+        # ((c + xd*sx) + yd*sy), component-wise, in float32: mirrored exactly by the CUDA kernels.
+        d = (c[None, None, :] + xd[None, None, :] * sx[None, :, None]) + yd[None, None, :] * sy[:, None, None]
+        d = d.reshape(-1, 3)
+        n = np.sqrt((d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]) + d[:, 2] * d[:, 2])
+        d = d / n[:, None]
+        o = np.empty_like(d)
+        o[:] = np.array(self.position, F32)
+        return o, np.ascontiguousarray(d, dtype=F32)
+
+
+def _unit(v):
+    v = np.asarray(v, np.float64)
+    return v / np.linalg.norm(v)
+
+
+def frame(scene, width: int, height: int, fov_y_deg: float = FOV_Y_DEG) -> Camera:
+    """A camera looking at the scene's bounding sphere from the front, above; light above it."""
+    width, height = check_resolution(width, height)
+    lo, hi = (b.astype(np.float64) for b in scene.bounds)
+    center = 0.5 * (lo + hi)
+    radius = max(0.5 * float(np.linalg.norm(hi - lo)), 1e-30)
+    half_h = math.tan(math.radians(fov_y_deg) / 2)
+    half_w = half_h * width / height
+    fit = min(half_h, half_w)
+    dist = radius * math.sqrt(1 + fit * fit) / fit * 1.02
+    fwd = -_unit(VIEW_FROM)
+    pos = center - fwd * dist
+    right = _unit(np.cross(fwd, (0.0, 1.0, 0.0)))
+    up = np.cross(right, fwd)
+    corner = fwd - right * half_w + up * half_h
+    light = center + radius * np.asarray(LIGHT_FROM)
+    t = lambda v: tuple(float(F32(c)) for c in v)  # noqa: E731
+    return Camera(t(pos), t(corner), t(right), t(-up), float(F32(2 * half_w)), float(F32(2 * half_h)), t(light))

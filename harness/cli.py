@@ -1,0 +1,58 @@
+"""The `rtbench` command: thin verbs that parse, call the library and print.
+
+Each group of verbs lives in a module of harness.commands with a ``register(subparsers)``.
+Errors of the user's making (RtbenchError) print one line and exit non-zero.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from . import __version__
+from .errors import RtbenchError
+
+COMMAND_MODULES = [
+    "harness.commands.core",  # backends, render, compare, fetch-models
+    "harness.commands.experiments",  # run, report, compare-runs
+    "harness.commands.profile",  # profile
+]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="rtbench", description="GPU ray-tracing benchmark harness")
+    p.add_argument("--version", action="version", version=f"rtbench {__version__}")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+    for mod in COMMAND_MODULES:
+        try:
+            m = importlib.import_module(mod)
+        except ModuleNotFoundError as e:
+            if e.name == mod:  # a command group not written yet
+                continue
+            raise
+        m.register(sub)
+    return p
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except RtbenchError as e:
+        print(f"rtbench: error: {e}", file=sys.stderr)
+        return e.exit_code
+    except KeyboardInterrupt:
+        print("rtbench: interrupted", file=sys.stderr)
+        return 130
+    except MemoryError:
+        print("rtbench: error: out of host memory", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,129 @@
+"""backends, render, compare, fetch-models."""
+
+from __future__ import annotations
+
+import json
+import sys
+
+from .. import models
+from ..errors import AgreementError, RtbenchError
+
+
+def positive_int(s):
+    try:
+        v = int(s)
+    except ValueError:
+        raise RtbenchError(f"expected a whole number, got '{s}'") from None
+    if v <= 0:
+        raise RtbenchError(f"expected a positive number, got {v}")
+    return v
+
+
+def add_scene_args(p, backend_default="numba"):
+    p.add_argument("--scene", required=True, help="plane:N, sphere, cow, a model name or an .obj path")
+    p.add_argument("--backend", default=backend_default)
+    p.add_argument("--width", default="640")
+    p.add_argument("--height", default="480")
+    p.add_argument("--models", default=None, help="folder holding the models (else $RTBENCH_MODELS, else the cache)")
+    p.add_argument("--builder", default="binned", help="BVH builder: binned or thesis")
+
+
+def cmd_backends(args):
+    import tracers
+
+    rows = []
+    for name in tracers.names():
+        why = tracers.availability(name)
+        info = {}
+        if why is None:
+            try:
+                b = tracers.get(name)
+                info = b.describe()
+                b.close()
+            except RtbenchError as e:
+                why = str(e)
+        rows.append({"backend": name, "available": why is None, "why": why, **info})
+    if args.json:
+        print(json.dumps(rows, indent=2))
+    else:
+        for r in rows:
+            extra = ", ".join(f"{k} {v}" for k, v in r.items() if k not in ("backend", "available", "why"))
+            state = f"available ({extra})" if r["available"] else f"unavailable: {r['why']}"
+            print(f"{r['backend']:<12} {state}")
+    return 0
+
+
+def _setup(args):
+    import tracers
+    from ..camera import check_resolution
+    from ..scenes import load_scene
+
+    w, h = check_resolution(args.width, args.height)
+    backend = tracers.get(args.backend)
+    scene = load_scene(args.scene, args.models)
+    return backend, scene, w, h
+
+
+def cmd_render(args):
+    from ..bvh import build
+    from ..camera import frame
+    from ..imageio import save_png
+
+    backend, scene, w, h = _setup(args)
+    prep = backend.prepare(scene, bvh=None if backend.name == "embree" else build(scene, args.builder))
+    cam = frame(scene, w, h)
+    backend.render(prep, cam, w, h)  # warm-up (JIT, caches)
+    fr = backend.render(prep, cam, w, h)
+    save_png(args.out, fr.image)
+    ms = fr.timings.get("frame_ms", 0.0)
+    print(f"{args.out}: {scene.name} ({scene.n_triangles} triangles) {w}x{h} on {backend.name}: "
+          f"{ms:.2f} ms/frame ({1e3 / ms if ms else 0:.1f} FPS), {fr.rays} rays")
+    return 0
+
+
+def cmd_compare(args):
+    import tracers
+
+    from ..bvh import build
+    from ..compare import compare
+
+    backend, scene, w, h = _setup(args)
+    reference = tracers.get(args.reference)
+    res = compare(backend, reference, scene, w, h, bvh=None if backend.name == "embree" else build(scene, args.builder))
+    if args.json:
+        print(json.dumps(res, indent=2))
+    else:
+        for k, v in res.items():
+            print(f"{k:>24}: {v}")
+    if not res["passed"]:
+        raise AgreementError(f"{backend.name} disagrees with {reference.name}: " + "; ".join(res["failures"]))
+    return 0
+
+
+def cmd_fetch(args):
+    paths = models.fetch_models(args.dest, args.names or None)
+    for p in paths:
+        print(p)
+    return 0
+
+
+def register(sub):
+    p = sub.add_parser("backends", help="list backends and whether they can run here")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_backends)
+
+    p = sub.add_parser("render", help="render one frame to a PNG")
+    add_scene_args(p)
+    p.add_argument("--out", required=True)
+    p.set_defaults(func=cmd_render)
+
+    p = sub.add_parser("compare", help="check a backend against a reference (Embree)")
+    add_scene_args(p)
+    p.add_argument("--reference", default="embree")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_compare)
+
+    p = sub.add_parser("fetch-models", help="download the pinned test models into the cache")
+    p.add_argument("--dest", default=None, help="folder (default: the user cache)")
+    p.add_argument("names", nargs="*", help="models to fetch (default: all)")
+    p.set_defaults(func=cmd_fetch)

@@ -1,0 +1,81 @@
+"""Agreement of a backend with a reference (Embree): hits, triangles, t, shadows, image, speed."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from . import shading
+from .camera import frame
+
+THRESHOLDS = {
+    "hit_agreement": 0.9999,
+    "t_rel_err_p99": 1e-4,
+    "shadow_agreement": 0.999,
+}
+PSNR_MIN_DB = 40.0
+
+
+def agreement(ref_hits, hits) -> dict:
+    rh, bh = ref_hits.tri >= 0, hits.tri >= 0
+    both = rh & bh
+    rel = np.abs(hits.t[both].astype(np.float64) - ref_hits.t[both]) / np.maximum(ref_hits.t[both], 1e-30)
+    return {
+        "rays": int(len(rh)),
+        "hit_agreement": float((rh == bh).mean()),
+        "triangle_agreement": float((ref_hits.tri[both] == hits.tri[both]).mean()) if both.any() else 1.0,
+        "t_rel_err_p50": float(np.percentile(rel, 50)) if both.any() else 0.0,
+        "t_rel_err_p99": float(np.percentile(rel, 99)) if both.any() else 0.0,
+        "t_rel_err_max": float(rel.max()) if both.any() else 0.0,
+        "ref_hit_fraction": float(rh.mean()),
+    }
+
+
+def _rays_per_s(n, ms):
+    return float(n / (ms / 1e3)) if ms > 0 else None
+
+
+def compare(backend, reference, scene, width: int, height: int, bvh=None, repeats: int = 3) -> dict:
+    """Trace the same primary and shadow rays with both; render with both; compare everything.
+    Shadow rays are made once, from the reference's hits, so both answer the same queries."""
+    cam = frame(scene, width, height)
+    o, d = cam.rays(width, height)
+    pr = reference.prepare(scene)
+    pb = backend.prepare(scene, bvh=bvh)
+    ref_h = reference.trace(pr, o, d)
+    h = backend.trace(pb, o, d)
+    out = {"backend": backend.name, "reference": reference.name, "scene": scene.name,
+           "triangles": scene.n_triangles, "width": width, "height": height}
+    out.update(agreement(ref_h, h))
+    idx, so, sd, st, _ = shading.shadow_rays(scene.triangles, cam.light, scene.ray_epsilon, o, d, ref_h.t, ref_h.tri)
+    occ_r = reference.occluded(pr, so, sd, st)
+    occ_b = backend.occluded(pb, so, sd, st)
+    out["shadow_rays"] = int(len(so))
+    out["shadow_agreement"] = float((occ_r == occ_b).mean()) if len(so) else 1.0
+    img_r = reference.render(pr, cam, width, height).image
+    img_b = backend.render(pb, cam, width, height).image
+    p = shading.psnr(img_r, img_b)
+    out["image_psnr_db"] = p if math.isfinite(p) else None  # None: identical images
+    out["image_identical"] = not math.isfinite(p)
+    # Speed of the primary-ray trace, best of a few repeats (both already warm).
+    out[f"{reference.name}_rays_per_s"] = _rays_per_s(len(o), min(reference.trace(pr, o, d).trace_ms for _ in range(repeats)))
+    out[f"{backend.name}_rays_per_s"] = _rays_per_s(len(o), min(backend.trace(pb, o, d).trace_ms for _ in range(repeats)))
+    out["reference_rays_per_s"] = out[f"{reference.name}_rays_per_s"]
+    out["backend_rays_per_s"] = out[f"{backend.name}_rays_per_s"]
+    out["failures"] = failures(out)
+    out["passed"] = not out["failures"]
+    return out
+
+
+def failures(res: dict, psnr_min: float = PSNR_MIN_DB) -> list[str]:
+    bad = []
+    if res["hit_agreement"] < THRESHOLDS["hit_agreement"]:
+        bad.append(f"hit_agreement {res['hit_agreement']:.6f} < {THRESHOLDS['hit_agreement']}")
+    if res["t_rel_err_p99"] > THRESHOLDS["t_rel_err_p99"]:
+        bad.append(f"t_rel_err_p99 {res['t_rel_err_p99']:.3g} > {THRESHOLDS['t_rel_err_p99']}")
+    if res["shadow_agreement"] < THRESHOLDS["shadow_agreement"]:
+        bad.append(f"shadow_agreement {res['shadow_agreement']:.6f} < {THRESHOLDS['shadow_agreement']}")
+    if res.get("image_psnr_db") is not None and res["image_psnr_db"] < psnr_min:
+        bad.append(f"image_psnr_db {res['image_psnr_db']:.2f} < {psnr_min}")
+    return bad

@@ -1,0 +1,189 @@
+"""Scenes of the thesis: ``plane:N``, ``sphere``, ``cow``, any pinned model, any OBJ path.
+
+A scene is a validated float32 triangle soup with an albedo. Everything downstream (camera,
+BVH, every backend) sees exactly these arrays.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import RtbenchError
+from .models import MODEL_NAMES, find_model
+
+# Albedos: the thesis renders a blue sphere and a purple ("lila") cow.
+COLORS = {
+    "sphere": (0.20, 0.35, 0.95),
+    "cow": (0.62, 0.25, 0.78),
+    "plane": (0.85, 0.85, 0.80),
+}
+DEFAULT_COLOR = (0.80, 0.80, 0.80)
+
+
+@dataclass
+class Scene:
+    name: str
+    vertices: np.ndarray  # (V, 3) float32
+    faces: np.ndarray  # (F, 3) int32
+    color: tuple = DEFAULT_COLOR
+    source: str = ""
+    _tri: np.ndarray | None = field(default=None, repr=False)
+
+    @property
+    def n_triangles(self) -> int:
+        return int(self.faces.shape[0])
+
+    @property
+    def triangles(self) -> np.ndarray:
+        """(F, 3, 3) float32 corner positions, the form every backend consumes."""
+        if self._tri is None:
+            self._tri = np.ascontiguousarray(self.vertices[self.faces], dtype=np.float32)
+        return self._tri
+
+    @property
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.vertices.min(axis=0), self.vertices.max(axis=0)
+
+    @property
+    def ray_epsilon(self) -> float:
+        """Shadow-ray offset: scales with the scene's size and its distance from the origin,
+        so that neither acne (too small) nor light leaks (too big) appear at any scale."""
+        lo, hi = self.bounds
+        diag = float(np.linalg.norm(hi.astype(np.float64) - lo))
+        far = float(np.abs(self.vertices).max())
+        return 1e-4 * diag + 8.0 * far * float(np.finfo(np.float32).eps)
+
+    def transformed(self, scale: float = 1.0, offset=(0.0, 0.0, 0.0)) -> "Scene":
+        v = (self.vertices.astype(np.float64) * scale + np.asarray(offset, np.float64)).astype(np.float32)
+        return Scene(f"{self.name}*{scale:g}+{tuple(offset)}", v, self.faces, self.color, self.source)
+
+
+def _check(name: str, vertices: np.ndarray, faces: np.ndarray) -> None:
+    """The validation every mesh passes; each failure names the file and the fault."""
+    if faces.ndim != 2 or faces.shape[1] != 3:
+        raise RtbenchError(f"{name}: faces are not triangles (shape {faces.shape})")
+    if vertices.ndim != 2 or vertices.shape[1] != 3:
+        raise RtbenchError(f"{name}: vertices are not 3D points (shape {vertices.shape})")
+    if faces.shape[0] == 0:
+        raise RtbenchError(f"{name}: no triangles (is it a mesh file?)")
+    if not np.isfinite(vertices).all():
+        bad = int(np.flatnonzero(~np.isfinite(vertices).all(axis=1))[0])
+        raise RtbenchError(f"{name}: vertex {bad + 1} has a non-finite coordinate (NaN or inf)")
+    if faces.min() < 0 or faces.max() >= vertices.shape[0]:
+        raise RtbenchError(
+            f"{name}: face index out of range (vertices: {vertices.shape[0]}, "
+            f"indices {int(faces.min()) + 1}..{int(faces.max()) + 1})"
+        )
+    if np.abs(vertices).max() > 1e30:
+        raise RtbenchError(f"{name}: coordinates beyond float32 range")
+    t = vertices[faces].astype(np.float64)
+    area2 = np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1)
+    if not (area2 > 0).any():
+        raise RtbenchError(f"{name}: every triangle is degenerate (zero area)")
+
+
+def from_arrays(name, vertices, faces, color=DEFAULT_COLOR, source="") -> Scene:
+    v = np.ascontiguousarray(vertices, dtype=np.float32)
+    f = np.asarray(faces)
+    if f.size and not np.issubdtype(f.dtype, np.integer):
+        raise RtbenchError(f"{name}: face indices are not integers")
+    f = np.ascontiguousarray(f, dtype=np.int64)
+    _check(name, v, f)
+    return Scene(name, v, f.astype(np.int32), tuple(color), source)
+
+
+def load_obj(path: str | os.PathLike, name: str | None = None, color=DEFAULT_COLOR) -> Scene:
+    """Load an OBJ through trimesh (polygons are triangulated), then validate it."""
+    import trimesh
+
+    path = Path(path)
+    label = str(path)
+    if not path.is_file():
+        raise RtbenchError(f"{label}: no such file")
+    if path.stat().st_size == 0:
+        raise RtbenchError(f"{label}: empty file")
+    try:
+        mesh = trimesh.load(str(path), file_type="obj", force="mesh", process=False, maintain_order=True)
+    except (IndexError, ValueError) as e:
+        # trimesh raises IndexError for indices past the vertex list
+        raise RtbenchError(f"{label}: not a valid OBJ mesh ({_short(e)})") from None
+    except UnicodeDecodeError:
+        raise RtbenchError(f"{label}: not a text OBJ file (undecodable bytes)") from None
+    except Exception as e:
+        raise RtbenchError(f"{label}: could not be read as OBJ ({type(e).__name__}: {_short(e)})") from None
+    verts = np.asarray(getattr(mesh, "vertices", np.zeros((0, 3))))
+    faces = np.asarray(getattr(mesh, "faces", np.zeros((0, 3), np.int64)))
+    if faces.size == 0:
+        raise RtbenchError(f"{label}: no triangles found (not a mesh, or faces missing)")
+    return from_arrays(name or path.stem, verts, faces, color, source=label)
+
+
+def _short(e: Exception) -> str:
+    return str(e).splitlines()[0][:160] if str(e) else type(e).__name__
+
+
+def plane(n: int) -> Scene:
+    """The thesis's square plane (Table A.1), subdivided into n = 2 m^2 triangles, lying in XZ."""
+    m = math.isqrt(n // 2) if n > 0 else 0
+    if n <= 0 or 2 * m * m != n:
+        raise RtbenchError(f"plane:{n}: triangle count must be 2*m^2 (8, 32, 128, ... or e.g. 2000000)")
+    g = np.linspace(-1.0, 1.0, m + 1, dtype=np.float64)
+    xx, zz = np.meshgrid(g, g, indexing="xy")
+    verts = np.stack([xx.ravel(), np.zeros(xx.size), zz.ravel()], axis=1)
+    i, j = np.meshgrid(np.arange(m), np.arange(m), indexing="xy")
+    a = (j * (m + 1) + i).ravel()
+    b, c, d = a + 1, a + (m + 1), a + (m + 2)
+    # Both triangles wound so that the face normal points up (+y), towards the light.
+    faces = np.empty((2 * m * m, 3), np.int64)
+    faces[0::2] = np.stack([a, c, b], axis=1)
+    faces[1::2] = np.stack([b, c, d], axis=1)
+    return Scene(f"plane:{n}", verts.astype(np.float32), faces.astype(np.int32), COLORS["plane"], "procedural")
+
+
+def sphere(slices: int = 24, stacks: int = 16) -> Scene:
+    """A closed UV sphere; 24 x 16 gives the thesis's 720 triangles. Shared vertices, so closed."""
+    verts = [(0.0, 1.0, 0.0)]
+    for s in range(1, stacks):
+        phi = math.pi * s / stacks
+        for k in range(slices):
+            th = 2 * math.pi * k / slices
+            verts.append((math.sin(phi) * math.cos(th), math.cos(phi), math.sin(phi) * math.sin(th)))
+    verts.append((0.0, -1.0, 0.0))
+    south = len(verts) - 1
+    faces = []
+    ring = lambda s, k: 1 + (s - 1) * slices + (k % slices)  # noqa: E731
+    for k in range(slices):
+        faces.append((0, ring(1, k + 1), ring(1, k)))
+    for s in range(1, stacks - 1):
+        for k in range(slices):
+            a, b = ring(s, k), ring(s, k + 1)
+            c, d = ring(s + 1, k), ring(s + 1, k + 1)
+            faces.append((a, b, c))
+            faces.append((b, d, c))
+    for k in range(slices):
+        faces.append((south, ring(stacks - 1, k), ring(stacks - 1, k + 1)))
+    return Scene("sphere", np.array(verts, np.float32), np.array(faces, np.int32), COLORS["sphere"], "procedural")
+
+
+SCENE_HELP = "plane:N (N = 2*m^2), sphere, " + ", ".join(MODEL_NAMES) + ", or a path to an .obj file"
+
+
+def load_scene(spec: str, models_dir=None) -> Scene:
+    """Resolve a scene name (as the CLI and experiment files write it) to a Scene."""
+    spec = spec.strip()
+    m = re.fullmatch(r"plane:(\d+)", spec)
+    if m:
+        return plane(int(m.group(1)))
+    if spec == "sphere":
+        return sphere()
+    if spec in MODEL_NAMES:
+        return load_obj(find_model(spec, models_dir), name=spec, color=COLORS.get(spec, DEFAULT_COLOR))
+    if spec.lower().endswith(".obj") or os.sep in spec:
+        return load_obj(spec)
+    raise RtbenchError(f"unknown scene '{spec}'; valid: {SCENE_HELP}")

@@ -1,0 +1,242 @@
+"""Parallel CPU tracer in numba over the shared flattened BVH (harness.bvh.layout.BVH_NODE).
+
+Traversal, as in every backend: fixed stack of STACK_SIZE, nearest child first, a popped node
+skipped when its entry distance is beyond the closest hit, counters of nodes visited and
+triangles tested. Moeller-Trumbore as Listing 4.2 (the parallel test is det == 0: an absolute
+epsilon would reject every triangle of a scene scaled small). Slab test in the robust form
+with the far distance widened by a few ulps, so flat boxes (the plane) are never missed.
+"""
+
+from __future__ import annotations
+
+import os
+from importlib.metadata import version
+
+import numba as nb
+import numpy as np
+
+from harness import bvh as bvhmod
+from harness.bvh.layout import STACK_SIZE
+from harness.camera import AMBIENT, BACKGROUND, check_resolution
+
+from .base import Backend, Frame, Hits, Prepared, Timer
+
+F32 = np.float32
+INF = np.float32(np.inf)
+FAR_WIDEN = np.float32(1.0 + 4.0 * 2.0**-23)
+
+
+@nb.njit(inline="always", cache=True)
+def _inv(x):
+    if x == 0:
+        return np.float32(1e30)
+    return np.float32(1.0) / x
+
+
+@nb.njit(inline="always", cache=True)
+def _slab(nf, c, ox, oy, oz, ix, iy, iz, tmax):
+    """Entry distance of the ray into box c, or inf when it misses within [0, tmax]."""
+    t0 = (nf[c, 0] - ox) * ix
+    t1 = (nf[c, 4] - ox) * ix
+    tn = min(t0, t1)
+    tf = max(t0, t1)
+    t0 = (nf[c, 1] - oy) * iy
+    t1 = (nf[c, 5] - oy) * iy
+    tn = max(tn, min(t0, t1))
+    tf = min(tf, max(t0, t1))
+    t0 = (nf[c, 2] - oz) * iz
+    t1 = (nf[c, 6] - oz) * iz
+    tn = max(tn, min(t0, t1))
+    tf = min(tf, max(t0, t1)) * FAR_WIDEN
+    tn = max(tn, np.float32(0.0))
+    tf = min(tf, tmax)
+    return tn if tn <= tf else INF
+
+
+@nb.njit(inline="always", cache=True)
+def _mt(tr, k, ox, oy, oz, dx, dy, dz):
+    """Moeller-Trumbore (Listing 4.2) against leaf-ordered triangle k: (t, u, v); t = inf on a miss."""
+    e1x, e1y, e1z = tr[k, 4], tr[k, 5], tr[k, 6]
+    e2x, e2y, e2z = tr[k, 8], tr[k, 9], tr[k, 10]
+    qx = dy * e2z - dz * e2y
+    qy = dz * e2x - dx * e2z
+    qz = dx * e2y - dy * e2x
+    a = e1x * qx + e1y * qy + e1z * qz
+    if a == 0:
+        return INF, F32(0), F32(0)
+    f = np.float32(1.0) / a
+    sx, sy, sz = ox - tr[k, 0], oy - tr[k, 1], oz - tr[k, 2]
+    u = f * (sx * qx + sy * qy + sz * qz)
+    if u < 0 or u > 1:
+        return INF, F32(0), F32(0)
+    rx = sy * e1z - sz * e1y
+    ry = sz * e1x - sx * e1z
+    rz = sx * e1y - sy * e1x
+    v = f * (dx * rx + dy * ry + dz * rz)
+    if v < 0 or u + v > 1:
+        return INF, F32(0), F32(0)
+    t = f * (e2x * rx + e2y * ry + e2z * rz)
+    return t, u, v
+
+
+@nb.njit(cache=True)
+def _trace_one(nf, ni, tr, ox, oy, oz, dx, dy, dz, tmax, any_hit, stack, stack_t):
+    """Returns (t, leaf slot, u, v, nodes visited, triangles tested); slot -1 on a miss."""
+    ix, iy, iz = _inv(dx), _inv(dy), _inv(dz)
+    best_t, best_k, bu, bv = tmax, -1, F32(0), F32(0)
+    visited, tested = 0, 0
+    if _slab(nf, 0, ox, oy, oz, ix, iy, iz, tmax) == INF:
+        return INF, -1, bu, bv, 1, 0
+    node = 0
+    sp = 0
+    while True:
+        visited += 1
+        cnt = ni[node, 7]
+        if cnt > 0:
+            first = ni[node, 3]
+            for k in range(first, first + cnt):
+                tested += 1
+                t, u, v = _mt(tr, k, ox, oy, oz, dx, dy, dz)
+                if t > 0 and t < best_t:
+                    best_t, best_k, bu, bv = t, k, u, v
+                    if any_hit:
+                        return best_t, best_k, bu, bv, visited, tested
+            node = -1
+        else:
+            l = ni[node, 3]
+            tl = _slab(nf, l, ox, oy, oz, ix, iy, iz, best_t)
+            tr_ = _slab(nf, l + 1, ox, oy, oz, ix, iy, iz, best_t)
+            if tl <= tr_:
+                if tr_ != INF:
+                    stack[sp], stack_t[sp] = l + 1, tr_
+                    sp += 1
+                node = l if tl != INF else -1
+            else:
+                if tl != INF:
+                    stack[sp], stack_t[sp] = l, tl
+                    sp += 1
+                node = l + 1
+        while node < 0:
+            if sp == 0:
+                if best_k < 0:
+                    return INF, -1, bu, bv, visited, tested
+                return best_t, best_k, bu, bv, visited, tested
+            sp -= 1
+            if stack_t[sp] < best_t:  # skip subtrees entered beyond the closest hit
+                node = stack[sp]
+
+
+@nb.njit(parallel=True, cache=True)
+def _trace_many(nf, ni, tr, o, d, tmax, any_hit, t_out, k_out, u_out, v_out, nv_out, nt_out):
+    n = o.shape[0]
+    chunk = 256
+    for c in nb.prange((n + chunk - 1) // chunk):
+        stack = np.empty(STACK_SIZE, np.int32)
+        stack_t = np.empty(STACK_SIZE, np.float32)
+        for i in range(c * chunk, min(n, (c + 1) * chunk)):
+            t, k, u, v, nv, nt = _trace_one(nf, ni, tr, o[i, 0], o[i, 1], o[i, 2], d[i, 0], d[i, 1], d[i, 2],
+                                            tmax[i], any_hit, stack, stack_t)
+            t_out[i], k_out[i], u_out[i], v_out[i], nv_out[i], nt_out[i] = t, k, u, v, nv, nt
+
+
+@nb.njit(parallel=True, cache=True)
+def _render(nf, ni, tr, o, d, light, eps, albedo, ambient, bg, img, heat):
+    """The fused frame: primary ray, Lambert, one shadow ray; mirrors harness.shading exactly."""
+    n = o.shape[0]
+    chunk = 256
+    for c in nb.prange((n + chunk - 1) // chunk):
+        stack = np.empty(STACK_SIZE, np.int32)
+        stack_t = np.empty(STACK_SIZE, np.float32)
+        for i in range(c * chunk, min(n, (c + 1) * chunk)):
+            ox, oy, oz = o[i, 0], o[i, 1], o[i, 2]
+            dx, dy, dz = d[i, 0], d[i, 1], d[i, 2]
+            t, k, u, v, nv, nt = _trace_one(nf, ni, tr, ox, oy, oz, dx, dy, dz, INF, False, stack, stack_t)
+            if k < 0:
+                img[i, 0], img[i, 1], img[i, 2] = bg[0], bg[1], bg[2]
+                heat[i, 0], heat[i, 1], heat[i, 2], heat[i, 3] = nv, nt, 0, 0
+                continue
+            e1x, e1y, e1z = tr[k, 4], tr[k, 5], tr[k, 6]
+            e2x, e2y, e2z = tr[k, 8], tr[k, 9], tr[k, 10]
+            nx = e1y * e2z - e1z * e2y
+            ny = e1z * e2x - e1x * e2z
+            nz = e1x * e2y - e1y * e2x
+            ln = np.sqrt((nx * nx + ny * ny) + nz * nz)
+            nx, ny, nz = nx / ln, ny / ln, nz / ln
+            if (nx * dx + ny * dy) + nz * dz > 0:
+                nx, ny, nz = -nx, -ny, -nz
+            px, py, pz = ox + t * dx, oy + t * dy, oz + t * dz
+            lx, ly, lz = light[0] - px, light[1] - py, light[2] - pz
+            dist = np.sqrt((lx * lx + ly * ly) + lz * lz)
+            lx, ly, lz = lx / dist, ly / dist, lz / dist
+            ndl = (nx * lx + ny * ly) + nz * lz
+            lit = F32(0.0)
+            shadow = 0
+            if ndl > 0:
+                shadow = 1
+                st, sk, su, sv, snv, snt = _trace_one(nf, ni, tr, px + eps * nx, py + eps * ny, pz + eps * nz,
+                                                      lx, ly, lz, dist, True, stack, stack_t)
+                nv += snv
+                nt += snt
+                if sk < 0:
+                    lit = ndl
+            s = ambient + (F32(1.0) - ambient) * lit
+            for ch in range(3):
+                img[i, ch] = min(max(s * albedo[ch], F32(0.0)), F32(1.0))
+            heat[i, 0], heat[i, 1], heat[i, 2], heat[i, 3] = nv, nt, 1, shadow
+
+
+class NumbaBackend(Backend):
+    name = "numba"
+    kind = "cpu"
+    counts = True
+
+    def describe(self):
+        return {"numba": version("numba"), "threads": nb.get_num_threads(), "cores": os.cpu_count()}
+
+    def prepare(self, scene, bvh=None, builder="binned"):
+        if bvh is None:
+            bvh = bvhmod.build(scene, builder)
+        nf, ni = bvh.views()
+        return Prepared(scene, (nf, ni, bvh.tri_array(), bvh.tri_order),
+                        {"build_ms": bvh.build_s * 1e3, "upload_ms": 0.0}, bvh.stats)
+
+    def _run(self, prep, origins, dirs, tmax, any_hit):
+        nf, ni, tr, order = prep.data
+        o = np.ascontiguousarray(origins, F32)
+        d = np.ascontiguousarray(dirs, F32)
+        n = len(o)
+        tm_ = np.full(n, np.inf, F32) if tmax is None else np.array(np.broadcast_to(tmax, (n,)), F32)
+        t = np.empty(n, F32)
+        k = np.empty(n, np.int32)
+        u = np.empty(n, F32)
+        v = np.empty(n, F32)
+        nv = np.empty(n, np.int32)
+        nt = np.empty(n, np.int32)
+        with Timer() as tm:
+            _trace_many(nf, ni, tr, o, d, tm_, any_hit, t, k, u, v, nv, nt)
+        tri = np.where(k >= 0, order[np.maximum(k, 0)], -1).astype(np.int32)
+        return Hits(t, tri, u, v, nv, nt, trace_ms=tm.ms)
+
+    def trace(self, prep, origins, dirs, tmax=None):
+        return self._run(prep, origins, dirs, tmax, False)
+
+    def occluded(self, prep, origins, dirs, tmax):
+        return self._run(prep, origins, dirs, tmax, True).tri >= 0
+
+    def render(self, prep, camera, width, height):
+        width, height = check_resolution(width, height)
+        nf, ni, tr, _ = prep.data
+        scene = prep.scene
+        with Timer() as total:
+            o, d = camera.rays(width, height)
+            img = np.empty((len(o), 3), F32)
+            heat = np.empty((len(o), 4), np.int32)  # nodes visited, tris tested, hit, shadow ray
+            with Timer() as tk:
+                _render(nf, ni, tr, o, d, np.array(camera.light, F32), F32(scene.ray_epsilon),
+                        np.array(scene.color, F32), F32(AMBIENT), np.array(BACKGROUND, F32), img, heat)
+            out = (img * F32(255) + F32(0.5)).astype(np.uint8).reshape(height, width, 3)
+        sums = heat.sum(axis=0, dtype=np.int64)
+        return Frame(out, rays=len(o) + int(sums[3]), timings={"frame_ms": tk.ms, "end_to_end_ms": total.ms},
+                     counters={"nodes_visited": int(sums[0]), "tris_tested": int(sums[1]),
+                               "hits": int(sums[2]), "shadow_rays": int(sums[3])},
+                     heat=(heat[:, 0] + heat[:, 1]).reshape(height, width))
