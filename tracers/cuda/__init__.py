@@ -1,0 +1,111 @@
+"""Shared pieces of the CUDA backends: the module loader, availability, device facts, errors.
+
+Only this package imports cupy, and only when a CUDA backend is asked for.
+"""
+
+from __future__ import annotations
+
+import functools
+from pathlib import Path
+
+from harness.errors import RtbenchError
+
+HERE = Path(__file__).parent
+NVRTC_OPTIONS = ("--std=c++17", "-DRTBENCH_NVRTC")
+
+
+def unavailable() -> str | None:
+    """None when cupy and a CUDA GPU are usable here, else a one-line reason."""
+    try:
+        import cupy
+    except ImportError:
+        return "needs cupy (pip install 'rtbench[cuda12]' or 'rtbench[cuda13]')"
+    try:
+        n = cupy.cuda.runtime.getDeviceCount()
+    except Exception as e:  # cupy raises CUDARuntimeError, or fails to find libcuda
+        return f"no usable CUDA GPU ({str(e).splitlines()[0][:120]})"
+    if n == 0:
+        return "no CUDA GPU found"
+    return None
+
+
+def source(name: str) -> str:
+    """A .cu file's text with the project's headers inlined and a #line marker per file, so
+    compiler messages name the real file and line."""
+    path = HERE / name
+    out = [f'#line 1 "{path.name}"']
+    for i, line in enumerate(path.read_text().splitlines(), start=1):
+        s = line.strip()
+        if s.startswith('#include "') and s.endswith('"'):
+            inc = s[len('#include "'):-1]
+            out.append(source(inc))
+            out.append(f'#line {i + 1} "{path.name}"')
+        else:
+            out.append(line)
+    return "\n".join(out)
+
+
+@functools.lru_cache(maxsize=None)
+def load_module(name: str, options: tuple = ()):
+    """A cupy.RawModule of a .cu file beside this one, compiled once per process (cupy also
+    caches the binary on disk)."""
+    import cupy
+
+    try:
+        return cupy.RawModule(code=source(name), options=NVRTC_OPTIONS + tuple(options))
+    except cupy.cuda.compiler.CompileException as e:
+        raise RtbenchError(f"{name}: CUDA compile failed: {str(e).splitlines()[0]}") from None
+
+
+def device_info(device_id: int = 0) -> dict:
+    import cupy
+
+    props = cupy.cuda.runtime.getDeviceProperties(device_id)
+    name = props["name"].decode() if isinstance(props["name"], bytes) else props["name"]
+    sms = props["multiProcessorCount"]
+    clock_khz = props.get("clockRate", 0)
+    cc = f"{props['major']}.{props['minor']}"
+    # FP32 lanes per SM: 128 on sm_86/89/90 (and 8.x consumer parts), 64 on sm_80 and sm_70.
+    lanes = 64 if (props["major"], props["minor"]) in ((7, 0), (7, 5), (8, 0)) else 128
+    free, total = cupy.cuda.runtime.memGetInfo()
+    return {
+        "gpu": name,
+        "compute_capability": cc,
+        "sms": sms,
+        "clock_mhz": clock_khz / 1e3,
+        "memory_bytes": int(total),
+        "memory_free_bytes": int(free),
+        "fp32_peak_gflops": 2.0 * lanes * sms * clock_khz / 1e6,
+        "driver": cupy.cuda.runtime.driverGetVersion(),
+        "cuda_runtime": cupy.cuda.runtime.runtimeGetVersion(),
+        "cupy": cupy.__version__,
+    }
+
+
+def to_device(arr, what: str):
+    """cupy.asarray with an out-of-memory error that says how much was needed."""
+    import cupy
+
+    try:
+        return cupy.asarray(arr)
+    except cupy.cuda.memory.OutOfMemoryError:
+        free, total = cupy.cuda.runtime.memGetInfo()
+        raise RtbenchError(
+            f"GPU out of memory uploading {what}: needs {arr.nbytes / 2**20:.1f} MiB, "
+            f"{free / 2**20:.1f} MiB free of {total / 2**20:.1f} MiB"
+        ) from None
+
+
+def alloc(shape, dtype, what: str):
+    import cupy
+    import numpy as np
+
+    try:
+        return cupy.empty(shape, dtype)
+    except cupy.cuda.memory.OutOfMemoryError:
+        need = int(np.prod(shape)) * np.dtype(dtype).itemsize
+        free, total = cupy.cuda.runtime.memGetInfo()
+        raise RtbenchError(
+            f"GPU out of memory allocating {what}: needs {need / 2**20:.1f} MiB, "
+            f"{free / 2**20:.1f} MiB free of {total / 2**20:.1f} MiB"
+        ) from None

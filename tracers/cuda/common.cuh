@@ -1,0 +1,47 @@
+// Structs shared by the CUDA kernels. Each mirrors a numpy dtype in harness/bvh/layout.py
+// (or harness/camera.py) byte for byte; change both together.
+#pragma once
+
+#define STACK_SIZE 64  // harness.bvh.layout.STACK_SIZE (builders cap depth at MAX_DEPTH = 60)
+
+// harness.bvh.layout.BVH_NODE, 32 bytes
+struct BVHNode {
+    float bmin[3];
+    int left_first;  // inner: left child (right = left + 1); leaf: first leaf-ordered triangle
+    float bmax[3];
+    int count;       // 0: inner node; > 0: leaf with this many triangles
+};
+
+// harness.bvh.layout.TRI_MT, 48 bytes: v0 (w = original triangle id, bit-cast), e1, e2
+struct TriMT {
+    float4 v0;
+    float4 e1;
+    float4 e2;
+};
+
+// harness.camera.Camera.params(), 20 floats
+struct CameraParams {
+    float pos[3];
+    float corner[3];
+    float xdir[3];
+    float ydir[3];
+    float xscale, yscale;
+    float light[3];
+    float pad[3];
+};
+
+// Listing 4.1 with pixel centres, then normalised. Non-fused intrinsics in the same order as
+// harness.camera.Camera.rays(), so that GPU rays are bit-identical to the CPU's.
+__device__ __forceinline__ void make_ray(const CameraParams& c, int x, int y, int width, int height,
+                                         float3& o, float3& d) {
+    float a = __fdiv_rn(__fadd_rn((float)x, 0.5f), (float)width);
+    float b = __fdiv_rn(__fadd_rn((float)y, 0.5f), (float)height);
+    float sx = __fmul_rn(a, c.xscale);
+    float sy = __fmul_rn(b, c.yscale);
+    float dx = __fadd_rn(__fadd_rn(c.corner[0], __fmul_rn(c.xdir[0], sx)), __fmul_rn(c.ydir[0], sy));
+    float dy = __fadd_rn(__fadd_rn(c.corner[1], __fmul_rn(c.xdir[1], sx)), __fmul_rn(c.ydir[1], sy));
+    float dz = __fadd_rn(__fadd_rn(c.corner[2], __fmul_rn(c.xdir[2], sx)), __fmul_rn(c.ydir[2], sy));
+    float n = __fsqrt_rn(__fadd_rn(__fadd_rn(__fmul_rn(dx, dx), __fmul_rn(dy, dy)), __fmul_rn(dz, dz)));
+    d = make_float3(__fdiv_rn(dx, n), __fdiv_rn(dy, n), __fdiv_rn(dz, n));
+    o = make_float3(c.pos[0], c.pos[1], c.pos[2]);
+}
