@@ -46,7 +46,7 @@ def compose(n_rays: int, width: int, height: int, albedo, tri, lit_idx, ndl, occ
     shade = F32(AMBIENT) + F32(1 - AMBIENT) * intensity
     rgb = shade[:, None] * np.asarray(albedo, F32)[None, :]
     rgb[tri < 0] = np.asarray(BACKGROUND, F32)
-    return to_uint8(rgb).reshape(height, width, 3)
+    return to_uint8(rgb).reshape(-1, width, 3)
 
 
 def to_uint8(rgb: np.ndarray) -> np.ndarray:

@@ -60,7 +60,9 @@ class Backend:
     def occluded(self, prep: Prepared, origins, dirs, tmax) -> np.ndarray:
         raise NotImplementedError
 
-    def render(self, prep: Prepared, camera, width: int, height: int) -> Frame:
+    def render(self, prep: Prepared, camera, width: int, height: int, rows=None) -> Frame:
+        """The frame of ``camera`` at width x height; with ``rows=(y0, y1)`` only those image rows
+        (the same rays as in the full frame, so a split frame reassembles byte for byte)."""
         raise NotImplementedError
 
     def close(self) -> None:

@@ -81,11 +81,13 @@ class EmbreeBackend(Backend):
         list(self.pool.map(work, self._chunks(n)))
         return out
 
-    def render(self, prep, camera, width, height):
+    def render(self, prep, camera, width, height, rows=None):
         width, height = check_resolution(width, height)
+        y0, y1 = rows or (0, height)
         scene = prep.scene
         with Timer() as total:
             o, d = camera.rays(width, height)
+            o, d = o[y0 * width:y1 * width], d[y0 * width:y1 * width]
             with Timer() as tp:
                 h = self.trace(prep, o, d)
             idx, so, sd, st, ndl = shading.shadow_rays(scene.triangles, camera.light, scene.ray_epsilon, o, d, h.t, h.tri)

@@ -223,20 +223,22 @@ class NumbaBackend(Backend):
     def occluded(self, prep, origins, dirs, tmax):
         return self._run(prep, origins, dirs, tmax, True).tri >= 0
 
-    def render(self, prep, camera, width, height):
+    def render(self, prep, camera, width, height, rows=None):
         width, height = check_resolution(width, height)
+        y0, y1 = rows or (0, height)
         nf, ni, tr, _ = prep.data
         scene = prep.scene
         with Timer() as total:
             o, d = camera.rays(width, height)
+            o, d = o[y0 * width:y1 * width], d[y0 * width:y1 * width]
             img = np.empty((len(o), 3), F32)
             heat = np.empty((len(o), 4), np.int32)  # nodes visited, tris tested, hit, shadow ray
             with Timer() as tk:
                 _render(nf, ni, tr, o, d, np.array(camera.light, F32), F32(scene.ray_epsilon),
                         np.array(scene.color, F32), F32(AMBIENT), np.array(BACKGROUND, F32), img, heat)
-            out = (img * F32(255) + F32(0.5)).astype(np.uint8).reshape(height, width, 3)
+            out = (img * F32(255) + F32(0.5)).astype(np.uint8).reshape(y1 - y0, width, 3)
         sums = heat.sum(axis=0, dtype=np.int64)
         return Frame(out, rays=len(o) + int(sums[3]), timings={"frame_ms": tk.ms, "end_to_end_ms": total.ms},
                      counters={"nodes_visited": int(sums[0]), "tris_tested": int(sums[1]),
                                "hits": int(sums[2]), "shadow_rays": int(sums[3])},
-                     heat=(heat[:, 0] + heat[:, 1]).reshape(height, width))
+                     heat=(heat[:, 0] + heat[:, 1]).reshape(y1 - y0, width))
