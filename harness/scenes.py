@@ -65,7 +65,8 @@ class Scene:
 
 
 def _check(name: str, vertices: np.ndarray, faces: np.ndarray) -> None:
-    """The validation every mesh passes; each failure names the file and the fault."""
+    """The validation every mesh passes (vertices as given, before the float32 cast); each
+    failure names the file and the fault."""
     if faces.ndim != 2 or faces.shape[1] != 3:
         raise RtbenchError(f"{name}: faces are not triangles (shape {faces.shape})")
     if vertices.ndim != 2 or vertices.shape[1] != 3:
@@ -81,40 +82,72 @@ def _check(name: str, vertices: np.ndarray, faces: np.ndarray) -> None:
             f"indices {int(faces.min()) + 1}..{int(faces.max()) + 1})"
         )
     if np.abs(vertices).max() > 1e30:
-        raise RtbenchError(f"{name}: coordinates beyond float32 range")
-    t = vertices[faces].astype(np.float64)
+        bad = int(np.flatnonzero((np.abs(vertices) > 1e30).any(axis=1))[0])
+        raise RtbenchError(f"{name}: vertex {bad + 1} is beyond float32 range (|x| > 1e30)")
+    t = vertices.astype(np.float32)[faces].astype(np.float64)
     area2 = np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1)
     if not (area2 > 0).any():
         raise RtbenchError(f"{name}: every triangle is degenerate (zero area)")
 
 
 def from_arrays(name, vertices, faces, color=DEFAULT_COLOR, source="") -> Scene:
-    v = np.ascontiguousarray(vertices, dtype=np.float32)
+    """A validated Scene from arrays; errors name ``source`` (the file) when given."""
+    label = source or name
+    try:
+        v = np.asarray(vertices, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise RtbenchError(f"{label}: vertices are not numbers") from None
     f = np.asarray(faces)
     if f.size and not np.issubdtype(f.dtype, np.integer):
-        raise RtbenchError(f"{name}: face indices are not integers")
+        raise RtbenchError(f"{label}: face indices are not integers")
     f = np.ascontiguousarray(f, dtype=np.int64)
-    _check(name, v, f)
-    return Scene(name, v, f.astype(np.int32), tuple(color), source)
+    _check(label, v, f)
+    return Scene(name, np.ascontiguousarray(v, dtype=np.float32), f.astype(np.int32), tuple(color), source)
+
+
+def _read_text(path: Path, label: str) -> str:
+    """The file as text: UTF-8 (a BOM allowed), no NUL bytes; else a one-line error."""
+    try:
+        data = path.read_bytes()
+    except OSError as e:
+        raise RtbenchError(f"{label}: cannot be read ({e.strerror})") from None
+    if not data.strip():
+        raise RtbenchError(f"{label}: empty file")
+    nul = data.find(b"\0")
+    if nul >= 0:
+        raise RtbenchError(f"{label}: binary data (NUL byte at offset {nul}), not a text OBJ file")
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as e:
+        line = data.count(b"\n", 0, e.start) + 1
+        raise RtbenchError(
+            f"{label}: not UTF-8 text (byte 0x{data[e.start]:02x} on line {line}), not a text OBJ file"
+        ) from None
 
 
 def load_obj(path: str | os.PathLike, name: str | None = None, color=DEFAULT_COLOR) -> Scene:
     """Load an OBJ through trimesh (polygons are triangulated), then validate it."""
+    import io
+
     import trimesh
 
     path = Path(path)
     label = str(path)
+    if path.is_dir():
+        raise RtbenchError(f"{label}: is a folder, not an OBJ file")
     if not path.is_file():
         raise RtbenchError(f"{label}: no such file")
-    if path.stat().st_size == 0:
-        raise RtbenchError(f"{label}: empty file")
+    text = _read_text(path, label)
     try:
-        mesh = trimesh.load(str(path), file_type="obj", force="mesh", process=False, maintain_order=True)
-    except (IndexError, ValueError) as e:
-        # trimesh raises IndexError for indices past the vertex list
-        raise RtbenchError(f"{label}: not a valid OBJ mesh ({_short(e)})") from None
-    except UnicodeDecodeError:
-        raise RtbenchError(f"{label}: not a text OBJ file (undecodable bytes)") from None
+        mesh = trimesh.load(io.StringIO(text), file_type="obj", force="mesh", process=False, maintain_order=True)
+    except IndexError as e:
+        # trimesh raises IndexError (0-based) for face indices past the vertex list
+        raise RtbenchError(f"{label}: face index out of range ({_short(e)})") from None
+    except ValueError as e:
+        why = _short(e)
+        if "unmatched data" in why:  # numpy's words for a non-number among the values
+            why = "a vertex or face line holds something that is not a number"
+        raise RtbenchError(f"{label}: not a valid OBJ mesh ({why})") from None
     except Exception as e:
         raise RtbenchError(f"{label}: could not be read as OBJ ({type(e).__name__}: {_short(e)})") from None
     verts = np.asarray(getattr(mesh, "vertices", np.zeros((0, 3))))
