@@ -1,0 +1,85 @@
+"""Model lookup order, the pinned download and its refusal of changed files."""
+
+import hashlib
+import io
+from pathlib import Path
+
+import pytest
+
+from harness import models
+from harness.errors import RtbenchError
+
+
+def test_lookup_order(tmp_path, monkeypatch):
+    a, b, cache = tmp_path / "a", tmp_path / "b", tmp_path / "xdg"
+    for d in (a, b, cache / "rtbench" / "models"):
+        d.mkdir(parents=True)
+        (d / "cow.obj").write_text("x")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(cache))
+    monkeypatch.setenv("RTBENCH_MODELS", str(b))
+    assert models.find_model("cow", a) == a / "cow.obj"  # --models first
+    assert models.find_model("cow.obj") == b / "cow.obj"  # then $RTBENCH_MODELS
+    monkeypatch.delenv("RTBENCH_MODELS")
+    assert models.find_model("cow") == cache / "rtbench" / "models" / "cow.obj"  # then the cache
+
+
+def test_missing_model_says_how(tmp_path, monkeypatch):
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    monkeypatch.delenv("RTBENCH_MODELS", raising=False)
+    with pytest.raises(RtbenchError, match="fetch-models"):
+        models.find_model("cow")
+    assert models.available_models() == []
+
+
+def test_pins_match_shared_sums(models_dir):
+    sums = Path(models_dir) / "SHA256SUMS"
+    if not sums.is_file():
+        pytest.skip("no SHA256SUMS beside the models")
+    pinned = dict(reversed(line.split()) for line in sums.read_text().splitlines() if line.strip())
+    assert pinned == models.PINS
+
+
+def test_shared_models_match_pins(models_dir):
+    for fname, pin in models.PINS.items():
+        p = Path(models_dir) / fname
+        if p.is_file():
+            assert models.sha256(p) == pin, fname
+
+
+class FakeResponse(io.BytesIO):
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *a):
+        self.close()
+
+
+def test_fetch_accepts_pinned_and_refuses_changed(tmp_path, monkeypatch, models_dir):
+    real = (Path(models_dir) / "cow.obj").read_bytes()
+    assert hashlib.sha256(real).hexdigest() == models.PINS["cow.obj"]
+    urls = []
+
+    def good(url, timeout):
+        urls.append(url)
+        return FakeResponse(real)
+
+    out = models.fetch_models(tmp_path / "ok", ["cow"], opener=good)
+    assert out == [tmp_path / "ok" / "cow.obj"] and out[0].read_bytes() == real
+    assert urls == [models.BASE_URL + "cow.obj"]
+    # already there and intact: no second download
+    models.fetch_models(tmp_path / "ok", ["cow"], opener=lambda *a, **k: pytest.fail("downloaded again"))
+
+    def tampered(url, timeout):
+        return FakeResponse(real + b"\n# changed\n")
+
+    with pytest.raises(RtbenchError, match="does not match the pin"):
+        models.fetch_models(tmp_path / "bad", ["cow"], opener=tampered)
+    assert list((tmp_path / "bad").iterdir()) == [], "a refused file is never written"
+
+
+def test_fetch_network_error(tmp_path):
+    def down(url, timeout):
+        raise OSError("network unreachable")
+
+    with pytest.raises(RtbenchError, match="could not download cow.obj"):
+        models.fetch_models(tmp_path, ["cow"], opener=down)
