@@ -1,0 +1,309 @@
+"""Experiment sweeps on Dask distributed: each experiment cell one task.
+
+The seam for the runner is ``run_cells(cells, execute_cell, on_result, client=None)``: without a
+client the cells run here, one after the other; with one, each cell is a Dask task and
+``on_result`` is still called here, in this process, as each cell finishes, so the runner's
+progress lines, its per-cell records (resume) and its run folder work the same either way.
+``execute_cell`` must be a module-level function (workers import it by name) and cells and
+results plain picklable data.
+
+Where the client comes from (``cluster``):
+  - ``scheduler="tcp://host:8786"``: a running cluster (``dask scheduler`` + ``dask worker``
+    on each machine, rtbench and the models installed there);
+  - GPU sweeps on a GPU host: dask-cuda's LocalCUDACluster, one worker per GPU; without
+    dask-cuda the same thing from plain Dask parts (one nanny per GPU, each with its own
+    CUDA_VISIBLE_DEVICES);
+  - otherwise a LocalCluster of worker processes, one thread each.
+
+Cells that run at the same time share the host: on a CPU cluster their timings disturb each
+other (use it to get through a sweep, not for CPU timings); one worker per GPU keeps GPU
+kernels apart.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import os
+import time
+from pathlib import Path
+
+from .errors import RtbenchError
+
+INSTALL_HINT = "pip install 'rtbench[dist]'"
+
+
+def unavailable() -> str | None:
+    """None when Dask distributed can be used here, else why not."""
+    try:
+        import distributed  # noqa: F401
+    except ImportError:
+        return f"needs dask[distributed] ({INSTALL_HINT})"
+    return None
+
+
+def _require():
+    why = unavailable()
+    if why:
+        raise RtbenchError(f"Dask sweeps: {why}")
+
+
+def _gpu_cluster(n_gpus: int):
+    """One single-threaded worker per GPU, each seeing only its own GPU (as device 0)."""
+    try:
+        from dask_cuda import LocalCUDACluster
+
+        return LocalCUDACluster(n_workers=n_gpus, threads_per_worker=1, dashboard_address=None), "dask-cuda"
+    except ImportError:
+        pass
+    from distributed import Nanny, Scheduler, SpecCluster
+
+    workers = {
+        f"gpu-{i}": {"cls": Nanny, "options": {"nthreads": 1, "env": {"CUDA_VISIBLE_DEVICES": str(i)},
+                                               "resources": {"GPU": 1}}}
+        for i in range(n_gpus)
+    }
+    return SpecCluster(workers=workers, scheduler={"cls": Scheduler, "options": {"dashboard_address": None}},
+                       asynchronous=False), "spec"
+
+
+@contextlib.contextmanager
+def cluster(scheduler: str | None = None, workers: int | None = None, gpus: bool = False,
+            connect_timeout: float = 10.0):
+    """A ``distributed.Client`` for a sweep, and its cluster closed afterwards (not a cluster
+    we only connected to). Yields ``(client, info)``; ``info`` says what it is."""
+    _require()
+    from distributed import Client, LocalCluster
+
+    if scheduler:
+        try:
+            client = Client(scheduler, timeout=connect_timeout)
+        except (OSError, TimeoutError) as e:
+            raise RtbenchError(f"cannot reach the Dask scheduler at {scheduler}: {str(e).splitlines()[0]}") from None
+        try:
+            yield client, {"cluster": "remote", "scheduler": scheduler, "workers": _n_workers(client)}
+        finally:
+            client.close()
+        return
+    from .multigpu import gpu_count
+
+    n_gpu = gpu_count() if gpus else 0
+    if workers is not None and workers < 1:
+        raise RtbenchError(f"--workers must be at least 1, got {workers}")
+    if n_gpu:
+        n = min(workers or n_gpu, n_gpu)
+        cl, how = _gpu_cluster(n)
+        info = {"cluster": how, "workers": n, "gpus": n}
+    else:
+        n = workers or max(1, (os.cpu_count() or 1))
+        cl = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
+        info = {"cluster": "local", "workers": n}
+    try:
+        with Client(cl) as client:
+            client.wait_for_workers(n, timeout=120)
+            info["scheduler"] = cl.scheduler_address
+            yield client, info
+    finally:
+        cl.close()
+
+
+def _n_workers(client) -> int:
+    return len(client.scheduler_info().get("workers", {}))
+
+
+def cell_key(index: int, cell) -> str:
+    """A readable, unique task name (shown on the Dask dashboard)."""
+    digest = hashlib.sha1(repr(cell).encode()).hexdigest()[:10]
+    return f"rtbench-cell-{index}-{digest}"
+
+
+def run_cells(cells, execute_cell, on_result, client=None, progress=None):
+    """Run ``execute_cell(cell)`` for every cell; ``on_result(index, cell, result)`` here, in
+    this process, as each finishes (in cell order without a client, in finishing order with
+    one). Returns the results in cell order.
+
+    A cell that raises stops the sweep the same way in both modes: the other tasks are
+    cancelled and its exception is raised here (the cells already reported stay reported, so
+    a resumed run starts after them). ``progress(done, total)`` after each cell, if given.
+    """
+    cells = list(cells)
+    results = [None] * len(cells)
+    total = len(cells)
+    if client is None:
+        for i, cell in enumerate(cells):
+            results[i] = execute_cell(cell)
+            on_result(i, cell, results[i])
+            if progress:
+                progress(i + 1, total)
+        return results
+    from distributed import as_completed
+
+    futures = [client.submit(execute_cell, cell, key=cell_key(i, cell), pure=False) for i, cell in enumerate(cells)]
+    index = {f.key: i for i, f in enumerate(futures)}
+    done = 0
+    try:
+        for fut in as_completed(futures):
+            i = index[fut.key]
+            if fut.status == "cancelled":
+                raise RtbenchError(f"cell {i} was cancelled (a worker died or the cluster closed)")
+            results[i] = fut.result()  # a failed cell re-raises its own exception here
+            fut.release()
+            on_result(i, cells[i], results[i])
+            done += 1
+            if progress:
+                progress(done, total)
+    except BaseException:
+        client.cancel([f for f in futures if not f.done()])
+        raise
+    return results
+
+
+# ---------------------------------------------------------------- the runner's cells on Dask
+
+# Per worker process: the scene, BVH and backends of the last cell, so that consecutive cells of
+# one scene (the runner submits them grouped) load and prepare it once, as a one-process run does.
+_worker: dict = {"key": None}
+
+
+def _worker_context(cell, models_dir, builder, out):
+    import tracers
+
+    from . import runner
+    from .bvh import build
+    from .scenes import load_scene
+
+    key = (cell.scene, str(models_dir), builder)
+    if _worker["key"] != key:
+        for b in _worker.get("backends", {}).values():
+            b.close()
+        _worker.clear()
+        _worker["key"] = None
+        scene = load_scene(cell.scene, models_dir)
+        _worker.update(key=key, scene=scene, bvh=build(scene, builder), backends={}, refs={}, ctx=None)
+    bs = _worker["backends"]
+    if cell.backend not in bs:
+        bs[cell.backend] = tracers.get(cell.backend)
+    ctx = _worker["ctx"]
+    if ctx is None or ctx.backend is not bs[cell.backend]:
+        ctx = runner.Context(cell, _worker["scene"], _worker["bvh"], bs[cell.backend], out, _ref=_worker["refs"])
+        _worker["ctx"] = ctx
+    ctx.cell = cell
+    ctx.out = out
+    return ctx
+
+
+def runner_cell(payload: dict) -> dict:
+    """Worker side of one runner cell: measures it with the runner's own kind function.
+
+    Files the kind writes (renders) go to a scratch folder and come back as bytes, so they land
+    in the run folder of the submitting machine whichever host ran the cell. An RtbenchError
+    comes back as ``{"error": ...}``, a failed cell as in the one-process run.
+    """
+    import tempfile
+    from pathlib import Path
+
+    from . import runner
+
+    cell = runner.Cell(**payload["cell"])
+    with tempfile.TemporaryDirectory(prefix="rtbench-cell-") as tmp:
+        t0 = time.perf_counter()
+        try:
+            ctx = _worker_context(cell, payload.get("models_dir"), payload.get("builder", "binned"), Path(tmp))
+            tables = runner.KINDS[cell.kind](ctx)
+        except RtbenchError as e:
+            return {"error": str(e)}
+        seconds = time.perf_counter() - t0
+        files = {str(f.relative_to(tmp)): f.read_bytes() for f in Path(tmp).rglob("*") if f.is_file()}
+    return {"tables": tables, "seconds": seconds, "files": files,
+            "worker": {"host": _hostname(), "pid": os.getpid(),
+                       "cuda_visible_devices": os.environ.get("CUDA_VISIBLE_DEVICES")}}
+
+
+def _hostname() -> str:
+    import socket
+
+    return socket.gethostname()
+
+
+def run_runner_cells(todo, out, progress, models_dir=None, builder="binned", scheduler="local",
+                     workers=None, client=None):
+    """The runner's cells ``todo`` (runner.Cell) as Dask tasks; each result written into ``out``
+    here as it arrives (cells/KEY.json, the unit of resume, and any renders) and the runner's
+    ``progress`` stepped. Returns ``(failures, info)``: failures as the runner records them, and
+    which cluster ran the cells (for metadata.json).
+
+    ``scheduler``: "local" starts a cluster here (one worker per GPU for GPU backends), an
+    address connects to a running one; ``client``: use that client instead (tests).
+    """
+    import tracers
+
+    from . import results
+
+    out = Path(out)
+    gpu = any(tracers.REGISTRY[c.backend][0].startswith(("tracers.cuda", "tracers.warp", "tracers.optix"))
+              for c in todo)
+    failures = []
+
+    def on_result(i, c, r):
+        if "error" in r:
+            failures.append({"cell": c.label, "error": r["error"]})
+        else:
+            for rel, data in r.get("files", {}).items():
+                results.atomic_write(out / rel, data)
+            results.write_json(out / "cells" / f"{c.key}.json",
+                               {"cell": c.__dict__, "seconds": r["seconds"], "tables": r["tables"],
+                                "worker": r.get("worker")})
+        progress.step(c)
+        progress.show(c.label)
+
+    payloads = [{"cell": dict(c.__dict__), "models_dir": None if models_dir is None else str(models_dir),
+                 "builder": builder} for c in todo]
+
+    def on_payload(i, _payload, r):
+        on_result(i, todo[i], r)
+
+    if client is not None:
+        run_cells(payloads, runner_cell, on_payload, client=client)
+        return failures, {"cluster": "given", "workers": _n_workers(client)}
+    addr = None if scheduler in (None, "", "local") else scheduler
+    with cluster(scheduler=addr, workers=workers, gpus=gpu) as (cl, info):
+        progress.show(f"Dask: {info['workers']} worker(s) on {info['cluster']} cluster {info.get('scheduler', '')}")
+        run_cells(payloads, runner_cell, on_payload, client=cl)
+    return failures, info
+
+
+# A small self-contained cell: render one frame, report what makes it comparable. Used by the
+# tests and by scripts/multigpu_run.py's Dask check; the runner brings its own cells.
+def render_cell(cell: dict) -> dict:
+    """``{"scene", "backend", "width", "height", "builder"?, "repeats"?}`` -> the frame's
+    SHA-256, counters and median frame time, plus where it ran."""
+    import socket
+    import statistics
+
+    import tracers
+
+    from .bvh import build
+    from .camera import frame
+    from .scenes import load_scene
+
+    scene = load_scene(cell["scene"], cell.get("models"))
+    b = tracers.get(cell["backend"])
+    try:
+        prep = b.prepare(scene, bvh=None if b.name == "embree" else build(scene, cell.get("builder", "binned")))
+        w, h = int(cell["width"]), int(cell["height"])
+        cam = frame(scene, w, h)
+        b.render(prep, cam, w, h)  # warm-up (JIT, module load)
+        ms, fr = [], None
+        for _ in range(int(cell.get("repeats", 1))):
+            fr = b.render(prep, cam, w, h)
+            ms.append(fr.timings["frame_ms"])
+    finally:
+        b.close()
+    return {
+        "scene": scene.name, "backend": b.name, "width": w, "height": h,
+        "triangles": scene.n_triangles, "rays": fr.rays,
+        "image_sha256": hashlib.sha256(fr.image.tobytes()).hexdigest(),
+        "counters": dict(fr.counters), "frame_ms": statistics.median(ms),
+        "host": socket.gethostname(), "pid": os.getpid(),
+        "cuda_visible_devices": os.environ.get("CUDA_VISIBLE_DEVICES"), "finished": time.time(),
+    }

@@ -1,0 +1,235 @@
+"""One frame split across several GPUs: the thesis's outlook ("split the image and use several
+GPUs, each computing a part").
+
+The image is cut into row bands (aligned to the 16-row thread blocks); band b goes to device
+b mod N, so with more bands than devices every device gets a strip from the top, the middle
+and the bottom, which evens out the cost of a model in the middle of the frame. Each device
+holds its own copy of the scene (one backend instance prepared inside that device's context)
+and renders its bands with ``Backend.render(rows=...)``: the same rays as the whole frame, so
+the assembled image equals the one-device image byte for byte.
+
+Devices run concurrently, one host thread each (cupy makes a device current per thread and
+releases the GIL while it waits on the GPU). For tests a CPU backend can fake N devices: N
+backend instances, run one after the other (numba's parallel loops are not re-entrant).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import RtbenchError
+from tracers.base import Frame
+
+ROW_ALIGN = 16  # the thesis's 16x16 blocks: a band boundary never cuts a block row
+CUDA_BACKENDS = ("cuda", "cuda-thesis")
+
+
+@dataclass
+class SplitFrame(Frame):
+    """A Frame assembled from bands; ``devices`` has one entry per device used."""
+
+    devices: list = field(default_factory=list)
+
+
+def gpu_count() -> int:
+    """CUDA devices visible here (0 without cupy or a driver)."""
+    try:
+        import cupy
+
+        return int(cupy.cuda.runtime.getDeviceCount())
+    except Exception:  # no cupy, no driver, no device: all mean "none"
+        return 0
+
+
+def parse_gpus(spec, available: int) -> int:
+    """``N`` or ``all`` -> a device count in 1..available."""
+    s = str(spec).strip().lower()
+    if s == "all":
+        if available < 1:
+            raise RtbenchError("--gpus all: no CUDA GPU found")
+        return available
+    try:
+        n = int(s)
+    except ValueError:
+        raise RtbenchError(f"--gpus expects a number or 'all', got '{spec}'") from None
+    if n < 1:
+        raise RtbenchError(f"--gpus must be at least 1, got {n}")
+    if n > available:
+        raise RtbenchError(f"--gpus {n}: only {available} device(s) here")
+    return n
+
+
+def bands(height: int, n: int, align: int = ROW_ALIGN) -> list[tuple[int, int]]:
+    """``n`` contiguous row bands covering 0..height, boundaries on multiples of ``align``;
+    empty bands (a frame lower than n blocks) are dropped."""
+    if n < 1:
+        raise RtbenchError(f"need at least one band, got {n}")
+    blocks = -(-height // align)
+    cuts = [min(height, (blocks * i // n) * align) for i in range(n)] + [height]
+    return [(a, b) for a, b in zip(cuts, cuts[1:]) if b > a]
+
+
+def assign(band_list, n_devices: int) -> list[list[tuple[int, int]]]:
+    """Band b to device b mod N (interleaved: each device sees every part of the frame)."""
+    return [band_list[i::n_devices] for i in range(n_devices)]
+
+
+def _device_context(fake: bool, device: int):
+    if fake:
+        return contextlib.nullcontext()
+    import cupy
+
+    return cupy.cuda.Device(device)
+
+
+class SplitRenderer:
+    """A scene prepared on N devices; ``render`` gives one assembled SplitFrame.
+
+    ``fake=True`` runs a CPU backend as N pretend devices (tests); otherwise the backend must be
+    one of the CUDA backends and N at most the GPUs here. ``bands_per_device`` > 1 cuts the
+    frame finer for load balance.
+    """
+
+    def __init__(self, backend: str, scene, n_devices: int, builder: str = "binned", bvh=None,
+                 fake: bool = False, bands_per_device: int = 1):
+        import tracers
+
+        from .bvh import build
+
+        if n_devices < 1:
+            raise RtbenchError(f"need at least one device, got {n_devices}")
+        if bands_per_device < 1:
+            raise RtbenchError(f"bands per device must be at least 1, got {bands_per_device}")
+        self.fake = fake
+        if not fake:
+            if backend not in CUDA_BACKENDS:
+                raise RtbenchError(f"--gpus splits frames for the CUDA backends ({', '.join(CUDA_BACKENDS)}), "
+                                   f"not '{backend}'")
+            have = gpu_count()
+            if n_devices > have:
+                raise RtbenchError(f"{n_devices} GPU(s) asked for, {have} here")
+        self.n = n_devices
+        self.bands_per_device = bands_per_device
+        self.scene = scene
+        # One host BVH, uploaded to every device: every copy is the same tree.
+        self.bvh = bvh if bvh is not None else (None if backend == "embree" else build(scene, builder))
+        self.backends, self.preps, self.prepare_timings = [], [], []
+        try:
+            for i in range(n_devices):
+                with _device_context(fake, i):
+                    b = tracers.get(backend)
+                    self.backends.append(b)
+                    p = b.prepare(scene, bvh=self.bvh, builder=builder)
+                self.preps.append(p)
+                self.prepare_timings.append(dict(p.timings))
+        except BaseException:
+            self.close()
+            raise
+        self.name = backend
+        self.pool = None if fake else ThreadPoolExecutor(n_devices, thread_name_prefix="rtbench-gpu")
+
+    def describe(self) -> list[dict]:
+        out = []
+        for i, b in enumerate(self.backends):
+            with _device_context(self.fake, i):
+                out.append({"device": i, **b.describe()})
+        return out
+
+    def _render_device(self, i, my_bands, camera, width, height):
+        parts = []
+        t0 = time.perf_counter()
+        with _device_context(self.fake, i):
+            for band in my_bands:
+                parts.append((band, self.backends[i].render(self.preps[i], camera, width, height, rows=band)))
+        return parts, (time.perf_counter() - t0) * 1e3
+
+    def render(self, camera, width: int, height: int) -> SplitFrame:
+        from .camera import check_resolution
+
+        width, height = check_resolution(width, height)
+        plan = assign(bands(height, self.n * self.bands_per_device), self.n)
+        t0 = time.perf_counter()
+        jobs = [(i, mine) for i, mine in enumerate(plan) if mine]
+        if self.pool is None:
+            done = [self._render_device(i, mine, camera, width, height) for i, mine in jobs]
+        else:
+            futs = [self.pool.submit(self._render_device, i, mine, camera, width, height) for i, mine in jobs]
+            done = [f.result() for f in futs]
+        image = np.empty((height, width, 3), np.uint8)
+        heat = None
+        heats = [fr.heat for parts, _ in done for _, fr in parts]
+        if all(h is not None for h in heats):
+            heat = np.empty((height, width), heats[0].dtype)
+        counters: dict = {}
+        rays = 0
+        devices = []
+        for (i, mine), (parts, wall_ms) in zip(jobs, done):
+            dev = {"device": i, "bands": [list(b) for b, _ in parts], "rows": sum(b[1] - b[0] for b, _ in parts),
+                   "wall_ms": wall_ms, "rays": 0}
+            for (y0, y1), fr in parts:
+                if fr.image.shape != (y1 - y0, width, 3):
+                    raise RtbenchError(f"{self.name}: rows {y0}..{y1} came back as {fr.image.shape}")
+                image[y0:y1] = fr.image
+                if heat is not None:
+                    heat[y0:y1] = fr.heat
+                rays += fr.rays
+                dev["rays"] += fr.rays
+                for k, v in fr.counters.items():
+                    counters[k] = counters.get(k, 0) + v
+                for k, v in fr.timings.items():
+                    dev[k] = dev.get(k, 0.0) + v
+            devices.append(dev)
+        total_ms = (time.perf_counter() - t0) * 1e3
+        timings = {
+            # The whole frame, wall clock: dispatch, every device's bands, assembly.
+            "frame_ms": total_ms,
+            "end_to_end_ms": total_ms,
+            # The slowest device's own frame time (for GPU backends, its kernels): the split's
+            # critical path without host overhead.
+            "device_frame_ms_max": max(d.get("frame_ms", 0.0) for d in devices),
+            "device_frame_ms_sum": sum(d.get("frame_ms", 0.0) for d in devices),
+        }
+        return SplitFrame(image, rays, timings, counters, heat, devices)
+
+    def close(self) -> None:
+        if getattr(self, "pool", None) is not None:
+            self.pool.shutdown(wait=True)
+            self.pool = None
+        for i, b in enumerate(self.backends):
+            with _device_context(self.fake, i):
+                b.close()
+        self.backends = []
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *a):
+        self.close()
+
+
+def speedup(one_ms: float, n_ms: float) -> float | None:
+    """How many times faster than one device (None if either time is missing)."""
+    if not one_ms or not n_ms:
+        return None
+    return one_ms / n_ms
+
+
+def add_gpus_arg(p) -> None:
+    """The ``--gpus N|all`` option of the verbs that render (thin-CLI helper)."""
+    p.add_argument("--gpus", default=None, metavar="N|all",
+                   help="split each frame across N GPUs (or all), CUDA backends only")
+    p.add_argument("--bands-per-gpu", type=int, default=1, help="row bands per GPU (finer = better balance)")
+
+
+def resolve(backend: str, spec) -> int:
+    """``--gpus`` for ``backend`` -> a device count (1 when not given)."""
+    if spec is None:
+        return 1
+    if backend not in CUDA_BACKENDS:
+        raise RtbenchError(f"--gpus is for the CUDA backends ({', '.join(CUDA_BACKENDS)}), not '{backend}'")
+    return parse_gpus(spec, gpu_count())
