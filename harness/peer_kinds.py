@@ -1,0 +1,129 @@
+"""The ``peers`` kind of experiment (issue 5's `peers` and `scaling`): per cell, the full frame,
+the primary rays alone and the shadow rays alone, the build time and the memory the prepared
+scene takes.
+
+Hooked into the runner by one line in harness/runner.py:  KINDS["peers"] = peer_kinds.kind_peers
+
+Per repeat: one rendered frame (``frame_ms``, as the ``fps`` kind), one trace of the frame's
+primary rays (``primary_ms`` = Hits.trace_ms) and one any-hit query of its shadow rays
+(``shadow_ms``). Shadow rays are made once from the backend's own first hits with
+harness.shading, so every backend answers its own frame's queries. ``shadow_ms`` is the
+backend's ``last_occluded_ms`` when it sets one after ``occluded()`` (GPU time of the launch),
+else the wall time of the call (``shadow_timing`` says which).
+
+Memory: ``mem_bytes`` is what preparing the scene took: device memory (free before minus free
+after, device-wide, via cupy) for GPU backends, resident set growth for CPU ones. Allocator
+caches make it a lower bound after the first scene; it is what the report plots against
+triangles.
+"""
+
+from __future__ import annotations
+
+import gc
+import os
+import time
+
+import numpy as np
+
+from . import shading
+from .camera import frame
+
+
+def _gpu_free() -> int | None:
+    try:
+        import cupy
+
+        cupy.get_default_memory_pool().free_all_blocks()
+        return int(cupy.cuda.runtime.memGetInfo()[0])
+    except Exception:  # no cupy or no GPU: no device figure
+        return None
+
+
+def _rss() -> int:
+    try:
+        with open("/proc/self/statm") as f:
+            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+    except (OSError, ValueError, IndexError):
+        return 0
+
+
+def _prepared_with_memory(ctx):
+    """ctx.prepared(), measuring the memory the preparation took (stored in prep.timings)."""
+    b = ctx.backend
+    if b.name in ctx._prep:
+        return ctx._prep[b.name]
+    ctx._prep.clear()  # what prepared() does anyway: free the last backend's copy first
+    gc.collect()
+    gpu = b.kind == "gpu"
+    before = _gpu_free() if gpu else _rss()
+    prep = ctx.prepared()
+    after = _gpu_free() if gpu else _rss()
+    if before is not None and after is not None:
+        prep.timings["mem_bytes"] = max(0, (before - after) if gpu else (after - before))
+    return prep
+
+
+def _f(d: dict, k: str):
+    v = d.get(k)
+    return float(v) if v is not None else None
+
+
+def _per_s(n, ms):
+    return n / (ms / 1e3) if ms and ms > 0 else None
+
+
+def kind_peers(ctx) -> dict:
+    """Warm-up, then per repeat: a frame, the primary rays, the shadow rays."""
+    c, b = ctx.cell, ctx.backend
+    prep = _prepared_with_memory(ctx)
+    cam = frame(ctx.scene, c.width, c.height)
+    o, d = cam.rays(c.width, c.height)
+    h = b.trace(prep, o, d)
+    _, so, sd, st, _ = shading.shadow_rays(ctx.scene.triangles, cam.light, ctx.scene.ray_epsilon, o, d, h.t, h.tri)
+
+    def shadow():
+        b.last_occluded_ms = None
+        t0 = time.perf_counter()
+        b.occluded(prep, so, sd, st)
+        wall = (time.perf_counter() - t0) * 1e3
+        gpu_ms = getattr(b, "last_occluded_ms", None)
+        return (float(gpu_ms), "gpu") if gpu_ms is not None else (wall, "wall")
+
+    for _ in range(c.warmup):
+        b.render(prep, cam, c.width, c.height)
+        b.trace(prep, o, d)
+        shadow()
+    rows = []
+    for r in range(c.repeats):
+        fr = b.render(prep, cam, c.width, c.height)
+        pm = float(b.trace(prep, o, d).trace_ms)
+        sm, how = shadow() if len(so) else (0.0, "none")
+        t, k = fr.timings, fr.counters
+        ms = float(t["frame_ms"])
+        rows.append({
+            "experiment": c.experiment, "backend": b.name, "kind": b.kind, "scene": c.scene,
+            "triangles": ctx.scene.n_triangles, "width": c.width, "height": c.height, "block": c.block,
+            "repeat": r, "frame_ms": ms, "gpu_ms": ms if b.kind == "gpu" else None,
+            "build_ms": _f(prep.timings, "build_ms"), "upload_ms": _f(prep.timings, "upload_ms"),
+            "download_ms": _f(t, "download_ms"), "end_to_end_ms": _f(t, "end_to_end_ms"),
+            "rays": fr.rays, "nodes_visited": k.get("nodes_visited"), "tris_tested": k.get("tris_tested"),
+            "hits": k.get("hits"), "shadow_rays": k.get("shadow_rays"),
+            "rays_per_s": _per_s(fr.rays, ms), "fps": 1e3 / ms if ms > 0 else None,
+            "primary_rays": len(o), "primary_ms": pm, "primary_rays_per_s": _per_s(len(o), pm),
+            "shadow_only_rays": len(so), "shadow_ms": sm, "shadow_rays_per_s": _per_s(len(so), sm),
+            "shadow_timing": how, "mem_bytes": prep.timings.get("mem_bytes"),
+        })
+    med = lambda key: float(np.median([x[key] for x in rows])) if rows else None  # noqa: E731
+    summary = {
+        "experiment": c.experiment, "backend": b.name, "kind": b.kind, "scene": c.scene,
+        "triangles": ctx.scene.n_triangles, "width": c.width, "height": c.height, "repeats": len(rows),
+        "fps": 1e3 / med("frame_ms") if rows and med("frame_ms") > 0 else None, "frame_ms": med("frame_ms"),
+        "primary_rays_per_s": _per_s(len(o), med("primary_ms")) if rows else None,
+        "shadow_rays_per_s": _per_s(len(so), med("shadow_ms")) if rows and len(so) else None,
+        "shadow_timing": rows[0]["shadow_timing"] if rows else None,
+        "build_ms": _f(prep.timings, "build_ms"), "upload_ms": _f(prep.timings, "upload_ms"),
+        "mem_bytes": prep.timings.get("mem_bytes"),
+    }
+    # "samples" feeds samples.csv/summary.csv like the fps kind; the per-cell medians become
+    # <experiment>.csv (peers.csv, scaling.csv) through the runner's extra tables.
+    return {"samples": rows, c.experiment: [summary]}

@@ -1,0 +1,222 @@
+"""OptiX through Mitsuba 3 as a measured peer (variant ``cuda_ad_rgb``).
+
+The mesh is our vertices/faces as one ``mi.Mesh`` in a ``mi.load_dict`` scene (Mitsuba builds
+the OptiX acceleration structure). Closest hits: ``scene.ray_intersect_preliminary`` (t,
+prim_index, prim_uv: Moeller-Trumbore's u, v, the same convention as ours); shadows:
+``scene.ray_test`` with maxt = distance to the light. The frame is harness/shading.py written
+in Dr.Jit, so primary trace, shading, shadow trace and the packed RGB+flags output become one
+OptiX launch. Times are the GPU time of the launches from Dr.Jit's kernel history (CUDA events),
+inputs made resident before the timed region; the runner's warm-up absorbs kernel compilation.
+
+``OptixBackend(variant="llvm_ad_rgb")`` runs the same code on the CPU (Mitsuba's Embree path):
+the tests use it where there is no GPU.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import functools
+import time
+
+import numpy as np
+
+from harness.camera import AMBIENT, BACKGROUND, check_resolution
+from harness.errors import RtbenchError
+
+from .base import Backend, Frame, Hits, Prepared, Timer
+
+try:
+    import drjit as dr
+    import mitsuba as mi
+except ImportError:  # the registry then says why, via unavailable()
+    mi = dr = None
+
+F32 = np.float32
+VARIANT = "cuda_ad_rgb"
+
+
+@functools.lru_cache(maxsize=None)
+def unavailable() -> str | None:
+    if mi is None:
+        return "needs mitsuba and drjit (pip install 'rtbench[optix]': mitsuba==3.9.1, drjit==1.5.0)"
+    if not dr.has_backend(dr.JitBackend.CUDA):
+        return "Dr.Jit found no CUDA GPU/driver (drjit.has_backend(CUDA) is False)"
+    try:
+        ctypes.CDLL("libnvoptix.so.1")
+    except OSError:
+        return ("the NVIDIA driver's OptiX library libnvoptix.so.1 is missing (in a container, "
+                "NVIDIA_DRIVER_CAPABILITIES must include 'graphics')")
+    try:  # one triangle, one ray: OptiX's context and pipeline really work on this GPU
+        mi.set_variant(VARIANT)
+        s = _scene(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], F32), np.array([[0, 1, 2]], np.int32))
+        ray = mi.Ray3f(mi.Point3f(0.2, 0.2, -1.0), mi.Vector3f(0.0, 0.0, 1.0))
+        t = s.ray_intersect_preliminary(ray).t.numpy()
+    except Exception as e:  # Mitsuba raises RuntimeError/Exception with OptiX's message
+        return f"OptiX did not run on this GPU: {str(e).splitlines()[0][:160]}"
+    if not np.allclose(t, 1.0):
+        return f"OptiX answered a test ray wrongly (t = {t}, expected 1)"
+    return None
+
+
+def _scene(vertices, faces):
+    mesh = mi.Mesh("rtbench", len(vertices), len(faces), has_vertex_normals=False, has_vertex_texcoords=False)
+    params = mi.traverse(mesh)
+    params["vertex_positions"] = mi.Float(np.ascontiguousarray(vertices, F32).reshape(-1))
+    params["faces"] = mi.UInt32(np.ascontiguousarray(faces, np.uint32).reshape(-1))
+    params.update()
+    return mi.load_dict({"type": "scene", "mesh": mesh})
+
+
+class _Data:
+    def __init__(self, scene, verts, faces):
+        self.scene, self.verts, self.faces = scene, verts, faces
+        self.rays = {}  # (camera, width, height, y0, y1) -> resident directions of that frame
+
+
+class OptixBackend(Backend):
+    name = "optix"
+    kind = "gpu"
+    counts = False  # OptiX exposes no node/triangle counters
+
+    def __init__(self, variant: str = VARIANT):
+        if mi is None:
+            raise RtbenchError(unavailable())
+        try:
+            mi.set_variant(variant)
+        except Exception as e:
+            raise RtbenchError(f"mitsuba variant '{variant}' unavailable: {str(e).splitlines()[0][:120]}") from None
+        self.variant = variant
+        self.gpu = variant.startswith("cuda")
+
+    def describe(self):
+        return {"mitsuba": mi.__version__, "drjit": dr.__version__, "variant": self.variant}
+
+    # -- timing: GPU time of the JIT launches (CUDA events in Dr.Jit; wall time on LLVM)
+    def _eval_timed(self, *values) -> float:
+        dr.sync_thread()
+        dr.kernel_history_clear()
+        with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
+            dr.eval(*values)
+            dr.sync_thread()
+            hist = dr.kernel_history([dr.KernelType.JIT])
+        return float(sum(h.get("execution_time", 0.0) for h in hist))
+
+    def _float(self, a, what):
+        try:
+            x = mi.Float(np.ascontiguousarray(a, F32).reshape(-1))
+            dr.eval(x)
+            return x
+        except Exception as e:
+            raise RtbenchError(f"optix: could not put {what} on the device "
+                               f"({np.asarray(a).nbytes / 2**20:.1f} MiB): {str(e).splitlines()[0][:100]}") from None
+
+    def prepare(self, scene, bvh=None, builder="binned"):
+        # Mitsuba/OptiX builds its own acceleration structure; ``bvh``/``builder`` do not apply.
+        mi.set_variant(self.variant)
+        t0 = time.perf_counter()
+        verts = self._float(scene.vertices, "vertices")
+        faces = mi.UInt32(np.ascontiguousarray(scene.faces, np.uint32).reshape(-1))
+        dr.eval(faces)
+        dr.sync_thread()
+        t1 = time.perf_counter()
+        try:
+            s = _scene(scene.vertices, scene.faces)
+            dr.sync_thread()
+        except Exception as e:
+            raise RtbenchError(f"optix: scene build failed: {str(e).splitlines()[0][:160]}") from None
+        t2 = time.perf_counter()
+        return Prepared(scene, _Data(s, verts, faces), {"upload_ms": (t1 - t0) * 1e3, "build_ms": (t2 - t1) * 1e3})
+
+    def _rays(self, origins, dirs, tmax):
+        n = len(origins)
+        o = np.ascontiguousarray(origins, F32)
+        d = np.ascontiguousarray(dirs, F32)
+        oo = [self._float(o[:, c], "ray origins") for c in range(3)]
+        dd = [self._float(d[:, c], "ray directions") for c in range(3)]
+        ray = mi.Ray3f(mi.Point3f(*oo), mi.Vector3f(*dd))
+        if tmax is not None:
+            ray.maxt = self._float(np.broadcast_to(np.asarray(tmax, F32), (n,)), "ray tmax")
+        return ray
+
+    def trace(self, prep, origins, dirs, tmax=None):
+        ray = self._rays(origins, dirs, tmax)
+        pi = prep.data.scene.ray_intersect_preliminary(ray, coherent=True)
+        hit = pi.is_valid()
+        tri = dr.select(hit, mi.Int32(pi.prim_index), -1)
+        t = dr.select(hit, pi.t, dr.inf)
+        u = dr.select(hit, pi.prim_uv.x, 0.0)
+        v = dr.select(hit, pi.prim_uv.y, 0.0)
+        ms = self._eval_timed(t, tri, u, v)
+        return Hits(t.numpy().astype(F32), tri.numpy().astype(np.int32), u.numpy().astype(F32),
+                    v.numpy().astype(F32), trace_ms=ms)
+
+    def occluded(self, prep, origins, dirs, tmax):
+        ray = self._rays(origins, dirs, tmax)
+        occ = prep.data.scene.ray_test(ray)
+        self.last_occluded_ms = self._eval_timed(occ)
+        return occ.numpy().astype(bool)
+
+    def _frame(self, data, camera, d, eps, albedo):
+        """harness/shading.py in Dr.Jit; returns one UInt32 per pixel: R | G<<8 | B<<16 | flags<<24."""
+        UInt32, Float = mi.UInt32, mi.Float
+        op = lambda v: dr.opaque(Float, float(v))  # noqa: E731  (no recompiles for new values)
+        ox, oy, oz = (op(c) for c in camera.position)
+        lx0, ly0, lz0 = (op(c) for c in camera.light)
+        pi = data.scene.ray_intersect_preliminary(mi.Ray3f(mi.Point3f(ox, oy, oz), d), coherent=True)
+        hit = pi.is_valid()
+        f = dr.select(hit, pi.prim_index, 0) * 3
+        i0 = dr.gather(UInt32, data.faces, f, hit)
+        i1 = dr.gather(UInt32, data.faces, f + 1, hit)
+        i2 = dr.gather(UInt32, data.faces, f + 2, hit)
+        p0 = dr.gather(mi.Vector3f, data.verts, i0, hit)
+        e1 = dr.gather(mi.Vector3f, data.verts, i1, hit) - p0
+        e2 = dr.gather(mi.Vector3f, data.verts, i2, hit) - p0
+        nx = e1.y * e2.z - e1.z * e2.y
+        ny = e1.z * e2.x - e1.x * e2.z
+        nz = e1.x * e2.y - e1.y * e2.x
+        ln = dr.sqrt((nx * nx + ny * ny) + nz * nz)
+        nx, ny, nz = nx / ln, ny / ln, nz / ln
+        flip = (nx * d.x + ny * d.y) + nz * d.z > 0
+        nx, ny, nz = dr.select(flip, -nx, nx), dr.select(flip, -ny, ny), dr.select(flip, -nz, nz)
+        t = pi.t
+        px, py, pz = ox + t * d.x, oy + t * d.y, oz + t * d.z
+        lx, ly, lz = lx0 - px, ly0 - py, lz0 - pz
+        dist = dr.sqrt((lx * lx + ly * ly) + lz * lz)
+        lx, ly, lz = lx / dist, ly / dist, lz / dist
+        ndl = (nx * lx + ny * ly) + nz * lz
+        shadow = hit & (ndl > 0)
+        sray = mi.Ray3f(mi.Point3f(px + eps * nx, py + eps * ny, pz + eps * nz), mi.Vector3f(lx, ly, lz))
+        sray.maxt = dist
+        occ = data.scene.ray_test(sray, shadow)
+        lit = dr.select(shadow & ~occ, ndl, 0.0)
+        s = op(AMBIENT) + (1.0 - op(AMBIENT)) * lit
+        out = dr.select(hit, UInt32(1 << 24), UInt32(0)) | dr.select(shadow, UInt32(2 << 24), UInt32(0))
+        for ch in range(3):
+            c = dr.select(hit, s * albedo[ch], op(BACKGROUND[ch]))
+            c = dr.select(c > 1.0, 1.0, dr.select(c < 0.0, 0.0, c))  # clip; dr.minimum needs LLVM >= 16 on CPU
+            out |= UInt32(c * 255.0 + 0.5) << (8 * ch)
+        return out
+
+    def render(self, prep, camera, width, height, rows=None):
+        width, height = check_resolution(width, height)
+        y0, y1 = rows or (0, height)
+        data, scene = prep.data, prep.scene
+        with Timer() as total:
+            key = (camera, width, height, y0, y1)
+            if key not in data.rays:
+                _, d = camera.rays(width, height)  # every primary ray starts at the camera
+                d = d[y0 * width:y1 * width]
+                data.rays = {key: mi.Vector3f(*(self._float(d[:, c], "rays") for c in range(3)))}
+            d = data.rays[key]
+            albedo = [dr.opaque(mi.Float, float(c)) for c in scene.color]
+            out = self._frame(data, camera, d, dr.opaque(mi.Float, float(F32(scene.ray_epsilon))), albedo)
+            ms = self._eval_timed(out)
+            with Timer() as dl:
+                px = out.numpy().astype(np.uint32).view(np.uint8).reshape(y1 - y0, width, 4)
+        image = np.ascontiguousarray(px[:, :, :3])
+        fl = px[:, :, 3]
+        hits = int(np.count_nonzero(fl & 1))
+        shadow = int(np.count_nonzero(fl & 2))
+        return Frame(image, rays=(y1 - y0) * width + shadow,
+                     timings={"frame_ms": ms, "download_ms": dl.ms, "end_to_end_ms": total.ms},
+                     counters={"hits": hits, "shadow_rays": shadow})

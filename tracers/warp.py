@@ -1,0 +1,253 @@
+"""NVIDIA Warp as a measured peer: ``wp.Mesh`` (Warp's own GPU-built BVH) and ``wp.mesh_query_ray``.
+
+Warp traces exactly our rays (the camera's arrays, uploaded once per camera and resolution and
+kept on the GPU). Warp 1.2.0 has no any-hit query, so shadow rays are closest-hit queries cut
+at the light (max_t = distance), which answers the same visibility question. The frame kernel
+mirrors harness/shading.py step by step. Times are CUDA events around the launches, so
+``frame_ms``/``trace_ms`` are GPU time; the runner's warm-up frames absorb the first launch.
+
+Warp's barycentrics weight the corners (a, b, c); ours are Moeller-Trumbore's (u on corner 1,
+v on corner 2), so u = warp.v and v = 1 - warp.u - warp.v.
+"""
+
+# no "from __future__ import annotations": warp 1.2 reads kernel annotations as objects
+
+import functools
+import time
+
+import numpy as np
+
+from harness.camera import AMBIENT, BACKGROUND, check_resolution
+from harness.errors import RtbenchError
+
+from .base import Backend, Frame, Hits, Prepared, Timer
+
+try:
+    import warp as wp
+except ImportError:  # the registry then says why, via unavailable()
+    wp = None
+
+F32 = np.float32
+WARP_VERSION = "1.2.0"
+
+
+def _init():
+    wp.config.quiet = True
+    wp.init()
+
+
+def unavailable() -> str | None:
+    if wp is None:
+        return f"needs warp-lang (pip install 'rtbench[warp]', warp-lang=={WARP_VERSION})"
+    try:
+        _init()
+        n = wp.get_cuda_device_count()
+    except Exception as e:  # a broken driver shows up here, not at import
+        return f"warp could not start: {str(e).splitlines()[0][:120]}"
+    if n == 0:
+        return "warp found no CUDA GPU (warp.get_cuda_device_count() == 0)"
+    return None
+
+
+@functools.lru_cache(maxsize=None)
+def _kernels():
+    """The three kernels, defined once warp is known to import."""
+
+    @wp.kernel
+    def trace_k(mesh: wp.uint64, o: wp.array(dtype=wp.vec3), d: wp.array(dtype=wp.vec3),
+                tmax: wp.array(dtype=float), t_out: wp.array(dtype=float), tri_out: wp.array(dtype=wp.int32),
+                u_out: wp.array(dtype=float), v_out: wp.array(dtype=float)):
+        i = wp.tid()
+        q = wp.mesh_query_ray(mesh, o[i], d[i], tmax[i])
+        if q.result:
+            t_out[i] = q.t
+            tri_out[i] = q.face
+            u_out[i] = q.v
+            v_out[i] = 1.0 - q.u - q.v
+        else:
+            tri_out[i] = -1
+
+    @wp.kernel
+    def occluded_k(mesh: wp.uint64, o: wp.array(dtype=wp.vec3), d: wp.array(dtype=wp.vec3),
+                   tmax: wp.array(dtype=float), out: wp.array(dtype=wp.int32)):
+        i = wp.tid()
+        q = wp.mesh_query_ray(mesh, o[i], d[i], tmax[i])
+        hit = int(0)
+        if q.result:
+            hit = 1
+        out[i] = hit
+
+    @wp.kernel
+    def render_k(mesh: wp.uint64, pts: wp.array(dtype=wp.vec3), idx: wp.array(dtype=wp.int32),
+                 origin: wp.vec3, d: wp.array(dtype=wp.vec3), light: wp.vec3, eps: float,
+                 albedo: wp.vec3, ambient: float, bg: wp.vec3, far: float,
+                 img: wp.array2d(dtype=wp.uint8), flags: wp.array(dtype=wp.uint8)):
+        # harness/shading.py, step for step (the same order of float operations as numba's _render)
+        i = wp.tid()
+        dd = d[i]
+        q = wp.mesh_query_ray(mesh, origin, dd, far)
+        c = bg
+        flag = 0
+        if q.result:
+            flag = 1
+            f = q.face
+            p0 = pts[idx[3 * f]]
+            e1 = pts[idx[3 * f + 1]] - p0
+            e2 = pts[idx[3 * f + 2]] - p0
+            nx = e1[1] * e2[2] - e1[2] * e2[1]
+            ny = e1[2] * e2[0] - e1[0] * e2[2]
+            nz = e1[0] * e2[1] - e1[1] * e2[0]
+            ln = wp.sqrt((nx * nx + ny * ny) + nz * nz)
+            nx = nx / ln
+            ny = ny / ln
+            nz = nz / ln
+            if (nx * dd[0] + ny * dd[1]) + nz * dd[2] > 0.0:
+                nx = -nx
+                ny = -ny
+                nz = -nz
+            px = origin[0] + q.t * dd[0]
+            py = origin[1] + q.t * dd[1]
+            pz = origin[2] + q.t * dd[2]
+            lx = light[0] - px
+            ly = light[1] - py
+            lz = light[2] - pz
+            dist = wp.sqrt((lx * lx + ly * ly) + lz * lz)
+            lx = lx / dist
+            ly = ly / dist
+            lz = lz / dist
+            ndl = (nx * lx + ny * ly) + nz * lz
+            lit = float(0.0)
+            if ndl > 0.0:
+                flag = 3
+                s = wp.mesh_query_ray(mesh, wp.vec3(px + eps * nx, py + eps * ny, pz + eps * nz),
+                                      wp.vec3(lx, ly, lz), dist)
+                if not s.result:
+                    lit = ndl
+            c = albedo * (ambient + (1.0 - ambient) * lit)
+        img[i, 0] = wp.uint8(int(wp.clamp(c[0], 0.0, 1.0) * 255.0 + 0.5))
+        img[i, 1] = wp.uint8(int(wp.clamp(c[1], 0.0, 1.0) * 255.0 + 0.5))
+        img[i, 2] = wp.uint8(int(wp.clamp(c[2], 0.0, 1.0) * 255.0 + 0.5))
+        flags[i] = wp.uint8(flag)
+
+    return trace_k, occluded_k, render_k
+
+
+class _Data:
+    def __init__(self, mesh, points, indices, device):
+        self.mesh, self.points, self.indices, self.device = mesh, points, indices, device
+        self.rays = {}  # (camera, width, height, y0, y1) -> device directions of the frame
+
+
+class WarpBackend(Backend):
+    name = "warp"
+    kind = "gpu"
+    counts = False  # mesh_query_ray has no node/triangle counters
+
+    def __init__(self, device: str | None = None):
+        if wp is None:
+            raise RtbenchError(unavailable())
+        _init()
+        # "cpu" runs the same kernels through Warp's LLVM backend (tests without a GPU).
+        self.device = wp.get_device(device or ("cuda:0" if wp.get_cuda_device_count() else "cpu"))
+        self.gpu = self.device.is_cuda
+
+    def describe(self):
+        return {"warp": wp.config.version, "device": self.device.name, "alias": self.device.alias}
+
+    # -- timing: CUDA events around the launches on the GPU, wall time on the CPU
+    def _timed(self, fn) -> float:
+        if not self.gpu:
+            with Timer() as tm:
+                fn()
+                wp.synchronize_device(self.device)
+            return tm.ms
+        e0 = wp.Event(self.device, enable_timing=True)
+        e1 = wp.Event(self.device, enable_timing=True)
+        with wp.ScopedDevice(self.device):
+            wp.record_event(e0)
+            fn()
+            wp.record_event(e1)
+        return float(wp.get_event_elapsed_time(e0, e1))
+
+    def _array(self, a, dtype, what):
+        try:
+            return wp.array(a, dtype=dtype, device=self.device)
+        except Exception as e:  # warp raises RuntimeError on a failed allocation
+            raise RtbenchError(f"warp: could not put {what} on {self.device} "
+                               f"({a.nbytes / 2**20:.1f} MiB): {str(e).splitlines()[0][:100]}") from None
+
+    def prepare(self, scene, bvh=None, builder="binned"):
+        # Warp builds its own BVH from the mesh; ``bvh``/``builder`` do not apply.
+        t0 = time.perf_counter()
+        pts = self._array(np.ascontiguousarray(scene.vertices, F32), wp.vec3, "vertices")
+        idx = self._array(np.ascontiguousarray(scene.faces, np.int32).reshape(-1), wp.int32, "faces")
+        wp.synchronize_device(self.device)
+        t1 = time.perf_counter()
+        mesh = wp.Mesh(points=pts, indices=idx)
+        wp.synchronize_device(self.device)
+        t2 = time.perf_counter()
+        data = _Data(mesh, pts, idx, self.device)
+        prep = Prepared(scene, data, {"upload_ms": (t1 - t0) * 1e3, "build_ms": (t2 - t1) * 1e3})
+        # Compile and load the module now (seconds the first time), not inside a timed frame.
+        one = np.zeros((1, 3), F32)
+        one[0, 2] = 1
+        self.trace(prep, one, one)
+        return prep
+
+    def _rays(self, origins, dirs, tmax):
+        o = np.ascontiguousarray(origins, F32)
+        d = np.ascontiguousarray(dirs, F32)
+        n = len(o)
+        tm = np.full(n, np.inf, F32) if tmax is None else np.array(np.broadcast_to(tmax, (n,)), F32)
+        return n, self._array(o, wp.vec3, "ray origins"), self._array(d, wp.vec3, "ray directions"), \
+            self._array(tm, float, "ray tmax")
+
+    def trace(self, prep, origins, dirs, tmax=None):
+        trace_k = _kernels()[0]
+        n, o, d, tm = self._rays(origins, dirs, tmax)
+        t = wp.empty(n, dtype=float, device=self.device)
+        k = wp.empty(n, dtype=wp.int32, device=self.device)
+        u = wp.zeros(n, dtype=float, device=self.device)
+        v = wp.zeros(n, dtype=float, device=self.device)
+        ms = self._timed(lambda: wp.launch(trace_k, dim=n, inputs=[prep.data.mesh.id, o, d, tm, t, k, u, v],
+                                           device=self.device))
+        tri = k.numpy()
+        hit = tri >= 0
+        return Hits(np.where(hit, t.numpy(), F32(np.inf)).astype(F32), tri.astype(np.int32),
+                    np.where(hit, u.numpy(), F32(0)).astype(F32), np.where(hit, v.numpy(), F32(0)).astype(F32),
+                    trace_ms=ms)
+
+    def occluded(self, prep, origins, dirs, tmax):
+        occluded_k = _kernels()[1]
+        n, o, d, tm = self._rays(origins, dirs, tmax)
+        out = wp.empty(n, dtype=wp.int32, device=self.device)
+        self.last_occluded_ms = self._timed(
+            lambda: wp.launch(occluded_k, dim=n, inputs=[prep.data.mesh.id, o, d, tm, out], device=self.device))
+        return out.numpy() != 0
+
+    def render(self, prep, camera, width, height, rows=None):
+        width, height = check_resolution(width, height)
+        y0, y1 = rows or (0, height)
+        render_k = _kernels()[2]
+        data, scene = prep.data, prep.scene
+        with Timer() as total:
+            key = (camera, width, height, y0, y1)
+            if key not in data.rays:
+                _, d = camera.rays(width, height)  # every primary ray starts at the camera
+                data.rays = {key: self._array(np.ascontiguousarray(d[y0 * width:y1 * width]), wp.vec3, "rays")}
+            d = data.rays[key]
+            n = d.shape[0]
+            img = wp.empty((n, 3), dtype=wp.uint8, device=self.device)
+            flags = wp.empty(n, dtype=wp.uint8, device=self.device)
+            args = [data.mesh.id, data.points, data.indices, wp.vec3(*camera.position), d,
+                    wp.vec3(*camera.light), float(F32(scene.ray_epsilon)), wp.vec3(*scene.color),
+                    float(F32(AMBIENT)), wp.vec3(*BACKGROUND), float(np.finfo(F32).max), img, flags]
+            ms = self._timed(lambda: wp.launch(render_k, dim=n, inputs=args, device=self.device))
+            with Timer() as dl:
+                image = img.numpy().reshape(y1 - y0, width, 3)
+                fl = flags.numpy()
+        hits = int(np.count_nonzero(fl & 1))
+        shadow = int(np.count_nonzero(fl & 2))
+        return Frame(image, rays=n + shadow,
+                     timings={"frame_ms": ms, "download_ms": dl.ms, "end_to_end_ms": total.ms},
+                     counters={"hits": hits, "shadow_rays": shadow})
