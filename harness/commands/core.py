@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import sys
 
@@ -9,13 +10,18 @@ from .. import models
 from ..errors import AgreementError, RtbenchError
 
 
+class BadValue(RtbenchError, argparse.ArgumentTypeError):
+    """A bad command-line value: argparse reports it as a usage error (not a traceback) when
+    raised from a ``type=`` function; library callers can still catch it as RtbenchError."""
+
+
 def positive_int(s):
     try:
         v = int(s)
-    except ValueError:
-        raise RtbenchError(f"expected a whole number, got '{s}'") from None
+    except (TypeError, ValueError):
+        raise BadValue(f"expected a whole number, got '{s}'") from None
     if v <= 0:
-        raise RtbenchError(f"expected a positive number, got {v}")
+        raise BadValue(f"expected a positive number, got {v}")
     return v
 
 
