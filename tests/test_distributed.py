@@ -1,0 +1,105 @@
+"""Sweeps on Dask: a local cluster of two worker processes gives the same results as one process,
+failures and resume behave as in a one-process run, and a running cluster can be joined by
+address. One cluster for the whole module (each start costs a second or two)."""
+
+from __future__ import annotations
+
+import io
+
+import pytest
+
+pytest.importorskip("distributed")
+
+import pandas as pd  # noqa: E402
+
+from harness import distributed as dist  # noqa: E402
+from harness.errors import RtbenchError  # noqa: E402
+
+# What must not depend on where a cell ran (the timing columns do).
+SAME = ["experiment", "backend", "scene", "triangles", "width", "height", "block", "repeat", "rays",
+        "nodes_visited", "tris_tested", "hits", "shadow_rays"]
+
+
+@pytest.fixture(scope="module")
+def client(models_dir):
+    with dist.cluster(workers=2) as (c, info):
+        assert info["cluster"] == "local" and info["workers"] == 2
+        yield c
+
+
+def test_run_cells_without_a_client_runs_in_order():
+    seen, prog = [], []
+    out = dist.run_cells([3, 1, 2], abs, lambda i, c, r: seen.append((i, c, r)), progress=lambda d, t: prog.append((d, t)))
+    assert out == [3, 1, 2] and seen == [(0, 3, 3), (1, 1, 1), (2, 2, 2)] and prog[-1] == (3, 3)
+
+
+def test_two_workers_same_frames_as_one_process(client, models_dir):
+    cells = [{"scene": s, "backend": b, "width": 48, "height": 32, "models": str(models_dir)}
+             for s in ("sphere", "cow", "plane:8") for b in ("numba", "embree")]
+    one = dist.run_cells(cells, dist.render_cell, lambda *a: None)
+    seen = []
+    many = dist.run_cells(cells, dist.render_cell, lambda i, c, r: seen.append(i), client=client)
+    assert sorted(seen) == list(range(len(cells)))
+    for a, b in zip(one, many):
+        assert (a["image_sha256"], a["counters"], a["rays"]) == (b["image_sha256"], b["counters"], b["rays"])
+    assert len({r["pid"] for r in many}) == 2  # both workers took cells
+
+
+def test_a_failing_cell_stops_the_sweep_with_its_own_error(client):
+    cells = [{"scene": "plane:4", "backend": "numba", "width": 8, "height": 8}]
+    with pytest.raises(RtbenchError, match="plane:4"):
+        dist.run_cells(cells, dist.render_cell, lambda *a: None)
+    with pytest.raises(RtbenchError, match="plane:4"):
+        dist.run_cells(cells, dist.render_cell, lambda *a: None, client=client)
+
+
+def test_join_a_running_cluster_by_address(client):
+    addr = client.scheduler.address
+    with dist.cluster(scheduler=addr) as (c, info):
+        assert info == {"cluster": "remote", "scheduler": addr, "workers": 2}
+        assert dist.run_cells([-1, 2], abs, lambda *a: None, client=c) == [1, 2]
+
+
+def test_unreachable_scheduler_is_one_line():
+    with pytest.raises(RtbenchError, match="cannot reach the Dask scheduler"):
+        with dist.cluster(scheduler="tcp://127.0.0.1:9", connect_timeout=1):
+            pass
+
+
+def test_quick_experiment_same_table_as_one_process(client, models_dir, tmp_path):
+    runner = pytest.importorskip("harness.runner")
+    from harness import results
+
+    one, many = tmp_path / "one", tmp_path / "many"
+    runner.run(["a2-objects"], one, backends="numba", quick=True, repeats=1, models_dir=models_dir, argv=["t"],
+               stream=io.StringIO())
+    cells, _ = runner.plan(["a2-objects"], ["numba"], quick=True, repeats=1, models_dir=models_dir)
+    (many / "cells").mkdir(parents=True)
+    prog = runner.Progress(cells, io.StringIO())
+    failures, info = dist.run_runner_cells(cells, many, prog, models_dir=models_dir, client=client)
+    assert failures == [] and info["workers"] == 2
+    results.write_tables(many)
+    a, b = pd.read_csv(one / "samples.csv"), pd.read_csv(many / "samples.csv")
+    assert len(a) == len(cells) and a[SAME].equals(b[SAME])
+    # Renders made on the workers land in the run folder, the same bytes.
+    ra = sorted(p.name for p in (one / "renders").iterdir())
+    assert ra and ra == sorted(p.name for p in (many / "renders").iterdir())
+    assert all((one / "renders" / n).read_bytes() == (many / "renders" / n).read_bytes() for n in ra)
+    # Resume: a one-process run into the Dask run's folder finds every cell done.
+    (many / "metadata.json").write_bytes((one / "metadata.json").read_bytes())
+    s = runner.run(["a2-objects"], many, backends="numba", quick=True, repeats=1, models_dir=models_dir,
+                   argv=["t"], stream=io.StringIO())
+    assert s["kept"] == len(cells) and s["ran"] == 0
+
+
+def test_runner_cell_failure_is_recorded_not_raised(client, tmp_path):
+    runner = pytest.importorskip("harness.runner")
+
+    cells = [runner.Cell("t", "fps", "numba", "plane:4", 8, 8, repeats=1, warmup=0),
+             runner.Cell("t", "fps", "numba", "plane:8", 8, 8, repeats=1, warmup=0)]
+    (tmp_path / "cells").mkdir()
+    prog = runner.Progress(cells, io.StringIO())
+    failures, _ = dist.run_runner_cells(cells, tmp_path, prog, client=client)
+    assert [f["cell"] for f in failures] == [cells[0].label] and "plane:4" in failures[0]["error"]
+    assert [p.name for p in (tmp_path / "cells").iterdir()] == [f"{cells[1].key}.json"]
+    assert prog.done == 2

@@ -1,0 +1,121 @@
+"""The frame split across devices: bands, the device count, and the assembled image equal to the
+one-device image byte for byte (faked as N devices on the CPU backends; on real GPUs where
+there are any)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import tracers
+from harness import multigpu
+from harness.bvh import build
+from harness.camera import frame
+from harness.errors import RtbenchError
+
+W, H = 96, 72
+
+
+@pytest.mark.parametrize("height,n", [(1, 1), (72, 1), (72, 2), (72, 3), (100, 7), (1080, 8), (2160, 8), (33, 5)])
+def test_bands_cover_the_frame_on_block_rows(height, n):
+    bs = multigpu.bands(height, n)
+    assert bs[0][0] == 0 and bs[-1][1] == height
+    assert all(a[1] == b[0] for a, b in zip(bs, bs[1:]))  # contiguous, disjoint
+    assert all(b > a for a, b in bs)  # none empty
+    assert all(a % multigpu.ROW_ALIGN == 0 for a, _ in bs)
+    assert len(bs) == min(n, -(-height // multigpu.ROW_ALIGN))
+    sizes = [b - a for a, b in bs]
+    assert max(sizes) - min(sizes) <= 2 * multigpu.ROW_ALIGN  # even, to a block row or two
+
+
+def test_assign_interleaves():
+    assert multigpu.assign([0, 1, 2, 3, 4], 2) == [[0, 2, 4], [1, 3]]
+    assert multigpu.assign([0], 3) == [[0], [], []]
+
+
+def test_parse_gpus():
+    assert multigpu.parse_gpus("all", 4) == 4
+    assert multigpu.parse_gpus("2", 4) == 2
+    for bad, why in [("0", "at least 1"), ("x", "number or 'all'"), ("5", "only 4")]:
+        with pytest.raises(RtbenchError, match=why):
+            multigpu.parse_gpus(bad, 4)
+    with pytest.raises(RtbenchError, match="no CUDA GPU"):
+        multigpu.parse_gpus("all", 0)
+
+
+def test_gpus_refused_for_cpu_backends_and_missing_gpus(cow):
+    with pytest.raises(RtbenchError, match="CUDA backends"):
+        multigpu.SplitRenderer("numba", cow, 2)
+    with pytest.raises(RtbenchError, match="CUDA backends"):
+        multigpu.resolve("embree", "2")
+    assert multigpu.resolve("numba", None) == 1
+    if multigpu.gpu_count() == 0:
+        with pytest.raises(RtbenchError, match="GPU"):
+            multigpu.SplitRenderer("cuda", cow, 1)
+
+
+@pytest.fixture(scope="module")
+def cow_bvh(cow):
+    return build(cow)
+
+
+@pytest.fixture(scope="module")
+def numba_single(cow, cow_bvh):
+    b = tracers.get("numba")
+    return b.render(b.prepare(cow, bvh=cow_bvh), frame(cow, W, H), W, H)
+
+
+@pytest.mark.parametrize("n,per", [(1, 1), (2, 1), (3, 1), (2, 3), (4, 2)])
+def test_fake_split_is_byte_identical(cow, cow_bvh, numba_single, n, per):
+    with multigpu.SplitRenderer("numba", cow, n, bvh=cow_bvh, fake=True, bands_per_device=per) as r:
+        fr = r.render(frame(cow, W, H), W, H)
+    assert fr.image.dtype == np.uint8 and fr.image.shape == (H, W, 3)
+    assert fr.image.tobytes() == numba_single.image.tobytes()
+    assert np.array_equal(fr.heat, numba_single.heat)
+    assert fr.counters == numba_single.counters and fr.rays == numba_single.rays
+    used = min(n, len(multigpu.bands(H, n * per)))
+    assert [d["device"] for d in fr.devices] == list(range(used))
+    assert sum(d["rows"] for d in fr.devices) == H
+    assert sum(d["rays"] for d in fr.devices) == fr.rays
+    t = fr.timings
+    assert t["frame_ms"] > 0 and 0 < t["device_frame_ms_max"] <= t["device_frame_ms_sum"]
+    assert all(d["frame_ms"] > 0 and d["wall_ms"] > 0 for d in fr.devices)
+
+
+def test_fake_split_embree(cow):
+    ref = tracers.get("embree")
+    single = ref.render(ref.prepare(cow), frame(cow, W, H), W, H)
+    ref.close()
+    with multigpu.SplitRenderer("embree", cow, 3, fake=True) as r:
+        fr = r.render(frame(cow, W, H), W, H)
+    assert fr.image.tobytes() == single.image.tobytes()
+    assert fr.heat is None  # embree counts nothing: no heat map to assemble
+
+
+def test_each_device_gets_its_own_scene_copy(cow, cow_bvh):
+    with multigpu.SplitRenderer("numba", cow, 2, bvh=cow_bvh, fake=True) as r:
+        assert len(r.backends) == len(r.preps) == 2
+        assert r.backends[0] is not r.backends[1] and r.preps[0] is not r.preps[1]
+        assert len(r.describe()) == 2
+
+
+def test_speedup():
+    assert multigpu.speedup(10.0, 2.5) == 4.0
+    assert multigpu.speedup(None, 2.0) is None
+
+
+@pytest.mark.gpu
+@pytest.mark.parametrize("name", multigpu.CUDA_BACKENDS)
+def test_gpu_split_is_byte_identical(cow, cow_bvh, name):
+    why = tracers.availability(name)
+    if why is not None:
+        pytest.skip(f"{name}: {why}")
+    b = tracers.get(name)
+    single = b.render(b.prepare(cow, bvh=cow_bvh), frame(cow, W, H), W, H)
+    b.close()
+    n = multigpu.gpu_count()
+    for per in (1, 2):
+        with multigpu.SplitRenderer(name, cow, n, bvh=cow_bvh, bands_per_device=per) as r:
+            fr = r.render(frame(cow, W, H), W, H)
+        assert fr.image.tobytes() == single.image.tobytes()
+        assert fr.rays == single.rays
