@@ -14,6 +14,7 @@ as a distance. The arithmetic is float32 in a fixed order, written so that the C
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -40,7 +41,24 @@ def check_resolution(width, height) -> tuple[int, int]:
         raise RtbenchError(f"resolution must be positive, got {w}x{h}")
     if w * h > MAX_PIXELS:
         raise RtbenchError(f"resolution {w}x{h} is larger than rtbench supports ({MAX_PIXELS} pixels)")
+    need, have = w * h * HOST_BYTES_PER_PIXEL, host_memory()
+    if have and need > have:
+        raise RtbenchError(f"resolution {w}x{h} needs about {need / 2**30:.1f} GiB of host memory for its "
+                           f"ray and image buffers; this machine has {have / 2**30:.1f} GiB")
     return w, h
+
+
+# Peak host bytes per pixel of a frame (rays, hits, shadow rays, image; the numpy path of
+# harness.shading is the largest): refuse up front rather than die half-way, or be OOM-killed.
+HOST_BYTES_PER_PIXEL = 256
+
+
+def host_memory() -> int:
+    """Physical memory in bytes, or 0 where the OS does not say."""
+    try:
+        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (AttributeError, ValueError, OSError):
+        return 0
 
 
 @dataclass(frozen=True)
