@@ -1,0 +1,143 @@
+"""profile: Nsight Compute on a CUDA backend's frame kernels (thesis section 5.3), or only the
+per-pixel BVH cost heat map of any backend that counts (--heatmap-only, CPU too)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from pathlib import Path
+
+from ..errors import RtbenchError
+
+
+def _count(s: str) -> int:
+    try:
+        v = int(s)
+    except ValueError:
+        v = 0
+    if v <= 0:
+        raise argparse.ArgumentTypeError(f"expected a positive whole number, got '{s}'")
+    return v
+
+
+def _backends(s: str) -> list[str]:
+    names = [b.strip() for b in s.split(",") if b.strip()]
+    if not names:
+        raise RtbenchError("--backend needs at least one backend name")
+    return names
+
+
+def _heatmap(args, backend, raw: Path, w, h):
+    import numpy as np
+
+    from ..profile import render_frames
+
+    info, heat = render_frames(args.scene, backend, w, h, args.builder, args.models,
+                               warmup=1, frames=1, profile=False)
+    if heat is None:
+        raise RtbenchError(f"backend '{backend}' does not count nodes and triangles: no heat map")
+    raw.mkdir(parents=True, exist_ok=True)
+    np.save(raw / "heat.npy", heat)
+    (raw / "target.json").write_text(json.dumps(info, indent=2, default=str))
+
+
+def write_outputs(out: Path) -> list[str]:
+    """Tidy CSVs, figures, heat maps, meta.json and summary.md from out/raw/; returns lines to print."""
+    import numpy as np
+
+    from .. import profile as prof
+    from .. import profile_plots as plots
+
+    tables = prof.write_tables(out)
+    totals = prof.frame_totals(tables)
+    plots.plot_all(totals, out)
+    meta, heat = {}, {}
+    for raw in sorted(p for p in (out / "raw").glob("*") if p.is_dir()):
+        if (raw / "target.json").exists():
+            meta[raw.name] = json.loads((raw / "target.json").read_text())
+        if (raw / "heat.npy").exists():
+            hm = np.load(raw / "heat.npy")
+            m = meta.get(raw.name, {})
+            name = f"heat_{raw.name}.png"
+            plots.plot_heatmap(hm, out / name, f"{raw.name}: {m.get('scene', '?')} "
+                                               f"{m.get('width', '?')}x{m.get('height', '?')}")
+            heat[raw.name] = {**prof.heat_stats(hm), "file": name}
+    if not meta:
+        raise RtbenchError(f"{out}: nothing profiled yet (no raw/<backend>/ folder)")
+    tmp = out / ".meta.json.tmp"
+    tmp.write_text(json.dumps({"backends": meta, "heat": heat}, indent=2, default=str))
+    os.replace(tmp, out / "meta.json")
+    tmp = out / ".summary.md.tmp"
+    tmp.write_text(prof.summary_markdown(totals, heat, meta))
+    os.replace(tmp, out / "summary.md")
+    lines = []
+    for b, t in totals.items():
+        st = [r for r in t["stalls"] if r["reason"] != "selected"]
+        top = f", top stall {st[0]['reason']} {100 * st[0]['share']:.0f}%" if st else ""
+        lines.append(f"{b}: {t['duration_ms']:.3f} ms, {t['fp32_gflops']:.0f} GFLOP/s "
+                     f"({t['fp32_pct_of_peak']:.2f}% of FP32 peak){top}")
+    for b, hs in heat.items():
+        lines.append(f"{b}: heat map {hs['file']} (mean {hs['mean']:.1f} nodes + triangles per pixel)")
+    return lines
+
+
+def cmd_profile(args):
+    from .. import profile as prof
+    from ..camera import check_resolution
+
+    out = Path(args.out)
+    backends = _backends(args.backend)
+    if not args.reparse:
+        w, h = check_resolution(args.width, args.height)
+        if not args.heatmap_only:  # check everything before writing anything
+            prof.find_ncu()
+            for b in backends:
+                prof.check_profilable(b)
+        else:
+            import tracers
+
+            for b in backends:
+                why = tracers.availability(b)
+                if why is not None:
+                    raise RtbenchError(f"backend '{b}' unavailable: {why}")
+        out.mkdir(parents=True, exist_ok=True)
+        for b in backends:
+            raw = out / "raw" / b
+            if args.heatmap_only:
+                _heatmap(args, b, raw, w, h)
+            else:
+                prof.profile_backend(b, args.scene, w, h, raw, builder=args.builder, models=args.models,
+                                     warmup=args.warmup, frames=args.frames, kernel_regex=args.kernel,
+                                     clock_control=args.clock_control, section_set=args.set,
+                                     launch_skip=args.launch_skip, launch_count=args.launch_count)
+    elif not (out / "raw").is_dir():
+        raise RtbenchError(f"{out}: no raw/ folder to re-parse")
+    for line in write_outputs(out):
+        print(line)
+    print(f"profile written to {out}/ (summary.md, *.csv, *.png)")
+    return 0
+
+
+def register(sub):
+    p = sub.add_parser("profile", help="Nsight Compute profile of a CUDA backend's frame (thesis 5.3), heat maps")
+    p.add_argument("--scene", default="cow", help="plane:N, sphere, cow, a model name or an .obj path")
+    p.add_argument("--backend", default="cuda-thesis", help="one or more, comma-separated")
+    p.add_argument("--width", default="1024")
+    p.add_argument("--height", default="768")
+    p.add_argument("--models", default=None)
+    p.add_argument("--builder", default="binned", help="BVH builder: binned or thesis")
+    p.add_argument("--out", default="results/profile", help="profile folder (default results/profile)")
+    p.add_argument("--frames", type=_count, default=1, help="frames profiled (default 1)")
+    p.add_argument("--warmup", type=_count, default=2, help="frames rendered before (default 2)")
+    p.add_argument("--kernel", default=None, help="regex of kernel names to profile (default: all in the frame)")
+    p.add_argument("--launch-skip", type=int, default=None,
+                   help="profile from the start and skip this many matching launches (instead of the frame range)")
+    p.add_argument("--launch-count", type=_count, default=None, help="profile this many matching launches")
+    p.add_argument("--clock-control", default="none", choices=["none", "base"],
+                   help="ncu clock control (default none: the GPU's own clocks, as in timed runs)")
+    p.add_argument("--set", default="full", help="ncu section set (default full)")
+    p.add_argument("--heatmap-only", action="store_true",
+                   help="no ncu: render one frame and draw its BVH cost heat map (any backend that counts)")
+    p.add_argument("--reparse", action="store_true", help="rebuild tables, plots and summary from DIR/raw/")
+    p.set_defaults(func=cmd_profile)
