@@ -1,0 +1,280 @@
+"""The command line: bad inputs give one clear line and a non-zero exit, never a traceback."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from harness import cli, compare
+from harness.errors import RtbenchError
+
+ROOT = Path(__file__).resolve().parents[1]
+TRI = "v 0 0 0\nv 1 0 0\nv 0 1 0\n"
+
+# name -> (file content, words the error must contain); None content = missing file
+BAD_FILES = {
+    "empty": (b"", "empty file"),
+    "blank": (b"\n  \n\t\n", "empty file"),
+    "nan-vertex": ((TRI + "v nan 1 0\nf 1 2 4\n").encode(), "non-finite"),
+    "inf-vertex": ((TRI + "v 0 inf 0\nf 1 2 4\n").encode(), "non-finite"),
+    "huge-coordinate": ((TRI + "v 0 1e39 0\nf 1 2 4\n").encode(), "float32 range"),
+    "index-out-of-range": ((TRI + "f 1 2 7\n").encode(), "out of range"),
+    "negative-out-of-range": ((TRI + "f -1 -2 -9\n").encode(), "out of range"),
+    "huge-index": ((TRI + "f 1 2 99999999999999999999\n").encode(), "out of range"),
+    "zero-index": ((TRI + "f 0 1 2\n").encode(), "degenerate"),
+    "non-mesh-text": (b"Dear reader,\nthis is a letter, not a mesh.\n", "no triangles"),
+    "vertices-only": (TRI.encode(), "no triangles"),
+    "lines-only": ((TRI + "l 1 2\nl 2 3\n").encode(), "no triangles"),
+    "non-number": ((TRI + "f 1 2 x\n").encode(), "not a number"),
+    "degenerate": (b"v 0 0 0\nv 1 0 0\nv 2 0 0\nf 1 2 3\n", "degenerate"),
+    "garbage-bytes": (bytes(np.random.default_rng(1).integers(0, 256, 4096, dtype=np.uint8)), "not a text OBJ"),
+    "nul-bytes": (b"v 0 0 0\x00\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", "NUL byte"),
+    "non-utf8": ((TRI + "# caf\xe9\nf 1 2 3\n").encode("latin-1"), "not UTF-8"),
+    "missing": (None, "no such file"),
+}
+GOOD_FILES = {
+    "quad": (TRI + "v 1 1 0\nf 1 2 4 3\n", 2),
+    "pentagon": ("v 0 0 0\nv 1 0 0\nv 1.2 0.8 0\nv 0.5 1.3 0\nv -0.2 0.8 0\nf 1 2 3 4 5\n", 3),
+    "negative-indices": (TRI + "f -3 -2 -1\n", 1),
+    "slashes": (TRI + "vt 0 0\nvn 0 0 1\nf 1/1/1 2/1/1 3/1/1\n", 1),
+    "bom-crlf": ("\ufeff" + (TRI + "f 1 2 3\n").replace("\n", "\r\n"), 1),
+    "groups-and-missing-mtl": ("mtllib nowhere.mtl\no a\nusemtl m\n" + TRI + "f 1 2 3\no b\nf 3 2 1\n", 2),
+}
+
+
+def run_cli(args, capsys):
+    """rtbench in-process: (exit code, stdout, stderr)."""
+    try:
+        rc = cli.main(args)
+    except SystemExit as e:  # argparse usage errors
+        rc = e.code
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+def assert_one_line_error(rc, err, *words):
+    assert rc not in (0, None), "a bad input must exit non-zero"
+    assert "Traceback" not in err
+    lines = [ln for ln in err.strip().splitlines() if ln.strip()]
+    msg = lines[-1]
+    assert "error" in msg
+    for w in words:
+        assert w.lower() in msg.lower(), f"{w!r} not in {msg!r}"
+    return msg
+
+
+def write(tmp_path, name, content):
+    p = tmp_path / f"{name}.obj"
+    if content is not None:
+        p.write_bytes(content if isinstance(content, bytes) else content.encode())
+    return p
+
+
+@pytest.mark.parametrize("name", list(BAD_FILES))
+def test_bad_file_one_line(tmp_path, capsys, name):
+    content, why = BAD_FILES[name]
+    p = write(tmp_path, name, content)
+    rc, out, err = run_cli(["render", "--scene", str(p), "--width", "8", "--height", "8",
+                            "--out", str(tmp_path / "x.png")], capsys)
+    msg = assert_one_line_error(rc, err, str(p), why)
+    assert len(err.strip().splitlines()) == 1, err
+    assert rc == RtbenchError.exit_code, msg
+    assert not (tmp_path / "x.png").exists(), "no image from a bad scene"
+    assert not list(tmp_path.glob(".x.png*")), "no half-written file"
+
+
+@pytest.mark.parametrize("name", list(GOOD_FILES))
+def test_polygons_and_variants_load(tmp_path, capsys, name):
+    content, n = GOOD_FILES[name]
+    p = write(tmp_path, name, content)
+    from harness.scenes import load_scene
+
+    assert load_scene(str(p)).n_triangles == n
+    rc, out, err = run_cli(["render", "--scene", str(p), "--width", "16", "--height", "12",
+                            "--out", str(tmp_path / "x.png")], capsys)
+    assert rc == 0, err
+    assert (tmp_path / "x.png").stat().st_size > 0
+
+
+def test_folder_as_scene(tmp_path, capsys):
+    d = tmp_path / "dir.obj"
+    d.mkdir()
+    rc, _, err = run_cli(["render", "--scene", str(d), "--out", str(tmp_path / "x.png")], capsys)
+    assert_one_line_error(rc, err, str(d), "folder")
+
+
+def test_million_vertices_no_faces_is_quick(tmp_path, capsys):
+    import time
+
+    p = tmp_path / "million.obj"
+    rng = np.random.default_rng(0)
+    np.savetxt(p, rng.uniform(-1, 1, (1_000_000, 3)), fmt="v %.5f %.5f %.5f")
+    t0 = time.perf_counter()
+    rc, _, err = run_cli(["render", "--scene", str(p), "--width", "8", "--height", "8",
+                          "--out", str(tmp_path / "x.png")], capsys)
+    elapsed = time.perf_counter() - t0
+    assert_one_line_error(rc, err, str(p), "no triangles")
+    assert elapsed < 30, f"took {elapsed:.1f} s"
+
+
+def test_no_traceback_in_a_real_process(tmp_path):
+    """The same, end to end in a fresh interpreter: stderr is one line, exit code 2."""
+    p = write(tmp_path, "bad", (TRI + "f 1 2 9\n").encode())
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    r = subprocess.run([sys.executable, "-m", "harness.cli", "render", "--scene", str(p), "--out",
+                        str(tmp_path / "x.png")], capture_output=True, text=True, env=env, timeout=300)
+    assert r.returncode == 2
+    assert r.stderr.count("\n") == 1 and "Traceback" not in r.stderr
+    assert str(p) in r.stderr and "out of range" in r.stderr
+
+
+# --- command-line values -------------------------------------------------------------------------
+
+@pytest.mark.parametrize("w,h,why", [("0", "480", "positive"), ("640", "0", "positive"), ("-3", "480", "positive"),
+                                     ("640", "-1", "positive"), ("abc", "480", "whole numbers"),
+                                     ("2.5", "480", "whole numbers"), ("1000000", "1000000", "larger than"),
+                                     ("16384", "16384", "memory")])
+def test_bad_resolution(tmp_path, capsys, monkeypatch, w, h, why):
+    from harness import camera
+
+    monkeypatch.setattr(camera, "host_memory", lambda: 8 * 2**30)  # the same answer on any machine
+    for verb in (["render", "--out", str(tmp_path / "x.png")], ["compare"]):
+        rc, _, err = run_cli([*verb, "--scene", "sphere", "--width", w, "--height", h], capsys)
+        assert_one_line_error(rc, err, "resolution", why)
+    assert not (tmp_path / "x.png").exists()
+
+
+def test_unknown_scene_lists_valid(capsys, tmp_path):
+    rc, _, err = run_cli(["render", "--scene", "teacup", "--out", str(tmp_path / "x.png")], capsys)
+    assert_one_line_error(rc, err, "teacup", "plane:N", "sphere", "cow", "stanford-bunny")
+
+
+def test_unknown_backend_lists_valid(capsys, tmp_path):
+    rc, _, err = run_cli(["render", "--scene", "sphere", "--backend", "vulkan", "--out", str(tmp_path / "x.png")],
+                         capsys)
+    assert_one_line_error(rc, err, "vulkan", "embree", "numba", "cuda")
+    rc, _, err = run_cli(["compare", "--scene", "sphere", "--reference", "vulkan"], capsys)
+    assert_one_line_error(rc, err, "vulkan", "embree")
+
+
+def test_unknown_builder(capsys, tmp_path):
+    rc, _, err = run_cli(["render", "--scene", "sphere", "--builder", "octree", "--out", str(tmp_path / "x.png")],
+                         capsys)
+    assert_one_line_error(rc, err, "octree", "binned", "thesis")
+
+
+def test_missing_model_says_how(capsys, tmp_path, monkeypatch):
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    monkeypatch.delenv("RTBENCH_MODELS", raising=False)
+    rc, _, err = run_cli(["render", "--scene", "cow", "--out", str(tmp_path / "x.png")], capsys)
+    assert_one_line_error(rc, err, "cow", "fetch-models")
+
+
+def test_out_folder_missing(capsys, tmp_path):
+    rc, _, err = run_cli(["render", "--scene", "sphere", "--width", "8", "--height", "8",
+                          "--out", str(tmp_path / "no" / "x.png")], capsys)
+    assert_one_line_error(rc, err, "does not exist")
+
+
+@pytest.mark.parametrize("value", ["0", "-2", "many"])
+def test_bad_repeats(capsys, value):
+    p = cli.build_parser()
+    verbs = [a for a in p._subparsers._group_actions[0].choices.items()
+             if any("--repeats" in act.option_strings for act in a[1]._actions)]
+    if not verbs:
+        pytest.skip("no verb takes --repeats yet")
+    for name, sub in verbs:
+        positional = [a for a in sub._actions if not a.option_strings and a.required]
+        args = [name] + ["x"] * len(positional) + ["--repeats", value]
+        rc, _, err = run_cli(args, capsys)
+        assert rc == 2 and "Traceback" not in err
+        assert "--repeats" in err and ("positive" in err or "whole number" in err)
+
+
+def test_positive_int_for_library_callers():
+    from harness.commands.core import positive_int
+
+    assert positive_int("3") == 3
+    for v in ("0", "-1", "x", None):
+        with pytest.raises(RtbenchError):
+            positive_int(v)
+
+
+# --- working verbs -------------------------------------------------------------------------------
+
+def test_backends(capsys):
+    rc, out, _ = run_cli(["backends", "--json"], capsys)
+    assert rc == 0
+    rows = json.loads(out)
+    by = {r["backend"]: r for r in rows}
+    assert by["embree"]["available"] and "embreex" in by["embree"]
+    assert by["numba"]["available"]
+    for r in rows:
+        assert r["available"] or r["why"]
+    rc, out, _ = run_cli(["backends"], capsys)
+    assert rc == 0 and "embree" in out and "numba" in out
+
+
+def test_render_writes_png(capsys, tmp_path):
+    from PIL import Image
+
+    out = tmp_path / "s.png"
+    rc, text, err = run_cli(["render", "--scene", "sphere", "--width", "40", "--height", "30", "--out", str(out)],
+                            capsys)
+    assert rc == 0, err
+    im = np.asarray(Image.open(out))
+    assert im.shape == (30, 40, 3)
+    assert "sphere" in text and "FPS" in text
+
+
+REQUIRED = ["hit_agreement", "triangle_agreement", "t_rel_err_p50", "t_rel_err_p99", "shadow_agreement",
+            "image_psnr_db", "numba_rays_per_s", "embree_rays_per_s"]
+
+
+def test_compare_json(capsys):
+    rc, out, err = run_cli(["compare", "--backend", "numba", "--reference", "embree", "--scene", "sphere",
+                            "--width", "160", "--height", "120", "--json"], capsys)
+    assert rc == 0, err
+    res = json.loads(out)  # exactly one JSON object on stdout
+    assert isinstance(res, dict)
+    for k in REQUIRED:
+        assert k in res
+    assert res["passed"] and res["hit_agreement"] >= compare.THRESHOLDS["hit_agreement"]
+    assert res["numba_rays_per_s"] > 0 and res["embree_rays_per_s"] > 0
+
+
+def test_compare_fails_on_thresholds(capsys, monkeypatch):
+    monkeypatch.setitem(compare.THRESHOLDS, "hit_agreement", 1.5)  # unreachable
+    rc, out, err = run_cli(["compare", "--scene", "sphere", "--width", "64", "--height", "48", "--json"], capsys)
+    assert rc == 1
+    res = json.loads(out)
+    assert not res["passed"] and any("hit_agreement" in f for f in res["failures"])
+    assert_one_line_error(rc, err, "disagrees", "hit_agreement")
+
+
+def test_compare_fails_on_a_broken_backend(capsys, monkeypatch):
+    """A backend that misses a tenth of its hits is caught (exit 1), JSON still printed."""
+    import tracers
+    from tracers.numba_cpu import NumbaBackend
+
+    class Broken(NumbaBackend):
+        name = "broken"
+
+        def trace(self, prep, origins, dirs, tmax=None):
+            h = super().trace(prep, origins, dirs, tmax)
+            h.tri[::10] = -1
+            h.t[::10] = np.inf
+            return h
+
+    monkeypatch.setitem(tracers.REGISTRY, "broken", ("tracers.numba_cpu", "NumbaBackend"))
+    monkeypatch.setitem(tracers._cache, "broken", (Broken, None))
+    rc, out, err = run_cli(["compare", "--backend", "broken", "--scene", "sphere", "--width", "64",
+                            "--height", "48", "--json"], capsys)
+    assert rc == 1
+    res = json.loads(out)
+    assert res["hit_agreement"] < 0.999 and not res["passed"]
+    assert_one_line_error(rc, err, "broken disagrees with embree")
