@@ -12,15 +12,15 @@ backend's ``last_occluded_ms`` when it sets one after ``occluded()`` (GPU time o
 else the wall time of the call (``shadow_timing`` says which).
 
 Memory: ``mem_bytes`` is what preparing the scene took: device memory (free before minus free
-after, device-wide, via cupy) for GPU backends, resident set growth for CPU ones. Allocator
-caches make it a lower bound after the first scene; it is what the report plots against
-triangles.
+after, device-wide, via cupy) for GPU backends, resident set growth for CPU ones. The
+allocators' caches are emptied first; what other processes do on the GPU meanwhile is noise.
 """
 
 from __future__ import annotations
 
 import gc
 import os
+import sys
 import time
 
 import numpy as np
@@ -30,6 +30,16 @@ from .camera import frame
 
 
 def _gpu_free() -> int | None:
+    """Free device memory after handing every allocator's cache back (cupy's pool, Dr.Jit's
+    cache; Warp's stream-ordered pool releases at a synchronize, its threshold being 0)."""
+    gc.collect()
+    try:
+        if "drjit" in sys.modules:
+            sys.modules["drjit"].flush_malloc_cache()
+        if "warp" in sys.modules and sys.modules["warp"].context.runtime is not None:
+            sys.modules["warp"].synchronize()
+    except Exception:  # a peer's package half-initialised: the figure is then only rougher
+        pass
     try:
         import cupy
 

@@ -1,0 +1,116 @@
+"""Device smoke test of the peer backends (Warp, OptiX through Mitsuba): availability, agreement
+with Embree, and timings, written as one JSON file.
+
+    python scripts/peers_smoke.py OUT_DIR [--repeats 20] [--warmup 3]
+
+Agreement: harness.compare.compare against Embree on the cow at 640x480 (and a few more scenes).
+Timings: the `peers` kind (harness/peer_kinds.py: frame, primary rays alone, shadow rays alone,
+build, memory) on the cow at 1024x768 and the stanford bunny at 1920x1080, for the peers and,
+beside them on the same GPU, every other GPU backend that runs here. Each part is independent:
+one that fails is recorded with its error and the rest still runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+import traceback
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import tracers  # noqa: E402
+from harness import peer_kinds, runner  # noqa: E402
+from harness.compare import compare  # noqa: E402
+from harness.scenes import load_scene  # noqa: E402
+
+PEERS = ["warp", "optix"]
+GPU = ["cuda-thesis", "cuda", "warp", "optix"]
+AGREE = [("cow", 640, 480), ("sphere", 640, 480), ("stanford-bunny", 640, 480), ("plane:32768", 640, 480),
+         ("plane:2097152", 640, 480)]
+TIMED = [("cow", 1024, 768), ("stanford-bunny", 1920, 1080)]
+
+
+def _err(e):
+    return {"error": f"{type(e).__name__}: {e}", "traceback": traceback.format_exc()[-2000:]}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser()
+    ap.add_argument("out")
+    ap.add_argument("--repeats", type=int, default=20)
+    ap.add_argument("--warmup", type=int, default=3)
+    a = ap.parse_args(argv)
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    res = {"availability": {n: tracers.availability(n) for n in tracers.names()}, "describe": {},
+           "device": None, "compare": [], "timings": []}
+    try:
+        from tracers.cuda import device_info
+
+        res["device"] = device_info()
+    except Exception as e:
+        res["device"] = _err(e)
+    print(json.dumps(res["availability"], indent=1), flush=True)
+    live = {n: tracers.get(n) for n in GPU if res["availability"].get(n) is None}
+    for n, b in live.items():
+        res["describe"][n] = b.describe()
+    ref = tracers.get("embree")
+    scenes = {}
+
+    def scene(spec):
+        if spec not in scenes:
+            scenes[spec] = load_scene(spec)
+        return scenes[spec]
+
+    from harness import bvh as bvhmod
+
+    bvhs = {}
+    for spec, w, h in AGREE:
+        for n in PEERS + [g for g in GPU if g not in PEERS]:
+            if n not in live:
+                continue
+            t0 = time.perf_counter()
+            try:
+                s = scene(spec)
+                if n not in PEERS and spec not in bvhs:
+                    bvhs[spec] = bvhmod.build(s)
+                r = compare(live[n], ref, s, w, h, bvh=bvhs.get(spec) if n not in PEERS else None, repeats=3)
+            except Exception as e:
+                r = {"backend": n, "scene": spec, "width": w, "height": h, **_err(e)}
+            r["seconds"] = time.perf_counter() - t0
+            res["compare"].append(r)
+            print("compare", n, spec, {k: r.get(k) for k in ("passed", "failures", "hit_agreement",
+                  "triangle_agreement", "t_rel_err_p99", "shadow_agreement", "image_psnr_db", "error")}, flush=True)
+    for spec, w, h in TIMED:
+        for n in GPU:
+            if n not in live:
+                continue
+            try:
+                s = scene(spec)
+                b = bvhs.get(spec) or bvhmod.build(s)
+                bvhs[spec] = b
+                cell = runner.Cell("peers-smoke", "peers", n, spec, w, h, repeats=a.repeats, warmup=a.warmup)
+                ctx = runner.Context(cell, s, b, live[n], out)
+                t = peer_kinds.kind_peers(ctx)
+                row = t["peers-smoke"][0]
+                row["frame_ms_all"] = [x["frame_ms"] for x in t["samples"]]
+                row["primary_ms_all"] = [x["primary_ms"] for x in t["samples"]]
+                row["shadow_ms_all"] = [x["shadow_ms"] for x in t["samples"]]
+                row["shadow_only_rays"] = t["samples"][0]["shadow_only_rays"]
+                row["rays"] = t["samples"][0]["rays"]
+                del ctx
+            except Exception as e:
+                row = {"backend": n, "scene": spec, "width": w, "height": h, **_err(e)}
+            res["timings"].append(row)
+            print("timing", n, spec, f"{w}x{h}", {k: row.get(k) for k in ("fps", "frame_ms", "primary_rays_per_s",
+                  "shadow_rays_per_s", "build_ms", "mem_bytes", "error")}, flush=True)
+            runner._free_gpu()
+    (out / "smoke.json").write_text(json.dumps(res, indent=1, default=str))
+    print(f"wrote {out / 'smoke.json'}")
+
+
+if __name__ == "__main__":
+    main()
