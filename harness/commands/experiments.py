@@ -1,0 +1,83 @@
+"""run, report, compare-runs."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from .core import positive_int
+
+
+def cmd_run(args):
+    from .. import runner
+
+    out = args.out or str(Path("results") / "-".join(args.experiments))
+    s = runner.run(args.experiments, out, backends=args.backends, quick=args.quick, repeats=args.repeats,
+                   models_dir=args.models, argv=["rtbench", *sys.argv[1:]], builder=args.builder)
+    print(f"{out}: {s['ran']} cells measured, {s['kept']} kept from before, {len(s['failures'])} failed, "
+          f"{len(s['regression_failures'])} below the Embree thresholds")
+    runner.check(s)
+    return 0
+
+
+def cmd_report(args):
+    from .. import report
+
+    html, pdf = args.html, args.pdf
+    if not html and not pdf:
+        html = pdf = True
+    for p in report.write_report(args.run, args.out_dir, html=html, pdf=pdf):
+        print(p)
+    return 0
+
+
+def cmd_compare_runs(args):
+    from .. import compare_runs
+
+    table, slower = compare_runs.compare_runs(args.a, args.b, threshold=args.threshold, alpha=args.alpha)
+    print(compare_runs.format_table(table))
+    if args.csv:
+        from ..results import write_csv
+
+        write_csv(args.csv, table)
+    if slower:
+        print(f"{len(slower)} cells of {args.b} are slower than {args.a} beyond x{args.threshold:g} (significant)")
+        return 1
+    return 0
+
+
+def _ratio(s):
+    try:
+        v = float(s)
+    except ValueError:
+        from ..errors import RtbenchError
+
+        raise RtbenchError(f"expected a number, got '{s}'") from None
+    return v
+
+
+def register(sub):
+    p = sub.add_parser("run", help="run experiments (experiments/*.toml) into a results folder")
+    p.add_argument("experiments", nargs="+", help="a1-planes, a2-objects, flop-budget, block-size, embree-regression, all, ...")
+    p.add_argument("--backends", default=None, help="comma-separated (default: every backend available here)")
+    p.add_argument("--out", default=None, help="results folder (default results/EXPERIMENTS); re-running resumes")
+    p.add_argument("--quick", action="store_true", help="the small variant of each experiment (CI, CPU-only machines)")
+    p.add_argument("--repeats", type=positive_int, default=None, help="timed frames per cell (overrides the experiment's)")
+    p.add_argument("--models", default=None, help="folder holding the models (else $RTBENCH_MODELS, else the cache)")
+    p.add_argument("--builder", default="binned", help="BVH builder: binned or thesis")
+    p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("report", help="HTML and PDF report of a results folder")
+    p.add_argument("run", help="results/NAME")
+    p.add_argument("--html", action="store_true", help="only the HTML (default: both)")
+    p.add_argument("--pdf", action="store_true", help="only the PDF (default: both)")
+    p.add_argument("--out-dir", default="reports", help="where NAME.html and NAME.pdf go (default reports/)")
+    p.set_defaults(func=cmd_report)
+
+    p = sub.add_parser("compare-runs", help="per cell ratio of run B to run A, with significance")
+    p.add_argument("a", help="results/A (the baseline)")
+    p.add_argument("b", help="results/B")
+    p.add_argument("--threshold", type=_ratio, default=1.10, help="B/A frame-time ratio counted as slower (default 1.10)")
+    p.add_argument("--alpha", type=_ratio, default=0.05, help="significance level of the Mann-Whitney U test")
+    p.add_argument("--csv", default=None, help="also write the table to this CSV")
+    p.set_defaults(func=cmd_compare_runs)

@@ -1,0 +1,190 @@
+"""The thesis's figures from a run folder (matplotlib, Agg): ours solid, the thesis's dashed.
+
+Figure 5.1  triangles (log) against FPS, a line per resolution, one figure per backend
+Figure 5.4  pixels against FPS for the sphere and the cow, a line per backend
+Figures 5.2, 5.3  the sphere and the cow rendered at 320x240, 640x480 and 1024x768
+FLOP budget  brute force and BVH bounds against the measured FPS (log scale)
+Block size   frame time per block shape
+"""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import pandas as pd  # noqa: E402
+
+from . import results  # noqa: E402
+
+DPI = 110
+RENDER_RES = ("320x240", "640x480", "1024x768")
+# The thesis's renders are CUDA renders: show the closest backend's.
+RENDER_PREFERENCE = ("cuda-thesis", "cuda", "optix", "warp", "numba", "embree")
+
+
+def _save(fig, path: Path) -> Path:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=DPI, bbox_inches="tight")
+    plt.close(fig)
+    return results.atomic_write(path, buf.getvalue())
+
+
+def _res_key(r: str) -> int:
+    w, h = r.split("x")
+    return int(w) * int(h)
+
+
+def fig_5_1(summary: pd.DataFrame, backend: str, thesis: pd.DataFrame | None, path: Path) -> Path | None:
+    s = summary[(summary.experiment == "a1-planes") & (summary.backend == backend)].copy()
+    if s.empty:
+        return None
+    s["resolution"] = s.width.astype(str) + "x" + s.height.astype(str)
+    fig, ax = plt.subplots(figsize=(7.5, 4.8))
+    for i, res in enumerate(sorted(s.resolution.unique(), key=_res_key)):
+        d = s[s.resolution == res].sort_values("triangles")
+        color = f"C{i}"
+        ax.plot(d.triangles, d.fps, "o-", color=color, label=f"{res} ({backend})")
+        if thesis is not None and res in thesis.columns:
+            t = thesis[res].dropna()
+            ax.plot(t.index, t.values, "s--", color=color, alpha=0.6, label=f"{res} (thesis)")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("triangles (plane)")
+    ax.set_ylabel("FPS (median)")
+    ax.set_title(f"Figure 5.1: FPS over triangles, {backend} (solid) and the thesis's GTX 1060 (dashed)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7, ncol=2)
+    return _save(fig, path)
+
+
+def fig_5_4(summary: pd.DataFrame, thesis: pd.DataFrame | None, path: Path) -> Path | None:
+    s = summary[summary.experiment == "a2-objects"].copy()
+    if s.empty:
+        return None
+    s["pixels"] = s.width * s.height
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4.2), sharey=True)
+    for ax, scene in zip(axes, ("sphere", "cow")):
+        d = s[s.scene == scene]
+        for i, b in enumerate(d.backend.unique()):
+            e = d[d.backend == b].sort_values("pixels")
+            ax.plot(e.pixels, e.fps, "o-", color=f"C{i}", label=b)
+        if thesis is not None and f"{scene}_fps" in thesis.columns:
+            ax.plot(thesis["pixels"], thesis[f"{scene}_fps"], "s--", color="k", alpha=0.6, label="thesis (GTX 1060)")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("pixels")
+        ax.set_title(f"{scene} ({int(d.triangles.iloc[0]) if len(d) else '?'} triangles)")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=8)
+    axes[0].set_ylabel("FPS (median)")
+    fig.suptitle("Figure 5.4: FPS over pixels, ours (solid) and the thesis (dashed)")
+    return _save(fig, path)
+
+
+def render_backend(run: Path) -> str | None:
+    have = {p.name.split("__")[0] for p in (run / "renders").glob("*.png")}
+    for b in RENDER_PREFERENCE:
+        if b in have:
+            return b
+    return sorted(have)[0] if have else None
+
+
+def fig_renders(run: Path, scene: str, number: str, path: Path) -> Path | None:
+    """The scene at the three resolutions, each drawn at its own pixel size relative to the others."""
+    from PIL import Image
+
+    b = render_backend(run)
+    files = [(r, run / "renders" / f"{b}__{scene}__{r}.png") for r in RENDER_RES]
+    files = [(r, f) for r, f in files if f.is_file()]
+    if not files:
+        return None
+    widths = [int(r.split("x")[0]) for r, _ in files]
+    fig, axes = plt.subplots(1, len(files), figsize=(10, 3.4), gridspec_kw={"width_ratios": widths})
+    axes = axes if len(files) > 1 else [axes]
+    for ax, (r, f) in zip(axes, files):
+        ax.imshow(Image.open(f))
+        ax.set_title(r, fontsize=9)
+        ax.axis("off")
+    fig.suptitle(f"Figure {number}: {scene} rendered by {b}")
+    return _save(fig, path)
+
+
+def fig_flop_budget(fb: pd.DataFrame, path: Path) -> Path | None:
+    if fb is None or fb.empty:
+        return None
+    labels = [f"{c}\n[{d}]" for c, d in zip(fb.case, fb.device)]
+    colors = ["0.55" if c.startswith("brute") else ("C0" if c.startswith("BVH") else "C3") for c in fb.case]
+    fig, ax = plt.subplots(figsize=(9, 0.45 * len(fb) + 1.5))
+    y = range(len(fb))[::-1]
+    ax.barh(list(y), fb.fps, color=colors)
+    for yi, v in zip(y, fb.fps):
+        ax.text(v, yi, f" {v:,.3g}", va="center", fontsize=7)
+    ax.set_yticks(list(y))
+    ax.set_yticklabels(labels, fontsize=7)
+    ax.set_xscale("log")
+    ax.set_xlabel("FPS at 1920x1080, the cow (bound from peak FP32, or measured)")
+    ax.set_title("FLOP budget: brute force (grey), with the BVH (blue), measured (red)")
+    ax.grid(True, axis="x", which="both", alpha=0.3)
+    return _save(fig, path)
+
+
+def fig_block_size(bs: pd.DataFrame, path: Path) -> Path | None:
+    if bs is None or bs.empty:
+        return None
+    fig, ax = plt.subplots(figsize=(8, 4))
+    for i, b in enumerate(bs.backend.unique()):
+        d = bs[bs.backend == b]
+        x = range(len(d))
+        err = [d.frame_ms_median - d.frame_ms_q1, d.frame_ms_q3 - d.frame_ms_median]
+        ax.bar([xi + 0.4 * i for xi in x], d.frame_ms_median, 0.4, yerr=err, color=f"C{i}", label=b)
+        ax.set_xticks(list(x))
+        ax.set_xticklabels(d.block, rotation=45)
+    ax.set_ylabel("frame ms (median, IQR)")
+    ax.set_title("Block size: the cow at 1024x768 (the thesis found 16x16 best)")
+    ax.legend()
+    return _save(fig, path)
+
+
+def write_all(run) -> dict[str, Path]:
+    """Every figure the run's data allows, under RUN/figures/; name -> path."""
+    run = Path(run)
+    summary_p = run / "summary.csv"
+    if not summary_p.is_file():
+        return {}
+    summary = pd.read_csv(summary_p)
+    if summary.empty:
+        return {}
+    summary["block"] = summary["block"].fillna("").astype(str)
+    th = results.thesis_tables()
+    a2_thesis = th.get("a2")
+    out = run / "figures"
+    figs = {}
+    for b in summary.backend.unique():
+        p = fig_5_1(summary, b, th.get("a1"), out / f"fig_5_1_{b}.png")
+        if p:
+            figs[f"fig_5_1_{b}"] = p
+    cand = {
+        "fig_5_4": lambda: fig_5_4(summary, a2_thesis, out / "fig_5_4.png"),
+        "fig_5_2": lambda: fig_renders(run, "sphere", "5.2", out / "fig_5_2.png"),
+        "fig_5_3": lambda: fig_renders(run, "cow", "5.3", out / "fig_5_3.png"),
+        "fig_flop_budget": lambda: fig_flop_budget(_csv(run / "flop_budget.csv"), out / "fig_flop_budget.png"),
+        "fig_block_size": lambda: fig_block_size(_csv(run / "table_block_size.csv"), out / "fig_block_size.png"),
+    }
+    for name, make in cand.items():
+        p = make()
+        if p:
+            figs[name] = p
+    return figs
+
+
+def _csv(p: Path):
+    if not p.is_file():
+        return None
+    df = pd.read_csv(p)
+    if "block" in df.columns:
+        df["block"] = df["block"].astype(str)
+    return df

@@ -1,0 +1,366 @@
+"""A run folder: metadata.json, finished cells, tidy samples.csv, summaries and thesis-shaped tables.
+
+Layout of results/NAME/:
+  metadata.json          schema version, machine, versions, git commit, command lines, start/end
+  cells/*.json           one file per finished cell (the unit of resume), written atomically
+  samples.csv            one row per timed repeat (rebuilt from cells/)
+  summary.csv            one row per cell: median and spread
+  table_a1_<b>.csv ...   thesis-shaped pivots beside the thesis's figures and the speed-up
+  regression.csv         embree-regression: agreement figures and speed ratios
+Every file is written to a temporary name and renamed, so a killed run never leaves half a file.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from .errors import RtbenchError
+
+SCHEMA_VERSION = 1
+THESIS_DIR_ENV = "RTBENCH_THESIS"
+# The thesis's GPU and its peak (chapter 6), for labels.
+THESIS_GPU = "GTX 1060 6 GB"
+USABLE_FPS = 10.0  # Table 5.1: the interactive camera needs about 10 FPS
+
+_UMASK = os.umask(0)
+os.umask(_UMASK)
+
+CELL_KEYS = ["experiment", "backend", "scene", "width", "height", "block"]
+SAMPLE_COLUMNS = [
+    "experiment", "backend", "kind", "scene", "triangles", "width", "height", "block", "repeat",
+    "frame_ms", "gpu_ms", "build_ms", "upload_ms", "download_ms", "end_to_end_ms", "rays",
+    "nodes_visited", "tris_tested", "hits", "shadow_rays", "rays_per_s", "fps",
+]
+
+
+# ---------------------------------------------------------------- atomic files
+
+def atomic_write(path, data: str | bytes) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600; results are for everyone to read
+        with os.fdopen(fd, "wb") as f:
+            f.write(data.encode() if isinstance(data, str) else data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def write_json(path, obj) -> Path:
+    return atomic_write(path, json.dumps(obj, indent=2, default=_json_default) + "\n")
+
+
+def write_csv(path, df: pd.DataFrame, index: bool = False) -> Path:
+    return atomic_write(path, df.to_csv(index=index, float_format="%.6g"))
+
+
+def _json_default(o):
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, (np.floating,)):
+        return float(o)
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    return str(o)
+
+
+def read_json(path) -> dict:
+    try:
+        return json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise RtbenchError(f"{path}: no such file") from None
+    except json.JSONDecodeError as e:
+        raise RtbenchError(f"{path}: not valid JSON ({e})") from None
+
+
+# ---------------------------------------------------------------- metadata
+
+def _versions() -> dict:
+    out = {"python": platform.python_version()}
+    for pkg in ("rtbench", "numpy", "numba", "embreex", "cupy-cuda12x", "cupy-cuda13x", "cupy",
+                "pandas", "matplotlib", "warp-lang"):
+        try:
+            out[pkg] = version(pkg)
+        except PackageNotFoundError:
+            pass
+    return out
+
+
+def _cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def _git_commit() -> dict:
+    root = Path(__file__).resolve().parents[1]
+    try:
+        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=10)
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
+                               capture_output=True, text=True, timeout=10)
+        if head.returncode == 0:
+            return {"commit": head.stdout.strip(), "dirty": bool(dirty.stdout.strip())}
+    except (OSError, subprocess.SubprocessError):
+        pass
+    return {"commit": None, "dirty": None}
+
+
+def gpu_info() -> dict | None:
+    """Device facts of GPU 0 when cupy and a GPU are there, else None."""
+    try:
+        from tracers import cuda
+
+        if cuda.unavailable() is None:
+            return cuda.device_info()
+    except Exception:  # no cupy, no driver: a CPU machine
+        pass
+    return None
+
+
+def machine_metadata() -> dict:
+    gpu = gpu_info()
+    return {
+        "hostname": platform.node(),
+        "os": platform.platform(),
+        "cpu": _cpu_model(),
+        "cores": os.cpu_count(),
+        "gpu": gpu,
+        "label": f"GPU: {gpu['gpu']}" if gpu else f"CPU only ({_cpu_model()}, {os.cpu_count()} cores), no GPU",
+    }
+
+
+def now() -> str:
+    return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+
+
+def new_metadata(argv, experiments, backends, skipped, quick, repeats) -> dict:
+    return {
+        "schema_version": SCHEMA_VERSION,
+        "start": now(),
+        "end": None,
+        "command": " ".join(argv),
+        "invocations": [],
+        "experiments": experiments,
+        "backends": backends,
+        "skipped_backends": skipped,
+        "quick": quick,
+        "repeats_override": repeats,
+        "machine": machine_metadata(),
+        "versions": _versions(),
+        "git": _git_commit(),
+        "notes": [],
+        "failures": [],
+    }
+
+
+# ---------------------------------------------------------------- loading a run
+
+def cell_frames(run) -> dict[str, pd.DataFrame]:
+    """Every table the cells wrote ("samples", "regression", ...) as one DataFrame each."""
+    tables: dict[str, list] = {}
+    cells = Path(run) / "cells"
+    for f in sorted(cells.glob("*.json")) if cells.is_dir() else []:
+        try:
+            c = json.loads(f.read_text())
+        except json.JSONDecodeError:
+            continue  # cannot happen with atomic writes; never trust it anyway
+        for name, rows in c.get("tables", {}).items():
+            tables.setdefault(name, []).extend(rows)
+    return {k: pd.DataFrame(v) for k, v in tables.items()}
+
+
+def load_samples(run) -> pd.DataFrame:
+    p = Path(run) / "samples.csv"
+    if not p.is_file():
+        raise RtbenchError(f"{run}: no samples.csv (is it a run folder? 'rtbench run ... --out {run}')")
+    df = pd.read_csv(p, keep_default_na=True)
+    df["block"] = df["block"].fillna("").astype(str)
+    return df
+
+
+def load_run(run) -> dict:
+    run = Path(run)
+    if not run.is_dir():
+        raise RtbenchError(f"{run}: no such run folder")
+    meta = read_json(run / "metadata.json")
+    if meta.get("schema_version") != SCHEMA_VERSION:
+        raise RtbenchError(f"{run}: results schema {meta.get('schema_version')}, this rtbench reads {SCHEMA_VERSION}")
+    return meta
+
+
+# ---------------------------------------------------------------- summaries and tables
+
+def summarize(samples: pd.DataFrame) -> pd.DataFrame:
+    """Median and spread of each cell (IQR, min, max) over its repeats."""
+    if samples.empty:
+        return pd.DataFrame()
+    g = samples.groupby(CELL_KEYS + ["triangles"], sort=False, dropna=False)
+    ms = g["frame_ms"]
+    out = pd.DataFrame({
+        "n": ms.count(),
+        "frame_ms_median": ms.median(),
+        "frame_ms_q1": ms.quantile(0.25),
+        "frame_ms_q3": ms.quantile(0.75),
+        "frame_ms_min": ms.min(),
+        "frame_ms_max": ms.max(),
+        "end_to_end_ms_median": g["end_to_end_ms"].median(),
+        "rays_median": g["rays"].median(),
+        "build_ms": g["build_ms"].first(),
+        "nodes_visited_median": g["nodes_visited"].median(),
+        "tris_tested_median": g["tris_tested"].median(),
+        "hits_median": g["hits"].median(),
+    }).reset_index()
+    out["fps"] = 1e3 / out["frame_ms_median"]
+    out["rays_per_s"] = out["rays_median"] / (out["frame_ms_median"] / 1e3)
+    out["spread_pct"] = 100 * (out["frame_ms_q3"] - out["frame_ms_q1"]) / out["frame_ms_median"]
+    return out
+
+
+def thesis_dir() -> Path | None:
+    """The thesis's CSVs: $RTBENCH_THESIS, else shared/thesis beside the checkout."""
+    env = os.environ.get(THESIS_DIR_ENV)
+    root = Path(__file__).resolve().parents[1]
+    for d in ([Path(env)] if env else []) + [root / "shared" / "thesis", root.parent / "shared" / "thesis"]:
+        if (d / "table_a1_planes_fps.csv").is_file():
+            return d
+    return None
+
+
+def thesis_tables() -> dict[str, pd.DataFrame]:
+    """Table A.1 (index triangles), A.2 (index resolution) and 5.1; empty dict when not found."""
+    d = thesis_dir()
+    if d is None:
+        return {}
+    a1 = pd.read_csv(d / "table_a1_planes_fps.csv").set_index("triangles")
+    a2 = pd.read_csv(d / "table_a2_objects_fps.csv").set_index("resolution")
+    t51 = pd.read_csv(d / "table_5_1_camera.csv").set_index("resolution")
+    return {"a1": a1, "a2": a2, "5.1": t51}
+
+
+def _res(df):
+    return df["width"].astype(int).astype(str) + "x" + df["height"].astype(int).astype(str)
+
+
+def _beside(ours: pd.DataFrame, thesis: pd.DataFrame | None) -> pd.DataFrame:
+    """Columns c, 'c thesis', 'c speed-up' for each column c of ours (rows aligned on the index)."""
+    cols = {}
+    for c in ours.columns:
+        cols[c] = ours[c]
+        if thesis is not None and c in thesis.columns:
+            th = thesis[c].reindex(ours.index)
+            cols[f"{c} thesis"] = th
+            cols[f"{c} speed-up"] = ours[c] / th
+    return pd.DataFrame(cols, index=ours.index)
+
+
+def table_a1(summary: pd.DataFrame, backend: str, thesis=None) -> pd.DataFrame:
+    s = summary[(summary.experiment == "a1-planes") & (summary.backend == backend)].copy()
+    s["resolution"] = _res(s)
+    p = s.pivot_table(index="triangles", columns="resolution", values="fps", aggfunc="median", sort=False)
+    p = p[sorted(p.columns, key=_pixels)].sort_index()
+    return _beside(p, thesis)
+
+
+def table_a2(summary: pd.DataFrame, backend: str, thesis=None) -> pd.DataFrame:
+    s = summary[(summary.experiment == "a2-objects") & (summary.backend == backend)].copy()
+    s["resolution"] = _res(s)
+    p = s.pivot_table(index="resolution", columns="scene", values="fps", aggfunc="median", sort=False)
+    p = p.reindex(sorted(p.index, key=_pixels))
+    p.columns = [f"{c}_fps" for c in p.columns]
+    out = _beside(p, thesis)
+    out.insert(0, "pixels", [_pixels(r) for r in out.index])
+    return out
+
+
+def table_5_1(summary: pd.DataFrame, backend: str, thesis=None) -> pd.DataFrame:
+    """Table 5.1: FPS and 'camera usable' (FPS >= 10) at the thesis's three resolutions."""
+    a2 = table_a2(summary, backend)
+    rows = list(thesis.index) if thesis is not None else ["320x240", "640x480", "1024x768"]
+    out = pd.DataFrame(index=pd.Index(rows, name="resolution"))
+    for scene in ("sphere", "cow"):
+        col = f"{scene}_fps"
+        if col not in a2.columns:
+            continue
+        fps = a2[col].reindex(rows)
+        out[col] = fps
+        out[f"{scene}_camera_usable"] = np.where(fps.isna(), "", np.where(fps >= USABLE_FPS, "yes", "no"))
+        if thesis is not None:
+            out[f"{col} thesis"] = thesis[col]
+            out[f"{scene}_camera_usable thesis"] = thesis[f"{scene}_camera_usable"]
+    return out
+
+
+def table_block_size(summary: pd.DataFrame) -> pd.DataFrame:
+    s = summary[summary.experiment == "block-size"]
+    if s.empty:
+        return pd.DataFrame()
+    out = s[["backend", "block", "frame_ms_median", "frame_ms_q1", "frame_ms_q3", "fps"]].copy()
+    best = out.groupby("backend")["frame_ms_median"].transform("min")
+    out["vs_best"] = out["frame_ms_median"] / best
+    return out.sort_values(["backend", "frame_ms_median"]).reset_index(drop=True)
+
+
+def _pixels(res: str) -> int:
+    w, h = res.split("x")
+    return int(w) * int(h)
+
+
+def write_tables(run) -> dict[str, Path]:
+    """samples.csv, summary.csv and every thesis-shaped table from the finished cells."""
+    run = Path(run)
+    frames = cell_frames(run)
+    written = {}
+    samples = frames.get("samples", pd.DataFrame(columns=SAMPLE_COLUMNS))
+    for c in SAMPLE_COLUMNS:
+        if c not in samples.columns:
+            samples[c] = np.nan
+    samples = samples[SAMPLE_COLUMNS + [c for c in samples.columns if c not in SAMPLE_COLUMNS]]
+    samples["block"] = samples["block"].fillna("").astype(str)
+    samples = samples.sort_values(CELL_KEYS + ["repeat"], kind="stable").reset_index(drop=True)
+    written["samples"] = write_csv(run / "samples.csv", samples)
+    summary = summarize(samples)
+    written["summary"] = write_csv(run / "summary.csv", summary)
+    th = thesis_tables()
+    for b in sorted(samples.backend.unique()) if len(samples) else []:
+        if ((summary.experiment == "a1-planes") & (summary.backend == b)).any():
+            written[f"table_a1_{b}"] = write_csv(run / f"table_a1_{b}.csv", table_a1(summary, b, th.get("a1")), index=True)
+        if ((summary.experiment == "a2-objects") & (summary.backend == b)).any():
+            written[f"table_a2_{b}"] = write_csv(run / f"table_a2_{b}.csv", table_a2(summary, b, th.get("a2")), index=True)
+            written[f"table_5_1_{b}"] = write_csv(run / f"table_5_1_{b}.csv", table_5_1(summary, b, th.get("5.1")), index=True)
+    bs = table_block_size(summary)
+    if not bs.empty:
+        written["table_block_size"] = write_csv(run / "table_block_size.csv", bs)
+    for name, df in frames.items():
+        if name != "samples" and not df.empty:
+            written[name] = write_csv(run / f"{name}.csv", df)
+    if "flop-budget" in set(samples.experiment):
+        from . import flops
+
+        meta = read_json(run / "metadata.json") if (run / "metadata.json").is_file() else {}
+        fb = flops.budget(summary, (meta.get("machine") or {}).get("gpu"))
+        if not fb.empty:
+            written["flop_budget"] = write_csv(run / "flop_budget.csv", fb)
+    return written
+

@@ -1,0 +1,426 @@
+"""The one runner: experiments (data, experiments/*.toml) expanded into cells, each cell measured
+by its experiment's kind function, finished cells kept for resume.
+
+A cell is one (experiment, backend, scene, resolution, block) combination. Cells are run grouped
+by scene so that each scene is loaded and its BVH built once, prepared once per backend and freed
+before the next. A finished cell is one atomically written file under cells/; re-running into the
+same folder skips those, so a run killed at any moment resumes where it stopped.
+
+Adding an experiment: a .toml file; a new way of measuring: one function in KINDS.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import gc
+import os
+import re
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import experiments as exps
+
+from . import plots, results
+from .errors import AgreementError, RtbenchError
+
+REFERENCE = "embree"
+
+
+@dataclass
+class Cell:
+    experiment: str
+    kind: str
+    backend: str
+    scene: str
+    width: int
+    height: int
+    block: str = ""
+    repeats: int = 5
+    warmup: int = 1
+    render: bool = False  # keep the frame as a PNG (Figures 5.2/5.3)
+
+    @property
+    def key(self) -> str:
+        parts = [self.experiment, self.backend, self.scene, f"{self.width}x{self.height}", self.block or "-"]
+        return "__".join(re.sub(r"[^A-Za-z0-9.+-]", "_", p) for p in parts)
+
+    @property
+    def label(self) -> str:
+        b = f" block {self.block}" if self.block else ""
+        return f"{self.experiment}: {self.backend} {self.scene} {self.width}x{self.height}{b}"
+
+    @property
+    def cost(self) -> float:
+        """Relative cost, for the time-left estimate: pixels times frames."""
+        return self.width * self.height * (self.repeats + self.warmup) * (3 if self.kind == "regression" else 1)
+
+
+@dataclass
+class Context:
+    """What a kind function sees: the cell, its scene and BVH, the backend and its prepared scene."""
+
+    cell: Cell
+    scene: object
+    bvh: object
+    backend: object
+    out: Path
+    _prep: dict = field(default_factory=dict)
+    _ref: dict = field(default_factory=dict)
+
+    def prepared(self):
+        if self.backend.name not in self._prep:
+            bvh = None if self.backend.name == REFERENCE else self.bvh
+            self._prep.clear()  # one backend's copy of the scene at a time
+            gc.collect()
+            self._prep[self.backend.name] = self.backend.prepare(self.scene, bvh=bvh)
+        return self._prep[self.backend.name]
+
+    def reference(self):
+        import tracers
+
+        if "r" not in self._ref:
+            self._ref["r"] = tracers.get(REFERENCE)
+        return self._ref["r"]
+
+
+# ---------------------------------------------------------------- kinds
+
+def _num(d, k):
+    v = d.get(k)
+    return float(v) if v is not None else None
+
+
+def kind_fps(ctx: Context) -> dict:
+    """Warm-up frames, then timed frames; one samples row per timed frame."""
+    from .camera import frame
+    from .imageio import save_png
+
+    c, b = ctx.cell, ctx.backend
+    old_block = getattr(b, "block", None)
+    if c.block:
+        if not hasattr(b, "block"):
+            raise RtbenchError(f"backend '{b.name}' has no settable block shape")
+        bx, by = (int(x) for x in c.block.split("x"))
+        b.block = (bx, by)
+    try:
+        prep = ctx.prepared()
+        cam = frame(ctx.scene, c.width, c.height)
+        for _ in range(c.warmup):
+            b.render(prep, cam, c.width, c.height)
+        rows = []
+        for r in range(c.repeats):
+            fr = b.render(prep, cam, c.width, c.height)
+            t, k = fr.timings, fr.counters
+            ms = float(t["frame_ms"])
+            rows.append({
+                "experiment": c.experiment, "backend": b.name, "kind": b.kind, "scene": c.scene,
+                "triangles": ctx.scene.n_triangles, "width": c.width, "height": c.height, "block": c.block,
+                "repeat": r, "frame_ms": ms, "gpu_ms": ms if b.kind == "gpu" else None,
+                "build_ms": _num(prep.timings, "build_ms"), "upload_ms": _num(prep.timings, "upload_ms"),
+                "download_ms": _num(t, "download_ms"), "end_to_end_ms": _num(t, "end_to_end_ms"),
+                "rays": fr.rays, "nodes_visited": k.get("nodes_visited"), "tris_tested": k.get("tris_tested"),
+                "hits": k.get("hits"), "shadow_rays": k.get("shadow_rays"),
+                "rays_per_s": fr.rays / (ms / 1e3) if ms > 0 else None, "fps": 1e3 / ms if ms > 0 else None,
+            })
+        if c.render:
+            d = ctx.out / "renders"
+            d.mkdir(exist_ok=True)
+            save_png(d / f"{b.name}__{c.scene.replace(':', '_')}__{c.width}x{c.height}.png", fr.image)
+        return {"samples": rows}
+    finally:
+        if c.block:
+            b.block = old_block
+
+
+def kind_regression(ctx: Context) -> dict:
+    """harness.compare.compare against Embree: agreement figures and speed ratio, one row."""
+    from .compare import compare
+
+    c = ctx.cell
+    ctx._prep.clear()  # compare prepares its own copies
+    res = compare(ctx.backend, ctx.reference(), ctx.scene, c.width, c.height, bvh=ctx.bvh, repeats=c.repeats)
+    row = {k: v for k, v in res.items() if not k.endswith("_rays_per_s") or k.startswith(("backend", "reference"))}
+    row["experiment"] = c.experiment
+    row["speed_ratio"] = (res["backend_rays_per_s"] / res["reference_rays_per_s"]
+                          if res.get("reference_rays_per_s") else None)
+    row["failures"] = "; ".join(res["failures"])
+    return {"regression": [row]}
+
+
+KINDS = {"fps": kind_fps, "regression": kind_regression}
+
+
+def _more_kinds():
+    from . import peer_kinds  # issue 5: peers and scaling
+
+    KINDS["peers"] = peer_kinds.kind_peers
+
+
+_more_kinds()
+
+
+# ---------------------------------------------------------------- expanding experiments
+
+def _parse_res(s: str) -> tuple[int, int]:
+    m = re.fullmatch(r"(\d+)x(\d+)", str(s))
+    if not m:
+        raise RtbenchError(f"resolution '{s}' is not WxH")
+    return int(m.group(1)), int(m.group(2))
+
+
+def _scenes(spec: dict, models_dir) -> list[str]:
+    from .models import available_models
+
+    out = []
+    for s in spec.get("scenes", []):
+        if s == "models:*":  # every model found, those named elsewhere in the list excepted
+            out += [m for m in available_models(models_dir) if m not in spec["scenes"]]
+        else:
+            out.append(s)
+    return out
+
+
+def plan(names, backends, quick=False, repeats=None, models_dir=None):
+    """(cells, notes): every cell of the experiments for the usable backends, and why some are not run."""
+    cells, notes = [], []
+    for spec in exps.expand(names, quick):
+        kind = spec.get("kind")
+        if kind not in KINDS:
+            raise RtbenchError(f"experiment '{spec['name']}': unknown kind '{kind}'; valid: {', '.join(KINDS)}")
+        allowed = spec.get("backends")
+        bs = [b for b in backends if allowed is None or b in allowed]
+        if kind == "regression":
+            if REFERENCE not in backends:
+                notes.append(f"{spec['name']}: skipped, needs the reference backend '{REFERENCE}'")
+                continue
+            bs = [b for b in bs if b != REFERENCE]
+        if not bs:
+            notes.append(f"{spec['name']}: skipped, needs {' or '.join(allowed or ['another backend'])} "
+                         f"(available here: {', '.join(backends) or 'none'})")
+            continue
+        res = [_parse_res(r) for r in spec.get("resolutions", [])]
+        renders = {_parse_res(r) for r in spec.get("renders", [])}
+        blocks = spec.get("blocks", [""])
+        for blk in blocks:
+            if blk and not re.fullmatch(r"\d+x\d+", blk):
+                raise RtbenchError(f"experiment '{spec['name']}': block '{blk}' is not BXxBY")
+        for scene in _scenes(spec, models_dir):
+            for w, h in res:
+                for b in bs:
+                    for blk in blocks:
+                        cells.append(Cell(spec["name"], kind, b, scene, w, h, blk,
+                                          int(repeats or spec.get("repeats", 5)), int(spec.get("warmup", 1)),
+                                          (w, h) in renders))
+    return cells, notes
+
+
+def resolve_backends(requested: str | None):
+    """(usable, skipped {name: why}); default: every backend available here."""
+    import tracers
+
+    names = [n.strip() for n in requested.split(",") if n.strip()] if requested else tracers.names()
+    usable, skipped = [], {}
+    for n in names:
+        if n not in tracers.names():
+            raise RtbenchError(f"unknown backend '{n}'; valid: {', '.join(tracers.names())}")
+        why = tracers.availability(n)
+        if why is None:
+            usable.append(n)
+        else:
+            skipped[n] = why
+    return usable, skipped
+
+
+# ---------------------------------------------------------------- lock, progress
+
+class RunLock:
+    """An flock on OUT/.lock: a second run into the same folder refuses at once. The kernel drops
+    the lock when the process dies, so a killed run never leaves the folder locked."""
+
+    def __init__(self, out: Path):
+        self.path = out / ".lock"
+        self.f = None
+
+    def __enter__(self):
+        self.f = open(self.path, "a+")
+        try:
+            fcntl.flock(self.f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            self.f.seek(0)
+            who = self.f.read().strip() or "another process"
+            self.f.close()
+            raise RtbenchError(f"{self.path.parent}: another rtbench run ({who}) is writing into this folder; "
+                               "wait for it or choose another --out") from None
+        self.f.seek(0)
+        self.f.truncate()
+        self.f.write(f"pid {os.getpid()}")
+        self.f.flush()
+        return self
+
+    def __exit__(self, *a):
+        fcntl.flock(self.f, fcntl.LOCK_UN)
+        self.f.close()
+
+
+def _hms(s: float) -> str:
+    s = int(round(s))
+    return f"{s // 3600}h{s % 3600 // 60:02d}m" if s >= 3600 else f"{s // 60}m{s % 60:02d}s"
+
+
+class Progress:
+    """[done/total] bar, current cell, elapsed and time left (weighted by each cell's pixels x frames)."""
+
+    def __init__(self, cells, stream=None, width=24):
+        self.total = len(cells)
+        self.cost_total = sum(c.cost for c in cells) or 1
+        self.done = 0
+        self.cost_done = 0.0
+        self.t0 = time.perf_counter()
+        self.stream = stream or sys.stderr
+        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
+        self.width = width
+
+    def line(self, current: str) -> str:
+        el = time.perf_counter() - self.t0
+        frac = self.cost_done / self.cost_total
+        left = "?" if self.cost_done == 0 else _hms(el / frac - el)
+        n = int(self.width * self.done / max(self.total, 1))
+        return (f"[{'#' * n}{'.' * (self.width - n)}] {self.done}/{self.total} cells, "
+                f"{_hms(el)} elapsed, ~{left} left | {current}")
+
+    def show(self, current: str):
+        s = self.line(current)
+        if self.tty:
+            self.stream.write("\r\033[K" + s)
+        else:
+            self.stream.write(s + "\n")
+        self.stream.flush()
+
+    def step(self, cell: Cell):
+        self.done += 1
+        self.cost_done += cell.cost
+
+    def close(self):
+        if self.tty:
+            self.stream.write("\n")
+        self.stream.flush()
+
+
+# ---------------------------------------------------------------- the run
+
+def _free_gpu():
+    gc.collect()
+    cp = sys.modules.get("cupy")
+    if cp is not None:
+        try:
+            cp.get_default_memory_pool().free_all_blocks()
+            cp.get_default_pinned_memory_pool().free_all_blocks()
+        except Exception:
+            pass
+
+
+def run(names, out, backends=None, quick=False, repeats=None, models_dir=None, argv=None,
+        stream=None, builder="binned") -> dict:
+    """Run the experiments into ``out``; returns {"cells", "ran", "kept", "failures", "regression_failures", "notes"}."""
+    from .bvh import build
+    from .scenes import load_scene
+
+    import tracers
+
+    out = Path(out)
+    usable, skipped = resolve_backends(backends)
+    cells, notes = plan(names, usable, quick, repeats, models_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "cells").mkdir(exist_ok=True)
+    stream = stream or sys.stderr
+    with RunLock(out):
+        meta_path = out / "metadata.json"
+        argv = list(argv if argv is not None else sys.argv)
+        if meta_path.is_file():
+            meta = results.read_json(meta_path)
+            if meta.get("schema_version") != results.SCHEMA_VERSION:
+                raise RtbenchError(f"{out}: holds results of schema {meta.get('schema_version')}; choose another --out")
+        else:
+            meta = results.new_metadata(argv, list(names), usable, skipped, quick, repeats)
+        meta["invocations"].append({"command": " ".join(argv), "start": results.now()})
+        meta["notes"] = sorted(set(meta.get("notes", [])) | set(notes))
+        meta["failures"] = []
+        meta["end"] = None
+        meta["skipped_backends"] = {**meta.get("skipped_backends", {}), **skipped}
+        meta["backends"] = sorted(set(meta.get("backends", [])) | set(usable), key=tracers.names().index)
+        results.write_json(meta_path, meta)
+        for n, why in skipped.items():
+            stream.write(f"skipped backend {n}: {why}\n")
+        for n in notes:
+            stream.write(f"note: {n}\n")
+
+        todo = [c for c in cells if not (out / "cells" / f"{c.key}.json").is_file()]
+        kept = len(cells) - len(todo)
+        if kept:
+            stream.write(f"resuming {out}: {kept} of {len(cells)} cells already done\n")
+        by_scene: dict[str, list[Cell]] = {}
+        for c in todo:
+            by_scene.setdefault(c.scene, []).append(c)
+        prog = Progress(todo, stream)
+        live, refs = {}, {}
+        failures = []
+        try:
+            for spec, group in by_scene.items():
+                prog.show(f"loading {spec}")
+                try:
+                    scene = load_scene(spec, models_dir)
+                    bvh = build(scene, builder) if any(c.backend != REFERENCE for c in group) else None
+                except RtbenchError as e:
+                    for c in group:
+                        failures.append({"cell": c.label, "error": str(e)})
+                        prog.step(c)
+                    continue
+                group.sort(key=lambda c: usable.index(c.backend))
+                ctx = None
+                for c in group:
+                    prog.show(c.label)
+                    if c.backend not in live:
+                        live[c.backend] = tracers.get(c.backend)
+                    if ctx is None or ctx.backend is not live[c.backend]:
+                        ctx = Context(c, scene, bvh, live[c.backend], out, _ref=refs)
+                    ctx.cell = c
+                    t0 = time.perf_counter()
+                    try:
+                        tables = KINDS[c.kind](ctx)
+                    except RtbenchError as e:
+                        failures.append({"cell": c.label, "error": str(e)})
+                        prog.step(c)
+                        continue
+                    results.write_json(out / "cells" / f"{c.key}.json",
+                                       {"cell": c.__dict__, "seconds": time.perf_counter() - t0, "tables": tables})
+                    prog.step(c)
+                ctx = None
+                del scene, bvh
+                _free_gpu()
+            prog.show("writing tables")
+        finally:
+            prog.close()
+            for b in [*live.values(), *refs.values()]:
+                b.close()
+            meta["failures"] = failures
+            meta["end"] = results.now()
+            meta["invocations"][-1]["end"] = meta["end"]
+            results.write_json(meta_path, meta)
+            results.write_tables(out)
+            plots.write_all(out)
+        reg = results.cell_frames(out).get("regression")
+        bad = [] if reg is None or reg.empty else [
+            f"{r.backend} {r.scene} {r.width}x{r.height}: {r.failures}" for r in reg.itertuples() if not r.passed]
+    return {"cells": len(cells), "ran": len(todo) - len(failures), "kept": kept, "failures": failures,
+            "regression_failures": bad, "notes": notes, "skipped": skipped}
+
+
+def check(summary: dict) -> None:
+    """Raise for what should make `rtbench run` exit non-zero (after everything is written)."""
+    if summary["regression_failures"]:
+        raise AgreementError("embree-regression: " + " | ".join(summary["regression_failures"]))
+    if summary["failures"]:
+        raise RtbenchError(f"{len(summary['failures'])} cells failed: "
+                           + " | ".join(f"{f['cell']}: {f['error']}" for f in summary["failures"][:5]))
