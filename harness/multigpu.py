@@ -92,11 +92,12 @@ class SplitRenderer:
 
     ``fake=True`` runs a CPU backend as N pretend devices (tests); otherwise the backend must be
     one of the CUDA backends and N at most the GPUs here. ``bands_per_device`` > 1 cuts the
-    frame finer for load balance.
+    frame finer for load balance. ``options`` are set on each device's backend instance where it
+    has the attribute (e.g. ``{"count": False}``: no counting launch in timed frames).
     """
 
     def __init__(self, backend: str, scene, n_devices: int, builder: str = "binned", bvh=None,
-                 fake: bool = False, bands_per_device: int = 1):
+                 fake: bool = False, bands_per_device: int = 1, options: dict | None = None):
         import tracers
 
         from .bvh import build
@@ -124,6 +125,9 @@ class SplitRenderer:
                 with _device_context(fake, i):
                     b = tracers.get(backend)
                     self.backends.append(b)
+                    for k, v in (options or {}).items():
+                        if hasattr(b, k):
+                            setattr(b, k, v)
                     p = b.prepare(scene, bvh=self.bvh, builder=builder)
                 self.preps.append(p)
                 self.prepare_timings.append(dict(p.timings))

@@ -119,3 +119,27 @@ def test_gpu_split_is_byte_identical(cow, cow_bvh, name):
             fr = r.render(frame(cow, W, H), W, H)
         assert fr.image.tobytes() == single.image.tobytes()
         assert fr.rays == single.rays
+
+
+def test_multigpu_run_script_fake_devices(tmp_path, models_dir):
+    import importlib.util
+    import json
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "multigpu_run.py"
+    spec = importlib.util.spec_from_file_location("multigpu_run", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    assert mod.counts_up_to(8) == [1, 2, 4, 8] and mod.counts_up_to(6) == [1, 2, 4, 6]
+    out = tmp_path / "mg.json"
+    rc = mod.main(["--fake", "2", "--scenes", "cow", "--resolutions", "64x48", "--bands-per-gpu", "1,2",
+                   "--warmup", "0", "--repeats", "1", "--models", str(models_dir), "--out", str(out)])
+    doc = json.loads(out.read_text())
+    assert rc == 0 and doc["all_identical"] and doc["fake_devices"]
+    split = [r for r in doc["runs"] if r["mode"] == "split"]
+    assert [(r["gpus"], r["bands_per_gpu"]) for r in split] == [(1, 1), (1, 2), (2, 1), (2, 2)]
+    assert split[0]["speedup"] == 1.0 and all(r["speedup"] > 0 for r in split)
+    assert all(len(r["devices"]) == r["gpus"] for r in split)
+    assert {"machine", "versions", "git", "start", "end"} <= set(doc)
+    assert mod.main(["--fake", "2", "--gpus", "3", "--out", str(tmp_path / "x.json")]) == 2
+    assert not (tmp_path / "x.json").exists()
