@@ -715,7 +715,8 @@ def frame_totals(tables: dict) -> dict:
         t["fp32_gflops"] = t["fp32_flop"] / (ms * 1e6) if ms > 0 else NAN
         t["fp32_pct_of_peak"] = 100 * t["fp32_gflops"] / t["fp32_peak_gflops"] if t["fp32_peak_gflops"] else NAN
         for col in ("achieved_occupancy_pct", "theoretical_occupancy_pct", "memory_throughput_pct",
-                    "dram_throughput_pct", "sm_throughput_pct", "l1_hit_pct", "l2_hit_pct", "ipc"):
+                    "dram_throughput_pct", "sm_throughput_pct", "l1_hit_pct", "l2_hit_pct", "ipc",
+                    "global_sectors_per_request"):
             t[col] = wavg(col)
         for name in ("flops", "stalls", "instructions"):
             d = tables[name]
@@ -760,6 +761,18 @@ THESIS_FINDINGS = (
     "were a small share while integer shifts and integer adds were large, attributed to the "
     "compiler (Figure 5.7); and float3 data padded to float4 was read anyway (chapter 6)."
 )
+
+
+# What each backend's layout reads per step and how much of it is padding (from the structs in
+# harness.bvh.layout and the kernels' loads; no measurement): the yardstick for bytes per fetch.
+LAYOUT_NOTES = {
+    "cuda-thesis": "the thesis's layout reads an int4 node info (16 B, 12 used) per node visited, two "
+                   "48-B float4-padded child boxes (36 B used each) per inner node, and per triangle "
+                   "a 4-B index, an int4 face (12 B used) and three float4 vertices (36 B used): a quarter "
+                   "of every 16-B load is padding",
+    "cuda": "the fast layout reads one 64-B node holding both children's boxes and links (all used) per "
+            "inner node and a 48-B triangle of three float4 (v0, e1, e2; v0.w holds the id, 40 B used)",
+}
 
 
 def _pct(x) -> str:
@@ -829,9 +842,12 @@ def summary_markdown(totals: dict, heat: dict | None = None, meta: dict | None =
         if by:
             parts = [f"{lv} {_fmt(r['bytes_per_ray'], '.0f')} B" for lv, r in by.items() if lv != "L1 all"]
             fetch = next((r for lv, r in by.items() if lv in ("L1 global loads", "L1 texture") and r["bytes"] > 0), None)
+            spr = t.get("global_sectors_per_request", NAN)
             out.append("- **Bytes per ray (chapter 6).** " + ", ".join(parts) + "."
                        + (f" Per BVH fetch (node visited or triangle tested) {_fmt(fetch['bytes_per_fetch'], '.1f')} B "
-                          f"at {fetch['level']}." if fetch and not math.isnan(fetch["bytes_per_fetch"]) else ""))
+                          f"at {fetch['level']}." if fetch and not math.isnan(fetch["bytes_per_fetch"]) else "")
+                       + (f" {_fmt(spr, '.1f')} 32-B sectors per warp-wide global load request." if not math.isnan(spr) else "")
+                       + (f" Layout: {LAYOUT_NOTES[backend]}." if backend in LAYOUT_NOTES else ""))
         out.append(f"- **Occupancy and memory.** achieved occupancy {_fmt(t['achieved_occupancy_pct'])}% "
                    f"(theoretical {_fmt(t['theoretical_occupancy_pct'])}%), {_fmt(t['registers_per_thread'], '.0f')} "
                    f"registers per thread, memory throughput {_fmt(t['memory_throughput_pct'])}% of peak "
