@@ -411,9 +411,13 @@ def short_name(kernel: str) -> str:
     return k.split()[-1] if k else "?"
 
 
+# Launched inside a frame but not part of its work: cupy's own elementwise/reduction kernels
+# (fills, sums) and the fast backend's launch gate (a spin that hides Python's launch gaps).
+HELPER_KERNELS = re.compile(r"^(cupy_.*|gate)$")
+
+
 def is_frame_kernel(kernel: str) -> bool:
-    """cupy's own elementwise/reduction kernels (fills, sums) are helpers, not the frame."""
-    return not short_name(kernel).startswith("cupy_")
+    return not HELPER_KERNELS.match(short_name(kernel))
 
 
 # ---------------------------------------------------------------------------- opcode mix

@@ -76,6 +76,7 @@ def test_raw_csv_skips_noise_reads_units_and_thousands():
     assert r["units"]["gpu__time_duration.sum"] == "ns"
     assert r["block"] == "(16, 16, 1)"
     assert prof.is_frame_kernel(recs[0]["kernel"]) and not prof.is_frame_kernel(recs[1]["kernel"])
+    assert not prof.is_frame_kernel("gate") and prof.is_frame_kernel("render_mega")
 
 
 def test_raw_csv_rejects_other_text():
