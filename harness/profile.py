@@ -74,6 +74,10 @@ EXTRA_METRICS = [
               "inter_thread_communication", "uniform")
 ]
 
+# Instruction-level (SASS-patching) metrics: not listed by --query-metrics, so asked for in a first
+# attempt only; opcodes with modifiers tell IMAD.SHL (a shift) from IMAD (a multiply-add).
+SASS_METRICS = ["sass__inst_executed_per_opcode", "sass__inst_executed_per_opcode_with_modifier_all"]
+
 # Warp stall reasons, and the names the thesis's Nsight (Pascal era) gave them.
 THESIS_STALL = {
     "long_scoreboard": "memory dependency",
@@ -201,7 +205,7 @@ def profile_backend(backend: str, scene: str, width: int, height: int, raw_dir, 
     check_profilable(backend)
     raw = Path(raw_dir)
     raw.mkdir(parents=True, exist_ok=True)
-    for stale in ("ncu_raw.csv", "ncu_source.csv", "ncu_details.csv", "target.json", "heat.npy"):
+    for stale in ("ncu_raw.csv", "ncu_instances.csv", "ncu_source.csv", "ncu_details.csv", "target.json", "heat.npy"):
         (raw / stale).unlink(missing_ok=True)
     rep = raw / "profile.ncu-rep"
     target = [sys.executable, TARGET, "--scene", scene, "--backend", backend, "--width", width,
@@ -223,20 +227,23 @@ def profile_backend(backend: str, scene: str, width: int, height: int, raw_dir, 
             base += ["--launch-skip", launch_skip]
         if launch_count is not None:
             base += ["--launch-count", launch_count]
-        r = _run(base + ["--metrics", ",".join(extras)] + target, log, timeout)
-        if r.returncode != 0 and "profile_target: error" not in r.stderr:
-            r = _run(base + target, log, timeout)  # an extra metric this ncu rejects: the set alone
+        # One unknown metric fails the whole run: fall back to fewer extras, then the set alone.
+        for attempt in (extras + SASS_METRICS, extras, []):
+            r = _run(base + (["--metrics", ",".join(attempt)] if attempt else []) + target, log, timeout)
+            if r.returncode == 0 or "profile_target: error" in r.stderr:
+                break
         if "profile_target: error" in r.stderr:
             raise RtbenchError(r.stderr.split("profile_target: error: ", 1)[1].splitlines()[0])
         if r.returncode != 0 or not rep.exists():
             raise RtbenchError(f"ncu failed on {backend}: {_ncu_error(r)} (log: {raw / 'ncu_log.txt'})")
         imp = [ncu, "--import", rep, "--csv", "--print-units", "base"]
-        r = _run(imp + ["--page", "raw", "--print-metric-instances", "details"], log, 300)
-        if r.returncode != 0:
-            r = _run(imp + ["--page", "raw"], log, 300)
+        r = _run(imp + ["--page", "raw"], log, 300)
         if r.returncode != 0 or '"ID"' not in r.stdout:
             raise RtbenchError(f"ncu --import failed: {_ncu_error(r)}")
         (raw / "ncu_raw.csv").write_text(r.stdout)
+        r = _run(imp + ["--page", "raw", "--print-metric-instances", "details"], log, 300)
+        if r.returncode == 0 and '"ID"' in r.stdout:
+            (raw / "ncu_instances.csv").write_text(r.stdout)
         r = _run(imp + ["--page", "source", "--print-source", "sass"], log, 300)
         if r.returncode == 0 and r.stdout.strip():
             (raw / "ncu_source.csv").write_text(r.stdout)
@@ -344,13 +351,19 @@ def _num(s):
         return NAN
     if _NUMBER.match(s):
         return float(s.replace(",", ""))
+    lead = s.split(" (", 1)[0]  # an instance export's cell, '158 (0: 158)': its aggregate
+    if lead != s and _NUMBER.match(lead):
+        return float(lead.replace(",", ""))
     return None
 
 
-def read_raw_csv(text: str) -> list[dict]:
+def read_raw_csv(text: str, instances: str | None = None) -> list[dict]:
     """Kernels from ``ncu --csv --page raw``: one dict per profiled kernel with 'id', 'kernel',
     'block', 'grid', 'metrics' {name: float or str} and 'units' {name: unit}. Lines ncu or the
-    application print before the table (==PROF==, warnings) are skipped."""
+    application print before the table (==PROF==, warnings) are skipped. ``instances``, the same
+    page exported with ``--print-metric-instances details``, adds the per-opcode histograms
+    (``rec['instances'][name]`` = the raw cell), matched by launch ID; scalars stay from the
+    plain export, which does not round them."""
     lines = text.splitlines()
     start = next((i for i, ln in enumerate(lines) if ln.startswith('"ID"')), None)
     if start is None:
@@ -368,10 +381,11 @@ def read_raw_csv(text: str) -> list[dict]:
             continue
         if not cells["ID"].strip().isdigit():
             continue
-        metrics = {}
+        metrics, raw = {}, {}
         for k, v in cells.items():
             if k in _ID_COLUMNS:
                 continue
+            raw[k] = v
             n = _num(v)
             metrics[k] = v if n is None else n
         out.append({
@@ -381,9 +395,21 @@ def read_raw_csv(text: str) -> list[dict]:
             "grid": cells.get("Grid Size", ""),
             "metrics": metrics,
             "units": units,
+            "raw": raw,
+            "instances": {k: v for k, v in raw.items() if "(" in v and ":" in v},
         })
     if not out:
         raise RtbenchError("Nsight Compute CSV holds no profiled kernel (did the frame launch any?)")
+    if instances:
+        try:
+            inst = {r["id"]: r for r in read_raw_csv(instances)}
+        except RtbenchError:
+            inst = {}
+        for r in out:
+            other = inst.get(r["id"])
+            if other is None or other["kernel"] != r["kernel"]:
+                continue
+            r["instances"] = {k: v for k, v in other["raw"].items() if "(" in v and ":" in v}
     return out
 
 
@@ -620,8 +646,9 @@ def instruction_rows(rec: dict, source: dict | None) -> list[dict]:
                 counts, how = dict(d), "sass source (thread instructions)"
                 break
     if not counts:
-        for mname in ("sass__thread_inst_executed_per_opcode", "sass__inst_executed_per_opcode"):
-            inst = parse_instances(rec["metrics"].get(mname))
+        for mname in ("sass__inst_executed_per_opcode_with_modifier_all", "sass__thread_inst_executed_per_opcode",
+                      "sass__inst_executed_per_opcode"):
+            inst = parse_instances(rec.get("instances", {}).get(mname) or rec["metrics"].get(mname))
             if inst:
                 for op, n in inst.items():
                     cat, _ = classify_opcode(op)
@@ -663,7 +690,8 @@ def bytes_rows(krows: list[dict], meta: dict) -> list[dict]:
 
 def load_raw(raw_dir) -> tuple[list[dict], dict, dict | None]:
     raw = Path(raw_dir)
-    recs = read_raw_csv((raw / "ncu_raw.csv").read_text())
+    inst = raw / "ncu_instances.csv"
+    recs = read_raw_csv((raw / "ncu_raw.csv").read_text(), inst.read_text() if inst.exists() else None)
     meta = json.loads((raw / "target.json").read_text()) if (raw / "target.json").exists() else {}
     src = read_source_csv((raw / "ncu_source.csv").read_text()) if (raw / "ncu_source.csv").exists() else None
     return recs, meta, src

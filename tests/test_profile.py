@@ -259,3 +259,14 @@ def test_stored_ncu_output(raw, tmp_path):
     shutil.copytree(raw, dst)
     write_outputs(tmp_path)
     assert (tmp_path / "fig5_6_stalls.png").is_file() and f"## {raw.name}" in (tmp_path / "summary.md").read_text()
+
+
+def test_instance_export_joins_by_id_and_keeps_plain_scalars():
+    plain = _synthetic_csv([("render", 2.5e6)]).replace('"(FFMA: 10; IMAD: 30; SHF: 8; LDG: 9)"', '"57"')
+    inst = plain.replace('"57"', '"57 (FFMA: 10; IMAD.SHL.U32: 30; SHF.R.U32: 8; LDG.E.128: 9)"')
+    inst = inst.replace('"2,500,000"', '"2.5e+06 (0: 2.5e+06)"')
+    (rec,) = prof.read_raw_csv(plain, inst)
+    assert rec["metrics"]["gpu__time_duration.sum"] == 2.5e6
+    assert prof._num("158 (0: 158)") == 158.0
+    mix = {r["category"]: r["count"] for r in prof.instruction_rows(rec, None)}
+    assert mix == {"fp32 fma": 10, "int shift": 38, "load global": 9}
