@@ -1,0 +1,341 @@
+"""Every GPU test and check in one run, for the device machine; writes one JSON report.
+
+    RTBENCH_COMMIT=$(git rev-parse HEAD) python scripts/gpu_check.py --out gpu-check.json
+
+1. pytest on tests/test_cuda*.py, then on the rest of the suite's tests marked ``gpu``;
+2. ``rtbench compare`` against Embree for each available CUDA backend (cuda-thesis, cuda) on
+   sphere, cow, stanford-bunny and plane:32768 at 640x480 and 1920x1080, plus PSNR of its frame
+   against numba's; the foundation thresholds decide;
+3. frame timings (CUDA events) on those scenes and the large scene plane:8000000;
+4. registers, stack and spills of every kernel: nvcc/ptxas for this GPU's architecture (both
+   builds: plain and -DCOUNTERS) and, for backends that tell, the attributes of the kernels as
+   loaded through NVRTC;
+5. metadata: GPU, driver, CUDA, cupy, numba, numpy, commit ($RTBENCH_COMMIT, else git), command, date.
+
+Exit status 0 when every test and check passed, 1 otherwise; the report is written either way.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import math
+import os
+import platform
+import re
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+import traceback
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:  # run as a plain script from a checkout
+    sys.path.insert(0, str(ROOT))
+
+CU_DIR = ROOT / "tracers" / "cuda"
+GPU_BACKENDS = ("cuda-thesis", "cuda")
+SCENES = ("sphere", "cow", "stanford-bunny", "plane:32768")
+RESOLUTIONS = ((640, 480), (1920, 1080))
+LARGE = "plane:8000000"
+VARIANTS = {"plain": (), "counters": ("-DCOUNTERS",)}
+
+
+# ---------------------------------------------------------------- compiler figures
+
+_ENTRY = re.compile(r"Compiling entry function '([^']+)' for '(sm_\w+)'")
+_PROPS = re.compile(r"Function properties for (\S+)")
+_FRAME = re.compile(r"(\d+) bytes stack frame, (\d+) bytes spill stores, (\d+) bytes spill loads")
+_USED = re.compile(r"Used (\d+) registers")
+
+
+def parse_ptxas(log: str) -> list[dict]:
+    """ptxas -v output -> one dict per (kernel, arch): registers, stack, spill stores/loads."""
+    out, cur, props_for = [], None, None
+    for line in log.splitlines():
+        m = _ENTRY.search(line)
+        if m:
+            cur = {"kernel": m.group(1), "arch": m.group(2), "registers": None,
+                   "stack_bytes": 0, "spill_stores": 0, "spill_loads": 0}
+            out.append(cur)
+            props_for = None
+            continue
+        m = _PROPS.search(line)
+        if m:
+            props_for = m.group(1)
+            continue
+        m = _FRAME.search(line)
+        if m and cur is not None and props_for == cur["kernel"]:
+            cur["stack_bytes"], cur["spill_stores"], cur["spill_loads"] = (int(g) for g in m.groups())
+            continue
+        m = _USED.search(line)
+        if m and cur is not None:
+            cur["registers"] = int(m.group(1))
+    return [u for u in out if u["registers"] is not None]
+
+
+def nvcc_usage(arch: str) -> dict:
+    """Per .cu file and build: ptxas's register/spill report for ``arch`` (e.g. sm_90)."""
+    nvcc = shutil.which("nvcc")
+    if nvcc is None:
+        return {"error": "nvcc not on PATH"}
+    res = {"nvcc": subprocess.run([nvcc, "--version"], capture_output=True, text=True).stdout.strip().splitlines()[-1:]}
+    with tempfile.TemporaryDirectory() as tmp:
+        for cu in sorted(CU_DIR.glob("*.cu")):
+            for variant, defines in VARIANTS.items():
+                cmd = [nvcc, "--std=c++17", "-I", str(CU_DIR), f"-arch={arch}", "--resource-usage",
+                       "-Werror", "all-warnings", *defines, "-cubin", "-o", str(Path(tmp) / "k.cubin"), str(cu)]
+                r = subprocess.run(cmd, capture_output=True, text=True)
+                log = r.stdout + r.stderr
+                res[f"{cu.name} ({variant})"] = {
+                    "ok": r.returncode == 0, "kernels": parse_ptxas(log),
+                    **({} if r.returncode == 0 else {"log": log[-2000:]})}
+    return res
+
+
+# ---------------------------------------------------------------- pytest
+
+def run_pytest(args: list[str], timeout: float) -> dict:
+    with tempfile.TemporaryDirectory() as tmp:
+        xml = Path(tmp) / "junit.xml"
+        cmd = [sys.executable, "-m", "pytest", "-q", "-rfEs", "-p", "no:cacheprovider", f"--junitxml={xml}", *args]
+        t0 = time.perf_counter()
+        try:
+            r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+            rc, log = r.returncode, r.stdout + r.stderr
+        except subprocess.TimeoutExpired as e:
+            so = e.stdout.decode(errors="replace") if isinstance(e.stdout, bytes) else e.stdout
+            rc, log = "timeout", so or ""
+        out = {"command": " ".join(cmd[1:]), "returncode": rc, "seconds": time.perf_counter() - t0,
+               "tests": [], "log_tail": log[-6000:]}
+        if xml.is_file():
+            for case in ET.parse(xml).getroot().iter("testcase"):
+                outcome, msg = "passed", None
+                for tag in ("failure", "error", "skipped"):
+                    el = case.find(tag)
+                    if el is not None:
+                        outcome = {"failure": "failed", "error": "error", "skipped": "skipped"}[tag]
+                        msg = (el.get("message") or "")[:500]
+                        break
+                out["tests"].append({"test": f"{case.get('classname')}::{case.get('name')}", "outcome": outcome,
+                                     "seconds": float(case.get("time") or 0), **({"message": msg} if msg else {})})
+    counts = {}
+    for t in out["tests"]:
+        counts[t["outcome"]] = counts.get(t["outcome"], 0) + 1
+    out["counts"] = counts
+    # pytest exit 5 = nothing collected (e.g. no other gpu tests yet): not a failure
+    out["passed"] = rc in (0, 5)
+    return out
+
+
+# ---------------------------------------------------------------- checks
+
+def _scene(spec, models):
+    from harness.scenes import load_scene
+
+    return load_scene(spec, models)
+
+
+def compare_checks(names, scenes, resolutions, models) -> list[dict]:
+    import tracers
+    from harness import bvh as bvhmod
+    from harness import compare, shading
+    from harness.camera import frame
+
+    ref = tracers.get("embree")
+    numba = tracers.get("numba")
+    rows, built, numba_img = [], {}, {}
+    for name in names:
+        b = tracers.get(name)
+        for spec in scenes:
+            for w, h in resolutions:
+                row = {"backend": name, "scene": spec, "width": w, "height": h}
+                try:
+                    if spec not in built:
+                        s = _scene(spec, models)
+                        built[spec] = (s, bvhmod.build(s))
+                    s, tree = built[spec]
+                    res = compare.compare(b, ref, s, w, h, bvh=tree)
+                    cam = frame(s, w, h)
+                    if (spec, w, h) not in numba_img:
+                        numba_img[(spec, w, h)] = numba.render(numba.prepare(s, bvh=tree), cam, w, h).image
+                    fr = b.render(b.prepare(s, bvh=tree), cam, w, h)
+                    p = shading.psnr(numba_img[(spec, w, h)], fr.image)
+                    res["psnr_vs_numba_db"] = p if math.isfinite(p) else None
+                    res["identical_to_numba"] = not math.isfinite(p)
+                    if p < compare.PSNR_MIN_DB:
+                        res["failures"].append(f"psnr_vs_numba_db {p:.2f} < {compare.PSNR_MIN_DB}")
+                    res["passed"] = not res["failures"]
+                    row.update(res)
+                except Exception as e:  # a crash is a failed check, recorded, not the end of the run
+                    row.update(passed=False, failures=[f"{type(e).__name__}: {str(e).splitlines()[0][:300] if str(e) else ''}"],
+                               traceback=traceback.format_exc()[-2000:])
+                rows.append(row)
+                print(f"compare {name:<12} {spec:<15} {w}x{h}: {'ok' if row['passed'] else row['failures']}", flush=True)
+        b.close()
+    return rows
+
+
+def timings(names, scenes, resolutions, models, frames: int) -> list[dict]:
+    """Median of ``frames`` warm frames per case: frame kernel (CUDA events) and end to end."""
+    import tracers
+    from harness import bvh as bvhmod
+    from harness.camera import frame
+
+    rows = []
+    for name in names:
+        b = tracers.get(name)
+        had_count = getattr(b, "count", None)
+        if had_count is not None:
+            b.count = False  # no counting launch inside the timing loop
+        for spec in scenes:
+            row = {"backend": name, "scene": spec}
+            try:
+                s = _scene(spec, models)
+                tree = bvhmod.build(s)
+                prep = b.prepare(s, bvh=tree)
+                row.update(triangles=s.n_triangles, nodes=len(tree.nodes), **prep.timings)
+                for w, h in resolutions:
+                    cam = frame(s, w, h)
+                    b.render(prep, cam, w, h)  # warm-up
+                    fr = [b.render(prep, cam, w, h) for _ in range(frames)]
+                    ms = statistics.median(f.timings["frame_ms"] for f in fr)
+                    row[f"{w}x{h}"] = {
+                        "frame_ms": ms, "fps": 1e3 / ms if ms > 0 else None,
+                        "end_to_end_ms": statistics.median(f.timings.get("end_to_end_ms", 0.0) for f in fr),
+                        "rays": fr[0].rays, "frames": frames}
+                del prep
+            except Exception as e:
+                row["error"] = f"{type(e).__name__}: {str(e)[:300]}"
+            rows.append(row)
+            print(f"timing  {name:<12} {spec:<15} {json.dumps({k: v for k, v in row.items() if 'x' in k})[:200]}", flush=True)
+        if had_count is not None:
+            b.count = had_count
+        b.close()
+    return rows
+
+
+def kernel_attributes(names) -> dict:
+    import tracers
+
+    out = {}
+    for name in names:
+        b = tracers.get(name)
+        if hasattr(b, "kernel_attributes"):
+            try:
+                out[name] = b.kernel_attributes()
+            except Exception as e:
+                out[name] = {"error": f"{type(e).__name__}: {str(e)[:300]}"}
+    return out
+
+
+# ---------------------------------------------------------------- metadata
+
+def _version(pkg):
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version(pkg)
+    except PackageNotFoundError:
+        return None
+
+
+def metadata(argv) -> dict:
+    meta = {"date_utc": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
+            "command": " ".join([Path(sys.executable).name, *sys.argv]) if argv is None else " ".join(argv),
+            "python": platform.python_version(), "platform": platform.platform(),
+            "numpy": _version("numpy"), "numba": _version("numba"), "embreex": _version("embreex")}
+    commit = os.environ.get("RTBENCH_COMMIT")
+    if not commit:
+        try:
+            commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True,
+                                    check=True).stdout.strip()
+        except Exception:
+            commit = None
+    meta["commit"] = commit
+    smi = shutil.which("nvidia-smi")
+    if smi:
+        r = subprocess.run([smi, "--query-gpu=name,driver_version,memory.total", "--format=csv,noheader"],
+                           capture_output=True, text=True)
+        meta["nvidia_smi"] = r.stdout.strip().splitlines()
+    try:
+        from tracers.cuda import device_info
+
+        meta.update(device_info())
+    except Exception as e:
+        meta["device_error"] = f"{type(e).__name__}: {str(e)[:300]}"
+    return meta
+
+
+def _clean(x):
+    """JSON without NaN/Infinity: non-finite floats become strings."""
+    if isinstance(x, dict):
+        return {str(k): _clean(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_clean(v) for v in x]
+    if isinstance(x, float) and not math.isfinite(x):
+        return str(x)
+    if hasattr(x, "item") and not isinstance(x, (str, bytes)):  # numpy scalars
+        return _clean(x.item())
+    return x
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--out", required=True, help="the JSON report to write")
+    p.add_argument("--models", default=None, help="models folder (else $RTBENCH_MODELS)")
+    p.add_argument("--frames", type=int, default=10, help="timed frames per case")
+    p.add_argument("--quick", action="store_true", help="640x480 only, no large scene, no suite-wide gpu tests")
+    p.add_argument("--no-pytest", action="store_true")
+    p.add_argument("--pytest-timeout", type=float, default=420.0, help="seconds per pytest run")
+    a = p.parse_args(argv)
+
+    import tracers
+
+    out = Path(a.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    report = {"meta": metadata(argv)}
+    avail = {n: tracers.availability(n) for n in GPU_BACKENDS}
+    report["backends"] = {n: ("available" if why is None else f"unavailable: {why}") for n, why in avail.items()}
+    names = [n for n, why in avail.items() if why is None]
+    resolutions = RESOLUTIONS[:1] if a.quick else RESOLUTIONS
+    ok = bool(names)
+
+    if not a.no_pytest:
+        files = sorted(str(f.relative_to(ROOT)) for f in (ROOT / "tests").glob("test_cuda*.py"))
+        report["pytest"] = {"cuda": run_pytest(files, a.pytest_timeout)}
+        if not a.quick:
+            ignore = [f"--ignore={f}" for f in files]
+            report["pytest"]["suite_gpu"] = run_pytest(["tests", "-m", "gpu", *ignore], a.pytest_timeout)
+        for k, r in report["pytest"].items():
+            ok &= r["passed"]
+            print(f"pytest {k}: rc {r['returncode']} {r['counts']} in {r['seconds']:.0f} s", flush=True)
+
+    if names:
+        report["compare"] = compare_checks(names, SCENES, resolutions, a.models)
+        ok &= all(r["passed"] for r in report["compare"])
+        report["timings"] = timings(names, SCENES + (() if a.quick else (LARGE,)), resolutions, a.models, a.frames)
+        ok &= not any("error" in r for r in report["timings"])
+        report["kernel_attributes"] = kernel_attributes(names)
+    cc = report["meta"].get("compute_capability")
+    if cc:
+        report["ptxas"] = nvcc_usage("sm_" + cc.replace(".", ""))
+        ok &= all(v.get("ok", True) for v in report["ptxas"].values() if isinstance(v, dict))
+    report["passed"] = bool(ok)
+    report["seconds"] = time.perf_counter() - t0
+
+    tmp = out.with_suffix(out.suffix + ".tmp")
+    tmp.write_text(json.dumps(_clean(report), indent=1) + "\n")
+    tmp.replace(out)
+    print(f"{out}: {'PASSED' if ok else 'FAILED'} in {report['seconds']:.0f} s", flush=True)
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,56 @@
+"""Every .cu file under tracers/cuda compiles with nvcc for sm_80 and sm_90 without a warning,
+plain and with -DCOUNTERS (the counting build). Needs nvcc, not a GPU."""
+
+from __future__ import annotations
+
+import importlib.util
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+CU_DIR = ROOT / "tracers" / "cuda"
+FILES = sorted(CU_DIR.glob("*.cu"))
+VARIANTS = {"plain": (), "counters": ("-DCOUNTERS",)}
+ARCHS = ("sm_80", "sm_90")
+NVCC = shutil.which("nvcc")
+
+needs_nvcc = pytest.mark.skipif(NVCC is None, reason="nvcc not on PATH (install the CUDA toolkit)")
+
+
+def _gpu_check():
+    spec = importlib.util.spec_from_file_location("gpu_check", ROOT / "scripts" / "gpu_check.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def nvcc_cmd(cu: Path, out: Path, defines=()):
+    gencode = [a for arch in ARCHS for a in ("-gencode", f"arch=compute_{arch[3:]},code={arch}")]
+    return [NVCC, "--std=c++17", "-I", str(CU_DIR), *gencode, "-Werror", "all-warnings",
+            "--ptxas-options=-v", *defines, "-c", str(cu), "-o", str(out)]
+
+
+@needs_nvcc
+@pytest.mark.parametrize("variant", list(VARIANTS))
+@pytest.mark.parametrize("cu", FILES, ids=[f.name for f in FILES])
+def test_compiles_without_warnings(cu, variant, tmp_path):
+    r = subprocess.run(nvcc_cmd(cu, tmp_path / "k.o", VARIANTS[variant]), capture_output=True, text=True,
+                       timeout=900)
+    log = r.stdout + r.stderr
+    assert r.returncode == 0, f"nvcc failed on {cu.name} ({variant}):\n{log[-4000:]}"
+    assert "warning" not in log.lower(), f"{cu.name} ({variant}) compiles with warnings:\n{log[-4000:]}"
+    # ptxas reported every kernel for both architectures, in the form gpu_check parses
+    usage = _gpu_check().parse_ptxas(log)
+    assert usage, f"no ptxas report in the log of {cu.name}"
+    assert {u["arch"] for u in usage} == set(ARCHS)
+    for u in usage:
+        assert u["registers"] > 0 and u["spill_stores"] >= 0, u
+
+
+def test_every_cu_is_listed():
+    """The .cu files found are the ones shipped as package data (tracers.cuda: *.cu, *.cuh)."""
+    assert (CU_DIR / "thesis.cu") in FILES
+    assert (CU_DIR / "common.cuh").is_file()

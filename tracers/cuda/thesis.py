@@ -1,0 +1,252 @@
+"""`cuda-thesis`: the thesis's ray tracer (chapter 4) on the GPU, through cupy.
+
+One kernel per frame in 2D blocks (16x16 as the thesis; ``block`` is settable for the block-size
+experiment), one thread per pixel, rays made on the GPU from the CPU's camera parameters, the BVH
+in the thesis's three arrays (bounds, info, triangle index list), the image written to a GPU
+buffer (see :meth:`ThesisBackend.frame_gpu`) that leaves the GPU only when rendered to a Frame.
+
+Timings: ``Prepared.timings`` = build_ms (CPU BVH), upload_ms; ``Frame.timings`` = frame_ms (the
+frame kernel, CUDA events), download_ms, end_to_end_ms (camera upload + kernel + download, wall
+clock), count_ms (the counting launch, outside the others). Counters: hits and shadow rays come
+from the timed frame itself (flag bits in the image's alpha byte); nodes visited and triangles
+tested from a second launch of a build with -DCOUNTERS, so the timed kernel carries no counters.
+With ``count`` on (the default) every render and trace makes that second launch, and Frame.heat
+(per-pixel nodes + triangles) comes from it; ``count = False`` skips it (no heat, and counters
+only hits and shadow_rays).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from harness import bvh as bvhmod
+from harness.bvh.flatten import to_thesis
+from harness.camera import AMBIENT, BACKGROUND, check_resolution
+from harness.errors import RtbenchError
+
+from ..base import Backend, Frame, Hits, Prepared
+from . import alloc, device_info, load_module, to_device
+from . import unavailable as _unavailable
+
+F32 = np.float32
+I32 = np.int32
+TRACE_BLOCK = 256  # threads per block of the batched trace kernel (compare, not the frame)
+KERNELS = ("render", "trace", "rays")
+
+
+def unavailable() -> str | None:
+    return _unavailable()
+
+
+def _gpu_ms(start, end) -> float:
+    import cupy
+
+    end.synchronize()
+    return float(cupy.cuda.get_elapsed_time(start, end))
+
+
+def _events():
+    import cupy
+
+    return cupy.cuda.Event(), cupy.cuda.Event()
+
+
+class ThesisBackend(Backend):
+    name = "cuda-thesis"
+    kind = "gpu"
+    counts = True
+
+    def __init__(self, block=(16, 16), count: bool = True):
+        self.block = tuple(block)
+        self.count = count
+
+    def _kernel(self, name: str, counters: bool = False):
+        return load_module("thesis.cu", ("-DCOUNTERS",) if counters else ()).get_function(name)
+
+    def _block(self) -> tuple[int, int, int]:
+        try:
+            bx, by = (int(v) for v in self.block)
+        except (TypeError, ValueError):
+            raise RtbenchError(f"block must be two whole numbers (bx, by), got {self.block!r}") from None
+        if bx <= 0 or by <= 0 or bx * by > 1024:
+            raise RtbenchError(f"block {bx}x{by}: each side must be positive and bx*by <= 1024")
+        return bx, by, 1
+
+    def describe(self):
+        info = device_info()
+        info["block"] = "x".join(str(b) for b in self.block)
+        return info
+
+    def prepare(self, scene, bvh=None, builder="binned"):
+        import cupy
+
+        if bvh is None:
+            bvh = bvhmod.build(scene, builder)
+        bounds, info = to_thesis(bvh.nodes)
+        verts = np.zeros((len(scene.vertices), 4), F32)
+        verts[:, :3] = scene.vertices
+        faces = np.zeros((scene.n_triangles, 4), I32)
+        faces[:, :3] = scene.faces
+        host = {
+            "bounds": bounds.view(F32).reshape(-1, 12),
+            "info": info.view(I32).reshape(-1, 4),
+            "index": np.ascontiguousarray(bvh.tri_order, I32),
+            "verts": verts,
+            "faces": faces,
+        }
+        for c in (False, True):  # compile both builds now, not inside a timed frame
+            for k in KERNELS:
+                self._kernel(k, c)
+        cupy.cuda.Device().synchronize()
+        t0 = time.perf_counter()
+        data = {k: to_device(v, f"the scene's {k} ({scene.name}, {scene.n_triangles} triangles)")
+                for k, v in host.items()}
+        cupy.cuda.Device().synchronize()
+        upload_ms = (time.perf_counter() - t0) * 1e3
+        data["n_nodes"] = len(bvh.nodes)
+        return Prepared(scene, data, {"build_ms": bvh.build_s * 1e3, "upload_ms": upload_ms}, bvh.stats)
+
+    @staticmethod
+    def _scene_args(prep):
+        d = prep.data
+        return (d["bounds"], d["info"], d["index"], d["verts"], d["faces"])
+
+    @staticmethod
+    def _rows(rows, height):
+        if rows is None:
+            return 0, height
+        try:
+            y0, y1 = (int(r) for r in rows)
+        except (TypeError, ValueError):
+            raise RtbenchError(f"rows must be (first, end), got {rows!r}") from None
+        if not 0 <= y0 < y1 <= height:
+            raise RtbenchError(f"rows {y0}..{y1} not inside the image's 0..{height}")
+        return y0, y1
+
+    def _frame_args(self, prep, cam, width, height, y0, n_rows, out, heat=None):
+        scene = prep.scene
+        ar, ag, ab = (F32(c) for c in scene.color)
+        bg = tuple(F32(c) for c in BACKGROUND)
+        args = (*self._scene_args(prep), cam, I32(width), I32(height), I32(y0), I32(n_rows),
+                F32(scene.ray_epsilon), ar, ag, ab, F32(AMBIENT), *bg, out)
+        return args + ((heat,) if heat is not None else ())
+
+    def frame_gpu(self, prep, camera, width, height, rows=None):
+        """Launch the frame kernel and leave the image on the GPU: returns (device uchar4 image
+        (rows, width, 4), alpha = hit | shadow << 1), kernel ms from CUDA events)."""
+        width, height = check_resolution(width, height)
+        y0, y1 = self._rows(rows, height)
+        bx, by, _ = self._block()
+        cam = to_device(camera.params(), "camera parameters")
+        out = alloc((y1 - y0, width, 4), np.uint8, f"a {width}x{y1 - y0} image")
+        grid = (-(-width // bx), -(-(y1 - y0) // by), 1)
+        start, end = _events()
+        start.record()
+        self._kernel("render")(grid, (bx, by, 1), self._frame_args(prep, cam, width, height, y0, y1 - y0, out))
+        end.record()
+        return out, _gpu_ms(start, end)
+
+    def render(self, prep, camera, width, height, rows=None):
+        t0 = time.perf_counter()
+        out, frame_ms = self.frame_gpu(prep, camera, width, height, rows)
+        t1 = time.perf_counter()
+        host = out.get()
+        t2 = time.perf_counter()
+        img = np.ascontiguousarray(host[:, :, :3])
+        flags = host[:, :, 3]
+        hits = int(np.count_nonzero(flags & 1))
+        shadow = int(np.count_nonzero(flags & 2))
+        timings = {"frame_ms": frame_ms, "download_ms": (t2 - t1) * 1e3, "end_to_end_ms": (t2 - t0) * 1e3}
+        counters = {"hits": hits, "shadow_rays": shadow}
+        heat = None
+        if self.count:
+            heat, nodes, tris, timings["count_ms"] = self._count_frame(prep, camera, width, height, rows)
+            counters.update(nodes_visited=nodes, tris_tested=tris)
+        return Frame(img, rays=img.shape[0] * img.shape[1] + shadow, timings=timings, counters=counters, heat=heat)
+
+    def _count_frame(self, prep, camera, width, height, rows):
+        """The -DCOUNTERS build of the same frame: per-pixel (nodes, tris), summed on the GPU."""
+        width, height = check_resolution(width, height)
+        y0, y1 = self._rows(rows, height)
+        bx, by, _ = self._block()
+        cam = to_device(camera.params(), "camera parameters")
+        out = alloc((y1 - y0, width, 4), np.uint8, f"a {width}x{y1 - y0} image")
+        heat = alloc((y1 - y0, width, 2), np.int32, "the counters")
+        grid = (-(-width // bx), -(-(y1 - y0) // by), 1)
+        start, end = _events()
+        start.record()
+        self._kernel("render", True)(grid, (bx, by, 1),
+                                     self._frame_args(prep, cam, width, height, y0, y1 - y0, out, heat))
+        end.record()
+        ms = _gpu_ms(start, end)
+        sums = heat.sum(axis=(0, 1), dtype=np.int64).get()
+        return (heat[:, :, 0] + heat[:, :, 1]).get(), int(sums[0]), int(sums[1]), ms
+
+    def _launch_trace(self, prep, o, d, tm, any_hit, counters):
+        n = o.shape[0]
+        t = alloc(n, F32, "hit distances")
+        tri = alloc(n, I32, "hit triangles")
+        u = alloc(n, F32, "hit u")
+        v = alloc(n, F32, "hit v")
+        extra = (alloc(n, I32, "node counters"), alloc(n, I32, "triangle counters")) if counters else ()
+        args = (*self._scene_args(prep), o, d, tm, I32(n), I32(1 if any_hit else 0), t, tri, u, v, *extra)
+        start, end = _events()
+        start.record()
+        self._kernel("trace", counters)((-(-n // TRACE_BLOCK), 1, 1), (TRACE_BLOCK, 1, 1), args)
+        end.record()
+        return (t, tri, u, v, *extra), _gpu_ms(start, end)
+
+    def _upload_rays(self, origins, dirs, tmax):
+        o = np.ascontiguousarray(origins, F32).reshape(-1, 3)
+        d = np.ascontiguousarray(dirs, F32).reshape(-1, 3)
+        n = len(o)
+        if d.shape != o.shape:
+            raise RtbenchError(f"origins {o.shape} and directions {d.shape} differ in shape")
+        tm = np.full(n, np.inf, F32) if tmax is None else np.array(np.broadcast_to(tmax, (n,)), F32)
+        return to_device(o, f"{n} ray origins"), to_device(d, f"{n} ray directions"), to_device(tm, "ray tmax")
+
+    def trace(self, prep, origins, dirs, tmax=None):
+        o, d, tm = self._upload_rays(origins, dirs, tmax)
+        n = o.shape[0]
+        if n == 0:
+            e = np.empty(0, F32)
+            return Hits(e, np.empty(0, I32), e, e, np.empty(0, I32), np.empty(0, I32), 0.0)
+        (t, tri, u, v), ms = self._launch_trace(prep, o, d, tm, False, False)
+        nv = nt = None
+        if self.count:
+            (_, _, _, _, cnv, cnt), _ = self._launch_trace(prep, o, d, tm, False, True)
+            nv, nt = cnv.get(), cnt.get()
+        return Hits(t.get(), tri.get(), u.get(), v.get(), nv, nt, trace_ms=ms)
+
+    def occluded(self, prep, origins, dirs, tmax):
+        o, d, tm = self._upload_rays(origins, dirs, tmax)
+        if o.shape[0] == 0:
+            return np.empty(0, bool)
+        (_, tri, _, _), _ = self._launch_trace(prep, o, d, tm, True, False)
+        return tri.get() >= 0
+
+    def rays_gpu(self, camera, width, height, rows=None):
+        """The primary rays exactly as the frame kernel makes them, as host (N,3) arrays (tests)."""
+        width, height = check_resolution(width, height)
+        y0, y1 = self._rows(rows, height)
+        bx, by, _ = self._block()
+        n = (y1 - y0) * width
+        cam = to_device(camera.params(), "camera parameters")
+        o = alloc((n, 3), F32, "ray origins")
+        d = alloc((n, 3), F32, "ray directions")
+        grid = (-(-width // bx), -(-(y1 - y0) // by), 1)
+        self._kernel("rays")(grid, (bx, by, 1), (cam, I32(width), I32(height), I32(y0), I32(y1 - y0), o, d))
+        return o.get(), d.get()
+
+    def kernel_attributes(self) -> dict:
+        """Registers and local memory of the kernels as loaded (NVRTC build), both builds."""
+        out = {}
+        for c in (False, True):
+            for k in KERNELS:
+                f = self._kernel(k, c)
+                out[k + (" (COUNTERS)" if c else "")] = {
+                    "registers": int(f.num_regs), "local_bytes": int(f.local_size_bytes),
+                    "max_threads_per_block": int(f.max_threads_per_block)}
+        return out
