@@ -13,7 +13,7 @@ Layout of a profile folder (``rtbench profile --out DIR``)::
     DIR/raw/<backend>/ncu_raw.csv      ncu --page raw (one row per profiled kernel)
     DIR/raw/<backend>/ncu_source.csv   ncu --page source --print-source sass (opcode mix), if any
     DIR/raw/<backend>/target.json      what was rendered: rays, counters, device facts
-    DIR/raw/<backend>/heat.npy         per-pixel nodes visited + triangles tested
+    DIR/raw/<backend>/heat.npz         per-pixel nodes visited + triangles tested
     DIR/kernels.csv flops.csv stalls.csv instructions.csv bytes_per_ray.csv   the tidy tables
 
 The tidy tables are a pure function of ``raw/`` (``build_tables``), so a profile captured on a GPU
@@ -205,12 +205,12 @@ def profile_backend(backend: str, scene: str, width: int, height: int, raw_dir, 
     check_profilable(backend)
     raw = Path(raw_dir)
     raw.mkdir(parents=True, exist_ok=True)
-    for stale in ("ncu_raw.csv", "ncu_instances.csv", "ncu_source.csv", "ncu_details.csv", "target.json", "heat.npy"):
+    for stale in ("ncu_raw.csv", "ncu_instances.csv", "ncu_source.csv", "ncu_details.csv", "target.json", "heat.npz"):
         (raw / stale).unlink(missing_ok=True)
     rep = raw / "profile.ncu-rep"
     target = [sys.executable, TARGET, "--scene", scene, "--backend", backend, "--width", width,
               "--height", height, "--builder", builder, "--warmup", warmup, "--frames", frames,
-              "--meta", raw / "target.json", "--heat", raw / "heat.npy"]
+              "--meta", raw / "target.json", "--heat", raw / "heat.npz"]
     if models:
         target += ["--models", models]
     with open(raw / "ncu_log.txt", "w") as log:

@@ -6,7 +6,7 @@ without guessing launch counts. Writes a JSON of what was rendered (rays and cou
 profiled frames, the unprofiled warm-up timings, device facts) and the per-pixel heat map.
 
     python3 scripts/profile_target.py --scene cow --backend cuda-thesis --width 1024 --height 768 \
-        --meta target.json --heat heat.npy
+        --meta target.json --heat heat.npz
 """
 
 from __future__ import annotations
@@ -48,7 +48,7 @@ def main(argv=None) -> int:
     if a.heat and heat is not None:
         import numpy as np
 
-        np.save(a.heat, heat)
+        np.savez_compressed(a.heat, heat=np.asarray(heat, np.int32))  # small enough to commit
     print(f"profile_target: {info['backend']} {info['scene']} {info['width']}x{info['height']}: "
           f"{info['profiled_frames']} frame(s), {info['rays']} rays")
     return 0

@@ -61,7 +61,7 @@ def _profile_dir(tmp_path, text, meta=None, backend="cuda-thesis"):
                     "counters": {"nodes_visited": 30000, "tris_tested": 10000},
                     "device": {"gpu": "test GPU", "sms": 2, "clock_mhz": 1000.0, "fp32_peak_gflops": 512.0}}
     (raw / "target.json").write_text(json.dumps(meta))
-    np.save(raw / "heat.npy", np.arange(48 * 64).reshape(48, 64) % 50)
+    np.savez_compressed(raw / "heat.npz", heat=np.arange(48 * 64).reshape(48, 64) % 50)
     return tmp_path
 
 
@@ -229,7 +229,7 @@ def test_heatmap_only_numba(tmp_path, capsys):
     rc = main(["profile", "--heatmap-only", "--scene", "sphere", "--backend", "numba", "--width", "48",
                "--height", "32", "--out", str(out)])
     assert rc == 0, capsys.readouterr().err
-    heat = np.load(out / "raw" / "numba" / "heat.npy")
+    heat = np.load(out / "raw" / "numba" / "heat.npz")["heat"]
     assert heat.shape == (32, 48) and heat.min() >= 1  # every ray visits at least the root
     assert (out / "heat_numba.png").stat().st_size > 0
     assert "numba: mean" in (out / "summary.md").read_text()

@@ -38,7 +38,7 @@ def _heatmap(args, backend, raw: Path, w, h):
     if heat is None:
         raise RtbenchError(f"backend '{backend}' does not count nodes and triangles: no heat map")
     raw.mkdir(parents=True, exist_ok=True)
-    np.save(raw / "heat.npy", heat)
+    np.savez_compressed(raw / "heat.npz", heat=np.asarray(heat, np.int32))
     (raw / "target.json").write_text(json.dumps(info, indent=2, default=str))
 
 
@@ -56,8 +56,8 @@ def write_outputs(out: Path) -> list[str]:
     for raw in sorted(p for p in (out / "raw").glob("*") if p.is_dir()):
         if (raw / "target.json").exists():
             meta[raw.name] = json.loads((raw / "target.json").read_text())
-        if (raw / "heat.npy").exists():
-            hm = np.load(raw / "heat.npy")
+        if (raw / "heat.npz").exists():
+            hm = np.load(raw / "heat.npz")["heat"]
             m = meta.get(raw.name, {})
             name = f"heat_{raw.name}.png"
             plots.plot_heatmap(hm, out / name, f"{raw.name}: {m.get('scene', '?')} "
