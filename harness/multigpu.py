@@ -141,7 +141,12 @@ class SplitRenderer:
         out = []
         for i, b in enumerate(self.backends):
             with _device_context(self.fake, i):
-                out.append({"device": i, **b.describe()})
+                info = {"device": i, **b.describe()}
+                if not self.fake:  # a backend's describe() may name GPU 0 whatever is current
+                    from tracers.cuda import device_info
+
+                    info.update(device_info(i))
+                out.append(info)
         return out
 
     def _render_device(self, i, my_bands, camera, width, height):

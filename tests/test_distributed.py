@@ -103,3 +103,24 @@ def test_runner_cell_failure_is_recorded_not_raised(client, tmp_path):
     assert [f["cell"] for f in failures] == [cells[0].label] and "plane:4" in failures[0]["error"]
     assert [p.name for p in (tmp_path / "cells").iterdir()] == [f"{cells[1].key}.json"]
     assert prog.done == 2
+
+
+def test_one_worker_per_gpu_without_dask_cuda(monkeypatch):
+    """The fallback GPU cluster (plain Dask parts): one single-threaded worker per GPU, each
+    seeing only its own GPU. Started on CPU here: only the environment is checked."""
+    import os
+    import sys
+
+    from distributed import Client
+
+    monkeypatch.setitem(sys.modules, "dask_cuda", None)  # as if dask-cuda were not installed
+    cl, how = dist._gpu_cluster(2)
+    try:
+        assert how == "spec"
+        with Client(cl) as c:
+            c.wait_for_workers(2, timeout=60)
+            seen = c.run(lambda: os.environ.get("CUDA_VISIBLE_DEVICES"))
+            assert sorted(seen.values()) == ["0", "1"]
+            assert all(w["nthreads"] == 1 for w in c.scheduler_info()["workers"].values())
+    finally:
+        cl.close()
