@@ -110,7 +110,8 @@ def cmd_profile(args):
                 prof.profile_backend(b, args.scene, w, h, raw, builder=args.builder, models=args.models,
                                      warmup=args.warmup, frames=args.frames, kernel_regex=args.kernel,
                                      clock_control=args.clock_control, section_set=args.set,
-                                     launch_skip=args.launch_skip, launch_count=args.launch_count)
+                                     launch_skip=args.launch_skip, launch_count=args.launch_count,
+                                     timeout=args.timeout)
     elif not (out / "raw").is_dir():
         raise RtbenchError(f"{out}: no raw/ folder to re-parse")
     for line in write_outputs(out):
@@ -137,6 +138,7 @@ def register(sub):
     p.add_argument("--clock-control", default="none", choices=["none", "base"],
                    help="ncu clock control (default none: the GPU's own clocks, as in timed runs)")
     p.add_argument("--set", default="full", help="ncu section set (default full)")
+    p.add_argument("--timeout", type=_count, default=540, help="seconds one ncu run may take (default 540)")
     p.add_argument("--heatmap-only", action="store_true",
                    help="no ncu: render one frame and draw its BVH cost heat map (any backend that counts)")
     p.add_argument("--reparse", action="store_true", help="rebuild tables, plots and summary from DIR/raw/")
