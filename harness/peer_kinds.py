@@ -11,9 +11,9 @@ harness.shading, so every backend answers its own frame's queries. ``shadow_ms``
 backend's ``last_occluded_ms`` when it sets one after ``occluded()`` (GPU time of the launch),
 else the wall time of the call (``shadow_timing`` says which).
 
-Memory: ``mem_bytes`` is what preparing the scene took: device memory (free before minus free
-after, device-wide, via cupy) for GPU backends, resident set growth for CPU ones. The
-allocators' caches are emptied first; what other processes do on the GPU meanwhile is noise.
+Memory: ``mem_bytes`` is what preparing the scene took: for GPU backends device memory in use
+after minus before (device-wide, via cupy, allocator caches emptied first: see _gpu_used), for
+CPU backends the growth of the resident set. Other processes on the same GPU would be noise.
 """
 
 from __future__ import annotations
@@ -29,9 +29,13 @@ from . import shading
 from .camera import frame
 
 
-def _gpu_free() -> int | None:
-    """Free device memory after handing every allocator's cache back (cupy's pool, Dr.Jit's
-    cache; Warp's stream-ordered pool releases at a synchronize, its threshold being 0)."""
+POOL_RESERVED, POOL_USED = 5, 7  # cudaMemPoolAttrReservedMemCurrent, cudaMemPoolAttrUsedMemCurrent
+
+
+def _gpu_used() -> int | None:
+    """Device memory in use, device-wide, after handing every allocator's cache back: cupy's
+    pool, Dr.Jit's cache, and the device's default stream-ordered pool (Warp's; trimmed, and its
+    reserved-but-unused bytes not counted)."""
     gc.collect()
     try:
         if "drjit" in sys.modules:
@@ -43,8 +47,18 @@ def _gpu_free() -> int | None:
     try:
         import cupy
 
+        rt = cupy.cuda.runtime
         cupy.get_default_memory_pool().free_all_blocks()
-        return int(cupy.cuda.runtime.memGetInfo()[0])
+        rt.deviceSynchronize()
+        idle = 0
+        try:
+            pool = rt.deviceGetDefaultMemPool(cupy.cuda.Device().id)
+            rt.memPoolTrimTo(pool, 0)
+            idle = int(rt.memPoolGetAttribute(pool, POOL_RESERVED)) - int(rt.memPoolGetAttribute(pool, POOL_USED))
+        except Exception:  # no stream-ordered pool here: memGetInfo alone
+            pass
+        free, total = rt.memGetInfo()
+        return int(total - free - idle)
     except Exception:  # no cupy or no GPU: no device figure
         return None
 
@@ -65,11 +79,11 @@ def _prepared_with_memory(ctx):
     ctx._prep.clear()  # what prepared() does anyway: free the last backend's copy first
     gc.collect()
     gpu = b.kind == "gpu"
-    before = _gpu_free() if gpu else _rss()
+    before = _gpu_used() if gpu else _rss()
     prep = ctx.prepared()
-    after = _gpu_free() if gpu else _rss()
+    after = _gpu_used() if gpu else _rss()
     if before is not None and after is not None:
-        prep.timings["mem_bytes"] = max(0, (before - after) if gpu else (after - before))
+        prep.timings["mem_bytes"] = max(0, after - before)
     return prep
 
 

@@ -23,6 +23,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import tracers  # noqa: E402
 from harness import peer_kinds, runner  # noqa: E402
+from harness.camera import frame  # noqa: E402
 from harness.compare import compare  # noqa: E402
 from harness.scenes import load_scene  # noqa: E402
 
@@ -101,12 +102,15 @@ def main(argv=None):
                 row["shadow_ms_all"] = [x["shadow_ms"] for x in t["samples"]]
                 row["shadow_only_rays"] = t["samples"][0]["shadow_only_rays"]
                 row["rays"] = t["samples"][0]["rays"]
+                if n == "optix":  # the launches of one frame and their GPU ms, from Dr.Jit's history
+                    live[n].render(ctx.prepared(), frame(s, w, h), w, h)
+                    row["frame_launches_ms"] = live[n].last_launches
                 del ctx
             except Exception as e:
                 row = {"backend": n, "scene": spec, "width": w, "height": h, **_err(e)}
             res["timings"].append(row)
             print("timing", n, spec, f"{w}x{h}", {k: row.get(k) for k in ("fps", "frame_ms", "primary_rays_per_s",
-                  "shadow_rays_per_s", "build_ms", "mem_bytes", "error")}, flush=True)
+                  "shadow_rays_per_s", "build_ms", "mem_bytes", "frame_launches_ms", "error")}, flush=True)
             runner._free_gpu()
     (out / "smoke.json").write_text(json.dumps(res, indent=1, default=str))
     print(f"wrote {out / 'smoke.json'}")

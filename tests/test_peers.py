@@ -60,13 +60,13 @@ def test_unavailable_says_what_to_install(monkeypatch):
     import tracers.optix as to
     import tracers.warp as tw
 
+    for n in ("warp", "optix"):  # first: the registry caches what it is told
+        why = tracers.availability(n)
+        assert why is None or (isinstance(why, str) and why)
     monkeypatch.setattr(tw, "wp", None)
     assert "warp-lang" in tw.unavailable()
     monkeypatch.setattr(to, "mi", None)
     assert "mitsuba" in to.unavailable.__wrapped__()
-    for n in ("warp", "optix"):
-        why = tracers.availability(n)
-        assert why is None or (isinstance(why, str) and why)
 
 
 # --- the CPU twins: the contract and Embree's answers ----------------------------------------------

@@ -99,7 +99,8 @@ class OptixBackend(Backend):
             dr.eval(*values)
             dr.sync_thread()
             hist = dr.kernel_history([dr.KernelType.JIT])
-        return float(sum(h.get("execution_time", 0.0) for h in hist))
+        self.last_launches = [float(h.get("execution_time", 0.0)) for h in hist]  # ms per launch
+        return float(sum(self.last_launches))
 
     def _float(self, a, what):
         try:
