@@ -143,3 +143,20 @@ def test_multigpu_run_script_fake_devices(tmp_path, models_dir):
     assert {"machine", "versions", "git", "start", "end"} <= set(doc)
     assert mod.main(["--fake", "2", "--gpus", "3", "--out", str(tmp_path / "x.json")]) == 2
     assert not (tmp_path / "x.json").exists()
+
+
+def test_render_verb_gpus_same_png(monkeypatch, tmp_path, models_dir, capsys):
+    """`rtbench render --gpus 2`, with numba standing in for a CUDA backend on 2 fake GPUs."""
+    from harness import cli
+
+    real = multigpu.SplitRenderer
+    monkeypatch.setattr(multigpu, "gpu_count", lambda: 2)
+    monkeypatch.setattr(multigpu, "CUDA_BACKENDS", ("numba",))
+    monkeypatch.setattr(multigpu, "SplitRenderer", lambda *a, **k: real(*a, fake=True, **k))
+    common = ["--scene", "cow", "--backend", "numba", "--width", "64", "--height", "48", "--models", str(models_dir)]
+    assert cli.main(["render", *common, "--gpus", "2", "--bands-per-gpu", "2", "--out", str(tmp_path / "a.png")]) == 0
+    assert "x2 GPUs" in capsys.readouterr().out
+    assert cli.main(["render", *common, "--out", str(tmp_path / "b.png")]) == 0
+    assert (tmp_path / "a.png").read_bytes() == (tmp_path / "b.png").read_bytes()
+    assert cli.main(["render", *common, "--gpus", "3", "--out", str(tmp_path / "c.png")]) == 2
+    assert "only 2 device(s)" in capsys.readouterr().err and not (tmp_path / "c.png").exists()

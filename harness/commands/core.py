@@ -75,6 +75,8 @@ def cmd_render(args):
     from ..camera import frame
     from ..imageio import save_png
 
+    if getattr(args, "gpus", None):
+        return _render_split(args)
     backend, scene, w, h = _setup(args)
     prep = backend.prepare(scene, bvh=None if backend.name == "embree" else build(scene, args.builder))
     cam = frame(scene, w, h)
@@ -84,6 +86,29 @@ def cmd_render(args):
     ms = fr.timings.get("frame_ms", 0.0)
     print(f"{args.out}: {scene.name} ({scene.n_triangles} triangles) {w}x{h} on {backend.name}: "
           f"{ms:.2f} ms/frame ({1e3 / ms if ms else 0:.1f} FPS), {fr.rays} rays")
+    return 0
+
+
+def _render_split(args):
+    """render --gpus N|all: the frame split across GPUs (harness.multigpu)."""
+    from .. import multigpu
+    from ..camera import check_resolution, frame
+    from ..imageio import save_png
+    from ..scenes import load_scene
+
+    w, h = check_resolution(args.width, args.height)
+    n = multigpu.resolve(args.backend, args.gpus)
+    scene = load_scene(args.scene, args.models)
+    cam = frame(scene, w, h)
+    with multigpu.SplitRenderer(args.backend, scene, n, builder=args.builder,
+                                bands_per_device=args.bands_per_gpu) as r:
+        r.render(cam, w, h)  # warm-up (JIT, module load on every GPU)
+        fr = r.render(cam, w, h)
+    save_png(args.out, fr.image)
+    ms = fr.timings["frame_ms"]
+    per = ", ".join(f"GPU {d['device']} {d.get('frame_ms', 0.0):.2f} ms" for d in fr.devices)
+    print(f"{args.out}: {scene.name} ({scene.n_triangles} triangles) {w}x{h} on {args.backend} x{n} GPUs: "
+          f"{ms:.2f} ms/frame ({1e3 / ms if ms else 0:.1f} FPS), {fr.rays} rays; {per}")
     return 0
 
 
@@ -120,6 +145,9 @@ def register(sub):
 
     p = sub.add_parser("render", help="render one frame to a PNG")
     add_scene_args(p)
+    from ..multigpu import add_gpus_arg
+
+    add_gpus_arg(p)
     p.add_argument("--out", required=True)
     p.set_defaults(func=cmd_render)
 
