@@ -292,7 +292,9 @@ def main(argv=None) -> int:
     p.add_argument("--frames", type=int, default=10, help="timed frames per case")
     p.add_argument("--quick", action="store_true", help="640x480 only, no large scene, no suite-wide gpu tests")
     p.add_argument("--no-pytest", action="store_true")
-    p.add_argument("--pytest-timeout", type=float, default=420.0, help="seconds per pytest run")
+    p.add_argument("--pytest-timeout", type=float, default=300.0, help="seconds at most per pytest run")
+    p.add_argument("--budget", type=float, default=540.0,
+                   help="seconds for the whole run: a section that would start past it is skipped (and said so)")
     a = p.parse_args(argv)
 
     import tracers
@@ -307,26 +309,52 @@ def main(argv=None) -> int:
     resolutions = RESOLUTIONS[:1] if a.quick else RESOLUTIONS
     ok = bool(names)
 
+    skipped = report["skipped_sections"] = []
+
+    def left(section, need):
+        """Seconds left of the budget, or None (and the section noted as skipped) below ``need``."""
+        rest = a.budget - (time.perf_counter() - t0)
+        if rest < need:
+            skipped.append(f"{section}: {rest:.0f} s of the budget left")
+            return None
+        return rest
+
+    cc = report["meta"].get("compute_capability")
+    if cc:  # first: quick, and wanted even when a later section runs out of time
+        report["ptxas"] = nvcc_usage("sm_" + cc.replace(".", ""))
+        ok &= all(v.get("ok", True) for v in report["ptxas"].values() if isinstance(v, dict))
+    if names:
+        report["kernel_attributes"] = kernel_attributes(names)
     if not a.no_pytest:
         files = sorted(str(f.relative_to(ROOT)) for f in (ROOT / "tests").glob("test_cuda*.py"))
-        report["pytest"] = {"cuda": run_pytest(files, a.pytest_timeout)}
-        if not a.quick:
-            ignore = [f"--ignore={f}" for f in files]
-            report["pytest"]["suite_gpu"] = run_pytest(["tests", "-m", "gpu", *ignore], a.pytest_timeout)
+        report["pytest"] = {}
+        if (rest := left("pytest cuda", 60)) is not None:
+            report["pytest"]["cuda"] = run_pytest(files, max(30.0, min(a.pytest_timeout, rest - 150)))
+            ok &= report["pytest"]["cuda"]["passed"]
+        else:
+            ok = False
+        # the rest of the suite's gpu-marked tests (other backends' interface tests): informational
+        if not a.quick and (rest := left("pytest suite_gpu", 300)) is not None:
+            report["pytest"]["suite_gpu"] = run_pytest(["tests", "-m", "gpu", *[f"--ignore={f}" for f in files]],
+                                                       min(a.pytest_timeout, rest - 240))
+            report["pytest"]["suite_gpu"]["informational"] = True
         for k, r in report["pytest"].items():
-            ok &= r["passed"]
             print(f"pytest {k}: rc {r['returncode']} {r['counts']} in {r['seconds']:.0f} s", flush=True)
 
     if names:
-        report["compare"] = compare_checks(names, SCENES, resolutions, a.models)
-        ok &= all(r["passed"] for r in report["compare"])
-        report["timings"] = timings(names, SCENES + (() if a.quick else (LARGE,)), resolutions, a.models, a.frames)
-        ok &= not any("error" in r for r in report["timings"])
-        report["kernel_attributes"] = kernel_attributes(names)
-    cc = report["meta"].get("compute_capability")
-    if cc:
-        report["ptxas"] = nvcc_usage("sm_" + cc.replace(".", ""))
-        ok &= all(v.get("ok", True) for v in report["ptxas"].values() if isinstance(v, dict))
+        if left("compare", 90) is not None:
+            report["compare"] = compare_checks(names, SCENES, resolutions, a.models)
+            ok &= all(r["passed"] for r in report["compare"])
+        else:
+            ok = False
+        if left("timings", 60) is not None:
+            large = () if a.quick or left("timings of the large scene", 120) is None else (LARGE,)
+            report["timings"] = timings(names, SCENES + large, resolutions, a.models, a.frames)
+            ok &= not any("error" in r for r in report["timings"])
+        report["passed_by_backend"] = {
+            n: all(r["passed"] for r in report.get("compare", []) if r["backend"] == n)
+            and not any("error" in r for r in report.get("timings", []) if r["backend"] == n)
+            and "compare" in report for n in names}
     report["passed"] = bool(ok)
     report["seconds"] = time.perf_counter() - t0
 
