@@ -1,0 +1,161 @@
+"""The fast `cuda` backend: every variant against Embree on the thesis's scenes, split frames,
+counters from the counting build, the GPU LBVH as its builder, clear errors. The GPU tests skip
+with the reason where cupy or a GPU is missing; the CPU-side logic is tested everywhere."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import tracers
+from harness import bvh as bvhmod
+from harness import compare, shading
+from harness.bvh.flatten import to_node64
+from harness.camera import frame
+from harness.errors import RtbenchError
+from harness.scenes import load_scene
+from tracers.cuda import fast
+
+from conftest import need_model
+
+WHY = tracers.availability("cuda")
+
+
+def needs_gpu(f):
+    """The gpu mark, and a skip that says why where the cuda backend can't run."""
+    return pytest.mark.gpu(pytest.mark.skipif(WHY is not None, reason=f"cuda unavailable: {WHY}")(f))
+
+
+def _scene(spec):
+    return need_model(spec) if spec in ("cow", "stanford-bunny") else load_scene(spec)
+
+
+def test_variants_and_options():
+    assert fast.DEFAULT in fast.VARIANTS
+    opts = fast.variant_options(fast.VARIANTS["node32"], counters=True)
+    assert "-DNODE32=1" in opts and "-DCOUNTERS=1" in opts
+    for v in fast.VARIANTS.values():
+        assert v["mode"] in fast.MODES
+
+
+def test_bad_arguments_are_one_line_errors():
+    with pytest.raises(RtbenchError, match="unknown cuda variant"):
+        fast.FastBackend(variant="nope")
+    with pytest.raises(RtbenchError, match="unknown BVH builder"):
+        fast.FastBackend(builder="nope")
+    with pytest.raises(RtbenchError, match="block"):
+        fast.FastBackend(block=(0, 8))._block()
+    with pytest.raises(RtbenchError, match="multiple of 32"):
+        fast.FastBackend(variant="persistent", block=(3, 3))._block()
+
+
+def test_frame_params_layout():
+    s = load_scene("sphere")
+    cam = frame(s, 64, 48)
+
+    class P:
+        scene = s
+
+    p = fast.FastBackend.params(P, cam)
+    assert p.dtype == np.float32 and p.shape == (28,)  # struct FrameParams in fast.cu
+    assert p[20] == np.float32(s.ray_epsilon)
+
+
+def test_rows_checked():
+    with pytest.raises(RtbenchError, match="rows"):
+        fast.FastBackend._rows((5, 3), 10)
+    assert fast.FastBackend._rows(None, 10) == (0, 10)
+
+
+@pytest.fixture(scope="module")
+def prepped():
+    cache = {}
+
+    def get(spec, builder="binned"):
+        if (spec, builder) not in cache:
+            s = _scene(spec)
+            cache[spec, builder] = (s, fast.FastBackend(builder=builder).prepare(s))
+        return cache[spec, builder]
+
+    return get
+
+
+@needs_gpu
+@pytest.mark.parametrize("res", [(640, 480), (1920, 1080)], ids=["640x480", "1920x1080"])
+@pytest.mark.parametrize("spec", ["sphere", "cow", "stanford-bunny", "plane:32768"])
+def test_agrees_with_embree(spec, res, reference):
+    r = compare.compare(fast.FastBackend(), reference, _scene(spec), *res)
+    assert r["passed"], r["failures"]
+
+
+@needs_gpu
+@pytest.mark.parametrize("variant", list(fast.VARIANTS))
+def test_every_variant_renders_like_embree(variant, prepped, reference):
+    s, prep = prepped("cow")
+    w, h = 320, 240
+    cam = frame(s, w, h)
+    ref = reference.render(reference.prepare(s), cam, w, h)
+    f = fast.FastBackend(variant=variant).render(prep, cam, w, h)
+    assert shading.psnr(ref.image, f.image) >= compare.PSNR_MIN_DB
+    o, d = cam.rays(w, h)
+    hits = fast.FastBackend(variant=variant).trace(prep, o, d)
+    assert abs(f.counters["hits"] - int((hits.tri >= 0).sum())) == 0
+    assert f.counters["nodes_visited"] > 0 and f.counters["tris_tested"] > 0
+    assert f.rays == w * h + f.counters["shadow_rays"]
+
+
+@needs_gpu
+def test_split_rows_reassemble(prepped):
+    s, prep = prepped("cow")
+    be = fast.FastBackend()
+    cam = frame(s, 200, 150)
+    full = be.render(prep, cam, 200, 150)
+    parts = [be.render(prep, cam, 200, 150, rows=r) for r in ((0, 70), (70, 150))]
+    assert np.array_equal(np.concatenate([p.image for p in parts]), full.image)
+    assert sum(p.counters["hits"] for p in parts) == full.counters["hits"]
+
+
+@needs_gpu
+def test_timings_and_heat(prepped):
+    s, prep = prepped("sphere")
+    f = fast.FastBackend().render(prep, frame(s, 128, 96), 128, 96)
+    for k in ("frame_ms", "download_ms", "end_to_end_ms"):
+        assert f.timings[k] >= 0
+    assert f.heat.shape == (96, 128) and f.heat.sum() == f.counters["nodes_visited"] + f.counters["tris_tested"]
+    assert set(prep.timings) >= {"build_ms", "upload_ms"}
+
+
+@needs_gpu
+def test_node64_on_device_equals_host(prepped):
+    s, prep = prepped("stanford-bunny")
+    b = bvhmod.build(s)
+    from tracers.cuda import to_device
+
+    g = fast.FastBackend()._node64(to_device(b.nodes.view(np.float32).reshape(-1, 8), "nodes")).get()
+    assert g.tobytes() == to_node64(b.nodes).tobytes()
+
+
+@needs_gpu
+@pytest.mark.parametrize("spec", ["sphere", "cow", "plane:32768"])
+def test_lbvh_builder_agrees_with_embree(spec, reference):
+    r = compare.compare(fast.FastBackend(builder="lbvh"), reference, _scene(spec), 640, 480)
+    assert r["passed"], r["failures"]
+
+
+@needs_gpu
+def test_occluded_and_empty(prepped):
+    s, prep = prepped("sphere")
+    be = fast.FastBackend()
+    assert be.trace(prep, np.zeros((0, 3)), np.zeros((0, 3))).t.shape == (0,)
+    o = np.array([[0, 5, 0], [0, 5, 0]], np.float32)
+    d = np.array([[0, -1, 0], [0, 1, 0]], np.float32)
+    assert be.occluded(prep, o, d, np.array([100, 100], np.float32)).tolist() == [True, False]
+    assert be.occluded(prep, o, d, np.array([1, 100], np.float32)).tolist() == [False, False]
+
+
+@needs_gpu
+def test_out_of_memory_is_one_line():
+    from tracers.cuda import alloc
+
+    with pytest.raises(RtbenchError, match="GPU out of memory"):
+        alloc((1 << 40,), np.float32, "too much")

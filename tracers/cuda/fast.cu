@@ -1,0 +1,583 @@
+// The fast `cuda` backend's kernels. One source, compiled per variant with -D switches so
+// that every optimisation step can be timed against the one before (docs/fast-kernel-notes.md):
+//   NODE32=1       32-byte BVH_NODE, plain struct loads, one node per step (the baseline)
+//   NODE32=0       64-byte Aila-Laine nodes (both children's boxes), float4 __ldg loads
+//   WHILE_WHILE=1  Aila-Laine while-while loop with postponed leaves (NODE32=0 only)
+//   WATERTIGHT=1   Woop-Benthin-Wald watertight test on (v0, v1, v2) instead of Moeller-Trumbore
+//   STACK_T=1      keep each pushed node's entry distance; skip popped nodes beyond the hit
+//   SHADOW_ANY=1   shadow rays stop at their first hit (0: they search the closest, for timing)
+//   COUNTERS=1     count nodes visited / triangles tested (a separate module, never timed)
+// Semantics mirror tracers/numba_cpu.py: closest hit with t > 0, slab test with the far
+// distance widened by 4 ulps (flat boxes are never missed), nearest child first.
+#include "common.cuh"
+
+#ifndef NODE32
+#define NODE32 0
+#endif
+#ifndef WHILE_WHILE
+#define WHILE_WHILE 1
+#endif
+#ifndef WATERTIGHT
+#define WATERTIGHT 0
+#endif
+#ifndef STACK_T
+#define STACK_T 1
+#endif
+#ifndef SHADOW_ANY
+#define SHADOW_ANY 1
+#endif
+#ifndef COUNTERS
+#define COUNTERS 0
+#endif
+
+#define INF __int_as_float(0x7f800000)
+#define SENTINEL 0x76543210  // above any inner-node index; leaf references are negative
+#define LAST_BIT 0x80000000u  // set in v0.w of the last triangle of each leaf
+#define ID_MASK 0x7fffffff
+#define FAR_WIDEN (1.0f + 4.0f * 1.1920929e-7f)
+
+// harness.bvh.layout.NODE64
+struct Node64 {
+    float4 x;  // left.lo.x, left.hi.x, right.lo.x, right.hi.x
+    float4 y;
+    float4 z;
+    int4 child;  // left, right (>= 0 inner node, < 0 ~first triangle), left count, right count
+};
+
+// Parameters of one frame: CameraParams (20 floats), then the shading constants.
+struct FrameParams {
+    CameraParams cam;
+    float eps;
+    float albedo[3];
+    float ambient;
+    float bg[3];
+};
+
+struct Ray {
+    float3 o, d, inv, oi;  // oi = o * inv, so each slab is one FMA
+#if WATERTIGHT
+    int kx, ky, kz;
+    float sx, sy, sz;
+#endif
+};
+
+struct Hit {
+    float t, u, v;
+    int k;  // leaf slot, -1 for a miss
+};
+
+__device__ __forceinline__ float safe_inv(float x) { return x == 0.0f ? 1e30f : 1.0f / x; }
+
+__device__ __forceinline__ float comp(const float3& a, int k) { return k == 0 ? a.x : (k == 1 ? a.y : a.z); }
+
+__device__ __forceinline__ Ray make(float3 o, float3 d) {
+    Ray r;
+    r.o = o;
+    r.d = d;
+    r.inv = make_float3(safe_inv(d.x), safe_inv(d.y), safe_inv(d.z));
+    r.oi = make_float3(o.x * r.inv.x, o.y * r.inv.y, o.z * r.inv.z);
+#if WATERTIGHT
+    float ax = fabsf(d.x), ay = fabsf(d.y), az = fabsf(d.z);
+    int kz = (ax > ay) ? (ax > az ? 0 : 2) : (ay > az ? 1 : 2);
+    int kx = kz == 2 ? 0 : kz + 1;
+    int ky = kx == 2 ? 0 : kx + 1;
+    float dz = comp(d, kz);
+    if (dz < 0.0f) { int t = kx; kx = ky; ky = t; }
+    r.kx = kx; r.ky = ky; r.kz = kz;
+    r.sx = comp(d, kx) / dz;
+    r.sy = comp(d, ky) / dz;
+    r.sz = 1.0f / dz;
+#endif
+    return r;
+}
+
+// Entry distance into [lo, hi] on all three axes within [0, tmax], or INF.
+__device__ __forceinline__ float slab(const Ray& r, float lx, float hx, float ly, float hy, float lz, float hz,
+                                      float tmax) {
+    float t0 = fmaf(lx, r.inv.x, -r.oi.x), t1 = fmaf(hx, r.inv.x, -r.oi.x);
+    float tn = fminf(t0, t1), tf = fmaxf(t0, t1);
+    t0 = fmaf(ly, r.inv.y, -r.oi.y); t1 = fmaf(hy, r.inv.y, -r.oi.y);
+    tn = fmaxf(tn, fminf(t0, t1)); tf = fminf(tf, fmaxf(t0, t1));
+    t0 = fmaf(lz, r.inv.z, -r.oi.z); t1 = fmaf(hz, r.inv.z, -r.oi.z);
+    tn = fmaxf(tn, fminf(t0, t1)); tf = fminf(tf, fmaxf(t0, t1)) * FAR_WIDEN;
+    tn = fmaxf(tn, 0.0f);
+    tf = fminf(tf, tmax);
+    return tn <= tf ? tn : INF;
+}
+
+// Triangle k of the leaf-ordered array (3 float4: TRI_MT v0, e1, e2, or v0, v1, v2 when
+// WATERTIGHT). Updates h when closer. Returns the raw v0.w bits (id and last-in-leaf flag).
+__device__ __forceinline__ unsigned tri_test(const float4* __restrict__ tris, int k, const Ray& r, Hit& h) {
+    float4 a = __ldg(tris + 3 * k);
+    float4 b = __ldg(tris + 3 * k + 1);
+    float4 c = __ldg(tris + 3 * k + 2);
+#if WATERTIGHT
+    float3 A = make_float3(a.x - r.o.x, a.y - r.o.y, a.z - r.o.z);
+    float3 B = make_float3(b.x - r.o.x, b.y - r.o.y, b.z - r.o.z);
+    float3 C = make_float3(c.x - r.o.x, c.y - r.o.y, c.z - r.o.z);
+    float Az = comp(A, r.kz), Bz = comp(B, r.kz), Cz = comp(C, r.kz);
+    float Ax = comp(A, r.kx) - r.sx * Az, Ay = comp(A, r.ky) - r.sy * Az;
+    float Bx = comp(B, r.kx) - r.sx * Bz, By = comp(B, r.ky) - r.sy * Bz;
+    float Cx = comp(C, r.kx) - r.sx * Cz, Cy = comp(C, r.ky) - r.sy * Cz;
+    float U = Cx * By - Cy * Bx;
+    float V = Ax * Cy - Ay * Cx;
+    float W = Bx * Ay - By * Ax;
+    bool neg = U < 0.0f || V < 0.0f || W < 0.0f, pos = U > 0.0f || V > 0.0f || W > 0.0f;
+    float det = U + V + W;
+    if (!(neg && pos) && det != 0.0f) {
+        float T = U * (r.sz * Az) + V * (r.sz * Bz) + W * (r.sz * Cz);
+        float rcp = 1.0f / det;
+        float t = T * rcp;
+        if (t > 0.0f && t < h.t) { h.t = t; h.u = V * rcp; h.v = W * rcp; h.k = k; }
+    }
+#else
+    float qx = r.d.y * c.z - r.d.z * c.y;
+    float qy = r.d.z * c.x - r.d.x * c.z;
+    float qz = r.d.x * c.y - r.d.y * c.x;
+    float det = b.x * qx + b.y * qy + b.z * qz;
+    if (det != 0.0f) {
+        float f = 1.0f / det;
+        float sx = r.o.x - a.x, sy = r.o.y - a.y, sz = r.o.z - a.z;
+        float u = f * (sx * qx + sy * qy + sz * qz);
+        if (u >= 0.0f && u <= 1.0f) {
+            float rx = sy * b.z - sz * b.y;
+            float ry = sz * b.x - sx * b.z;
+            float rz = sx * b.y - sy * b.x;
+            float v = f * (r.d.x * rx + r.d.y * ry + r.d.z * rz);
+            if (v >= 0.0f && u + v <= 1.0f) {
+                float t = f * (c.x * rx + c.y * ry + c.z * rz);
+                if (t > 0.0f && t < h.t) { h.t = t; h.u = u; h.v = v; h.k = k; }
+            }
+        }
+    }
+#endif
+    return __float_as_uint(a.w);
+}
+
+#if COUNTERS
+#define COUNT_NODE() (++nv)
+#define COUNT_TRI() (++nt)
+#else
+#define COUNT_NODE() ((void)0)
+#define COUNT_TRI() ((void)0)
+#endif
+
+// Closest (ANY = false) or first (ANY = true) hit within (0, tmax). h.k = -1 on a miss.
+template <bool ANY>
+__device__ __forceinline__ Hit traverse(const void* __restrict__ nodes_, const float4* __restrict__ tris,
+                                        const Ray& r, float tmax, int& nv, int& nt) {
+    Hit h;
+    h.t = tmax; h.u = 0.0f; h.v = 0.0f; h.k = -1;
+    int stack[STACK_SIZE];
+#if STACK_T
+    float stack_t[STACK_SIZE];
+#define PUSH(n, t) do { stack[sp] = (n); stack_t[sp] = (t); ++sp; } while (0)
+#define POP(dst) do { (dst) = SENTINEL; while (sp > 0) { --sp; if (stack_t[sp] < h.t) { (dst) = stack[sp]; break; } } } while (0)
+#else
+#define PUSH(n, t) do { stack[sp] = (n); ++sp; } while (0)
+#define POP(dst) do { (dst) = sp > 0 ? stack[--sp] : SENTINEL; } while (0)
+#endif
+    int sp = 0;
+#if NODE32
+    // The baseline: numba's loop over 32-byte nodes, one node per iteration.
+    const BVHNode* __restrict__ nodes = (const BVHNode*)nodes_;
+    COUNT_NODE();
+    {
+        const BVHNode& n0 = nodes[0];
+        if (slab(r, n0.bmin[0], n0.bmax[0], n0.bmin[1], n0.bmax[1], n0.bmin[2], n0.bmax[2], tmax) == INF) {
+            h.k = -1; h.t = INF;
+            return h;
+        }
+    }
+    int node = 0;
+    for (;;) {
+        const BVHNode& nd = nodes[node];
+        int cnt = nd.count;
+        if (cnt > 0) {
+            int first = nd.left_first;
+            for (int k = first; k < first + cnt; ++k) {
+                COUNT_TRI();
+                float before = h.t;
+                tri_test(tris, k, r, h);
+                if (ANY && h.t < before) goto done;
+            }
+            node = -1;
+        } else {
+            int l = nd.left_first;
+            const BVHNode& a = nodes[l];
+            const BVHNode& b = nodes[l + 1];
+            float tl = slab(r, a.bmin[0], a.bmax[0], a.bmin[1], a.bmax[1], a.bmin[2], a.bmax[2], h.t);
+            float tr = slab(r, b.bmin[0], b.bmax[0], b.bmin[1], b.bmax[1], b.bmin[2], b.bmax[2], h.t);
+            if (tl <= tr) {
+                if (tr != INF) PUSH(l + 1, tr);
+                node = tl != INF ? l : -1;
+            } else {
+                if (tl != INF) PUSH(l, tl);
+                node = l + 1;
+            }
+        }
+        if (node < 0) {
+            POP(node);
+            if (node == SENTINEL) break;
+        }
+        COUNT_NODE();
+    }
+#else
+    const Node64* __restrict__ nodes = (const Node64*)nodes_;
+    int node = 0;  // inner node index, ~first for a leaf, SENTINEL when done
+#if WHILE_WHILE
+    int leaf = 0;  // a postponed leaf (< 0), else 0
+    while (node != SENTINEL) {
+        // Inner loop: descend until every active lane holds a leaf (Aila & Laine 2009).
+        while ((unsigned)node < (unsigned)SENTINEL) {
+            COUNT_NODE();
+            const Node64* p = nodes + node;
+            float4 bx = __ldg(&p->x), by = __ldg(&p->y), bz = __ldg(&p->z);
+            int4 ch = __ldg(&p->child);
+            float tl = slab(r, bx.x, bx.y, by.x, by.y, bz.x, bz.y, h.t);
+            float tr = slab(r, bx.z, bx.w, by.z, by.w, bz.z, bz.w, h.t);
+            bool hl = tl != INF, hr = tr != INF;
+            if (!hl && !hr) {
+                POP(node);
+            } else {
+                bool left_first = hl && (!hr || tl <= tr);
+                node = left_first ? ch.x : ch.y;
+                if (hl && hr) PUSH(left_first ? ch.y : ch.x, left_first ? tr : tl);
+            }
+            if (node < 0 && leaf == 0) {
+                leaf = node;
+                POP(node);
+            }
+            if (!__any_sync(__activemask(), leaf == 0)) break;
+        }
+        // Leaf loop: test the postponed leaf, and the next ones while the node is a leaf.
+        while (leaf < 0) {
+            for (int k = ~leaf;; ++k) {
+                COUNT_TRI();
+                float before = h.t;
+                unsigned w = tri_test(tris, k, r, h);
+                if (ANY && h.t < before) goto done;
+                if (w & LAST_BIT) break;
+            }
+            leaf = 0;
+            if (node < 0) {
+                leaf = node;
+                POP(node);
+            }
+        }
+    }
+#else
+    // if-if: one node per iteration, leaves tested as soon as they are reached.
+    while (node != SENTINEL) {
+        if (node >= 0) {
+            COUNT_NODE();
+            const Node64* p = nodes + node;
+            float4 bx = __ldg(&p->x), by = __ldg(&p->y), bz = __ldg(&p->z);
+            int4 ch = __ldg(&p->child);
+            float tl = slab(r, bx.x, bx.y, by.x, by.y, bz.x, bz.y, h.t);
+            float tr = slab(r, bx.z, bx.w, by.z, by.w, bz.z, bz.w, h.t);
+            bool hl = tl != INF, hr = tr != INF;
+            if (!hl && !hr) {
+                POP(node);
+            } else {
+                bool left_first = hl && (!hr || tl <= tr);
+                node = left_first ? ch.x : ch.y;
+                if (hl && hr) PUSH(left_first ? ch.y : ch.x, left_first ? tr : tl);
+            }
+        } else {
+            for (int k = ~node;; ++k) {
+                COUNT_TRI();
+                float before = h.t;
+                unsigned w = tri_test(tris, k, r, h);
+                if (ANY && h.t < before) goto done;
+                if (w & LAST_BIT) break;
+            }
+            POP(node);
+        }
+    }
+#endif
+#endif
+done:
+    if (h.k < 0) h.t = INF;
+    return h;
+#undef PUSH
+#undef POP
+}
+
+__device__ __forceinline__ int tri_id(const float4* __restrict__ tris, int k) {
+    return (int)(__float_as_uint(__ldg(tris + 3 * k).w) & ID_MASK);
+}
+
+// Arbitrary rays (N x 3 origins and directions), closest or any hit.
+extern "C" __global__ void trace_rays(const void* __restrict__ nodes, const float4* __restrict__ tris,
+                                      const float* __restrict__ o, const float* __restrict__ d,
+                                      const float* __restrict__ tmax, int n, int any_hit, float* __restrict__ out_t,
+                                      int* __restrict__ out_tri, float* __restrict__ out_u, float* __restrict__ out_v,
+                                      int* __restrict__ out_nv, int* __restrict__ out_nt) {
+    int i = blockIdx.x * blockDim.x + threadIdx.x;
+    if (i >= n) return;
+    Ray r = make(make_float3(o[3 * i], o[3 * i + 1], o[3 * i + 2]), make_float3(d[3 * i], d[3 * i + 1], d[3 * i + 2]));
+    int nv = 0, nt = 0;
+    Hit h = any_hit ? traverse<true>(nodes, tris, r, tmax[i], nv, nt) : traverse<false>(nodes, tris, r, tmax[i], nv, nt);
+    out_t[i] = h.t;
+    out_tri[i] = h.k >= 0 ? tri_id(tris, h.k) : -1;
+    out_u[i] = h.u;
+    out_v[i] = h.v;
+#if COUNTERS
+    out_nv[i] = nv;
+    out_nt[i] = nt;
+#endif
+}
+
+// ---- shading: harness/shading.py step by step, in round-to-nearest intrinsics (no FMA) ----
+
+struct Shade {
+    float3 p, n, l;
+    float dist, ndl;
+};
+
+__device__ __forceinline__ Shade shade_hit(const float4* __restrict__ tris, const FrameParams& fp, const Ray& r,
+                                           const Hit& h) {
+    Shade s;
+#if WATERTIGHT
+    float4 a = __ldg(tris + 3 * h.k), b4 = __ldg(tris + 3 * h.k + 1), c4 = __ldg(tris + 3 * h.k + 2);
+    float4 e1 = make_float4(__fsub_rn(b4.x, a.x), __fsub_rn(b4.y, a.y), __fsub_rn(b4.z, a.z), 0.0f);
+    float4 e2 = make_float4(__fsub_rn(c4.x, a.x), __fsub_rn(c4.y, a.y), __fsub_rn(c4.z, a.z), 0.0f);
+#else
+    float4 e1 = __ldg(tris + 3 * h.k + 1), e2 = __ldg(tris + 3 * h.k + 2);
+#endif
+    float nx = __fsub_rn(__fmul_rn(e1.y, e2.z), __fmul_rn(e1.z, e2.y));
+    float ny = __fsub_rn(__fmul_rn(e1.z, e2.x), __fmul_rn(e1.x, e2.z));
+    float nz = __fsub_rn(__fmul_rn(e1.x, e2.y), __fmul_rn(e1.y, e2.x));
+    float ln = __fsqrt_rn(__fadd_rn(__fadd_rn(__fmul_rn(nx, nx), __fmul_rn(ny, ny)), __fmul_rn(nz, nz)));
+    nx = __fdiv_rn(nx, ln); ny = __fdiv_rn(ny, ln); nz = __fdiv_rn(nz, ln);
+    float3 d = r.d;
+    if (__fadd_rn(__fadd_rn(__fmul_rn(nx, d.x), __fmul_rn(ny, d.y)), __fmul_rn(nz, d.z)) > 0.0f) {
+        nx = -nx; ny = -ny; nz = -nz;
+    }
+    float px = __fadd_rn(r.o.x, __fmul_rn(h.t, d.x));
+    float py = __fadd_rn(r.o.y, __fmul_rn(h.t, d.y));
+    float pz = __fadd_rn(r.o.z, __fmul_rn(h.t, d.z));
+    float lx = __fsub_rn(fp.cam.light[0], px), ly = __fsub_rn(fp.cam.light[1], py), lz = __fsub_rn(fp.cam.light[2], pz);
+    float dist = __fsqrt_rn(__fadd_rn(__fadd_rn(__fmul_rn(lx, lx), __fmul_rn(ly, ly)), __fmul_rn(lz, lz)));
+    lx = __fdiv_rn(lx, dist); ly = __fdiv_rn(ly, dist); lz = __fdiv_rn(lz, dist);
+    s.ndl = __fadd_rn(__fadd_rn(__fmul_rn(nx, lx), __fmul_rn(ny, ly)), __fmul_rn(nz, lz));
+    s.p = make_float3(__fadd_rn(px, __fmul_rn(fp.eps, nx)), __fadd_rn(py, __fmul_rn(fp.eps, ny)),
+                      __fadd_rn(pz, __fmul_rn(fp.eps, nz)));
+    s.n = make_float3(nx, ny, nz);
+    s.l = make_float3(lx, ly, lz);
+    s.dist = dist;
+    return s;
+}
+
+__device__ __forceinline__ unsigned char to_u8(float c) {
+    c = fminf(fmaxf(c, 0.0f), 1.0f);
+    return (unsigned char)__fadd_rn(__fmul_rn(c, 255.0f), 0.5f);
+}
+
+__device__ __forceinline__ void write_pixel(unsigned char* __restrict__ img, int pix, const FrameParams& fp, bool hit,
+                                            float lit) {
+    unsigned char* q = img + 3 * pix;
+    if (!hit) {
+        q[0] = to_u8(fp.bg[0]); q[1] = to_u8(fp.bg[1]); q[2] = to_u8(fp.bg[2]);
+        return;
+    }
+    float s = __fadd_rn(fp.ambient, __fmul_rn(__fsub_rn(1.0f, fp.ambient), lit));
+    q[0] = to_u8(__fmul_rn(s, fp.albedo[0]));
+    q[1] = to_u8(__fmul_rn(s, fp.albedo[1]));
+    q[2] = to_u8(__fmul_rn(s, fp.albedo[2]));
+}
+
+// One atomic per warp: counters[0] += hits, counters[1] += shadow rays. Every thread of the
+// block must reach this (no early returns before it).
+__device__ __forceinline__ void count_warp(unsigned* counters, bool hit, bool shadow) {
+    unsigned act = __activemask();
+    unsigned mh = __ballot_sync(act, hit), ms = __ballot_sync(act, shadow);
+    if ((threadIdx.x + threadIdx.y * blockDim.x) % 32 == __ffs(act) - 1) {
+        if (mh) atomicAdd(counters, __popc(mh));
+        if (ms) atomicAdd(counters + 1, __popc(ms));
+    }
+}
+
+__device__ __forceinline__ FrameParams load_params(const float* __restrict__ params) {
+    return *(const FrameParams*)params;
+}
+
+// One pixel of the megakernel: primary ray, shading, one shadow ray, the pixel.
+__device__ __forceinline__ void mega_pixel(const void* __restrict__ nodes, const float4* __restrict__ tris,
+                                           const FrameParams& fp, int x, int y, int y0, int width, int height,
+                                           unsigned char* __restrict__ img, int2* heat, bool& hit, bool& shadow) {
+    float3 o, d;
+    make_ray(fp.cam, x, y, width, height, o, d);
+    Ray r = make(o, d);
+    int nv = 0, nt = 0;
+    Hit h = traverse<false>(nodes, tris, r, INF, nv, nt);
+    hit = h.k >= 0;
+    float lit = 0.0f;
+    if (hit) {
+        Shade s = shade_hit(tris, fp, r, h);
+        if (s.ndl > 0.0f) {
+            shadow = true;
+            Ray sr = make(s.p, s.l);
+            Hit sh = traverse<SHADOW_ANY != 0>(nodes, tris, sr, s.dist, nv, nt);
+            if (sh.k < 0) lit = s.ndl;
+        }
+    }
+    int pix = (y - y0) * width + x;
+    write_pixel(img, pix, fp, hit, lit);
+#if COUNTERS
+    heat[pix] = make_int2(nv, nt);
+#endif
+}
+
+// The megakernel: one thread per pixel of rows [y0, y0 + rows), 2D blocks (a warp covers
+// blockDim.x x 32 / blockDim.x pixels).
+extern "C" __global__ void render_mega(const void* __restrict__ nodes, const float4* __restrict__ tris,
+                                       const float* __restrict__ params, int width, int height, int y0, int rows,
+                                       unsigned char* __restrict__ img, unsigned* counters, int2* heat) {
+    FrameParams fp = load_params(params);
+    int x = blockIdx.x * blockDim.x + threadIdx.x;
+    int y = y0 + blockIdx.y * blockDim.y + threadIdx.y;
+    bool hit = false, shadow = false;
+    if (x < width && y < y0 + rows) mega_pixel(nodes, tris, fp, x, y, y0, width, height, img, heat, hit, shadow);
+    count_warp(counters, hit, shadow);
+}
+
+// Persistent threads: a fixed grid of 1D blocks; each warp takes the next 8x4 tile of pixels
+// from a global counter (counters[2]) until the frame is done.
+extern "C" __global__ void render_persistent(const void* __restrict__ nodes, const float4* __restrict__ tris,
+                                             const float* __restrict__ params, int width, int height, int y0,
+                                             int rows, unsigned char* __restrict__ img, unsigned* counters,
+                                             int2* heat) {
+    FrameParams fp = load_params(params);
+    int lane = threadIdx.x & 31;
+    int tiles_x = (width + 7) / 8, tiles = tiles_x * ((rows + 3) / 4);
+    for (;;) {
+        unsigned tile = 0;
+        if (lane == 0) tile = atomicAdd(counters + 2, 1u);
+        tile = __shfl_sync(0xffffffffu, tile, 0);
+        if (tile >= (unsigned)tiles) break;
+        int x = (tile % tiles_x) * 8 + (lane & 7);
+        int y = y0 + (tile / tiles_x) * 4 + (lane >> 3);
+        bool hit = false, shadow = false;
+        if (x < width && y < y0 + rows) mega_pixel(nodes, tris, fp, x, y, y0, width, height, img, heat, hit, shadow);
+        __syncwarp();
+        count_warp(counters, hit, shadow);
+    }
+}
+
+// Split kernels, step 1: primary rays; misses and unlit hits are written at once, lit hits
+// append a shadow ray (origin + tmax, direction + N.L, pixel) to a compacted queue.
+extern "C" __global__ void primary_spawn(const void* __restrict__ nodes, const float4* __restrict__ tris,
+                                         const float* __restrict__ params, int width, int height, int y0, int rows,
+                                         unsigned char* __restrict__ img, unsigned* counters, float4* __restrict__ q_o,
+                                         float4* __restrict__ q_d, int* __restrict__ q_pix) {
+    FrameParams fp = load_params(params);
+    int x = blockIdx.x * blockDim.x + threadIdx.x;
+    int y = y0 + blockIdx.y * blockDim.y + threadIdx.y;
+    bool valid = x < width && y < y0 + rows;
+    bool hit = false, shadow = false;
+    Shade s = {};
+    int pix = (y - y0) * width + x;
+    if (valid) {
+        float3 o, d;
+        make_ray(fp.cam, x, y, width, height, o, d);
+        Ray r = make(o, d);
+        int nv = 0, nt = 0;
+        Hit h = traverse<false>(nodes, tris, r, INF, nv, nt);
+        hit = h.k >= 0;
+        if (hit) {
+            s = shade_hit(tris, fp, r, h);
+            shadow = s.ndl > 0.0f;
+        }
+        if (!shadow) write_pixel(img, pix, fp, hit, 0.0f);
+    }
+    // Warp-aggregated append: one atomic per warp.
+    unsigned act = __activemask();
+    unsigned m = __ballot_sync(act, shadow);
+    int lane = (threadIdx.x + threadIdx.y * blockDim.x) & 31;
+    int leader = __ffs(act) - 1;
+    unsigned base = 0;
+    if (lane == leader && m) base = atomicAdd(counters + 1, __popc(m));
+    base = __shfl_sync(act, base, leader);
+    if (shadow) {
+        unsigned slot = base + __popc(m & ((1u << lane) - 1u));
+        q_o[slot] = make_float4(s.p.x, s.p.y, s.p.z, s.dist);
+        q_d[slot] = make_float4(s.l.x, s.l.y, s.l.z, s.ndl);
+        q_pix[slot] = pix;
+    }
+    unsigned mh = __ballot_sync(act, hit);
+    if (lane == leader && mh) atomicAdd(counters, __popc(mh));
+}
+
+// Split kernels, step 2: the compacted shadow rays (their count is counters[1]), grid-stride.
+extern "C" __global__ void shadow_shade(const void* __restrict__ nodes, const float4* __restrict__ tris,
+                                        const float* __restrict__ params, const unsigned* counters,
+                                        const float4* __restrict__ q_o, const float4* __restrict__ q_d,
+                                        const int* __restrict__ q_pix, unsigned char* __restrict__ img) {
+    FrameParams fp = load_params(params);
+    unsigned n = counters[1];
+    for (unsigned i = blockIdx.x * blockDim.x + threadIdx.x; i < n; i += gridDim.x * blockDim.x) {
+        float4 a = q_o[i], b = q_d[i];
+        Ray r = make(make_float3(a.x, a.y, a.z), make_float3(b.x, b.y, b.z));
+        int nv = 0, nt = 0;
+        Hit sh = traverse<SHADOW_ANY != 0>(nodes, tris, r, a.w, nv, nt);
+        write_pixel(img, q_pix[i], fp, true, sh.k < 0 ? b.w : 0.0f);
+    }
+}
+
+// ---- layout conversion on the device ----
+
+// BVH_NODE -> NODE64, as harness.bvh.flatten.to_node64 (remap: node -> inner index, -1 leaf).
+extern "C" __global__ void to_node64(const BVHNode* __restrict__ nodes, const int* __restrict__ remap, int n,
+                                     Node64* __restrict__ out) {
+    int i = blockIdx.x * blockDim.x + threadIdx.x;
+    if (i >= n || nodes[i].count != 0) return;
+    int l = nodes[i].left_first, rr = l + 1;
+    const BVHNode &a = nodes[l], &b = nodes[rr];
+    Node64 o;
+    o.x = make_float4(a.bmin[0], a.bmax[0], b.bmin[0], b.bmax[0]);
+    o.y = make_float4(a.bmin[1], a.bmax[1], b.bmin[1], b.bmax[1]);
+    o.z = make_float4(a.bmin[2], a.bmax[2], b.bmin[2], b.bmax[2]);
+    o.child = make_int4(a.count > 0 ? ~a.left_first : remap[l], b.count > 0 ? ~b.left_first : remap[rr],
+                        a.count > 0 ? a.count : 0, b.count > 0 ? b.count : 0);
+    out[remap[i]] = o;
+}
+
+// Leaf-ordered triangles from the scene's (F, 3, 3) corners: TRI_MT (v0, e1, e2) or, for the
+// watertight test, (v0, v1, v2); v0.w = original id.
+extern "C" __global__ void make_tris(const float* __restrict__ tri3, const int* __restrict__ order, int n,
+                                     int watertight, float4* __restrict__ out) {
+    int k = blockIdx.x * blockDim.x + threadIdx.x;
+    if (k >= n) return;
+    int id = order[k];
+    const float* t = tri3 + 9 * (long long)id;
+    float4 v0 = make_float4(t[0], t[1], t[2], __int_as_float(id));
+    float4 b, c;
+    if (watertight) {
+        b = make_float4(t[3], t[4], t[5], 0.0f);
+        c = make_float4(t[6], t[7], t[8], 0.0f);
+    } else {
+        b = make_float4(__fsub_rn(t[3], t[0]), __fsub_rn(t[4], t[1]), __fsub_rn(t[5], t[2]), 0.0f);
+        c = make_float4(__fsub_rn(t[6], t[0]), __fsub_rn(t[7], t[1]), __fsub_rn(t[8], t[2]), 0.0f);
+    }
+    out[3 * k] = v0;
+    out[3 * k + 1] = b;
+    out[3 * k + 2] = c;
+}
+
+// Flag the last triangle of every leaf, so 64-byte traversal needs no counts.
+extern "C" __global__ void mark_leaf_ends(const BVHNode* __restrict__ nodes, int n, float4* __restrict__ tris) {
+    int i = blockIdx.x * blockDim.x + threadIdx.x;
+    if (i >= n || nodes[i].count <= 0) return;
+    int last = nodes[i].left_first + nodes[i].count - 1;
+    tris[3 * last].w = __uint_as_float(__float_as_uint(tris[3 * last].w) | LAST_BIT);
+}
+
+// A GPU-side wait, queued before timed work so that the launches behind it are all enqueued
+// before the GPU reaches them (CUDA events then time the GPU, not Python's launch gaps).
+extern "C" __global__ void gate(long long cycles) {
+    long long t0 = clock64();
+    while (clock64() - t0 < cycles) {
+    }
+}

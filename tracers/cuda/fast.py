@@ -1,0 +1,388 @@
+"""`cuda`: the fast GPU backend (fast.cu), and its GPU BVH builder (lbvh).
+
+Same rays (make_ray), same traversal semantics and the same shading as tracers/numba_cpu.py;
+what differs is how: 64-byte Aila-Laine nodes read as float4 through __ldg, leaf-ordered
+triangles with a last-in-leaf flag, the while-while loop, any-hit shadow rays, and a choice of
+frame kernels (``mode``): one megakernel, split kernels (primary + shade + compacted shadow
+queue, then shadow rays), or persistent threads. Each optimisation is a compile-time switch, so
+scripts/bench_fast.py can time every step against the one before; VARIANTS names them and
+DEFAULT is the one measurement favoured (docs/fast-kernel-notes.md).
+
+Timings: Prepared.timings build_ms (CPU builder, or the GPU LBVH), upload_ms (upload plus the
+device-side layout conversion); Frame.timings frame_ms (CUDA events around the frame's kernels,
+launched behind a short GPU-side gate so Python's launch gaps are not timed), download_ms,
+end_to_end_ms. Counters hits and shadow_rays come from the timed frame (one atomic per warp);
+nodes_visited and tris_tested from a separately compiled -DCOUNTERS build, run after the timed
+one when ``count`` is on (nodes_visited counts node fetches: one 64-byte node tests two boxes).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from harness import bvh as bvhmod
+from harness.bvh.flatten import to_node64
+from harness.bvh.layout import NODE64
+from harness.camera import AMBIENT, BACKGROUND, check_resolution
+from harness.errors import RtbenchError
+
+from ..base import Backend, Frame, Hits, Prepared
+from . import alloc, device_info, load_module, to_device
+from . import unavailable as _unavailable
+
+F32 = np.float32
+I32 = np.int32
+TRACE_BLOCK = 128
+GATE_CYCLES = 200_000  # about 0.1 ms: longer than enqueueing one frame's launches
+MODES = ("mega", "split", "persistent")
+BUILDERS = ("binned", "thesis", "lbvh")
+
+# Compile-time switches of fast.cu (see its header) and the frame kernel, step by step.
+_BASE = {"NODE32": 1, "WHILE_WHILE": 0, "WATERTIGHT": 0, "STACK_T": 1, "SHADOW_ANY": 1, "mode": "mega"}
+VARIANTS = {
+    "node32": dict(_BASE),
+    "node64": dict(_BASE, NODE32=0),
+    "whilewhile": dict(_BASE, NODE32=0, WHILE_WHILE=1),
+    "whilewhile-nostackt": dict(_BASE, NODE32=0, WHILE_WHILE=1, STACK_T=0),
+    "whilewhile-shadowclosest": dict(_BASE, NODE32=0, WHILE_WHILE=1, SHADOW_ANY=0),
+    "split": dict(_BASE, NODE32=0, WHILE_WHILE=1, mode="split"),
+    "persistent": dict(_BASE, NODE32=0, WHILE_WHILE=1, mode="persistent"),
+    "watertight": dict(_BASE, NODE32=0, WHILE_WHILE=1, WATERTIGHT=1),
+}
+DEFAULT = "whilewhile"
+DEFAULT_BLOCK = (8, 8)
+
+
+def unavailable() -> str | None:
+    return _unavailable()
+
+
+def variant_options(v: dict, counters: bool = False) -> tuple:
+    opts = tuple(f"-D{k}={int(v[k])}" for k in ("NODE32", "WHILE_WHILE", "WATERTIGHT", "STACK_T", "SHADOW_ANY"))
+    return opts + (("-DCOUNTERS=1",) if counters else ())
+
+
+def _gpu_ms(start, end) -> float:
+    import cupy
+
+    end.synchronize()
+    return float(cupy.cuda.get_elapsed_time(start, end))
+
+
+class FastBackend(Backend):
+    name = "cuda"
+    kind = "gpu"
+    counts = True
+
+    def __init__(self, builder: str | None = None, variant=DEFAULT, block=DEFAULT_BLOCK, count: bool = True):
+        if isinstance(variant, str):
+            if variant not in VARIANTS:
+                raise RtbenchError(f"unknown cuda variant '{variant}'; valid: {', '.join(VARIANTS)}")
+            variant = VARIANTS[variant]
+        self.variant = dict(_BASE, **variant)
+        if self.variant["mode"] not in MODES:
+            raise RtbenchError(f"unknown frame mode '{self.variant['mode']}'; valid: {', '.join(MODES)}")
+        if builder is not None and builder not in BUILDERS:
+            raise RtbenchError(f"unknown BVH builder '{builder}'; valid: {', '.join(BUILDERS)}")
+        self.builder = builder
+        self.block = tuple(block)
+        self.count = count
+
+    # ---------------------------------------------------------------- kernels
+
+    def _fn(self, name: str, counters: bool = False):
+        return load_module("fast.cu", variant_options(self.variant, counters)).get_function(name)
+
+    def _util(self, name: str):
+        return load_module("fast.cu").get_function(name)
+
+    def _block(self):
+        try:
+            bx, by = (int(v) for v in self.block)
+        except (TypeError, ValueError):
+            raise RtbenchError(f"block must be two whole numbers (bx, by), got {self.block!r}") from None
+        if bx <= 0 or by <= 0 or bx * by > 1024:
+            raise RtbenchError(f"block {bx}x{by}: each side must be positive and bx*by <= 1024")
+        if self.variant["mode"] == "persistent" and (bx * by) % 32:
+            raise RtbenchError(f"block {bx}x{by}: persistent threads need a multiple of 32 threads")
+        return bx, by
+
+    def describe(self):
+        info = device_info()
+        info["block"] = "x".join(str(b) for b in self.block)
+        info["variant"] = {k: v for k, v in self.variant.items()}
+        return info
+
+    def kernel_attributes(self) -> dict:
+        """Registers and local memory of the frame and trace kernels as loaded (NVRTC)."""
+        out = {}
+        names = {"mega": ("render_mega",), "split": ("primary_spawn", "shadow_shade"),
+                 "persistent": ("render_persistent",)}[self.variant["mode"]] + ("trace_rays",)
+        for c in (False, True):
+            for k in names:
+                f = self._fn(k, c)
+                out[k + (" (COUNTERS)" if c else "")] = {"registers": int(f.num_regs),
+                                                         "local_bytes": int(f.local_size_bytes)}
+        return out
+
+    # ---------------------------------------------------------------- prepare
+
+    def prepare(self, scene, bvh=None, builder="binned"):
+        import cupy
+
+        builder = self.builder or builder
+        if builder not in BUILDERS:
+            raise RtbenchError(f"unknown BVH builder '{builder}'; valid: {', '.join(BUILDERS)}")
+        for c in (False, True):  # compile now, not inside a timed frame
+            self._fn("trace_rays", c)
+        self._util("gate")
+        cupy.cuda.Device().synchronize()
+        data = {"n_tris": scene.n_triangles}
+        if bvh is None and builder == "lbvh":
+            from . import lbvh
+
+            t0 = time.perf_counter()
+            tri3 = to_device(scene.triangles, f"the triangles of {scene.name}")
+            cupy.cuda.Device().synchronize()
+            up_tri = (time.perf_counter() - t0) * 1e3
+            out = lbvh.build_device(tri3)
+            build_ms = out["build_ms"]
+            nodes32, order = out["nodes"], out["tri_order"]
+            stats = lbvh.stats(out)
+            extra_up = up_tri
+            t0 = time.perf_counter()
+        else:
+            if bvh is None:
+                bvh = bvhmod.build(scene, builder)
+            build_ms = bvh.build_s * 1e3
+            stats = bvh.stats
+            cupy.cuda.Device().synchronize()
+            t0 = time.perf_counter()
+            tri3 = to_device(scene.triangles, f"the triangles of {scene.name}")
+            nodes32 = to_device(bvh.nodes.view(F32).reshape(-1, 8), f"the BVH of {scene.name}")
+            order = to_device(np.ascontiguousarray(bvh.tri_order, I32), "the leaf order")
+            extra_up = 0.0
+        data.update(tri3=tri3, order=order, nodes32=nodes32, n_nodes=int(nodes32.shape[0]))
+        data["nodes64"] = self._node64(nodes32)
+        data["tris"] = {}
+        self._tris(data, bool(self.variant["WATERTIGHT"]))
+        cupy.cuda.Device().synchronize()
+        upload_ms = (time.perf_counter() - t0) * 1e3 + extra_up
+        return Prepared(scene, data, {"build_ms": build_ms, "upload_ms": upload_ms}, stats)
+
+    def _node64(self, nodes32):
+        """NODE64 on the device, as harness.bvh.flatten.to_node64 computes it on the host."""
+        import cupy
+
+        n = int(nodes32.shape[0])
+        inner = (nodes32.view(cupy.int32)[:, 7] == 0).astype(cupy.int32)
+        k = int(inner.sum())
+        if k == 0:  # the root is a leaf: one node, built on the host
+            host = nodes32.get().view(bvhmod.BVH_NODE).reshape(-1)
+            return to_device(to_node64(host).view(F32).reshape(-1, 16), "the 64-byte BVH")
+        remap = cupy.cumsum(inner, dtype=cupy.int32) - 1
+        out = alloc((k, 16), F32, "the 64-byte BVH")
+        self._util("to_node64")(((n + 255) // 256,), (256,), (nodes32, remap, I32(n), out))
+        return out
+
+    def _tris(self, data, watertight: bool):
+        """Leaf-ordered triangles (TRI_MT, or v0 v1 v2 for the watertight test), leaf ends flagged."""
+        if watertight not in data["tris"]:
+            n = data["n_tris"]
+            t = alloc((n, 12), F32, "the leaf-ordered triangles")
+            g = ((n + 255) // 256,)
+            self._util("make_tris")(g, (256,), (data["tri3"], data["order"], I32(n), I32(int(watertight)), t))
+            m = data["n_nodes"]
+            self._util("mark_leaf_ends")(((m + 255) // 256,), (256,), (data["nodes32"], I32(m), t))
+            data["tris"][watertight] = t
+        return data["tris"][watertight]
+
+    def _scene_args(self, prep):
+        d = prep.data
+        nodes = d["nodes32"] if self.variant["NODE32"] else d["nodes64"]
+        return nodes, self._tris(d, bool(self.variant["WATERTIGHT"]))
+
+    # ---------------------------------------------------------------- frames
+
+    @staticmethod
+    def _rows(rows, height):
+        if rows is None:
+            return 0, height
+        try:
+            y0, y1 = (int(r) for r in rows)
+        except (TypeError, ValueError):
+            raise RtbenchError(f"rows must be (first, end), got {rows!r}") from None
+        if not 0 <= y0 < y1 <= height:
+            raise RtbenchError(f"rows {y0}..{y1} not inside the image's 0..{height}")
+        return y0, y1
+
+    @staticmethod
+    def params(prep, camera) -> np.ndarray:
+        """struct FrameParams of fast.cu: the camera's 20 floats, eps, albedo, ambient, background."""
+        s = prep.scene
+        return np.concatenate([camera.params(), [s.ray_epsilon], s.color, [AMBIENT], BACKGROUND]).astype(F32)
+
+    def gate(self, cycles: int = GATE_CYCLES):
+        self._util("gate")((1,), (1,), (np.int64(cycles),))
+
+    def frame_buffers(self, prep, camera, width, height, rows=None) -> dict:
+        """Device buffers for one frame; launch_frame can then be called repeatedly (benchmarks)."""
+        import cupy
+
+        width, height = check_resolution(width, height)
+        y0, y1 = self._rows(rows, height)
+        n = (y1 - y0) * width
+        b = {"width": width, "height": height, "y0": y0, "rows": y1 - y0,
+             "params": to_device(self.params(prep, camera), "frame parameters"),
+             "img": alloc((y1 - y0, width, 3), np.uint8, f"a {width}x{y1 - y0} image"),
+             "ctr": cupy.zeros(4, cupy.uint32)}
+        if self.variant["mode"] == "split":
+            b["q_o"] = alloc((n, 4), F32, "the shadow-ray queue")
+            b["q_d"] = alloc((n, 4), F32, "the shadow-ray queue")
+            b["q_pix"] = alloc(n, I32, "the shadow-ray queue")
+        return b
+
+    def _grid_2d(self, b):
+        bx, by = self._block()
+        return (-(-b["width"] // bx), -(-b["rows"] // by), 1), (bx, by, 1)
+
+    def _sms(self) -> int:
+        import cupy
+
+        if not hasattr(self, "_n_sms"):
+            self._n_sms = cupy.cuda.runtime.getDeviceProperties(cupy.cuda.Device().id)["multiProcessorCount"]
+        return self._n_sms
+
+    def _persistent_grid(self, fn):
+        bx, by = self._block()
+        threads = bx * by
+        sms = self._sms()
+        regs = max(int(fn.num_regs), 1)
+        warps = min(64, 65536 // (((regs + 7) // 8) * 8 * 32))  # warps per SM the registers allow
+        blocks = max(1, warps * 32 // threads)
+        return (sms * blocks, 1, 1), (threads, 1, 1)
+
+    def launch_frame(self, prep, b, counters: bool = False, heat=None, reset: bool = True):
+        """Queue one frame's kernels, after resetting its counters (the split kernels' queue
+        length and the persistent threads' tile counter live there); nothing is synchronised."""
+        if reset:
+            b["ctr"].fill(0)
+        nodes, tris = self._scene_args(prep)
+        common = (nodes, tris, b["params"], I32(b["width"]), I32(b["height"]), I32(b["y0"]), I32(b["rows"]),
+                  b["img"], b["ctr"])
+        mode = self.variant["mode"]
+        if counters or mode == "mega":
+            grid, block = self._grid_2d(b)
+            h = heat if heat is not None else b["ctr"]
+            self._fn("render_mega", counters)(grid, block, common + (h,))
+        elif mode == "persistent":
+            fn = self._fn("render_persistent")
+            grid, block = self._persistent_grid(fn)
+            fn(grid, block, common + (b["ctr"],))
+        else:
+            grid, block = self._grid_2d(b)
+            self._fn("primary_spawn")(grid, block, common + (b["q_o"], b["q_d"], b["q_pix"]))
+            self._fn("shadow_shade")((self._sms() * 16, 1, 1), (128, 1, 1),
+                                     (nodes, tris, b["params"], b["ctr"], b["q_o"], b["q_d"], b["q_pix"], b["img"]))
+
+    def frame_gpu(self, prep, camera, width, height, rows=None):
+        """One timed frame left on the GPU: (buffers, frame ms from CUDA events)."""
+        import cupy
+
+        b = self.frame_buffers(prep, camera, width, height, rows)
+        self._scene_args(prep)
+        start, end = cupy.cuda.Event(), cupy.cuda.Event()
+        b["ctr"].fill(0)
+        self.gate()
+        start.record()
+        self.launch_frame(prep, b, reset=False)
+        end.record()
+        return b, _gpu_ms(start, end)
+
+    def render(self, prep, camera, width, height, rows=None):
+        t0 = time.perf_counter()
+        b, frame_ms = self.frame_gpu(prep, camera, width, height, rows)
+        t1 = time.perf_counter()
+        img = b["img"].get()
+        ctr = b["ctr"].get()
+        t2 = time.perf_counter()
+        hits, shadow = int(ctr[0]), int(ctr[1])
+        timings = {"frame_ms": frame_ms, "download_ms": (t2 - t1) * 1e3, "end_to_end_ms": (t2 - t0) * 1e3}
+        counters = {"hits": hits, "shadow_rays": shadow}
+        heat = None
+        if self.count:
+            heat, nv, nt = self._count_frame(prep, b)
+            counters.update(nodes_visited=nv, tris_tested=nt)
+        return Frame(img, rays=img.shape[0] * img.shape[1] + shadow, timings=timings, counters=counters, heat=heat)
+
+    def _count_frame(self, prep, b):
+        """The -DCOUNTERS megakernel of the same frame (same traversal): per-pixel counts."""
+        heat = alloc((b["rows"], b["width"], 2), I32, "the counters")
+        img = b["img"]
+        b = dict(b, img=alloc(img.shape, np.uint8, "an image"))
+        self.launch_frame(prep, b, counters=True, heat=heat)
+        sums = heat.sum(axis=(0, 1), dtype=np.int64).get()
+        return (heat[:, :, 0] + heat[:, :, 1]).get(), int(sums[0]), int(sums[1])
+
+    # ---------------------------------------------------------------- rays
+
+    def upload_rays(self, origins, dirs, tmax):
+        o = np.ascontiguousarray(origins, F32).reshape(-1, 3)
+        d = np.ascontiguousarray(dirs, F32).reshape(-1, 3)
+        n = len(o)
+        if d.shape != o.shape:
+            raise RtbenchError(f"origins {o.shape} and directions {d.shape} differ in shape")
+        tm = np.full(n, np.inf, F32) if tmax is None else np.array(np.broadcast_to(tmax, (n,)), F32)
+        return to_device(o, f"{n} ray origins"), to_device(d, f"{n} ray directions"), to_device(tm, "ray tmax")
+
+    def trace_buffers(self, n: int, counters: bool = False) -> tuple:
+        out = (alloc(n, F32, "hit distances"), alloc(n, I32, "hit triangles"), alloc(n, F32, "hit u"),
+               alloc(n, F32, "hit v"))
+        if counters:
+            return out + (alloc(n, I32, "node counters"), alloc(n, I32, "triangle counters"))
+        return out + (out[1], out[1])  # unused by the plain build
+
+    def launch_trace(self, prep, rays, out, any_hit: bool, counters: bool = False):
+        o, d, tm = rays
+        n = o.shape[0]
+        nodes, tris = self._scene_args(prep)
+        self._fn("trace_rays", counters)((-(-n // TRACE_BLOCK), 1, 1), (TRACE_BLOCK, 1, 1),
+                                         (nodes, tris, o, d, tm, I32(n), I32(int(any_hit)), *out))
+
+    def _trace(self, prep, origins, dirs, tmax, any_hit):
+        import cupy
+
+        rays = self.upload_rays(origins, dirs, tmax)
+        n = rays[0].shape[0]
+        out = self.trace_buffers(n)
+        self._scene_args(prep)
+        start, end = cupy.cuda.Event(), cupy.cuda.Event()
+        self.gate()
+        start.record()
+        self.launch_trace(prep, rays, out, any_hit)
+        end.record()
+        ms = _gpu_ms(start, end)
+        nv = nt = None
+        if self.count and not any_hit:
+            cnt = self.trace_buffers(n, counters=True)
+            self.launch_trace(prep, rays, cnt, any_hit, counters=True)
+            nv, nt = cnt[4].get(), cnt[5].get()
+        return out, nv, nt, ms
+
+    def trace(self, prep, origins, dirs, tmax=None):
+        if len(origins) == 0:
+            e = np.empty(0, F32)
+            return Hits(e, np.empty(0, I32), e, e, np.empty(0, I32), np.empty(0, I32), 0.0)
+        (t, tri, u, v, _, _), nv, nt, ms = self._trace(prep, origins, dirs, tmax, False)
+        return Hits(t.get(), tri.get(), u.get(), v.get(), nv, nt, trace_ms=ms)
+
+    def occluded(self, prep, origins, dirs, tmax):
+        if len(origins) == 0:
+            return np.empty(0, bool)
+        (_, tri, _, _, _, _), _, _, _ = self._trace(prep, origins, dirs, tmax, True)
+        return tri.get() >= 0
+
+
+__all__ = ["FastBackend", "VARIANTS", "DEFAULT", "NODE64", "unavailable"]

@@ -1,0 +1,298 @@
+"""LBVH, built on the GPU (lbvh.cu), and its numpy mirror.
+
+``build_device`` runs the whole build on device arrays and returns BVH_NODE records (children
+adjacent, parents before children, level order) and the leaf order, ready for any traversal.
+``build_lbvh`` wraps it as a :class:`harness.bvh.BVH` on the host. ``reference`` is the same
+algorithm in numpy, step for step in the same float32 arithmetic, so tests can check the GPU's
+tree node for node and the Morton code / Karras split logic is testable without a GPU.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from harness.bvh import BVH
+from harness.bvh.flatten import leaf_triangles
+from harness.bvh.layout import BVH_NODE, MAX_DEPTH
+from harness.errors import RtbenchError
+
+F32 = np.float32
+MAX_LEAF = 4  # as the binned builder
+BLOCK = 256
+
+
+def _depth_error(depth):
+    return RtbenchError(f"LBVH is {depth} levels deep, more than the traversal stack allows ({MAX_DEPTH}); "
+                        "use the binned builder for this scene")
+
+
+# ---------------------------------------------------------------- GPU
+
+def build_device(tri3, max_leaf: int = MAX_LEAF) -> dict:
+    """tri3: cupy (F, 3, 3) float32 on the device. Returns nodes (cupy (M, 8) float32, the
+    BVH_NODE bytes), tri_order (cupy int32), depth, build_ms (wall, synchronised) and phase_ms."""
+    import cupy as cp
+
+    from . import alloc, load_module
+
+    mod = load_module("lbvh.cu")
+    n = int(tri3.shape[0])
+    i32 = np.int32
+    grid = lambda m: ((m + BLOCK - 1) // BLOCK,)  # noqa: E731
+    cp.cuda.Device().synchronize()
+    ev = [cp.cuda.Event() for _ in range(6)]
+    t0 = time.perf_counter()
+    ev[0].record()
+    if n == 1:
+        t = tri3.reshape(3, 3)
+        nodes = cp.zeros((1, 8), cp.float32)
+        nodes[0, 0:3] = t.min(axis=0)
+        nodes[0, 4:7] = t.max(axis=0)
+        nodes.view(cp.int32)[0, 3] = 0
+        nodes.view(cp.int32)[0, 7] = 1
+        order = cp.zeros(1, cp.int32)
+        cp.cuda.Device().synchronize()
+        ms = (time.perf_counter() - t0) * 1e3
+        return {"nodes": nodes, "tri_order": order, "depth": 0, "level_sizes": [1], "build_ms": ms, "phase_ms": {}}
+    cent = alloc((n, 3), np.float32, "LBVH centroids")
+    mod.get_function("centroids")(grid(n), (BLOCK,), (tri3, i32(n), cent))
+    bounds = cp.concatenate([cent.min(axis=0), cent.max(axis=0)])
+    keys = alloc(n, np.uint64, "LBVH Morton keys")
+    mod.get_function("morton_keys")(grid(n), (BLOCK,), (cent, i32(n), bounds, keys))
+    del cent
+    ev[1].record()
+    keys = cp.sort(keys)
+    ev[2].record()
+    total = 2 * n - 1
+    child = alloc(2 * (n - 1), np.int32, "LBVH children")
+    parent = alloc(total, np.int32, "LBVH parents")
+    rng = alloc(2 * (n - 1), np.int32, "LBVH ranges")
+    mod.get_function("radix_tree")(grid(n - 1), (BLOCK,), (keys, i32(n), child, parent, rng))
+    ev[3].record()
+    box = alloc(total * 6, np.float32, "LBVH boxes")
+    cnt = alloc(total, np.int32, "LBVH counts")
+    cost = alloc(total, np.float32, "LBVH costs")
+    collapse = alloc(total, np.int32, "LBVH collapse flags")
+    flags = cp.zeros(n - 1, cp.int32)
+    mod.get_function("bottom_up")(grid(n), (BLOCK,), (tri3, keys, i32(n), child, parent, i32(max_leaf), box, cnt,
+                                                       cost, collapse, flags))
+    ev[4].record()
+    nodes = alloc((total, 8), np.float32, "LBVH nodes")
+    front = cp.zeros(1, cp.int32)
+    slot = cp.zeros(1, cp.int32)
+    m, base, levels = 1, 1, 0
+    sizes = []
+    f_flags, f_emit = mod.get_function("level_flags"), mod.get_function("level_emit")
+    while m > 0:
+        inner = alloc(m, np.int32, "LBVH level")
+        f_flags(grid(m), (BLOCK,), (front, i32(m), i32(n), collapse, inner))
+        incl = cp.cumsum(inner, dtype=cp.int32)
+        k = int(incl[-1])  # the one host sync per level
+        excl = incl - inner
+        nf = alloc(max(2 * k, 1), np.int32, "LBVH level")
+        ns = alloc(max(2 * k, 1), np.int32, "LBVH level")
+        f_emit(grid(m), (BLOCK,), (front, slot, i32(m), i32(n), inner, excl, i32(base), child, rng, box, nodes, nf, ns))
+        sizes.append(m)
+        base += 2 * k
+        front, slot, m = nf, ns, 2 * k
+        levels += 1
+    ev[5].record()
+    order = (keys & np.uint64(0xFFFFFFFF)).astype(cp.int32)
+    cp.cuda.Device().synchronize()
+    ms = (time.perf_counter() - t0) * 1e3
+    depth = levels - 1
+    if depth > MAX_DEPTH:
+        raise _depth_error(depth)
+    names = ("morton", "sort", "radix_tree", "bottom_up", "emit")
+    phase = {nm: cp.cuda.get_elapsed_time(ev[i], ev[i + 1]) for i, nm in enumerate(names)}
+    return {"nodes": nodes[:base], "tri_order": order, "depth": depth, "level_sizes": sizes, "build_ms": ms,
+            "phase_ms": phase}
+
+
+def stats(out: dict) -> dict:
+    """harness.bvh.stats.bvh_stats of a build_device result, vectorised: the level order gives
+    every node's depth (bvh_stats walks the nodes in Python, too slow for millions)."""
+    from harness.bvh.stats import sah_cost
+
+    nodes = to_host_nodes(out["nodes"])
+    depth = np.repeat(np.arange(len(out["level_sizes"])), out["level_sizes"])
+    leaf = nodes["count"] > 0
+    sizes = nodes["count"][leaf]
+    return {
+        "nodes": int(len(nodes)),
+        "leaves": int(leaf.sum()),
+        "depth_max": int(depth.max()),
+        "depth_mean_leaf": float(depth[leaf].mean()),
+        "leaf_size_min": int(sizes.min()),
+        "leaf_size_mean": float(sizes.mean()),
+        "leaf_size_max": int(sizes.max()),
+        "sah_cost": sah_cost(nodes),
+        "bytes": int(nodes.nbytes),
+    }
+
+
+def to_host_nodes(nodes_dev) -> np.ndarray:
+    return np.ascontiguousarray(nodes_dev.get()).view(BVH_NODE).reshape(-1)
+
+
+def build_lbvh(scene, max_leaf: int = MAX_LEAF) -> BVH:
+    """The GPU LBVH of a scene as a host BVH (build_s: the GPU build, upload excluded)."""
+    from . import to_device
+
+    tris = scene.triangles
+    out = build_device(to_device(tris, "triangles"), max_leaf)
+    nodes = to_host_nodes(out["nodes"])
+    order = out["tri_order"].get()
+    return BVH(nodes, order, leaf_triangles(tris, order), "lbvh", out["build_ms"] / 1e3)
+
+
+# ---------------------------------------------------------------- numpy mirror
+
+def expand10(v: np.ndarray) -> np.ndarray:
+    """Spread the low 10 bits of v so that bit k lands on bit 3k."""
+    v = v.astype(np.uint64) & 0x3FF
+    v = (v * 0x00010001) & 0xFF0000FF
+    v = (v * 0x00000101) & 0x0F00F00F
+    v = (v * 0x00000011) & 0xC30C30C3
+    v = (v * 0x00000005) & 0x49249249
+    return v
+
+
+def centroids(tris: np.ndarray) -> np.ndarray:
+    t = np.asarray(tris, F32)
+    return (t.min(axis=1) + t.max(axis=1)) * F32(0.5)
+
+
+def morton_keys(cent: np.ndarray) -> np.ndarray:
+    """Morton code << 32 | index, as lbvh.cu's morton_keys (quantised to 1024 per axis)."""
+    lo, hi = cent.min(axis=0), cent.max(axis=0)
+    ext = hi - lo
+    with np.errstate(divide="ignore"):
+        scale = np.where(ext > 0, F32(1024.0) / np.where(ext > 0, ext, F32(1)), F32(0)).astype(F32)
+    q = np.clip(((cent - lo) * scale).astype(np.int64), 0, 1023)
+    code = (expand10(q[:, 0]) << np.uint64(2)) | (expand10(q[:, 1]) << np.uint64(1)) | expand10(q[:, 2])
+    return (code << np.uint64(32)) | np.arange(len(cent), dtype=np.uint64)
+
+
+def _bitlen(v: np.ndarray) -> np.ndarray:
+    """Bit length of uint64 values below 2**32 (frexp's exponent is exact there)."""
+    return np.where(v > 0, np.frexp(v.astype(np.float64))[1], 0)
+
+
+def clz64(x: np.ndarray) -> np.ndarray:
+    x = x.astype(np.uint64)
+    hi, lo = x >> np.uint64(32), x & np.uint64(0xFFFFFFFF)
+    return 64 - np.where(hi > 0, 32 + _bitlen(hi), _bitlen(lo))
+
+
+def _delta(keys, i, j):
+    n = len(keys)
+    ok = (j >= 0) & (j < n)
+    jj = np.clip(j, 0, n - 1)
+    return np.where(ok, clz64(keys[i] ^ keys[jj]), -1)
+
+
+def radix_tree(keys: np.ndarray):
+    """Karras's construction, vectorised over the internal nodes: (child (n-1, 2), range (n-1, 2))."""
+    n = len(keys)
+    i = np.arange(n - 1, dtype=np.int64)
+    d = np.where(_delta(keys, i, i + 1) - _delta(keys, i, i - 1) > 0, 1, -1)
+    dmin = _delta(keys, i, i - d)
+    lmax = np.full(n - 1, 2, np.int64)
+    grow = _delta(keys, i, i + lmax * d) > dmin
+    while grow.any():
+        lmax[grow] *= 2
+        grow = grow & (_delta(keys, i, i + lmax * d) > dmin)
+    l = np.zeros(n - 1, np.int64)
+    t = lmax // 2
+    while (t >= 1).any():
+        act = t >= 1
+        step = act & (_delta(keys, i, i + (l + t) * d) > dmin)
+        l[step] += t[step]
+        t = t // 2
+    j = i + l * d
+    dnode = _delta(keys, i, j)
+    s = np.zeros(n - 1, np.int64)
+    t = (l + 1) // 2
+    done = np.zeros(n - 1, bool)
+    while not done.all():
+        step = ~done & (_delta(keys, i, i + (s + t) * d) > dnode)
+        s[step] += t[step]
+        done |= t == 1
+        t = (t + 1) // 2
+    g = i + s * d + np.minimum(d, 0)
+    lo, hi = np.minimum(i, j), np.maximum(i, j)
+    left = np.where(lo == g, (n - 1) + g, g)
+    right = np.where(hi == g + 1, (n - 1) + g + 1, g + 1)
+    return np.stack([left, right], 1), np.stack([lo, hi], 1)
+
+
+def _half_area(b):
+    dx, dy, dz = b[:, 3] - b[:, 0], b[:, 4] - b[:, 1], b[:, 5] - b[:, 2]
+    return (dx * dy + dy * dz) + dz * dx
+
+
+def reference(tris: np.ndarray, max_leaf: int = MAX_LEAF):
+    """The GPU build in numpy: (BVH_NODE array, tri_order, depth), equal to build_device's."""
+    tris = np.asarray(tris, F32)
+    n = len(tris)
+    if n == 1:
+        nodes = np.zeros(1, BVH_NODE)
+        nodes["bmin"][0], nodes["bmax"][0] = tris[0].min(axis=0), tris[0].max(axis=0)
+        nodes["count"][0] = 1
+        return nodes, np.zeros(1, np.int32), 0
+    keys = np.sort(morton_keys(centroids(tris)))
+    order = (keys & np.uint64(0xFFFFFFFF)).astype(np.int64)
+    child, rng = radix_tree(keys)
+    total = 2 * n - 1
+    box = np.zeros((total, 6), F32)
+    t = tris[order]
+    box[n - 1:, :3], box[n - 1:, 3:] = t.min(axis=1), t.max(axis=1)
+    cnt = np.zeros(total, np.int64)
+    cnt[n - 1:] = 1
+    cost = np.zeros(total, F32)
+    cost[n - 1:] = _half_area(box[n - 1:])
+    collapse = np.zeros(total, bool)
+    ready = np.zeros(total, bool)
+    ready[n - 1:] = True
+    todo = np.arange(n - 1)
+    while len(todo):
+        l, r = child[todo, 0], child[todo, 1]
+        now = ready[l] & ready[r]
+        p, l, r = todo[now], l[now], r[now]
+        box[p, :3] = np.minimum(box[l, :3], box[r, :3])
+        box[p, 3:] = np.maximum(box[l, 3:], box[r, 3:])
+        cnt[p] = cnt[l] + cnt[r]
+        a = _half_area(box[p])
+        inner = (a + cost[l]) + cost[r]
+        leaf = a * cnt[p].astype(F32)
+        col = (cnt[p] <= max_leaf) & (leaf <= inner)
+        collapse[p] = col
+        cost[p] = np.where(col, leaf, inner)
+        ready[p] = True
+        todo = todo[~now]
+    nodes = np.zeros(total, BVH_NODE)
+    front, slot = np.zeros(1, np.int64), np.zeros(1, np.int64)
+    base, levels = 1, 0
+    while len(front):
+        x = front
+        inner = (x < n - 1) & ~collapse[x]
+        excl = np.cumsum(inner) - inner
+        nodes["bmin"][slot], nodes["bmax"][slot] = box[x, :3], box[x, 3:]
+        leaf_tri = x >= n - 1
+        lf = np.where(inner, base + 2 * excl, np.where(leaf_tri, x - (n - 1), rng[np.minimum(x, n - 2), 0]))
+        ct = np.where(inner, 0, np.where(leaf_tri, 1, rng[np.minimum(x, n - 2), 1] - rng[np.minimum(x, n - 2), 0] + 1))
+        nodes["left_first"][slot], nodes["count"][slot] = lf, ct
+        xi = x[inner]
+        k = len(xi)
+        nf = np.empty(2 * k, np.int64)
+        nf[0::2], nf[1::2] = child[xi, 0], child[xi, 1]
+        ns = np.empty(2 * k, np.int64)
+        ns[0::2] = base + 2 * np.arange(k)
+        ns[1::2] = ns[0::2] + 1
+        base += 2 * k
+        front, slot = nf, ns
+        levels += 1
+    return nodes[:base], order.astype(np.int32), levels - 1
