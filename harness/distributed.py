@@ -240,6 +240,12 @@ def run_runner_cells(todo, out, progress, models_dir=None, builder="binned", sch
     from . import results
 
     out = Path(out)
+    # Submitted grouped by scene, then backend, as the one-process runner runs them: a worker
+    # that takes consecutive cells of one scene loads and prepares it once.
+    first = {}
+    for c in todo:
+        first.setdefault(c.scene, len(first))
+    todo = sorted(todo, key=lambda c: (first[c.scene], tracers.names().index(c.backend)))
     gpu = any(tracers.REGISTRY[c.backend][0].startswith(("tracers.cuda", "tracers.warp", "tracers.optix"))
               for c in todo)
     failures = []
