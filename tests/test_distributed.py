@@ -66,10 +66,14 @@ def test_unreachable_scheduler_is_one_line():
             pass
 
 
-def test_quick_experiment_same_table_as_one_process(client, models_dir, tmp_path):
+def test_quick_experiment_same_table_as_one_process(client, models_dir, tmp_path, monkeypatch):
     runner = pytest.importorskip("harness.runner")
     from harness import results
 
+    # The quick a2-objects, its small resolutions only (keeps CI time down).
+    plan = runner.plan
+    monkeypatch.setattr(runner, "plan", lambda *a, **k: (
+        [c for c in plan(*a, **k)[0] if c.width * c.height <= 640 * 480], plan(*a, **k)[1]))
     one, many = tmp_path / "one", tmp_path / "many"
     runner.run(["a2-objects"], one, backends="numba", quick=True, repeats=1, models_dir=models_dir, argv=["t"],
                stream=io.StringIO())
@@ -80,7 +84,7 @@ def test_quick_experiment_same_table_as_one_process(client, models_dir, tmp_path
     assert failures == [] and info["workers"] == 2
     results.write_tables(many)
     a, b = pd.read_csv(one / "samples.csv"), pd.read_csv(many / "samples.csv")
-    assert len(a) == len(cells) and a[SAME].equals(b[SAME])
+    assert len(a) == len(cells) == 4 and a[SAME].equals(b[SAME])
     # Renders made on the workers land in the run folder, the same bytes.
     ra = sorted(p.name for p in (one / "renders").iterdir())
     assert ra and ra == sorted(p.name for p in (many / "renders").iterdir())
