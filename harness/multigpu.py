@@ -94,10 +94,13 @@ class SplitRenderer:
     one of the CUDA backends and N at most the GPUs here. ``bands_per_device`` > 1 cuts the
     frame finer for load balance. ``options`` are set on each device's backend instance where it
     has the attribute (e.g. ``{"count": False}``: no counting launch in timed frames).
+    ``concurrent`` (default: real GPUs yes, fake devices no) runs the devices in threads; fake
+    devices of a backend that is safe in threads (Embree) can test that path on a CPU.
     """
 
     def __init__(self, backend: str, scene, n_devices: int, builder: str = "binned", bvh=None,
-                 fake: bool = False, bands_per_device: int = 1, options: dict | None = None):
+                 fake: bool = False, bands_per_device: int = 1, options: dict | None = None,
+                 concurrent: bool | None = None):
         import tracers
 
         from .bvh import build
@@ -135,7 +138,8 @@ class SplitRenderer:
             self.close()
             raise
         self.name = backend
-        self.pool = None if fake else ThreadPoolExecutor(n_devices, thread_name_prefix="rtbench-gpu")
+        concurrent = not fake if concurrent is None else concurrent
+        self.pool = ThreadPoolExecutor(n_devices, thread_name_prefix="rtbench-gpu") if concurrent else None
 
     def describe(self) -> list[dict]:
         out = []

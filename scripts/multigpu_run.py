@@ -193,6 +193,7 @@ def split_runs(args, n_max, backends, log) -> list[dict]:
                                        speedup=multigpu.speedup(b1.get("frame_ms"), t["frame_ms"]),
                                        kernel_speedup=multigpu.speedup(b1.get("device_frame_ms_max"),
                                                                        t["device_frame_ms_max"]))
+                            row["efficiency"] = None if row["speedup"] is None else row["speedup"] / n
                             rows.append(row)
                             sp = row["speedup"]
                             log(f"{name} {scene.name} {w}x{h} on {n} GPU(s), {per} band(s) each: "

@@ -82,14 +82,20 @@ def test_fake_split_is_byte_identical(cow, cow_bvh, numba_single, n, per):
     assert all(d["frame_ms"] > 0 and d["wall_ms"] > 0 for d in fr.devices)
 
 
-def test_fake_split_embree(cow):
+@pytest.mark.parametrize("concurrent", [False, True])
+def test_fake_split_embree(cow, concurrent):
+    """Embree is safe in threads: with ``concurrent`` it runs the devices in a thread each, the
+    path real GPUs take."""
     ref = tracers.get("embree")
     single = ref.render(ref.prepare(cow), frame(cow, W, H), W, H)
     ref.close()
-    with multigpu.SplitRenderer("embree", cow, 3, fake=True) as r:
-        fr = r.render(frame(cow, W, H), W, H)
-    assert fr.image.tobytes() == single.image.tobytes()
+    with multigpu.SplitRenderer("embree", cow, 3, fake=True, bands_per_device=2, concurrent=concurrent) as r:
+        assert (r.pool is not None) == concurrent
+        for _ in range(3):
+            fr = r.render(frame(cow, W, H), W, H)
+            assert fr.image.tobytes() == single.image.tobytes()
     assert fr.heat is None  # embree counts nothing: no heat map to assemble
+    assert [d["device"] for d in fr.devices] == [0, 1, 2]
 
 
 def test_each_device_gets_its_own_scene_copy(cow, cow_bvh):
