@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import tomllib
 from importlib import resources
+from pathlib import Path
 
 from harness.errors import RtbenchError
 
@@ -28,14 +29,21 @@ def names() -> list[str]:
 
 
 def load(name: str, quick: bool = False) -> dict:
-    """The experiment's definition, with its [quick] keys applied when ``quick``."""
-    f = resources.files(__name__) / f"{name}.toml"
-    if not f.is_file():
-        raise RtbenchError(f"unknown experiment '{name}'; valid: {', '.join(names())}")
+    """The experiment's definition, with its [quick] keys applied when ``quick``. ``name`` may
+    also be a path to a .toml file of one's own (its name is then the file's stem)."""
+    if name.endswith(".toml"):
+        f = Path(name)
+        if not f.is_file():
+            raise RtbenchError(f"{name}: no such experiment file")
+        name = f.stem
+    else:
+        f = resources.files(__name__) / f"{name}.toml"
+        if not f.is_file():
+            raise RtbenchError(f"unknown experiment '{name}'; valid: {', '.join(names())} or a path to a .toml file")
     try:
         spec = tomllib.loads(f.read_text())
     except tomllib.TOMLDecodeError as e:
-        raise RtbenchError(f"experiments/{name}.toml: {e}") from None
+        raise RtbenchError(f"{f}: {e}") from None
     q = spec.pop("quick", {})
     if quick:
         spec.update(q)
@@ -52,10 +60,13 @@ def expand(names_: list[str], quick: bool = False) -> list[dict]:
             raise RtbenchError(f"experiment '{n}': include nests too deep")
         spec = load(n, quick)
         if "include" in spec:
+            base = Path(n).parent if n.endswith(".toml") else None
             for m in spec["include"]:
+                if base is not None and (base / f"{m}.toml").is_file():
+                    m = str(base / f"{m}.toml")  # a group of one's own files
                 add(m, depth + 1)
-        elif n not in seen:
-            seen.add(n)
+        elif spec["name"] not in seen:
+            seen.add(spec["name"])
             out.append(spec)
 
     for n in names_:

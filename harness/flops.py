@@ -30,6 +30,8 @@ SLAB_FLOPS = 13
 MT_FLOPS = 46
 MT_FLOPS_EARLY_OUT = 24
 
+GPU_BACKENDS = ("cuda", "warp", "optix")
+
 
 def brute_force_tests(pixels: int, hits: int, triangles: int) -> int:
     """Every primary ray against every triangle, then every hit's shadow ray against every triangle."""
@@ -85,10 +87,12 @@ def budget(summary: pd.DataFrame, gpu: dict | None = None) -> pd.DataFrame:
                          "source": f"bound: {r.nodes_visited_median / r.rays_median:.1f} nodes and "
                                    f"{r.tris_tested_median / r.rays_median:.1f} triangles a ray"})
     for r in s.itertuples():
-        dev = devices[-1][0] if (r.backend.startswith(("cuda", "warp", "optix")) and len(devices) > 1) else THESIS_GPU
+        on_gpu = r.backend.startswith(GPU_BACKENDS)
+        dev = devices[-1][0] if (on_gpu and len(devices) > 1) else THESIS_GPU
         b = bounds.get((r.backend, dev), bounds.get(("*", dev)))
+        where = "" if on_gpu else "; a CPU backend, its fraction is of the GTX 1060's bound"
         rows.append({"case": f"measured: {r.backend}", "device": dev, "peak_gflops": None, "flops_per_test": None,
                      "triangle_tests": None, "box_tests": None, "flops_per_frame": None, "fps": r.fps,
                      "fraction_of_bvh_bound": r.fps / b if b else None,
-                     "source": f"median of {int(r.n)} frames ({r.frame_ms_median:.2f} ms)"})
+                     "source": f"median of {int(r.n)} frames ({r.frame_ms_median:.2f} ms){where}"})
     return pd.DataFrame(rows)

@@ -21,7 +21,6 @@ import pandas as pd  # noqa: E402
 from . import results  # noqa: E402
 
 DPI = 110
-RENDER_RES = ("320x240", "640x480", "1024x768")
 # The thesis's renders are CUDA renders: show the closest backend's.
 RENDER_PREFERENCE = ("cuda-thesis", "cuda", "optix", "warp", "numba", "embree")
 
@@ -98,8 +97,8 @@ def fig_renders(run: Path, scene: str, number: str, path: Path) -> Path | None:
     from PIL import Image
 
     b = render_backend(run)
-    files = [(r, run / "renders" / f"{b}__{scene}__{r}.png") for r in RENDER_RES]
-    files = [(r, f) for r, f in files if f.is_file()]
+    files = [(f.stem.split("__")[-1], f) for f in (run / "renders").glob(f"{b}__{scene}__*.png")]
+    files = sorted(files, key=lambda rf: _res_key(rf[0]))
     if not files:
         return None
     widths = [int(r.split("x")[0]) for r, _ in files]
@@ -155,10 +154,10 @@ def write_all(run) -> dict[str, Path]:
     summary_p = run / "summary.csv"
     if not summary_p.is_file():
         return {}
-    summary = pd.read_csv(summary_p)
+    summary = pd.read_csv(summary_p, dtype={"block": str}, keep_default_na=False, na_values=[""])
     if summary.empty:
         return {}
-    summary["block"] = summary["block"].fillna("").astype(str)
+    summary["block"] = summary["block"].fillna("")
     th = results.thesis_tables()
     a2_thesis = th.get("a2")
     out = run / "figures"
@@ -184,7 +183,4 @@ def write_all(run) -> dict[str, Path]:
 def _csv(p: Path):
     if not p.is_file():
         return None
-    df = pd.read_csv(p)
-    if "block" in df.columns:
-        df["block"] = df["block"].astype(str)
-    return df
+    return pd.read_csv(p, dtype={"block": str})

@@ -42,6 +42,11 @@ SAMPLE_COLUMNS = [
     "frame_ms", "gpu_ms", "build_ms", "upload_ms", "download_ms", "end_to_end_ms", "rays",
     "nodes_visited", "tris_tested", "hits", "shadow_rays", "rays_per_s", "fps",
 ]
+SUMMARY_COLUMNS = CELL_KEYS + [
+    "triangles", "n", "frame_ms_median", "frame_ms_q1", "frame_ms_q3", "frame_ms_min", "frame_ms_max",
+    "spread_pct", "fps", "rays_per_s", "rays_median", "end_to_end_ms_median", "build_ms",
+    "nodes_visited_median", "tris_tested_median", "hits_median",
+]
 
 
 # ---------------------------------------------------------------- atomic files
@@ -195,8 +200,8 @@ def load_samples(run) -> pd.DataFrame:
     p = Path(run) / "samples.csv"
     if not p.is_file():
         raise RtbenchError(f"{run}: no samples.csv (is it a run folder? 'rtbench run ... --out {run}')")
-    df = pd.read_csv(p, keep_default_na=True)
-    df["block"] = df["block"].fillna("").astype(str)
+    df = pd.read_csv(p, dtype={"block": str})
+    df["block"] = df["block"].fillna("")
     return df
 
 
@@ -215,7 +220,7 @@ def load_run(run) -> dict:
 def summarize(samples: pd.DataFrame) -> pd.DataFrame:
     """Median and spread of each cell (IQR, min, max) over its repeats."""
     if samples.empty:
-        return pd.DataFrame()
+        return pd.DataFrame(columns=SUMMARY_COLUMNS)
     g = samples.groupby(CELL_KEYS + ["triangles"], sort=False, dropna=False)
     ms = g["frame_ms"]
     out = pd.DataFrame({
@@ -235,7 +240,7 @@ def summarize(samples: pd.DataFrame) -> pd.DataFrame:
     out["fps"] = 1e3 / out["frame_ms_median"]
     out["rays_per_s"] = out["rays_median"] / (out["frame_ms_median"] / 1e3)
     out["spread_pct"] = 100 * (out["frame_ms_q3"] - out["frame_ms_q1"]) / out["frame_ms_median"]
-    return out
+    return out[SUMMARY_COLUMNS]
 
 
 def thesis_dir() -> Path | None:

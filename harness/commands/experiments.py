@@ -40,7 +40,7 @@ def cmd_compare_runs(args):
         from ..results import write_csv
 
         write_csv(args.csv, table)
-    if slower:
+    if len(slower):
         print(f"{len(slower)} cells of {args.b} are slower than {args.a} beyond x{args.threshold:g} (significant)")
         return 1
     return 0

@@ -1,0 +1,172 @@
+"""The runner: experiments expanded into cells, resume, lock, atomic files, progress."""
+
+from __future__ import annotations
+
+import io
+import json
+
+import pandas as pd
+import pytest
+
+import experiments as exps
+from harness import runner
+from harness.cli import main
+from harness.errors import RtbenchError
+
+TINY = """
+title = "tiny"
+kind = "fps"
+scenes = ["sphere", "plane:8"]
+resolutions = ["32x24", "48x32"]
+renders = ["48x32"]
+warmup = 1
+repeats = 2
+[quick]
+repeats = 1
+"""
+
+
+def tiny(tmp_path, text=TINY, name="tiny"):
+    p = tmp_path / f"{name}.toml"
+    p.write_text(text)
+    return str(p)
+
+
+def test_every_shipped_experiment_loads_and_all_expands():
+    names = exps.names()
+    for n in ("a1-planes", "a2-objects", "flop-budget", "block-size", "embree-regression", "all"):
+        assert n in names
+    members = [s["name"] for s in exps.expand(["all"])]
+    assert members == ["a1-planes", "a2-objects", "flop-budget", "block-size", "embree-regression"]
+    full, quick = exps.load("a1-planes"), exps.load("a1-planes", quick=True)
+    assert "plane:8388608" in full["scenes"] and "plane:8388608" not in quick["scenes"]
+    assert quick["repeats"] < full["repeats"]
+
+
+def test_unknown_experiment_and_bad_file_are_one_line(tmp_path):
+    with pytest.raises(RtbenchError, match="unknown experiment 'nope'; valid: .*a1-planes"):
+        exps.load("nope")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("kind = [")
+    with pytest.raises(RtbenchError, match="bad.toml"):
+        exps.load(str(bad))
+    with pytest.raises(RtbenchError, match="unknown kind"):
+        runner.plan([tiny(tmp_path, 'kind = "nope"\nscenes=["sphere"]\nresolutions=["8x8"]', "k")], ["numba"])
+
+
+def test_plan_axes_backend_filters_and_notes(models_dir):
+    cells, notes = runner.plan(["a2-objects"], ["embree", "numba"], quick=True)
+    assert len(cells) == 2 * 5 * 2
+    assert sum(c.render for c in cells) == 2 * 3 * 2  # Figures 5.2/5.3 resolutions
+    cells, notes = runner.plan(["block-size"], ["embree", "numba"])
+    assert cells == [] and "block-size: skipped" in notes[0] and "cuda-thesis" in notes[0]
+    cells, _ = runner.plan(["embree-regression"], ["embree", "numba"], quick=True, models_dir=models_dir)
+    assert {c.backend for c in cells} == {"numba"}  # never Embree against itself
+    assert "stanford-bunny" in {c.scene for c in cells}  # models:* = every model found
+    cells, notes = runner.plan(["embree-regression"], ["numba"])
+    assert cells == [] and "needs the reference" in notes[0]
+    cells, _ = runner.plan(["a2-objects"], ["numba"], repeats=7)
+    assert {c.repeats for c in cells} == {7}
+    cells, _ = runner.plan(["all"], ["embree", "numba"], models_dir=models_dir)
+    assert len({c.key for c in cells}) == len(cells) == 11 * 5 * 2 + 2 * 5 * 2 + 2 + 8 * 2  # keys unique
+
+
+def test_unknown_backend_and_skipped_backends():
+    with pytest.raises(RtbenchError, match="unknown backend 'vulkan'"):
+        runner.resolve_backends("numba,vulkan")
+    usable, skipped = runner.resolve_backends("numba,embree,optix")
+    assert usable[:2] == ["numba", "embree"]
+    if "optix" not in usable:
+        assert skipped["optix"]
+
+
+def test_run_writes_samples_metadata_and_resumes(tmp_path):
+    exp = tiny(tmp_path)
+    out = tmp_path / "run"
+    err = io.StringIO()
+    s = runner.run([exp], out, backends="numba,embree", argv=["rtbench", "run", "x"], stream=err)
+    assert s["ran"] == 8 and s["kept"] == 0 and not s["failures"]
+    df = pd.read_csv(out / "samples.csv")
+    assert len(df) == 8 * 2
+    for col in ("experiment", "backend", "scene", "triangles", "width", "height", "repeat", "frame_ms", "rays",
+                "gpu_ms", "build_ms", "end_to_end_ms", "rays_per_s", "fps", "nodes_visited", "hits"):
+        assert col in df.columns
+    assert ((df.fps * df.frame_ms / 1e3) - 1).abs().max() < 1e-5
+    assert df[df.backend == "numba"].nodes_visited.notna().all()
+    meta = json.loads((out / "metadata.json").read_text())
+    assert meta["schema_version"] == 1 and meta["end"] and meta["machine"]["cores"] >= 1
+    assert meta["versions"]["numpy"] and "commit" in meta["git"] and meta["command"] == "rtbench run x"
+    assert (out / "renders" / "numba__sphere__48x32.png").is_file()
+    assert "8/8 cells" in err.getvalue() and "left" in err.getvalue()
+    # Resume: everything kept; one cell lost -> only that one runs again.
+    s = runner.run([exp], out, backends="numba,embree", stream=io.StringIO())
+    assert s["kept"] == 8 and s["ran"] == 0
+    victim = sorted((out / "cells").glob("*.json"))[0]
+    victim.unlink()
+    s = runner.run([exp], out, backends="numba,embree", stream=io.StringIO())
+    assert s["kept"] == 7 and s["ran"] == 1
+    assert len(pd.read_csv(out / "samples.csv")) == 16
+    assert len(json.loads((out / "metadata.json").read_text())["invocations"]) == 3
+
+
+def test_second_run_into_the_same_folder_refuses(tmp_path):
+    out = tmp_path / "run"
+    out.mkdir()
+    with runner.RunLock(out):
+        with pytest.raises(RtbenchError, match="another rtbench run .*pid .* is writing into this folder"):
+            runner.run([tiny(tmp_path)], out, backends="numba", stream=io.StringIO())
+    s = runner.run([tiny(tmp_path)], out, backends="numba", quick=True, stream=io.StringIO())  # lock released
+    assert s["ran"] == 4
+
+
+def test_killed_run_leaves_only_whole_files_and_resumes(tmp_path, monkeypatch):
+    out = tmp_path / "run"
+    calls = {"n": 0}
+    real = runner.KINDS["fps"]
+
+    def dies_on_third(ctx):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise KeyboardInterrupt
+        return real(ctx)
+
+    monkeypatch.setitem(runner.KINDS, "fps", dies_on_third)
+    with pytest.raises(KeyboardInterrupt):
+        runner.run([tiny(tmp_path)], out, backends="numba", quick=True, stream=io.StringIO())
+    assert len(list((out / "cells").glob("*.json"))) == 2
+    assert not [p for p in out.rglob("*") if p.name.endswith(".tmp")]
+    assert len(pd.read_csv(out / "samples.csv")) == 2
+    monkeypatch.setitem(runner.KINDS, "fps", real)
+    s = runner.run([tiny(tmp_path)], out, backends="numba", quick=True, stream=io.StringIO())
+    assert s["kept"] == 2 and s["ran"] == 2
+
+
+def test_failed_cell_is_recorded_and_run_goes_on(tmp_path):
+    exp = tiny(tmp_path, 'kind = "fps"\nscenes = ["plane:7", "sphere"]\nresolutions = ["16x16"]\nrepeats = 1', "bad")
+    s = runner.run([exp], tmp_path / "run", backends="numba", stream=io.StringIO())
+    assert s["ran"] == 1 and len(s["failures"]) == 1 and "plane:7" in s["failures"][0]["error"]
+    with pytest.raises(RtbenchError, match="1 cells failed"):
+        runner.check(s)
+    # A block shape on a backend without one fails that cell, with the reason.
+    exp = tiny(tmp_path, 'kind = "fps"\nscenes = ["sphere"]\nresolutions = ["16x16"]\nblocks = ["8x8"]\nrepeats = 1', "blk")
+    s = runner.run([exp], tmp_path / "run2", backends="numba", stream=io.StringIO())
+    assert "no settable block shape" in s["failures"][0]["error"]
+
+
+def test_progress_line():
+    cells = [runner.Cell("e", "fps", "numba", "sphere", 10, 10) for _ in range(4)]
+    p = runner.Progress(cells, io.StringIO())
+    assert "0/4 cells" in p.line("x") and "~? left" in p.line("x")
+    p.step(cells[0])
+    assert "1/4 cells" in p.line("now") and "| now" in p.line("now")
+
+
+def test_cli_run_and_regression(tmp_path, capsys):
+    exp = tiny(tmp_path, 'kind = "regression"\nscenes = ["sphere"]\nresolutions = ["32x24"]\nrepeats = 1', "reg")
+    out = tmp_path / "r"
+    assert main(["run", exp, "--backends", "numba,embree", "--out", str(out)]) == 0
+    reg = pd.read_csv(out / "regression.csv")
+    assert len(reg) == 1 and bool(reg.passed[0]) and reg.speed_ratio[0] > 0
+    assert "1 cells measured" in capsys.readouterr().out
+    assert main(["run", "nope", "--out", str(out)]) == 2
+    assert "unknown experiment" in capsys.readouterr().err
