@@ -2,6 +2,7 @@
 with Embree, and timings, written as one JSON file.
 
     python scripts/peers_smoke.py OUT_DIR [--repeats 20] [--warmup 3]
+    python scripts/peers_smoke.py --summarize DIR     # DIR/summary.md from DIR/smoke.json
 
 Agreement: harness.compare.compare against Embree on the cow at 640x480 (and a few more scenes).
 Timings: the `peers` kind (harness/peer_kinds.py: frame, primary rays alone, shadow rays alone,
@@ -38,13 +39,53 @@ def _err(e):
     return {"error": f"{type(e).__name__}: {e}", "traceback": traceback.format_exc()[-2000:]}
 
 
+def summarize(d: Path) -> Path:
+    """summary.md: the smoke's agreement and timing tables in words, every figure from smoke.json."""
+    r = json.loads((d / "smoke.json").read_text())
+    dev = r.get("device") or {}
+    ver = {n: ", ".join(f"{k} {v}" for k, v in (r.get("describe", {}).get(n) or {}).items()
+                        if k in ("warp", "mitsuba", "drjit", "variant", "cupy")) for n in PEERS}
+    lines = [f"# Peers smoke on {dev.get('gpu', '?')} (CUDA driver {dev.get('driver', '?')})", "",
+             "Written by `scripts/peers_smoke.py --summarize` from smoke.json. "
+             + "; ".join(f"{n}: {v}" for n, v in ver.items() if v) + ".", "",
+             "## Against Embree (harness.compare.compare)", "",
+             "| backend | scene | WxH | passed | hit agr. | tri agr. | t rel err p99 | shadow agr. | PSNR dB |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for c in r["compare"]:
+        if "error" in c:
+            lines.append(f"| {c['backend']} | {c['scene']} | {c['width']}x{c['height']} | error: {c['error']} |||||| ")
+            continue
+        p = "identical" if c.get("image_identical") else f"{c['image_psnr_db']:.1f}"
+        lines.append(f"| {c['backend']} | {c['scene']} | {c['width']}x{c['height']} | {c['passed']} | "
+                     f"{c['hit_agreement']:.6f} | {c['triangle_agreement']:.6f} | {c['t_rel_err_p99']:.2e} | "
+                     f"{c['shadow_agreement']:.6f} | {p} |")
+    lines += ["", "## Timings (median of the repeats; GPU time of the launches, except shadow 'wall')", "",
+              "| backend | scene | WxH | frame ms | FPS | primary Grays/s | shadow Grays/s (timing) | build ms | mem MiB |",
+              "|---|---|---|---|---|---|---|---|---|"]
+    for t in r["timings"]:
+        if "error" in t:
+            lines.append(f"| {t['backend']} | {t['scene']} | {t['width']}x{t['height']} | error: {t['error']} |||||| ")
+            continue
+        mem = f"{t['mem_bytes'] / 2**20:.2f}" if t.get("mem_bytes") is not None else "-"
+        lines.append(f"| {t['backend']} | {t['scene']} | {t['width']}x{t['height']} | {t['frame_ms']:.4f} | "
+                     f"{t['fps']:.0f} | {t['primary_rays_per_s'] / 1e9:.2f} | "
+                     f"{t['shadow_rays_per_s'] / 1e9:.3f} ({t['shadow_timing']}) | {t['build_ms']:.2f} | {mem} |")
+    out = d / "summary.md"
+    out.write_text("\n".join(lines) + "\n")
+    return out
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("out")
     ap.add_argument("--repeats", type=int, default=20)
     ap.add_argument("--warmup", type=int, default=3)
+    ap.add_argument("--summarize", action="store_true", help="only write OUT/summary.md from OUT/smoke.json")
     a = ap.parse_args(argv)
     out = Path(a.out)
+    if a.summarize:
+        print(f"wrote {summarize(out)}")
+        return
     out.mkdir(parents=True, exist_ok=True)
     res = {"availability": {n: tracers.availability(n) for n in tracers.names()}, "describe": {},
            "device": None, "compare": [], "timings": []}
@@ -113,7 +154,7 @@ def main(argv=None):
                   "shadow_rays_per_s", "build_ms", "mem_bytes", "frame_launches_ms", "error")}, flush=True)
             runner._free_gpu()
     (out / "smoke.json").write_text(json.dumps(res, indent=1, default=str))
-    print(f"wrote {out / 'smoke.json'}")
+    print(f"wrote {out / 'smoke.json'} and {summarize(out)}")
 
 
 if __name__ == "__main__":
