@@ -13,7 +13,9 @@ else the wall time of the call (``shadow_timing`` says which).
 
 Memory: ``mem_bytes`` is what preparing the scene took: for GPU backends device memory in use
 after minus before (device-wide, via cupy, allocator caches emptied first: see _gpu_used), for
-CPU backends the growth of the resident set. Other processes on the same GPU would be noise.
+CPU backends the growth of the resident set (near 0 where the runner built the BVH beforehand:
+``bvh_bytes``, the node array's size from the backend's bvh_stats, is given beside it).
+Other processes on the same GPU would be noise.
 """
 
 from __future__ import annotations
@@ -136,6 +138,7 @@ def kind_peers(ctx) -> dict:
             "primary_rays": len(o), "primary_ms": pm, "primary_rays_per_s": _per_s(len(o), pm),
             "shadow_only_rays": len(so), "shadow_ms": sm, "shadow_rays_per_s": _per_s(len(so), sm),
             "shadow_timing": how, "mem_bytes": prep.timings.get("mem_bytes"),
+            "bvh_bytes": (prep.bvh_stats or {}).get("bytes"),
         })
     med = lambda key: float(np.median([x[key] for x in rows])) if rows else None  # noqa: E731
     summary = {
@@ -146,7 +149,7 @@ def kind_peers(ctx) -> dict:
         "shadow_rays_per_s": _per_s(len(so), med("shadow_ms")) if rows and len(so) else None,
         "shadow_timing": rows[0]["shadow_timing"] if rows else None,
         "build_ms": _f(prep.timings, "build_ms"), "upload_ms": _f(prep.timings, "upload_ms"),
-        "mem_bytes": prep.timings.get("mem_bytes"),
+        "mem_bytes": prep.timings.get("mem_bytes"), "bvh_bytes": (prep.bvh_stats or {}).get("bytes"),
     }
     # "samples" feeds samples.csv/summary.csv like the fps kind; the per-cell medians become
     # <experiment>.csv (peers.csv, scaling.csv) through the runner's extra tables.

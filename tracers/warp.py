@@ -13,6 +13,7 @@ v on corner 2), so u = warp.v and v = 1 - warp.u - warp.v.
 
 # no "from __future__ import annotations": warp 1.2 reads kernel annotations as objects
 
+import ctypes
 import functools
 import time
 
@@ -40,6 +41,10 @@ def _init():
 def unavailable() -> str | None:
     if wp is None:
         return f"needs warp-lang (pip install 'rtbench[warp]', warp-lang=={WARP_VERSION})"
+    try:
+        ctypes.CDLL("libcuda.so.1")  # first, so that warp does not print its own complaint
+    except OSError:
+        return "no CUDA driver here (libcuda.so.1 not found), and warp needs a CUDA GPU"
     try:
         _init()
         n = wp.get_cuda_device_count()
