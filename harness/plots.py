@@ -42,7 +42,7 @@ def fig_5_1(summary: pd.DataFrame, backend: str, thesis: pd.DataFrame | None, pa
     if s.empty:
         return None
     s["resolution"] = s.width.astype(str) + "x" + s.height.astype(str)
-    fig, ax = plt.subplots(figsize=(7.5, 4.8))
+    fig, ax = plt.subplots(figsize=(8, 4.8))
     for i, res in enumerate(sorted(s.resolution.unique(), key=_res_key)):
         d = s[s.resolution == res].sort_values("triangles")
         color = f"C{i}"
@@ -56,7 +56,7 @@ def fig_5_1(summary: pd.DataFrame, backend: str, thesis: pd.DataFrame | None, pa
     ax.set_ylabel("FPS (median)")
     ax.set_title(f"Figure 5.1: FPS over triangles, {backend} (solid) and the thesis's GTX 1060 (dashed)")
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=7, ncol=2)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     return _save(fig, path)
 
 

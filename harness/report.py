@@ -95,6 +95,8 @@ def build_sections(run: Path, meta: dict) -> list[Section]:
         s.table(f"table_a1_{b}", _indexed(_read(run, f"table_a1_{b}.csv")),
                 f"Table A.1 ({b}): median FPS of a plane of N triangles (rows) at five resolutions, beside the thesis")
         s.figure(f"fig_5_1_{b}", figs.get(f"fig_5_1_{b}"), f"Figure 5.1 ({b}): triangles against FPS; thesis dashed")
+    s.table("table_rays_a1", _read(run, "table_rays_a1.csv"),
+            "Planes, every cell: median frame time, spread (IQR as % of the median), FPS and million rays/s")
     secs.append(s)
 
     s = Section("5.2 Objects: Table A.2, Table 5.1, Figures 5.2 to 5.4", "objects")
@@ -104,6 +106,8 @@ def build_sections(run: Path, meta: dict) -> list[Section]:
     for b in backends:
         s.table(f"table_5_1_{b}", _indexed(_read(run, f"table_5_1_{b}.csv")),
                 f"Table 5.1 ({b}): FPS and whether the interactive camera is usable (FPS >= {results.USABLE_FPS:g})")
+    s.table("table_rays_a2", _read(run, "table_rays_a2.csv"),
+            "Objects, every cell: median frame time, spread (IQR as % of the median), FPS and million rays/s")
     s.figure("fig_5_4", figs.get("fig_5_4"), "Figure 5.4: pixels against FPS for the sphere and the cow; thesis dashed")
     s.figure("fig_5_2", figs.get("fig_5_2"), "Figure 5.2: the sphere at 320x240, 640x480 and 1024x768")
     s.figure("fig_5_3", figs.get("fig_5_3"), "Figure 5.3: the cow at 320x240, 640x480 and 1024x768")
@@ -142,12 +146,20 @@ def build_sections(run: Path, meta: dict) -> list[Section]:
         s.p(f"{len(reg)} comparisons with Embree, {len(bad)} below the thresholds "
             f"(hit agreement, t error p99, shadow agreement, image PSNR)." + (" FAILED." if len(bad) else " All passed."))
         cols = [c for c in ("backend", "scene", "triangles", "width", "height", "hit_agreement", "triangle_agreement",
-                            "t_rel_err_p99", "shadow_agreement", "image_psnr_db", "speed_ratio", "passed", "failures")
+                            "t_rel_err_p99", "shadow_agreement", "image_psnr_db", "image_identical", "speed_ratio", "passed", "failures")
                 if c in reg.columns]
         s.table("regression", reg[cols], "Every backend against Embree: agreement, and primary-ray speed ratio (backend / Embree)")
     else:
         s.p("Not measured in this run (experiment embree-regression).")
     secs.append(s)
+
+    shown = {b[1] for sec in secs for b in sec.blocks if b[0] == "table"}
+    more = [p for p in sorted(run.glob("*.csv")) if p.stem not in shown | {"samples", "summary"}]
+    if more:  # tables of experiments added later (peers, scaling, ...)
+        s = Section("More tables", "more")
+        for p in more:
+            s.table(p.stem, pd.read_csv(p), f"{p.stem} ({p.name})")
+        secs.append(s)
 
     prof = run / "profile"
     if prof.is_dir():
@@ -159,7 +171,7 @@ def build_sections(run: Path, meta: dict) -> list[Section]:
         secs.append(s)
 
     s = Section("Machine and software", "machine")
-    keep = {k: meta.get(k) for k in ("machine", "versions", "git", "command", "invocations", "start", "end",
+    keep = {k: meta.get(k) for k in ("machine", "backend_info", "versions", "git", "command", "invocations", "start", "end",
                                      "schema_version", "quick", "repeats_override")}
     s.pre(json.dumps(keep, indent=2, default=str))
     secs.append(s)

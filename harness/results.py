@@ -317,6 +317,20 @@ def table_5_1(summary: pd.DataFrame, backend: str, thesis=None) -> pd.DataFrame:
     return out
 
 
+def table_rays(summary: pd.DataFrame, experiment: str) -> pd.DataFrame:
+    """Per cell: FPS beside rays/s and the spread of the frame times."""
+    s = summary[summary.experiment == experiment]
+    if s.empty:
+        return pd.DataFrame()
+    out = pd.DataFrame({
+        "backend": s.backend, "scene": s.scene, "triangles": s.triangles, "resolution": _res(s),
+        "frames": s.n, "frame_ms": s.frame_ms_median, "spread_pct": s.spread_pct, "fps": s.fps,
+        "mrays_per_s": s.rays_per_s / 1e6,
+    })
+    return out.sort_values(["backend", "triangles", "resolution"], key=lambda c: c.map(_pixels) if c.name == "resolution" else c,
+                           kind="stable").reset_index(drop=True)
+
+
 def table_block_size(summary: pd.DataFrame) -> pd.DataFrame:
     s = summary[summary.experiment == "block-size"]
     if s.empty:
@@ -354,6 +368,10 @@ def write_tables(run) -> dict[str, Path]:
         if ((summary.experiment == "a2-objects") & (summary.backend == b)).any():
             written[f"table_a2_{b}"] = write_csv(run / f"table_a2_{b}.csv", table_a2(summary, b, th.get("a2")), index=True)
             written[f"table_5_1_{b}"] = write_csv(run / f"table_5_1_{b}.csv", table_5_1(summary, b, th.get("5.1")), index=True)
+    for exp, name in (("a1-planes", "table_rays_a1"), ("a2-objects", "table_rays_a2")):
+        t = table_rays(summary, exp)
+        if not t.empty:
+            written[name] = write_csv(run / f"{name}.csv", t)
     bs = table_block_size(summary)
     if not bs.empty:
         written["table_block_size"] = write_csv(run / "table_block_size.csv", bs)

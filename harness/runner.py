@@ -73,7 +73,7 @@ class Context:
         if self.backend.name not in self._prep:
             bvh = None if self.backend.name == REFERENCE else self.bvh
             self._prep.clear()  # one backend's copy of the scene at a time
-            gc.collect()
+            _free_gpu()
             self._prep[self.backend.name] = self.backend.prepare(self.scene, bvh=bvh)
         return self._prep[self.backend.name]
 
@@ -342,6 +342,13 @@ def run(names, out, backends=None, quick=False, repeats=None, models_dir=None, a
             meta = results.read_json(meta_path)
             if meta.get("schema_version") != results.SCHEMA_VERSION:
                 raise RtbenchError(f"{out}: holds results of schema {meta.get('schema_version')}; choose another --out")
+            # Resuming with other settings would mix cells of different meaning in one table.
+            was = (bool(meta.get("quick")), meta.get("repeats_override"))
+            if was != (bool(quick), repeats):
+                def say(q, r):
+                    return ("--quick" if q else "no --quick") + (f", --repeats {r}" if r else "")
+                raise RtbenchError(f"{out} was run with {say(*was)}; resume it with the same, "
+                                   f"or choose another --out for {say(bool(quick), repeats)}")
         else:
             meta = results.new_metadata(argv, list(names), usable, skipped, quick, repeats)
         meta["invocations"].append({"command": " ".join(argv), "start": results.now()})
@@ -383,6 +390,7 @@ def run(names, out, backends=None, quick=False, repeats=None, models_dir=None, a
                     prog.show(c.label)
                     if c.backend not in live:
                         live[c.backend] = tracers.get(c.backend)
+                        meta.setdefault("backend_info", {})[c.backend] = live[c.backend].describe()
                     if ctx is None or ctx.backend is not live[c.backend]:
                         ctx = Context(c, scene, bvh, live[c.backend], out, _ref=refs)
                     ctx.cell = c

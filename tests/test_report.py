@@ -24,6 +24,8 @@ def made(tmp_path_factory, models_dir):
     (run / "profile").mkdir()
     pd.DataFrame({"kernel": ["render"], "dram_gb_s": [123.4]}).to_csv(run / "profile" / "kernels.csv", index=False)
     (run / "profile" / "heat.png").write_bytes((run / "figures" / "fig_5_4.png").read_bytes())
+    # A table of an experiment added later (peers.csv, ...) is shown too.
+    pd.DataFrame({"backend": ["numba"], "fps": [1.5]}).to_csv(run / "peers.csv", index=False)
     out = tmp / "reports"
     assert main(["report", str(run), "--out-dir", str(out)]) == 0
     return run, out / "mini.html", out / "mini.pdf"
@@ -42,7 +44,7 @@ def test_html_holds_every_table_and_figure_inline(made):
         assert f'id="table-{t}"' in text, t
     for f in (run / "figures").glob("*.png"):
         assert f'id="fig-{f.stem}"' in text, f.stem
-    assert 'id="table-profile_kernels"' in text and 'id="fig-profile_heat"' in text
+    assert 'id="table-peers"' in text and 'id="table-profile_kernels"' in text and 'id="fig-profile_heat"' in text
     # Self-contained: images inline, nothing fetched.
     assert text.count("data:image/png;base64,") >= len(list((run / "figures").glob("*.png")))
     assert not re.search(r'(src|href)="(https?:|//|file:)', text)

@@ -109,3 +109,11 @@ def test_load_run_errors_are_one_line(tmp_path):
         results.load_run(tmp_path)
     with pytest.raises(RtbenchError, match="no samples.csv"):
         results.load_samples(tmp_path)
+
+
+def test_rays_table_beside_fps():
+    df = samples([("a2-objects", "numba", "cow", 5804, 64, 48, [2.0, 4.0, 3.0])])
+    t = results.table_rays(results.summarize(df), "a2-objects")
+    r = t.iloc[0]
+    assert r.resolution == "64x48" and r.fps == pytest.approx(1e3 / 3) and r.mrays_per_s == pytest.approx(64 * 48 / 3e-3 / 1e6)
+    assert r.spread_pct == pytest.approx(100 * (3.5 - 2.5) / 3)

@@ -96,6 +96,7 @@ def test_run_writes_samples_metadata_and_resumes(tmp_path):
     meta = json.loads((out / "metadata.json").read_text())
     assert meta["schema_version"] == 1 and meta["end"] and meta["machine"]["cores"] >= 1
     assert meta["versions"]["numpy"] and "commit" in meta["git"] and meta["command"] == "rtbench run x"
+    assert meta["backend_info"]["numba"]["threads"] >= 1 and "embreex" in meta["backend_info"]["embree"]
     assert (out / "renders" / "numba__sphere__48x32.png").is_file()
     assert "8/8 cells" in err.getvalue() and "left" in err.getvalue()
     # Resume: everything kept; one cell lost -> only that one runs again.
@@ -107,6 +108,22 @@ def test_run_writes_samples_metadata_and_resumes(tmp_path):
     assert s["kept"] == 7 and s["ran"] == 1
     assert len(pd.read_csv(out / "samples.csv")) == 16
     assert len(json.loads((out / "metadata.json").read_text())["invocations"]) == 3
+    # Other settings into the same folder would mix cells of different meaning: refused.
+    with pytest.raises(RtbenchError, match="was run with no --quick; resume it with the same"):
+        runner.run([exp], out, backends="numba", quick=True, stream=io.StringIO())
+
+
+def test_unavailable_backends_are_listed_as_skipped(tmp_path):
+    import tracers
+
+    missing = [n for n in tracers.names() if tracers.availability(n)]
+    if not missing:
+        pytest.skip("every backend is available here")
+    err = io.StringIO()
+    s = runner.run([tiny(tmp_path)], tmp_path / "run", backends=f"numba,{missing[0]}", quick=True, stream=err)
+    assert f"skipped backend {missing[0]}: " in err.getvalue() and missing[0] in s["skipped"]
+    meta = json.loads((tmp_path / "run" / "metadata.json").read_text())
+    assert meta["skipped_backends"][missing[0]] and meta["backends"] == ["numba"]
 
 
 def test_second_run_into_the_same_folder_refuses(tmp_path):
