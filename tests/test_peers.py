@@ -11,7 +11,7 @@ import pytest
 
 import test_tracers as tt
 import tracers
-from conftest import need_model
+from conftest import need_model, prepare
 from harness import peer_kinds, runner
 from harness.camera import frame
 from harness.compare import compare
@@ -106,14 +106,13 @@ def test_twin_counts_hits_and_shadow_rays(twin, cow):
     w, h = 96, 72
     cam = frame(cow, w, h)
     fr = twin.render(twin.prepare(cow), cam, w, h)
-    ref = tt.tracers.get("numba") if tracers.availability("numba") is None else None
     assert 0 < fr.counters["shadow_rays"] <= fr.counters["hits"] < w * h
     assert fr.rays == w * h + fr.counters["shadow_rays"]
-    if ref is not None:
-        from conftest import prepare
-
-        nf = ref.render(prepare(ref, cow), cam, w, h)
+    if tracers.availability("numba") is None:  # the same counts as numba's fused kernel
+        nb = tracers.get("numba")
+        nf = nb.render(prepare(nb, cow), cam, w, h)
         assert abs(nf.counters["hits"] - fr.counters["hits"]) <= 2
+        assert abs(nf.counters["shadow_rays"] - fr.counters["shadow_rays"]) <= 2
 
 
 # --- the real peers on a GPU -------------------------------------------------------------------------
