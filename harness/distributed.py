@@ -53,7 +53,7 @@ def _gpu_cluster(n_gpus: int):
     try:
         from dask_cuda import LocalCUDACluster
 
-        return LocalCUDACluster(n_workers=n_gpus, threads_per_worker=1, dashboard_address=None), "dask-cuda"
+        return LocalCUDACluster(n_workers=n_gpus, threads_per_worker=1, dashboard_address=":0"), "dask-cuda"
     except ImportError:
         pass
     from distributed import Nanny, Scheduler, SpecCluster
@@ -63,7 +63,7 @@ def _gpu_cluster(n_gpus: int):
                                                "resources": {"GPU": 1}}}
         for i in range(n_gpus)
     }
-    return SpecCluster(workers=workers, scheduler={"cls": Scheduler, "options": {"dashboard_address": None}},
+    return SpecCluster(workers=workers, scheduler={"cls": Scheduler, "options": {"dashboard_address": ":0"}},
                        asynchronous=False), "spec"
 
 
@@ -85,19 +85,24 @@ def cluster(scheduler: str | None = None, workers: int | None = None, gpus: bool
         finally:
             client.close()
         return
+    import dask
+
     from .multigpu import gpu_count
 
     n_gpu = gpu_count() if gpus else 0
     if workers is not None and workers < 1:
         raise RtbenchError(f"--workers must be at least 1, got {workers}")
-    if n_gpu:
-        n = min(workers or n_gpu, n_gpu)
-        cl, how = _gpu_cluster(n)
-        info = {"cluster": how, "workers": n, "gpus": n}
-    else:
-        n = workers or max(1, (os.cpu_count() or 1))
-        cl = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
-        info = {"cluster": "local", "workers": n}
+    # A worker gets one cell at a time (none queued behind it): a cell that crashes its worker
+    # takes no other cell with it, and a free worker always finds the next cell.
+    with dask.config.set({"distributed.scheduler.worker-saturation": 1.0}):
+        if n_gpu:
+            n = min(workers or n_gpu, n_gpu)
+            cl, how = _gpu_cluster(n)
+            info = {"cluster": how, "workers": n, "gpus": n}
+        else:
+            n = workers or max(1, (os.cpu_count() or 1))
+            cl = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0")
+            info = {"cluster": "local", "workers": n}
     try:
         with Client(cl) as client:
             client.wait_for_workers(n, timeout=120)
@@ -117,7 +122,7 @@ def cell_key(index: int, cell) -> str:
     return f"rtbench-cell-{index}-{digest}"
 
 
-def run_cells(cells, execute_cell, on_result, client=None, progress=None):
+def run_cells(cells, execute_cell, on_result, client=None, progress=None, on_lost=None):
     """Run ``execute_cell(cell)`` for every cell; ``on_result(index, cell, result)`` here, in
     this process, as each finishes (in cell order without a client, in finishing order with
     one). Returns the results in cell order.
@@ -125,6 +130,8 @@ def run_cells(cells, execute_cell, on_result, client=None, progress=None):
     A cell that raises stops the sweep the same way in both modes: the other tasks are
     cancelled and its exception is raised here (the cells already reported stay reported, so
     a resumed run starts after them). ``progress(done, total)`` after each cell, if given.
+    A cell whose worker process died on every try (Dask retries it elsewhere) stops the sweep
+    with an RtbenchError, or goes to ``on_lost(index, cell, error)`` and the sweep goes on.
     """
     cells = list(cells)
     results = [None] * len(cells)
@@ -136,7 +143,7 @@ def run_cells(cells, execute_cell, on_result, client=None, progress=None):
             if progress:
                 progress(i + 1, total)
         return results
-    from distributed import as_completed
+    from distributed import KilledWorker, as_completed
 
     futures = [client.submit(execute_cell, cell, key=cell_key(i, cell), pure=False) for i, cell in enumerate(cells)]
     index = {f.key: i for i, f in enumerate(futures)}
@@ -145,9 +152,18 @@ def run_cells(cells, execute_cell, on_result, client=None, progress=None):
         for fut in as_completed(futures):
             i = index[fut.key]
             if fut.status == "cancelled":
-                raise RtbenchError(f"cell {i} was cancelled (a worker died or the cluster closed)")
-            results[i] = fut.result()  # a failed cell re-raises its own exception here
-            fut.release()
+                raise RtbenchError(f"cell {i} was cancelled (the cluster closed?)")
+            try:
+                results[i] = fut.result()  # a failed cell re-raises its own exception here
+            except KilledWorker as e:
+                # The worker process died (a crash, out of memory) on every try: say which cell.
+                err = RtbenchError(f"cell {i} ({cells[i]!r:.80}): its worker died on each try ({e})")
+                if on_lost is None:
+                    raise err from None
+                on_lost(i, cells[i], err)
+                continue
+            finally:
+                fut.release()
             on_result(i, cells[i], results[i])
             done += 1
             if progress:
@@ -268,13 +284,16 @@ def run_runner_cells(todo, out, progress, models_dir=None, builder="binned", sch
     def on_payload(i, _payload, r):
         on_result(i, todo[i], r)
 
+    def on_lost(i, _payload, err):
+        on_result(i, todo[i], {"error": str(err)})
+
     if client is not None:
-        run_cells(payloads, runner_cell, on_payload, client=client)
+        run_cells(payloads, runner_cell, on_payload, client=client, on_lost=on_lost)
         return failures, {"cluster": "given", "workers": _n_workers(client)}
     addr = None if scheduler in (None, "", "local") else scheduler
     with cluster(scheduler=addr, workers=workers, gpus=gpu) as (cl, info):
         progress.show(f"Dask: {info['workers']} worker(s) on {info['cluster']} cluster {info.get('scheduler', '')}")
-        run_cells(payloads, runner_cell, on_payload, client=cl)
+        run_cells(payloads, runner_cell, on_payload, client=cl, on_lost=on_lost)
     return failures, info
 
 

@@ -5,6 +5,7 @@ address. One cluster for the whole module (each start costs a second or two)."""
 from __future__ import annotations
 
 import io
+import os
 
 import pytest
 
@@ -128,3 +129,24 @@ def test_one_worker_per_gpu_without_dask_cuda(monkeypatch):
             assert all(w["nthreads"] == 1 for w in c.scheduler_info()["workers"].values())
     finally:
         cl.close()
+
+
+def _die_on_minus_one(x):
+    if x == -1:
+        os._exit(3)  # a crash that takes the worker process with it
+    return x
+
+
+def test_a_cell_whose_worker_dies_is_named_not_a_traceback():
+    """Dask retries a cell whose worker died; when it dies on each try the sweep says which cell
+    (or, with on_lost, records it and goes on)."""
+    import dask
+
+    with dask.config.set({"distributed.scheduler.allowed-failures": 1}):
+        with dist.cluster(workers=1) as (c, _):
+            lost = []
+            out = dist.run_cells([1, -1, 2], _die_on_minus_one, lambda *a: None, client=c,
+                                 on_lost=lambda i, cell, e: lost.append((i, str(e))))
+            assert out == [1, None, 2] and [i for i, _ in lost] == [1] and "worker died" in lost[0][1]
+            with pytest.raises(RtbenchError, match="cell 0 .*worker died"):
+                dist.run_cells([-1], _die_on_minus_one, lambda *a: None, client=c)
