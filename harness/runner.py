@@ -329,11 +329,22 @@ def run(names, out, backends=None, quick=False, repeats=None, models_dir=None, a
 
     import tracers
 
+    from .bvh import BUILDERS
+
     out = Path(out)
+    if builder not in BUILDERS:
+        raise RtbenchError(f"unknown BVH builder '{builder}'; valid: {', '.join(BUILDERS)}")
     usable, skipped = resolve_backends(backends)
+    if not usable:
+        raise RtbenchError("no backend can run here: " + "; ".join(f"{n}: {w}" for n, w in skipped.items())
+                           if skipped else "no backend named (--backends is empty)")
     cells, notes = plan(names, usable, quick, repeats, models_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "cells").mkdir(exist_ok=True)
+    if out.exists() and not out.is_dir():
+        raise RtbenchError(f"{out}: exists and is not a folder")
+    try:
+        (out / "cells").mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise RtbenchError(f"{out}: cannot create the results folder ({e.strerror})") from None
     stream = stream or sys.stderr
     with RunLock(out):
         meta_path = out / "metadata.json"

@@ -170,6 +170,18 @@ def test_failed_cell_is_recorded_and_run_goes_on(tmp_path):
     assert "no settable block shape" in s["failures"][0]["error"]
 
 
+def test_bad_run_arguments_are_one_line(tmp_path):
+    exp = tiny(tmp_path)
+    with pytest.raises(RtbenchError, match="unknown BVH builder 'nope'"):
+        runner.run([exp], tmp_path / "a", backends="numba", builder="nope", stream=io.StringIO())
+    with pytest.raises(RtbenchError, match="no backend named"):
+        runner.run([exp], tmp_path / "a", backends=" , ", stream=io.StringIO())
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(RtbenchError, match="not a folder"):
+        runner.run([exp], tmp_path / "file", backends="numba", stream=io.StringIO())
+    assert not (tmp_path / "a").exists()  # nothing written for a refused run
+
+
 def test_progress_line():
     cells = [runner.Cell("e", "fps", "numba", "sphere", 10, 10) for _ in range(4)]
     p = runner.Progress(cells, io.StringIO())
