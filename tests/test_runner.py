@@ -199,3 +199,10 @@ def test_cli_run_and_regression(tmp_path, capsys):
     assert "1 cells measured" in capsys.readouterr().out
     assert main(["run", "nope", "--out", str(out)]) == 2
     assert "unknown experiment" in capsys.readouterr().err
+
+
+def test_cli_dry_run_lists_cells_and_writes_nothing(tmp_path, capsys):
+    assert main(["run", "a2-objects", "--backends", "numba", "--quick", "--dry-run", "--out", str(tmp_path / "x")]) == 0
+    out = capsys.readouterr().out
+    assert "a2-objects" in out and "10 cells" in out and "60 frames" in out
+    assert not (tmp_path / "x").exists()

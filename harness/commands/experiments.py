@@ -11,12 +11,37 @@ from .core import positive_int
 def cmd_run(args):
     from .. import runner
 
-    out = args.out or str(Path("results") / "-".join(args.experiments))
+    if args.dry_run:
+        return _dry_run(args)
+    out = args.out or str(Path("results") / "-".join(Path(e).stem for e in args.experiments))
     s = runner.run(args.experiments, out, backends=args.backends, quick=args.quick, repeats=args.repeats,
                    models_dir=args.models, argv=["rtbench", *sys.argv[1:]], builder=args.builder)
     print(f"{out}: {s['ran']} cells measured, {s['kept']} kept from before, {len(s['failures'])} failed, "
           f"{len(s['regression_failures'])} below the Embree thresholds")
     runner.check(s)
+    return 0
+
+
+def _dry_run(args):
+    """The cells the run would measure, per experiment and backend, and the frames they take."""
+    from collections import Counter
+
+    from .. import runner
+
+    usable, skipped = runner.resolve_backends(args.backends)
+    cells, notes = runner.plan(args.experiments, usable, args.quick, args.repeats, args.models)
+    for n, why in skipped.items():
+        print(f"skipped backend {n}: {why}")
+    for n in notes:
+        print(f"note: {n}")
+    count = Counter((c.experiment, c.backend) for c in cells)
+    frames = Counter()
+    for c in cells:
+        frames[(c.experiment, c.backend)] += c.warmup + c.repeats
+    for (e, b), n in count.items():
+        print(f"{e:<20} {b:<12} {n:>4} cells {frames[(e, b)]:>6} frames")
+    print(f"{len(cells)} cells, {sum(frames.values())} frames, "
+          f"{sum(c.cost for c in cells) / 1e6:.0f} M pixel-frames")
     return 0
 
 
@@ -65,6 +90,7 @@ def register(sub):
     p.add_argument("--repeats", type=positive_int, default=None, help="timed frames per cell (overrides the experiment's)")
     p.add_argument("--models", default=None, help="folder holding the models (else $RTBENCH_MODELS, else the cache)")
     p.add_argument("--builder", default="binned", help="BVH builder: binned or thesis")
+    p.add_argument("--dry-run", action="store_true", help="list the cells per experiment and backend, run nothing")
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("report", help="HTML and PDF report of a results folder")
