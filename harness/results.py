@@ -152,7 +152,8 @@ def machine_metadata() -> dict:
         "cpu": _cpu_model(),
         "cores": os.cpu_count(),
         "gpu": gpu,
-        "label": f"GPU: {gpu['gpu']}" if gpu else f"CPU only ({_cpu_model()}, {os.cpu_count()} cores), no GPU",
+        "label": (f"GPU: {gpu['gpu']} (CPU: {_cpu_model()}, {os.cpu_count()} cores)" if gpu
+                  else f"CPU only ({_cpu_model()}, {os.cpu_count()} cores), no GPU"),
     }
 
 

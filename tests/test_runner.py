@@ -206,3 +206,36 @@ def test_cli_dry_run_lists_cells_and_writes_nothing(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "a2-objects" in out and "10 cells" in out and "60 frames" in out
     assert not (tmp_path / "x").exists()
+
+
+def test_block_size_on_a_stand_in_gpu_backend(tmp_path, monkeypatch):
+    """The block-size path end to end, without a GPU: a numba backend posing as cuda-thesis."""
+    import tracers
+    from harness import results
+    from tracers.numba_cpu import NumbaBackend
+
+    seen = []
+
+    class FakeThesis(NumbaBackend):
+        name, kind = "cuda-thesis", "gpu"
+
+        def __init__(self):
+            self.block = (16, 16)
+
+        def render(self, prep, camera, width, height, rows=None):
+            seen.append(self.block)
+            return super().render(prep, camera, width, height, rows)
+
+    monkeypatch.setitem(tracers._cache, "cuda-thesis", (FakeThesis, None))
+    exp = tiny(tmp_path, 'kind = "fps"\nscenes = ["sphere"]\nresolutions = ["32x24"]\nbackends = ["cuda-thesis"]\n'
+                         'blocks = ["8x8", "32x4"]\nwarmup = 1\nrepeats = 2', "block-size")
+    out = tmp_path / "run"
+    s = runner.run([exp], out, backends="numba,cuda-thesis", stream=io.StringIO())
+    assert s["ran"] == 2 and not s["failures"]
+    assert seen == [(8, 8)] * 3 + [(32, 4)] * 3  # warm-up + repeats at each shape
+    df = pd.read_csv(out / "samples.csv", dtype={"block": str})
+    assert set(df.block) == {"8x8", "32x4"} and df.gpu_ms.notna().all() and (df.gpu_ms == df.frame_ms).all()
+    bs = pd.read_csv(out / "table_block_size.csv", dtype={"block": str})
+    assert set(bs.block) == {"8x8", "32x4"} and bs.vs_best.min() == 1.0
+    assert (out / "figures" / "fig_block_size.png").is_file()
+    assert results.read_json(out / "metadata.json")["backends"] == ["numba", "cuda-thesis"]
