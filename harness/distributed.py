@@ -232,7 +232,16 @@ def runner_cell(payload: dict) -> dict:
         files = {str(f.relative_to(tmp)): f.read_bytes() for f in Path(tmp).rglob("*") if f.is_file()}
     return {"tables": tables, "seconds": seconds, "files": files,
             "worker": {"host": _hostname(), "pid": os.getpid(),
-                       "cuda_visible_devices": os.environ.get("CUDA_VISIBLE_DEVICES")}}
+                       "cuda_visible_devices": os.environ.get("CUDA_VISIBLE_DEVICES")},
+            "backend_info": _backend_info(cell.backend, ctx.backend)}
+
+
+def _backend_info(name, backend) -> dict:
+    """describe() of a worker's backend, once per worker and backend (it may ask the GPU)."""
+    seen = _worker.setdefault("described", {})
+    if name not in seen:
+        seen[name] = backend.describe()
+    return seen[name]
 
 
 def _hostname() -> str:
@@ -246,7 +255,7 @@ def run_runner_cells(todo, out, progress, models_dir=None, builder="binned", sch
     """The runner's cells ``todo`` (runner.Cell) as Dask tasks; each result written into ``out``
     here as it arrives (cells/KEY.json, the unit of resume, and any renders) and the runner's
     ``progress`` stepped. Returns ``(failures, info)``: failures as the runner records them, and
-    which cluster ran the cells (for metadata.json).
+    which cluster ran the cells and each backend's describe() from a worker (for metadata.json).
 
     ``scheduler``: "local" starts a cluster here (one worker per GPU for GPU backends), an
     address connects to a running one; ``client``: use that client instead (tests).
@@ -265,8 +274,11 @@ def run_runner_cells(todo, out, progress, models_dir=None, builder="binned", sch
     gpu = any(tracers.REGISTRY[c.backend][0].startswith(("tracers.cuda", "tracers.warp", "tracers.optix"))
               for c in todo)
     failures = []
+    backend_info = {}
 
     def on_result(i, c, r):
+        if "backend_info" in r:
+            backend_info[c.backend] = r["backend_info"]
         if "error" in r:
             failures.append({"cell": c.label, "error": r["error"]})
         else:
@@ -289,12 +301,12 @@ def run_runner_cells(todo, out, progress, models_dir=None, builder="binned", sch
 
     if client is not None:
         run_cells(payloads, runner_cell, on_payload, client=client, on_lost=on_lost)
-        return failures, {"cluster": "given", "workers": _n_workers(client)}
+        return failures, {"cluster": "given", "workers": _n_workers(client), "backend_info": backend_info}
     addr = None if scheduler in (None, "", "local") else scheduler
     with cluster(scheduler=addr, workers=workers, gpus=gpu) as (cl, info):
         progress.show(f"Dask: {info['workers']} worker(s) on {info['cluster']} cluster {info.get('scheduler', '')}")
         run_cells(payloads, runner_cell, on_payload, client=cl, on_lost=on_lost)
-    return failures, info
+    return failures, {**info, "backend_info": backend_info}
 
 
 # A small self-contained cell: render one frame, report what makes it comparable. Used by the

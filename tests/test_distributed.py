@@ -83,6 +83,7 @@ def test_quick_experiment_same_table_as_one_process(client, models_dir, tmp_path
     prog = runner.Progress(cells, io.StringIO())
     failures, info = dist.run_runner_cells(cells, many, prog, models_dir=models_dir, client=client)
     assert failures == [] and info["workers"] == 2
+    assert "numba" in info["backend_info"]["numba"]  # describe() from a worker, for metadata.json
     results.write_tables(many)
     a, b = pd.read_csv(one / "samples.csv"), pd.read_csv(many / "samples.csv")
     assert len(a) == len(cells) == 4 and a[SAME].equals(b[SAME])
