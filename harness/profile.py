@@ -105,6 +105,7 @@ _STALL_FAMILIES = [
     ("per_issue_active", re.compile(r"^smsp__average_warps?_issue_stalled_([a-z_]+?)_per_issue_active(?:\.\w+)?$")),
     ("warp_latency", re.compile(r"^smsp__average_warp_latency_issue_stalled_([a-z_]+?)(?:\.\w+)?$")),
     ("per_warp_active", re.compile(r"^smsp__warp_issue_stalled_([a-z_]+?)_per_warp_active(?:\.\w+)?$")),
+    ("cumulative", re.compile(r"^smsp__warps_issue_stalled_([a-z_]+?)(?:\.\w+)?$")),
 ]
 
 PRECISION = {"f": "fp32", "d": "fp64", "h": "fp16"}
@@ -238,6 +239,9 @@ def profile_backend(backend: str, scene: str, width: int, height: int, raw_dir, 
             raise RtbenchError(f"ncu failed on {backend}: {_ncu_error(r)} (log: {raw / 'ncu_log.txt'})")
         imp = [ncu, "--import", rep, "--csv", "--print-units", "base"]
         r = _run(imp + ["--page", "raw"], log, 300)
+        if r.returncode != 0 or '"ID"' not in r.stdout:  # an ncu without --print-units: units row scales
+            imp = [ncu, "--import", rep, "--csv"]
+            r = _run(imp + ["--page", "raw"], log, 300)
         if r.returncode != 0 or '"ID"' not in r.stdout:
             raise RtbenchError(f"ncu --import failed: {_ncu_error(r)}")
         (raw / "ncu_raw.csv").write_text(r.stdout)
@@ -267,10 +271,20 @@ def _profiler(on: bool) -> bool:
     except ImportError:
         return False
     try:
-        (cupy.cuda.runtime.profilerStart if on else cupy.cuda.runtime.profilerStop)()
         cupy.cuda.runtime.deviceSynchronize()
-        return True
     except Exception:  # no GPU: nothing to profile
+        return False
+    name = "Start" if on else "Stop"
+    try:
+        getattr(cupy.cuda.runtime, f"profiler{name}")()
+        return True
+    except Exception:
+        pass
+    try:  # the driver API's twin, which ncu watches as well
+        import ctypes
+
+        return ctypes.CDLL("libcuda.so.1")[f"cuProfiler{name}"]() == 0
+    except Exception:
         return False
 
 
@@ -421,12 +435,35 @@ def parse_instances(value) -> dict[str, float]:
     return {k: float(v.replace(",", "")) for k, v in pairs}
 
 
+_TIME_NS = {"nsecond": 1.0, "ns": 1.0, "usecond": 1e3, "us": 1e3, "msecond": 1e6, "ms": 1e6, "second": 1e9, "s": 1e9}
+_PER_TIME = {"nsecond": 1e9, "usecond": 1e6, "msecond": 1e3, "second": 1.0, "ns": 1e9, "us": 1e6, "ms": 1e3, "s": 1.0}
+_PREFIX = {"K": 1e3, "M": 1e6, "G": 1e9, "T": 1e12}
+
+
+def unit_factor(unit: str) -> float:
+    """The factor to ncu's base units (time in ns, bytes, Hz, plain counts) of a unit ncu printed
+    with its 'auto' scaling ('usecond', 'Mbyte', 'Ghz', 'cycle/usecond', 'Kinst'); ncu's prefixes
+    are decimal. 1 for base units and for anything unknown ('%', 'register/thread')."""
+    u = (unit or "").strip()
+    if u in _TIME_NS:
+        return _TIME_NS[u]
+    if "/" in u:  # a rate: scale the numerator's prefix, divide by the denominator's time
+        num, den = u.split("/", 1)
+        f = unit_factor(num) if num not in _TIME_NS else 1.0
+        return f * _PER_TIME.get(den, 1.0)
+    if u.lower() in ("hz", "khz", "mhz", "ghz"):
+        return {"hz": 1.0, "khz": 1e3, "mhz": 1e6, "ghz": 1e9}[u.lower()]
+    if len(u) > 1 and u[0] in _PREFIX and u[1:2].islower():
+        return _PREFIX[u[0]]
+    return 1.0
+
+
 def metric(rec: dict, *names, default=NAN) -> float:
-    """The first of ``names`` that ``rec`` holds as a number."""
+    """The first of ``names`` that ``rec`` holds as a number, in ncu's base units."""
     for n in names:
         v = rec["metrics"].get(n)
         if isinstance(v, float) and not math.isnan(v):
-            return v
+            return v * unit_factor(rec.get("units", {}).get(n, ""))
     return default
 
 
@@ -549,7 +586,7 @@ def _group_of(cat: str) -> str:
 
 def kernel_row(rec: dict, meta: dict) -> dict:
     dev = meta.get("device") or {}
-    ms = metric(rec, "gpu__time_duration.sum") / 1e6  # ncu base unit: ns
+    ms = metric(rec, "gpu__time_duration.sum") / 1e6  # base unit ns
     fl = {p: metric(rec, f"smsp__sass_thread_inst_executed_op_{c}add_pred_on.sum", default=0.0)
           + metric(rec, f"smsp__sass_thread_inst_executed_op_{c}mul_pred_on.sum", default=0.0)
           + 2 * metric(rec, f"smsp__sass_thread_inst_executed_op_{c}fma_pred_on.sum", default=0.0)

@@ -319,3 +319,18 @@ def test_profile_backend_drives_ncu(tmp_path, monkeypatch):
     assert (raw / "ncu_raw.csv").read_text().strip() == csv_file.read_text().strip()
     assert np.load(raw / "heat.npz")["heat"].shape == (24, 32)
     assert write_outputs(tmp_path)
+
+
+@pytest.mark.parametrize("unit, factor", [
+    ("nsecond", 1), ("usecond", 1e3), ("msecond", 1e6), ("byte", 1), ("Kbyte", 1e3), ("Mbyte", 1e6),
+    ("Ghz", 1e9), ("cycle/second", 1), ("cycle/usecond", 1e6), ("Gbyte/second", 1e9), ("Kinst", 1e3),
+    ("%", 1), ("register/thread", 1), ("", 1), ("inst", 1),
+])
+def test_units_scale_to_base(unit, factor):
+    assert prof.unit_factor(unit) == factor
+
+
+def test_auto_units_in_the_csv_are_undone():
+    text = _synthetic_csv().replace('"ns"', '"msecond"').replace('"2,500,000"', '"2.50"')
+    rec = prof.read_raw_csv(text)[0]
+    assert math.isclose(prof.kernel_row(rec, {})["duration_ms"], 2.5)
