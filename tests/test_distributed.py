@@ -151,3 +151,27 @@ def test_a_cell_whose_worker_dies_is_named_not_a_traceback():
             assert out == [1, None, 2] and [i for i, _ in lost] == [1] and "worker died" in lost[0][1]
             with pytest.raises(RtbenchError, match="cell 0 .*worker died"):
                 dist.run_cells([-1], _die_on_minus_one, lambda *a: None, client=c)
+
+
+def test_rtbench_run_scheduler_address(models_dir, tmp_path, monkeypatch, request):
+    """`rtbench run --scheduler ADDRESS` (runner.run's hook into run_runner_cells): the cells run
+    on the cluster, resume works, and the run's metadata says where they ran."""
+    import inspect
+    import json
+
+    runner = pytest.importorskip("harness.runner")
+    if "scheduler" not in inspect.signature(runner.run).parameters:
+        pytest.skip("runner.run has no scheduler= yet (the hook is the lead's to add)")
+    from harness import cli
+
+    client = request.getfixturevalue("client")
+    plan = runner.plan
+    monkeypatch.setattr(runner, "plan", lambda *a, **k: (
+        [c for c in plan(*a, **k)[0] if c.width * c.height <= 320 * 240], plan(*a, **k)[1]))
+    argv = ["run", "a2-objects", "--quick", "--repeats", "1", "--backends", "numba", "--models", str(models_dir),
+            "--out", str(tmp_path / "r"), "--scheduler", client.scheduler.address]
+    assert cli.main(argv) == 0
+    meta = json.loads((tmp_path / "r" / "metadata.json").read_text())
+    assert meta["dask"]["cluster"] == "remote" and meta["dask"]["workers"] == 2
+    assert len(list((tmp_path / "r" / "cells").glob("*.json"))) == 2
+    assert cli.main(argv) == 0  # resumes: every cell kept
