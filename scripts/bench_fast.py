@@ -73,6 +73,26 @@ def time_frames(be, prep, b, repeats, warmup=3):
     return {"median_ms": statistics.median(ms), "min_ms": min(ms), "max_ms": max(ms), "repeats": repeats}
 
 
+def time_primary(be, prep, b, repeats, warmup=3):
+    """The primary-rays-only kernel over the frame's pixels, timed like the frames."""
+    import cupy
+
+    n = b["rows"] * b["width"]
+    out_t, out_tri = cupy.empty(n, cupy.float32), cupy.empty(n, cupy.int32)
+    for _ in range(warmup):
+        be.launch_primary(prep, b, out_t, out_tri)
+    cupy.cuda.Device().synchronize()
+    ev = [cupy.cuda.Event() for _ in range(repeats + 1)]
+    be.gate(TIMED_GATE)
+    ev[0].record()
+    for r in range(repeats):
+        be.launch_primary(prep, b, out_t, out_tri)
+        ev[r + 1].record()
+    ev[-1].synchronize()
+    ms = [cupy.cuda.get_elapsed_time(ev[r], ev[r + 1]) for r in range(repeats)]
+    return {"median_ms": statistics.median(ms), "min_ms": min(ms), "repeats": repeats}
+
+
 def time_trace(be, prep, rays, any_hit, repeats, warmup=3):
     import cupy
 
@@ -98,6 +118,11 @@ def main(argv=None):
     ap.add_argument("--sections", default="meta,correct,variants,blocks,rays,lbvh")
     ap.add_argument("--big", default="plane:8388608", help="the large LBVH scene")
     ap.add_argument("--binned-big", action="store_true", help="also build the large scene with binned (slow)")
+    ap.add_argument("--correct-variants", default="node64,node64-nostackt,wide4-nostackt,watertight-nostackt,"
+                                                     "wide4-watertight-nostackt,wide4-nodiv-nostackt")
+    ap.add_argument("--block-variants", default="node64,wide4-nostackt,watertight-nostackt,persistent,split")
+    ap.add_argument("--ray-variants", default="node32,node64,node64-nostackt,wide4,wide4-nostackt,watertight")
+    ap.add_argument("--big-variants", default="node64,node64-nostackt,wide4,wide4-nostackt,watertight-nostackt")
     args = ap.parse_args(argv)
     sections = set(args.sections.split(","))
 
@@ -154,13 +179,14 @@ def main(argv=None):
     @guarded(report, "correct")
     def correct():
         out = []
-        for builder in ("binned", "lbvh"):
+        cases = [("binned", v) for v in args.correct_variants.split(",")] + [("lbvh", DEFAULT)]
+        for builder, v in cases:
             for s in ("sphere", "cow", "stanford-bunny", "plane:32768"):
                 for w, h in ((640, 480), (1920, 1080)):
-                    r = compare(FastBackend(builder=builder), emb, scene(s), w, h)
-                    r["builder"] = builder
+                    r = compare(FastBackend(builder=builder, variant=v), emb, scene(s), w, h)
+                    r["builder"], r["variant"] = builder, v
                     out.append(r)
-                    log("compare", builder, s, w, h, "passed" if r["passed"] else r["failures"])
+                    log("compare", builder, v, s, w, h, "passed" if r["passed"] else r["failures"])
         return out
 
     @guarded(report, "checks")
@@ -216,9 +242,11 @@ def main(argv=None):
                     b = be.frame_buffers(prep, cam, w, h)
                     t = time_frames(be, prep, b, args.repeats)
                     t.update(chk, fps=1e3 / t["median_ms"])
+                    p = time_primary(be, prep, b, args.repeats)
+                    t["primary_only"] = dict(p, grays_per_s=w * h / p["median_ms"] / 1e6)
                     rows[name] = t
                     log("frame", s, w, h, name, f"{t['median_ms'] * 1e3:.1f} us", f"{t['fps']:.0f} fps",
-                        "psnr", chk["psnr_db"])
+                        f"primary {t['primary_only']['grays_per_s']:.1f} Grays/s", "psnr", chk["psnr_db"])
                 except Exception as e:
                     rows[name] = {"error": f"{type(e).__name__}: {e}"}
                     log("FAILED variant", name, e)
@@ -238,19 +266,13 @@ def main(argv=None):
             prep = prepared(s)
             cam = frame(sc, w, h)
             rows = {}
-            for blk in ((8, 8), (16, 16), (8, 4), (16, 8), (32, 2), (8, 16), (32, 4)):
-                be = FastBackend(count=False, block=blk)
-                b = be.frame_buffers(prep, cam, w, h)
-                t = time_frames(be, prep, b, args.repeats)
-                rows[f"{blk[0]}x{blk[1]}"] = t
-                log("block", s, blk, f"{t['median_ms'] * 1e3:.1f} us")
-            for mode in ("persistent", "split"):
-                for blk in ((8, 8), (16, 8), (32, 4)):
-                    be = FastBackend(variant=mode, count=False, block=blk)
+            for name in args.block_variants.split(","):
+                for blk in ((8, 8), (16, 16), (8, 4), (16, 8), (32, 2), (8, 16), (32, 4), (16, 4)):
+                    be = FastBackend(variant=name, count=False, block=blk)
                     b = be.frame_buffers(prep, cam, w, h)
                     t = time_frames(be, prep, b, args.repeats)
-                    rows[f"{mode} {blk[0]}x{blk[1]}"] = t
-                    log("block", s, mode, blk, f"{t['median_ms'] * 1e3:.1f} us")
+                    rows[f"{name} {blk[0]}x{blk[1]}"] = t
+                    log("block", s, name, blk, f"{t['median_ms'] * 1e3:.1f} us")
             out[f"{s}@{w}x{h}"] = rows
         return out
 
@@ -264,7 +286,7 @@ def main(argv=None):
             idx, so, sd, st, _ = shading.shadow_rays(sc.triangles, cam.light, sc.ray_epsilon, o, d, hh.t, hh.tri)
             prep = prepared(s)
             rows = {}
-            for name in ("node32", "node64", "whilewhile", "watertight", DEFAULT):
+            for name in args.ray_variants.split(","):
                 be = FastBackend(variant=name, count=False)
                 prim = time_trace(be, prep, be.upload_rays(o, d, None), False, args.repeats)
                 shad = time_trace(be, prep, be.upload_rays(so, sd, st), True, args.repeats)
@@ -301,15 +323,16 @@ def main(argv=None):
         # frames on the big scene with the GPU tree
         sc = scene(args.big)
         w, h = 1920, 1080
-        be = FastBackend(builder="lbvh", count=False)
-        prep = be.prepare(sc)
+        prep = FastBackend(builder="lbvh", count=False).prepare(sc)
         cam = frame(sc, w, h)
-        b = be.frame_buffers(prep, cam, w, h)
-        t = time_frames(be, prep, b, args.repeats)
-        t["fps"] = 1e3 / t["median_ms"]
-        out[f"frame {args.big}@{w}x{h} lbvh"] = dict(t, upload_ms=prep.timings["upload_ms"],
-                                                    build_ms=prep.timings["build_ms"])
-        log("frame big lbvh", f"{t['median_ms'] * 1e3:.1f} us", f"{t['fps']:.0f} fps")
+        for name in args.big_variants.split(","):
+            be = FastBackend(variant=name, builder="lbvh", count=False)
+            b = be.frame_buffers(prep, cam, w, h)
+            t = time_frames(be, prep, b, args.repeats)
+            t["fps"] = 1e3 / t["median_ms"]
+            out[f"frame {args.big}@{w}x{h} lbvh {name}"] = dict(t, upload_ms=prep.timings["upload_ms"],
+                                                               build_ms=prep.timings["build_ms"])
+            log("frame big lbvh", name, f"{t['median_ms'] * 1e3:.1f} us", f"{t['fps']:.0f} fps")
         return out
 
     funcs = {"meta": meta, "correct": correct, "checks": checks, "variants": variants, "blocks": blocks,

@@ -88,20 +88,41 @@ def test_agrees_with_embree(spec, res, reference):
     assert r["passed"], r["failures"]
 
 
+# One variant per code path of fast.cu (the others combine these switches); counting builds
+# only for the default, to keep the GPU suite's compile time small.
+PATHS = ("node32", "node64", "whilewhile", "node64-nodiv", "node64-regs40", "watertight", "wide4-nostackt",
+         "wide4-watertight", "node64-shadowclosest", "split", "persistent")
+
+
 @needs_gpu
-@pytest.mark.parametrize("variant", list(fast.VARIANTS))
-def test_every_variant_renders_like_embree(variant, prepped, reference):
+@pytest.mark.parametrize("variant", PATHS)
+def test_every_path_renders_like_embree(variant, prepped, reference):
     s, prep = prepped("cow")
     w, h = 320, 240
     cam = frame(s, w, h)
     ref = reference.render(reference.prepare(s), cam, w, h)
-    f = fast.FastBackend(variant=variant).render(prep, cam, w, h)
+    be = fast.FastBackend(variant=variant, count=False)
+    f = be.render(prep, cam, w, h)
     assert shading.psnr(ref.image, f.image) >= compare.PSNR_MIN_DB
     o, d = cam.rays(w, h)
-    hits = fast.FastBackend(variant=variant).trace(prep, o, d)
-    assert abs(f.counters["hits"] - int((hits.tri >= 0).sum())) == 0
-    assert f.counters["nodes_visited"] > 0 and f.counters["tris_tested"] > 0
+    hits = be.trace(prep, o, d)
+    ref_hits = reference.trace(reference.prepare(s), o, d)
+    assert compare.agreement(ref_hits, hits)["hit_agreement"] >= compare.THRESHOLDS["hit_agreement"]
+    assert f.counters["hits"] == int((hits.tri >= 0).sum())
     assert f.rays == w * h + f.counters["shadow_rays"]
+
+
+@needs_gpu
+def test_counters_from_the_counting_build(prepped):
+    s, prep = prepped("cow")
+    f = fast.FastBackend().render(prep, frame(s, 320, 240), 320, 240)
+    assert f.counters["nodes_visited"] > 0 and f.counters["tris_tested"] > 0
+
+
+def test_paths_cover_every_switch():
+    for k in fast.SWITCHES:
+        assert {fast.VARIANTS[v][k] for v in PATHS} == {0, 1}
+    assert {fast.VARIANTS[v]["mode"] for v in PATHS} == set(fast.MODES)
 
 
 @needs_gpu
@@ -159,3 +180,72 @@ def test_out_of_memory_is_one_line():
 
     with pytest.raises(RtbenchError, match="GPU out of memory"):
         alloc((1 << 40,), np.float32, "too much")
+
+
+def _wide_trace(w4, tris, o, d):
+    """A plain Python closest-hit walk of NODE4 nodes (the CPU check of to_wide4)."""
+    best = (np.inf, -1)
+    stack = [0]
+    inv = 1.0 / np.where(d == 0, 1e-30, d)
+    while stack:
+        ref = stack.pop()
+        if ref < 0:
+            k = ~ref
+            while True:
+                v0, e1, e2 = tris[k, :3], tris[k, 4:7], tris[k, 8:11]
+                q = np.cross(d, e2)
+                a = e1 @ q
+                if a != 0:
+                    s = o - v0
+                    u, r = (s @ q) / a, np.cross(s, e1)
+                    v, t = (d @ r) / a, (e2 @ r) / a
+                    if u >= 0 and v >= 0 and u + v <= 1 and 0 < t < best[0]:
+                        best = (t, k)
+                if tris.view(np.uint32)[k, 3] & 0x80000000:
+                    break
+                k += 1
+            continue
+        nd = w4[ref]
+        for j in range(4):
+            lo = np.array([nd["lox"][j], nd["loy"][j], nd["loz"][j]])
+            hi = np.array([nd["hix"][j], nd["hiy"][j], nd["hiz"][j]])
+            with np.errstate(invalid="ignore"):
+                t0, t1 = (lo - o) * inv, (hi - o) * inv
+            tn, tf = np.nanmax(np.minimum(t0, t1)), np.nanmin(np.maximum(t0, t1))
+            if np.isfinite(lo).all() and max(tn, 0) <= tf * (1 + 1e-6) and tn < best[0]:
+                stack.append(int(nd["child"][j]))
+    return best
+
+
+@pytest.mark.parametrize("spec", ["sphere", "plane:32"])
+def test_wide4_conversion_traces_like_binary(spec):
+    s = load_scene(spec)
+    b = bvhmod.build(s)
+    w4 = fast.to_wide4(b.nodes)
+    assert fast.NODE4.itemsize == 112
+    inner = (b.nodes["count"] == 0).sum()
+    assert len(w4) < inner  # about a third as many nodes
+    tris = b.tri_array().copy()
+    for leaf in np.flatnonzero(b.nodes["count"] > 0):  # the last-in-leaf flags, as mark_leaf_ends
+        last = b.nodes["left_first"][leaf] + b.nodes["count"][leaf] - 1
+        tris.view(np.uint32)[last, 3] |= 0x80000000
+    leaves = w4["child"][w4["child"] < 0]
+    assert sorted((~leaves).tolist()) == sorted(b.nodes["left_first"][b.nodes["count"] > 0].tolist())
+    cam = frame(s, 16, 12)
+    o, d = cam.rays(16, 12)
+    from tracers.numba_cpu import NumbaBackend
+
+    nb = NumbaBackend()
+    ref = nb.trace(nb.prepare(s, bvh=b), o, d)
+    for i in range(0, len(o), 7):
+        t, k = _wide_trace(w4, tris, o[i].astype(np.float64), d[i].astype(np.float64))
+        assert (k >= 0) == (ref.tri[i] >= 0)
+        if k >= 0:
+            assert b.tri_order[k] == ref.tri[i] and t == pytest.approx(ref.t[i], rel=1e-4)
+
+
+def test_wide4_root_leaf():
+    s = load_scene("plane:2")
+    b = bvhmod.build(s)
+    w4 = fast.to_wide4(b.nodes)
+    assert len(w4) == 1 and w4["child"][0, 0] == ~0 and np.isinf(w4["lox"][0, 1:]).all()

@@ -3,7 +3,9 @@
 //   NODE32=1       32-byte BVH_NODE, plain struct loads, one node per step (the baseline)
 //   NODE32=0       64-byte Aila-Laine nodes (both children's boxes), float4 __ldg loads
 //   WHILE_WHILE=1  Aila-Laine while-while loop with postponed leaves (NODE32=0 only)
+//   WIDE=1         4-wide nodes (112 bytes: four children's boxes), built from the binary BVH
 //   WATERTIGHT=1   Woop-Benthin-Wald watertight test on (v0, v1, v2) instead of Moeller-Trumbore
+//   DEFER_DIV=1    Moeller-Trumbore with the division only once a hit is accepted
 //   STACK_T=1      keep each pushed node's entry distance; skip popped nodes beyond the hit
 //   SHADOW_ANY=1   shadow rays stop at their first hit (0: they search the closest, for timing)
 //   COUNTERS=1     count nodes visited / triangles tested (a separate module, never timed)
@@ -19,6 +21,12 @@
 #endif
 #ifndef WATERTIGHT
 #define WATERTIGHT 0
+#endif
+#ifndef WIDE
+#define WIDE 0
+#endif
+#ifndef DEFER_DIV
+#define DEFER_DIV 0
 #endif
 #ifndef STACK_T
 #define STACK_T 1
@@ -42,6 +50,13 @@ struct Node64 {
     float4 y;
     float4 z;
     int4 child;  // left, right (>= 0 inner node, < 0 ~first triangle), left count, right count
+};
+
+// 4-wide node, 112 bytes: the four children's boxes as x/y/z lo/hi vectors, then the four
+// references (>= 0 inner node, < 0 ~first triangle of a leaf; an empty slot has an inverted box).
+struct Node4 {
+    float4 lox, hix, loy, hiy, loz, hiz;
+    int4 child;
 };
 
 // Parameters of one frame: CameraParams (20 floats), then the shading constants.
@@ -130,6 +145,33 @@ __device__ __forceinline__ unsigned tri_test(const float4* __restrict__ tris, in
         float t = T * rcp;
         if (t > 0.0f && t < h.t) { h.t = t; h.u = V * rcp; h.v = W * rcp; h.k = k; }
     }
+#elif DEFER_DIV
+    // Edge tests on the undivided values, their sign flipped to det's; one division per hit.
+    float qx = r.d.y * c.z - r.d.z * c.y;
+    float qy = r.d.z * c.x - r.d.x * c.z;
+    float qz = r.d.x * c.y - r.d.y * c.x;
+    float det = b.x * qx + b.y * qy + b.z * qz;
+    unsigned sgn = __float_as_uint(det) & 0x80000000u;
+    float adet = fabsf(det);
+    float sx = r.o.x - a.x, sy = r.o.y - a.y, sz = r.o.z - a.z;
+    float U = sx * qx + sy * qy + sz * qz;
+    float us = __uint_as_float(__float_as_uint(U) ^ sgn);
+    if (det != 0.0f && us >= 0.0f && us <= adet) {
+        float rx = sy * b.z - sz * b.y;
+        float ry = sz * b.x - sx * b.z;
+        float rz = sx * b.y - sy * b.x;
+        float V = r.d.x * rx + r.d.y * ry + r.d.z * rz;
+        float vs = __uint_as_float(__float_as_uint(V) ^ sgn);
+        if (vs >= 0.0f && us + vs <= adet) {
+            float T = c.x * rx + c.y * ry + c.z * rz;
+            float ts = __uint_as_float(__float_as_uint(T) ^ sgn);
+            if (ts > 0.0f && ts < h.t * adet) {
+                float f = 1.0f / det;
+                float t = f * T;
+                if (t > 0.0f && t < h.t) { h.t = t; h.u = f * U; h.v = f * V; h.k = k; }
+            }
+        }
+    }
 #else
     float qx = r.d.y * c.z - r.d.z * c.y;
     float qy = r.d.z * c.x - r.d.x * c.z;
@@ -168,9 +210,14 @@ __device__ __forceinline__ Hit traverse(const void* __restrict__ nodes_, const f
                                         const Ray& r, float tmax, int& nv, int& nt) {
     Hit h;
     h.t = tmax; h.u = 0.0f; h.v = 0.0f; h.k = -1;
-    int stack[STACK_SIZE];
+#if WIDE
+#define TRAVERSAL_STACK (STACK_SIZE * 3 / 2)  // up to 3 pushes per 4-wide level, half the levels
+#else
+#define TRAVERSAL_STACK STACK_SIZE  // one push per binary level
+#endif
+    int stack[TRAVERSAL_STACK];
 #if STACK_T
-    float stack_t[STACK_SIZE];
+    float stack_t[TRAVERSAL_STACK];
 #define PUSH(n, t) do { stack[sp] = (n); stack_t[sp] = (t); ++sp; } while (0)
 #define POP(dst) do { (dst) = SENTINEL; while (sp > 0) { --sp; if (stack_t[sp] < h.t) { (dst) = stack[sp]; break; } } } while (0)
 #else
@@ -221,6 +268,49 @@ __device__ __forceinline__ Hit traverse(const void* __restrict__ nodes_, const f
             if (node == SENTINEL) break;
         }
         COUNT_NODE();
+    }
+#elif WIDE
+    // 4-wide: test the four boxes, sort the hit children by entry distance, descend into the
+    // nearest and push the others far to near.
+    const Node4* __restrict__ nodes = (const Node4*)nodes_;
+    int node = 0;
+    while (node != SENTINEL) {
+        if (node >= 0) {
+            COUNT_NODE();
+            const Node4* p = nodes + node;
+            float4 lx = __ldg(&p->lox), hx = __ldg(&p->hix), ly = __ldg(&p->loy), hy = __ldg(&p->hiy);
+            float4 lz = __ldg(&p->loz), hz = __ldg(&p->hiz);
+            int4 ch = __ldg(&p->child);
+            float t0 = slab(r, lx.x, hx.x, ly.x, hy.x, lz.x, hz.x, h.t);
+            float t1 = slab(r, lx.y, hx.y, ly.y, hy.y, lz.y, hz.y, h.t);
+            float t2 = slab(r, lx.z, hx.z, ly.z, hy.z, lz.z, hz.z, h.t);
+            float t3 = slab(r, lx.w, hx.w, ly.w, hy.w, lz.w, hz.w, h.t);
+            int c0 = ch.x, c1 = ch.y, c2 = ch.z, c3 = ch.w;
+#define CSWAP(ta, ca, tb, cb) do { if (tb < ta) { float tt = ta; ta = tb; tb = tt; int cc = ca; ca = cb; cb = cc; } } while (0)
+            CSWAP(t0, c0, t1, c1);
+            CSWAP(t2, c2, t3, c3);
+            CSWAP(t0, c0, t2, c2);
+            CSWAP(t1, c1, t3, c3);
+            CSWAP(t1, c1, t2, c2);
+#undef CSWAP
+            if (t3 != INF) PUSH(c3, t3);
+            if (t2 != INF) PUSH(c2, t2);
+            if (t1 != INF) PUSH(c1, t1);
+            if (t0 != INF) {
+                node = c0;
+            } else {
+                POP(node);
+            }
+        } else {
+            for (int k = ~node;; ++k) {
+                COUNT_TRI();
+                float before = h.t;
+                unsigned w = tri_test(tris, k, r, h);
+                if (ANY && h.t < before) goto done;
+                if (w & LAST_BIT) break;
+            }
+            POP(node);
+        }
     }
 #else
     const Node64* __restrict__ nodes = (const Node64*)nodes_;
@@ -464,6 +554,25 @@ extern "C" __global__ void render_persistent(const void* __restrict__ nodes, con
         __syncwarp();
         count_warp(counters, hit, shadow);
     }
+}
+
+// Primary rays alone (the rays of the frame, made on the GPU in the frame's 2D blocks):
+// closest t and original triangle id per pixel, for primary-ray throughput.
+extern "C" __global__ void primary_only(const void* __restrict__ nodes, const float4* __restrict__ tris,
+                                        const float* __restrict__ params, int width, int height, int y0, int rows,
+                                        float* __restrict__ out_t, int* __restrict__ out_tri) {
+    FrameParams fp = load_params(params);
+    int x = blockIdx.x * blockDim.x + threadIdx.x;
+    int y = y0 + blockIdx.y * blockDim.y + threadIdx.y;
+    if (x >= width || y >= y0 + rows) return;
+    float3 o, d;
+    make_ray(fp.cam, x, y, width, height, o, d);
+    Ray r = make(o, d);
+    int nv = 0, nt = 0;
+    Hit h = traverse<false>(nodes, tris, r, INF, nv, nt);
+    int pix = (y - y0) * width + x;
+    out_t[pix] = h.t;
+    out_tri[pix] = h.k >= 0 ? tri_id(tris, h.k) : -1;
 }
 
 // Split kernels, step 1: primary rays; misses and unlit hits are written at once, lit hits

@@ -25,6 +25,12 @@ import numpy as np
 from harness import bvh as bvhmod
 from harness.bvh.flatten import to_node64
 from harness.bvh.layout import NODE64
+
+# fast.cu struct Node4, 112 bytes: the four children's boxes as lo/hi vectors per axis, then the
+# four child references (>= 0 inner node, < 0 ~first triangle of a leaf).
+NODE4 = np.dtype([("lox", "<f4", (4,)), ("hix", "<f4", (4,)), ("loy", "<f4", (4,)), ("hiy", "<f4", (4,)),
+                  ("loz", "<f4", (4,)), ("hiz", "<f4", (4,)), ("child", "<i4", (4,))])
+assert NODE4.itemsize == 112
 from harness.camera import AMBIENT, BACKGROUND, check_resolution
 from harness.errors import RtbenchError
 
@@ -39,19 +45,35 @@ GATE_CYCLES = 200_000  # about 0.1 ms: longer than enqueueing one frame's launch
 MODES = ("mega", "split", "persistent")
 BUILDERS = ("binned", "thesis", "lbvh")
 
-# Compile-time switches of fast.cu (see its header) and the frame kernel, step by step.
-_BASE = {"NODE32": 1, "WHILE_WHILE": 0, "WATERTIGHT": 0, "STACK_T": 1, "SHADOW_ANY": 1, "mode": "mega"}
+# Compile-time switches of fast.cu (see its header), the register cap and the frame kernel.
+SWITCHES = ("NODE32", "WIDE", "WHILE_WHILE", "WATERTIGHT", "DEFER_DIV", "STACK_T", "SHADOW_ANY")
+_BASE = {"NODE32": 1, "WIDE": 0, "WHILE_WHILE": 0, "WATERTIGHT": 0, "DEFER_DIV": 0, "STACK_T": 1, "SHADOW_ANY": 1,
+         "maxrreg": 0, "mode": "mega"}
+_N64 = dict(_BASE, NODE32=0)
+_W4 = dict(_BASE, NODE32=0, WIDE=1)
 VARIANTS = {
-    "node32": dict(_BASE),
-    "node64": dict(_BASE, NODE32=0),
-    "whilewhile": dict(_BASE, NODE32=0, WHILE_WHILE=1),
-    "whilewhile-nostackt": dict(_BASE, NODE32=0, WHILE_WHILE=1, STACK_T=0),
-    "whilewhile-shadowclosest": dict(_BASE, NODE32=0, WHILE_WHILE=1, SHADOW_ANY=0),
-    "split": dict(_BASE, NODE32=0, WHILE_WHILE=1, mode="split"),
-    "persistent": dict(_BASE, NODE32=0, WHILE_WHILE=1, mode="persistent"),
-    "watertight": dict(_BASE, NODE32=0, WHILE_WHILE=1, WATERTIGHT=1),
+    "node32": dict(_BASE),  # the plain megakernel: 32-byte nodes, struct loads, stack traversal
+    "node64": _N64,  # 64-byte Aila-Laine nodes, float4 __ldg, flagged leaf triangles
+    "whilewhile": dict(_N64, WHILE_WHILE=1),
+    "whilewhile-nostackt": dict(_N64, WHILE_WHILE=1, STACK_T=0),
+    "node64-nostackt": dict(_N64, STACK_T=0),
+    "node64-nodiv": dict(_N64, DEFER_DIV=1),
+    "node64-shadowclosest": dict(_N64, SHADOW_ANY=0),
+    "node64-regs40": dict(_N64, maxrreg=40),
+    "node64-regs32": dict(_N64, maxrreg=32),
+    "split": dict(_N64, mode="split"),
+    "persistent": dict(_N64, mode="persistent"),
+    "watertight": dict(_N64, WATERTIGHT=1),
+    "watertight-nostackt": dict(_N64, WATERTIGHT=1, STACK_T=0),
+    "wide4": _W4,
+    "wide4-nostackt": dict(_W4, STACK_T=0),
+    "wide4-nodiv": dict(_W4, DEFER_DIV=1),
+    "wide4-watertight": dict(_W4, WATERTIGHT=1),
+    "wide4-watertight-nostackt": dict(_W4, WATERTIGHT=1, STACK_T=0),
+    "wide4-nodiv-nostackt": dict(_W4, DEFER_DIV=1, STACK_T=0),
+    "wide4-regs40": dict(_W4, maxrreg=40),
 }
-DEFAULT = "whilewhile"
+DEFAULT = "node64"  # fastest on every frame of the one device run (docs/fast-kernel-notes.md)
 DEFAULT_BLOCK = (8, 8)
 
 
@@ -60,8 +82,47 @@ def unavailable() -> str | None:
 
 
 def variant_options(v: dict, counters: bool = False) -> tuple:
-    opts = tuple(f"-D{k}={int(v[k])}" for k in ("NODE32", "WHILE_WHILE", "WATERTIGHT", "STACK_T", "SHADOW_ANY"))
+    opts = tuple(f"-D{k}={int(v[k])}" for k in SWITCHES)
+    if v.get("maxrreg"):
+        opts += (f"--maxrregcount={int(v['maxrreg'])}",)
     return opts + (("-DCOUNTERS=1",) if counters else ())
+
+
+def to_wide4(nodes: np.ndarray) -> np.ndarray:
+    """BVH_NODE (binary, children adjacent) -> NODE4 (fast.cu struct Node4): every inner node
+    at even depth becomes a 4-wide node whose children are its grandchildren (a leaf child stays
+    itself). An empty slot's box is lo = hi = +inf: every slab then misses it (an inverted box
+    would not: the slab test orders each axis's two distances). Leaf references are ~first."""
+    inner = nodes["count"] == 0
+    lf = nodes["left_first"].astype(np.int64)
+    n = len(nodes)
+    depth = np.zeros(n, np.int64)
+    front = np.array([0]) if inner[0] else np.zeros(0, np.int64)
+    while len(front):  # parents come before children: level by level, vectorised
+        c = lf[front]
+        depth[c] = depth[c + 1] = depth[front] + 1
+        kids = np.concatenate([c, c + 1])
+        front = kids[inner[kids]]
+    wide = np.flatnonzero(inner & (depth % 2 == 0)) if inner[0] else np.array([0])
+    widx = np.full(n, -1, np.int64)
+    widx[wide] = np.arange(len(wide))
+    out = np.zeros(len(wide), NODE4)
+    if not inner[0]:  # the root is a leaf
+        slots = [np.array([0]), np.array([-1]), np.array([-1]), np.array([-1])]
+    else:
+        slots = []
+        for c in (lf[wide], lf[wide] + 1):
+            ci = inner[c]
+            slots.append(np.where(ci, lf[c], c))
+            slots.append(np.where(ci, lf[c] + 1, -1))
+    for j, k in enumerate(slots):
+        ok = k >= 0
+        kk = np.where(ok, k, 0)
+        for a, ax in enumerate("xyz"):
+            out["lo" + ax][:, j] = np.where(ok, nodes["bmin"][kk, a], np.inf)
+            out["hi" + ax][:, j] = np.where(ok, nodes["bmax"][kk, a], np.inf)
+        out["child"][:, j] = np.where(~ok, 0, np.where(inner[kk], widx[kk], ~lf[kk]))
+    return out
 
 
 def _gpu_ms(start, end) -> float:
@@ -201,7 +262,15 @@ class FastBackend(Backend):
 
     def _scene_args(self, prep):
         d = prep.data
-        nodes = d["nodes32"] if self.variant["NODE32"] else d["nodes64"]
+        if self.variant["NODE32"]:
+            nodes = d["nodes32"]
+        elif self.variant["WIDE"]:
+            if "nodes4" not in d:  # built on first use, on the host (the binary BVH comes back)
+                host = d["nodes32"].get().view(bvhmod.BVH_NODE).reshape(-1)
+                d["nodes4"] = to_device(to_wide4(host).view(F32).reshape(-1, 28), "the 4-wide BVH")
+            nodes = d["nodes4"]
+        else:
+            nodes = d["nodes64"]
         return nodes, self._tris(d, bool(self.variant["WATERTIGHT"]))
 
     # ---------------------------------------------------------------- frames
@@ -286,6 +355,13 @@ class FastBackend(Backend):
             self._fn("primary_spawn")(grid, block, common + (b["q_o"], b["q_d"], b["q_pix"]))
             self._fn("shadow_shade")((self._sms() * 16, 1, 1), (128, 1, 1),
                                      (nodes, tris, b["params"], b["ctr"], b["q_o"], b["q_d"], b["q_pix"], b["img"]))
+
+    def launch_primary(self, prep, b, out_t, out_tri):
+        """Queue the primary-rays-only kernel over the frame's pixels (closest t, triangle id)."""
+        nodes, tris = self._scene_args(prep)
+        grid, block = self._grid_2d(b)
+        self._fn("primary_only")(grid, block, (nodes, tris, b["params"], I32(b["width"]), I32(b["height"]),
+                                               I32(b["y0"]), I32(b["rows"]), out_t, out_tri))
 
     def frame_gpu(self, prep, camera, width, height, rows=None):
         """One timed frame left on the GPU: (buffers, frame ms from CUDA events)."""
@@ -385,4 +461,4 @@ class FastBackend(Backend):
         return tri.get() >= 0
 
 
-__all__ = ["FastBackend", "VARIANTS", "DEFAULT", "NODE64", "unavailable"]
+__all__ = ["FastBackend", "VARIANTS", "DEFAULT", "NODE4", "NODE64", "to_wide4", "unavailable"]

@@ -22,7 +22,8 @@ __device__ __forceinline__ unsigned quant(float c, float lo, float scale) {
     return (unsigned)min(max(i, 0), 1023);
 }
 
-// Centroids (float32 (lo + hi) / 2 of each triangle's box): (F, 3).
+// Centroids (float32 (lo + hi) / 2 of each triangle's box), one row per axis: (3, F), so the
+// scene's centroid bounds are three contiguous reductions.
 extern "C" __global__ void centroids(const float* __restrict__ tri3, int n, float* __restrict__ cent) {
     int i = blockIdx.x * blockDim.x + threadIdx.x;
     if (i >= n) return;
@@ -30,7 +31,7 @@ extern "C" __global__ void centroids(const float* __restrict__ tri3, int n, floa
     for (int a = 0; a < 3; ++a) {
         float lo = fminf(fminf(t[a], t[3 + a]), t[6 + a]);
         float hi = fmaxf(fmaxf(t[a], t[3 + a]), t[6 + a]);
-        cent[3 * i + a] = __fmul_rn(__fadd_rn(lo, hi), 0.5f);
+        cent[(long long)a * n + i] = __fmul_rn(__fadd_rn(lo, hi), 0.5f);
     }
 }
 
@@ -44,7 +45,7 @@ extern "C" __global__ void morton_keys(const float* __restrict__ cent, int n, co
     for (int a = 0; a < 3; ++a) {
         float ext = __fsub_rn(bounds[3 + a], bounds[a]);
         float scale = ext > 0.0f ? __fdiv_rn(1024.0f, ext) : 0.0f;
-        q[a] = quant(cent[3 * i + a], bounds[a], scale);
+        q[a] = quant(cent[(long long)a * n + i], bounds[a], scale);
     }
     unsigned code = (expand10(q[0]) << 2) | (expand10(q[1]) << 1) | expand10(q[2]);
     keys[i] = ((unsigned long long)code << 32) | (unsigned)i;

@@ -56,9 +56,9 @@ def build_device(tri3, max_leaf: int = MAX_LEAF) -> dict:
         cp.cuda.Device().synchronize()
         ms = (time.perf_counter() - t0) * 1e3
         return {"nodes": nodes, "tri_order": order, "depth": 0, "level_sizes": [1], "build_ms": ms, "phase_ms": {}}
-    cent = alloc((n, 3), np.float32, "LBVH centroids")
+    cent = alloc((3, n), np.float32, "LBVH centroids")
     mod.get_function("centroids")(grid(n), (BLOCK,), (tri3, i32(n), cent))
-    bounds = cp.concatenate([cent.min(axis=0), cent.max(axis=0)])
+    bounds = cp.concatenate([cent.min(axis=1), cent.max(axis=1)])
     keys = alloc(n, np.uint64, "LBVH Morton keys")
     mod.get_function("morton_keys")(grid(n), (BLOCK,), (cent, i32(n), bounds, keys))
     del cent
