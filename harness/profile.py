@@ -23,6 +23,7 @@ machine is re-parsed anywhere, and the parser is tested on stored ncu output.
 from __future__ import annotations
 
 import csv
+import functools
 import io
 import json
 import math
@@ -164,6 +165,7 @@ def parse_query_metrics(text: str) -> set[str]:
     return names
 
 
+@functools.lru_cache(maxsize=None)
 def query_metrics(ncu: str) -> set[str] | None:
     try:
         r = subprocess.run([ncu, "--query-metrics"], capture_output=True, text=True, timeout=300)
@@ -200,15 +202,30 @@ def _ncu_error(r) -> str:
 
 def profile_backend(backend: str, scene: str, width: int, height: int, raw_dir, *, builder="binned",
                     models=None, warmup=2, frames=1, kernel_regex=None, clock_control="none",
-                    section_set="full", launch_skip=None, launch_count=None, timeout=540) -> Path:
-    """Runs ncu on the frames of scripts/profile_target.py and stores raw/<backend>/; returns it."""
+                    section_set="full", launch_skip=None, launch_count=None, timeout=540,
+                    keep_report=False) -> Path:
+    """Runs ncu on the frames of scripts/profile_target.py and stores raw/<backend>/; returns it.
+    The binary report (for the Nsight Compute GUI) is kept as raw/<backend>/profile.ncu-rep only
+    with ``keep_report``: it is large, and every table comes from the CSV exports."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="rtbench-ncu-") as tmp:
+        return _profile_backend(backend, scene, width, height, raw_dir, Path(tmp) / "profile.ncu-rep",
+                                builder=builder, models=models, warmup=warmup, frames=frames,
+                                kernel_regex=kernel_regex, clock_control=clock_control,
+                                section_set=section_set, launch_skip=launch_skip, launch_count=launch_count,
+                                timeout=timeout, keep_report=keep_report)
+
+
+def _profile_backend(backend, scene, width, height, raw_dir, rep, *, builder, models, warmup, frames,
+                     kernel_regex, clock_control, section_set, launch_skip, launch_count, timeout, keep_report):
     ncu = find_ncu()
     check_profilable(backend)
     raw = Path(raw_dir)
     raw.mkdir(parents=True, exist_ok=True)
-    for stale in ("ncu_raw.csv", "ncu_instances.csv", "ncu_source.csv", "ncu_details.csv", "target.json", "heat.npz"):
+    for stale in ("ncu_raw.csv", "ncu_instances.csv", "ncu_source.csv", "ncu_details.csv", "target.json", "heat.npz",
+                  "profile.ncu-rep"):
         (raw / stale).unlink(missing_ok=True)
-    rep = raw / "profile.ncu-rep"
     target = [sys.executable, TARGET, "--scene", scene, "--backend", backend, "--width", width,
               "--height", height, "--builder", builder, "--warmup", warmup, "--frames", frames,
               "--meta", raw / "target.json", "--heat", raw / "heat.npz"]
@@ -235,6 +252,10 @@ def profile_backend(backend: str, scene: str, width: int, height: int, raw_dir, 
                 break
         if "profile_target: error" in r.stderr:
             raise RtbenchError(r.stderr.split("profile_target: error: ", 1)[1].splitlines()[0])
+        if r.returncode == 0 and not rep.exists() and "No kernels were profiled" in r.stdout + r.stderr:
+            hint = ("no kernel in the frame matched --kernel" if kernel_regex or by_count else
+                    "the profiler range was not seen; try --kernel NAME --launch-skip N --launch-count 1")
+            raise RtbenchError(f"ncu profiled no kernel of {backend}: {hint} (log: {raw / 'ncu_log.txt'})")
         if r.returncode != 0 or not rep.exists():
             raise RtbenchError(f"ncu failed on {backend}: {_ncu_error(r)} (log: {raw / 'ncu_log.txt'})")
         imp = [ncu, "--import", rep, "--csv", "--print-units", "base"]
@@ -254,6 +275,8 @@ def profile_backend(backend: str, scene: str, width: int, height: int, raw_dir, 
         r = _run(imp + ["--page", "details"], log, 300)
         if r.returncode == 0 and r.stdout.strip():
             (raw / "ncu_details.csv").write_text(r.stdout)
+        if keep_report:
+            shutil.copyfile(rep, raw / "profile.ncu-rep")
     meta = json.loads((raw / "target.json").read_text()) if (raw / "target.json").exists() else {}
     meta["ncu"] = {"version": ncu_version(ncu), "set": section_set, "clock_control": clock_control,
                    "kernel_regex": kernel_regex, "launch_skip": launch_skip, "launch_count": launch_count,

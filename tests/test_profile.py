@@ -334,3 +334,39 @@ def test_auto_units_in_the_csv_are_undone():
     text = _synthetic_csv().replace('"ns"', '"msecond"').replace('"2,500,000"', '"2.50"')
     rec = prof.read_raw_csv(text)[0]
     assert math.isclose(prof.kernel_row(rec, {})["duration_ms"], 2.5)
+
+
+def test_one_failing_backend_leaves_the_others(tmp_path, capsys):
+    import tracers
+
+    if tracers.availability("embree") is not None:
+        pytest.skip("embree unavailable")
+    out = tmp_path / "p"
+    rc = main(["profile", "--heatmap-only", "--scene", "sphere", "--backend", "numba,embree", "--width", "32",
+               "--height", "24", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert rc == 1 and "embree" in err and "does not count" in err
+    assert (out / "heat_numba.png").is_file() and not (out / "heat_embree.png").exists()
+
+
+@pytest.mark.gpu
+@pytest.mark.slow
+def test_real_ncu_on_the_gpu(tmp_path):
+    """On a GPU machine with ncu: a small real profile of cuda-thesis parses into every table."""
+    import tracers
+
+    if tracers.availability("cuda-thesis") is not None:
+        pytest.skip(f"cuda-thesis: {tracers.availability('cuda-thesis')}")
+    try:
+        prof.find_ncu()
+    except prof.RtbenchError as e:
+        pytest.skip(str(e))
+    rc = main(["profile", "--scene", "sphere", "--backend", "cuda-thesis", "--width", "128", "--height", "96",
+               "--out", str(tmp_path), "--set", "full", "--timeout", "300"])
+    assert rc == 0
+    raw = tmp_path / "raw" / "cuda-thesis"
+    recs, meta, src = prof.load_raw(raw)
+    assert meta["profiler_range"] and meta["counting_launch_skipped"]
+    assert [prof.short_name(r["kernel"]) for r in recs if prof.is_frame_kernel(r["kernel"])] == ["render"]
+    for f in ("kernels.csv", "flops.csv", "stalls.csv", "instructions.csv", "bytes_per_ray.csv", "summary.md"):
+        assert (tmp_path / f).is_file(), f

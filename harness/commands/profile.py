@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 from pathlib import Path
 
 from ..errors import RtbenchError
@@ -88,6 +89,7 @@ def cmd_profile(args):
 
     out = Path(args.out)
     backends = _backends(args.backend)
+    failed: list[str] = []
     if not args.reparse:
         w, h = check_resolution(args.width, args.height)
         if not args.heatmap_only:  # check everything before writing anything
@@ -102,22 +104,30 @@ def cmd_profile(args):
                 if why is not None:
                     raise RtbenchError(f"backend '{b}' unavailable: {why}")
         out.mkdir(parents=True, exist_ok=True)
-        for b in backends:
+        for b in backends:  # one backend failing (say its kernel is broken) leaves the others
             raw = out / "raw" / b
-            if args.heatmap_only:
-                _heatmap(args, b, raw, w, h)
-            else:
-                prof.profile_backend(b, args.scene, w, h, raw, builder=args.builder, models=args.models,
-                                     warmup=args.warmup, frames=args.frames, kernel_regex=args.kernel,
-                                     clock_control=args.clock_control, section_set=args.set,
-                                     launch_skip=args.launch_skip, launch_count=args.launch_count,
-                                     timeout=args.timeout)
+            try:
+                if args.heatmap_only:
+                    _heatmap(args, b, raw, w, h)
+                else:
+                    prof.profile_backend(b, args.scene, w, h, raw, builder=args.builder, models=args.models,
+                                         warmup=args.warmup, frames=args.frames, kernel_regex=args.kernel,
+                                         clock_control=args.clock_control, section_set=args.set,
+                                         launch_skip=args.launch_skip, launch_count=args.launch_count,
+                                         timeout=args.timeout, keep_report=args.keep_report)
+            except RtbenchError as e:
+                if len(backends) == 1:
+                    raise
+                failed.append(f"{b}: {e}")
+                print(f"rtbench: error: {b}: {e}", file=sys.stderr)
     elif not (out / "raw").is_dir():
         raise RtbenchError(f"{out}: no raw/ folder to re-parse")
+    if len(failed) == len(backends):
+        raise RtbenchError("no backend was profiled: " + "; ".join(failed))
     for line in write_outputs(out):
         print(line)
     print(f"profile written to {out}/ (summary.md, *.csv, *.png)")
-    return 0
+    return 1 if failed else 0
 
 
 def register(sub):
@@ -139,6 +149,8 @@ def register(sub):
                    help="ncu clock control (default none: the GPU's own clocks, as in timed runs)")
     p.add_argument("--set", default="full", help="ncu section set (default full)")
     p.add_argument("--timeout", type=_count, default=540, help="seconds one ncu run may take (default 540)")
+    p.add_argument("--keep-report", action="store_true",
+                   help="keep ncu's binary report as raw/<backend>/profile.ncu-rep (for the GUI; large)")
     p.add_argument("--heatmap-only", action="store_true",
                    help="no ncu: render one frame and draw its BVH cost heat map (any backend that counts)")
     p.add_argument("--reparse", action="store_true", help="rebuild tables, plots and summary from DIR/raw/")
