@@ -216,7 +216,7 @@ class SplitRenderer:
         for i, b in enumerate(self.backends):
             with _device_context(self.fake, i):
                 b.close()
-        self.backends = []
+        self.backends, self.preps = [], []  # the scene copies go with them
 
     def __enter__(self):
         return self
