@@ -82,6 +82,10 @@ def build_sections(run: Path, meta: dict) -> list[Section]:
         f"Backends: {', '.join(backends) or 'none'}. FPS = 1000 / median frame time; GPU backends' frame "
         "time is GPU time. The thesis's figures (GTX 1060, from its Appendix A and chapter 6) stand beside "
         "ours in every table (columns 'thesis', 'speed-up') and as dashed lines in every plot.")
+    loads = [x for inv in meta.get("invocations", []) for x in (inv.get("load_start"), inv.get("load_end")) if x is not None]
+    if loads and max(loads) > (machine.get("cores") or 1):
+        s.p(f"The machine was busy with other work: 1-minute load average up to {max(loads):g} on "
+            f"{machine.get('cores')} cores; CPU timings are noisier and slower than on an idle machine.")
     for n, why in meta.get("skipped_backends", {}).items():
         s.p(f"Skipped backend {n}: {why}.")
     for n in meta.get("notes", []):

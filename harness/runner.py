@@ -310,6 +310,14 @@ class Progress:
 
 # ---------------------------------------------------------------- the run
 
+def _load():
+    """1-minute load average (other work on the machine skews CPU timings: the report says so)."""
+    try:
+        return round(os.getloadavg()[0], 2)
+    except OSError:
+        return None
+
+
 def _free_gpu():
     gc.collect()
     cp = sys.modules.get("cupy")
@@ -362,7 +370,7 @@ def run(names, out, backends=None, quick=False, repeats=None, models_dir=None, a
                                    f"or choose another --out for {say(bool(quick), repeats)}")
         else:
             meta = results.new_metadata(argv, list(names), usable, skipped, quick, repeats)
-        meta["invocations"].append({"command": " ".join(argv), "start": results.now()})
+        meta["invocations"].append({"command": " ".join(argv), "start": results.now(), "load_start": _load()})
         meta["notes"] = sorted(set(meta.get("notes", [])) | set(notes))
         meta["failures"] = []
         meta["end"] = None
@@ -426,6 +434,7 @@ def run(names, out, backends=None, quick=False, repeats=None, models_dir=None, a
             meta["failures"] = failures
             meta["end"] = results.now()
             meta["invocations"][-1]["end"] = meta["end"]
+            meta["invocations"][-1]["load_end"] = _load()
             results.write_json(meta_path, meta)
             results.write_tables(out)
             plots.write_all(out)
