@@ -8,8 +8,10 @@ progress lines, its per-cell records (resume) and its run folder work the same e
 results plain picklable data.
 
 Where the client comes from (``cluster``):
-  - ``scheduler="tcp://host:8786"``: a running cluster (``dask scheduler`` + ``dask worker``
-    on each machine, rtbench and the models installed there);
+  - ``scheduler="tcp://host:8786"``: a running cluster: ``dask scheduler`` on one machine, and
+    on each machine with rtbench and the models installed ``dask worker tcp://host:8786
+    --nthreads 1`` (for GPUs one per GPU: ``dask cuda worker tcp://host:8786`` with dask-cuda,
+    or ``CUDA_VISIBLE_DEVICES=i dask worker ... --nthreads 1`` for each GPU i);
   - GPU sweeps on a GPU host: dask-cuda's LocalCUDACluster, one worker per GPU; without
     dask-cuda the same thing from plain Dask parts (one nanny per GPU, each with its own
     CUDA_VISIBLE_DEVICES);
@@ -78,9 +80,16 @@ def cluster(scheduler: str | None = None, workers: int | None = None, gpus: bool
     if scheduler:
         try:
             client = Client(scheduler, timeout=connect_timeout)
-        except (OSError, TimeoutError) as e:
-            raise RtbenchError(f"cannot reach the Dask scheduler at {scheduler}: {str(e).splitlines()[0]}") from None
+        except (OSError, TimeoutError, ValueError, AssertionError) as e:  # no answer; a malformed address
+            why = (str(e).splitlines() or [type(e).__name__])[0]
+            raise RtbenchError(f"cannot reach the Dask scheduler at {scheduler}: {why} "
+                               "(expected tcp://HOST:PORT of a running 'dask scheduler')") from None
         try:
+            try:  # a scheduler with no workers would leave the sweep waiting for ever
+                client.wait_for_workers(1, timeout=max(connect_timeout, 2) * 3)
+            except TimeoutError:
+                raise RtbenchError(f"the Dask scheduler at {scheduler} has no workers "
+                                   "(start 'dask worker ADDRESS' where rtbench is installed)") from None
             yield client, {"cluster": "remote", "scheduler": scheduler, "workers": _n_workers(client)}
         finally:
             client.close()

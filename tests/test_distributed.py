@@ -61,10 +61,20 @@ def test_join_a_running_cluster_by_address(client):
         assert dist.run_cells([-1, 2], abs, lambda *a: None, client=c) == [1, 2]
 
 
-def test_unreachable_scheduler_is_one_line():
+@pytest.mark.parametrize("addr", ["tcp://127.0.0.1:9", "nonsense"])
+def test_unreachable_scheduler_is_one_line(addr):
     with pytest.raises(RtbenchError, match="cannot reach the Dask scheduler"):
-        with dist.cluster(scheduler="tcp://127.0.0.1:9", connect_timeout=1):
+        with dist.cluster(scheduler=addr, connect_timeout=1):
             pass
+
+
+def test_a_scheduler_without_workers_is_refused():
+    from distributed import LocalCluster
+
+    with LocalCluster(n_workers=0, processes=False, dashboard_address=":0") as empty:
+        with pytest.raises(RtbenchError, match="has no workers"):
+            with dist.cluster(scheduler=empty.scheduler_address, connect_timeout=1):
+                pass
 
 
 def test_quick_experiment_same_table_as_one_process(client, models_dir, tmp_path, monkeypatch):
