@@ -728,8 +728,9 @@ def instruction_rows(rec: dict, source: dict | None) -> list[dict]:
 
 
 def bytes_rows(krows: list[dict], meta: dict) -> list[dict]:
-    """Bytes fetched per ray at each level, over the frame kernels, and per BVH fetch (a node
-    visited or a triangle tested), the measure of chapter 6's padded-float4 complaint."""
+    """Bytes fetched per ray at each level, per frame kernel and, with several, over the frame
+    ('(frame)'); and per BVH fetch (a node visited or a triangle tested), the measure of chapter
+    6's padded-float4 complaint."""
     frame = [r for r in krows if r["frame_kernel"]] or krows
     rays = meta.get("rays") or 0
     c = meta.get("counters") or {}
@@ -737,14 +738,16 @@ def bytes_rows(krows: list[dict], meta: dict) -> list[dict]:
     levels = [("DRAM read", "dram_read_bytes"), ("L2 read (from L1)", "l2_read_bytes"),
               ("L1 global loads", "l1_global_load_bytes"), ("L1 texture", "l1_texture_bytes"),
               ("L1 local loads (stack)", "l1_local_load_bytes"), ("L1 all", "l1_bytes")]
+    groups = [(r["kernel"], [r]) for r in frame] + ([("(frame)", frame)] if len(frame) > 1 else [])
     out = []
-    for level, key in levels:
-        vals = [r[key] for r in frame if not math.isnan(r[key])]
-        if not vals:
-            continue
-        b = sum(vals)
-        out.append({"level": level, "bytes": b, "rays": rays, "bytes_per_ray": b / rays if rays else NAN,
-                    "bvh_fetches": fetches, "bytes_per_fetch": b / fetches if fetches else NAN})
+    for kernel, rows in groups:
+        for level, key in levels:
+            vals = [r[key] for r in rows if not math.isnan(r[key])]
+            if not vals:
+                continue
+            b = sum(vals)
+            out.append({"kernel": kernel, "level": level, "bytes": b, "rays": rays,
+                        "bytes_per_ray": _div(b, rays), "bvh_fetches": fetches, "bytes_per_fetch": _div(b, fetches)})
     return out
 
 
@@ -825,7 +828,10 @@ def frame_totals(tables: dict) -> dict:
                 g.loc[g["reason"] == "selected", "share"] = NAN
             t[name] = g.sort_values(val, ascending=False).to_dict("records")
         b = tables["bytes_per_ray"]
-        t["bytes_per_ray"] = b[b["backend"] == backend].to_dict("records") if not b.empty else []
+        if not b.empty:
+            b = b[b["backend"] == backend]
+            b = b[b["kernel"] == "(frame)"] if (b["kernel"] == "(frame)").any() else b
+        t["bytes_per_ray"] = b.to_dict("records") if not b.empty else []
         out[backend] = t
     return out
 
@@ -924,10 +930,11 @@ def summary_markdown(totals: dict, heat: dict | None = None, meta: dict | None =
             ia = _share(ins, lambda r: r["category"] == "int add")
             im = _share(ins, lambda r: r["category"] == "int mul/mad")
             integer = _share(ins, lambda r: r["group"] == "integer")
+            arith = _div(fp, fp + integer)
             top3 = ", ".join(f"{r['category']} {_pct(r['share'])}" for r in ins[:3])
             out.append(f"- **Instruction mix (Fig. 5.7).** Floating point {_pct(fp)} of executed instructions, "
                        f"integer {_pct(integer)} (shifts incl. LEA {_pct(sh)}, adds {_pct(ia)}, mul/mad "
-                       f"{_pct(im)}); largest: {top3}. "
+                       f"{_pct(im)}); of the arithmetic (float + integer) FP is {_pct(arith)}; largest: {top3}. "
                        + ("As in the thesis, FP is the smaller part." if fp < integer else
                           "Unlike the thesis, FP outweighs integer work."))
         by = {r["level"]: r for r in t["bytes_per_ray"]}
