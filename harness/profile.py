@@ -248,7 +248,10 @@ def _profile_backend(backend, scene, width, height, raw_dir, rep, *, builder, mo
         # One unknown metric fails the whole run: fall back to fewer extras, then the set alone.
         for attempt in (extras + SASS_METRICS, extras, []):
             r = _run(base + (["--metrics", ",".join(attempt)] if attempt else []) + target, log, timeout)
-            if r.returncode == 0 or "profile_target: error" in r.stderr:
+            # ncu may name an unknown metric and still exit 0, without a report: try again then.
+            if (r.returncode == 0 and rep.exists()) or "profile_target: error" in r.stderr:
+                break
+            if "No kernels were profiled" in r.stdout + r.stderr and "ERR" not in r.stdout + r.stderr:
                 break
         if "profile_target: error" in r.stderr:
             raise RtbenchError(r.stderr.split("profile_target: error: ", 1)[1].splitlines()[0])
