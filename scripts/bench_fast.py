@@ -118,11 +118,11 @@ def main(argv=None):
     ap.add_argument("--sections", default="meta,correct,variants,blocks,rays,lbvh")
     ap.add_argument("--big", default="plane:8388608", help="the large LBVH scene")
     ap.add_argument("--binned-big", action="store_true", help="also build the large scene with binned (slow)")
-    ap.add_argument("--correct-variants", default="node64,node64-nostackt,wide4-nostackt,watertight-nostackt,"
+    ap.add_argument("--correct-variants", default="node64,node64-nostackt,wide4-nostackt,node64-watertight-nostackt,"
                                                      "wide4-watertight-nostackt,wide4-nodiv-nostackt")
-    ap.add_argument("--block-variants", default="node64,wide4-nostackt,watertight-nostackt,persistent,split")
-    ap.add_argument("--ray-variants", default="node32,node64,node64-nostackt,wide4,wide4-nostackt,watertight")
-    ap.add_argument("--big-variants", default="node64,node64-nostackt,wide4,wide4-nostackt,watertight-nostackt")
+    ap.add_argument("--block-variants", default="node64,wide4-nostackt,node64-watertight-nostackt,node64-persistent,node64-split")
+    ap.add_argument("--ray-variants", default="node32,node64,node64-nostackt,wide4,wide4-nostackt,node64-watertight")
+    ap.add_argument("--big-variants", default="node64,node64-nostackt,wide4,wide4-nostackt,node64-watertight-nostackt")
     args = ap.parse_args(argv)
     sections = set(args.sections.split(","))
 

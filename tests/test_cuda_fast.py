@@ -90,8 +90,8 @@ def test_agrees_with_embree(spec, res, reference):
 
 # One variant per code path of fast.cu (the others combine these switches); counting builds
 # only for the default, to keep the GPU suite's compile time small.
-PATHS = ("node32", "node64", "whilewhile", "node64-nodiv", "node64-regs40", "watertight", "wide4-nostackt",
-         "wide4-watertight", "node64-shadowclosest", "split", "persistent")
+PATHS = ("node32", "node64", "whilewhile", "node64-nodiv", "node64-regs40", "node64-watertight", "wide4-nostackt",
+         "wide4-watertight", "node64-shadowclosest", "node64-split", "node64-persistent")
 
 
 @needs_gpu

@@ -52,19 +52,25 @@ _BASE = {"NODE32": 1, "WIDE": 0, "WHILE_WHILE": 0, "WATERTIGHT": 0, "DEFER_DIV":
 _N64 = dict(_BASE, NODE32=0)
 _W4 = dict(_BASE, NODE32=0, WIDE=1)
 VARIANTS = {
+    # measured in results/fast-kernel/run1-e5a510a.json (same names, same switches)
     "node32": dict(_BASE),  # the plain megakernel: 32-byte nodes, struct loads, stack traversal
-    "node64": _N64,  # 64-byte Aila-Laine nodes, float4 __ldg, flagged leaf triangles
+    "node64": _N64,  # 64-byte Aila-Laine nodes, float4 __ldg, flagged leaf triangles, if-if loop
     "whilewhile": dict(_N64, WHILE_WHILE=1),
     "whilewhile-nostackt": dict(_N64, WHILE_WHILE=1, STACK_T=0),
+    "whilewhile-shadowclosest": dict(_N64, WHILE_WHILE=1, SHADOW_ANY=0),
+    "split": dict(_N64, WHILE_WHILE=1, mode="split"),
+    "persistent": dict(_N64, WHILE_WHILE=1, mode="persistent"),
+    "watertight": dict(_N64, WHILE_WHILE=1, WATERTIGHT=1),
+    # written after that run, for the next one (scripts/bench_fast.py times them all)
     "node64-nostackt": dict(_N64, STACK_T=0),
     "node64-nodiv": dict(_N64, DEFER_DIV=1),
     "node64-shadowclosest": dict(_N64, SHADOW_ANY=0),
     "node64-regs40": dict(_N64, maxrreg=40),
     "node64-regs32": dict(_N64, maxrreg=32),
-    "split": dict(_N64, mode="split"),
-    "persistent": dict(_N64, mode="persistent"),
-    "watertight": dict(_N64, WATERTIGHT=1),
-    "watertight-nostackt": dict(_N64, WATERTIGHT=1, STACK_T=0),
+    "node64-split": dict(_N64, mode="split"),
+    "node64-persistent": dict(_N64, mode="persistent"),
+    "node64-watertight": dict(_N64, WATERTIGHT=1),
+    "node64-watertight-nostackt": dict(_N64, WATERTIGHT=1, STACK_T=0),
     "wide4": _W4,
     "wide4-nostackt": dict(_W4, STACK_T=0),
     "wide4-nodiv": dict(_W4, DEFER_DIV=1),
