@@ -310,6 +310,14 @@ class Progress:
 
 # ---------------------------------------------------------------- the run
 
+def _why(e: Exception) -> str:
+    """One line: an RtbenchError's own message, else the exception's type and first line."""
+    if isinstance(e, RtbenchError):
+        return str(e)
+    first = str(e).splitlines()[0][:300] if str(e) else ""
+    return f"{type(e).__name__}: {first}" if first else type(e).__name__
+
+
 def _load():
     """1-minute load average (other work on the machine skews CPU timings: the report says so)."""
     try:
@@ -398,9 +406,9 @@ def run(names, out, backends=None, quick=False, repeats=None, models_dir=None, a
                 try:
                     scene = load_scene(spec, models_dir)
                     bvh = build(scene, builder) if any(c.backend != REFERENCE for c in group) else None
-                except RtbenchError as e:
+                except Exception as e:  # noqa: BLE001  one scene that cannot load must not end the run
                     for c in group:
-                        failures.append({"cell": c.label, "error": str(e)})
+                        failures.append({"cell": c.label, "error": _why(e)})
                         prog.step(c)
                     continue
                 group.sort(key=lambda c: usable.index(c.backend))
@@ -416,8 +424,9 @@ def run(names, out, backends=None, quick=False, repeats=None, models_dir=None, a
                     t0 = time.perf_counter()
                     try:
                         tables = KINDS[c.kind](ctx)
-                    except RtbenchError as e:
-                        failures.append({"cell": c.label, "error": str(e)})
+                    except Exception as e:  # noqa: BLE001  a backend's crash fails its cell, not the run
+                        failures.append({"cell": c.label, "error": _why(e)})
+                        ctx._prep.clear()
                         prog.step(c)
                         continue
                     results.write_json(out / "cells" / f"{c.key}.json",

@@ -164,6 +164,21 @@ def test_failed_cell_is_recorded_and_run_goes_on(tmp_path):
     assert s["ran"] == 1 and len(s["failures"]) == 1 and "plane:7" in s["failures"][0]["error"]
     with pytest.raises(RtbenchError, match="1 cells failed"):
         runner.check(s)
+    # A backend's crash (not an RtbenchError) fails only its cell, with type and message.
+    real = runner.KINDS["fps"]
+
+    def crashes_on_sphere(ctx):
+        if ctx.cell.scene == "sphere":
+            raise ValueError("boom\nsecond line")
+        return real(ctx)
+
+    runner.KINDS["fps"] = crashes_on_sphere
+    try:
+        exp2 = tiny(tmp_path, 'kind = "fps"\nscenes = ["sphere", "plane:8"]\nresolutions = ["16x16"]\nrepeats = 1', "crash")
+        s = runner.run([exp2], tmp_path / "run3", backends="numba", stream=io.StringIO())
+    finally:
+        runner.KINDS["fps"] = real
+    assert s["ran"] == 1 and s["failures"][0]["error"] == "ValueError: boom"
     # A block shape on a backend without one fails that cell, with the reason.
     exp = tiny(tmp_path, 'kind = "fps"\nscenes = ["sphere"]\nresolutions = ["16x16"]\nblocks = ["8x8"]\nrepeats = 1', "blk")
     s = runner.run([exp], tmp_path / "run2", backends="numba", stream=io.StringIO())
