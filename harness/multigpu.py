@@ -6,7 +6,8 @@ b mod N, so with more bands than devices every device gets a strip from the top,
 and the bottom, which evens out the cost of a model in the middle of the frame. Each device
 holds its own copy of the scene (one backend instance prepared inside that device's context)
 and renders its bands with ``Backend.render(rows=...)``: the same rays as the whole frame, so
-the assembled image equals the one-device image byte for byte.
+the assembled image equals the one-device image byte for byte. With ``balance="adaptive"`` the
+cuts follow the previous frame's band times instead, so that every device gets the same work.
 
 Devices run concurrently, one host thread each (cupy makes a device current per thread and
 releases the GIL while it waits on the GPU). For tests a CPU backend can fake N devices: N
@@ -27,6 +28,7 @@ from tracers.base import Frame
 
 ROW_ALIGN = 16  # the thesis's 16x16 blocks: a band boundary never cuts a block row
 CUDA_BACKENDS = ("cuda", "cuda-thesis")
+BALANCE = ("static", "adaptive")
 
 
 @dataclass
@@ -74,6 +76,41 @@ def bands(height: int, n: int, align: int = ROW_ALIGN) -> list[tuple[int, int]]:
     return [(a, b) for a, b in zip(cuts, cuts[1:]) if b > a]
 
 
+def row_cost(prev: list[tuple[int, int]], prev_ms: list[float], height: int) -> np.ndarray:
+    """Per-row cost from the times ``prev_ms`` the bands ``prev`` took (spread evenly over each
+    band's rows); no row is free (empty sky still costs its rays)."""
+    dens = np.zeros(height)
+    for (a, b), ms in zip(prev, prev_ms):
+        dens[a:b] = max(float(ms), 0.0) / max(b - a, 1)
+    total = dens.sum()
+    return dens + (total if total > 0 else 1.0) * 1e-3 / height
+
+
+def cost_bands(cost: np.ndarray, n: int, align: int = ROW_ALIGN) -> list[tuple[int, int]]:
+    """``n`` bands of about equal summed ``cost`` (one value per row), boundaries on multiples of
+    ``align``, each at least one block row."""
+    height = len(cost)
+    blocks = -(-height // align)
+    if n >= blocks:
+        return bands(height, n, align)
+    cum = np.concatenate([[0.0], np.cumsum(cost)])
+    targets = cum[-1] * np.arange(1, n) / n
+    cut_blocks = np.rint(np.searchsorted(cum, targets) / align).astype(int)
+    prev_cut = 0
+    for i in range(n - 1):  # each band at least one block row, room left for the rest
+        cut_blocks[i] = min(max(cut_blocks[i], prev_cut + 1), blocks - (n - 1 - i))
+        prev_cut = cut_blocks[i]
+    cuts = [0] + [min(height, int(c) * align) for c in cut_blocks] + [height]
+    return [(a, b) for a, b in zip(cuts, cuts[1:]) if b > a]
+
+
+def balanced_bands(prev, prev_ms, height: int, n: int, align: int = ROW_ALIGN) -> list[tuple[int, int]]:
+    """``n`` bands of equal cost by last frame's band times. The model in the middle of the
+    frame costs more per row than the sky above it: equal-cost bands give every device the
+    same work."""
+    return cost_bands(row_cost(prev, prev_ms, height), n, align)
+
+
 def assign(band_list, n_devices: int) -> list[list[tuple[int, int]]]:
     """Band b to device b mod N (interleaved: each device sees every part of the frame)."""
     return [band_list[i::n_devices] for i in range(n_devices)]
@@ -96,11 +133,13 @@ class SplitRenderer:
     has the attribute (e.g. ``{"count": False}``: no counting launch in timed frames).
     ``concurrent`` (default: real GPUs yes, fake devices no) runs the devices in threads; fake
     devices of a backend that is safe in threads (Embree) can test that path on a CPU.
+    ``balance="adaptive"`` cuts each frame from the previous frame's band times (of the same
+    size) into bands of equal cost; ``"static"`` into bands of equal height.
     """
 
     def __init__(self, backend: str, scene, n_devices: int, builder: str = "binned", bvh=None,
                  fake: bool = False, bands_per_device: int = 1, options: dict | None = None,
-                 concurrent: bool | None = None):
+                 concurrent: bool | None = None, balance: str = "static"):
         import tracers
 
         from .bvh import build
@@ -117,8 +156,12 @@ class SplitRenderer:
             have = gpu_count()
             if n_devices > have:
                 raise RtbenchError(f"{n_devices} GPU(s) asked for, {have} here")
+        if balance not in BALANCE:
+            raise RtbenchError(f"unknown balance '{balance}'; valid: {', '.join(BALANCE)}")
         self.n = n_devices
         self.bands_per_device = bands_per_device
+        self.balance = balance
+        self._cost: dict = {}  # (width, height, bands) -> per-row cost estimate (ms), for "adaptive"
         self.scene = scene
         # One host BVH, uploaded to every device: every copy is the same tree.
         self.bvh = bvh if bvh is not None else (None if backend == "embree" else build(scene, builder))
@@ -165,7 +208,11 @@ class SplitRenderer:
         from .camera import check_resolution
 
         width, height = check_resolution(width, height)
-        plan = assign(bands(height, self.n * self.bands_per_device), self.n)
+        n_bands = self.n * self.bands_per_device
+        key = (width, height, n_bands)
+        cost = self._cost.get(key) if self.balance == "adaptive" else None
+        band_list = cost_bands(cost, n_bands) if cost is not None else bands(height, n_bands)
+        plan = assign(band_list, self.n)
         t0 = time.perf_counter()
         jobs = [(i, mine) for i, mine in enumerate(plan) if mine]
         if self.pool is None:
@@ -198,6 +245,13 @@ class SplitRenderer:
                     dev[k] = dev.get(k, 0.0) + v
             devices.append(dev)
         total_ms = (time.perf_counter() - t0) * 1e3
+        # Row costs for the next frame, averaged with the earlier estimate: a band's fixed
+        # overhead (launch, download) is not proportional to its rows, and one frame's noise
+        # should not swing the cuts.
+        measured = row_cost([b for parts, _ in done for b, _ in parts],
+                            [fr.timings.get("frame_ms", 0.0) for parts, _ in done for _, fr in parts], height)
+        old = self._cost.get(key)
+        self._cost[key] = measured if old is None else 0.5 * (old + measured)
         timings = {
             # The whole frame, wall clock: dispatch, every device's bands, assembly.
             "frame_ms": total_ms,
@@ -237,6 +291,8 @@ def add_gpus_arg(p) -> None:
     p.add_argument("--gpus", default=None, metavar="N|all",
                    help="split each frame across N GPUs (or all), CUDA backends only")
     p.add_argument("--bands-per-gpu", type=int, default=1, help="row bands per GPU (finer = better balance)")
+    p.add_argument("--balance", default="static", choices=BALANCE,
+                   help="bands of equal height, or of equal cost from the previous frame's times")
 
 
 def resolve(backend: str, spec) -> int:

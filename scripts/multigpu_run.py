@@ -10,7 +10,9 @@ Everything goes into one JSON file with the machine's metadata.
 
 Times: ``frame_ms`` is the whole frame, wall clock (dispatch to every GPU, kernels, downloads,
 assembly); ``device_frame_ms_max`` the slowest GPU's own kernel time. Speed-ups divide the one-GPU
-figure (split into one band) by the N-GPU figure, medians over the timed frames.
+figure (the first --configs entry, by default one band of equal height) by the N-GPU figure,
+medians over the timed frames. ``adaptive`` cuts each frame into bands of equal cost from the
+previous frame's band times (the warm-up frames give the first times).
 """
 
 from __future__ import annotations
@@ -42,7 +44,8 @@ def parse_args(argv=None):
     p.add_argument("--backends", default="cuda,cuda-thesis", help="comma-separated CUDA backends (unavailable ones skipped)")
     p.add_argument("--scenes", default="cow,stanford-bunny")
     p.add_argument("--resolutions", default="1920x1080,3840x2160")
-    p.add_argument("--bands-per-gpu", default="1,4", help="comma-separated: row bands per GPU")
+    p.add_argument("--configs", default="static:1,static:4,adaptive:1",
+                   help="comma-separated BALANCE:BANDS_PER_GPU (balance: static or adaptive)")
     p.add_argument("--warmup", type=int, default=2)
     p.add_argument("--repeats", type=int, default=10)
     p.add_argument("--models", default=None)
@@ -66,6 +69,21 @@ def _res(s):
 
 def _list(s):
     return [x.strip() for x in s.split(",") if x.strip()]
+
+
+def _configs(s):
+    """"static:1,adaptive:1" -> [("static", 1), ("adaptive", 1)]; the first is the baseline."""
+    from harness.multigpu import BALANCE
+
+    out = []
+    for item in _list(s):
+        balance, _, per = item.partition(":")
+        if balance not in BALANCE or not per.isdigit() or int(per) < 1:
+            raise RtbenchError(f"--configs item '{item}' is not BALANCE:N ({' or '.join(BALANCE)}, N >= 1)")
+        out.append((balance, int(per)))
+    if not out:
+        raise RtbenchError("--configs is empty")
+    return out
 
 
 def _med(xs):
@@ -141,7 +159,7 @@ def split_runs(args, n_max, backends, log) -> list[dict]:
 
     rows = []
     res = [_res(r) for r in _list(args.resolutions)]
-    per_list = [int(x) for x in _list(args.bands_per_gpu)]
+    configs = _configs(args.configs)
     options = {"count": False}  # no counting launch inside timed frames
     for name in backends:
         for spec in _list(args.scenes):
@@ -175,16 +193,17 @@ def split_runs(args, n_max, backends, log) -> list[dict]:
                 with r:
                     for w, h in res:
                         cam = frame(scene, w, h)
-                        for per in per_list:
-                            r.bands_per_device = per
-                            row = {**base, "width": w, "height": h, "gpus": n, "bands_per_gpu": per, "mode": "split"}
+                        for balance, per in configs:
+                            r.bands_per_device, r.balance = per, balance
+                            row = {**base, "width": w, "height": h, "gpus": n, "balance": balance,
+                                   "bands_per_gpu": per, "mode": "split"}
                             try:
                                 fr, t = _time_split(r, cam, w, h, args.warmup, args.repeats)
                             except RtbenchError as e:
                                 rows.append({**row, "error": str(e)})
-                                log(f"{name} {scene.name} {w}x{h} on {n} x{per}: {e}")
+                                log(f"{name} {scene.name} {w}x{h} on {n}, {balance}:{per}: {e}")
                                 continue
-                            if n == 1 and per == 1:
+                            if n == 1 and (balance, per) == configs[0]:
                                 one[(w, h)] = t
                             b1 = one.get((w, h), {})
                             row.update(t, rays=fr.rays, prepare=r.prepare_timings,
@@ -196,7 +215,7 @@ def split_runs(args, n_max, backends, log) -> list[dict]:
                             row["efficiency"] = None if row["speedup"] is None else row["speedup"] / n
                             rows.append(row)
                             sp = row["speedup"]
-                            log(f"{name} {scene.name} {w}x{h} on {n} GPU(s), {per} band(s) each: "
+                            log(f"{name} {scene.name} {w}x{h} on {n} GPU(s), {balance}, {per} band(s) each: "
                                 f"{t['frame_ms']:.3f} ms/frame, slowest GPU {t['device_frame_ms_max']:.3f} ms, "
                                 f"speed-up {'?' if sp is None else f'{sp:.2f}'}, "
                                 f"{'identical' if row['identical_to_one_gpu'] else 'IMAGE DIFFERS'}")

@@ -138,7 +138,7 @@ def test_multigpu_run_script_fake_devices(tmp_path, models_dir):
     spec.loader.exec_module(mod)
     assert mod.counts_up_to(8) == [1, 2, 4, 8] and mod.counts_up_to(6) == [1, 2, 4, 6]
     out = tmp_path / "mg.json"
-    rc = mod.main(["--fake", "2", "--scenes", "cow", "--resolutions", "64x48", "--bands-per-gpu", "1,2",
+    rc = mod.main(["--fake", "2", "--scenes", "cow", "--resolutions", "64x48", "--configs", "static:1,static:2",
                    "--warmup", "0", "--repeats", "1", "--models", str(models_dir), "--out", str(out)])
     doc = json.loads(out.read_text())
     assert rc == 0 and doc["all_identical"] and doc["fake_devices"]
@@ -148,6 +148,7 @@ def test_multigpu_run_script_fake_devices(tmp_path, models_dir):
     assert all(len(r["devices"]) == r["gpus"] for r in split)
     assert {"machine", "versions", "git", "start", "end"} <= set(doc)
     assert mod.main(["--fake", "2", "--gpus", "3", "--out", str(tmp_path / "x.json")]) == 2
+    assert mod.main(["--fake", "2", "--configs", "even:1", "--out", str(tmp_path / "x.json")]) == 2
     assert not (tmp_path / "x.json").exists()
 
 
@@ -160,9 +161,41 @@ def test_render_verb_gpus_same_png(monkeypatch, tmp_path, models_dir, capsys):
     monkeypatch.setattr(multigpu, "CUDA_BACKENDS", ("numba",))
     monkeypatch.setattr(multigpu, "SplitRenderer", lambda *a, **k: real(*a, fake=True, **k))
     common = ["--scene", "cow", "--backend", "numba", "--width", "64", "--height", "48", "--models", str(models_dir)]
-    assert cli.main(["render", *common, "--gpus", "2", "--bands-per-gpu", "2", "--out", str(tmp_path / "a.png")]) == 0
+    assert cli.main(["render", *common, "--gpus", "2", "--bands-per-gpu", "2", "--balance", "adaptive",
+                     "--out", str(tmp_path / "a.png")]) == 0
     assert "x2 GPUs" in capsys.readouterr().out
     assert cli.main(["render", *common, "--out", str(tmp_path / "b.png")]) == 0
     assert (tmp_path / "a.png").read_bytes() == (tmp_path / "b.png").read_bytes()
     assert cli.main(["render", *common, "--gpus", "3", "--out", str(tmp_path / "c.png")]) == 2
     assert "only 2 device(s)" in capsys.readouterr().err and not (tmp_path / "c.png").exists()
+
+
+def test_balanced_bands_follow_the_cost():
+    # Last frame: 4 equal bands of 64 rows; the two middle ones (the model) cost 9x the others.
+    prev = multigpu.bands(256, 4)
+    bs = multigpu.balanced_bands(prev, [1.0, 9.0, 9.0, 1.0], 256, 4)
+    sizes = [b - a for a, b in bs]
+    assert bs[0][0] == 0 and bs[-1][1] == 256 and all(a % 16 == 0 for a, _ in bs)
+    assert sizes[0] > 64 and sizes[3] > 64 and sizes[1] < 64 and sizes[2] < 64  # cheap rows go in bulk
+    assert sizes == sizes[::-1]  # symmetric cost, symmetric cuts
+    # Uniform cost keeps equal bands; every band keeps at least one block row however skewed.
+    assert multigpu.balanced_bands(prev, [1, 1, 1, 1], 256, 4) == prev
+    skew = multigpu.balanced_bands(prev, [0.0, 0.0, 0.0, 100.0], 256, 4)
+    assert len(skew) == 4 and all(b - a >= 16 for a, b in skew)
+    assert multigpu.balanced_bands(prev, [1, 1, 1, 1], 40, 4) == multigpu.bands(40, 4)  # fewer blocks than bands
+
+
+@pytest.mark.parametrize("per", [1, 2])
+def test_adaptive_split_is_byte_identical(cow, cow_bvh, numba_single, per):
+    with multigpu.SplitRenderer("numba", cow, 3, bvh=cow_bvh, fake=True, bands_per_device=per,
+                                balance="adaptive") as r:
+        cuts = []
+        for _ in range(3):
+            fr = r.render(frame(cow, W, H), W, H)
+            assert fr.image.tobytes() == numba_single.image.tobytes()
+            assert fr.counters == numba_single.counters
+            cuts.append(sorted(tuple(b) for d in fr.devices for b in d["bands"]))
+        assert cuts[0] == multigpu.bands(H, 3 * per)  # the first frame has no times yet
+        assert all(c[0][0] == 0 and c[-1][1] == H for c in cuts)
+    with pytest.raises(RtbenchError, match="unknown balance"):
+        multigpu.SplitRenderer("numba", cow, 2, bvh=cow_bvh, fake=True, balance="magic")

@@ -101,7 +101,7 @@ def _render_split(args):
     scene = load_scene(args.scene, args.models)
     cam = frame(scene, w, h)
     with multigpu.SplitRenderer(args.backend, scene, n, builder=args.builder,
-                                bands_per_device=args.bands_per_gpu) as r:
+                                bands_per_device=args.bands_per_gpu, balance=args.balance) as r:
         r.render(cam, w, h)  # warm-up (JIT, module load on every GPU)
         fr = r.render(cam, w, h)
     save_png(args.out, fr.image)
