@@ -101,6 +101,13 @@ def metadata(argv, n_devices, fake) -> dict:
     meta = {"script": "scripts/multigpu_run.py", "command": " ".join(["multigpu_run.py", *argv]),
             "start": results.now(), "machine": results.machine_metadata(), "versions": results._versions(),
             "git": results._git_commit(), "fake_devices": bool(fake), "gpus": []}
+    from importlib.metadata import PackageNotFoundError, version
+
+    for pkg in ("dask", "distributed", "dask-cuda"):
+        try:
+            meta["versions"][pkg] = version(pkg)
+        except PackageNotFoundError:
+            pass
     if not fake:
         from tracers.cuda import device_info
 
