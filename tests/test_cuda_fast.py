@@ -249,3 +249,157 @@ def test_wide4_root_leaf():
     b = bvhmod.build(s)
     w4 = fast.to_wide4(b.nodes)
     assert len(w4) == 1 and w4["child"][0, 0] == ~0 and np.isinf(w4["lox"][0, 1:]).all()
+
+
+# ---- fast.cu itself, run on the CPU: compiled with g++ over a shim of the CUDA built-ins (one
+# lane per warp), each pixel through mega_pixel and the primary rays through traverse(). This
+# checks every traversal path's logic where no GPU is; timing and warp behaviour need the device.
+
+SHIM = r"""
+#include <cmath>
+#include <cstring>
+#include <cstdio>
+#include <cstdlib>
+#include <vector>
+#define __device__
+#define __global__
+#define __forceinline__ inline
+#define __restrict__ __restrict
+struct float3 { float x, y, z; };
+struct float4 { float x, y, z, w; };
+struct int4 { int x, y, z, w; };
+struct int2 { int x, y; };
+struct uint3 { unsigned x, y, z; };
+static inline float3 make_float3(float a, float b, float c) { return {a, b, c}; }
+static inline float4 make_float4(float a, float b, float c, float d) { return {a, b, c, d}; }
+static inline int4 make_int4(int a, int b, int c, int d) { return {a, b, c, d}; }
+static inline int2 make_int2(int a, int b) { return {a, b}; }
+template <class T> static inline T __ldg(const T* p) { return *p; }
+static inline float __int_as_float(int i) { float f; memcpy(&f, &i, 4); return f; }
+static inline float __uint_as_float(unsigned i) { float f; memcpy(&f, &i, 4); return f; }
+static inline int __float_as_int(float f) { int i; memcpy(&i, &f, 4); return i; }
+static inline unsigned __float_as_uint(float f) { unsigned i; memcpy(&i, &f, 4); return i; }
+static inline float __fadd_rn(float a, float b) { return a + b; }
+static inline float __fsub_rn(float a, float b) { return a - b; }
+static inline float __fmul_rn(float a, float b) { return a * b; }
+static inline float __fdiv_rn(float a, float b) { return a / b; }
+static inline float __fsqrt_rn(float a) { return sqrtf(a); }
+static inline unsigned __activemask() { return 1u; }
+static inline bool __any_sync(unsigned, bool p) { return p; }
+static inline unsigned __ballot_sync(unsigned, bool p) { return p ? 1u : 0u; }
+template <class T> static inline T __shfl_sync(unsigned, T v, int) { return v; }
+static inline int __popc(unsigned v) { return __builtin_popcount(v); }
+static inline int __ffs(unsigned v) { return __builtin_ffs(v); }
+static inline void __syncwarp() {}
+static inline long long clock64() { return 0; }
+static inline unsigned atomicAdd(unsigned* p, unsigned v) { unsigned o = *p; *p += v; return o; }
+static uint3 threadIdx, blockIdx, blockDim, gridDim;
+"""
+
+DRIVER = r"""
+#include "fast.cu"
+static std::vector<char> slurp(const char* path) {
+    FILE* f = fopen(path, "rb");
+    fseek(f, 0, SEEK_END);
+    long n = ftell(f);
+    fseek(f, 0, SEEK_SET);
+    std::vector<char> b(n);
+    if (fread(b.data(), 1, n, f) != (size_t)n) exit(3);
+    fclose(f);
+    return b;
+}
+int main(int argc, char** argv) {
+    std::vector<char> nodes = slurp(argv[1]), tris = slurp(argv[2]), params = slurp(argv[3]);
+    int w = atoi(argv[4]), h = atoi(argv[5]);
+    const FrameParams fp = load_params((const float*)params.data());
+    std::vector<unsigned char> img(3 * w * h);
+    std::vector<int> tri(w * h);
+    std::vector<float> t(w * h);
+    for (int y = 0; y < h; ++y)
+        for (int x = 0; x < w; ++x) {
+            bool hit = false, shadow = false;
+            mega_pixel(nodes.data(), (const float4*)tris.data(), fp, x, y, 0, w, h, img.data(), nullptr, hit, shadow);
+            float3 o, d;
+            make_ray(fp.cam, x, y, w, h, o, d);
+            int nv = 0, nt = 0;
+            Hit hh = traverse<false>(nodes.data(), (const float4*)tris.data(), make(o, d), INF, nv, nt);
+            t[y * w + x] = hh.t;
+            tri[y * w + x] = hh.k >= 0 ? tri_id((const float4*)tris.data(), hh.k) : -1;
+        }
+    FILE* f = fopen(argv[6], "wb");
+    fwrite(img.data(), 1, img.size(), f);
+    fwrite(tri.data(), 4, tri.size(), f);
+    fwrite(t.data(), 4, t.size(), f);
+    fclose(f);
+    return 0;
+}
+"""
+
+GXX = __import__("shutil").which("g++")
+
+
+def host_layouts(scene, b):
+    """What prepare() puts on the GPU, built on the host: nodes per layout, flagged triangles."""
+    mt = b.tri_array().copy()
+    t = scene.triangles[b.tri_order]
+    wt = np.zeros_like(mt)
+    wt[:, 0:3], wt[:, 4:7], wt[:, 8:11] = t[:, 0], t[:, 1], t[:, 2]
+    wt[:, 3] = mt[:, 3]
+    for tris in (mt, wt):
+        leaf = b.nodes["count"] > 0
+        last = b.nodes["left_first"][leaf] + b.nodes["count"][leaf] - 1
+        tris.view(np.uint32)[last, 3] |= np.uint32(0x80000000)
+    nodes = {"node32": b.nodes.tobytes(), "node64": to_node64(b.nodes).tobytes(),
+             "wide4": fast.to_wide4(b.nodes).tobytes()}
+    return nodes, {0: mt.tobytes(), 1: wt.tobytes()}
+
+
+@pytest.mark.skipif(GXX is None, reason="g++ not on PATH")
+@pytest.mark.parametrize("variant", ["node32", "node64", "whilewhile", "whilewhile-nostackt", "node64-nodiv",
+                                     "node64-watertight", "wide4", "wide4-watertight-nostackt",
+                                     "node64-shadowclosest"])
+def test_kernel_source_on_the_cpu(variant, tmp_path, reference):
+    import subprocess
+    from pathlib import Path
+
+    from tracers.base import Hits
+
+    s = _scene("cow")
+    b = bvhmod.build(s)
+    v = fast.VARIANTS[variant]
+    nodes, tris = host_layouts(s, b)
+    layout = "node32" if v["NODE32"] else ("wide4" if v["WIDE"] else "node64")
+    w, h = 96, 72
+    cam = frame(s, w, h)
+
+    class P:
+        scene = s
+
+    (tmp_path / "shim.h").write_text(SHIM)
+    (tmp_path / "drv.cpp").write_text(DRIVER)
+    (tmp_path / "nodes.bin").write_bytes(nodes[layout])
+    (tmp_path / "tris.bin").write_bytes(tris[v["WATERTIGHT"]])
+    (tmp_path / "params.bin").write_bytes(fast.FastBackend.params(P, cam).tobytes())
+    defs = [o for o in fast.variant_options(v) if o.startswith("-D")]
+    cu = Path(fast.__file__).parent
+    exe = tmp_path / "drv"
+    r = subprocess.run([GXX, "-std=c++17", "-O1", "-ffp-contract=off", "-w", "-I", str(cu), "-include",
+                        str(tmp_path / "shim.h"), *defs, "-o", str(exe), str(tmp_path / "drv.cpp")],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    out = tmp_path / "out.bin"
+    subprocess.run([str(exe), *(str(tmp_path / f) for f in ("nodes.bin", "tris.bin", "params.bin")), str(w),
+                    str(h), str(out)], check=True, timeout=300)
+    raw = out.read_bytes()
+    n = w * h
+    img = np.frombuffer(raw[:3 * n], np.uint8).reshape(h, w, 3)
+    tri = np.frombuffer(raw[3 * n:7 * n], np.int32)
+    t = np.frombuffer(raw[7 * n:], np.float32)
+    o, d = cam.rays(w, h)
+    pr = reference.prepare(s)
+    ref = reference.trace(pr, o, d)
+    hits = Hits(t, tri, t, t)
+    agree = compare.agreement(ref, hits)
+    assert agree["hit_agreement"] >= compare.THRESHOLDS["hit_agreement"]
+    assert agree["t_rel_err_p99"] <= compare.THRESHOLDS["t_rel_err_p99"]
+    assert shading.psnr(reference.render(pr, cam, w, h).image, img) >= compare.PSNR_MIN_DB
