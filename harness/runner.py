@@ -338,8 +338,10 @@ def _free_gpu():
 
 
 def run(names, out, backends=None, quick=False, repeats=None, models_dir=None, argv=None,
-        stream=None, builder="binned") -> dict:
-    """Run the experiments into ``out``; returns {"cells", "ran", "kept", "failures", "regression_failures", "notes"}."""
+        stream=None, builder="binned", scheduler=None, workers=None) -> dict:
+    """Run the experiments into ``out``; returns {"cells", "ran", "kept", "failures", "regression_failures", "notes"}.
+    ``scheduler``: run the cells as Dask tasks instead ("local" or a scheduler's address;
+    harness.distributed), written here as they finish, resumable the same way."""
     from .bvh import build
     from .scenes import load_scene
 
@@ -401,6 +403,13 @@ def run(names, out, backends=None, quick=False, repeats=None, models_dir=None, a
         live, refs = {}, {}
         failures = []
         try:
+            if scheduler:
+                from . import distributed
+
+                failures, info = distributed.run_runner_cells(todo, out, prog, models_dir=models_dir, builder=builder,
+                                                              scheduler=scheduler, workers=workers)
+                meta["dask"] = info
+                by_scene = {}  # done
             for spec, group in by_scene.items():
                 prog.show(f"loading {spec}")
                 try:

@@ -15,7 +15,8 @@ def cmd_run(args):
         return _dry_run(args)
     out = args.out or str(Path("results") / "-".join(Path(e).stem for e in args.experiments))
     s = runner.run(args.experiments, out, backends=args.backends, quick=args.quick, repeats=args.repeats,
-                   models_dir=args.models, argv=["rtbench", *sys.argv[1:]], builder=args.builder)
+                   models_dir=args.models, argv=["rtbench", *sys.argv[1:]], builder=args.builder,
+                   scheduler=args.scheduler, workers=args.workers)
     print(f"{out}: {s['ran']} cells measured, {s['kept']} kept from before, {len(s['failures'])} failed, "
           f"{len(s['regression_failures'])} below the Embree thresholds")
     runner.check(s)
@@ -91,6 +92,9 @@ def register(sub):
     p.add_argument("--models", default=None, help="folder holding the models (else $RTBENCH_MODELS, else the cache)")
     p.add_argument("--builder", default="binned", help="BVH builder: binned or thesis")
     p.add_argument("--dry-run", action="store_true", help="list the cells per experiment and backend, run nothing")
+    p.add_argument("--scheduler", default=None,
+                   help="run the cells on Dask: 'local' (a cluster here, a worker per GPU) or a scheduler address")
+    p.add_argument("--workers", type=positive_int, default=None, help="workers of a local Dask cluster")
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("report", help="HTML and PDF report of a results folder")
