@@ -199,6 +199,16 @@ class FastBackend(Backend):
     def prepare(self, scene, bvh=None, builder="binned"):
         import cupy
 
+        try:
+            return self._prepare(scene, bvh, builder)
+        except cupy.cuda.memory.OutOfMemoryError:  # cupy's own temporaries (sort, cumsum, ...)
+            free, total = cupy.cuda.runtime.memGetInfo()
+            raise RtbenchError(f"GPU out of memory preparing {scene.name} ({scene.n_triangles} triangles): "
+                               f"{free / 2**20:.1f} MiB free of {total / 2**20:.1f} MiB") from None
+
+    def _prepare(self, scene, bvh, builder):
+        import cupy
+
         builder = self.builder or builder
         if builder not in BUILDERS:
             raise RtbenchError(f"unknown BVH builder '{builder}'; valid: {', '.join(BUILDERS)}")

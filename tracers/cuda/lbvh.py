@@ -32,7 +32,19 @@ def _depth_error(depth):
 
 def build_device(tri3, max_leaf: int = MAX_LEAF) -> dict:
     """tri3: cupy (F, 3, 3) float32 on the device. Returns nodes (cupy (M, 8) float32, the
-    BVH_NODE bytes), tri_order (cupy int32), depth, build_ms (wall, synchronised) and phase_ms."""
+    BVH_NODE bytes), tri_order (cupy int32), depth, level_sizes, build_ms (wall, synchronised)
+    and phase_ms. Running out of GPU memory anywhere in it is one RtbenchError."""
+    import cupy as cp
+
+    try:
+        return _build_device(tri3, max_leaf)
+    except cp.cuda.memory.OutOfMemoryError:
+        free, total = cp.cuda.runtime.memGetInfo()
+        raise RtbenchError(f"GPU out of memory building the LBVH of {int(tri3.shape[0])} triangles: "
+                           f"{free / 2**20:.1f} MiB free of {total / 2**20:.1f} MiB") from None
+
+
+def _build_device(tri3, max_leaf):
     import cupy as cp
 
     from . import alloc, load_module
