@@ -221,8 +221,8 @@ def runner_cell(payload: dict) -> dict:
     """Worker side of one runner cell: measures it with the runner's own kind function.
 
     Files the kind writes (renders) go to a scratch folder and come back as bytes, so they land
-    in the run folder of the submitting machine whichever host ran the cell. An RtbenchError
-    comes back as ``{"error": ...}``, a failed cell as in the one-process run.
+    in the run folder of the submitting machine whichever host ran the cell. An exception comes
+    back as ``{"error": one line}``, a failed cell as in the one-process run.
     """
     import tempfile
     from pathlib import Path
@@ -235,8 +235,11 @@ def runner_cell(payload: dict) -> dict:
         try:
             ctx = _worker_context(cell, payload.get("models_dir"), payload.get("builder", "binned"), Path(tmp))
             tables = runner.KINDS[cell.kind](ctx)
-        except RtbenchError as e:
-            return {"error": str(e)}
+        except Exception as e:  # noqa: BLE001  as in the one-process run: the cell fails, not the sweep
+            if _worker.get("ctx") is not None:
+                _worker["ctx"]._prep.clear()
+            why = runner._why(e) if hasattr(runner, "_why") else str(e)
+            return {"error": why}
         seconds = time.perf_counter() - t0
         files = {str(f.relative_to(tmp)): f.read_bytes() for f in Path(tmp).rglob("*") if f.is_file()}
     return {"tables": tables, "seconds": seconds, "files": files,
