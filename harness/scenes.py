@@ -53,11 +53,14 @@ class Scene:
     @property
     def ray_epsilon(self) -> float:
         """Shadow-ray offset: scales with the scene's size and its distance from the origin,
-        so that neither acne (too small) nor light leaks (too big) appear at any scale."""
+        so that neither acne (too small) nor light leaks (too big) appear at any scale.
+        The second term is 2 float32 ulps at the farthest vertex: a hit point p = o + t d and
+        the offset origin are each rounded (about 0.9 ulp along the normal each), so less gives
+        acne far from the origin and more only adds leaks (tests/test_numerics.py measures it)."""
         lo, hi = self.bounds
         diag = float(np.linalg.norm(hi.astype(np.float64) - lo))
         far = float(np.abs(self.vertices).max())
-        return 1e-4 * diag + 8.0 * far * float(np.finfo(np.float32).eps)
+        return 1e-4 * diag + 2.0 * far * float(np.finfo(np.float32).eps)
 
     def transformed(self, scale: float = 1.0, offset=(0.0, 0.0, 0.0)) -> "Scene":
         v = (self.vertices.astype(np.float64) * scale + np.asarray(offset, np.float64)).astype(np.float32)
