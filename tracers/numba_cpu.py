@@ -3,7 +3,8 @@
 Traversal, as in every backend: fixed stack of STACK_SIZE, nearest child first, a popped node
 skipped when its entry distance is beyond the closest hit, counters of nodes visited and
 triangles tested. Moeller-Trumbore as Listing 4.2 (the parallel test is det == 0: an absolute
-epsilon would reject every triangle of a scene scaled small). Slab test in the robust form
+epsilon would reject every triangle of a scene scaled small), with edge tests widened by their
+rounding bound so that no ray slips between two triangles sharing an edge. Slab test in the robust form
 with the far distance widened by a few ulps, so flat boxes (the plane) are never missed.
 """
 
@@ -24,6 +25,10 @@ from .base import Backend, Frame, Hits, Prepared, Timer
 F32 = np.float32
 INF = np.float32(np.inf)
 FAR_WIDEN = np.float32(1.0 + 4.0 * 2.0**-23)
+# The edge test's slack in float32 unit roundoffs (see _mt): 1 already closes every crack the
+# tests find; 4 leaves room for the rounding the bound leaves out.
+EDGE_ULPS = 4
+EDGE_TOL = np.float32(EDGE_ULPS * 2.0**-24)
 
 
 @nb.njit(inline="always", cache=True)
@@ -55,7 +60,14 @@ def _slab(nf, c, ox, oy, oz, ix, iy, iz, tmax):
 
 @nb.njit(inline="always", cache=True)
 def _mt(tr, k, ox, oy, oz, dx, dy, dz):
-    """Moeller-Trumbore (Listing 4.2) against leaf-ordered triangle k: (t, u, v); t = inf on a miss."""
+    """Moeller-Trumbore (Listing 4.2) against leaf-ordered triangle k: (t, u, v); t = inf on a miss.
+
+    Watertight by a conservative edge test: u, v and 1 - u - v may be as low as minus their
+    float32 rounding bound, EDGE_ULPS * 2^-24 * |s|_1 * |e|_1 / |det| (u's error grows with the
+    ray's distance over the triangle's size). Plain 0 <= u, v, u + v <= 1 lets about one in ten
+    rays aimed exactly at a shared edge slip between the two triangles (tests/test_numerics.py);
+    with the bound none do, and a ray within the bound of an edge hits both, at the same t.
+    """
     e1x, e1y, e1z = tr[k, 4], tr[k, 5], tr[k, 6]
     e2x, e2y, e2z = tr[k, 8], tr[k, 9], tr[k, 10]
     qx = dy * e2z - dz * e2y
@@ -66,14 +78,17 @@ def _mt(tr, k, ox, oy, oz, dx, dy, dz):
         return INF, F32(0), F32(0)
     f = np.float32(1.0) / a
     sx, sy, sz = ox - tr[k, 0], oy - tr[k, 1], oz - tr[k, 2]
+    g = EDGE_TOL * (abs(sx) + abs(sy) + abs(sz)) * abs(f)
+    tol_u = g * (abs(e2x) + abs(e2y) + abs(e2z))
     u = f * (sx * qx + sy * qy + sz * qz)
-    if u < 0 or u > 1:
+    if u < -tol_u or u > F32(1.0) + tol_u:
         return INF, F32(0), F32(0)
+    tol_v = g * (abs(e1x) + abs(e1y) + abs(e1z))
     rx = sy * e1z - sz * e1y
     ry = sz * e1x - sx * e1z
     rz = sx * e1y - sy * e1x
     v = f * (dx * rx + dy * ry + dz * rz)
-    if v < 0 or u + v > 1:
+    if v < -tol_v or u + v > F32(1.0) + (tol_u + tol_v):
         return INF, F32(0), F32(0)
     t = f * (e2x * rx + e2y * ry + e2z * rz)
     return t, u, v
