@@ -92,30 +92,42 @@ def prepare(backend, scene, builder="binned"):
     return backend.prepare(scene, bvh=bvh.build(scene, builder))
 
 
-def brute_force(tris: np.ndarray, o: np.ndarray, d: np.ndarray, tmax=None):
-    """Closest hits by Moeller-Trumbore over every triangle, in float64 numpy: (t, tri).
-    Edges inclusive; t = inf, tri = -1 for a miss."""
+def robust_brute_force(tris, o, d):
+    """Per ray, in float64: the triangles it surely hits (t, well inside, well conditioned) and
+    those it may hit within rounding (near an edge, grazing, degenerate)."""
     v0 = tris[:, 0].astype(np.float64)
-    e1 = tris[:, 1].astype(np.float64) - v0
-    e2 = tris[:, 2].astype(np.float64) - v0
-    o = o.astype(np.float64)
-    d = d.astype(np.float64)
-    n = len(o)
-    tmax = np.full(n, np.inf) if tmax is None else np.broadcast_to(np.asarray(tmax, np.float64), (n,))
-    best_t = np.full(n, np.inf)
-    best_k = np.full(n, -1, np.int64)
-    for i in range(n):
-        q = np.cross(d[i], e2)
+    e1 = tris[:, 1] - v0
+    e2 = tris[:, 2] - v0
+    out = []
+    for i in range(len(o)):
+        oi, di = o[i].astype(np.float64), d[i].astype(np.float64)
+        q = np.cross(di, e2)
         a = np.einsum("ij,ij->i", e1, q)
-        with np.errstate(divide="ignore", invalid="ignore"):
+        scale = np.linalg.norm(e1, axis=1) * np.linalg.norm(e2, axis=1)
+        well = (np.abs(a) > 1e-2 * scale) & (scale > 1e-4)
+        with np.errstate(all="ignore"):
             f = 1.0 / a
-            s = o[i] - v0
+            s = oi - v0
             u = f * np.einsum("ij,ij->i", s, q)
             r = np.cross(s, e1)
-            v = f * (r @ d[i])
+            v = f * (r @ di)
             t = f * np.einsum("ij,ij->i", e2, r)
-        ok = (a != 0) & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0) & (t < tmax[i])
-        if ok.any():
-            k = np.flatnonzero(ok)[np.argmin(t[ok])]
-            best_t[i], best_k[i] = t[k], k
-    return best_t, best_k
+            m = np.minimum(np.minimum(u, v), 1 - u - v)
+            tol = 1e-3
+            sure = well & (m > tol) & (t > tol)
+            maybe = ~well | ((m > -tol) & (t > -tol))
+        out.append((t, sure, maybe, well))
+    return out
+
+
+def check_against_brute(hits, tris, o, d):
+    for i, (t, sure, maybe, well) in enumerate(robust_brute_force(tris, o, d)):
+        k, th = int(hits.tri[i]), float(hits.t[i])
+        if k < 0:
+            assert not sure.any(), f"ray {i} missed triangle {np.flatnonzero(sure)} (t={t[sure]})"
+            continue
+        assert maybe[k], f"ray {i} hit triangle {k} that it passes by"
+        if well[k]:
+            assert th == pytest.approx(t[k], rel=1e-4, abs=1e-4)
+        if sure.any():
+            assert th <= t[sure].min() + 1e-3, f"ray {i}: t {th} beyond the closest sure hit {t[sure].min()}"

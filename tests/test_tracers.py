@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 import tracers
-from conftest import need_model, prepare
+from conftest import check_against_brute, need_model, prepare
 from harness import bvh
 from harness.camera import frame
 from harness.compare import THRESHOLDS, compare
@@ -118,47 +118,6 @@ def test_reference_render_matches_numba_closely(reference, numba_backend):
 
 
 # --- property: any triangle soup, any rays: traversal == brute force -----------------------------
-
-def robust_brute_force(tris, o, d):
-    """Per ray, in float64: the triangles it surely hits (t, well inside, well conditioned) and
-    those it may hit within rounding (near an edge, grazing, degenerate)."""
-    v0 = tris[:, 0].astype(np.float64)
-    e1 = tris[:, 1] - v0
-    e2 = tris[:, 2] - v0
-    out = []
-    for i in range(len(o)):
-        oi, di = o[i].astype(np.float64), d[i].astype(np.float64)
-        q = np.cross(di, e2)
-        a = np.einsum("ij,ij->i", e1, q)
-        scale = np.linalg.norm(e1, axis=1) * np.linalg.norm(e2, axis=1)
-        well = (np.abs(a) > 1e-2 * scale) & (scale > 1e-4)
-        with np.errstate(all="ignore"):
-            f = 1.0 / a
-            s = oi - v0
-            u = f * np.einsum("ij,ij->i", s, q)
-            r = np.cross(s, e1)
-            v = f * (r @ di)
-            t = f * np.einsum("ij,ij->i", e2, r)
-            m = np.minimum(np.minimum(u, v), 1 - u - v)
-            tol = 1e-3
-            sure = well & (m > tol) & (t > tol)
-            maybe = ~well | ((m > -tol) & (t > -tol))
-        out.append((t, sure, maybe, well))
-    return out
-
-
-def check_against_brute(hits, tris, o, d):
-    for i, (t, sure, maybe, well) in enumerate(robust_brute_force(tris, o, d)):
-        k, th = int(hits.tri[i]), float(hits.t[i])
-        if k < 0:
-            assert not sure.any(), f"ray {i} missed triangle {np.flatnonzero(sure)} (t={t[sure]})"
-            continue
-        assert maybe[k], f"ray {i} hit triangle {k} that it passes by"
-        if well[k]:
-            assert th == pytest.approx(t[k], rel=1e-4, abs=1e-4)
-        if sure.any():
-            assert th <= t[sure].min() + 1e-3, f"ray {i}: t {th} beyond the closest sure hit {t[sure].min()}"
-
 
 coords = st.floats(-1, 1, width=32, allow_nan=False, allow_subnormal=False)
 soups = st.integers(1, 24).flatmap(lambda n: arrays(np.float32, (n, 3, 3), elements=coords))
