@@ -58,15 +58,19 @@ def _gpu_cluster(n_gpus: int):
         return LocalCUDACluster(n_workers=n_gpus, threads_per_worker=1, dashboard_address=":0"), "dask-cuda"
     except ImportError:
         pass
+    import logging
+
     from distributed import Nanny, Scheduler, SpecCluster
 
+    # Loopback only, as LocalCluster does: a cluster on this host needs no network.
     workers = {
         f"gpu-{i}": {"cls": Nanny, "options": {"nthreads": 1, "env": {"CUDA_VISIBLE_DEVICES": str(i)},
-                                               "resources": {"GPU": 1}}}
+                                               "resources": {"GPU": 1}, "host": "127.0.0.1",
+                                               "silence_logs": logging.WARNING}}
         for i in range(n_gpus)
     }
-    return SpecCluster(workers=workers, scheduler={"cls": Scheduler, "options": {"dashboard_address": ":0"}},
-                       asynchronous=False), "spec"
+    scheduler = {"cls": Scheduler, "options": {"dashboard_address": ":0", "host": "127.0.0.1"}}
+    return SpecCluster(workers=workers, scheduler=scheduler, silence_logs=logging.WARNING), "spec"
 
 
 @contextlib.contextmanager
@@ -110,7 +114,8 @@ def cluster(scheduler: str | None = None, workers: int | None = None, gpus: bool
             info = {"cluster": how, "workers": n, "gpus": n}
         else:
             n = workers or max(1, (os.cpu_count() or 1))
-            cl = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0")
+            cl = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
+                              host="127.0.0.1")
             info = {"cluster": "local", "workers": n}
     try:
         with Client(cl) as client:
