@@ -326,8 +326,8 @@ def run_runner_cells(todo, out, progress, models_dir=None, builder="binned", sch
     return failures, {**info, "backend_info": backend_info}
 
 
-# A small self-contained cell: render one frame, report what makes it comparable. Used by the
-# tests and by scripts/multigpu_run.py's Dask check; the runner brings its own cells.
+# A small self-contained cell: render one frame, report what makes it comparable (the tests,
+# or a quick check that a cluster's workers render what this machine renders).
 def render_cell(cell: dict) -> dict:
     """``{"scene", "backend", "width", "height", "builder"?, "repeats"?}`` -> the frame's
     SHA-256, counters and median frame time, plus where it ran."""
