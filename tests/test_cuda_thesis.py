@@ -206,3 +206,134 @@ def test_out_of_memory_is_a_clear_error(thesis):
     finally:
         pool.set_limit(size=0)
 
+
+
+# ---- host emulation: thesis.cu's own source compiled for the CPU with g++, so that CI (no GPU)
+# checks the kernel's logic: traversal, Moeller-Trumbore, slab test, shading. Unfused float
+# arithmetic (-ffp-contract=off), as numba's, so the frame must be byte-identical to numba's.
+
+HOST_SHIM = r"""
+#include <cmath>
+#include <cstring>
+struct float3 { float x, y, z; };
+struct float4 { float x, y, z, w; };
+struct int4 { int x, y, z, w; };
+struct int2 { int x, y; };
+struct uchar4 { unsigned char x, y, z, w; };
+struct dim3_ { unsigned x, y, z; };
+static dim3_ blockIdx, blockDim, threadIdx;
+#define __global__
+#define __device__
+#define __forceinline__ inline
+#define __restrict__ __restrict
+template <class T> inline T __ldg(const T* p) { return *p; }
+inline float __int_as_float(int i) { float f; memcpy(&f, &i, 4); return f; }
+inline float __fadd_rn(float a, float b) { return a + b; }
+inline float __fmul_rn(float a, float b) { return a * b; }
+inline float __fdiv_rn(float a, float b) { return a / b; }
+inline float __fsqrt_rn(float a) { return sqrtf(a); }
+inline float3 make_float3(float a, float b, float c) { return {a, b, c}; }
+inline uchar4 make_uchar4(unsigned char a, unsigned char b, unsigned char c, unsigned char d) { return {a, b, c, d}; }
+inline int2 make_int2(int a, int b) { return {a, b}; }
+"""
+
+HOST_DRIVER = r"""
+#include "kernel.cu"
+#define A(i, T) (*(T*)args[i])
+#define GRID for (unsigned by_ = 0; by_ < (unsigned)gy; ++by_) for (unsigned bx_ = 0; bx_ < (unsigned)gx; ++bx_) \
+  for (unsigned ty = 0; ty < (unsigned)bly; ++ty) for (unsigned tx = 0; tx < (unsigned)blx; ++tx) { \
+  blockIdx = {bx_, by_, 0}; blockDim = {(unsigned)blx, (unsigned)bly, 1}; threadIdx = {tx, ty, 0};
+extern "C" int launch(const char* name, int gx, int gy, int blx, int bly, void** args) {
+  if (!strcmp(name, "render")) { GRID
+    render(A(0, const ThesisNodeBounds*), A(1, const int4*), A(2, const int*), A(3, const float4*), A(4, const int4*),
+           A(5, const CameraParams*), A(6, int), A(7, int), A(8, int), A(9, int), A(10, float), A(11, float), A(12, float),
+           A(13, float), A(14, float), A(15, float), A(16, float), A(17, float), A(18, uchar4*)
+#ifdef COUNTERS
+           , A(19, int2*)
+#endif
+    ); } return 0; }
+  if (!strcmp(name, "trace")) { GRID
+    trace(A(0, const ThesisNodeBounds*), A(1, const int4*), A(2, const int*), A(3, const float4*), A(4, const int4*),
+          A(5, const float*), A(6, const float*), A(7, const float*), A(8, int), A(9, int), A(10, float*), A(11, int*),
+          A(12, float*), A(13, float*)
+#ifdef COUNTERS
+          , A(14, int*), A(15, int*)
+#endif
+    ); } return 0; }
+  return 1;
+}
+"""
+
+
+@pytest.fixture(scope="module")
+def host_kernels(tmp_path_factory):
+    """launch(name, grid, block, args) over thesis.cu built for the host, COUNTERS build."""
+    import ctypes
+    import shutil
+    import subprocess
+
+    from tracers.cuda import source
+
+    gxx = shutil.which("g++")
+    if gxx is None:
+        pytest.skip("g++ not on PATH (the host emulation of thesis.cu needs it)")
+    d = tmp_path_factory.mktemp("thesis_host")
+    (d / "kernel.cu").write_text(source("thesis.cu"))
+    (d / "shim.h").write_text(HOST_SHIM)
+    (d / "driver.cpp").write_text(HOST_DRIVER)
+    r = subprocess.run([gxx, "-O2", "-std=c++17", "-ffp-contract=off", "-shared", "-fPIC", "-DCOUNTERS",
+                        "-include", str(d / "shim.h"), "-I", str(d), "-o", str(d / "k.so"), str(d / "driver.cpp")],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-3000:]
+    lib = ctypes.CDLL(str(d / "k.so"))
+    lib.launch.argtypes = [ctypes.c_char_p] + [ctypes.c_int] * 4 + [ctypes.c_void_p]
+
+    def launch(name, grid, block, args):
+        cells = []
+        for a in args:
+            if isinstance(a, np.ndarray):
+                assert a.flags.c_contiguous
+                cells.append(ctypes.c_void_p(a.ctypes.data))
+            elif isinstance(a, np.int32):
+                cells.append(ctypes.c_int(int(a)))
+            else:
+                cells.append(ctypes.c_float(float(a)))
+        ptrs = (ctypes.c_void_p * len(cells))(*[ctypes.addressof(c) for c in cells])
+        assert lib.launch(name.encode(), grid[0], grid[1], block[0], block[1], ptrs) == 0
+
+    return launch
+
+
+@pytest.mark.parametrize("spec", ["sphere", "cow", "plane:32768"])
+def test_kernel_logic_on_host_matches_numba(host_kernels, numba_backend, spec):
+    from tracers.cuda.thesis import frame_scalars, host_arrays
+
+    s = _scene(spec)
+    tree = bvhmod.build(s)
+    arrs = tuple(host_arrays(s, tree).values())
+    w, h, y0, y1 = 96, 72, 5, 70  # a band of rows, blocks that do not divide it
+    cam = frame(s, w, h)
+    out = np.zeros((y1 - y0, w, 4), np.uint8)
+    heat = np.zeros((y1 - y0, w, 2), np.int32)
+    i32 = np.int32
+    host_kernels("render", (-(-w // 16), -(-(y1 - y0) // 16)), (16, 16),
+                 (*arrs, cam.params(), i32(w), i32(h), i32(y0), i32(y1 - y0), *frame_scalars(s), out, heat))
+    fn = numba_backend.render(numba_backend.prepare(s, bvh=tree), cam, w, h, rows=(y0, y1))
+    assert np.array_equal(out[:, :, :3], fn.image)
+    assert np.count_nonzero(out[:, :, 3] & 1) == fn.counters["hits"]
+    assert np.count_nonzero(out[:, :, 3] & 2) == fn.counters["shadow_rays"]
+    assert int(heat[:, :, 0].sum()) == pytest.approx(fn.counters["nodes_visited"], rel=0.01)
+    assert int(heat[:, :, 1].sum()) == pytest.approx(fn.counters["tris_tested"], rel=0.01)
+    # the trace kernel: closest hits as numba's, any hit agrees with them
+    o, d = cam.rays(w, h)
+    n = len(o)
+    res = [np.zeros(n, np.float32), np.zeros(n, np.int32), np.zeros(n, np.float32), np.zeros(n, np.float32),
+           np.zeros(n, np.int32), np.zeros(n, np.int32)]
+    tmax = np.full(n, np.inf, np.float32)
+    for any_hit in (0, 1):
+        host_kernels("trace", (-(-n // 256), 1), (256, 1), (*arrs, o, d, tmax, i32(n), i32(any_hit), *res))
+        ref = numba_backend.trace(numba_backend.prepare(s, bvh=tree), o, d)
+        if any_hit:
+            assert np.array_equal(res[1] >= 0, ref.tri >= 0)
+        else:
+            assert np.array_equal(res[1], ref.tri) and np.array_equal(res[0], ref.t)

@@ -53,6 +53,29 @@ def _events():
     return cupy.cuda.Event(), cupy.cuda.Event()
 
 
+def host_arrays(scene, bvh) -> dict:
+    """The kernels' scene arguments, in order, as host arrays: the thesis's three BVH arrays
+    (bounds min/max/centre float4, info int4, triangle index list) and the scene as it kept it
+    (float4-padded vertices, int4-padded faces)."""
+    bounds, info = to_thesis(bvh.nodes)
+    verts = np.zeros((len(scene.vertices), 4), F32)
+    verts[:, :3] = scene.vertices
+    faces = np.zeros((scene.n_triangles, 4), I32)
+    faces[:, :3] = scene.faces
+    return {
+        "bounds": bounds.view(F32).reshape(-1, 12),
+        "info": info.view(I32).reshape(-1, 4),
+        "index": np.ascontiguousarray(bvh.tri_order, I32),
+        "verts": verts,
+        "faces": faces,
+    }
+
+
+def frame_scalars(scene) -> tuple:
+    """The render kernel's scalar shading arguments after (width, height, y0, rows)."""
+    return (F32(scene.ray_epsilon), *(F32(c) for c in scene.color), F32(AMBIENT), *(F32(c) for c in BACKGROUND))
+
+
 class ThesisBackend(Backend):
     name = "cuda-thesis"
     kind = "gpu"
@@ -84,18 +107,7 @@ class ThesisBackend(Backend):
 
         if bvh is None:
             bvh = bvhmod.build(scene, builder)
-        bounds, info = to_thesis(bvh.nodes)
-        verts = np.zeros((len(scene.vertices), 4), F32)
-        verts[:, :3] = scene.vertices
-        faces = np.zeros((scene.n_triangles, 4), I32)
-        faces[:, :3] = scene.faces
-        host = {
-            "bounds": bounds.view(F32).reshape(-1, 12),
-            "info": info.view(I32).reshape(-1, 4),
-            "index": np.ascontiguousarray(bvh.tri_order, I32),
-            "verts": verts,
-            "faces": faces,
-        }
+        host = host_arrays(scene, bvh)
         for c in (False, True):  # compile both builds now, not inside a timed frame
             for k in KERNELS:
                 self._kernel(k, c)
@@ -126,11 +138,8 @@ class ThesisBackend(Backend):
         return y0, y1
 
     def _frame_args(self, prep, cam, width, height, y0, n_rows, out, heat=None):
-        scene = prep.scene
-        ar, ag, ab = (F32(c) for c in scene.color)
-        bg = tuple(F32(c) for c in BACKGROUND)
         args = (*self._scene_args(prep), cam, I32(width), I32(height), I32(y0), I32(n_rows),
-                F32(scene.ray_epsilon), ar, ag, ab, F32(AMBIENT), *bg, out)
+                *frame_scalars(prep.scene), out)
         return args + ((heat,) if heat is not None else ())
 
     def frame_gpu(self, prep, camera, width, height, rows=None):
