@@ -25,10 +25,12 @@ THESIS_WIDTH, THESIS_HEIGHT, THESIS_TRIANGLES = 1920, 1080, 5804
 #          (and 13 min/max/compare, not counted).
 SLAB_FLOPS = 13
 #   _mt, a test that runs to the end: q = d x e2 (6 mul + 3 sub = 9), a = e1.q (3 mul + 2 add = 5),
-#   f = 1/a (1), s = o - v0 (3), u = f*(s.q) (6), r = s x e1 (9), v = f*(d.r) (6), u+v (1),
-#   t = f*(e2.r) (6): 46. A test rejected at u costs 24 (9 + 5 + 1 + 3 + 6).
-MT_FLOPS = 46
-MT_FLOPS_EARLY_OUT = 24
+#   f = 1/a (1), s = o - v0 (3), the watertight edge slack g = tol*|s|_1*|f| (4) and
+#   tol_u = g*|e2|_1 (3), u = f*(s.q) (6), 1 + tol_u (1), tol_v = g*|e1|_1 (3), r = s x e1 (9),
+#   v = f*(d.r) (6), u+v and 1 + (tol_u + tol_v) (3), t = f*(e2.r) (6): 59. A test rejected at u
+#   costs 32 (9 + 5 + 1 + 3 + 4 + 3 + 6 + 1). Plain Listing 4.2 (no slack) is 46 and 24.
+MT_FLOPS = 59
+MT_FLOPS_EARLY_OUT = 32
 
 GPU_BACKENDS = ("cuda", "warp", "optix")
 

@@ -58,8 +58,8 @@ def test_budget_rows_bounds_and_fractions():
 def test_budget_against_the_gpu_in_use():
     gpu = {"gpu": "NVIDIA H100", "fp32_peak_gflops": 60000.0}
     fb = flops.budget(summary([("cuda", 2.0, 3e7, 5e6)]), gpu)
-    assert (fb.device == "NVIDIA H100 (in use)").sum() == 4  # brute force at 20 and 46 FLOPs, BVH, measured
+    assert (fb.device == "NVIDIA H100 (in use)").sum() == 4  # brute force at 20 and MT_FLOPS FLOPs, BVH, measured
     m = fb[fb.case == "measured: cuda"].iloc[0]
     assert m.device == "NVIDIA H100 (in use)"
-    assert m.fraction_of_bvh_bound == pytest.approx(500.0 / (60000e9 / (3e7 * 13 + 5e6 * 46)))
+    assert m.fraction_of_bvh_bound == pytest.approx(500.0 / (60000e9 / (3e7 * flops.SLAB_FLOPS + 5e6 * flops.MT_FLOPS)))
     assert flops.budget(pd.DataFrame({"experiment": []})).empty
