@@ -179,7 +179,8 @@ def main(argv=None):
     @guarded(report, "correct")
     def correct():
         out = []
-        cases = [("binned", v) for v in args.correct_variants.split(",")] + [("lbvh", DEFAULT)]
+        cases = [("binned", v) for v in args.correct_variants.split(",")] + [("lbvh", DEFAULT),
+                                                                             ("lbvh-treelet", DEFAULT)]
         for builder, v in cases:
             for s in ("sphere", "cow", "stanford-bunny", "plane:32768"):
                 for w, h in ((640, 480), (1920, 1080)):
@@ -303,13 +304,18 @@ def main(argv=None):
         for s in ("sphere", "cow", "stanford-bunny", "plane:32768", "plane:2097152", args.big):
             sc = scene(s)
             tri3 = to_device(sc.triangles, "tris")
-            lbvh.build_device(tri3)  # warm-up (compiles)
-            runs = [lbvh.build_device(tri3) for _ in range(5)]
-            ms = [r["build_ms"] for r in runs]
-            st = lbvh.stats(runs[-1])
-            row = {"triangles": sc.n_triangles, "build_ms_median": statistics.median(ms), "build_ms_min": min(ms),
-                   "phase_ms": runs[-1]["phase_ms"], "stats": st}
-            del runs, tri3
+            row = {"triangles": sc.n_triangles}
+            for tl in (False, True):
+                lbvh.build_device(tri3, treelet=tl)  # warm-up (compiles)
+                runs = [lbvh.build_device(tri3, treelet=tl) for _ in range(5)]
+                ms = [r["build_ms"] for r in runs]
+                key = "treelet" if tl else "plain"
+                row[key] = {"build_ms_median": statistics.median(ms), "build_ms_min": min(ms),
+                            "phase_ms": runs[-1]["phase_ms"], "stats": lbvh.stats(runs[-1])}
+                del runs
+            del tri3
+            st = row["plain"]["stats"]
+            row.update(build_ms_median=row["plain"]["build_ms_median"], stats=st)
             if sc.n_triangles <= 2_200_000 or args.binned_big:
                 t0 = time.perf_counter()
                 b = bvhmod.build(sc, "binned")
@@ -317,7 +323,9 @@ def main(argv=None):
                 row["binned_wall_ms"] = (time.perf_counter() - t0) * 1e3
                 row["binned_sah"] = sah_cost(b.nodes)
                 row["sah_ratio"] = st["sah_cost"] / row["binned_sah"]
-            log("lbvh", s, f"{row['build_ms_median']:.2f} ms", "sah", st["sah_cost"], row.get("sah_ratio"))
+                row["treelet_sah_ratio"] = row["treelet"]["stats"]["sah_cost"] / row["binned_sah"]
+            log("lbvh", s, f"{row['build_ms_median']:.2f} ms", "sah", st["sah_cost"], row.get("sah_ratio"),
+                f"treelet {row['treelet']['build_ms_median']:.2f} ms", row.get("treelet_sah_ratio"))
             out[s] = row
             save()
         # frames on the big scene with the GPU tree

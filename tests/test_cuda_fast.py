@@ -157,9 +157,10 @@ def test_node64_on_device_equals_host(prepped):
 
 
 @needs_gpu
+@pytest.mark.parametrize("builder", ["lbvh", "lbvh-treelet"])
 @pytest.mark.parametrize("spec", ["sphere", "cow", "plane:32768"])
-def test_lbvh_builder_agrees_with_embree(spec, reference):
-    r = compare.compare(fast.FastBackend(builder="lbvh"), reference, _scene(spec), 640, 480)
+def test_lbvh_builder_agrees_with_embree(spec, builder, reference):
+    r = compare.compare(fast.FastBackend(builder=builder), reference, _scene(spec), 640, 480)
     assert r["passed"], r["failures"]
 
 

@@ -151,3 +151,180 @@ def test_gpu_build_as_host_bvh():
     b = lbvh.build_lbvh(s)
     assert b.builder == "lbvh" and b.build_s > 0
     _check_tree(b.nodes, b.tri_order, s.n_triangles)
+
+
+# ---- lbvh.cu itself on the CPU: g++ over a shim of the CUDA built-ins, one thread at a time
+# (a valid schedule of the bottom-up climbs), the host steps (sort, scans) in C++. The tree must
+# equal the numpy mirror; with the treelet pass it must stay valid and lower the SAH cost.
+
+SHIM = r"""
+#include <cmath>
+#include <cstring>
+#include <cstdio>
+#include <cstdlib>
+#include <vector>
+#include <algorithm>
+#define __device__
+#define __global__
+#define __forceinline__ inline
+#define __restrict__ __restrict
+struct float3 { float x, y, z; };
+struct float4 { float x, y, z, w; };
+struct uint3 { unsigned x, y, z; };
+static inline float3 make_float3(float a, float b, float c) { return {a, b, c}; }
+template <class T> static inline T __ldcg(const T* p) { return *p; }
+static inline float __int_as_float(int i) { float f; memcpy(&f, &i, 4); return f; }
+static inline float __fadd_rn(float a, float b) { return a + b; }
+static inline float __fsub_rn(float a, float b) { return a - b; }
+static inline float __fmul_rn(float a, float b) { return a * b; }
+static inline float __fdiv_rn(float a, float b) { return a / b; }
+static inline float __fsqrt_rn(float a) { return sqrtf(a); }
+static inline int __clzll(unsigned long long v) { return v ? __builtin_clzll(v) : 64; }
+static inline int __ffs(int v) { return __builtin_ffs(v); }
+static inline void __threadfence() {}
+static inline int atomicAdd(int* p, int v) { int o = *p; *p += v; return o; }
+using std::min;
+using std::max;
+static uint3 threadIdx, blockIdx, blockDim;
+#define LAUNCH(count, call) for (int _i = 0; _i < (count); ++_i) { blockIdx.x = _i; blockDim.x = 1; threadIdx.x = 0; call; }
+"""
+
+DRIVER = r"""
+#include "lbvh.cu"
+int main(int argc, char** argv) {
+    FILE* f = fopen(argv[1], "rb");
+    fseek(f, 0, SEEK_END);
+    int n = (int)(ftell(f) / 36);
+    fseek(f, 0, SEEK_SET);
+    std::vector<float> tri(9 * (size_t)n);
+    if (fread(tri.data(), 36, n, f) != (size_t)n) return 3;
+    fclose(f);
+    int max_leaf = atoi(argv[2]), treelet = atoi(argv[3]);
+    std::vector<float> cent(3 * (size_t)n), bounds(6);
+    LAUNCH(n, centroids(tri.data(), n, cent.data()));
+    for (int a = 0; a < 3; ++a) {
+        bounds[a] = *std::min_element(cent.begin() + (size_t)a * n, cent.begin() + (size_t)(a + 1) * n);
+        bounds[3 + a] = *std::max_element(cent.begin() + (size_t)a * n, cent.begin() + (size_t)(a + 1) * n);
+    }
+    std::vector<unsigned long long> keys(n);
+    LAUNCH(n, morton_keys(cent.data(), n, bounds.data(), keys.data()));
+    std::sort(keys.begin(), keys.end());
+    int total = 2 * n - 1;
+    std::vector<int> child(2 * (n - 1)), parent(total), range(2 * (n - 1)), cnt(total), collapse(total), flags(n - 1);
+    std::vector<float> box(6 * (size_t)total), cost(total);
+    LAUNCH(n - 1, radix_tree(keys.data(), n, child.data(), parent.data(), range.data()));
+    LAUNCH(n, bottom_up(tri.data(), keys.data(), n, child.data(), parent.data(), max_leaf, box.data(), cnt.data(),
+                        cost.data(), collapse.data(), flags.data()));
+    if (treelet) {
+        std::fill(flags.begin(), flags.end(), 0);
+        LAUNCH(n, treelet_pass(n, child.data(), parent.data(), max_leaf, box.data(), cnt.data(), cost.data(),
+                               collapse.data(), flags.data()));
+    }
+    std::vector<BVHNode> nodes(total);
+    std::vector<int> order(n), front{0}, slot{0};
+    for (int j = 0; j < n; ++j) order[j] = (int)(keys[j] & 0xffffffffu);
+    int base = 1, levels = 0, tri_base = 0;
+    while (!front.empty()) {
+        int m = (int)front.size();
+        std::vector<int> inner(m), leafcnt(m), excl(m), lexcl(m);
+        LAUNCH(m, level_flags2(front.data(), m, n, collapse.data(), cnt.data(), inner.data(), leafcnt.data()));
+        int k = 0, t = 0;
+        for (int i = 0; i < m; ++i) { excl[i] = k; k += inner[i]; lexcl[i] = t; t += leafcnt[i]; }
+        std::vector<int> nf(std::max(2 * k, 1)), ns(std::max(2 * k, 1));
+        if (treelet)
+            LAUNCH(m, level_emit2(front.data(), slot.data(), m, n, inner.data(), excl.data(), base, lexcl.data(),
+                                  tri_base, child.data(), cnt.data(), box.data(), keys.data(), nodes.data(),
+                                  nf.data(), ns.data(), order.data()))
+        else
+            LAUNCH(m, level_emit(front.data(), slot.data(), m, n, inner.data(), excl.data(), base, child.data(),
+                                 range.data(), box.data(), nodes.data(), nf.data(), ns.data()))
+        base += 2 * k;
+        tri_base += t;
+        nf.resize(2 * k);
+        ns.resize(2 * k);
+        front.swap(nf);
+        slot.swap(ns);
+        ++levels;
+    }
+    f = fopen(argv[4], "wb");
+    fwrite(nodes.data(), sizeof(BVHNode), base, f);
+    fclose(f);
+    f = fopen(argv[5], "wb");
+    fwrite(order.data(), 4, n, f);
+    fclose(f);
+    printf("%d\n", levels - 1);
+    return 0;
+}
+"""
+
+GXX = __import__("shutil").which("g++")
+
+
+def cpu_build(tris, tmp_path, treelet, max_leaf=lbvh.MAX_LEAF):
+    """lbvh.cu's build, run on the CPU: (BVH_NODE array, tri_order, depth)."""
+    import subprocess
+    from pathlib import Path
+
+    exe = tmp_path / "lbvh_drv"
+    if not exe.exists():
+        (tmp_path / "shim.h").write_text(SHIM)
+        (tmp_path / "drv.cpp").write_text(DRIVER)
+        cu = Path(lbvh.__file__).parent
+        r = subprocess.run([GXX, "-std=c++17", "-O2", "-ffp-contract=off", "-w", "-I", str(cu), "-include",
+                            str(tmp_path / "shim.h"), "-o", str(exe), str(tmp_path / "drv.cpp")],
+                           capture_output=True, text=True, timeout=300)
+        assert r.returncode == 0, r.stderr[-3000:]
+    (tmp_path / "tris.bin").write_bytes(np.ascontiguousarray(tris, np.float32).tobytes())
+    r = subprocess.run([str(exe), str(tmp_path / "tris.bin"), str(max_leaf), str(int(treelet)),
+                        str(tmp_path / "nodes.bin"), str(tmp_path / "order.bin")],
+                       capture_output=True, text=True, check=True, timeout=600)
+    from harness.bvh.layout import BVH_NODE
+
+    nodes = np.frombuffer((tmp_path / "nodes.bin").read_bytes(), BVH_NODE).copy()
+    order = np.frombuffer((tmp_path / "order.bin").read_bytes(), np.int32).copy()
+    return nodes, order, int(r.stdout.strip())
+
+
+needs_gxx = pytest.mark.skipif(GXX is None, reason="g++ not on PATH")
+
+
+@needs_gxx
+@pytest.mark.parametrize("spec", ["sphere", "cow", "plane:2048"])
+def test_cuda_source_equals_mirror_on_cpu(spec, tmp_path):
+    s = need_model(spec) if spec == "cow" else load_scene(spec)
+    nodes, order, depth = cpu_build(s.triangles, tmp_path, treelet=False)
+    ref_nodes, ref_order, ref_depth = lbvh.reference(s.triangles)
+    assert nodes.tobytes() == ref_nodes.tobytes()
+    assert np.array_equal(order, ref_order) and depth == ref_depth
+
+
+@needs_gxx
+@pytest.mark.parametrize("spec", ["sphere", "cow", "stanford-bunny"])
+def test_treelet_pass_lowers_sah_and_stays_valid(spec, tmp_path, reference):
+    from harness.compare import compare
+    from tracers.numba_cpu import NumbaBackend
+
+    s = need_model(spec) if spec in ("cow", "stanford-bunny") else load_scene(spec)
+    plain, _, _ = cpu_build(s.triangles, tmp_path, treelet=False)
+    nodes, order, depth = cpu_build(s.triangles, tmp_path, treelet=True)
+    _check_tree(nodes, order, s.n_triangles)
+    st = bvh_stats(nodes)
+    assert st["depth_max"] == depth
+    assert st["sah_cost"] < bvh_stats(plain)["sah_cost"]
+    b = BVH(nodes, order, leaf_triangles(s.triangles, order), "lbvh-treelet", 0.0)
+    r = compare(NumbaBackend(), reference, s, 128, 96, bvh=b)
+    assert r["passed"], r["failures"]
+
+
+@needs_gpu
+@pytest.mark.parametrize("spec", ["cow", "plane:32768"])
+def test_gpu_treelet_build_equals_cpu_run(spec, tmp_path):
+    if GXX is None:
+        pytest.skip("g++ not on PATH")
+    from tracers.cuda import to_device
+
+    s = need_model(spec) if spec == "cow" else load_scene(spec)
+    out = lbvh.build_device(to_device(s.triangles, "triangles"), treelet=True)
+    nodes, order, depth = cpu_build(s.triangles, tmp_path, treelet=True)
+    assert lbvh.to_host_nodes(out["nodes"]).tobytes() == nodes.tobytes()
+    assert np.array_equal(out["tri_order"].get(), order) and out["depth"] == depth

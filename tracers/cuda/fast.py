@@ -43,7 +43,7 @@ I32 = np.int32
 TRACE_BLOCK = 128
 GATE_CYCLES = 200_000  # about 0.1 ms: longer than enqueueing one frame's launches
 MODES = ("mega", "split", "persistent")
-BUILDERS = ("binned", "thesis", "lbvh")
+BUILDERS = ("binned", "thesis", "lbvh", "lbvh-treelet")
 
 # Compile-time switches of fast.cu (see its header), the register cap and the frame kernel.
 SWITCHES = ("NODE32", "WIDE", "WHILE_WHILE", "WATERTIGHT", "DEFER_DIV", "STACK_T", "SHADOW_ANY")
@@ -217,14 +217,14 @@ class FastBackend(Backend):
         self._util("gate")
         cupy.cuda.Device().synchronize()
         data = {"n_tris": scene.n_triangles}
-        if bvh is None and builder == "lbvh":
+        if bvh is None and builder.startswith("lbvh"):
             from . import lbvh
 
             t0 = time.perf_counter()
             tri3 = to_device(scene.triangles, f"the triangles of {scene.name}")
             cupy.cuda.Device().synchronize()
             up_tri = (time.perf_counter() - t0) * 1e3
-            out = lbvh.build_device(tri3)
+            out = lbvh.build_device(tri3, treelet=builder == "lbvh-treelet")
             build_ms = out["build_ms"]
             nodes32, order = out["nodes"], out["tri_order"]
             stats = lbvh.stats(out)

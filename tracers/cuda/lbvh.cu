@@ -179,3 +179,192 @@ extern "C" __global__ void level_emit(const int* __restrict__ front, const int* 
     }
     nodes[slot[k]] = o;
 }
+
+// ---- the quality pass: treelet restructuring (Karras & Aila 2013, "Fast parallel construction
+// of high-quality bounding volume hierarchies", section 3), one pass, treelets of 7 leaves ----
+
+#define TREELET 7
+#define LB_INF __int_as_float(0x7f800000)
+#define TREELET_SUBSETS (1 << TREELET)
+
+// Box, count, SAH cost and collapse flag of internal node p from its two children (as bottom_up).
+__device__ __forceinline__ void refit(int p, const int* child, int max_leaf, float* box, int* cnt, float* cost,
+                                      int* collapse) {
+    int l = __ldcg(child + 2 * p), r = __ldcg(child + 2 * p + 1);
+    float c[6];
+    for (int a = 0; a < 3; ++a) {
+        c[a] = fminf(__ldcg(box + 6 * l + a), __ldcg(box + 6 * r + a));
+        c[3 + a] = fmaxf(__ldcg(box + 6 * l + 3 + a), __ldcg(box + 6 * r + 3 + a));
+        box[6 * p + a] = c[a];
+        box[6 * p + 3 + a] = c[3 + a];
+    }
+    int m = __ldcg(cnt + l) + __ldcg(cnt + r);
+    cnt[p] = m;
+    float A = half_area(c[0], c[1], c[2], c[3], c[4], c[5]);
+    float inner = __fadd_rn(__fadd_rn(A, __ldcg(cost + l)), __ldcg(cost + r));
+    float leaf = __fmul_rn(A, (float)m);
+    bool col = m <= max_leaf && leaf <= inner;
+    collapse[p] = col;
+    cost[p] = col ? leaf : inner;
+}
+
+// Rebuild the treelet under p (its subtree is final and touched by no other thread) with the
+// topology of least SAH cost over all binary trees on its <= 7 leaves (dynamic programming over
+// the 127 leaf subsets), when that is cheaper than the present one.
+__device__ void restructure(int p, int n, int* child, int* parent, int max_leaf, float* box, int* cnt, float* cost,
+                            int* collapse) {
+    int L[TREELET], I[TREELET - 1];
+    int nl = 2, ni = 1;
+    I[0] = p;
+    L[0] = __ldcg(child + 2 * p);
+    L[1] = __ldcg(child + 2 * p + 1);
+    while (nl < TREELET) {  // grow: open the treelet leaf of largest area
+        int best = -1;
+        float ba = -1.0f;
+        for (int k = 0; k < nl; ++k) {
+            int x = L[k];
+            if (x >= n - 1) continue;
+            const float* b = box + 6 * x;
+            float a = half_area(__ldcg(b), __ldcg(b + 1), __ldcg(b + 2), __ldcg(b + 3), __ldcg(b + 4), __ldcg(b + 5));
+            if (a > ba) { ba = a; best = k; }
+        }
+        if (best < 0) break;
+        int x = L[best];
+        I[ni++] = x;
+        L[best] = __ldcg(child + 2 * x);
+        L[nl++] = __ldcg(child + 2 * x + 1);
+    }
+    if (nl < 3) return;
+    float A[TREELET_SUBSETS], C[TREELET_SUBSETS];
+    unsigned char P[TREELET_SUBSETS];
+    int full = (1 << nl) - 1;
+    for (int S = 1; S <= full; ++S) {
+        float b[6] = {LB_INF, LB_INF, LB_INF, -LB_INF, -LB_INF, -LB_INF};
+        int m = 0;
+        for (int k = 0; k < nl; ++k) {
+            if (!(S >> k & 1)) continue;
+            const float* q = box + 6 * L[k];
+            for (int a = 0; a < 3; ++a) {
+                b[a] = fminf(b[a], __ldcg(q + a));
+                b[3 + a] = fmaxf(b[3 + a], __ldcg(q + 3 + a));
+            }
+            m += __ldcg(cnt + L[k]);
+        }
+        A[S] = half_area(b[0], b[1], b[2], b[3], b[4], b[5]);
+        if ((S & (S - 1)) == 0) {  // one leaf: its subtree's cost
+            C[S] = __ldcg(cost + L[__ffs(S) - 1]);
+            P[S] = 0;
+            continue;
+        }
+        int low = S & -S;
+        float best = LB_INF;
+        int bp = 0;
+        for (int Q = (S - 1) & S; Q > 0; Q = (Q - 1) & S) {  // partitions {Q, S - Q}, Q holding the lowest leaf
+            if (!(Q & low)) continue;
+            float v = __fadd_rn(C[Q], C[S ^ Q]);
+            if (v < best) { best = v; bp = Q; }
+        }
+        float inner = __fadd_rn(A[S], best);
+        float leaf = __fmul_rn(A[S], (float)m);
+        C[S] = (m <= max_leaf && leaf <= inner) ? leaf : inner;
+        P[S] = (unsigned char)bp;
+    }
+    if (!(C[full] < __ldcg(cost + p))) return;  // keep the present treelet unless strictly better
+    // Rebuild top-down with the same internal nodes (p stays the root), then refit bottom-up.
+    int stackS[TREELET], stackN[TREELET], order[TREELET - 1];
+    int sp = 0, used = 1, no = 0;
+    stackS[sp] = full;
+    stackN[sp++] = p;
+    while (sp > 0) {
+        --sp;
+        int S = stackS[sp], id = stackN[sp];
+        order[no++] = id;
+        int Q = P[S], R = S ^ Q;
+        int l = (Q & (Q - 1)) == 0 ? L[__ffs(Q) - 1] : I[used++];
+        int r = (R & (R - 1)) == 0 ? L[__ffs(R) - 1] : I[used++];
+        child[2 * id] = l;
+        child[2 * id + 1] = r;
+        parent[l] = id;
+        parent[r] = id;
+        if (Q & (Q - 1)) { stackS[sp] = Q; stackN[sp++] = l; }
+        if (R & (R - 1)) { stackS[sp] = R; stackN[sp++] = r; }
+    }
+    __threadfence();
+    for (int k = no - 1; k >= 0; --k) refit(order[k], child, max_leaf, box, cnt, cost, collapse);
+}
+
+// The pass: one thread per leaf climbs as in bottom_up (flags zeroed again); every internal node
+// is refitted from its (possibly rebuilt) children, and those of >= 7 triangles restructured.
+extern "C" __global__ void treelet_pass(int n, int* __restrict__ child, int* __restrict__ parent, int max_leaf,
+                                        float* __restrict__ box, int* __restrict__ cnt, float* __restrict__ cost,
+                                        int* __restrict__ collapse, int* __restrict__ flags) {
+    int j = blockIdx.x * blockDim.x + threadIdx.x;
+    if (j >= n) return;
+    int node = (n - 1) + j;
+    while (node != 0) {
+        int p = __ldcg(parent + node);
+        __threadfence();
+        if (atomicAdd(flags + p, 1) == 0) return;
+        __threadfence();
+        refit(p, child, max_leaf, box, cnt, cost, collapse);
+        if (__ldcg(cnt + p) >= TREELET) restructure(p, n, child, parent, max_leaf, box, cnt, cost, collapse);
+        __threadfence();
+        node = p;
+    }
+}
+
+// Emission when leaves are no longer key ranges (after the treelet pass). level_flags2 also
+// gives each leaf entry its triangle count; level_emit2 writes the node, and a leaf's triangles
+// (its subtree's, left first) into tri_order at first = tri_base + leaf_excl[k].
+extern "C" __global__ void level_flags2(const int* __restrict__ front, int m, int n, const int* __restrict__ collapse,
+                                        const int* __restrict__ cnt, int* __restrict__ inner, int* __restrict__ leafcnt) {
+    int k = blockIdx.x * blockDim.x + threadIdx.x;
+    if (k >= m) return;
+    int x = front[k];
+    int in = (x < n - 1 && !collapse[x]) ? 1 : 0;
+    inner[k] = in;
+    leafcnt[k] = in ? 0 : cnt[x];
+}
+
+extern "C" __global__ void level_emit2(const int* __restrict__ front, const int* __restrict__ slot, int m, int n,
+                                       const int* __restrict__ inner, const int* __restrict__ excl, int base,
+                                       const int* __restrict__ leaf_excl, int tri_base, const int* __restrict__ child,
+                                       const int* __restrict__ cnt, const float* __restrict__ box,
+                                       const unsigned long long* __restrict__ keys, BVHNode* __restrict__ nodes,
+                                       int* __restrict__ next_front, int* __restrict__ next_slot,
+                                       int* __restrict__ tri_order) {
+    int k = blockIdx.x * blockDim.x + threadIdx.x;
+    if (k >= m) return;
+    int x = front[k];
+    BVHNode o;
+    for (int a = 0; a < 3; ++a) {
+        o.bmin[a] = box[6 * x + a];
+        o.bmax[a] = box[6 * x + 3 + a];
+    }
+    if (inner[k]) {
+        int lf = base + 2 * excl[k];
+        o.left_first = lf;
+        o.count = 0;
+        next_front[2 * excl[k]] = child[2 * x];
+        next_front[2 * excl[k] + 1] = child[2 * x + 1];
+        next_slot[2 * excl[k]] = lf;
+        next_slot[2 * excl[k] + 1] = lf + 1;
+    } else {
+        int first = tri_base + leaf_excl[k];
+        o.left_first = first;
+        o.count = cnt[x];
+        int stack[64];  // a collapsed subtree holds <= max_leaf triangles: tiny
+        int sp = 0, w = first;
+        stack[sp++] = x;
+        while (sp > 0) {
+            int y = stack[--sp];
+            if (y >= n - 1) {
+                tri_order[w++] = (int)(keys[y - (n - 1)] & 0xffffffffu);
+            } else {
+                stack[sp++] = child[2 * y + 1];
+                stack[sp++] = child[2 * y];
+            }
+        }
+    }
+    nodes[slot[k]] = o;
+}

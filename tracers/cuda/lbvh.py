@@ -30,21 +30,22 @@ def _depth_error(depth):
 
 # ---------------------------------------------------------------- GPU
 
-def build_device(tri3, max_leaf: int = MAX_LEAF) -> dict:
+def build_device(tri3, max_leaf: int = MAX_LEAF, treelet: bool = False) -> dict:
     """tri3: cupy (F, 3, 3) float32 on the device. Returns nodes (cupy (M, 8) float32, the
     BVH_NODE bytes), tri_order (cupy int32), depth, level_sizes, build_ms (wall, synchronised)
-    and phase_ms. Running out of GPU memory anywhere in it is one RtbenchError."""
+    and phase_ms. ``treelet``: one pass of treelet restructuring before the emission (the
+    quality pass). Running out of GPU memory anywhere in it is one RtbenchError."""
     import cupy as cp
 
     try:
-        return _build_device(tri3, max_leaf)
+        return _build_device(tri3, max_leaf, treelet)
     except cp.cuda.memory.OutOfMemoryError:
         free, total = cp.cuda.runtime.memGetInfo()
         raise RtbenchError(f"GPU out of memory building the LBVH of {int(tri3.shape[0])} triangles: "
                            f"{free / 2**20:.1f} MiB free of {total / 2**20:.1f} MiB") from None
 
 
-def _build_device(tri3, max_leaf):
+def _build_device(tri3, max_leaf, treelet):
     import cupy as cp
 
     from . import alloc, load_module
@@ -54,7 +55,7 @@ def _build_device(tri3, max_leaf):
     i32 = np.int32
     grid = lambda m: ((m + BLOCK - 1) // BLOCK,)  # noqa: E731
     cp.cuda.Device().synchronize()
-    ev = [cp.cuda.Event() for _ in range(6)]
+    ev = [cp.cuda.Event() for _ in range(7)]
     t0 = time.perf_counter()
     ev[0].record()
     if n == 1:
@@ -91,33 +92,56 @@ def _build_device(tri3, max_leaf):
     mod.get_function("bottom_up")(grid(n), (BLOCK,), (tri3, keys, i32(n), child, parent, i32(max_leaf), box, cnt,
                                                        cost, collapse, flags))
     ev[4].record()
+    if treelet:
+        flags.fill(0)
+        mod.get_function("treelet_pass")(grid(n), (BLOCK,), (i32(n), child, parent, i32(max_leaf), box, cnt, cost,
+                                                              collapse, flags))
+    ev[5].record()
     nodes = alloc((total, 8), np.float32, "LBVH nodes")
     front = cp.zeros(1, cp.int32)
     slot = cp.zeros(1, cp.int32)
     m, base, levels = 1, 1, 0
     sizes = []
     f_flags, f_emit = mod.get_function("level_flags"), mod.get_function("level_emit")
+    f_flags2, f_emit2 = mod.get_function("level_flags2"), mod.get_function("level_emit2")
+    order = alloc(n, np.int32, "LBVH leaf order") if treelet else None
+    tri_base = 0
     while m > 0:
         inner = alloc(m, np.int32, "LBVH level")
-        f_flags(grid(m), (BLOCK,), (front, i32(m), i32(n), collapse, inner))
-        incl = cp.cumsum(inner, dtype=cp.int32)
-        k = int(incl[-1])  # the one host sync per level
-        excl = incl - inner
-        nf = alloc(max(2 * k, 1), np.int32, "LBVH level")
-        ns = alloc(max(2 * k, 1), np.int32, "LBVH level")
-        f_emit(grid(m), (BLOCK,), (front, slot, i32(m), i32(n), inner, excl, i32(base), child, rng, box, nodes, nf, ns))
+        nf = ns = None
+        if not treelet:  # leaves are key ranges: first = range start
+            f_flags(grid(m), (BLOCK,), (front, i32(m), i32(n), collapse, inner))
+            incl = cp.cumsum(inner, dtype=cp.int32)
+            k = int(incl[-1])  # the one host sync per level
+            excl = incl - inner
+            nf = alloc(max(2 * k, 1), np.int32, "LBVH level")
+            ns = alloc(max(2 * k, 1), np.int32, "LBVH level")
+            f_emit(grid(m), (BLOCK,), (front, slot, i32(m), i32(n), inner, excl, i32(base), child, rng, box, nodes,
+                                       nf, ns))
+        else:  # restructured: each leaf gathers its subtree's triangles at the next free place
+            leafcnt = alloc(m, np.int32, "LBVH level")
+            f_flags2(grid(m), (BLOCK,), (front, i32(m), i32(n), collapse, cnt, inner, leafcnt))
+            incl = cp.cumsum(inner, dtype=cp.int32)
+            lincl = cp.cumsum(leafcnt, dtype=cp.int32)
+            k, tris_here = (int(v) for v in cp.stack([incl[-1], lincl[-1]]).get())
+            nf = alloc(max(2 * k, 1), np.int32, "LBVH level")
+            ns = alloc(max(2 * k, 1), np.int32, "LBVH level")
+            f_emit2(grid(m), (BLOCK,), (front, slot, i32(m), i32(n), inner, incl - inner, i32(base), lincl - leafcnt,
+                                        i32(tri_base), child, cnt, box, keys, nodes, nf, ns, order))
+            tri_base += tris_here
         sizes.append(m)
         base += 2 * k
         front, slot, m = nf, ns, 2 * k
         levels += 1
-    ev[5].record()
-    order = (keys & np.uint64(0xFFFFFFFF)).astype(cp.int32)
+    ev[6].record()
+    if not treelet:
+        order = (keys & np.uint64(0xFFFFFFFF)).astype(cp.int32)
     cp.cuda.Device().synchronize()
     ms = (time.perf_counter() - t0) * 1e3
     depth = levels - 1
     if depth > MAX_DEPTH:
         raise _depth_error(depth)
-    names = ("morton", "sort", "radix_tree", "bottom_up", "emit")
+    names = ("morton", "sort", "radix_tree", "bottom_up", "treelet", "emit")
     phase = {nm: cp.cuda.get_elapsed_time(ev[i], ev[i + 1]) for i, nm in enumerate(names)}
     return {"nodes": nodes[:base], "tri_order": order, "depth": depth, "level_sizes": sizes, "build_ms": ms,
             "phase_ms": phase}
@@ -149,15 +173,16 @@ def to_host_nodes(nodes_dev) -> np.ndarray:
     return np.ascontiguousarray(nodes_dev.get()).view(BVH_NODE).reshape(-1)
 
 
-def build_lbvh(scene, max_leaf: int = MAX_LEAF) -> BVH:
+def build_lbvh(scene, max_leaf: int = MAX_LEAF, treelet: bool = False) -> BVH:
     """The GPU LBVH of a scene as a host BVH (build_s: the GPU build, upload excluded)."""
     from . import to_device
 
     tris = scene.triangles
-    out = build_device(to_device(tris, "triangles"), max_leaf)
+    out = build_device(to_device(tris, "triangles"), max_leaf, treelet)
     nodes = to_host_nodes(out["nodes"])
     order = out["tri_order"].get()
-    return BVH(nodes, order, leaf_triangles(tris, order), "lbvh", out["build_ms"] / 1e3)
+    name = "lbvh-treelet" if treelet else "lbvh"
+    return BVH(nodes, order, leaf_triangles(tris, order), name, out["build_ms"] / 1e3)
 
 
 # ---------------------------------------------------------------- numpy mirror
