@@ -8,6 +8,9 @@ queue, then shadow rays), or persistent threads. Each optimisation is a compile-
 scripts/bench_fast.py can time every step against the one before; VARIANTS names them and
 DEFAULT is the one measurement favoured (docs/fast-kernel-notes.md).
 
+Builders: "binned" / "thesis" (CPU, harness.bvh) or "lbvh" / "lbvh-treelet" (on the GPU,
+tracers/cuda/lbvh.py), from ``FastBackend(builder=...)`` or ``prepare(..., builder=...)``.
+
 Timings: Prepared.timings build_ms (CPU builder, or the GPU LBVH), upload_ms (upload plus the
 device-side layout conversion); Frame.timings frame_ms (CUDA events around the frame's kernels,
 launched behind a short GPU-side gate so Python's launch gaps are not timed), download_ms,
@@ -144,6 +147,7 @@ class FastBackend(Backend):
     counts = True
 
     def __init__(self, builder: str | None = None, variant=DEFAULT, block=DEFAULT_BLOCK, count: bool = True):
+        self.variant_name = variant if isinstance(variant, str) else "custom"
         if isinstance(variant, str):
             if variant not in VARIANTS:
                 raise RtbenchError(f"unknown cuda variant '{variant}'; valid: {', '.join(VARIANTS)}")
@@ -179,7 +183,8 @@ class FastBackend(Backend):
     def describe(self):
         info = device_info()
         info["block"] = "x".join(str(b) for b in self.block)
-        info["variant"] = {k: v for k, v in self.variant.items()}
+        info["variant"] = self.variant_name
+        info["builder"] = self.builder or "binned"
         return info
 
     def kernel_attributes(self) -> dict:
