@@ -1,0 +1,41 @@
+#!/bin/bash
+# The batched device run: every GPU test, check, experiment and profile in as few calls as the
+# device budget allows. Each step has its own time limit; the run folder resumes, so a step cut
+# short is finished by the next call. Everything written lands in $OUT/bundle.tar.gz.
+#
+#   RTBENCH_COMMIT=<sha> bash scripts/device_all.sh check fast profile run multigpu
+#
+# Needs (carried): .wheels/*.tar.xz (pack-wheels.sh base [warp optix]), .models/*.obj, and
+# optionally .whl-dask/*.whl for the Dask sweep.
+set -u
+cd "$(dirname "$0")/.."
+RUN=${RTBENCH_RUN:-results/gpu-full}
+mkdir -p /tmp/site /tmp/site-dask
+for a in .wheels/*.tar.xz; do tar -xJf "$a" -C /tmp/site; done
+if ls .whl-dask/*.whl >/dev/null 2>&1; then
+  python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --target /tmp/site-dask .whl-dask/*.whl
+fi
+export PYTHONPATH=$PWD:/tmp/site:/tmp/site-dask RTBENCH_MODELS=$PWD/.models PYTHONUNBUFFERED=1
+nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv
+t0=$(date +%s)
+left() { echo $(( ${DEVICE_S:-540} - ($(date +%s) - t0) )); }
+step() {  # step NAME SECONDS CMD...: run CMD with at most SECONDS (and never past the budget)
+  local name=$1 s=$2; shift 2
+  local l; l=$(left); (( s > l )) && s=$l
+  if (( s < 20 )); then echo "== $name: skipped, ${l}s left"; return; fi
+  echo "== $name (${s}s at most, ${l}s left) $(date -u +%T)"
+  timeout "$s" "$@"; echo "== $name: exit $? after $(( $(date +%s) - t0 ))s"
+}
+for s in "$@"; do
+  case $s in
+    check) step check 170 python3 scripts/gpu_check.py --out results/gpu-check/report.json --budget 150 --pytest-timeout 90 --frames 5 ;;
+    fast) step fast 90 python3 scripts/bench_fast.py --out results/fast-kernel/bench.json --repeats 30 ;;
+    profile) step profile 90 python3 -m harness.cli profile --scene cow --backend cuda-thesis,cuda --width 1024 --height 768 --out results/profile ;;
+    run) step run 600 python3 -m harness.cli run all --out "$RUN" ;;
+    multigpu) step multigpu 150 python3 scripts/multigpu_run.py --gpus 1 --models .models --dask-sweep a2-objects --out results/multigpu/one-gpu.json ;;
+    *) echo "unknown step $s" ;;
+  esac
+done
+rm -f "$RUN"/.lock
+tar -czf "$OUT/bundle.tar.gz" results tests/data 2>/dev/null || tar -czf "$OUT/bundle.tar.gz" results
+ls -la "$OUT"
