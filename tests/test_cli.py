@@ -278,3 +278,11 @@ def test_compare_fails_on_a_broken_backend(capsys, monkeypatch):
     res = json.loads(out)
     assert res["hit_agreement"] < 0.999 and not res["passed"]
     assert_one_line_error(rc, err, "broken disagrees with embree")
+
+
+def test_unknown_experiment_lists_valid(capsys, tmp_path):
+    if "run" not in cli.build_parser()._subparsers._group_actions[0].choices:
+        pytest.skip("no run verb yet")
+    rc, _, err = run_cli(["run", "no-such-experiment", "--out", str(tmp_path / "r")], capsys)
+    assert_one_line_error(rc, err, "no-such-experiment", "valid:", "a1-planes")
+    assert not (tmp_path / "r").exists() or not any((tmp_path / "r").iterdir())
