@@ -58,7 +58,7 @@ def test_hits_contract(backend):
     assert h.tri[2] == -1 and np.isinf(h.t[2])  # passing beside it
     assert h.tri[3] >= 0 and h.t[3] == pytest.approx(4.0, abs=0.03)
     # tmax cuts the ray short: nothing closer than 3.9
-    h2 = backend.trace(prep, o[:1], d[:1], np.float32(3.9))
+    h2 = backend.trace(prep, o[:1], d[:1], np.full(1, 3.9, np.float32))
     assert h2.tri[0] == -1
     occ = backend.occluded(prep, o[[0, 0, 1]], d[[0, 0, 1]], np.array([3.9, 4.1, 100], np.float32))
     assert occ.dtype == bool and occ.tolist() == [False, True, False]
