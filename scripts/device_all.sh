@@ -28,14 +28,15 @@ step() {  # step NAME SECONDS CMD...: run CMD with at most SECONDS (and never pa
 }
 for s in "$@"; do
   case $s in
-    check) step check 170 python3 scripts/gpu_check.py --out results/gpu-check/report.json --budget 150 --pytest-timeout 90 --frames 5 ;;
-    fast) step fast 90 python3 scripts/bench_fast.py --out results/fast-kernel/bench.json --repeats 30 ;;
-    profile) step profile 90 python3 -m harness.cli profile --scene cow --backend cuda-thesis,cuda --width 1024 --height 768 --out results/profile ;;
+    check) step check 120 python3 scripts/gpu_check.py --out results/gpu-check/report.json --budget 105 --pytest-timeout 60 --frames 5 ;;
+    run-quick) step run-quick 160 python3 -m harness.cli run all --quick --out "${RUN}-quick" ;;
+    fast) step fast 70 python3 scripts/bench_fast.py --out results/fast-kernel/bench.json --repeats 30 ;;
+    profile) step profile 70 python3 -m harness.cli profile --scene cow --backend cuda-thesis,cuda --width 1024 --height 768 --out results/profile ;;
     run) step run 600 python3 -m harness.cli run all --out "$RUN" ;;
     multigpu) step multigpu 150 python3 scripts/multigpu_run.py --gpus 1 --models .models --dask-sweep a2-objects --out results/multigpu/one-gpu.json ;;
     *) echo "unknown step $s" ;;
   esac
 done
-rm -f "$RUN"/.lock
+rm -f "$RUN"/.lock "${RUN}-quick"/.lock
 tar -czf "$OUT/bundle.tar.gz" results tests/data 2>/dev/null || tar -czf "$OUT/bundle.tar.gz" results
 ls -la "$OUT"
