@@ -89,17 +89,9 @@ def _prepared_with_memory(ctx):
     return prep
 
 
-def _f(d: dict, k: str):
-    v = d.get(k)
-    return float(v) if v is not None else None
-
-
-def _per_s(n, ms):
-    return n / (ms / 1e3) if ms and ms > 0 else None
-
-
 def kind_peers(ctx) -> dict:
     """Warm-up, then per repeat: a frame, the primary rays, the shadow rays."""
+    from .runner import _num, per_s, sample_row  # the runner registers this kind: import late
     c, b = ctx.cell, ctx.backend
     prep = _prepared_with_memory(ctx)
     cam = frame(ctx.scene, c.width, c.height)
@@ -124,31 +116,23 @@ def kind_peers(ctx) -> dict:
         fr = b.render(prep, cam, c.width, c.height)
         pm = float(b.trace(prep, o, d).trace_ms)
         sm, how = shadow() if len(so) else (0.0, "none")
-        t, k = fr.timings, fr.counters
-        ms = float(t["frame_ms"])
-        rows.append({
-            "experiment": c.experiment, "backend": b.name, "kind": b.kind, "scene": c.scene,
-            "triangles": ctx.scene.n_triangles, "width": c.width, "height": c.height, "block": c.block,
-            "repeat": r, "frame_ms": ms, "gpu_ms": ms if b.kind == "gpu" else None,
-            "build_ms": _f(prep.timings, "build_ms"), "upload_ms": _f(prep.timings, "upload_ms"),
-            "download_ms": _f(t, "download_ms"), "end_to_end_ms": _f(t, "end_to_end_ms"),
-            "rays": fr.rays, "nodes_visited": k.get("nodes_visited"), "tris_tested": k.get("tris_tested"),
-            "hits": k.get("hits"), "shadow_rays": k.get("shadow_rays"),
-            "rays_per_s": _per_s(fr.rays, ms), "fps": 1e3 / ms if ms > 0 else None,
-            "primary_rays": len(o), "primary_ms": pm, "primary_rays_per_s": _per_s(len(o), pm),
-            "shadow_only_rays": len(so), "shadow_ms": sm, "shadow_rays_per_s": _per_s(len(so), sm),
+        row = sample_row(ctx, prep, r, fr)
+        row.update({
+            "primary_rays": len(o), "primary_ms": pm, "primary_rays_per_s": per_s(len(o), pm),
+            "shadow_only_rays": len(so), "shadow_ms": sm, "shadow_rays_per_s": per_s(len(so), sm),
             "shadow_timing": how, "mem_bytes": prep.timings.get("mem_bytes"),
             "bvh_bytes": (prep.bvh_stats or {}).get("bytes"),
         })
+        rows.append(row)
     med = lambda key: float(np.median([x[key] for x in rows])) if rows else None  # noqa: E731
     summary = {
         "experiment": c.experiment, "backend": b.name, "kind": b.kind, "scene": c.scene,
         "triangles": ctx.scene.n_triangles, "width": c.width, "height": c.height, "repeats": len(rows),
         "fps": 1e3 / med("frame_ms") if rows and med("frame_ms") > 0 else None, "frame_ms": med("frame_ms"),
-        "primary_rays_per_s": _per_s(len(o), med("primary_ms")) if rows else None,
-        "shadow_rays_per_s": _per_s(len(so), med("shadow_ms")) if rows and len(so) else None,
+        "primary_rays_per_s": per_s(len(o), med("primary_ms")) if rows else None,
+        "shadow_rays_per_s": per_s(len(so), med("shadow_ms")) if rows and len(so) else None,
         "shadow_timing": rows[0]["shadow_timing"] if rows else None,
-        "build_ms": _f(prep.timings, "build_ms"), "upload_ms": _f(prep.timings, "upload_ms"),
+        "build_ms": _num(prep.timings, "build_ms"), "upload_ms": _num(prep.timings, "upload_ms"),
         "mem_bytes": prep.timings.get("mem_bytes"), "bvh_bytes": (prep.bvh_stats or {}).get("bytes"),
     }
     # "samples" feeds samples.csv/summary.csv like the fps kind; the per-cell medians become

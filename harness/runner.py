@@ -92,6 +92,27 @@ def _num(d, k):
     return float(v) if v is not None else None
 
 
+def per_s(n, ms):
+    return n / (ms / 1e3) if ms and ms > 0 else None
+
+
+def sample_row(ctx, prep, repeat: int, fr) -> dict:
+    """One tidy samples.csv row: a timed frame of a cell (kinds add their own columns)."""
+    c, b = ctx.cell, ctx.backend
+    t, k = fr.timings, fr.counters
+    ms = float(t["frame_ms"])
+    return {
+        "experiment": c.experiment, "backend": b.name, "kind": b.kind, "scene": c.scene,
+        "triangles": ctx.scene.n_triangles, "width": c.width, "height": c.height, "block": c.block,
+        "repeat": repeat, "frame_ms": ms, "gpu_ms": ms if b.kind == "gpu" else None,
+        "build_ms": _num(prep.timings, "build_ms"), "upload_ms": _num(prep.timings, "upload_ms"),
+        "download_ms": _num(t, "download_ms"), "end_to_end_ms": _num(t, "end_to_end_ms"),
+        "rays": fr.rays, "nodes_visited": k.get("nodes_visited"), "tris_tested": k.get("tris_tested"),
+        "hits": k.get("hits"), "shadow_rays": k.get("shadow_rays"),
+        "rays_per_s": per_s(fr.rays, ms), "fps": 1e3 / ms if ms > 0 else None,
+    }
+
+
 def kind_fps(ctx: Context) -> dict:
     """Warm-up frames, then timed frames; one samples row per timed frame."""
     from .camera import frame
@@ -112,18 +133,7 @@ def kind_fps(ctx: Context) -> dict:
         rows = []
         for r in range(c.repeats):
             fr = b.render(prep, cam, c.width, c.height)
-            t, k = fr.timings, fr.counters
-            ms = float(t["frame_ms"])
-            rows.append({
-                "experiment": c.experiment, "backend": b.name, "kind": b.kind, "scene": c.scene,
-                "triangles": ctx.scene.n_triangles, "width": c.width, "height": c.height, "block": c.block,
-                "repeat": r, "frame_ms": ms, "gpu_ms": ms if b.kind == "gpu" else None,
-                "build_ms": _num(prep.timings, "build_ms"), "upload_ms": _num(prep.timings, "upload_ms"),
-                "download_ms": _num(t, "download_ms"), "end_to_end_ms": _num(t, "end_to_end_ms"),
-                "rays": fr.rays, "nodes_visited": k.get("nodes_visited"), "tris_tested": k.get("tris_tested"),
-                "hits": k.get("hits"), "shadow_rays": k.get("shadow_rays"),
-                "rays_per_s": fr.rays / (ms / 1e3) if ms > 0 else None, "fps": 1e3 / ms if ms > 0 else None,
-            })
+            rows.append(sample_row(ctx, prep, r, fr))
         if c.render:
             d = ctx.out / "renders"
             d.mkdir(exist_ok=True)

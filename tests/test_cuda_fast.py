@@ -14,6 +14,7 @@ from harness.bvh.flatten import to_node64
 from harness.camera import frame
 from harness.errors import RtbenchError
 from harness.scenes import load_scene
+from tracers.cuda import row_range
 from tracers.cuda import fast
 
 from conftest import need_model
@@ -63,8 +64,8 @@ def test_frame_params_layout():
 
 def test_rows_checked():
     with pytest.raises(RtbenchError, match="rows"):
-        fast.FastBackend._rows((5, 3), 10)
-    assert fast.FastBackend._rows(None, 10) == (0, 10)
+        row_range((5, 3), 10)
+    assert row_range(None, 10) == (0, 10)
 
 
 @pytest.fixture(scope="module")

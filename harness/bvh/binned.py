@@ -14,13 +14,7 @@ import numba as nb
 import numpy as np
 
 from .layout import MAX_DEPTH
-from .tree import BuildTree, triangle_boxes
-
-
-@nb.njit(cache=True, inline="always")
-def _half_area(x0, y0, z0, x1, y1, z1):
-    dx, dy, dz = x1 - x0, y1 - y0, z1 - z0
-    return dx * dy + dy * dz + dz * dx
+from .tree import BuildTree, half_area as _half_area, triangle_boxes
 
 
 @nb.njit(cache=True)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba as nb
 import numpy as np
 
 
@@ -33,3 +34,10 @@ def triangle_boxes(tris: np.ndarray):
     tmax = tris.max(axis=1).astype(np.float32)
     cent = (0.5 * (tmin.astype(np.float64) + tmax)).astype(np.float32)
     return np.ascontiguousarray(tmin), np.ascontiguousarray(tmax), np.ascontiguousarray(cent)
+
+
+@nb.njit(cache=True, inline="always")
+def half_area(x0, y0, z0, x1, y1, z1):
+    """Half the surface area of a box: the thesis's SAH(AABB) without the count (formula 4.1)."""
+    dx, dy, dz = x1 - x0, y1 - y0, z1 - z0
+    return dx * dy + dy * dz + dz * dx

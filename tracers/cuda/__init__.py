@@ -109,3 +109,16 @@ def alloc(shape, dtype, what: str):
             f"GPU out of memory allocating {what}: needs {need / 2**20:.1f} MiB, "
             f"{free / 2**20:.1f} MiB free of {total / 2**20:.1f} MiB"
         ) from None
+
+
+def row_range(rows, height: int) -> tuple[int, int]:
+    """The (y0, y1) band of a render(rows=...) call, checked against the image."""
+    if rows is None:
+        return 0, height
+    try:
+        y0, y1 = (int(r) for r in rows)
+    except (TypeError, ValueError):
+        raise RtbenchError(f"rows must be (first, end), got {rows!r}") from None
+    if not 0 <= y0 < y1 <= height:
+        raise RtbenchError(f"rows {y0}..{y1} not inside the image's 0..{height}")
+    return y0, y1

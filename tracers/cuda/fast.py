@@ -38,7 +38,7 @@ from harness.camera import AMBIENT, BACKGROUND, check_resolution
 from harness.errors import RtbenchError
 
 from ..base import Backend, Frame, Hits, Prepared
-from . import alloc, device_info, load_module, to_device
+from . import alloc, device_info, load_module, row_range, to_device
 from . import unavailable as _unavailable
 
 F32 = np.float32
@@ -297,18 +297,6 @@ class FastBackend(Backend):
     # ---------------------------------------------------------------- frames
 
     @staticmethod
-    def _rows(rows, height):
-        if rows is None:
-            return 0, height
-        try:
-            y0, y1 = (int(r) for r in rows)
-        except (TypeError, ValueError):
-            raise RtbenchError(f"rows must be (first, end), got {rows!r}") from None
-        if not 0 <= y0 < y1 <= height:
-            raise RtbenchError(f"rows {y0}..{y1} not inside the image's 0..{height}")
-        return y0, y1
-
-    @staticmethod
     def params(prep, camera) -> np.ndarray:
         """struct FrameParams of fast.cu: the camera's 20 floats, eps, albedo, ambient, background."""
         s = prep.scene
@@ -322,7 +310,7 @@ class FastBackend(Backend):
         import cupy
 
         width, height = check_resolution(width, height)
-        y0, y1 = self._rows(rows, height)
+        y0, y1 = row_range(rows, height)
         n = (y1 - y0) * width
         b = {"width": width, "height": height, "y0": y0, "rows": y1 - y0,
              "params": to_device(self.params(prep, camera), "frame parameters"),

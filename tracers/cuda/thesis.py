@@ -27,7 +27,7 @@ from harness.camera import AMBIENT, BACKGROUND, check_resolution
 from harness.errors import RtbenchError
 
 from ..base import Backend, Frame, Hits, Prepared
-from . import alloc, device_info, load_module, to_device
+from . import alloc, device_info, load_module, row_range, to_device
 from . import unavailable as _unavailable
 
 F32 = np.float32
@@ -125,18 +125,6 @@ class ThesisBackend(Backend):
         d = prep.data
         return (d["bounds"], d["info"], d["index"], d["verts"], d["faces"])
 
-    @staticmethod
-    def _rows(rows, height):
-        if rows is None:
-            return 0, height
-        try:
-            y0, y1 = (int(r) for r in rows)
-        except (TypeError, ValueError):
-            raise RtbenchError(f"rows must be (first, end), got {rows!r}") from None
-        if not 0 <= y0 < y1 <= height:
-            raise RtbenchError(f"rows {y0}..{y1} not inside the image's 0..{height}")
-        return y0, y1
-
     def _frame_args(self, prep, cam, width, height, y0, n_rows, out, heat=None):
         args = (*self._scene_args(prep), cam, I32(width), I32(height), I32(y0), I32(n_rows),
                 *frame_scalars(prep.scene), out)
@@ -146,7 +134,7 @@ class ThesisBackend(Backend):
         """Launch the frame kernel and leave the image on the GPU: returns (device uchar4 image
         (rows, width, 4), alpha = hit | shadow << 1), kernel ms from CUDA events)."""
         width, height = check_resolution(width, height)
-        y0, y1 = self._rows(rows, height)
+        y0, y1 = row_range(rows, height)
         bx, by, _ = self._block()
         cam = to_device(camera.params(), "camera parameters")
         out = alloc((y1 - y0, width, 4), np.uint8, f"a {width}x{y1 - y0} image")
@@ -178,7 +166,7 @@ class ThesisBackend(Backend):
     def _count_frame(self, prep, camera, width, height, rows):
         """The -DCOUNTERS build of the same frame: per-pixel (nodes, tris), summed on the GPU."""
         width, height = check_resolution(width, height)
-        y0, y1 = self._rows(rows, height)
+        y0, y1 = row_range(rows, height)
         bx, by, _ = self._block()
         cam = to_device(camera.params(), "camera parameters")
         out = alloc((y1 - y0, width, 4), np.uint8, f"a {width}x{y1 - y0} image")
@@ -239,7 +227,7 @@ class ThesisBackend(Backend):
     def rays_gpu(self, camera, width, height, rows=None):
         """The primary rays exactly as the frame kernel makes them, as host (N,3) arrays (tests)."""
         width, height = check_resolution(width, height)
-        y0, y1 = self._rows(rows, height)
+        y0, y1 = row_range(rows, height)
         bx, by, _ = self._block()
         n = (y1 - y0) * width
         cam = to_device(camera.params(), "camera parameters")
