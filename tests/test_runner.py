@@ -256,3 +256,39 @@ def test_block_size_on_a_stand_in_gpu_backend(tmp_path, monkeypatch):
     assert set(bs.block) == {"8x8", "32x4"} and bs.vs_best.min() == 1.0
     assert (out / "figures" / "fig_block_size.png").is_file()
     assert results.read_json(out / "metadata.json")["backends"] == ["numba", "cuda-thesis"]
+
+
+def test_sigkill_at_random_moments_never_corrupts_and_resume_completes(tmp_path):
+    """Issue 7: a run killed with SIGKILL (several times, at seeded random moments) leaves a
+    readable folder, and the next run completes only the missing cells."""
+    import os
+    import random
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    exp = tiny(tmp_path, TINY.replace('["32x24", "48x32"]', '["32x24", "48x32", "64x48", "80x60", "96x72"]'), "kill")
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "harness.cli", "run", exp, "--backends", "numba", "--out", str(out)]
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    rng = random.Random(7)
+    for _ in range(3):
+        p = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        time.sleep(rng.uniform(1.0, 4.0))
+        p.send_signal(signal.SIGKILL)
+        p.wait()
+        for f in out.rglob("*.json"):
+            json.loads(f.read_text())  # whole files only
+        if (out / "samples.csv").exists():
+            pd.read_csv(out / "samples.csv")
+    done_before = len(list((out / "cells").glob("*.json"))) if (out / "cells").exists() else 0
+    r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    cells = list((out / "cells").glob("*.json"))
+    assert len(cells) == 2 * 5
+    df = pd.read_csv(out / "samples.csv")
+    assert len(df) == 2 * 5 * 2 and not df.duplicated(["scene", "width", "height", "repeat"]).any()
+    meta = json.loads((out / "metadata.json").read_text())
+    assert meta["end"]
+    assert done_before <= len(cells)
