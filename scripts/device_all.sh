@@ -28,7 +28,7 @@ step() {  # step NAME SECONDS CMD...: run CMD with at most SECONDS (and never pa
 }
 for s in "$@"; do
   case $s in
-    check) step check 120 python3 scripts/gpu_check.py --out results/gpu-check/report.json --budget 105 --pytest-timeout 60 --frames 5 ;;
+    check) step check ${CHECK_S:-120} python3 scripts/gpu_check.py --out results/gpu-check/report.json --budget $(( ${CHECK_S:-120} - 15 )) --pytest-timeout 60 --frames 5 ;;
     run-quick) step run-quick 160 python3 -m harness.cli run all --quick --out "${RUN}-quick" ;;
     fast) step fast 70 python3 scripts/bench_fast.py --out results/fast-kernel/bench.json --repeats 30 ;;
     profile) step profile 70 python3 -m harness.cli profile --scene cow --backend cuda-thesis,cuda --width 1024 --height 768 --out results/profile ;;
