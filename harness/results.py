@@ -128,7 +128,8 @@ def _git_commit() -> dict:
             return {"commit": head.stdout.strip(), "dirty": bool(dirty.stdout.strip())}
     except (OSError, subprocess.SubprocessError):
         pass
-    return {"commit": None, "dirty": None}
+    # A copy of the tree without .git (the device machine): the caller names the commit.
+    return {"commit": os.environ.get("RTBENCH_COMMIT"), "dirty": None}
 
 
 def gpu_info() -> dict | None:
