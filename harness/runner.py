@@ -166,6 +166,9 @@ def _more_kinds():
     from . import peer_kinds  # issue 5: peers and scaling
 
     KINDS["peers"] = peer_kinds.kind_peers
+    from .profile import kind_profile  # issue 6: ncu, as `rtbench profile` does
+
+    KINDS["profile"] = kind_profile
 
 
 _more_kinds()

@@ -370,3 +370,19 @@ def test_real_ncu_on_the_gpu(tmp_path):
     assert [prof.short_name(r["kernel"]) for r in recs if prof.is_frame_kernel(r["kernel"])] == ["render"]
     for f in ("kernels.csv", "flops.csv", "stalls.csv", "instructions.csv", "bytes_per_ray.csv", "summary.md"):
         assert (tmp_path / f).is_file(), f
+
+
+def test_runner_profile_kind_without_ncu_is_a_skip_not_a_failure(tmp_path, monkeypatch):
+    from types import SimpleNamespace
+
+    from harness import runner
+
+    def no_ncu():
+        raise RtbenchError("Nsight Compute (ncu) not found")
+
+    monkeypatch.setattr(prof, "find_ncu", no_ncu)
+    cell = SimpleNamespace(experiment="profile", backend="cuda-thesis", scene="cow", width=1024, height=768)
+    out = runner.KINDS["profile"](SimpleNamespace(cell=cell, out=tmp_path))
+    (row,) = out["profile"]
+    assert row["status"].startswith("skipped: ") and "ncu" in row["status"]
+    assert not (tmp_path / "profile").exists()

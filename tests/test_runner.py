@@ -37,7 +37,7 @@ def test_every_shipped_experiment_loads_and_all_expands():
     for n in ("a1-planes", "a2-objects", "flop-budget", "block-size", "embree-regression", "all"):
         assert n in names
     members = [s["name"] for s in exps.expand(["all"])]
-    assert members == ["a1-planes", "a2-objects", "flop-budget", "block-size", "embree-regression", "peers", "scaling"]
+    assert members == ["a1-planes", "a2-objects", "flop-budget", "block-size", "embree-regression", "peers", "scaling", "profile"]
     full, quick = exps.load("a1-planes"), exps.load("a1-planes", quick=True)
     assert "plane:8388608" in full["scenes"] and "plane:8388608" not in quick["scenes"]
     assert quick["repeats"] < full["repeats"]
