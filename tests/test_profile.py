@@ -376,6 +376,7 @@ def test_runner_profile_kind_without_ncu_is_a_skip_not_a_failure(tmp_path, monke
     from types import SimpleNamespace
 
     from harness import runner
+    from harness.errors import RtbenchError
 
     def no_ncu():
         raise RtbenchError("Nsight Compute (ncu) not found")
