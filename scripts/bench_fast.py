@@ -133,6 +133,7 @@ def main(argv=None):
     from harness import shading
     from harness.bvh.flatten import to_node64
     from harness.bvh.stats import sah_cost
+    from tracers.cuda import upload_rays
     from harness.camera import frame
     from harness.compare import compare
     from harness.scenes import load_scene
@@ -289,8 +290,8 @@ def main(argv=None):
             rows = {}
             for name in args.ray_variants.split(","):
                 be = FastBackend(variant=name, count=False)
-                prim = time_trace(be, prep, be.upload_rays(o, d, None), False, args.repeats)
-                shad = time_trace(be, prep, be.upload_rays(so, sd, st), True, args.repeats)
+                prim = time_trace(be, prep, upload_rays(o, d, None), False, args.repeats)
+                shad = time_trace(be, prep, upload_rays(so, sd, st), True, args.repeats)
                 rows[name] = {"primary": dict(prim, rays=len(o), grays_per_s=len(o) / prim["median_ms"] / 1e6),
                               "shadow": dict(shad, rays=len(so), grays_per_s=len(so) / shad["median_ms"] / 1e6)}
                 log("rays", s, name, f"primary {rows[name]['primary']['grays_per_s']:.2f} Grays/s",

@@ -65,6 +65,18 @@ class Backend:
         (the same rays as in the full frame, so a split frame reassembles byte for byte)."""
         raise NotImplementedError
 
+    def warm_up(self) -> None:
+        """One triangle prepared, rendered and shadow-traced, so that the one-time costs of the
+        process (context, module or pipeline compilation, first allocations) land here, not in
+        the first scene's build_ms/mem_bytes or its first frame."""
+        from harness.camera import frame
+        from harness.scenes import from_arrays
+
+        s = from_arrays("warm-up", [[-1, -1, 0], [1, -1, 0], [0, 1, 0]], [[0, 1, 2]])
+        prep = self.prepare(s)
+        self.render(prep, frame(s, 8, 8), 8, 8)
+        self.occluded(prep, np.zeros((1, 3), np.float32), np.array([[0, 0, 1]], np.float32), np.ones(1, np.float32))
+
     def close(self) -> None:
         pass
 

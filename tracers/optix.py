@@ -7,7 +7,7 @@ prim_index, prim_uv: Moeller-Trumbore's u, v, the same convention as ours); shad
 in Dr.Jit, so primary trace, shading, shadow trace and the packed RGB+flags output become one
 OptiX launch. Times are the GPU time of the launches from Dr.Jit's kernel history (CUDA events),
 inputs made resident before the timed region. One-time costs (OptiX context and pipeline, first
-kernels) are paid when the backend is made (_warm_up); warm-up frames absorb any recompile.
+kernels) are paid when the backend is made (Backend.warm_up); warm-up frames absorb any recompile.
 
 ``OptixBackend(variant="llvm_ad_rgb")`` runs the same code on the CPU (Mitsuba's Embree path):
 the tests use it where there is no GPU.
@@ -88,19 +88,7 @@ class OptixBackend(Backend):
             raise RtbenchError(f"mitsuba variant '{variant}' unavailable: {str(e).splitlines()[0][:120]}") from None
         self.variant = variant
         self.gpu = variant.startswith("cuda")
-        self._warm_up()
-
-    def _warm_up(self):
-        """One triangle prepared, traced and rendered: the one-time costs of the process (context,
-        module or pipeline compilation, first allocations) land here, not in the first scene's
-        build_ms/mem_bytes or the first frame."""
-        from harness.camera import frame
-        from harness.scenes import from_arrays
-
-        s = from_arrays("warm-up", [[-1, -1, 0], [1, -1, 0], [0, 1, 0]], [[0, 1, 2]])
-        prep = self.prepare(s)
-        self.render(prep, frame(s, 8, 8), 8, 8)
-        self.occluded(prep, np.zeros((1, 3), F32), np.array([[0, 0, 1]], F32), np.ones(1, F32))
+        self.warm_up()
 
     def describe(self):
         return {"mitsuba": mi.__version__, "drjit": dr.__version__, "variant": self.variant}

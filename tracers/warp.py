@@ -5,7 +5,7 @@ kept on the GPU). Warp 1.2.0 has no any-hit query, so shadow rays are closest-hi
 at the light (max_t = distance), which answers the same visibility question. The frame kernel
 mirrors harness/shading.py step by step. Times are CUDA events around the launches, so
 ``frame_ms``/``trace_ms`` are GPU time; the kernels are compiled and loaded when the backend
-is made (_warm_up), not in a measured build or frame.
+is made (Backend.warm_up), not in a measured build or frame.
 
 Warp's barycentrics weight the corners (a, b, c); ours are Moeller-Trumbore's (u on corner 1,
 v on corner 2), so u = warp.v and v = 1 - warp.u - warp.v.
@@ -156,19 +156,7 @@ class WarpBackend(Backend):
         # "cpu" runs the same kernels through Warp's LLVM backend (tests without a GPU).
         self.device = wp.get_device(device or ("cuda:0" if wp.get_cuda_device_count() else "cpu"))
         self.gpu = self.device.is_cuda
-        self._warm_up()
-
-    def _warm_up(self):
-        """One triangle prepared, traced and rendered: the one-time costs of the process (context,
-        module or pipeline compilation, first allocations) land here, not in the first scene's
-        build_ms/mem_bytes or the first frame."""
-        from harness.camera import frame
-        from harness.scenes import from_arrays
-
-        s = from_arrays("warm-up", [[-1, -1, 0], [1, -1, 0], [0, 1, 0]], [[0, 1, 2]])
-        prep = self.prepare(s)
-        self.render(prep, frame(s, 8, 8), 8, 8)
-        self.occluded(prep, np.zeros((1, 3), F32), np.array([[0, 0, 1]], F32), np.ones(1, F32))
+        self.warm_up()
 
     def describe(self):
         return {"warp": wp.config.version, "device": self.device.name, "alias": self.device.alias}

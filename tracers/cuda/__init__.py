@@ -122,3 +122,16 @@ def row_range(rows, height: int) -> tuple[int, int]:
     if not 0 <= y0 < y1 <= height:
         raise RtbenchError(f"rows {y0}..{y1} not inside the image's 0..{height}")
     return y0, y1
+
+
+def upload_rays(origins, dirs, tmax):
+    """Rays to the GPU as float32 (N, 3) origins and directions and (N,) tmax (inf when None)."""
+    import numpy as np
+
+    o = np.ascontiguousarray(origins, np.float32).reshape(-1, 3)
+    d = np.ascontiguousarray(dirs, np.float32).reshape(-1, 3)
+    n = len(o)
+    if d.shape != o.shape:
+        raise RtbenchError(f"origins {o.shape} and directions {d.shape} differ in shape")
+    tm = np.full(n, np.inf, np.float32) if tmax is None else np.array(np.broadcast_to(tmax, (n,)), np.float32)
+    return to_device(o, f"{n} ray origins"), to_device(d, f"{n} ray directions"), to_device(tm, "ray tmax")

@@ -38,7 +38,7 @@ from harness.camera import AMBIENT, BACKGROUND, check_resolution
 from harness.errors import RtbenchError
 
 from ..base import Backend, Frame, Hits, Prepared
-from . import alloc, device_info, load_module, row_range, to_device
+from . import alloc, device_info, load_module, row_range, to_device, upload_rays
 from . import unavailable as _unavailable
 
 F32 = np.float32
@@ -413,15 +413,6 @@ class FastBackend(Backend):
 
     # ---------------------------------------------------------------- rays
 
-    def upload_rays(self, origins, dirs, tmax):
-        o = np.ascontiguousarray(origins, F32).reshape(-1, 3)
-        d = np.ascontiguousarray(dirs, F32).reshape(-1, 3)
-        n = len(o)
-        if d.shape != o.shape:
-            raise RtbenchError(f"origins {o.shape} and directions {d.shape} differ in shape")
-        tm = np.full(n, np.inf, F32) if tmax is None else np.array(np.broadcast_to(tmax, (n,)), F32)
-        return to_device(o, f"{n} ray origins"), to_device(d, f"{n} ray directions"), to_device(tm, "ray tmax")
-
     def trace_buffers(self, n: int, counters: bool = False) -> tuple:
         out = (alloc(n, F32, "hit distances"), alloc(n, I32, "hit triangles"), alloc(n, F32, "hit u"),
                alloc(n, F32, "hit v"))
@@ -439,7 +430,7 @@ class FastBackend(Backend):
     def _trace(self, prep, origins, dirs, tmax, any_hit):
         import cupy
 
-        rays = self.upload_rays(origins, dirs, tmax)
+        rays = upload_rays(origins, dirs, tmax)
         n = rays[0].shape[0]
         out = self.trace_buffers(n)
         self._scene_args(prep)

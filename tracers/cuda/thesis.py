@@ -27,7 +27,7 @@ from harness.camera import AMBIENT, BACKGROUND, check_resolution
 from harness.errors import RtbenchError
 
 from ..base import Backend, Frame, Hits, Prepared
-from . import alloc, device_info, load_module, row_range, to_device
+from . import alloc, device_info, load_module, row_range, to_device, upload_rays
 from . import unavailable as _unavailable
 
 F32 = np.float32
@@ -195,17 +195,9 @@ class ThesisBackend(Backend):
         end.record()
         return (t, tri, u, v, *extra), _gpu_ms(start, end)
 
-    def _upload_rays(self, origins, dirs, tmax):
-        o = np.ascontiguousarray(origins, F32).reshape(-1, 3)
-        d = np.ascontiguousarray(dirs, F32).reshape(-1, 3)
-        n = len(o)
-        if d.shape != o.shape:
-            raise RtbenchError(f"origins {o.shape} and directions {d.shape} differ in shape")
-        tm = np.full(n, np.inf, F32) if tmax is None else np.array(np.broadcast_to(tmax, (n,)), F32)
-        return to_device(o, f"{n} ray origins"), to_device(d, f"{n} ray directions"), to_device(tm, "ray tmax")
 
     def trace(self, prep, origins, dirs, tmax=None):
-        o, d, tm = self._upload_rays(origins, dirs, tmax)
+        o, d, tm = upload_rays(origins, dirs, tmax)
         n = o.shape[0]
         if n == 0:
             e = np.empty(0, F32)
@@ -218,7 +210,7 @@ class ThesisBackend(Backend):
         return Hits(t.get(), tri.get(), u.get(), v.get(), nv, nt, trace_ms=ms)
 
     def occluded(self, prep, origins, dirs, tmax):
-        o, d, tm = self._upload_rays(origins, dirs, tmax)
+        o, d, tm = upload_rays(origins, dirs, tmax)
         if o.shape[0] == 0:
             return np.empty(0, bool)
         (_, tri, _, _), _ = self._launch_trace(prep, o, d, tm, True, False)
