@@ -245,10 +245,9 @@ def summarize(samples: pd.DataFrame) -> pd.DataFrame:
 
 
 def thesis_dir() -> Path | None:
-    """The thesis's CSVs: $RTBENCH_THESIS, else shared/thesis beside the checkout."""
+    """The thesis's CSVs: $RTBENCH_THESIS, else the copy shipped in harness/thesis_data."""
     env = os.environ.get(THESIS_DIR_ENV)
-    root = Path(__file__).resolve().parents[1]
-    for d in ([Path(env)] if env else []) + [root / "shared" / "thesis", root.parent / "shared" / "thesis"]:
+    for d in ([Path(env)] if env else []) + [Path(__file__).parent / "thesis_data"]:
         if (d / "table_a1_planes_fps.csv").is_file():
             return d
     return None

@@ -90,9 +90,8 @@ def test_table_a2_and_5_1_camera_usable():
 
 
 def test_thesis_tables_found_and_typed():
-    th = results.thesis_tables()
-    if not th:
-        pytest.skip("the thesis's CSVs are not beside this checkout (set RTBENCH_THESIS)")
+    th = results.thesis_tables()  # shipped in harness/thesis_data: always there
+    assert th, "the thesis's tables ship with the package"
     assert th["a1"].loc[8, "320x240"] == pytest.approx(162.99)
     assert np.isnan(th["a1"].loc[32768, "640x480"])
     assert th["a2"].loc["1680x1050", "cow_fps"] == pytest.approx(1.33)
