@@ -4,6 +4,13 @@ one GPU, and a check that every split image equals the one-GPU image byte for by
 a sweep through Dask (one worker per GPU) checked against the same sweep in one process.
 Everything goes into one JSON file with the machine's metadata.
 
+The device machines have no Dask: carry its wheels (git-ignored folder .whl-dask, ~3 MB), made with
+    pip download --no-deps --only-binary=:all: --python-version 3.12 --implementation cp \
+        --platform manylinux_2_28_x86_64 --platform manylinux2014_x86_64 -d .whl-dask \
+        dask distributed partd locket tblib tornado zict cloudpickle
+and installed there with `pip install --no-index --no-deps --target /tmp/site-dask .whl-dask/*.whl`
+(scripts/device_all.sh does this when the folder is carried).
+
     python3 scripts/multigpu_run.py --gpus all --out multigpu.json
     python3 scripts/multigpu_run.py --gpus 1 --dask-sweep a2-objects --out multigpu-1gpu.json
     python3 scripts/multigpu_run.py --fake 2 --resolutions 64x48 --out /tmp/t.json   # CPU, no GPU
