@@ -23,6 +23,13 @@ from embreex.mesh_construction import TriangleMesh  # noqa: E402
 CHUNK = 1 << 15
 
 
+def _embree_version() -> str:
+    """The Embree library's own version, which embreex's device prints ("Embree version: 4.4.0")."""
+    from embreex.rtcore import EmbreeDevice
+
+    return repr(EmbreeDevice()).split(":")[-1].strip() or "?"
+
+
 class EmbreeBackend(Backend):
     name = "embree"
     kind = "cpu"
@@ -32,7 +39,7 @@ class EmbreeBackend(Backend):
         self.pool = ThreadPoolExecutor(self.threads)
 
     def describe(self):
-        return {"embreex": version("embreex"), "threads": self.threads}
+        return {"embree": _embree_version(), "embreex": version("embreex"), "threads": self.threads}
 
     def prepare(self, scene, bvh=None, builder="binned"):
         with Timer() as tm:
