@@ -77,9 +77,22 @@ def device_info(device_id: int = 0) -> dict:
         "memory_free_bytes": int(free),
         "fp32_peak_gflops": 2.0 * lanes * sms * clock_khz / 1e6,
         "driver": cupy.cuda.runtime.driverGetVersion(),
+        "nvidia_driver": _nvidia_driver(),
         "cuda_runtime": cupy.cuda.runtime.runtimeGetVersion(),
         "cupy": cupy.__version__,
     }
+
+
+def _nvidia_driver() -> str | None:
+    """The kernel driver's version as nvidia-smi prints it (cupy only knows the CUDA API level)."""
+    import subprocess
+
+    try:
+        r = subprocess.run(["nvidia-smi", "--query-gpu=driver_version", "--format=csv,noheader"],
+                           capture_output=True, text=True, timeout=10)
+        return r.stdout.splitlines()[0].strip() if r.returncode == 0 and r.stdout else None
+    except (OSError, subprocess.SubprocessError):
+        return None
 
 
 def to_device(arr, what: str):
