@@ -148,3 +148,18 @@ def upload_rays(origins, dirs, tmax):
         raise RtbenchError(f"origins {o.shape} and directions {d.shape} differ in shape")
     tm = np.full(n, np.inf, np.float32) if tmax is None else np.array(np.broadcast_to(tmax, (n,)), np.float32)
     return to_device(o, f"{n} ray origins"), to_device(d, f"{n} ray directions"), to_device(tm, "ray tmax")
+
+
+def events():
+    """A start and an end CUDA event: every GPU time rtbench reports is measured between two."""
+    import cupy
+
+    return cupy.cuda.Event(), cupy.cuda.Event()
+
+
+def gpu_ms(start, end) -> float:
+    """Milliseconds between two recorded events, once the end one has happened."""
+    import cupy
+
+    end.synchronize()
+    return float(cupy.cuda.get_elapsed_time(start, end))

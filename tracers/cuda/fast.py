@@ -38,7 +38,7 @@ from harness.camera import AMBIENT, BACKGROUND, check_resolution
 from harness.errors import RtbenchError
 
 from ..base import Backend, Frame, Hits, Prepared
-from . import alloc, device_info, load_module, row_range, to_device, upload_rays
+from . import alloc, device_info, events, gpu_ms, load_module, row_range, to_device, upload_rays
 from . import unavailable as _unavailable
 
 F32 = np.float32
@@ -132,13 +132,6 @@ def to_wide4(nodes: np.ndarray) -> np.ndarray:
             out["hi" + ax][:, j] = np.where(ok, nodes["bmax"][kk, a], np.inf)
         out["child"][:, j] = np.where(~ok, 0, np.where(inner[kk], widx[kk], ~lf[kk]))
     return out
-
-
-def _gpu_ms(start, end) -> float:
-    import cupy
-
-    end.synchronize()
-    return float(cupy.cuda.get_elapsed_time(start, end))
 
 
 class FastBackend(Backend):
@@ -374,17 +367,15 @@ class FastBackend(Backend):
 
     def frame_gpu(self, prep, camera, width, height, rows=None):
         """One timed frame left on the GPU: (buffers, frame ms from CUDA events)."""
-        import cupy
-
         b = self.frame_buffers(prep, camera, width, height, rows)
         self._scene_args(prep)
-        start, end = cupy.cuda.Event(), cupy.cuda.Event()
+        start, end = events()
         b["ctr"].fill(0)
         self.gate()
         start.record()
         self.launch_frame(prep, b, reset=False)
         end.record()
-        return b, _gpu_ms(start, end)
+        return b, gpu_ms(start, end)
 
     def render(self, prep, camera, width, height, rows=None):
         t0 = time.perf_counter()
@@ -428,18 +419,16 @@ class FastBackend(Backend):
                                          (nodes, tris, o, d, tm, I32(n), I32(int(any_hit)), *out))
 
     def _trace(self, prep, origins, dirs, tmax, any_hit):
-        import cupy
-
         rays = upload_rays(origins, dirs, tmax)
         n = rays[0].shape[0]
         out = self.trace_buffers(n)
         self._scene_args(prep)
-        start, end = cupy.cuda.Event(), cupy.cuda.Event()
+        start, end = events()
         self.gate()
         start.record()
         self.launch_trace(prep, rays, out, any_hit)
         end.record()
-        ms = _gpu_ms(start, end)
+        ms = gpu_ms(start, end)
         nv = nt = None
         if self.count and not any_hit:
             cnt = self.trace_buffers(n, counters=True)

@@ -27,7 +27,7 @@ from harness.camera import AMBIENT, BACKGROUND, check_resolution
 from harness.errors import RtbenchError
 
 from ..base import Backend, Frame, Hits, Prepared
-from . import alloc, device_info, load_module, row_range, to_device, upload_rays
+from . import alloc, device_info, events, gpu_ms, load_module, row_range, to_device, upload_rays
 from . import unavailable as _unavailable
 
 F32 = np.float32
@@ -38,19 +38,6 @@ KERNELS = ("render", "trace", "rays")
 
 def unavailable() -> str | None:
     return _unavailable()
-
-
-def _gpu_ms(start, end) -> float:
-    import cupy
-
-    end.synchronize()
-    return float(cupy.cuda.get_elapsed_time(start, end))
-
-
-def _events():
-    import cupy
-
-    return cupy.cuda.Event(), cupy.cuda.Event()
 
 
 def host_arrays(scene, bvh) -> dict:
@@ -139,11 +126,11 @@ class ThesisBackend(Backend):
         cam = to_device(camera.params(), "camera parameters")
         out = alloc((y1 - y0, width, 4), np.uint8, f"a {width}x{y1 - y0} image")
         grid = (-(-width // bx), -(-(y1 - y0) // by), 1)
-        start, end = _events()
+        start, end = events()
         start.record()
         self._kernel("render")(grid, (bx, by, 1), self._frame_args(prep, cam, width, height, y0, y1 - y0, out))
         end.record()
-        return out, _gpu_ms(start, end)
+        return out, gpu_ms(start, end)
 
     def render(self, prep, camera, width, height, rows=None):
         t0 = time.perf_counter()
@@ -172,12 +159,12 @@ class ThesisBackend(Backend):
         out = alloc((y1 - y0, width, 4), np.uint8, f"a {width}x{y1 - y0} image")
         heat = alloc((y1 - y0, width, 2), np.int32, "the counters")
         grid = (-(-width // bx), -(-(y1 - y0) // by), 1)
-        start, end = _events()
+        start, end = events()
         start.record()
         self._kernel("render", True)(grid, (bx, by, 1),
                                      self._frame_args(prep, cam, width, height, y0, y1 - y0, out, heat))
         end.record()
-        ms = _gpu_ms(start, end)
+        ms = gpu_ms(start, end)
         sums = heat.sum(axis=(0, 1), dtype=np.int64).get()
         return (heat[:, :, 0] + heat[:, :, 1]).get(), int(sums[0]), int(sums[1]), ms
 
@@ -189,11 +176,11 @@ class ThesisBackend(Backend):
         v = alloc(n, F32, "hit v")
         extra = (alloc(n, I32, "node counters"), alloc(n, I32, "triangle counters")) if counters else ()
         args = (*self._scene_args(prep), o, d, tm, I32(n), I32(1 if any_hit else 0), t, tri, u, v, *extra)
-        start, end = _events()
+        start, end = events()
         start.record()
         self._kernel("trace", counters)((-(-n // TRACE_BLOCK), 1, 1), (TRACE_BLOCK, 1, 1), args)
         end.record()
-        return (t, tri, u, v, *extra), _gpu_ms(start, end)
+        return (t, tri, u, v, *extra), gpu_ms(start, end)
 
 
     def trace(self, prep, origins, dirs, tmax=None):
