@@ -11,7 +11,7 @@ set -u
 cd "$(dirname "$0")/.."
 RUN=${RTBENCH_RUN:-results/gpu-full}
 mkdir -p /tmp/site /tmp/site-dask
-for a in .wheels/*.tar.xz; do tar -xJf "$a" -C /tmp/site; done
+for a in ${WHEELS:-.wheels}/*.tar.xz; do tar -xJf "$a" -C /tmp/site; done
 if ls .whl-dask/*.whl >/dev/null 2>&1; then
   python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --target /tmp/site-dask .whl-dask/*.whl
 fi
@@ -28,12 +28,12 @@ step() {  # step NAME SECONDS CMD...: run CMD with at most SECONDS (and never pa
 }
 for s in "$@"; do
   case $s in
-    check) step check ${CHECK_S:-120} python3 scripts/gpu_check.py --out results/gpu-check/report.json --budget $(( ${CHECK_S:-120} - 15 )) --pytest-timeout 60 --frames 5 ;;
+    check) step check ${CHECK_S:-120} python3 scripts/gpu_check.py --out results/gpu-check/report.json --budget $(( ${CHECK_S:-120} - 15 )) --pytest-timeout $(( ${CHECK_S:-120} - 100 )) --frames 5 ;;
     run-quick) step run-quick 160 python3 -m harness.cli run all --quick --out "${RUN}-quick" ;;
-    fast) step fast 70 python3 scripts/bench_fast.py --out results/fast-kernel/bench.json --repeats 30 ;;
+    fast) step fast ${FAST_S:-70} python3 scripts/bench_fast.py --out results/fast-kernel/bench.json --repeats 30 ;;
     profile) step profile 70 python3 -m harness.cli profile --scene cow --backend cuda-thesis,cuda --width 1024 --height 768 --out results/profile ;;
     run) step run 600 python3 -m harness.cli run all --out "$RUN" ;;
-    multigpu) step multigpu 150 python3 scripts/multigpu_run.py --gpus 1 --models .models --dask-sweep a2-objects --out results/multigpu/one-gpu.json ;;
+    multigpu) step multigpu ${MULTI_S:-150} python3 scripts/multigpu_run.py --gpus 1 --models .models --dask-sweep a2-objects --out results/multigpu/one-gpu.json ;;
     *) echo "unknown step $s" ;;
   esac
 done
