@@ -34,6 +34,7 @@ class Scene:
     color: tuple = DEFAULT_COLOR
     source: str = ""
     _tri: np.ndarray | None = field(default=None, repr=False)
+    _cache: dict = field(default_factory=dict, repr=False)  # bounds, ray_epsilon: O(V), asked per frame
 
     @property
     def n_triangles(self) -> int:
@@ -48,7 +49,9 @@ class Scene:
 
     @property
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        return self.vertices.min(axis=0), self.vertices.max(axis=0)
+        if "bounds" not in self._cache:
+            self._cache["bounds"] = (self.vertices.min(axis=0), self.vertices.max(axis=0))
+        return self._cache["bounds"]
 
     @property
     def ray_epsilon(self) -> float:
@@ -57,10 +60,12 @@ class Scene:
         The second term is 2 float32 ulps at the farthest vertex: a hit point p = o + t d and
         the offset origin are each rounded (about 0.9 ulp along the normal each), so less gives
         acne far from the origin and more only adds leaks (tests/test_numerics.py measures it)."""
-        lo, hi = self.bounds
-        diag = float(np.linalg.norm(hi.astype(np.float64) - lo))
-        far = float(np.abs(self.vertices).max())
-        return 1e-4 * diag + 2.0 * far * float(np.finfo(np.float32).eps)
+        if "eps" not in self._cache:
+            lo, hi = self.bounds
+            diag = float(np.linalg.norm(hi.astype(np.float64) - lo))
+            far = float(np.abs(self.vertices).max())
+            self._cache["eps"] = 1e-4 * diag + 2.0 * far * float(np.finfo(np.float32).eps)
+        return self._cache["eps"]
 
     def transformed(self, scale: float = 1.0, offset=(0.0, 0.0, 0.0)) -> "Scene":
         v = (self.vertices.astype(np.float64) * scale + np.asarray(offset, np.float64)).astype(np.float32)

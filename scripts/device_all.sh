@@ -24,7 +24,10 @@ step() {  # step NAME SECONDS CMD...: run CMD with at most SECONDS (and never pa
   local l; l=$(left); (( s > l )) && s=$l
   if (( s < 20 )); then echo "== $name: skipped, ${l}s left"; return; fi
   echo "== $name (${s}s at most, ${l}s left) $(date -u +%T)"
-  timeout "$s" "$@"; echo "== $name: exit $? after $(( $(date +%s) - t0 ))s"
+  # each step's output also lands in the bundle, so a number can be traced to its log
+  mkdir -p results/device-logs
+  timeout "$s" "$@" 2>&1 | tee "results/device-logs/$name-$(date -u +%Y%m%dT%H%M%S)-${RTBENCH_COMMIT:0:7}.log"
+  echo "== $name: exit ${PIPESTATUS[0]} after $(( $(date +%s) - t0 ))s"
 }
 for s in "$@"; do
   case $s in

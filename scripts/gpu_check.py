@@ -334,9 +334,9 @@ def main(argv=None) -> int:
         else:
             ok = False
         # the rest of the suite's gpu-marked tests (other backends' interface tests): informational
-        if not a.quick and (rest := left("pytest suite_gpu", 300)) is not None:
+        if not a.quick and (rest := left("pytest suite_gpu", 150)) is not None:
             report["pytest"]["suite_gpu"] = run_pytest(["tests", "-m", "gpu", *[f"--ignore={f}" for f in files]],
-                                                       min(a.pytest_timeout, rest - 240))
+                                                       min(a.pytest_timeout, rest - 90))
             report["pytest"]["suite_gpu"]["informational"] = True
         for k, r in report["pytest"].items():
             print(f"pytest {k}: rc {r['returncode']} {r['counts']} in {r['seconds']:.0f} s", flush=True)

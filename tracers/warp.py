@@ -171,10 +171,27 @@ class WarpBackend(Backend):
         e0 = wp.Event(self.device, enable_timing=True)
         e1 = wp.Event(self.device, enable_timing=True)
         with wp.ScopedDevice(self.device):
+            self._gate()
             wp.record_event(e0)
             fn()
             wp.record_event(e1)
         return float(wp.get_event_elapsed_time(e0, e1))
+
+    def _gate(self):
+        """The same GPU-side wait the CUDA backends queue before their timed launches, on Warp's
+        stream: the events then time Warp's kernels, not wp.launch's host work (as for `cuda`)."""
+        if getattr(self, "_gate_ok", None) is None:
+            from .cuda import unavailable
+
+            self._gate_ok = unavailable() is None  # needs cupy; without it, launches are timed as they come
+        stream = getattr(getattr(self.device, "stream", None), "cuda_stream", None)
+        if self._gate_ok and stream is not None:
+            import cupy
+
+            from .cuda import gate
+
+            with cupy.cuda.Device(self.device.ordinal), cupy.cuda.ExternalStream(int(stream)):
+                gate()
 
     def _array(self, a, dtype, what):
         try:

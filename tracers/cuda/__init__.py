@@ -150,6 +150,17 @@ def upload_rays(origins, dirs, tmax):
     return to_device(o, f"{n} ray origins"), to_device(d, f"{n} ray directions"), to_device(tm, "ray tmax")
 
 
+GATE_CYCLES = 200_000  # about 0.1 ms at H100 clocks: longer than enqueueing one frame's launches
+
+
+def gate(cycles: int = GATE_CYCLES) -> None:
+    """Queue util.cu's GPU-side wait: work launched behind it, between two events, is timed on
+    the GPU alone (the host's launch overhead and argument packing fall inside the wait)."""
+    import numpy as np
+
+    load_module("util.cu").get_function("gate")((1,), (1,), (np.int64(cycles),))
+
+
 def events():
     """A start and an end CUDA event: every GPU time rtbench reports is measured between two."""
     import cupy

@@ -682,11 +682,3 @@ extern "C" __global__ void mark_leaf_ends(const BVHNode* __restrict__ nodes, int
     int last = nodes[i].left_first + nodes[i].count - 1;
     tris[3 * last].w = __uint_as_float(__float_as_uint(tris[3 * last].w) | LAST_BIT);
 }
-
-// A GPU-side wait, queued before timed work so that the launches behind it are all enqueued
-// before the GPU reaches them (CUDA events then time the GPU, not Python's launch gaps).
-extern "C" __global__ void gate(long long cycles) {
-    long long t0 = clock64();
-    while (clock64() - t0 < cycles) {
-    }
-}

@@ -38,13 +38,13 @@ from harness.camera import AMBIENT, BACKGROUND, check_resolution
 from harness.errors import RtbenchError
 
 from ..base import Backend, Frame, Hits, Prepared
-from . import alloc, device_info, events, gpu_ms, load_module, row_range, to_device, upload_rays
+from . import GATE_CYCLES, alloc, device_info, events, gpu_ms, load_module, row_range, to_device, upload_rays
+from . import gate as _gate
 from . import unavailable as _unavailable
 
 F32 = np.float32
 I32 = np.int32
 TRACE_BLOCK = 128
-GATE_CYCLES = 200_000  # about 0.1 ms: longer than enqueueing one frame's launches
 MODES = ("mega", "split", "persistent")
 BUILDERS = ("binned", "thesis", "lbvh", "lbvh-treelet")
 
@@ -82,8 +82,11 @@ VARIANTS = {
     "wide4-nodiv-nostackt": dict(_W4, DEFER_DIV=1, STACK_T=0),
     "wide4-regs40": dict(_W4, maxrreg=40),
 }
-DEFAULT = "node64"  # fastest on every frame of the one device run (docs/fast-kernel-notes.md)
-DEFAULT_BLOCK = (8, 8)
+# results/fast-kernel/bench-2709cb3.json: 4-wide BVH without stacked entry distances, with the
+# watertight test (Embree's hit counts exactly; within 4-7% of the fastest, the non-watertight
+# wide4-nodiv-nostackt), 8x16 blocks (3% faster than 8x8 on cow and bunny). docs/fast-kernel-notes.md
+DEFAULT = "wide4-watertight-nostackt"
+DEFAULT_BLOCK = (8, 16)
 
 
 def unavailable() -> str | None:
@@ -212,7 +215,7 @@ class FastBackend(Backend):
             raise RtbenchError(f"unknown BVH builder '{builder}'; valid: {', '.join(BUILDERS)}")
         for c in (False, True):  # compile now, not inside a timed frame
             self._fn("trace_rays", c)
-        self._util("gate")
+        _gate(0)  # compile util.cu now, not inside a timed frame
         cupy.cuda.Device().synchronize()
         data = {"n_tris": scene.n_triangles}
         if bvh is None and builder.startswith("lbvh"):
@@ -296,7 +299,7 @@ class FastBackend(Backend):
         return np.concatenate([camera.params(), [s.ray_epsilon], s.color, [AMBIENT], BACKGROUND]).astype(F32)
 
     def gate(self, cycles: int = GATE_CYCLES):
-        self._util("gate")((1,), (1,), (np.int64(cycles),))
+        _gate(cycles)
 
     def frame_buffers(self, prep, camera, width, height, rows=None) -> dict:
         """Device buffers for one frame; launch_frame can then be called repeatedly (benchmarks)."""

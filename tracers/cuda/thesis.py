@@ -6,7 +6,8 @@ in the thesis's three arrays (bounds, info, triangle index list), the image writ
 buffer (see :meth:`ThesisBackend.frame_gpu`) that leaves the GPU only when rendered to a Frame.
 
 Timings: ``Prepared.timings`` = build_ms (CPU BVH), upload_ms; ``Frame.timings`` = frame_ms (the
-frame kernel, CUDA events), download_ms, end_to_end_ms (camera upload + kernel + download, wall
+frame kernel, CUDA events, queued behind a GPU-side gate so the host's launch work is not
+timed), download_ms, end_to_end_ms (camera upload + kernel + download, wall
 clock), count_ms (the counting launch, outside the others). Counters: hits and shadow rays come
 from the timed frame itself (flag bits in the image's alpha byte); nodes visited and triangles
 tested from a second launch of a build with -DCOUNTERS, so the timed kernel carries no counters.
@@ -27,7 +28,7 @@ from harness.camera import AMBIENT, BACKGROUND, check_resolution
 from harness.errors import RtbenchError
 
 from ..base import Backend, Frame, Hits, Prepared
-from . import alloc, device_info, events, gpu_ms, load_module, row_range, to_device, upload_rays
+from . import alloc, device_info, events, gate, gpu_ms, load_module, row_range, to_device, upload_rays
 from . import unavailable as _unavailable
 
 F32 = np.float32
@@ -98,6 +99,7 @@ class ThesisBackend(Backend):
         for c in (False, True):  # compile both builds now, not inside a timed frame
             for k in KERNELS:
                 self._kernel(k, c)
+        gate(0)  # util.cu compiled now too
         cupy.cuda.Device().synchronize()
         t0 = time.perf_counter()
         data = {k: to_device(v, f"the scene's {k} ({scene.name}, {scene.n_triangles} triangles)")
@@ -126,9 +128,11 @@ class ThesisBackend(Backend):
         cam = to_device(camera.params(), "camera parameters")
         out = alloc((y1 - y0, width, 4), np.uint8, f"a {width}x{y1 - y0} image")
         grid = (-(-width // bx), -(-(y1 - y0) // by), 1)
+        kernel, args = self._kernel("render"), self._frame_args(prep, cam, width, height, y0, y1 - y0, out)
         start, end = events()
+        gate()
         start.record()
-        self._kernel("render")(grid, (bx, by, 1), self._frame_args(prep, cam, width, height, y0, y1 - y0, out))
+        kernel(grid, (bx, by, 1), args)
         end.record()
         return out, gpu_ms(start, end)
 
@@ -159,10 +163,11 @@ class ThesisBackend(Backend):
         out = alloc((y1 - y0, width, 4), np.uint8, f"a {width}x{y1 - y0} image")
         heat = alloc((y1 - y0, width, 2), np.int32, "the counters")
         grid = (-(-width // bx), -(-(y1 - y0) // by), 1)
+        kernel, args = self._kernel("render", True), self._frame_args(prep, cam, width, height, y0, y1 - y0, out, heat)
         start, end = events()
+        gate()
         start.record()
-        self._kernel("render", True)(grid, (bx, by, 1),
-                                     self._frame_args(prep, cam, width, height, y0, y1 - y0, out, heat))
+        kernel(grid, (bx, by, 1), args)
         end.record()
         ms = gpu_ms(start, end)
         sums = heat.sum(axis=(0, 1), dtype=np.int64).get()
@@ -176,9 +181,11 @@ class ThesisBackend(Backend):
         v = alloc(n, F32, "hit v")
         extra = (alloc(n, I32, "node counters"), alloc(n, I32, "triangle counters")) if counters else ()
         args = (*self._scene_args(prep), o, d, tm, I32(n), I32(1 if any_hit else 0), t, tri, u, v, *extra)
+        kernel = self._kernel("trace", counters)
         start, end = events()
+        gate()
         start.record()
-        self._kernel("trace", counters)((-(-n // TRACE_BLOCK), 1, 1), (TRACE_BLOCK, 1, 1), args)
+        kernel((-(-n // TRACE_BLOCK), 1, 1), (TRACE_BLOCK, 1, 1), args)
         end.record()
         return (t, tri, u, v, *extra), gpu_ms(start, end)
 
