@@ -32,6 +32,9 @@ step() {  # step NAME SECONDS CMD...: run CMD with at most SECONDS (and never pa
 for s in "$@"; do
   case $s in
     check) step check ${CHECK_S:-120} python3 scripts/gpu_check.py --out results/gpu-check/report.json --budget $(( ${CHECK_S:-120} - 15 )) --pytest-timeout $(( ${CHECK_S:-120} - 100 )) --frames 5 ;;
+    smoke) for b in cuda-thesis cuda warp; do  # seconds: does each GPU backend still agree with Embree?
+             step "smoke-$b" 60 python3 -m harness.cli compare --backend $b --reference embree --scene cow --width 320 --height 240
+           done ;;
     run-quick) step run-quick 160 python3 -m harness.cli run all --quick --out "${RUN}-quick" ;;
     fast) step fast ${FAST_S:-70} python3 scripts/bench_fast.py --out results/fast-kernel/bench.json --repeats 30 ;;
     profile) step profile 70 python3 -m harness.cli profile --scene cow --backend cuda-thesis,cuda --width 1024 --height 768 --out results/profile ;;
