@@ -397,8 +397,10 @@ def run(names, out, backends=None, quick=False, repeats=None, models_dir=None, a
         meta["notes"] = sorted(set(meta.get("notes", [])) | set(notes))
         meta["failures"] = []
         meta["end"] = None
-        meta["skipped_backends"] = {**meta.get("skipped_backends", {}), **skipped}
         meta["backends"] = sorted(set(meta.get("backends", [])) | set(usable), key=tracers.names().index)
+        # a backend one invocation lacked and a later one ran is not skipped
+        meta["skipped_backends"] = {n: w for n, w in {**meta.get("skipped_backends", {}), **skipped}.items()
+                                    if n not in meta["backends"]}
         results.write_json(meta_path, meta)
         for n, why in skipped.items():
             stream.write(f"skipped backend {n}: {why}\n")
