@@ -62,6 +62,8 @@ def test_hits_contract(backend):
     assert h2.tri[0] == -1
     occ = backend.occluded(prep, o[[0, 0, 1]], d[[0, 0, 1]], np.array([3.9, 4.1, 100], np.float32))
     assert occ.dtype == bool and occ.tolist() == [False, True, False]
+    if backend.kind == "gpu":  # the peers experiment times shadow rays by this, not by the wall clock
+        assert getattr(backend, "last_occluded_ms", None) is not None and backend.last_occluded_ms >= 0
     # from inside, the closest hit is the shell at distance ~1 in every direction
     hi = backend.trace(prep, np.zeros((3, 3), np.float32), np.eye(3, dtype=np.float32))
     assert (hi.tri >= 0).all() and np.allclose(hi.t, 1.0, atol=0.03)

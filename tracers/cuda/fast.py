@@ -449,7 +449,7 @@ class FastBackend(Backend):
     def occluded(self, prep, origins, dirs, tmax):
         if len(origins) == 0:
             return np.empty(0, bool)
-        (_, tri, _, _, _, _), _, _, _ = self._trace(prep, origins, dirs, tmax, True)
+        (_, tri, _, _, _, _), _, _, self.last_occluded_ms = self._trace(prep, origins, dirs, tmax, True)
         return tri.get() >= 0
 
 

@@ -207,7 +207,7 @@ class ThesisBackend(Backend):
         o, d, tm = upload_rays(origins, dirs, tmax)
         if o.shape[0] == 0:
             return np.empty(0, bool)
-        (_, tri, _, _), _ = self._launch_trace(prep, o, d, tm, True, False)
+        (_, tri, _, _), self.last_occluded_ms = self._launch_trace(prep, o, d, tm, True, False)
         return tri.get() >= 0
 
     def rays_gpu(self, camera, width, height, rows=None):
