@@ -36,7 +36,7 @@ for s in "$@"; do
              step "smoke-$b" 60 python3 -m harness.cli compare --backend $b --reference embree --scene cow --width 320 --height 240
            done ;;
     run-quick) step run-quick 160 python3 -m harness.cli run all --quick --out "${RUN}-quick" ;;
-    fast) step fast ${FAST_S:-70} python3 scripts/bench_fast.py --out results/fast-kernel/bench.json --repeats 30 ;;
+    fast) step fast ${FAST_S:-70} python3 scripts/bench_fast.py --out results/fast-kernel/bench.json --repeats 30 ${FAST_ARGS:-} ;;
     profile) step profile 70 python3 -m harness.cli profile --scene cow --backend cuda-thesis,cuda --width 1024 --height 768 --out results/profile ;;
     run) step run 600 python3 -m harness.cli run ${RUN_EXP:-all} --out "$RUN" ;;
     multigpu) step multigpu ${MULTI_S:-150} python3 scripts/multigpu_run.py --gpus 1 --models .models --dask-sweep a2-objects --out results/multigpu/one-gpu.json ;;

@@ -92,7 +92,8 @@ def test_agrees_with_embree(spec, res, reference):
 # One variant per code path of fast.cu (the others combine these switches); counting builds
 # only for the default, to keep the GPU suite's compile time small.
 PATHS = ("node32", "node64", "whilewhile", "node64-nodiv", "node64-regs40", "node64-watertight", "wide4-nostackt",
-         "wide4-watertight", "node64-shadowclosest", "node64-split", "node64-persistent")
+         "wide4-watertight", "node64-shadowclosest", "node64-split", "node64-persistent",
+         "wide4-watertight-nostackt-fmaslab")
 
 
 @needs_gpu
@@ -405,3 +406,94 @@ def test_kernel_source_on_the_cpu(variant, tmp_path, reference):
     assert agree["hit_agreement"] >= compare.THRESHOLDS["hit_agreement"]
     assert agree["t_rel_err_p99"] <= compare.THRESHOLDS["t_rel_err_p99"]
     assert shading.psnr(reference.render(pr, cam, w, h).image, img) >= compare.PSNR_MIN_DB
+
+
+RAYS_DRIVER = r"""
+#include "fast.cu"
+static std::vector<char> slurp(const char* path) {
+    FILE* f = fopen(path, "rb");
+    fseek(f, 0, SEEK_END);
+    long n = ftell(f);
+    fseek(f, 0, SEEK_SET);
+    std::vector<char> b(n);
+    if (fread(b.data(), 1, n, f) != (size_t)n) exit(3);
+    fclose(f);
+    return b;
+}
+int main(int argc, char** argv) {  // nodes tris rays(o, d, tmax: 7 floats each) out(t..., tri id...)
+    std::vector<char> nodes = slurp(argv[1]), tris = slurp(argv[2]), rays = slurp(argv[3]);
+    const float* R = (const float*)rays.data();
+    int n = (int)(rays.size() / 28);
+    std::vector<float> t(n);
+    std::vector<int> k(n);
+    for (int i = 0; i < n; ++i) {
+        int nv = 0, nt = 0;
+        Ray r = make(make_float3(R[7 * i], R[7 * i + 1], R[7 * i + 2]), make_float3(R[7 * i + 3], R[7 * i + 4], R[7 * i + 5]));
+        Hit h = traverse<false>(nodes.data(), (const float4*)tris.data(), r, R[7 * i + 6], nv, nt);
+        t[i] = h.t;
+        k[i] = h.k >= 0 ? tri_id((const float4*)tris.data(), h.k) : -1;
+    }
+    FILE* f = fopen(argv[4], "wb");
+    fwrite(t.data(), 4, n, f);
+    fwrite(k.data(), 4, n, f);
+    fclose(f);
+    return 0;
+}
+"""
+
+
+class HostKernel:
+    """fast.cu's traversal for one variant compiled for the CPU (g++, no FMA contraction: the GPU
+    does not contract its _rn intrinsics either), behind the backend interface test_numerics uses."""
+
+    name, kind = "cuda-host", "cpu"
+
+    def __init__(self, variant, tmp):
+        import subprocess
+        from pathlib import Path
+
+        self.v, self.dir = fast.VARIANTS[variant], tmp
+        (tmp / "shim.h").write_text(SHIM)
+        (tmp / "drv.cpp").write_text(RAYS_DRIVER)
+        defs = [o for o in fast.variant_options(self.v) if o.startswith("-D")]
+        r = subprocess.run([GXX, "-std=c++17", "-O1", "-ffp-contract=off", "-w", "-I", str(Path(fast.__file__).parent),
+                            "-include", str(tmp / "shim.h"), *defs, "-o", str(tmp / "drv"), str(tmp / "drv.cpp")],
+                           capture_output=True, text=True, timeout=300)
+        assert r.returncode == 0, r.stderr[-3000:]
+
+    def prepare(self, scene, bvh=None, builder="binned"):
+        nodes, tris = host_layouts(scene, bvh or bvhmod.build(scene))
+        layout = "node32" if self.v["NODE32"] else ("wide4" if self.v["WIDE"] else "node64")
+        (self.dir / "nodes.bin").write_bytes(nodes[layout])
+        (self.dir / "tris.bin").write_bytes(tris[self.v["WATERTIGHT"]])
+        return scene
+
+    def trace(self, prep, o, d, tmax=None):
+        import subprocess
+
+        from tracers.base import Hits
+
+        n = len(o)
+        tm = np.full(n, np.inf, np.float32) if tmax is None else np.broadcast_to(np.float32(tmax), (n,))
+        rays = np.concatenate([np.float32(o).reshape(n, 3), np.float32(d).reshape(n, 3), np.float32(tm)[:, None]], 1)
+        (self.dir / "rays.bin").write_bytes(np.ascontiguousarray(rays, np.float32).tobytes())
+        subprocess.run([str(self.dir / f) for f in ("drv", "nodes.bin", "tris.bin", "rays.bin", "out.bin")],
+                       check=True, timeout=300)
+        raw = (self.dir / "out.bin").read_bytes()
+        t = np.frombuffer(raw[:4 * n], np.float32).copy()
+        return Hits(t, np.frombuffer(raw[4 * n:], np.int32).copy(), t, t)
+
+
+@pytest.mark.skipif(GXX is None, reason="g++ not on PATH")
+def test_default_kernel_is_watertight_on_the_cpu(tmp_path):
+    """issue 7 in CI: the default variant's own source, on the rays of tests/test_numerics.py
+    (shared edges and vertices, rays parallel to faces, origins on box faces): no leaks."""
+    import test_numerics as tn
+
+    from harness.scenes import sphere
+
+    k = HostKernel(fast.DEFAULT, tmp_path)
+    for s in (sphere(), _scene("cow")):
+        assert tn.leaks(k, s)[0] == 0, s.name
+    tn.test_rays_parallel_to_faces(k)
+    tn.test_axis_aligned_rays_from_box_faces(k)

@@ -18,7 +18,11 @@ def edge_and_vertex_rays(scene, seed=1, per_edge=4):
     """Rays aimed exactly at points of shared edges (midpoints and random points) and at every
     vertex, each from outside the surface along a jittered vertex normal, at half the scene's
     size. The segment ends on the surface, so the closest hit can't be farther than its end:
-    a ray that gets farther (or misses) slipped through a crack between two triangles."""
+    a ray that gets farther (or misses) slipped through a crack between two triangles.
+
+    Also returns ``through``: the rays whose aimed point is not on a silhouette, i.e. every
+    triangle at that edge or vertex faces the ray the same way. A ray aimed at a silhouette only
+    touches the surface there; its float32 version may pass just outside, a miss that is right."""
     rng = np.random.default_rng(seed)
     v = scene.vertices.astype(np.float64)
     f = scene.faces.astype(np.int64)
@@ -28,7 +32,10 @@ def edge_and_vertex_rays(scene, seed=1, per_edge=4):
     vn = np.zeros_like(v)
     for k in range(3):
         np.add.at(vn, f[:, k], fn)
-    e = np.unique(np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1), axis=0)
+    e, eid = np.unique(np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1), axis=0,
+                       return_inverse=True)
+    eid = eid.ravel()
+    eface = np.tile(np.arange(len(f)), 3)  # the face of each (face, edge) entry, in eid's order
     fr = np.concatenate([[0.5], rng.uniform(0.02, 0.98, per_edge - 1)])
     P = np.concatenate([v[e[:, 0]] * (1 - a) + v[e[:, 1]] * a for a in fr] + [v])
     N = np.concatenate([vn[e[:, 0]] + vn[e[:, 1]]] * len(fr) + [vn])
@@ -40,14 +47,24 @@ def edge_and_vertex_rays(scene, seed=1, per_edge=4):
     o = P + R * out
     d = P - o
     dist = np.linalg.norm(d, axis=1)
-    return o.astype(np.float32), (d / dist[:, None]).astype(np.float32), dist
+    o32, d32 = o.astype(np.float32), (d / dist[:, None]).astype(np.float32)
+    # facing of every triangle at the aimed edge (per edge ray) or vertex (per vertex ray)
+    facing = np.zeros((len(o), 3))  # counts of dot(n, d) < 0, == 0, > 0
+    dd = d32.astype(np.float64)
+    entries = [(r * len(e) + eid, eface) for r in range(len(fr))]
+    entries += [(len(fr) * len(e) + f[:, k], np.arange(len(f))) for k in range(3)]
+    for ray, face in entries:
+        np.add.at(facing, (ray, 1 + np.sign(np.einsum("ij,ij->i", fn[face], dd[ray])).astype(int)), 1)
+    through = (facing[:, 1] == 0) & ((facing[:, 0] == 0) | (facing[:, 2] == 0))
+    return o32, d32, dist, through
 
 
 def leaks(backend, scene):
-    o, d, dist = edge_and_vertex_rays(scene)
+    """(leaks, rays): rays through the surface (not aimed at a silhouette) that got past it."""
+    o, d, dist, through = edge_and_vertex_rays(scene)
     h = backend.trace(prepare(backend, scene), o, d)
-    leaked = ~(h.t <= dist * (1 + 1e-3))  # a miss (inf) leaks too
-    return int(leaked.sum()), len(o)
+    leaked = ~(h.t <= dist * (1 + 1e-3)) & through  # a miss (inf) leaks too
+    return int(leaked.sum()), int(through.sum())
 
 
 # Ours must not leak at all. The thesis reproduction keeps Listing 4.2's plain edge tests and

@@ -8,9 +8,13 @@
 //   DEFER_DIV=1    Moeller-Trumbore with the division only once a hit is accepted
 //   STACK_T=1      keep each pushed node's entry distance; skip popped nodes beyond the hit
 //   SHADOW_ANY=1   shadow rays stop at their first hit (0: they search the closest, for timing)
+//   FMA_SLAB=1     slab planes as one FMA on a precomputed o * inv: faster, but its rounding scales
+//                  with |o * inv|, not with t, so the far widening cannot cover it and boxes that a
+//                  ray touches at a point are lost (3 of 37,327 edge rays of the cow, tests/test_numerics.py)
 //   COUNTERS=1     count nodes visited / triangles tested (a separate module, never timed)
 // Semantics mirror tracers/numba_cpu.py: closest hit with t > 0, slab test with the far
-// distance widened by 4 ulps (flat boxes are never missed), nearest child first.
+// distance widened by 8 ulps (each plane distance (l - o) * inv rounds three times: flat boxes
+// and boxes touched at a point are never missed), nearest child first.
 #include "common.cuh"
 
 #ifndef NODE32
@@ -34,6 +38,9 @@
 #ifndef SHADOW_ANY
 #define SHADOW_ANY 1
 #endif
+#ifndef FMA_SLAB
+#define FMA_SLAB 0
+#endif
 #ifndef COUNTERS
 #define COUNTERS 0
 #endif
@@ -42,7 +49,7 @@
 #define SENTINEL 0x76543210  // above any inner-node index; leaf references are negative
 #define LAST_BIT 0x80000000u  // set in v0.w of the last triangle of each leaf
 #define ID_MASK 0x7fffffff
-#define FAR_WIDEN (1.0f + 4.0f * 1.1920929e-7f)
+#define FAR_WIDEN (1.0f + 8.0f * 1.1920929e-7f)
 
 // harness.bvh.layout.NODE64
 struct Node64 {
@@ -69,7 +76,10 @@ struct FrameParams {
 };
 
 struct Ray {
-    float3 o, d, inv, oi;  // oi = o * inv, so each slab is one FMA
+    float3 o, d, inv;
+#if FMA_SLAB
+    float3 oi;  // o * inv, so each slab plane is one FMA
+#endif
 #if WATERTIGHT
     int kx, ky, kz;
     float sx, sy, sz;
@@ -81,7 +91,9 @@ struct Hit {
     int k;  // leaf slot, -1 for a miss
 };
 
-__device__ __forceinline__ float safe_inv(float x) { return x == 0.0f ? 1e30f : 1.0f / x; }
+// A zero direction component gets 2^100, not 1e30: a power of two keeps o * inv exact, so an origin
+// exactly on a box face gives an entry distance of exactly 0 (1e30 rounds it to +-1e23: box lost).
+__device__ __forceinline__ float safe_inv(float x) { return x == 0.0f ? __int_as_float(0x71800000) : 1.0f / x; }
 
 __device__ __forceinline__ float comp(const float3& a, int k) { return k == 0 ? a.x : (k == 1 ? a.y : a.z); }
 
@@ -90,7 +102,9 @@ __device__ __forceinline__ Ray make(float3 o, float3 d) {
     r.o = o;
     r.d = d;
     r.inv = make_float3(safe_inv(d.x), safe_inv(d.y), safe_inv(d.z));
+#if FMA_SLAB
     r.oi = make_float3(o.x * r.inv.x, o.y * r.inv.y, o.z * r.inv.z);
+#endif
 #if WATERTIGHT
     float ax = fabsf(d.x), ay = fabsf(d.y), az = fabsf(d.z);
     int kz = (ax > ay) ? (ax > az ? 0 : 2) : (ay > az ? 1 : 2);
@@ -109,11 +123,17 @@ __device__ __forceinline__ Ray make(float3 o, float3 d) {
 // Entry distance into [lo, hi] on all three axes within [0, tmax], or INF.
 __device__ __forceinline__ float slab(const Ray& r, float lx, float hx, float ly, float hy, float lz, float hz,
                                       float tmax) {
-    float t0 = fmaf(lx, r.inv.x, -r.oi.x), t1 = fmaf(hx, r.inv.x, -r.oi.x);
+#if FMA_SLAB
+#define PLANE(l, c) fmaf(l, r.inv.c, -r.oi.c)
+#else
+#define PLANE(l, c) ((l - r.o.c) * r.inv.c)
+#endif
+    float t0 = PLANE(lx, x), t1 = PLANE(hx, x);
     float tn = fminf(t0, t1), tf = fmaxf(t0, t1);
-    t0 = fmaf(ly, r.inv.y, -r.oi.y); t1 = fmaf(hy, r.inv.y, -r.oi.y);
+    t0 = PLANE(ly, y); t1 = PLANE(hy, y);
     tn = fmaxf(tn, fminf(t0, t1)); tf = fminf(tf, fmaxf(t0, t1));
-    t0 = fmaf(lz, r.inv.z, -r.oi.z); t1 = fmaf(hz, r.inv.z, -r.oi.z);
+    t0 = PLANE(lz, z); t1 = PLANE(hz, z);
+#undef PLANE
     tn = fmaxf(tn, fminf(t0, t1)); tf = fminf(tf, fmaxf(t0, t1)) * FAR_WIDEN;
     tn = fmaxf(tn, 0.0f);
     tf = fminf(tf, tmax);
@@ -134,9 +154,17 @@ __device__ __forceinline__ unsigned tri_test(const float4* __restrict__ tris, in
     float Ax = comp(A, r.kx) - r.sx * Az, Ay = comp(A, r.ky) - r.sy * Az;
     float Bx = comp(B, r.kx) - r.sx * Bz, By = comp(B, r.ky) - r.sy * Bz;
     float Cx = comp(C, r.kx) - r.sx * Cz, Cy = comp(C, r.ky) - r.sy * Cz;
-    float U = Cx * By - Cy * Bx;
-    float V = Ax * Cy - Ay * Cx;
-    float W = Bx * Ay - By * Ax;
+    // The edge functions must come out as exact negatives in the two triangles of a shared edge:
+    // no FMA contraction here (_rn intrinsics), and where one is zero the exact sign from double
+    // (a float product is exact in double), as Woop, Benthin and Wald do.
+    float U = __fsub_rn(__fmul_rn(Cx, By), __fmul_rn(Cy, Bx));
+    float V = __fsub_rn(__fmul_rn(Ax, Cy), __fmul_rn(Ay, Cx));
+    float W = __fsub_rn(__fmul_rn(Bx, Ay), __fmul_rn(By, Ax));
+    if (U == 0.0f || V == 0.0f || W == 0.0f) {
+        U = (float)((double)Cx * (double)By - (double)Cy * (double)Bx);
+        V = (float)((double)Ax * (double)Cy - (double)Ay * (double)Cx);
+        W = (float)((double)Bx * (double)Ay - (double)By * (double)Ax);
+    }
     bool neg = U < 0.0f || V < 0.0f || W < 0.0f, pos = U > 0.0f || V > 0.0f || W > 0.0f;
     float det = U + V + W;
     if (!(neg && pos) && det != 0.0f) {
