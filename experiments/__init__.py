@@ -41,7 +41,7 @@ def load(name: str, quick: bool = False) -> dict:
         if not f.is_file():
             raise RtbenchError(f"unknown experiment '{name}'; valid: {', '.join(names())} or a path to a .toml file")
     try:
-        spec = tomllib.loads(f.read_text())
+        spec = tomllib.loads(f.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as e:
         raise RtbenchError(f"{f}: {e}") from None
     q = spec.pop("quick", {})

@@ -148,7 +148,7 @@ def check_profilable(backend_name: str) -> None:
 
 def ncu_version(ncu: str) -> str:
     try:
-        out = subprocess.run([ncu, "--version"], capture_output=True, text=True, timeout=60).stdout
+        out = subprocess.run([ncu, "--version"], capture_output=True, text=True, encoding="utf-8", errors="replace", timeout=60).stdout
     except (OSError, subprocess.TimeoutExpired):
         return "?"
     lines = [ln for ln in out.splitlines() if ln.strip()]
@@ -168,7 +168,7 @@ def parse_query_metrics(text: str) -> set[str]:
 @functools.lru_cache(maxsize=None)
 def query_metrics(ncu: str) -> set[str] | None:
     try:
-        r = subprocess.run([ncu, "--query-metrics"], capture_output=True, text=True, timeout=300)
+        r = subprocess.run([ncu, "--query-metrics"], capture_output=True, text=True, encoding="utf-8", errors="replace", timeout=300)
     except (OSError, subprocess.TimeoutExpired):
         return None
     names = parse_query_metrics(r.stdout)
@@ -186,7 +186,7 @@ def _run(cmd, log, timeout):
     log.write("$ " + " ".join(map(str, cmd)) + "\n")
     log.flush()
     try:
-        r = subprocess.run(list(map(str, cmd)), capture_output=True, text=True, timeout=timeout)
+        r = subprocess.run(list(map(str, cmd)), capture_output=True, text=True, encoding="utf-8", errors="replace", timeout=timeout)
     except subprocess.TimeoutExpired:
         raise RtbenchError(f"ncu took longer than {timeout} s") from None
     log.write(r.stdout + r.stderr + f"[exit {r.returncode}]\n")
@@ -231,7 +231,7 @@ def _profile_backend(backend, scene, width, height, raw_dir, rep, *, builder, mo
               "--meta", raw / "target.json", "--heat", raw / "heat.npz"]
     if models:
         target += ["--models", models]
-    with open(raw / "ncu_log.txt", "w") as log:
+    with open(raw / "ncu_log.txt", "w", encoding="utf-8") as log:
         extras = usable_metrics(EXTRA_METRICS, query_metrics(ncu))
         # Default: every kernel between cudaProfilerStart/Stop. With launch_skip/launch_count the
         # whole run is watched and ncu counts launches itself (for a target that can't mark a range).
@@ -268,23 +268,23 @@ def _profile_backend(backend, scene, width, height, raw_dir, rep, *, builder, mo
             r = _run(imp + ["--page", "raw"], log, 300)
         if r.returncode != 0 or '"ID"' not in r.stdout:
             raise RtbenchError(f"ncu --import failed: {_ncu_error(r)}")
-        (raw / "ncu_raw.csv").write_text(r.stdout)
+        (raw / "ncu_raw.csv").write_text(r.stdout, encoding="utf-8")
         r = _run(imp + ["--page", "raw", "--print-metric-instances", "details"], log, 300)
         if r.returncode == 0 and '"ID"' in r.stdout:
-            (raw / "ncu_instances.csv").write_text(r.stdout)
+            (raw / "ncu_instances.csv").write_text(r.stdout, encoding="utf-8")
         r = _run(imp + ["--page", "source", "--print-source", "sass"], log, 300)
         if r.returncode == 0 and r.stdout.strip():
-            (raw / "ncu_source.csv").write_text(r.stdout)
+            (raw / "ncu_source.csv").write_text(r.stdout, encoding="utf-8")
         r = _run(imp + ["--page", "details"], log, 300)
         if r.returncode == 0 and r.stdout.strip():
-            (raw / "ncu_details.csv").write_text(r.stdout)
+            (raw / "ncu_details.csv").write_text(r.stdout, encoding="utf-8")
         if keep_report:
             shutil.copyfile(rep, raw / "profile.ncu-rep")
-    meta = json.loads((raw / "target.json").read_text()) if (raw / "target.json").exists() else {}
+    meta = json.loads((raw / "target.json").read_text(encoding="utf-8")) if (raw / "target.json").exists() else {}
     meta["ncu"] = {"version": ncu_version(ncu), "set": section_set, "clock_control": clock_control,
                    "kernel_regex": kernel_regex, "launch_skip": launch_skip, "launch_count": launch_count,
                    "extra_metrics": len(extras), "command": " ".join(map(str, base[1:] + target[1:]))}
-    (raw / "target.json").write_text(json.dumps(meta, indent=2, default=str))
+    (raw / "target.json").write_text(json.dumps(meta, indent=2, default=str), encoding="utf-8")
     return raw
 
 
@@ -757,9 +757,9 @@ def bytes_rows(krows: list[dict], meta: dict) -> list[dict]:
 def load_raw(raw_dir) -> tuple[list[dict], dict, dict | None]:
     raw = Path(raw_dir)
     inst = raw / "ncu_instances.csv"
-    recs = read_raw_csv((raw / "ncu_raw.csv").read_text(), inst.read_text() if inst.exists() else None)
-    meta = json.loads((raw / "target.json").read_text()) if (raw / "target.json").exists() else {}
-    src = read_source_csv((raw / "ncu_source.csv").read_text()) if (raw / "ncu_source.csv").exists() else None
+    recs = read_raw_csv((raw / "ncu_raw.csv").read_text(encoding="utf-8"), inst.read_text(encoding="utf-8") if inst.exists() else None)
+    meta = json.loads((raw / "target.json").read_text(encoding="utf-8")) if (raw / "target.json").exists() else {}
+    src = read_source_csv((raw / "ncu_source.csv").read_text(encoding="utf-8")) if (raw / "ncu_source.csv").exists() else None
     return recs, meta, src
 
 

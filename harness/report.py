@@ -210,7 +210,7 @@ def render_html(title: str, subtitle: str, run: Path, secs: list[Section]) -> st
                             f'src="data:image/png;base64,{_b64(path)}"><figcaption>{html.escape(cap)}</figcaption></figure>')
     from .results import now
 
-    return Template(TEMPLATE.read_text()).substitute(
+    return Template(TEMPLATE.read_text(encoding="utf-8")).substitute(
         title=html.escape(title), subtitle=html.escape(subtitle), toc="\n".join(toc), body="\n".join(body),
         version=__version__, run=html.escape(str(run)), generated=now())
 

@@ -88,7 +88,7 @@ def _json_default(o):
 
 def read_json(path) -> dict:
     try:
-        return json.loads(Path(path).read_text())
+        return json.loads(Path(path).read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise RtbenchError(f"{path}: no such file") from None
     except json.JSONDecodeError as e:
@@ -110,7 +110,7 @@ def _versions() -> dict:
 
 def _cpu_model() -> str:
     try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
+        for line in Path("/proc/cpuinfo").read_text(encoding="utf-8").splitlines():
             if line.startswith("model name"):
                 return line.split(":", 1)[1].strip()
     except OSError:
@@ -189,7 +189,7 @@ def cell_frames(run) -> dict[str, pd.DataFrame]:
     cells = Path(run) / "cells"
     for f in sorted(cells.glob("*.json")) if cells.is_dir() else []:
         try:
-            c = json.loads(f.read_text())
+            c = json.loads(f.read_text(encoding="utf-8"))
         except json.JSONDecodeError:
             continue  # cannot happen with atomic writes; never trust it anyway
         for name, rows in c.get("tables", {}).items():

@@ -257,7 +257,7 @@ class RunLock:
         self.f = None
 
     def __enter__(self):
-        self.f = open(self.path, "a+")
+        self.f = open(self.path, "a+", encoding="utf-8")
         try:
             fcntl.flock(self.f, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:

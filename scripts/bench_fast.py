@@ -145,7 +145,7 @@ def main(argv=None):
     why = tracers.availability("cuda")
     if why:
         report["unavailable"] = why
-        Path(args.out).write_text(json.dumps(report, indent=2))
+        Path(args.out).write_text(json.dumps(report, indent=2), encoding="utf-8")
         log("cuda unavailable:", why)
         return 1
     from tracers.embree import EmbreeBackend
@@ -166,7 +166,7 @@ def main(argv=None):
         return preps[name]
 
     def save():
-        Path(args.out).write_text(json.dumps(report, indent=2, default=float))
+        Path(args.out).write_text(json.dumps(report, indent=2, default=float), encoding="utf-8")
 
     @guarded(report, "meta")
     def meta():

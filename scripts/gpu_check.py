@@ -84,13 +84,13 @@ def nvcc_usage(arch: str) -> dict:
     nvcc = shutil.which("nvcc")
     if nvcc is None:
         return {"error": "nvcc not on PATH"}
-    res = {"nvcc": subprocess.run([nvcc, "--version"], capture_output=True, text=True).stdout.strip().splitlines()[-1:]}
+    res = {"nvcc": subprocess.run([nvcc, "--version"], capture_output=True, text=True, encoding="utf-8", errors="replace").stdout.strip().splitlines()[-1:]}
     with tempfile.TemporaryDirectory() as tmp:
         for cu in sorted(CU_DIR.glob("*.cu")):
             for variant, defines in VARIANTS.items():
                 cmd = [nvcc, "--std=c++17", "-I", str(CU_DIR), f"-arch={arch}", "--resource-usage",
                        "-Werror", "all-warnings", *defines, "-cubin", "-o", str(Path(tmp) / "k.cubin"), str(cu)]
-                r = subprocess.run(cmd, capture_output=True, text=True)
+                r = subprocess.run(cmd, capture_output=True, text=True, encoding="utf-8", errors="replace")
                 log = r.stdout + r.stderr
                 res[f"{cu.name} ({variant})"] = {
                     "ok": r.returncode == 0, "kernels": parse_ptxas(log),
@@ -106,7 +106,7 @@ def run_pytest(args: list[str], timeout: float) -> dict:
         cmd = [sys.executable, "-m", "pytest", "-q", "-rfEs", "-p", "no:cacheprovider", f"--junitxml={xml}", *args]
         t0 = time.perf_counter()
         try:
-            r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+            r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, encoding="utf-8", errors="replace", timeout=timeout)
             rc, log = r.returncode, r.stdout + r.stderr
         except subprocess.TimeoutExpired as e:
             so = e.stdout.decode(errors="replace") if isinstance(e.stdout, bytes) else e.stdout
@@ -253,7 +253,7 @@ def metadata(argv) -> dict:
     commit = os.environ.get("RTBENCH_COMMIT")
     if not commit:
         try:
-            commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True,
+            commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True, encoding="utf-8", errors="replace",
                                     check=True).stdout.strip()
         except Exception:
             commit = None
@@ -261,7 +261,7 @@ def metadata(argv) -> dict:
     smi = shutil.which("nvidia-smi")
     if smi:
         r = subprocess.run([smi, "--query-gpu=name,driver_version,memory.total", "--format=csv,noheader"],
-                           capture_output=True, text=True)
+                           capture_output=True, text=True, encoding="utf-8", errors="replace")
         meta["nvidia_smi"] = r.stdout.strip().splitlines()
     try:
         from tracers.cuda import device_info
@@ -359,7 +359,7 @@ def main(argv=None) -> int:
     report["seconds"] = time.perf_counter() - t0
 
     tmp = out.with_suffix(out.suffix + ".tmp")
-    tmp.write_text(json.dumps(_clean(report), indent=1) + "\n")
+    tmp.write_text(json.dumps(_clean(report), indent=1) + "\n", encoding="utf-8")
     tmp.replace(out)
     print(f"{out}: {'PASSED' if ok else 'FAILED'} in {report['seconds']:.0f} s", flush=True)
     return 0 if ok else 1

@@ -41,7 +41,7 @@ def _err(e):
 
 def summarize(d: Path) -> Path:
     """summary.md: the smoke's agreement and timing tables in words, every figure from smoke.json."""
-    r = json.loads((d / "smoke.json").read_text())
+    r = json.loads((d / "smoke.json").read_text(encoding="utf-8"))
     dev = r.get("device") or {}
     ver = {n: ", ".join(f"{k} {v}" for k, v in (r.get("describe", {}).get(n) or {}).items()
                         if k in ("warp", "mitsuba", "drjit", "variant", "cupy")) for n in PEERS}
@@ -71,7 +71,7 @@ def summarize(d: Path) -> Path:
                      f"{t['fps']:.0f} | {t['primary_rays_per_s'] / 1e9:.2f} | "
                      f"{t['shadow_rays_per_s'] / 1e9:.3f} ({t['shadow_timing']}) | {t['build_ms']:.2f} | {mem} |")
     out = d / "summary.md"
-    out.write_text("\n".join(lines) + "\n")
+    out.write_text("\n".join(lines) + "\n", encoding="utf-8")
     return out
 
 
@@ -153,7 +153,7 @@ def main(argv=None):
             print("timing", n, spec, f"{w}x{h}", {k: row.get(k) for k in ("fps", "frame_ms", "primary_rays_per_s",
                   "shadow_rays_per_s", "build_ms", "mem_bytes", "frame_launches_ms", "error")}, flush=True)
             runner._free_gpu()
-    (out / "smoke.json").write_text(json.dumps(res, indent=1, default=str))
+    (out / "smoke.json").write_text(json.dumps(res, indent=1, default=str), encoding="utf-8")
     print(f"wrote {out / 'smoke.json'} and {summarize(out)}")
 
 

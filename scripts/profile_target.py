@@ -44,7 +44,7 @@ def main(argv=None) -> int:
         print(f"profile_target: error: {e}", file=sys.stderr)
         return e.exit_code
     if a.meta:
-        Path(a.meta).write_text(json.dumps(info, indent=2, default=str))
+        Path(a.meta).write_text(json.dumps(info, indent=2, default=str), encoding="utf-8")
     if a.heat and heat is not None:
         import numpy as np
 

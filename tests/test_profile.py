@@ -387,3 +387,20 @@ def test_runner_profile_kind_without_ncu_is_a_skip_not_a_failure(tmp_path, monke
     (row,) = out["profile"]
     assert row["status"].startswith("skipped: ") and "ncu" in row["status"]
     assert not (tmp_path / "profile").exists()
+
+
+
+def test_every_text_file_names_its_encoding():
+    """The device machine's locale is ASCII: text files rtbench reads or writes name UTF-8 (the
+    profile summary's em dash once failed there with UnicodeEncodeError)."""
+    import re
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    bad = []
+    for d in ("harness", "tracers", "experiments", "scripts"):
+        for p in (root / d).rglob("*.py"):
+            for n, line in enumerate(p.read_text(encoding="utf-8").splitlines(), 1):
+                if re.search(r"\.(read|write)_text\(|\bopen\(.*[\"'](w|a\+|r)[\"']", line) and "encoding" not in line:
+                    bad.append(f"{p.relative_to(root)}:{n}: {line.strip()}")
+    assert not bad, "\n".join(bad)

@@ -40,7 +40,7 @@ def _heatmap(args, backend, raw: Path, w, h):
         raise RtbenchError(f"backend '{backend}' does not count nodes and triangles: no heat map")
     raw.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(raw / "heat.npz", heat=np.asarray(heat, np.int32))
-    (raw / "target.json").write_text(json.dumps(info, indent=2, default=str))
+    (raw / "target.json").write_text(json.dumps(info, indent=2, default=str), encoding="utf-8")
 
 
 def write_outputs(out: Path) -> list[str]:
@@ -56,7 +56,7 @@ def write_outputs(out: Path) -> list[str]:
     meta, heat = {}, {}
     for raw in sorted(p for p in (out / "raw").glob("*") if p.is_dir()):
         if (raw / "target.json").exists():
-            meta[raw.name] = json.loads((raw / "target.json").read_text())
+            meta[raw.name] = json.loads((raw / "target.json").read_text(encoding="utf-8"))
         if (raw / "heat.npz").exists():
             hm = np.load(raw / "heat.npz")["heat"]
             m = meta.get(raw.name, {})
@@ -67,10 +67,10 @@ def write_outputs(out: Path) -> list[str]:
     if not meta:
         raise RtbenchError(f"{out}: nothing profiled yet (no raw/<backend>/ folder)")
     tmp = out / ".meta.json.tmp"
-    tmp.write_text(json.dumps({"backends": meta, "heat": heat}, indent=2, default=str))
+    tmp.write_text(json.dumps({"backends": meta, "heat": heat}, indent=2, default=str), encoding="utf-8")
     os.replace(tmp, out / "meta.json")
     tmp = out / ".summary.md.tmp"
-    tmp.write_text(prof.summary_markdown(totals, heat, meta))
+    tmp.write_text(prof.summary_markdown(totals, heat, meta), encoding="utf-8")
     os.replace(tmp, out / "summary.md")
     lines = []
     for b, t in totals.items():

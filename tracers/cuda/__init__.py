@@ -34,7 +34,7 @@ def source(name: str) -> str:
     compiler messages name the real file and line."""
     path = HERE / name
     out = [f'#line 1 "{path.name}"']
-    for i, line in enumerate(path.read_text().splitlines(), start=1):
+    for i, line in enumerate(path.read_text(encoding="utf-8").splitlines(), start=1):
         s = line.strip()
         if s.startswith('#include "') and s.endswith('"'):
             inc = s[len('#include "'):-1]
