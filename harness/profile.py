@@ -224,7 +224,7 @@ def _profile_backend(backend, scene, width, height, raw_dir, rep, *, builder, mo
     raw = Path(raw_dir)
     raw.mkdir(parents=True, exist_ok=True)
     for stale in ("ncu_raw.csv", "ncu_instances.csv", "ncu_source.csv", "ncu_details.csv", "target.json", "heat.npz",
-                  "profile.ncu-rep"):
+                  "profile.ncu-rep", "ncu_instances.csv.gz", "ncu_source.csv.gz", "ncu_log.txt.gz"):
         (raw / stale).unlink(missing_ok=True)
     target = [sys.executable, TARGET, "--scene", scene, "--backend", backend, "--width", width,
               "--height", height, "--builder", builder, "--warmup", warmup, "--frames", frames,
@@ -754,13 +754,25 @@ def bytes_rows(krows: list[dict], meta: dict) -> list[dict]:
     return out
 
 
+def read_raw_file(raw_dir, name: str) -> str | None:
+    """A raw ncu file's text, from NAME or its gzipped NAME.gz (committed runs keep the big
+    ones compressed); None when neither is there."""
+    import gzip
+
+    p = Path(raw_dir) / name
+    if p.exists():
+        return p.read_text(encoding="utf-8")
+    if p.with_name(name + ".gz").exists():
+        return gzip.decompress(p.with_name(name + ".gz").read_bytes()).decode("utf-8")
+    return None
+
+
 def load_raw(raw_dir) -> tuple[list[dict], dict, dict | None]:
     raw = Path(raw_dir)
-    inst = raw / "ncu_instances.csv"
-    recs = read_raw_csv((raw / "ncu_raw.csv").read_text(encoding="utf-8"), inst.read_text(encoding="utf-8") if inst.exists() else None)
-    meta = json.loads((raw / "target.json").read_text(encoding="utf-8")) if (raw / "target.json").exists() else {}
-    src = read_source_csv((raw / "ncu_source.csv").read_text(encoding="utf-8")) if (raw / "ncu_source.csv").exists() else None
-    return recs, meta, src
+    recs = read_raw_csv(read_raw_file(raw, "ncu_raw.csv"), read_raw_file(raw, "ncu_instances.csv"))
+    meta = json.loads(read_raw_file(raw, "target.json") or "{}")
+    src_text = read_raw_file(raw, "ncu_source.csv")
+    return recs, meta, (read_source_csv(src_text) if src_text is not None else None)
 
 
 def build_tables(profile_dir) -> dict:

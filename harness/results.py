@@ -119,6 +119,10 @@ def _cpu_model() -> str:
 
 
 def _git_commit() -> dict:
+    # Named by the caller first: the device machine's copy of the tree carries a stale .git whose
+    # HEAD is not the commit that was sent (it reported an older commit, "dirty").
+    if os.environ.get("RTBENCH_COMMIT"):
+        return {"commit": os.environ["RTBENCH_COMMIT"], "dirty": None, "from": "RTBENCH_COMMIT"}
     root = Path(__file__).resolve().parents[1]
     try:
         head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=10)

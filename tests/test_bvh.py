@@ -151,3 +151,18 @@ def test_either_bvh_same_hits(scene, numba_backend):
     assert same.mean() > 0.999
     assert np.allclose(a.t[~same], b.t[~same], rtol=1e-5)
     assert np.array_equal(a.t[same], b.t[same])
+
+
+def test_build_time_excludes_compilation():
+    """The first build in a process must not time numba's compile (or cache load): the peers
+    experiment once reported 6.8 s to build the 720-triangle sphere."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    code = ("from harness.scenes import sphere; from harness import bvh; "
+            "print(max(bvh.build(sphere(), b).build_s for b in ('binned', 'thesis')))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       cwd=Path(__file__).resolve().parents[1], timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert float(r.stdout.strip()) < 0.5
