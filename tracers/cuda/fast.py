@@ -1,9 +1,9 @@
 """`cuda`: the fast GPU backend (fast.cu), and its GPU BVH builder (lbvh).
 
 Same rays (make_ray), same traversal semantics and the same shading as tracers/numba_cpu.py;
-what differs is how: 64-byte Aila-Laine nodes read as float4 through __ldg, leaf-ordered
-triangles with a last-in-leaf flag, the while-while loop, any-hit shadow rays, and a choice of
-frame kernels (``mode``): one megakernel, split kernels (primary + shade + compacted shadow
+what differs is how: 64-byte Aila-Laine nodes or a 4-wide BVH read as float4 through __ldg,
+leaf-ordered triangles with a last-in-leaf flag, Moeller-Trumbore or the watertight test, the
+if-if or the while-while loop, any-hit shadow rays, and a choice of frame kernels (``mode``): one megakernel, split kernels (primary + shade + compacted shadow
 queue, then shadow rays), or persistent threads. Each optimisation is a compile-time switch, so
 scripts/bench_fast.py can time every step against the one before; VARIANTS names them and
 DEFAULT is the one measurement favoured (docs/fast-kernel-notes.md).
