@@ -153,6 +153,13 @@ def build_sections(run: Path, meta: dict) -> list[Section]:
                             "t_rel_err_p99", "shadow_agreement", "image_psnr_db", "image_identical", "speed_ratio", "passed", "failures")
                 if c in reg.columns]
         s.table("regression", reg[cols], "Every backend against Embree: agreement, and primary-ray speed ratio (backend / Embree)")
+        if "edge_leaks" in reg.columns:
+            lk = (reg.dropna(subset=["edge_leaks"]).drop_duplicates(["backend", "scene"])
+                  [["backend", "scene", "edge_rays", "edge_leaks", "ref_edge_leaks"]])
+            s.p("Watertightness: rays aimed exactly at shared edges and vertices (harness/numerics.py) that "
+                "got through the surface, per backend, beside Embree's own (ref_edge_leaks). rtbench's "
+                "own tracers (numba, cuda) must show 0; the peers' counts are measured, not fixed.")
+            s.table("leaks", lk, "Edge and vertex rays that leaked, per backend and scene")
     else:
         s.p("Not measured in this run (experiment embree-regression).")
     secs.append(s)

@@ -156,6 +156,16 @@ def kind_regression(ctx: Context) -> dict:
     row["speed_ratio"] = (res["backend_rays_per_s"] / res["reference_rays_per_s"]
                           if res.get("reference_rays_per_s") else None)
     row["failures"] = "; ".join(res["failures"])
+    # watertightness as a measured column (issue 7): rays aimed at shared edges and vertices that
+    # got through, beside Embree's own; once per backend and scene (not per resolution)
+    from .numerics import leaks
+
+    for b, bvh in ((ctx.backend, ctx.bvh), (ctx.reference(), None)):
+        key = ("leaks", b.name, c.scene)
+        if key not in ctx._ref:
+            ctx._ref[key] = leaks(b, b.prepare(ctx.scene, bvh=bvh), ctx.scene)
+    row["edge_leaks"], row["edge_rays"] = ctx._ref[("leaks", ctx.backend.name, c.scene)]
+    row["ref_edge_leaks"] = ctx._ref[("leaks", ctx.reference().name, c.scene)][0]
     return {"regression": [row]}
 
 
@@ -463,7 +473,8 @@ def run(names, out, backends=None, quick=False, repeats=None, models_dir=None, a
         finally:
             prog.close()
             for b in [*live.values(), *refs.values()]:
-                b.close()
+                if hasattr(b, "close"):  # refs also memoises per-scene figures (edge leaks)
+                    b.close()
             meta["failures"] = failures
             meta["end"] = results.now()
             meta["invocations"][-1]["end"] = meta["end"]

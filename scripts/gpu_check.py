@@ -103,7 +103,9 @@ def nvcc_usage(arch: str) -> dict:
 def run_pytest(args: list[str], timeout: float) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         xml = Path(tmp) / "junit.xml"
-        cmd = [sys.executable, "-m", "pytest", "-q", "-rfEs", "-p", "no:cacheprovider", f"--junitxml={xml}", *args]
+        # xunit1 keeps record_property() values (leak counts, pixel differences) in the XML
+        cmd = [sys.executable, "-m", "pytest", "-q", "-rfEs", "-p", "no:cacheprovider", "-o", "junit_family=xunit1",
+               f"--junitxml={xml}", *args]
         t0 = time.perf_counter()
         try:
             r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, encoding="utf-8", errors="replace", timeout=timeout)
@@ -122,8 +124,10 @@ def run_pytest(args: list[str], timeout: float) -> dict:
                         outcome = {"failure": "failed", "error": "error", "skipped": "skipped"}[tag]
                         msg = (el.get("message") or "")[:500]
                         break
+                props = {p.get("name"): p.get("value") for p in case.iter("property")}
                 out["tests"].append({"test": f"{case.get('classname')}::{case.get('name')}", "outcome": outcome,
-                                     "seconds": float(case.get("time") or 0), **({"message": msg} if msg else {})})
+                                     "seconds": float(case.get("time") or 0), **({"message": msg} if msg else {}),
+                                     **({"properties": props} if props else {})})
     counts = {}
     for t in out["tests"]:
         counts[t["outcome"]] = counts.get(t["outcome"], 0) + 1

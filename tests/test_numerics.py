@@ -4,8 +4,10 @@ degenerate triangles, rays parallel to faces, axis-aligned rays starting on box 
 import numpy as np
 import pytest
 
+import tracers
+
 from conftest import check_against_brute, need_model, prepare
-from harness import shading
+from harness import numerics, shading
 from harness.camera import AMBIENT, BACKGROUND, frame
 from harness.scenes import Scene, from_arrays, plane, sphere
 
@@ -14,57 +16,22 @@ W, H = 320, 240
 
 # --- watertightness ------------------------------------------------------------------------------
 
-def edge_and_vertex_rays(scene, seed=1, per_edge=4):
-    """Rays aimed exactly at points of shared edges (midpoints and random points) and at every
-    vertex, each from outside the surface along a jittered vertex normal, at half the scene's
-    size. The segment ends on the surface, so the closest hit can't be farther than its end:
-    a ray that gets farther (or misses) slipped through a crack between two triangles.
-
-    Also returns ``through``: the rays whose aimed point is not on a silhouette, i.e. every
-    triangle at that edge or vertex faces the ray the same way. A ray aimed at a silhouette only
-    touches the surface there; its float32 version may pass just outside, a miss that is right."""
-    rng = np.random.default_rng(seed)
-    v = scene.vertices.astype(np.float64)
-    f = scene.faces.astype(np.int64)
-    t = v[f]
-    fn = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
-    fn /= np.linalg.norm(fn, axis=1)[:, None]
-    vn = np.zeros_like(v)
-    for k in range(3):
-        np.add.at(vn, f[:, k], fn)
-    e, eid = np.unique(np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1), axis=0,
-                       return_inverse=True)
-    eid = eid.ravel()
-    eface = np.tile(np.arange(len(f)), 3)  # the face of each (face, edge) entry, in eid's order
-    fr = np.concatenate([[0.5], rng.uniform(0.02, 0.98, per_edge - 1)])
-    P = np.concatenate([v[e[:, 0]] * (1 - a) + v[e[:, 1]] * a for a in fr] + [v])
-    N = np.concatenate([vn[e[:, 0]] + vn[e[:, 1]]] * len(fr) + [vn])
-    N /= np.maximum(np.linalg.norm(N, axis=1)[:, None], 1e-30)
-    lo, hi = scene.bounds
-    R = 0.5 * float(np.linalg.norm(hi.astype(np.float64) - lo))
-    out = N + 0.4 * rng.normal(size=N.shape)
-    out /= np.linalg.norm(out, axis=1)[:, None]
-    o = P + R * out
-    d = P - o
-    dist = np.linalg.norm(d, axis=1)
-    o32, d32 = o.astype(np.float32), (d / dist[:, None]).astype(np.float32)
-    # facing of every triangle at the aimed edge (per edge ray) or vertex (per vertex ray)
-    facing = np.zeros((len(o), 3))  # counts of dot(n, d) < 0, == 0, > 0
-    dd = d32.astype(np.float64)
-    entries = [(r * len(e) + eid, eface) for r in range(len(fr))]
-    entries += [(len(fr) * len(e) + f[:, k], np.arange(len(f))) for k in range(3)]
-    for ray, face in entries:
-        np.add.at(facing, (ray, 1 + np.sign(np.einsum("ij,ij->i", fn[face], dd[ray])).astype(int)), 1)
-    through = (facing[:, 1] == 0) & ((facing[:, 0] == 0) | (facing[:, 2] == 0))
-    return o32, d32, dist, through
-
-
 def leaks(backend, scene):
     """(leaks, rays): rays through the surface (not aimed at a silhouette) that got past it."""
-    o, d, dist, through = edge_and_vertex_rays(scene)
-    h = backend.trace(prepare(backend, scene), o, d)
-    leaked = ~(h.t <= dist * (1 + 1e-3)) & through  # a miss (inf) leaks too
-    return int(leaked.sum()), int(through.sum())
+    return numerics.leaks(backend, prepare(backend, scene), scene)
+
+
+def test_edge_rays_skip_what_need_not_hit():
+    """Boundary edges, unused vertices and silhouettes are not counted as rays that must hit."""
+    s = sphere()
+    o, d, dist, through = numerics.edge_and_vertex_rays(s)
+    assert through.mean() > 0.99  # a closed mesh: only silhouette rays drop out
+    extra = np.concatenate([s.vertices, [[5, 5, 5]]]).astype(np.float32)  # a vertex no face uses
+    half = from_arrays("half", extra, s.faces[: len(s.faces) // 2])  # an open bowl
+    o2, _, _, through2 = numerics.edge_and_vertex_rays(half)
+    assert not through2[-1]  # the unused vertex
+    assert through2.mean() < through.mean()  # the rim's edges and vertices
+    assert numerics.leaks(tracers.get("numba"), tracers.get("numba").prepare(half), half)[0] == 0
 
 
 # Ours must not leak at all. The thesis reproduction keeps Listing 4.2's plain edge tests and

@@ -213,6 +213,8 @@ def test_cli_run_and_regression(tmp_path, capsys):
     assert main(["run", exp, "--backends", "numba,embree", "--out", str(out)]) == 0
     reg = pd.read_csv(out / "regression.csv")
     assert len(reg) == 1 and bool(reg.passed[0]) and reg.speed_ratio[0] > 0
+    # the watertightness column: numba must not leak; Embree's count stands beside it
+    assert reg.edge_rays[0] > 4000 and reg.edge_leaks[0] == 0 and reg.ref_edge_leaks[0] >= 0
     assert "1 cells measured" in capsys.readouterr().out
     assert main(["run", "nope", "--out", str(out)]) == 2
     assert "unknown experiment" in capsys.readouterr().err
