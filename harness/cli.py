@@ -52,6 +52,16 @@ def main(argv=None) -> int:
     except MemoryError:
         print("rtbench: error: out of host memory", file=sys.stderr)
         return 2
+    except Exception as e:  # a GPU library's error (a failed kernel launch, a lost device): one line
+        if not type(e).__module__.startswith(GPU_ERROR_MODULES):
+            raise
+        print(f"rtbench: error: GPU failure ({type(e).__name__}): {str(e).strip().splitlines()[0][:300]}",
+              file=sys.stderr)
+        return 3
+
+
+# Modules whose exceptions mean the GPU or its driver failed under us (cupy, Warp, Dr.Jit).
+GPU_ERROR_MODULES = ("cupy", "cupy_backends", "warp", "drjit", "mitsuba")
 
 
 if __name__ == "__main__":

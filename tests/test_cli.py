@@ -286,3 +286,40 @@ def test_unknown_experiment_lists_valid(capsys, tmp_path):
     rc, _, err = run_cli(["run", "no-such-experiment", "--out", str(tmp_path / "r")], capsys)
     assert_one_line_error(rc, err, "no-such-experiment", "valid:", "a1-planes")
     assert not (tmp_path / "r").exists() or not any((tmp_path / "r").iterdir())
+
+
+def test_gpu_failure_mid_run_is_one_line(capsys, monkeypatch):
+    """A kernel launch that fails (cupy raises its driver error) ends in one line and exit 3."""
+    import tracers
+    from tracers.numba_cpu import NumbaBackend
+
+    LaunchError = type("CUDADriverError", (RuntimeError,), {"__module__": "cupy_backends.cuda.api.driver"})
+
+    class Faulty(NumbaBackend):
+        name = "faulty"
+
+        def render(self, prep, camera, width, height, rows=None):
+            raise LaunchError("CUDA_ERROR_LAUNCH_FAILED: unspecified launch failure\n(more)")
+
+    monkeypatch.setitem(tracers.REGISTRY, "faulty", ("tracers.numba_cpu", "NumbaBackend"))
+    monkeypatch.setitem(tracers._cache, "faulty", (Faulty, None))
+    rc, out, err = run_cli(["render", "--backend", "faulty", "--scene", "sphere", "--width", "32", "--height", "24",
+                            "--out", "/nonexistent-dir-never-written/x.png"], capsys)
+    assert rc == 3
+    assert_one_line_error(rc, err, "GPU failure", "CUDA_ERROR_LAUNCH_FAILED")
+
+
+def test_other_exceptions_are_not_swallowed(monkeypatch):
+    """Only GPU libraries' errors become one line: a bug in rtbench still shows its traceback."""
+    monkeypatch.setattr(cli, "build_parser", lambda: type("P", (), {"parse_args": lambda self, a: type(
+        "A", (), {"func": staticmethod(lambda args: (_ for _ in ()).throw(ZeroDivisionError("bug")))})()})())
+    with pytest.raises(ZeroDivisionError):
+        cli.main([])
+
+
+def test_old_gpu_is_unavailable_with_the_reason():
+    from tracers.cuda import capability_problem
+
+    why = capability_problem(6, 1, "NVIDIA GeForce GTX 1060 6GB")
+    assert "7.0" in why and "6.1" in why and "GTX 1060" in why
+    assert capability_problem(9, 0) is None and capability_problem(7, 0) is None

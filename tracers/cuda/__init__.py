@@ -26,6 +26,22 @@ def unavailable() -> str | None:
         return f"no usable CUDA GPU ({str(e).splitlines()[0][:120]})"
     if n == 0:
         return "no CUDA GPU found"
+    try:
+        props = cupy.cuda.runtime.getDeviceProperties(cupy.cuda.runtime.getDevice())
+        name = props["name"].decode() if isinstance(props["name"], bytes) else str(props["name"])
+        return capability_problem(int(props["major"]), int(props["minor"]), name)
+    except Exception as e:  # noqa: BLE001  a driver that cannot even say what it is
+        return f"no usable CUDA GPU ({str(e).splitlines()[0][:120]})"
+
+
+MIN_CAPABILITY = (7, 0)  # warp-synchronous intrinsics (__shfl_sync, __activemask) in fast.cu: Volta on
+
+
+def capability_problem(major: int, minor: int, name: str = "the GPU") -> str | None:
+    """None when the kernels run on a GPU of this compute capability, else why not."""
+    if (major, minor) < MIN_CAPABILITY:
+        return (f"needs compute capability {MIN_CAPABILITY[0]}.{MIN_CAPABILITY[1]} or newer; "
+                f"{name} has {major}.{minor}")
     return None
 
 
