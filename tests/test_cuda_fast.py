@@ -299,7 +299,7 @@ static inline unsigned atomicAdd(unsigned* p, unsigned v) { unsigned o = *p; *p 
 static uint3 threadIdx, blockIdx, blockDim, gridDim;
 """
 
-DRIVER = r"""
+SLURP = r"""
 #include "fast.cu"
 static std::vector<char> slurp(const char* path) {
     FILE* f = fopen(path, "rb");
@@ -311,6 +311,9 @@ static std::vector<char> slurp(const char* path) {
     fclose(f);
     return b;
 }
+"""
+
+DRIVER = SLURP + r"""
 int main(int argc, char** argv) {
     std::vector<char> nodes = slurp(argv[1]), tris = slurp(argv[2]), params = slurp(argv[3]);
     int w = atoi(argv[4]), h = atoi(argv[5]);
@@ -408,18 +411,7 @@ def test_kernel_source_on_the_cpu(variant, tmp_path, reference):
     assert shading.psnr(reference.render(pr, cam, w, h).image, img) >= compare.PSNR_MIN_DB
 
 
-RAYS_DRIVER = r"""
-#include "fast.cu"
-static std::vector<char> slurp(const char* path) {
-    FILE* f = fopen(path, "rb");
-    fseek(f, 0, SEEK_END);
-    long n = ftell(f);
-    fseek(f, 0, SEEK_SET);
-    std::vector<char> b(n);
-    if (fread(b.data(), 1, n, f) != (size_t)n) exit(3);
-    fclose(f);
-    return b;
-}
+RAYS_DRIVER = SLURP + r"""
 int main(int argc, char** argv) {  // nodes tris rays(o, d, tmax: 7 floats each) out(t..., tri id...)
     std::vector<char> nodes = slurp(argv[1]), tris = slurp(argv[2]), rays = slurp(argv[3]);
     const float* R = (const float*)rays.data();
