@@ -5,6 +5,8 @@ Figure 5.4  pixels against FPS for the sphere and the cow, a line per backend
 Figures 5.2, 5.3  the sphere and the cow rendered at 320x240, 640x480 and 1024x768
 FLOP budget  brute force and BVH bounds against the measured FPS (log scale)
 Block size   frame time per block shape
+Scaling      build time, frame time and memory against triangles, a line per backend (issue 5)
+Peers        full-frame FPS of every GPU backend on the same frames (issue 5)
 """
 
 from __future__ import annotations
@@ -148,6 +150,54 @@ def fig_block_size(bs: pd.DataFrame, path: Path) -> Path | None:
     return _save(fig, path)
 
 
+def fig_scaling(sc: pd.DataFrame, path: Path) -> Path | None:
+    """Figure 5.1 continued: planes of 8 to 8M triangles (lines) and the models (markers)."""
+    if sc is None or sc.empty or not {"backend", "scene", "triangles"} <= set(sc.columns):
+        return None
+    panels = [("build_ms", "BVH build ms"), ("frame_ms", "full frame ms (1024x768)"), ("mem_bytes", "memory bytes")]
+    panels = [(c, t) for c, t in panels if c in sc.columns and (pd.to_numeric(sc[c], errors="coerce") > 0).any()]
+    if not panels:
+        return None
+    fig, axes = plt.subplots(1, len(panels), figsize=(5 * len(panels), 4.2), squeeze=False)
+    planes = sc.scene.str.startswith("plane:")
+    for ax, (col, title) in zip(axes[0], panels):
+        for i, b in enumerate(sc.backend.unique()):
+            d = sc[(sc.backend == b) & planes & (sc[col] > 0)].sort_values("triangles")
+            m = sc[(sc.backend == b) & ~planes & (sc[col] > 0)]
+            ax.plot(d.triangles, d[col], "-o", color=f"C{i}", ms=3, label=b)
+            ax.plot(m.triangles, m[col], "s", color=f"C{i}", ms=5, mfc="none")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("triangles (planes: lines; models: squares)")
+        ax.set_title(title)
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0][0].legend(fontsize=8)
+    fig.suptitle("Scaling: Figure 5.1 continued to 8,388,608 triangles", y=1.03)
+    return _save(fig, path)
+
+
+def fig_peers(pe: pd.DataFrame, path: Path) -> Path | None:
+    """Full-frame FPS per frame (scene at resolution), a bar per GPU backend."""
+    if pe is None or pe.empty or not {"backend", "scene", "width", "height", "fps"} <= set(pe.columns):
+        return None
+    pe = pe.assign(frame=pe.scene + "\n" + pe.width.astype(str) + "x" + pe.height.astype(str))
+    frames = list(dict.fromkeys(pe.sort_values(["scene", "width"]).frame))
+    backends = list(pe.backend.unique())
+    w = 0.8 / max(1, len(backends))
+    fig, ax = plt.subplots(figsize=(max(8, 1.3 * len(frames)), 4.5))
+    for i, b in enumerate(backends):
+        d = pe[pe.backend == b].set_index("frame").reindex(frames)
+        ax.bar([x + i * w for x in range(len(frames))], d.fps, w, color=f"C{i}", label=b)
+    ax.set_xticks([x + 0.4 - w / 2 for x in range(len(frames))])
+    ax.set_xticklabels(frames, fontsize=8)
+    ax.set_yscale("log")
+    ax.set_ylabel("full-frame FPS (median)")
+    ax.set_title("Peers: every GPU backend on the same frames and rays")
+    ax.grid(True, axis="y", which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    return _save(fig, path)
+
+
 def write_all(run) -> dict[str, Path]:
     """Every figure the run's data allows, under RUN/figures/; name -> path."""
     run = Path(run)
@@ -172,6 +222,8 @@ def write_all(run) -> dict[str, Path]:
         "fig_5_3": lambda: fig_renders(run, "cow", "5.3", out / "fig_5_3.png"),
         "fig_flop_budget": lambda: fig_flop_budget(_csv(run / "flop_budget.csv"), out / "fig_flop_budget.png"),
         "fig_block_size": lambda: fig_block_size(_csv(run / "table_block_size.csv"), out / "fig_block_size.png"),
+        "fig_scaling": lambda: fig_scaling(_csv(run / "scaling.csv"), out / "fig_scaling.png"),
+        "fig_peers": lambda: fig_peers(_csv(run / "peers.csv"), out / "fig_peers.png"),
     }
     for name, make in cand.items():
         p = make()

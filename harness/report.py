@@ -164,6 +164,14 @@ def build_sections(run: Path, meta: dict) -> list[Section]:
         s.p("Not measured in this run (experiment embree-regression).")
     secs.append(s)
 
+    if figs.get("fig_peers") or figs.get("fig_scaling"):
+        s = Section("Past the thesis: GPU peers and scaling", "peers")
+        s.p("Every GPU backend on the same frames and the same rays (peers.csv), and build time, frame "
+            "time and memory from 8 to 8,388,608 triangles (scaling.csv); the tables are under More tables.")
+        s.figure("fig_peers", figs.get("fig_peers"), "Peers: full-frame FPS per frame and backend (log scale)")
+        s.figure("fig_scaling", figs.get("fig_scaling"), "Scaling: build, frame and memory against triangles (log-log)")
+        secs.append(s)
+
     shown = {b[1] for sec in secs for b in sec.blocks if b[0] == "table"}
     more = [p for p in sorted(run.glob("*.csv")) if p.stem not in shown | {"samples", "summary"}]
     if more:  # tables of experiments added later (peers, scaling, ...)

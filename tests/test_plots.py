@@ -79,3 +79,17 @@ def test_block_size_chart(tmp_path):
     assert plots.fig_block_size(bs, tmp_path / "b.png").is_file()
     assert plots.fig_block_size(None, tmp_path / "c.png") is None
     assert plots.write_all(tmp_path) == {}  # not a run folder: nothing to draw
+
+
+def test_peers_and_scaling_charts(tmp_path):
+    rows = [{"backend": b, "scene": s, "triangles": n, "width": 64, "height": 48, "fps": f, "frame_ms": 1e3 / f,
+             "build_ms": 0.01 * n, "mem_bytes": 100.0 * n}
+            for b, f in (("cuda", 900.0), ("warp", 300.0)) for s, n in (("plane:8", 8), ("plane:32", 32), ("cow", 5804))]
+    df = pd.DataFrame(rows)
+    for fn, name in ((plots.fig_peers, "p.png"), (plots.fig_scaling, "s.png")):
+        p = fn(df, tmp_path / name)
+        assert p.is_file() and Image.open(p).size[0] > 400
+        assert fn(None, tmp_path / ("none-" + name)) is None
+    # CPU backends measure no memory (0): that panel is left out, not drawn on an empty log axis
+    assert plots.fig_scaling(df.assign(mem_bytes=0.0), tmp_path / "s2.png").is_file()
+    assert plots.fig_scaling(df.assign(mem_bytes=0.0, build_ms=0.0, frame_ms=0.0), tmp_path / "s3.png") is None
