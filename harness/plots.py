@@ -12,6 +12,7 @@ Peers        full-frame FPS of every GPU backend on the same frames (issue 5)
 from __future__ import annotations
 
 import io
+import sys
 from pathlib import Path
 
 import matplotlib
@@ -226,7 +227,12 @@ def write_all(run) -> dict[str, Path]:
         "fig_peers": lambda: fig_peers(_csv(run / "peers.csv"), out / "fig_peers.png"),
     }
     for name, make in cand.items():
-        p = make()
+        try:
+            p = make()
+        except Exception as e:  # noqa: BLE001  one figure that cannot be drawn must not cost the report
+            print(f"rtbench: warning: {name} not drawn: {type(e).__name__}: {str(e).splitlines()[0][:200]}",
+                  file=sys.stderr)
+            continue
         if p:
             figs[name] = p
     return figs

@@ -93,3 +93,13 @@ def test_peers_and_scaling_charts(tmp_path):
     # CPU backends measure no memory (0): that panel is left out, not drawn on an empty log axis
     assert plots.fig_scaling(df.assign(mem_bytes=0.0), tmp_path / "s2.png").is_file()
     assert plots.fig_scaling(df.assign(mem_bytes=0.0, build_ms=0.0, frame_ms=0.0), tmp_path / "s3.png") is None
+
+
+def test_a_figure_that_fails_is_skipped_with_a_warning(run, monkeypatch, capsys):
+    def broken(*a, **k):
+        raise ValueError("Data cannot be log-scaled")
+
+    monkeypatch.setattr(plots, "fig_flop_budget", broken)
+    figs = plots.write_all(run)
+    assert "fig_flop_budget" not in figs and "fig_5_4" in figs
+    assert "fig_flop_budget not drawn: ValueError" in capsys.readouterr().err
