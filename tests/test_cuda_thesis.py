@@ -337,3 +337,30 @@ def test_kernel_logic_on_host_matches_numba(host_kernels, numba_backend, spec):
             assert np.array_equal(res[1] >= 0, ref.tri >= 0)
         else:
             assert np.array_equal(res[1], ref.tri) and np.array_equal(res[0], ref.t)
+
+
+@needs_gpu
+def test_a_failing_launch_on_the_gpu_is_one_line(capsys, monkeypatch):
+    """issue 7 on the device: a real kernel launch error (a block of 64x64 threads is beyond any
+    GPU's limit) raised inside a backend reaches the CLI as one line and exit 3, and the GPU
+    works again afterwards (an invalid configuration is not a sticky error)."""
+    import cupy
+
+    from harness import cli
+    from tracers.cuda import load_module
+    from tracers.numba_cpu import NumbaBackend
+
+    class Faulty(NumbaBackend):
+        name = "faulty-gpu"
+
+        def render(self, prep, camera, width, height, rows=None):
+            load_module("util.cu").get_function("gate")((1,), (64, 64, 1), (np.int64(0),))
+            cupy.cuda.Device().synchronize()
+
+    monkeypatch.setitem(tracers.REGISTRY, "faulty-gpu", ("tracers.numba_cpu", "NumbaBackend"))
+    monkeypatch.setitem(tracers._cache, "faulty-gpu", (Faulty, None))
+    rc = cli.main(["render", "--backend", "faulty-gpu", "--scene", "sphere", "--width", "32", "--height", "24",
+                   "--out", "/nonexistent-dir-never-written/x.png"])
+    err = capsys.readouterr().err
+    assert rc == 3 and "Traceback" not in err and "GPU failure" in err.strip().splitlines()[-1]
+    assert int(cupy.arange(3).sum()) == 3
