@@ -6,7 +6,11 @@
 #   RTBENCH_COMMIT=<sha> bash scripts/device_all.sh check fast profile run multigpu
 #
 # Needs (carried): .wheels/*.tar.xz (pack-wheels.sh base [warp optix]), .models/*.obj, and
-# optionally .whl-dask/*.whl for the Dask sweep.
+# optionally .whl-dask/*.whl for the Dask sweep. With every wheel the tree is over the device's
+# 64 MiB: `bash scripts/device_tree.sh stash` first (KEEP= a run folder to resume), restore after.
+# Steps: smoke check fast profile run run-quick multigpu; limits CHECK_S FAST_S MULTI_S DEVICE_S,
+# RUN_EXP (default all) and RTBENCH_RUN (default results/gpu-full) for `run`, FAST_ARGS for `fast`.
+# Each step's output is kept in results/device-logs/.
 set -u
 cd "$(dirname "$0")/.."
 RUN=${RTBENCH_RUN:-results/gpu-full}
