@@ -93,7 +93,7 @@ def test_agrees_with_embree(spec, res, reference):
 # only for the default, to keep the GPU suite's compile time small.
 PATHS = ("node32", "node64", "whilewhile", "node64-nodiv", "node64-regs40", "node64-watertight", "wide4-nostackt",
          "wide4-watertight", "node64-shadowclosest", "node64-split", "node64-persistent",
-         "wide4-watertight-nostackt-fmaslab")
+         "wide4-watertight-nostackt-fmaslab", "wide4-watertight-nostackt-fromlight")
 
 
 @needs_gpu
@@ -363,7 +363,7 @@ def host_layouts(scene, b):
 @pytest.mark.skipif(GXX is None, reason="g++ not on PATH")
 @pytest.mark.parametrize("variant", ["node32", "node64", "whilewhile", "whilewhile-nostackt", "node64-nodiv",
                                      "node64-watertight", "wide4", "wide4-watertight-nostackt",
-                                     "node64-shadowclosest"])
+                                     "node64-shadowclosest", "wide4-watertight-nostackt-fromlight"])
 def test_kernel_source_on_the_cpu(variant, tmp_path, reference):
     import subprocess
     from pathlib import Path

@@ -11,6 +11,7 @@
 //   FMA_SLAB=1     slab planes as one FMA on a precomputed o * inv: faster, but its rounding scales
 //                  with |o * inv|, not with t, so the far widening cannot cover it and boxes that a
 //                  ray touches at a point are lost (3 of 37,327 edge rays of the cow, tests/test_numerics.py)
+//   SHADOW_FROM_LIGHT=1  the megakernel's shadow segment walked from the light end (shadow_ray)
 //   COUNTERS=1     count nodes visited / triangles tested (a separate module, never timed)
 // Semantics mirror tracers/numba_cpu.py: closest hit with t > 0, slab test with the far
 // distance widened by 8 ulps (each plane distance (l - o) * inv rounds three times: flat boxes
@@ -40,6 +41,9 @@
 #endif
 #ifndef FMA_SLAB
 #define FMA_SLAB 0
+#endif
+#ifndef SHADOW_FROM_LIGHT
+#define SHADOW_FROM_LIGHT 0
 #endif
 #ifndef COUNTERS
 #define COUNTERS 0
@@ -488,6 +492,20 @@ __device__ __forceinline__ Shade shade_hit(const float4* __restrict__ tris, cons
     return s;
 }
 
+// The shadow ray of a shaded hit: the segment from the offset point s.p towards the light, length
+// s.dist. SHADOW_FROM_LIGHT=1 walks the same segment from its far end back (origin at ~the light,
+// direction -l): a warp's shadow rays then share their origin and their first steps down the tree,
+// and an occluder above the point is met first instead of the point's own neighbourhood.
+__device__ __forceinline__ Ray shadow_ray(const Shade& s) {
+#if SHADOW_FROM_LIGHT
+    float3 q = make_float3(__fadd_rn(s.p.x, __fmul_rn(s.dist, s.l.x)), __fadd_rn(s.p.y, __fmul_rn(s.dist, s.l.y)),
+                           __fadd_rn(s.p.z, __fmul_rn(s.dist, s.l.z)));
+    return make(q, make_float3(-s.l.x, -s.l.y, -s.l.z));
+#else
+    return make(s.p, s.l);
+#endif
+}
+
 __device__ __forceinline__ unsigned char to_u8(float c) {
     c = fminf(fmaxf(c, 0.0f), 1.0f);
     return (unsigned char)__fadd_rn(__fmul_rn(c, 255.0f), 0.5f);
@@ -536,8 +554,7 @@ __device__ __forceinline__ void mega_pixel(const void* __restrict__ nodes, const
         Shade s = shade_hit(tris, fp, r, h);
         if (s.ndl > 0.0f) {
             shadow = true;
-            Ray sr = make(s.p, s.l);
-            Hit sh = traverse<SHADOW_ANY != 0>(nodes, tris, sr, s.dist, nv, nt);
+            Hit sh = traverse<SHADOW_ANY != 0>(nodes, tris, shadow_ray(s), s.dist, nv, nt);
             if (sh.k < 0) lit = s.ndl;
         }
     }

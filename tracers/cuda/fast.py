@@ -49,9 +49,10 @@ MODES = ("mega", "split", "persistent")
 BUILDERS = ("binned", "thesis", "lbvh", "lbvh-treelet")
 
 # Compile-time switches of fast.cu (see its header), the register cap and the frame kernel.
-SWITCHES = ("NODE32", "WIDE", "WHILE_WHILE", "WATERTIGHT", "DEFER_DIV", "STACK_T", "SHADOW_ANY", "FMA_SLAB")
+SWITCHES = ("NODE32", "WIDE", "WHILE_WHILE", "WATERTIGHT", "DEFER_DIV", "STACK_T", "SHADOW_ANY", "FMA_SLAB",
+            "SHADOW_FROM_LIGHT")
 _BASE = {"NODE32": 1, "WIDE": 0, "WHILE_WHILE": 0, "WATERTIGHT": 0, "DEFER_DIV": 0, "STACK_T": 1, "SHADOW_ANY": 1,
-         "FMA_SLAB": 0, "maxrreg": 0, "mode": "mega"}
+         "FMA_SLAB": 0, "SHADOW_FROM_LIGHT": 0, "maxrreg": 0, "mode": "mega"}
 _N64 = dict(_BASE, NODE32=0)
 _W4 = dict(_BASE, NODE32=0, WIDE=1)
 VARIANTS = {
@@ -84,6 +85,8 @@ VARIANTS = {
     # the slab planes as one FMA on o * inv (the form of every variant above until 8df625d): its cost
     "wide4-watertight-nostackt-fmaslab": dict(_W4, WATERTIGHT=1, STACK_T=0, FMA_SLAB=1),
     "wide4-nodiv-nostackt-fmaslab": dict(_W4, DEFER_DIV=1, STACK_T=0, FMA_SLAB=1),
+    # shadow segments walked from the light end (not timed yet: CPU emulation only, see the notes)
+    "wide4-watertight-nostackt-fromlight": dict(_W4, WATERTIGHT=1, STACK_T=0, SHADOW_FROM_LIGHT=1),
 }
 # results/fast-kernel/bench-2709cb3.json: 4-wide BVH without stacked entry distances, with the
 # watertight test (Embree's hit counts exactly; within 4-7% of the fastest, the non-watertight
