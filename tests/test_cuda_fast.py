@@ -93,7 +93,7 @@ def test_agrees_with_embree(spec, res, reference):
 # only for the default, to keep the GPU suite's compile time small.
 PATHS = ("node32", "node64", "whilewhile", "node64-nodiv", "node64-regs40", "node64-watertight", "wide4-nostackt",
          "wide4-watertight", "node64-shadowclosest", "node64-split", "node64-persistent",
-         "wide4-watertight-nostackt-fmaslab", "wide4-watertight-nostackt-fromlight")
+         "wide4-watertight-nostackt-fmaslab", "wide4-watertight-nostackt-fromlight", "wide8-watertight-nostackt")
 
 
 @needs_gpu
@@ -122,8 +122,8 @@ def test_counters_from_the_counting_build(prepped):
 
 
 def test_paths_cover_every_switch():
-    for k in fast.SWITCHES:
-        assert {fast.VARIANTS[v][k] for v in PATHS} == {0, 1}
+    for k in fast.SWITCHES:  # every value any variant gives a switch (WIDE: 0, 1 = 4-wide, 8)
+        assert {fast.VARIANTS[v][k] for v in PATHS} == {fast.VARIANTS[v][k] for v in fast.VARIANTS} >= {0, 1}
     assert {fast.VARIANTS[v]["mode"] for v in PATHS} == set(fast.MODES)
 
 
@@ -209,7 +209,7 @@ def _wide_trace(w4, tris, o, d):
                 k += 1
             continue
         nd = w4[ref]
-        for j in range(4):
+        for j in range(len(nd["child"])):
             lo = np.array([nd["lox"][j], nd["loy"][j], nd["loz"][j]])
             hi = np.array([nd["hix"][j], nd["hiy"][j], nd["hiz"][j]])
             with np.errstate(invalid="ignore"):
@@ -220,14 +220,15 @@ def _wide_trace(w4, tris, o, d):
     return best
 
 
+@pytest.mark.parametrize("width", [4, 8])
 @pytest.mark.parametrize("spec", ["sphere", "plane:32"])
-def test_wide4_conversion_traces_like_binary(spec):
+def test_wide_conversion_traces_like_binary(spec, width):
     s = load_scene(spec)
     b = bvhmod.build(s)
-    w4 = fast.to_wide4(b.nodes)
-    assert fast.NODE4.itemsize == 112
+    w4 = fast.to_wide(b.nodes, width)
+    assert fast.NODE4.itemsize == 112 and fast.NODE8.itemsize == 224
     inner = (b.nodes["count"] == 0).sum()
-    assert len(w4) < inner  # about a third as many nodes
+    assert len(w4) < inner  # fewer nodes than the binary tree has inner ones
     tris = b.tri_array().copy()
     for leaf in np.flatnonzero(b.nodes["count"] > 0):  # the last-in-leaf flags, as mark_leaf_ends
         last = b.nodes["left_first"][leaf] + b.nodes["count"][leaf] - 1
@@ -247,11 +248,14 @@ def test_wide4_conversion_traces_like_binary(spec):
             assert b.tri_order[k] == ref.tri[i] and t == pytest.approx(ref.t[i], rel=1e-4)
 
 
-def test_wide4_root_leaf():
+def test_wide_root_leaf():
     s = load_scene("plane:2")
     b = bvhmod.build(s)
-    w4 = fast.to_wide4(b.nodes)
-    assert len(w4) == 1 and w4["child"][0, 0] == ~0 and np.isinf(w4["lox"][0, 1:]).all()
+    for width in (4, 8):
+        w = fast.to_wide(b.nodes, width)
+        assert len(w) == 1 and w["child"][0, 0] == ~0 and np.isinf(w["lox"][0, 1:]).all()
+    with pytest.raises(RtbenchError, match="no 16-wide layout"):
+        fast.to_wide(b.nodes, 16)
 
 
 # ---- fast.cu itself, run on the CPU: compiled with g++ over a shim of the CUDA built-ins (one
@@ -356,14 +360,15 @@ def host_layouts(scene, b):
         last = b.nodes["left_first"][leaf] + b.nodes["count"][leaf] - 1
         tris.view(np.uint32)[last, 3] |= np.uint32(0x80000000)
     nodes = {"node32": b.nodes.tobytes(), "node64": to_node64(b.nodes).tobytes(),
-             "wide4": fast.to_wide4(b.nodes).tobytes()}
+             "wide4": fast.to_wide4(b.nodes).tobytes(), "wide8": fast.to_wide(b.nodes, 8).tobytes()}
     return nodes, {0: mt.tobytes(), 1: wt.tobytes()}
 
 
 @pytest.mark.skipif(GXX is None, reason="g++ not on PATH")
 @pytest.mark.parametrize("variant", ["node32", "node64", "whilewhile", "whilewhile-nostackt", "node64-nodiv",
                                      "node64-watertight", "wide4", "wide4-watertight-nostackt",
-                                     "node64-shadowclosest", "wide4-watertight-nostackt-fromlight"])
+                                     "node64-shadowclosest", "wide4-watertight-nostackt-fromlight",
+                                     "wide8-watertight-nostackt", "wide8-nodiv-nostackt"])
 def test_kernel_source_on_the_cpu(variant, tmp_path, reference):
     import subprocess
     from pathlib import Path
@@ -374,7 +379,7 @@ def test_kernel_source_on_the_cpu(variant, tmp_path, reference):
     b = bvhmod.build(s)
     v = fast.VARIANTS[variant]
     nodes, tris = host_layouts(s, b)
-    layout = "node32" if v["NODE32"] else ("wide4" if v["WIDE"] else "node64")
+    layout = "node32" if v["NODE32"] else (f"wide{8 if v['WIDE'] == 8 else 4}" if v["WIDE"] else "node64")
     w, h = 96, 72
     cam = frame(s, w, h)
 
@@ -455,7 +460,7 @@ class HostKernel:
 
     def prepare(self, scene, bvh=None, builder="binned"):
         nodes, tris = host_layouts(scene, bvh or bvhmod.build(scene))
-        layout = "node32" if self.v["NODE32"] else ("wide4" if self.v["WIDE"] else "node64")
+        layout = "node32" if self.v["NODE32"] else (f"wide{8 if self.v['WIDE'] == 8 else 4}" if self.v["WIDE"] else "node64")
         (self.dir / "nodes.bin").write_bytes(nodes[layout])
         (self.dir / "tris.bin").write_bytes(tris[self.v["WATERTIGHT"]])
         return scene

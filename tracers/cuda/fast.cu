@@ -4,6 +4,7 @@
 //   NODE32=0       64-byte Aila-Laine nodes (both children's boxes), float4 __ldg loads
 //   WHILE_WHILE=1  Aila-Laine while-while loop with postponed leaves (NODE32=0 only)
 //   WIDE=1         4-wide nodes (112 bytes: four children's boxes), built from the binary BVH
+//   WIDE=8         8-wide nodes (224 bytes: eight children's boxes), three binary levels a node
 //   WATERTIGHT=1   Woop-Benthin-Wald watertight test on (v0, v1, v2) instead of Moeller-Trumbore
 //   DEFER_DIV=1    Moeller-Trumbore with the division only once a hit is accepted
 //   STACK_T=1      keep each pushed node's entry distance; skip popped nodes beyond the hit
@@ -68,6 +69,12 @@ struct Node64 {
 struct Node4 {
     float4 lox, hix, loy, hiy, loz, hiz;
     int4 child;
+};
+
+// tracers.cuda.fast.NODE8, 224 bytes: as Node4 with eight slots (two float4 per vector)
+struct Node8 {
+    float4 lox[2], hix[2], loy[2], hiy[2], loz[2], hiz[2];
+    int4 child[2];
 };
 
 // Parameters of one frame: CameraParams (20 floats), then the shading constants.
@@ -242,7 +249,9 @@ __device__ __forceinline__ Hit traverse(const void* __restrict__ nodes_, const f
                                         const Ray& r, float tmax, int& nv, int& nt) {
     Hit h;
     h.t = tmax; h.u = 0.0f; h.v = 0.0f; h.k = -1;
-#if WIDE
+#if WIDE == 8
+#define TRAVERSAL_STACK (STACK_SIZE * 7 / 3 + 1)  // up to 7 pushes per 8-wide level, a third of the levels
+#elif WIDE
 #define TRAVERSAL_STACK (STACK_SIZE * 3 / 2)  // up to 3 pushes per 4-wide level, half the levels
 #else
 #define TRAVERSAL_STACK STACK_SIZE  // one push per binary level
@@ -300,6 +309,55 @@ __device__ __forceinline__ Hit traverse(const void* __restrict__ nodes_, const f
             if (node == SENTINEL) break;
         }
         COUNT_NODE();
+    }
+#elif WIDE == 8
+    // 8-wide: test the eight boxes, sort the hit children by entry distance (a 19-comparator
+    // network), descend into the nearest and push the others far to near.
+    const Node8* __restrict__ nodes = (const Node8*)nodes_;
+    int node = 0;
+    while (node != SENTINEL) {
+        if (node >= 0) {
+            COUNT_NODE();
+            const Node8* p = nodes + node;
+            float t[8];
+            int c[8];
+#pragma unroll
+            for (int q = 0; q < 2; ++q) {
+                float4 lx = __ldg(&p->lox[q]), hx = __ldg(&p->hix[q]), ly = __ldg(&p->loy[q]), hy = __ldg(&p->hiy[q]);
+                float4 lz = __ldg(&p->loz[q]), hz = __ldg(&p->hiz[q]);
+                int4 ch = __ldg(&p->child[q]);
+                t[4 * q + 0] = slab(r, lx.x, hx.x, ly.x, hy.x, lz.x, hz.x, h.t);
+                t[4 * q + 1] = slab(r, lx.y, hx.y, ly.y, hy.y, lz.y, hz.y, h.t);
+                t[4 * q + 2] = slab(r, lx.z, hx.z, ly.z, hy.z, lz.z, hz.z, h.t);
+                t[4 * q + 3] = slab(r, lx.w, hx.w, ly.w, hy.w, lz.w, hz.w, h.t);
+                c[4 * q + 0] = ch.x; c[4 * q + 1] = ch.y; c[4 * q + 2] = ch.z; c[4 * q + 3] = ch.w;
+            }
+#define CSWAP(a, b) do { if (t[b] < t[a]) { float tt = t[a]; t[a] = t[b]; t[b] = tt; int cc = c[a]; c[a] = c[b]; c[b] = cc; } } while (0)
+            CSWAP(0, 2); CSWAP(1, 3); CSWAP(4, 6); CSWAP(5, 7);
+            CSWAP(0, 4); CSWAP(1, 5); CSWAP(2, 6); CSWAP(3, 7);
+            CSWAP(0, 1); CSWAP(2, 3); CSWAP(4, 5); CSWAP(6, 7);
+            CSWAP(2, 4); CSWAP(3, 5);
+            CSWAP(1, 4); CSWAP(3, 6);
+            CSWAP(1, 2); CSWAP(3, 4); CSWAP(5, 6);
+#undef CSWAP
+#pragma unroll
+            for (int j = 7; j > 0; --j)
+                if (t[j] != INF) PUSH(c[j], t[j]);
+            if (t[0] != INF) {
+                node = c[0];
+            } else {
+                POP(node);
+            }
+        } else {
+            for (int k = ~node;; ++k) {
+                COUNT_TRI();
+                float before = h.t;
+                unsigned w = tri_test(tris, k, r, h);
+                if (ANY && h.t < before) goto done;
+                if (w & LAST_BIT) break;
+            }
+            POP(node);
+        }
     }
 #elif WIDE
     // 4-wide: test the four boxes, sort the hit children by entry distance, descend into the

@@ -34,6 +34,9 @@ from harness.bvh.layout import NODE64
 NODE4 = np.dtype([("lox", "<f4", (4,)), ("hix", "<f4", (4,)), ("loy", "<f4", (4,)), ("hiy", "<f4", (4,)),
                   ("loz", "<f4", (4,)), ("hiz", "<f4", (4,)), ("child", "<i4", (4,))])
 assert NODE4.itemsize == 112
+# fast.cu struct Node8, 224 bytes: the same with eight slots (three binary levels in one node).
+NODE8 = np.dtype([(f, "<f4", (8,)) for f in ("lox", "hix", "loy", "hiy", "loz", "hiz")] + [("child", "<i4", (8,))])
+assert NODE8.itemsize == 224
 from harness.camera import AMBIENT, BACKGROUND, check_resolution
 from harness.errors import RtbenchError
 
@@ -85,6 +88,10 @@ VARIANTS = {
     # the slab planes as one FMA on o * inv (the form of every variant above until 8df625d): its cost
     "wide4-watertight-nostackt-fmaslab": dict(_W4, WATERTIGHT=1, STACK_T=0, FMA_SLAB=1),
     "wide4-nodiv-nostackt-fmaslab": dict(_W4, DEFER_DIV=1, STACK_T=0, FMA_SLAB=1),
+    # 8-wide nodes, three binary levels each (not timed yet: CPU emulation only, see the notes)
+    "wide8-watertight-nostackt": dict(_W4, WIDE=8, WATERTIGHT=1, STACK_T=0),
+    "wide8-nodiv-nostackt": dict(_W4, WIDE=8, DEFER_DIV=1, STACK_T=0),
+    "wide8-watertight-nostackt-fromlight": dict(_W4, WIDE=8, WATERTIGHT=1, STACK_T=0, SHADOW_FROM_LIGHT=1),
     # shadow segments walked from the light end (not timed yet: CPU emulation only, see the notes)
     "wide4-watertight-nostackt-fromlight": dict(_W4, WATERTIGHT=1, STACK_T=0, SHADOW_FROM_LIGHT=1),
 }
@@ -107,10 +114,19 @@ def variant_options(v: dict, counters: bool = False) -> tuple:
 
 
 def to_wide4(nodes: np.ndarray) -> np.ndarray:
-    """BVH_NODE (binary, children adjacent) -> NODE4 (fast.cu struct Node4): every inner node
-    at even depth becomes a 4-wide node whose children are its grandchildren (a leaf child stays
-    itself). An empty slot's box is lo = hi = +inf: every slab then misses it (an inverted box
-    would not: the slab test orders each axis's two distances). Leaf references are ~first."""
+    """BVH_NODE -> NODE4: to_wide with width 4."""
+    return to_wide(nodes, 4)
+
+
+def to_wide(nodes: np.ndarray, width: int = 4) -> np.ndarray:
+    """BVH_NODE (binary, children adjacent) -> NODE4 / NODE8 (fast.cu struct Node4 / Node8):
+    every inner node at a depth divisible by log2(width) becomes a wide node whose children are
+    its descendants that many levels down (a leaf met earlier stays itself). An empty slot's box
+    is lo = hi = +inf: every slab then misses it (an inverted box would not: the slab test orders
+    each axis's two distances). Leaf references are ~first."""
+    levels = {4: 2, 8: 3}.get(width)
+    if levels is None:
+        raise RtbenchError(f"no {width}-wide layout; valid: 4, 8")
     inner = nodes["count"] == 0
     lf = nodes["left_first"].astype(np.int64)
     n = len(nodes)
@@ -121,18 +137,22 @@ def to_wide4(nodes: np.ndarray) -> np.ndarray:
         depth[c] = depth[c + 1] = depth[front] + 1
         kids = np.concatenate([c, c + 1])
         front = kids[inner[kids]]
-    wide = np.flatnonzero(inner & (depth % 2 == 0)) if inner[0] else np.array([0])
+    wide = np.flatnonzero(inner & (depth % levels == 0)) if inner[0] else np.array([0])
     widx = np.full(n, -1, np.int64)
     widx[wide] = np.arange(len(wide))
-    out = np.zeros(len(wide), NODE4)
+    out = np.zeros(len(wide), NODE4 if width == 4 else NODE8)
     if not inner[0]:  # the root is a leaf
-        slots = [np.array([0]), np.array([-1]), np.array([-1]), np.array([-1])]
+        slots = [np.array([0])] + [np.array([-1])] * (width - 1)
     else:
-        slots = []
-        for c in (lf[wide], lf[wide] + 1):
-            ci = inner[c]
-            slots.append(np.where(ci, lf[c], c))
-            slots.append(np.where(ci, lf[c] + 1, -1))
+        slots = [lf[wide], lf[wide] + 1]
+        for _ in range(levels - 1):  # open every inner slot into its two children
+            nxt = []
+            for k in slots:
+                kk = np.maximum(k, 0)
+                open_ = (k >= 0) & inner[kk]
+                nxt.append(np.where(open_, lf[kk], k))
+                nxt.append(np.where(open_, lf[kk] + 1, -1))
+            slots = nxt
     for j, k in enumerate(slots):
         ok = k >= 0
         kk = np.where(ok, k, 0)
@@ -288,10 +308,12 @@ class FastBackend(Backend):
         if self.variant["NODE32"]:
             nodes = d["nodes32"]
         elif self.variant["WIDE"]:
-            if "nodes4" not in d:  # built on first use, on the host (the binary BVH comes back)
+            width = 8 if self.variant["WIDE"] == 8 else 4
+            key = f"nodes{width}"
+            if key not in d:  # built on first use, on the host (the binary BVH comes back)
                 host = d["nodes32"].get().view(bvhmod.BVH_NODE).reshape(-1)
-                d["nodes4"] = to_device(to_wide4(host).view(F32).reshape(-1, 28), "the 4-wide BVH")
-            nodes = d["nodes4"]
+                d[key] = to_device(to_wide(host, width).view(F32).reshape(-1, 7 * width), f"the {width}-wide BVH")
+            nodes = d[key]
         else:
             nodes = d["nodes64"]
         return nodes, self._tris(d, bool(self.variant["WATERTIGHT"]))
@@ -459,4 +481,4 @@ class FastBackend(Backend):
         return tri.get() >= 0
 
 
-__all__ = ["FastBackend", "VARIANTS", "DEFAULT", "NODE4", "NODE64", "to_wide4", "unavailable"]
+__all__ = ["FastBackend", "VARIANTS", "DEFAULT", "NODE4", "NODE8", "NODE64", "to_wide", "to_wide4", "unavailable"]
