@@ -179,6 +179,9 @@ def _more_kinds():
     from .profile import kind_profile  # issue 6: ncu, as `rtbench profile` does
 
     KINDS["profile"] = kind_profile
+    from .refine import kind_refine  # chapter 6's coarse-to-fine outlook
+
+    KINDS["refine"] = kind_refine
 
 
 _more_kinds()

@@ -79,12 +79,29 @@ def cmd_render(args):
     backend, scene, w, h = _setup(args)
     prep = backend.prepare(scene, bvh=None if backend.name == "embree" else build(scene, args.builder))
     cam = frame(scene, w, h)
+    if getattr(args, "refine", None):
+        return _render_refined(args, backend, prep, scene, cam, w, h)
     backend.render(prep, cam, w, h)  # warm-up (JIT, caches)
     fr = backend.render(prep, cam, w, h)
     save_png(args.out, fr.image)
     ms = fr.timings.get("frame_ms", 0.0)
     print(f"{args.out}: {scene.name} ({scene.n_triangles} triangles) {w}x{h} on {backend.name}: "
           f"{ms:.2f} ms/frame ({1e3 / ms if ms else 0:.1f} FPS), {fr.rays} rays")
+    return 0
+
+
+def _render_refined(args, backend, prep, scene, cam, w, h):
+    """render --refine STEP: coarse to fine (harness.refine), beside the same pipeline's full frame."""
+    from .. import refine
+    from ..imageio import save_png
+
+    refine.render_refined(backend, prep, cam, w, h, args.refine)  # warm-up (JIT, caches)
+    (row,) = refine.compare_refined(backend, prep, cam, w, h, steps=(args.refine,), repeats=3)
+    save_png(args.out, refine.render_refined(backend, prep, cam, w, h, args.refine)["image"])
+    print(f"{args.out}: {scene.name} {w}x{h} on {backend.name}, coarse to fine every {args.refine} pixels: "
+          f"{row['primary_rays'] + row['shadow_rays']} rays ({100 * row['ray_fraction']:.1f}% of the full frame's), "
+          f"{row['wall_ms']:.1f} ms against {row['full_wall_ms']:.1f} ms (x{row['speedup']:.2f}), "
+          f"PSNR {row['psnr_db']:.1f} dB against the full frame")
     return 0
 
 
@@ -147,6 +164,8 @@ def register(sub):
     from ..multigpu import add_gpus_arg
 
     add_gpus_arg(p)
+    p.add_argument("--refine", type=positive_int, default=None, metavar="STEP",
+                   help="coarse to fine: trace every STEP-th pixel, then only the cells that differ (chapter 6)")
     p.add_argument("--out", required=True)
     p.set_defaults(func=cmd_render)
 

@@ -1,0 +1,118 @@
+"""Coarse to fine: the thesis's last idea (chapter 6: "first render the image at a low resolution,
+then improve its quality with additional rays"), built on any backend's trace and occluded.
+
+A coarse pass traces every STEP-th pixel of the full-resolution camera (the same rays as the full
+frame, so a traced pixel is exactly the full render's pixel). Each STEP x STEP cell whose four
+corners agree (all miss, or all hit with the same light/shadow state and colours within TOL) is
+filled by bilinear interpolation; every other cell is traced in full. What it costs and what it
+gives are measured against the backend's own full frame: rays traced, wall time, PSNR.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from . import shading
+from .camera import check_resolution
+
+TOL = 12  # largest corner-to-corner difference (0-255, any channel) a cell may interpolate over
+STEPS = (2, 4, 8)
+
+
+def _shade(backend, prep, scene, camera, o, d):
+    """Colours (n, 3) uint8 and classes (0 miss, 1 hit in shadow or facing away, 2 lit) of rays."""
+    h = backend.trace(prep, o, d)
+    idx, so, sd, st, ndl = shading.shadow_rays(scene.triangles, camera.light, scene.ray_epsilon, o, d, h.t, h.tri)
+    occ = backend.occluded(prep, so, sd, st) if len(so) else np.zeros(0, bool)
+    rgb = shading.compose(len(o), 1, len(o), scene.color, h.tri, idx, ndl, occ).reshape(-1, 3)
+    cls = (h.tri >= 0).astype(np.int8)
+    lit = np.zeros(len(o), bool)
+    lit[idx] = ~occ & (ndl > 0)
+    cls[lit] = 2
+    return rgb, cls, len(so)
+
+
+def render_refined(backend, prep, camera, width: int, height: int, step: int = 4, tol: int = TOL) -> dict:
+    """The coarse-to-fine frame: {'image', 'primary_rays', 'shadow_rays', 'refined_cells', 'cells', 'wall_ms'}."""
+    width, height = check_resolution(width, height)
+    if step < 1:
+        raise ValueError("step must be at least 1")
+    t0 = time.perf_counter()
+    scene = prep.scene
+    o, d = camera.rays(width, height)
+    gx = np.unique(np.r_[0:width:step, width - 1])
+    gy = np.unique(np.r_[0:height:step, height - 1])
+    corner = (gy[:, None] * width + gx[None, :]).ravel()
+    rgb_c, cls_c, n_shadow = _shade(backend, prep, scene, camera, o[corner], d[corner])
+    if step == 1:  # every pixel is a corner: the full frame, traced once
+        return {"image": rgb_c.reshape(height, width, 3), "primary_rays": int(len(corner)), "shadow_rays": int(n_shadow),
+                "refined_cells": 0, "cells": 0, "wall_ms": (time.perf_counter() - t0) * 1e3}
+    rgb_c = rgb_c.reshape(len(gy), len(gx), 3).astype(np.int16)
+    cls_c = cls_c.reshape(len(gy), len(gx))
+    # a cell (j, i) spans [gy[j], gy[j+1]] x [gx[i], gx[i+1]], corners included
+    q = [(slice(None, -1), slice(None, -1)), (slice(None, -1), slice(1, None)),
+         (slice(1, None), slice(None, -1)), (slice(1, None), slice(1, None))]
+    cls4 = np.stack([cls_c[a, b] for a, b in q])
+    rgb4 = np.stack([rgb_c[a, b] for a, b in q])
+    spread = (rgb4.max(axis=0) - rgb4.min(axis=0)).max(axis=-1)
+    smooth = (cls4 == cls4[0]).all(axis=0) & (spread <= tol)
+    # every pixel's cell and its position in it
+    cx = np.clip(np.searchsorted(gx, np.arange(width), side="right") - 1, 0, len(gx) - 2)
+    cy = np.clip(np.searchsorted(gy, np.arange(height), side="right") - 1, 0, len(gy) - 2)
+    fx = (np.arange(width) - gx[cx]) / np.maximum(gx[cx + 1] - gx[cx], 1)
+    fy = (np.arange(height) - gy[cy]) / np.maximum(gy[cy + 1] - gy[cy], 1)
+    wx, wy = fx[None, :, None], fy[:, None, None]
+    c00, c01 = rgb_c[cy][:, cx], rgb_c[cy][:, cx + 1]
+    c10, c11 = rgb_c[cy + 1][:, cx], rgb_c[cy + 1][:, cx + 1]
+    img = np.ascontiguousarray(((1 - wy) * ((1 - wx) * c00 + wx * c01) + wy * ((1 - wx) * c10 + wx * c11) + 0.5)
+                               .astype(np.uint8))
+    flat = img.reshape(-1, 3)  # a view: the traced pixels are written through it
+    # the rough cells' pixels (corners already traced are traced again: simpler, and counted)
+    rough = ~smooth[cy][:, cx]
+    pix = np.flatnonzero(rough.ravel())
+    n_primary = len(corner) + len(pix)
+    if len(pix):
+        rgb_f, _, n_fine_shadow = _shade(backend, prep, scene, camera, o[pix], d[pix])
+        flat[pix] = rgb_f
+        n_shadow += n_fine_shadow
+    flat[corner] = rgb_c.reshape(-1, 3).astype(np.uint8)
+    return {"image": img, "primary_rays": int(n_primary), "shadow_rays": int(n_shadow),
+            "refined_cells": int((~smooth).sum()), "cells": int(smooth.size),
+            "wall_ms": (time.perf_counter() - t0) * 1e3}
+
+
+def compare_refined(backend, prep, camera, width, height, steps=STEPS, repeats: int = 3, tol: int = TOL) -> list[dict]:
+    """Per step: rays, wall time and PSNR of the coarse-to-fine frame against the backend's own
+    full frame traced the same way (every pixel through trace + occluded), medians of ``repeats``."""
+    full = [render_refined(backend, prep, camera, width, height, 1, tol) for _ in range(repeats)]
+    base = full[-1]
+    full_ms = float(np.median([f["wall_ms"] for f in full]))
+    rows = []
+    for s in steps:
+        runs = [render_refined(backend, prep, camera, width, height, s, tol) for _ in range(repeats)]
+        r = runs[-1]
+        ms = float(np.median([x["wall_ms"] for x in runs]))
+        rays, full_rays = r["primary_rays"] + r["shadow_rays"], base["primary_rays"] + base["shadow_rays"]
+        rows.append({"step": s, "primary_rays": r["primary_rays"], "shadow_rays": r["shadow_rays"],
+                     "ray_fraction": rays / full_rays, "refined_cells": r["refined_cells"], "cells": r["cells"],
+                     "wall_ms": ms, "full_wall_ms": full_ms, "speedup": full_ms / ms if ms > 0 else None,
+                     "psnr_db": shading.psnr(base["image"], r["image"]),
+                     "pixels_off": int((np.abs(base["image"].astype(int) - r["image"]).max(axis=2) > 8).sum())})
+    return rows
+
+
+def kind_refine(ctx) -> dict:
+    """The `refine` experiment's cell: compare_refined on the cell's backend, scene and resolution."""
+    from .camera import frame
+
+    c, b = ctx.cell, ctx.backend
+    prep = ctx.prepared()
+    cam = frame(ctx.scene, c.width, c.height)
+    render_refined(b, prep, cam, c.width, c.height, STEPS[0], TOL)  # warm-up (JIT, caches)
+    rows = compare_refined(b, prep, cam, c.width, c.height, STEPS, max(1, c.repeats))
+    for r in rows:
+        r.update({"experiment": c.experiment, "backend": b.name, "scene": c.scene,
+                  "triangles": ctx.scene.n_triangles, "width": c.width, "height": c.height})
+    return {"refine": rows}

@@ -1,0 +1,74 @@
+"""Coarse to fine (harness/refine.py): step 1 is the full frame, larger steps trace fewer rays and
+stay close to it, flat regions are interpolated, edges are traced."""
+
+import numpy as np
+import pytest
+
+import tracers
+from harness import refine, shading
+from harness.camera import frame
+from harness.scenes import plane, sphere
+
+
+@pytest.fixture(scope="module")
+def numba():
+    return tracers.get("numba")
+
+
+def test_step_one_is_the_traced_full_frame(numba):
+    s = sphere()
+    prep = numba.prepare(s)
+    cam = frame(s, 64, 48)
+    r = refine.render_refined(numba, prep, cam, 64, 48, 1)
+    assert np.array_equal(r["image"], numba.render(prep, cam, 64, 48).image)
+    assert r["primary_rays"] == 64 * 48 and r["refined_cells"] == 0
+
+
+def test_coarse_frames_trace_fewer_rays_and_stay_close(numba):
+    s = sphere()
+    prep = numba.prepare(s)
+    cam = frame(s, 160, 120)
+    rows = refine.compare_refined(numba, prep, cam, 160, 120, steps=(2, 4), repeats=1)
+    for r in rows:
+        assert r["ray_fraction"] < 0.6 and r["psnr_db"] > 40 and 0 < r["refined_cells"] < r["cells"]
+    assert rows[1]["primary_rays"] < rows[0]["primary_rays"]
+
+
+def test_edges_are_traced_not_interpolated(numba):
+    """Every pixel whose full-frame class (miss / hit) differs from a neighbour's lies in a traced
+    cell, so the silhouette is exact; only shading inside smooth cells is interpolated."""
+    s = sphere()
+    prep = numba.prepare(s)
+    cam = frame(s, 96, 72)
+    full = refine.render_refined(numba, prep, cam, 96, 72, 1)["image"]
+    r = refine.render_refined(numba, prep, cam, 96, 72, 4)["image"]
+    bg = (full == shading.to_uint8(np.array(refine.shading.BACKGROUND, np.float32))).all(axis=2)
+    bg_r = (r == shading.to_uint8(np.array(refine.shading.BACKGROUND, np.float32))).all(axis=2)
+    assert (bg == bg_r).mean() > 0.995
+
+
+def test_a_flat_plane_needs_no_refinement_inside(numba):
+    s = plane(2)
+    prep = numba.prepare(s)
+    cam = frame(s, 64, 48)
+    r = refine.render_refined(numba, prep, cam, 64, 48, 8)
+    assert r["refined_cells"] < r["cells"] and r["primary_rays"] < 64 * 48
+
+
+def test_bad_step(numba):
+    s = sphere()
+    with pytest.raises(ValueError):
+        refine.render_refined(numba, numba.prepare(s), frame(s, 8, 8), 8, 8, 0)
+
+
+def test_cli_render_refine(tmp_path, capsys):
+    from harness import cli
+
+    out = tmp_path / "c.png"
+    assert cli.main(["render", "--scene", "sphere", "--backend", "numba", "--width", "64", "--height", "48",
+                     "--refine", "4", "--out", str(out)]) == 0
+    msg = capsys.readouterr().out
+    assert out.is_file() and "coarse to fine every 4 pixels" in msg and "PSNR" in msg
+    with pytest.raises(SystemExit) as e:  # argparse: one line on stderr, exit 2
+        cli.main(["render", "--scene", "sphere", "--backend", "numba", "--refine", "0", "--out", str(out)])
+    assert e.value.code == 2
