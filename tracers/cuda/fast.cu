@@ -266,6 +266,15 @@ __device__ __forceinline__ Hit traverse(const void* __restrict__ nodes_, const f
 #define POP(dst) do { (dst) = sp > 0 ? stack[--sp] : SENTINEL; } while (0)
 #endif
     int sp = 0;
+// The triangles of one flagged leaf from slot FIRST on; an any-hit query ends at its first hit.
+#define LEAF_TESTS(first)                                   \
+    for (int k = (first);; ++k) {                           \
+        COUNT_TRI();                                        \
+        float before = h.t;                                 \
+        unsigned w = tri_test(tris, k, r, h);               \
+        if (ANY && h.t < before) goto done;                 \
+        if (w & LAST_BIT) break;                            \
+    }
 #if NODE32
     // The baseline: numba's loop over 32-byte nodes, one node per iteration.
     const BVHNode* __restrict__ nodes = (const BVHNode*)nodes_;
@@ -349,13 +358,7 @@ __device__ __forceinline__ Hit traverse(const void* __restrict__ nodes_, const f
                 POP(node);
             }
         } else {
-            for (int k = ~node;; ++k) {
-                COUNT_TRI();
-                float before = h.t;
-                unsigned w = tri_test(tris, k, r, h);
-                if (ANY && h.t < before) goto done;
-                if (w & LAST_BIT) break;
-            }
+            LEAF_TESTS(~node);
             POP(node);
         }
     }
@@ -392,13 +395,7 @@ __device__ __forceinline__ Hit traverse(const void* __restrict__ nodes_, const f
                 POP(node);
             }
         } else {
-            for (int k = ~node;; ++k) {
-                COUNT_TRI();
-                float before = h.t;
-                unsigned w = tri_test(tris, k, r, h);
-                if (ANY && h.t < before) goto done;
-                if (w & LAST_BIT) break;
-            }
+            LEAF_TESTS(~node);
             POP(node);
         }
     }
@@ -432,13 +429,7 @@ __device__ __forceinline__ Hit traverse(const void* __restrict__ nodes_, const f
         }
         // Leaf loop: test the postponed leaf, and the next ones while the node is a leaf.
         while (leaf < 0) {
-            for (int k = ~leaf;; ++k) {
-                COUNT_TRI();
-                float before = h.t;
-                unsigned w = tri_test(tris, k, r, h);
-                if (ANY && h.t < before) goto done;
-                if (w & LAST_BIT) break;
-            }
+            LEAF_TESTS(~leaf);
             leaf = 0;
             if (node < 0) {
                 leaf = node;
@@ -465,13 +456,7 @@ __device__ __forceinline__ Hit traverse(const void* __restrict__ nodes_, const f
                 if (hl && hr) PUSH(left_first ? ch.y : ch.x, left_first ? tr : tl);
             }
         } else {
-            for (int k = ~node;; ++k) {
-                COUNT_TRI();
-                float before = h.t;
-                unsigned w = tri_test(tris, k, r, h);
-                if (ANY && h.t < before) goto done;
-                if (w & LAST_BIT) break;
-            }
+            LEAF_TESTS(~node);
             POP(node);
         }
     }
@@ -482,6 +467,7 @@ done:
     return h;
 #undef PUSH
 #undef POP
+#undef LEAF_TESTS
 }
 
 __device__ __forceinline__ int tri_id(const float4* __restrict__ tris, int k) {
