@@ -7,6 +7,7 @@ FLOP budget  brute force and BVH bounds against the measured FPS (log scale)
 Block size   frame time per block shape
 Scaling      build time, frame time and memory against triangles, a line per backend (issue 5)
 Peers        full-frame FPS of every GPU backend on the same frames (issue 5)
+Refine       coarse to fine: PSNR against the share of rays traced, per step (chapter 6's outlook)
 """
 
 from __future__ import annotations
@@ -199,32 +200,60 @@ def fig_peers(pe: pd.DataFrame, path: Path) -> Path | None:
     return _save(fig, path)
 
 
+def fig_refine(rf: pd.DataFrame, path: Path) -> Path | None:
+    """PSNR against the fraction of the full frame's rays, a point per step, a line per frame."""
+    need = {"backend", "scene", "width", "height", "step", "ray_fraction", "psnr_db", "speedup"}
+    if rf is None or rf.empty or not need <= set(rf.columns):
+        return None
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    for i, ((b, sc, w, h), d) in enumerate(rf.groupby(["backend", "scene", "width", "height"])):
+        d = d.sort_values("step")
+        style = dict(color=f"C{i % 10}", marker="o", ms=4, label=f"{b} {sc} {w}x{h}")
+        axes[0].plot(d.ray_fraction, d.psnr_db, **style)
+        axes[1].plot(d.step, d.speedup, **style)
+        for x, y, st in zip(d.ray_fraction, d.psnr_db, d.step):
+            axes[0].annotate(str(st), (x, y), fontsize=6, xytext=(2, 2), textcoords="offset points")
+    axes[0].set_xlabel("rays traced / full frame's")
+    axes[0].set_ylabel("PSNR against the full frame (dB)")
+    axes[1].set_xlabel("step (every STEP-th pixel first)")
+    axes[1].set_ylabel("wall-time speed-up over the full frame")
+    axes[1].axhline(1.0, color="0.5", lw=0.8)
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+    axes[1].legend(fontsize=6, loc="upper left", bbox_to_anchor=(1.02, 1))
+    fig.suptitle("Coarse to fine (chapter 6's outlook): fewer rays, the same picture, the time it saves", y=1.02)
+    return _save(fig, path)
+
+
 def write_all(run) -> dict[str, Path]:
     """Every figure the run's data allows, under RUN/figures/; name -> path."""
     run = Path(run)
     summary_p = run / "summary.csv"
     if not summary_p.is_file():
         return {}
-    summary = pd.read_csv(summary_p, dtype={"block": str}, keep_default_na=False, na_values=[""])
-    if summary.empty:
-        return {}
-    summary["block"] = summary["block"].fillna("")
+    try:
+        summary = pd.read_csv(summary_p, dtype={"block": str}, keep_default_na=False, na_values=[""])
+    except pd.errors.EmptyDataError:  # a run of table-only experiments (regression, refine)
+        summary = pd.DataFrame()
+    if "block" in summary.columns:
+        summary["block"] = summary["block"].fillna("")
     th = results.thesis_tables()
     a2_thesis = th.get("a2")
     out = run / "figures"
     figs = {}
-    for b in summary.backend.unique():
+    for b in (summary.backend.unique() if "backend" in summary.columns else []):
         p = fig_5_1(summary, b, th.get("a1"), out / f"fig_5_1_{b}.png")
         if p:
             figs[f"fig_5_1_{b}"] = p
     cand = {
-        "fig_5_4": lambda: fig_5_4(summary, a2_thesis, out / "fig_5_4.png"),
+        "fig_5_4": lambda: fig_5_4(summary, a2_thesis, out / "fig_5_4.png") if not summary.empty else None,
         "fig_5_2": lambda: fig_renders(run, "sphere", "5.2", out / "fig_5_2.png"),
         "fig_5_3": lambda: fig_renders(run, "cow", "5.3", out / "fig_5_3.png"),
         "fig_flop_budget": lambda: fig_flop_budget(_csv(run / "flop_budget.csv"), out / "fig_flop_budget.png"),
         "fig_block_size": lambda: fig_block_size(_csv(run / "table_block_size.csv"), out / "fig_block_size.png"),
         "fig_scaling": lambda: fig_scaling(_csv(run / "scaling.csv"), out / "fig_scaling.png"),
         "fig_peers": lambda: fig_peers(_csv(run / "peers.csv"), out / "fig_peers.png"),
+        "fig_refine": lambda: fig_refine(_csv(run / "refine.csv"), out / "fig_refine.png"),
     }
     for name, make in cand.items():
         try:

@@ -164,6 +164,14 @@ def build_sections(run: Path, meta: dict) -> list[Section]:
         s.p("Not measured in this run (experiment embree-regression).")
     secs.append(s)
 
+    if figs.get("fig_refine"):
+        s = Section("6 Outlook: coarse to fine", "refine")
+        s.p("The thesis's last idea: render every STEP-th pixel first, then trace only the cells whose "
+            "corners disagree (harness/refine.py). Rays, wall time and PSNR against the same backend's full "
+            "frame through the same pipeline; the table (refine.csv) is under More tables.")
+        s.figure("fig_refine", figs.get("fig_refine"), "Coarse to fine: PSNR against rays traced; wall-time speed-up per step")
+        secs.append(s)
+
     if figs.get("fig_peers") or figs.get("fig_scaling"):
         s = Section("Past the thesis: GPU peers and scaling", "peers")
         s.p("Every GPU backend on the same frames and the same rays (peers.csv), and build time, frame "

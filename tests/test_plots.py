@@ -103,3 +103,10 @@ def test_a_figure_that_fails_is_skipped_with_a_warning(run, monkeypatch, capsys)
     figs = plots.write_all(run)
     assert "fig_flop_budget" not in figs and "fig_5_4" in figs
     assert "fig_flop_budget not drawn: ValueError" in capsys.readouterr().err
+
+
+def test_refine_chart(tmp_path):
+    rf = pd.DataFrame([{"backend": "numba", "scene": "cow", "width": 64, "height": 48, "step": st,
+                        "ray_fraction": 1 / st, "psnr_db": 60 - st, "speedup": 1 + st / 10} for st in (2, 4, 8)])
+    assert plots.fig_refine(rf, tmp_path / "r.png").is_file()
+    assert plots.fig_refine(rf.drop(columns="psnr_db"), tmp_path / "s.png") is None
