@@ -16,6 +16,7 @@ import numpy as np
 
 from . import shading
 from .camera import check_resolution
+from .errors import RtbenchError
 
 TOL = 12  # largest corner-to-corner difference (0-255, any channel) a cell may interpolate over
 STEPS = (2, 4, 8)
@@ -38,7 +39,7 @@ def render_refined(backend, prep, camera, width: int, height: int, step: int = 4
     """The coarse-to-fine frame: {'image', 'primary_rays', 'shadow_rays', 'refined_cells', 'cells', 'wall_ms'}."""
     width, height = check_resolution(width, height)
     if step < 1:
-        raise ValueError("step must be at least 1")
+        raise RtbenchError(f"coarse-to-fine step must be 1 or more, got {step}")
     t0 = time.perf_counter()
     scene = prep.scene
     o, d = camera.rays(width, height)
@@ -69,9 +70,10 @@ def render_refined(backend, prep, camera, width: int, height: int, step: int = 4
     img = np.ascontiguousarray(((1 - wy) * ((1 - wx) * c00 + wx * c01) + wy * ((1 - wx) * c10 + wx * c11) + 0.5)
                                .astype(np.uint8))
     flat = img.reshape(-1, 3)  # a view: the traced pixels are written through it
-    # the rough cells' pixels (corners already traced are traced again: simpler, and counted)
-    rough = ~smooth[cy][:, cx]
-    pix = np.flatnonzero(rough.ravel())
+    # the rough cells' pixels, less the corners already traced
+    rough = ~smooth[cy][:, cx].ravel()
+    rough[corner] = False
+    pix = np.flatnonzero(rough)
     n_primary = len(corner) + len(pix)
     if len(pix):
         rgb_f, _, n_fine_shadow = _shade(backend, prep, scene, camera, o[pix], d[pix])

@@ -56,8 +56,10 @@ def test_a_flat_plane_needs_no_refinement_inside(numba):
 
 
 def test_bad_step(numba):
+    from harness.errors import RtbenchError
+
     s = sphere()
-    with pytest.raises(ValueError):
+    with pytest.raises(RtbenchError, match="step must be 1 or more"):
         refine.render_refined(numba, numba.prepare(s), frame(s, 8, 8), 8, 8, 0)
 
 
