@@ -36,7 +36,12 @@ def _shade(backend, prep, scene, camera, o, d):
 
 
 def render_refined(backend, prep, camera, width: int, height: int, step: int = 4, tol: int = TOL) -> dict:
-    """The coarse-to-fine frame: {'image', 'primary_rays', 'shadow_rays', 'refined_cells', 'cells', 'wall_ms'}."""
+    """The coarse-to-fine frame: {'image', 'primary_rays', 'shadow_rays', 'wall_ms', ...}. A backend
+    with its own ``render_refined`` (the `cuda` kernels' two passes) does it; any other through
+    its trace and occluded, here."""
+    native = getattr(backend, "render_refined", None)
+    if native is not None:
+        return native(prep, camera, width, height, step, tol)
     width, height = check_resolution(width, height)
     if step < 1:
         raise RtbenchError(f"coarse-to-fine step must be 1 or more, got {step}")
@@ -86,22 +91,31 @@ def render_refined(backend, prep, camera, width: int, height: int, step: int = 4
 
 
 def compare_refined(backend, prep, camera, width, height, steps=STEPS, repeats: int = 3, tol: int = TOL) -> list[dict]:
-    """Per step: rays, wall time and PSNR of the coarse-to-fine frame against the backend's own
-    full frame traced the same way (every pixel through trace + occluded), medians of ``repeats``."""
-    full = [render_refined(backend, prep, camera, width, height, 1, tol) for _ in range(repeats)]
-    base = full[-1]
-    full_ms = float(np.median([f["wall_ms"] for f in full]))
+    """Per step: rays, time and PSNR of the coarse-to-fine frame against the backend's own full
+    frame, medians of ``repeats``. A backend with native coarse to fine is compared with its own
+    render() on GPU time (``timing`` gpu); any other with the host pipeline at step 1 (every pixel
+    through trace + occluded) on wall time."""
+    native = hasattr(backend, "render_refined")
+    if native:
+        full = [backend.render(prep, camera, width, height) for _ in range(repeats)]
+        base_img, base_rays = full[-1].image, full[-1].rays
+        full_ms = float(np.median([f.timings["frame_ms"] for f in full]))
+    else:
+        full = [render_refined(backend, prep, camera, width, height, 1, tol) for _ in range(repeats)]
+        base_img, base_rays = full[-1]["image"], full[-1]["primary_rays"] + full[-1]["shadow_rays"]
+        full_ms = float(np.median([f["wall_ms"] for f in full]))
+    key = "frame_ms" if native else "wall_ms"
     rows = []
     for s in steps:
         runs = [render_refined(backend, prep, camera, width, height, s, tol) for _ in range(repeats)]
         r = runs[-1]
-        ms = float(np.median([x["wall_ms"] for x in runs]))
-        rays, full_rays = r["primary_rays"] + r["shadow_rays"], base["primary_rays"] + base["shadow_rays"]
+        ms = float(np.median([x[key] for x in runs]))
         rows.append({"step": s, "primary_rays": r["primary_rays"], "shadow_rays": r["shadow_rays"],
-                     "ray_fraction": rays / full_rays, "refined_cells": r["refined_cells"], "cells": r["cells"],
-                     "wall_ms": ms, "full_wall_ms": full_ms, "speedup": full_ms / ms if ms > 0 else None,
-                     "psnr_db": shading.psnr(base["image"], r["image"]),
-                     "pixels_off": int((np.abs(base["image"].astype(int) - r["image"]).max(axis=2) > 8).sum())})
+                     "ray_fraction": (r["primary_rays"] + r["shadow_rays"]) / base_rays,
+                     "refined_cells": r.get("refined_cells"), "cells": r.get("cells"),
+                     "ms": ms, "full_ms": full_ms, "timing": "gpu" if native else "wall",
+                     "speedup": full_ms / ms if ms > 0 else None, "psnr_db": shading.psnr(base_img, r["image"]),
+                     "pixels_off": int((np.abs(base_img.astype(int) - r["image"]).max(axis=2) > 8).sum())})
     return rows
 
 

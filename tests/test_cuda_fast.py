@@ -264,6 +264,9 @@ def test_wide_root_leaf():
 
 SHIM = r"""
 #include <cmath>
+#include <algorithm>
+using std::min;
+using std::max;
 #include <cstring>
 #include <cstdio>
 #include <cstdlib>
@@ -494,3 +497,92 @@ def test_default_kernel_is_watertight_on_the_cpu(tmp_path):
         assert tn.leaks(k, s)[0] == 0, s.name
     tn.test_rays_parallel_to_faces(k)
     tn.test_axis_aligned_rays_from_box_faces(k)
+
+
+REFINE_DRIVER = SLURP + r"""
+int main(int argc, char** argv) {  // nodes tris params w h step tol out: refine_coarse, then refine_fine
+    std::vector<char> nodes = slurp(argv[1]), tris = slurp(argv[2]), params = slurp(argv[3]);
+    int w = atoi(argv[4]), h = atoi(argv[5]), step = atoi(argv[6]), tol = atoi(argv[7]);
+    int gw = (w - 2 + step) / step + 1, gh = (h - 2 + step) / step + 1;
+    std::vector<unsigned char> grid_rgb(3 * gw * gh), grid_cls(gw * gh), img(3 * w * h);
+    unsigned ctr[4] = {0, 0, 0, 0};
+    blockDim = {1, 1, 1};
+    threadIdx = {0, 0, 0};
+    for (int i = 0; i < gw * gh; ++i) {
+        blockIdx = {(unsigned)i, 0, 0};
+        refine_coarse(nodes.data(), (const float4*)tris.data(), (const float*)params.data(), w, h, step, gw, gh,
+                      grid_rgb.data(), grid_cls.data(), ctr);
+    }
+    for (int y = 0; y < h; ++y)
+        for (int x = 0; x < w; ++x) {
+            blockIdx = {(unsigned)x, (unsigned)y, 0};
+            refine_fine(nodes.data(), (const float4*)tris.data(), (const float*)params.data(), w, h, step, gw, gh, tol,
+                        grid_rgb.data(), grid_cls.data(), img.data(), ctr);
+        }
+    FILE* f = fopen(argv[8], "wb");
+    fwrite(img.data(), 1, img.size(), f);
+    fwrite(ctr, 4, 2, f);
+    fclose(f);
+    return 0;
+}
+"""
+
+
+@pytest.mark.skipif(GXX is None, reason="g++ not on PATH")
+def test_refine_kernels_on_the_cpu(tmp_path, reference):
+    """fast.cu's coarse-to-fine passes, run on the CPU: step 1 is the megakernel's frame exactly,
+    step 4 traces a fraction of the rays and stays close to it, as harness/refine.py does."""
+    import subprocess
+    from pathlib import Path
+
+    s = _scene("cow")
+    b = bvhmod.build(s)
+    v = fast.VARIANTS[fast.DEFAULT]
+    nodes, tris = host_layouts(s, b)
+    layout = "node32" if v["NODE32"] else (f"wide{8 if v['WIDE'] == 8 else 4}" if v["WIDE"] else "node64")
+    w, h = 96, 72
+    cam = frame(s, w, h)
+
+    class P:
+        scene = s
+
+    (tmp_path / "shim.h").write_text(SHIM)
+    (tmp_path / "drv.cpp").write_text(REFINE_DRIVER)
+    (tmp_path / "nodes.bin").write_bytes(nodes[layout])
+    (tmp_path / "tris.bin").write_bytes(tris[v["WATERTIGHT"]])
+    (tmp_path / "params.bin").write_bytes(fast.FastBackend.params(P, cam).tobytes())
+    defs = [o for o in fast.variant_options(v) if o.startswith("-D")]
+    exe = tmp_path / "drv"
+    r = subprocess.run([GXX, "-std=c++17", "-O1", "-ffp-contract=off", "-w", "-I", str(Path(fast.__file__).parent),
+                        "-include", str(tmp_path / "shim.h"), *defs, "-o", str(exe), str(tmp_path / "drv.cpp")],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+
+    def run(step):
+        out = tmp_path / f"out{step}.bin"
+        subprocess.run([str(exe), *(str(tmp_path / f) for f in ("nodes.bin", "tris.bin", "params.bin")), str(w),
+                        str(h), str(step), "12", str(out)], check=True, timeout=300)
+        raw = out.read_bytes()
+        return np.frombuffer(raw[:3 * w * h], np.uint8).reshape(h, w, 3), np.frombuffer(raw[3 * w * h:], np.uint32)
+
+    full, ctr1 = run(1)
+    assert ctr1[0] == w * h  # every pixel traced once, in the coarse pass
+    assert shading.psnr(reference.render(reference.prepare(s), cam, w, h).image, full) >= compare.PSNR_MIN_DB
+    img4, ctr4 = run(4)
+    assert ctr4[0] < 0.6 * w * h and shading.psnr(full, img4) > 35
+
+
+@needs_gpu
+def test_refine_on_the_gpu(prepped):
+    """FastBackend.render_refined: step 1 is render()'s frame exactly; step 4 traces a fraction of
+    the rays, stays close, and harness.refine compares it on GPU time."""
+    from harness import refine
+
+    s, prep = prepped("cow")
+    be = fast.FastBackend()
+    cam = frame(s, 320, 240)
+    full = be.render(prep, cam, 320, 240)
+    one = be.render_refined(prep, cam, 320, 240, 1)
+    assert np.array_equal(one["image"], full.image) and one["primary_rays"] == 320 * 240
+    rows = refine.compare_refined(be, prep, cam, 320, 240, steps=(4,), repeats=2)
+    assert rows[0]["timing"] == "gpu" and rows[0]["ray_fraction"] < 0.6 and rows[0]["psnr_db"] > 35

@@ -584,13 +584,13 @@ __device__ __forceinline__ FrameParams load_params(const float* __restrict__ par
 }
 
 // One pixel of the megakernel: primary ray, shading, one shadow ray, the pixel.
-__device__ __forceinline__ void mega_pixel(const void* __restrict__ nodes, const float4* __restrict__ tris,
-                                           const FrameParams& fp, int x, int y, int y0, int width, int height,
-                                           unsigned char* __restrict__ img, int2* heat, bool& hit, bool& shadow) {
+// Pixel (x, y): its primary ray, shading and shadow ray; returns N.L where lit, else 0.
+__device__ __forceinline__ float trace_pixel(const void* __restrict__ nodes, const float4* __restrict__ tris,
+                                             const FrameParams& fp, int x, int y, int width, int height, bool& hit,
+                                             bool& shadow, int& nv, int& nt) {
     float3 o, d;
     make_ray(fp.cam, x, y, width, height, o, d);
     Ray r = make(o, d);
-    int nv = 0, nt = 0;
     Hit h = traverse<false>(nodes, tris, r, INF, nv, nt);
     hit = h.k >= 0;
     float lit = 0.0f;
@@ -602,6 +602,14 @@ __device__ __forceinline__ void mega_pixel(const void* __restrict__ nodes, const
             if (sh.k < 0) lit = s.ndl;
         }
     }
+    return lit;
+}
+
+__device__ __forceinline__ void mega_pixel(const void* __restrict__ nodes, const float4* __restrict__ tris,
+                                           const FrameParams& fp, int x, int y, int y0, int width, int height,
+                                           unsigned char* __restrict__ img, int2* heat, bool& hit, bool& shadow) {
+    int nv = 0, nt = 0;
+    float lit = trace_pixel(nodes, tris, fp, x, y, width, height, hit, shadow, nv, nt);
     int pix = (y - y0) * width + x;
     write_pixel(img, pix, fp, hit, lit);
 #if COUNTERS
@@ -620,6 +628,87 @@ extern "C" __global__ void render_mega(const void* __restrict__ nodes, const flo
     bool hit = false, shadow = false;
     if (x < width && y < y0 + rows) mega_pixel(nodes, tris, fp, x, y, y0, width, height, img, heat, hit, shadow);
     count_warp(counters, hit, shadow);
+}
+
+// ---- coarse to fine (chapter 6's outlook; harness/refine.py does the same on the host) ----
+// Grid point i of an axis of n pixels: min(i * step, n - 1), i < gw = (n - 1 + step - 1) / step + 1.
+
+// Pass 1: the grid pixels, their colours and classes (0 miss, 1 hit unlit or in shadow, 2 lit).
+// counters[0] += primary rays traced, counters[1] += shadow rays.
+extern "C" __global__ void refine_coarse(const void* __restrict__ nodes, const float4* __restrict__ tris,
+                                         const float* __restrict__ params, int width, int height, int step, int gw,
+                                         int gh, unsigned char* __restrict__ grid_rgb,
+                                         unsigned char* __restrict__ grid_cls, unsigned* counters) {
+    FrameParams fp = load_params(params);
+    int i = blockIdx.x * blockDim.x + threadIdx.x;
+    bool traced = false, shadow = false;
+    if (i < gw * gh) {
+        int x = min((i % gw) * step, width - 1), y = min((i / gw) * step, height - 1);
+        bool hit = false;
+        int nv = 0, nt = 0;
+        float lit = trace_pixel(nodes, tris, fp, x, y, width, height, hit, shadow, nv, nt);
+        write_pixel(grid_rgb, i, fp, hit, lit);
+        grid_cls[i] = hit ? (lit > 0.0f ? 2 : 1) : 0;
+        traced = true;
+    }
+    count_warp(counters, traced, shadow);
+}
+
+// Pass 2, every pixel: a grid pixel copies its colour; a pixel of a cell whose four corners share
+// their class and lie within TOL of each other (every channel) is interpolated bilinearly; any
+// other pixel is traced.
+extern "C" __global__ void refine_fine(const void* __restrict__ nodes, const float4* __restrict__ tris,
+                                       const float* __restrict__ params, int width, int height, int step, int gw,
+                                       int gh, int tol, const unsigned char* __restrict__ grid_rgb,
+                                       const unsigned char* __restrict__ grid_cls, unsigned char* __restrict__ img,
+                                       unsigned* counters) {
+    FrameParams fp = load_params(params);
+    int x = blockIdx.x * blockDim.x + threadIdx.x;
+    int y = blockIdx.y * blockDim.y + threadIdx.y;
+    bool traced = false, shadow = false;
+    if (x < width && y < height) {
+        int pix = y * width + x;
+        bool done = false;
+        if (gw >= 2 && gh >= 2) {
+            int i = min(x / step, gw - 2), j = min(y / step, gh - 2);
+            int xa = min(i * step, width - 1), xb = min((i + 1) * step, width - 1);
+            int ya = min(j * step, height - 1), yb = min((j + 1) * step, height - 1);
+            int a = j * gw + i, q[4] = {a, a + 1, a + gw, a + gw + 1};
+            if ((x == xa || x == xb) && (y == ya || y == yb)) {  // a grid pixel
+                int g = q[(x == xb ? 1 : 0) + (y == yb ? 2 : 0)];
+                img[3 * pix] = grid_rgb[3 * g]; img[3 * pix + 1] = grid_rgb[3 * g + 1]; img[3 * pix + 2] = grid_rgb[3 * g + 2];
+                done = true;
+            } else {
+                bool smooth = grid_cls[q[1]] == grid_cls[q[0]] && grid_cls[q[2]] == grid_cls[q[0]] &&
+                              grid_cls[q[3]] == grid_cls[q[0]];
+                for (int ch = 0; ch < 3 && smooth; ++ch) {
+                    int lo = 255, hi = 0;
+                    for (int k = 0; k < 4; ++k) {
+                        int v = grid_rgb[3 * q[k] + ch];
+                        lo = min(lo, v); hi = max(hi, v);
+                    }
+                    smooth = hi - lo <= tol;
+                }
+                if (smooth) {
+                    float fx = (float)(x - xa) / (float)(xb - xa), fy = (float)(y - ya) / (float)(yb - ya);
+                    for (int ch = 0; ch < 3; ++ch) {
+                        float top = (1.0f - fx) * grid_rgb[3 * q[0] + ch] + fx * grid_rgb[3 * q[1] + ch];
+                        float bot = (1.0f - fx) * grid_rgb[3 * q[2] + ch] + fx * grid_rgb[3 * q[3] + ch];
+                        img[3 * pix + ch] = (unsigned char)((1.0f - fy) * top + fy * bot + 0.5f);
+                    }
+                    done = true;
+                }
+            }
+        }
+        if (!done) {
+            bool hit = false;
+            int nv = 0, nt = 0;
+            float lit = trace_pixel(nodes, tris, fp, x, y, width, height, hit, shadow, nv, nt);
+            write_pixel(img, pix, fp, hit, lit);
+            traced = true;
+        }
+    }
+    count_warp(counters, traced, shadow);
 }
 
 // Persistent threads: a fixed grid of 1D blocks; each warp takes the next 8x4 tile of pixels

@@ -396,6 +396,37 @@ class FastBackend(Backend):
         self._fn("primary_only")(grid, block, (nodes, tris, b["params"], I32(b["width"]), I32(b["height"]),
                                                I32(b["y0"]), I32(b["rows"]), out_t, out_tri))
 
+    def render_refined(self, prep, camera, width, height, step: int = 4, tol: int = 12) -> dict:
+        """Coarse to fine on the GPU (fast.cu refine_coarse, then refine_fine), as
+        harness.refine.render_refined does on the host: {'image', 'primary_rays', 'shadow_rays',
+        'frame_ms' (both passes, CUDA events behind the gate), 'wall_ms'}."""
+        import cupy
+
+        t0 = time.perf_counter()
+        width, height = check_resolution(width, height)
+        if step < 1:
+            raise RtbenchError(f"coarse-to-fine step must be 1 or more, got {step}")
+        gw, gh = (width - 2 + step) // step + 1, (height - 2 + step) // step + 1
+        b = self.frame_buffers(prep, camera, width, height)
+        grid_rgb = alloc((gh * gw, 3), np.uint8, "the coarse grid")
+        grid_cls = alloc(gh * gw, np.uint8, "the coarse grid")
+        nodes, tris = self._scene_args(prep)
+        head = (nodes, tris, b["params"], I32(width), I32(height), I32(step), I32(gw), I32(gh))
+        coarse, fine = self._fn("refine_coarse"), self._fn("refine_fine")
+        grid, block = self._grid_2d(b)
+        start, end = events()
+        b["ctr"].fill(0)
+        self.gate()
+        start.record()
+        coarse((-(-gw * gh // TRACE_BLOCK), 1, 1), (TRACE_BLOCK, 1, 1), head + (grid_rgb, grid_cls, b["ctr"]))
+        fine(grid, block, head + (I32(tol), grid_rgb, grid_cls, b["img"], b["ctr"]))
+        end.record()
+        ms = gpu_ms(start, end)
+        ctr = b["ctr"].get()
+        image = cupy.asnumpy(b["img"])
+        return {"image": image, "primary_rays": int(ctr[0]), "shadow_rays": int(ctr[1]), "frame_ms": ms,
+                "wall_ms": (time.perf_counter() - t0) * 1e3}
+
     def frame_gpu(self, prep, camera, width, height, rows=None):
         """One timed frame left on the GPU: (buffers, frame ms from CUDA events)."""
         b = self.frame_buffers(prep, camera, width, height, rows)
