@@ -367,6 +367,38 @@ def host_layouts(scene, b):
     return nodes, {0: mt.tobytes(), 1: wt.tobytes()}
 
 
+def layout_of(v) -> str:
+    """The host_layouts key a variant traverses."""
+    return "node32" if v["NODE32"] else (f"wide{8 if v['WIDE'] == 8 else 4}" if v["WIDE"] else "node64")
+
+
+def host_program(tmp_path, variant, s, driver, w, h):
+    """fast.cu for VARIANT compiled for the CPU around DRIVER, its inputs for scene S at WxH
+    written beside it (nodes.bin, tris.bin, params.bin): (executable, camera)."""
+    import subprocess
+    from pathlib import Path
+
+    v = fast.VARIANTS[variant]
+    nodes, tris = host_layouts(s, bvhmod.build(s))
+    cam = frame(s, w, h)
+
+    class P:
+        scene = s
+
+    (tmp_path / "shim.h").write_text(SHIM)
+    (tmp_path / "drv.cpp").write_text(driver)
+    (tmp_path / "nodes.bin").write_bytes(nodes[layout_of(v)])
+    (tmp_path / "tris.bin").write_bytes(tris[v["WATERTIGHT"]])
+    (tmp_path / "params.bin").write_bytes(fast.FastBackend.params(P, cam).tobytes())
+    defs = [o for o in fast.variant_options(v) if o.startswith("-D")]
+    exe = tmp_path / "drv"
+    r = subprocess.run([GXX, "-std=c++17", "-O1", "-ffp-contract=off", "-w", "-I", str(Path(fast.__file__).parent),
+                        "-include", str(tmp_path / "shim.h"), *defs, "-o", str(exe), str(tmp_path / "drv.cpp")],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    return exe, cam
+
+
 @pytest.mark.skipif(GXX is None, reason="g++ not on PATH")
 @pytest.mark.parametrize("variant", ["node32", "node64", "whilewhile", "whilewhile-nostackt", "node64-nodiv",
                                      "node64-watertight", "wide4", "wide4-watertight-nostackt",
@@ -374,33 +406,12 @@ def host_layouts(scene, b):
                                      "wide8-watertight-nostackt", "wide8-nodiv-nostackt"])
 def test_kernel_source_on_the_cpu(variant, tmp_path, reference):
     import subprocess
-    from pathlib import Path
 
     from tracers.base import Hits
 
     s = _scene("cow")
-    b = bvhmod.build(s)
-    v = fast.VARIANTS[variant]
-    nodes, tris = host_layouts(s, b)
-    layout = "node32" if v["NODE32"] else (f"wide{8 if v['WIDE'] == 8 else 4}" if v["WIDE"] else "node64")
     w, h = 96, 72
-    cam = frame(s, w, h)
-
-    class P:
-        scene = s
-
-    (tmp_path / "shim.h").write_text(SHIM)
-    (tmp_path / "drv.cpp").write_text(DRIVER)
-    (tmp_path / "nodes.bin").write_bytes(nodes[layout])
-    (tmp_path / "tris.bin").write_bytes(tris[v["WATERTIGHT"]])
-    (tmp_path / "params.bin").write_bytes(fast.FastBackend.params(P, cam).tobytes())
-    defs = [o for o in fast.variant_options(v) if o.startswith("-D")]
-    cu = Path(fast.__file__).parent
-    exe = tmp_path / "drv"
-    r = subprocess.run([GXX, "-std=c++17", "-O1", "-ffp-contract=off", "-w", "-I", str(cu), "-include",
-                        str(tmp_path / "shim.h"), *defs, "-o", str(exe), str(tmp_path / "drv.cpp")],
-                       capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stderr[-3000:]
+    exe, cam = host_program(tmp_path, variant, s, DRIVER, w, h)
     out = tmp_path / "out.bin"
     subprocess.run([str(exe), *(str(tmp_path / f) for f in ("nodes.bin", "tris.bin", "params.bin")), str(w),
                     str(h), str(out)], check=True, timeout=300)
@@ -463,7 +474,7 @@ class HostKernel:
 
     def prepare(self, scene, bvh=None, builder="binned"):
         nodes, tris = host_layouts(scene, bvh or bvhmod.build(scene))
-        layout = "node32" if self.v["NODE32"] else (f"wide{8 if self.v['WIDE'] == 8 else 4}" if self.v["WIDE"] else "node64")
+        layout = layout_of(self.v)
         (self.dir / "nodes.bin").write_bytes(nodes[layout])
         (self.dir / "tris.bin").write_bytes(tris[self.v["WATERTIGHT"]])
         return scene
@@ -530,33 +541,13 @@ int main(int argc, char** argv) {  // nodes tris params w h step tol out: refine
 
 @pytest.mark.skipif(GXX is None, reason="g++ not on PATH")
 def test_refine_kernels_on_the_cpu(tmp_path, reference):
-    """fast.cu's coarse-to-fine passes, run on the CPU: step 1 is the megakernel's frame exactly,
-    step 4 traces a fraction of the rays and stays close to it, as harness/refine.py does."""
+    """fast.cu's coarse-to-fine passes, run on the CPU: step 1 traces every pixel once (a frame that
+    passes the Embree check), step 4 a fraction of them and stays close to it, as harness/refine.py."""
     import subprocess
-    from pathlib import Path
 
     s = _scene("cow")
-    b = bvhmod.build(s)
-    v = fast.VARIANTS[fast.DEFAULT]
-    nodes, tris = host_layouts(s, b)
-    layout = "node32" if v["NODE32"] else (f"wide{8 if v['WIDE'] == 8 else 4}" if v["WIDE"] else "node64")
     w, h = 96, 72
-    cam = frame(s, w, h)
-
-    class P:
-        scene = s
-
-    (tmp_path / "shim.h").write_text(SHIM)
-    (tmp_path / "drv.cpp").write_text(REFINE_DRIVER)
-    (tmp_path / "nodes.bin").write_bytes(nodes[layout])
-    (tmp_path / "tris.bin").write_bytes(tris[v["WATERTIGHT"]])
-    (tmp_path / "params.bin").write_bytes(fast.FastBackend.params(P, cam).tobytes())
-    defs = [o for o in fast.variant_options(v) if o.startswith("-D")]
-    exe = tmp_path / "drv"
-    r = subprocess.run([GXX, "-std=c++17", "-O1", "-ffp-contract=off", "-w", "-I", str(Path(fast.__file__).parent),
-                        "-include", str(tmp_path / "shim.h"), *defs, "-o", str(exe), str(tmp_path / "drv.cpp")],
-                       capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stderr[-3000:]
+    exe, cam = host_program(tmp_path, fast.DEFAULT, s, REFINE_DRIVER, w, h)
 
     def run(step):
         out = tmp_path / f"out{step}.bin"
