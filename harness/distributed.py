@@ -209,13 +209,14 @@ def _worker_context(cell, models_dir, builder, out):
         _worker.clear()
         _worker["key"] = None
         scene = load_scene(cell.scene, models_dir)
-        _worker.update(key=key, scene=scene, bvh=build(scene, builder), backends={}, refs={}, ctx=None)
+        _worker.update(key=key, scene=scene, bvh=build(scene, builder), backends={}, refs={}, memo={}, ctx=None)
     bs = _worker["backends"]
     if cell.backend not in bs:
         bs[cell.backend] = tracers.get(cell.backend)
     ctx = _worker["ctx"]
     if ctx is None or ctx.backend is not bs[cell.backend]:
-        ctx = runner.Context(cell, _worker["scene"], _worker["bvh"], bs[cell.backend], out, _ref=_worker["refs"])
+        ctx = runner.Context(cell, _worker["scene"], _worker["bvh"], bs[cell.backend], out, _ref=_worker["refs"],
+                             _memo=_worker["memo"])
         _worker["ctx"] = ctx
     ctx.cell = cell
     ctx.out = out

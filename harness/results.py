@@ -118,7 +118,7 @@ def _cpu_model() -> str:
     return platform.processor() or platform.machine()
 
 
-def _git_commit() -> dict:
+def git_commit() -> dict:
     # Named by the caller first: the device machine's copy of the tree carries a stale .git whose
     # HEAD is not the commit that was sent (it reported an older commit, "dirty").
     if os.environ.get("RTBENCH_COMMIT"):
@@ -132,8 +132,7 @@ def _git_commit() -> dict:
             return {"commit": head.stdout.strip(), "dirty": bool(dirty.stdout.strip())}
     except (OSError, subprocess.SubprocessError):
         pass
-    # A copy of the tree without .git (the device machine): the caller names the commit.
-    return {"commit": os.environ.get("RTBENCH_COMMIT"), "dirty": None}
+    return {"commit": None, "dirty": None}  # no git here, and no commit named
 
 
 def gpu_info() -> dict | None:
@@ -179,7 +178,7 @@ def new_metadata(argv, experiments, backends, skipped, quick, repeats) -> dict:
         "repeats_override": repeats,
         "machine": machine_metadata(),
         "versions": _versions(),
-        "git": _git_commit(),
+        "git": git_commit(),
         "notes": [],
         "failures": [],
     }

@@ -68,6 +68,7 @@ class Context:
     out: Path
     _prep: dict = field(default_factory=dict)
     _ref: dict = field(default_factory=dict)
+    _memo: dict = field(default_factory=dict)  # per-run figures a kind computes once (edge leaks)
 
     def prepared(self):
         if self.backend.name not in self._prep:
@@ -162,10 +163,10 @@ def kind_regression(ctx: Context) -> dict:
 
     for b, bvh in ((ctx.backend, ctx.bvh), (ctx.reference(), None)):
         key = ("leaks", b.name, c.scene)
-        if key not in ctx._ref:
-            ctx._ref[key] = leaks(b, b.prepare(ctx.scene, bvh=bvh), ctx.scene)
-    row["edge_leaks"], row["edge_rays"] = ctx._ref[("leaks", ctx.backend.name, c.scene)]
-    row["ref_edge_leaks"] = ctx._ref[("leaks", ctx.reference().name, c.scene)][0]
+        if key not in ctx._memo:
+            ctx._memo[key] = leaks(b, b.prepare(ctx.scene, bvh=bvh), ctx.scene)
+    row["edge_leaks"], row["edge_rays"] = ctx._memo[("leaks", ctx.backend.name, c.scene)]
+    row["ref_edge_leaks"] = ctx._memo[("leaks", ctx.reference().name, c.scene)][0]
     return {"regression": [row]}
 
 
@@ -428,7 +429,7 @@ def run(names, out, backends=None, quick=False, repeats=None, models_dir=None, a
         for c in todo:
             by_scene.setdefault(c.scene, []).append(c)
         prog = Progress(todo, stream)
-        live, refs = {}, {}
+        live, refs, memo = {}, {}, {}
         failures = []
         try:
             if scheduler:
@@ -456,7 +457,7 @@ def run(names, out, backends=None, quick=False, repeats=None, models_dir=None, a
                         live[c.backend] = tracers.get(c.backend)
                         meta.setdefault("backend_info", {})[c.backend] = live[c.backend].describe()
                     if ctx is None or ctx.backend is not live[c.backend]:
-                        ctx = Context(c, scene, bvh, live[c.backend], out, _ref=refs)
+                        ctx = Context(c, scene, bvh, live[c.backend], out, _ref=refs, _memo=memo)
                     ctx.cell = c
                     t0 = time.perf_counter()
                     try:
@@ -476,8 +477,7 @@ def run(names, out, backends=None, quick=False, repeats=None, models_dir=None, a
         finally:
             prog.close()
             for b in [*live.values(), *refs.values()]:
-                if hasattr(b, "close"):  # refs also memoises per-scene figures (edge leaks)
-                    b.close()
+                b.close()
             meta["failures"] = failures
             meta["end"] = results.now()
             meta["invocations"][-1]["end"] = meta["end"]

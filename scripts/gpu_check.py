@@ -21,7 +21,6 @@ import argparse
 import datetime as dt
 import json
 import math
-import os
 import platform
 import re
 import shutil
@@ -254,14 +253,9 @@ def metadata(argv) -> dict:
             "command": " ".join([Path(sys.executable).name, *sys.argv]) if argv is None else " ".join(argv),
             "python": platform.python_version(), "platform": platform.platform(),
             "numpy": _version("numpy"), "numba": _version("numba"), "embreex": _version("embreex")}
-    commit = os.environ.get("RTBENCH_COMMIT")
-    if not commit:
-        try:
-            commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True, encoding="utf-8", errors="replace",
-                                    check=True).stdout.strip()
-        except Exception:
-            commit = None
-    meta["commit"] = commit
+    from harness.results import git_commit
+
+    meta["commit"] = git_commit()["commit"]  # $RTBENCH_COMMIT first: the device's .git is stale
     smi = shutil.which("nvidia-smi")
     if smi:
         r = subprocess.run([smi, "--query-gpu=name,driver_version,memory.total", "--format=csv,noheader"],

@@ -107,7 +107,7 @@ def metadata(argv, n_devices, fake) -> dict:
 
     meta = {"script": "scripts/multigpu_run.py", "command": " ".join(["multigpu_run.py", *argv]),
             "start": results.now(), "machine": results.machine_metadata(), "versions": results._versions(),
-            "git": results._git_commit(), "fake_devices": bool(fake), "gpus": []}
+            "git": results.git_commit(), "fake_devices": bool(fake), "gpus": []}
     from importlib.metadata import PackageNotFoundError, version
 
     for pkg in ("dask", "distributed", "dask-cuda"):
