@@ -186,7 +186,7 @@ def test_out_of_memory_is_one_line():
 
 
 def _wide_trace(w4, tris, o, d):
-    """A plain Python closest-hit walk of NODE4 nodes (the CPU check of to_wide4)."""
+    """A plain Python closest-hit walk of NODE4 nodes (the CPU check of to_wide)."""
     best = (np.inf, -1)
     stack = [0]
     inv = 1.0 / np.where(d == 0, 1e-30, d)
@@ -363,7 +363,7 @@ def host_layouts(scene, b):
         last = b.nodes["left_first"][leaf] + b.nodes["count"][leaf] - 1
         tris.view(np.uint32)[last, 3] |= np.uint32(0x80000000)
     nodes = {"node32": b.nodes.tobytes(), "node64": to_node64(b.nodes).tobytes(),
-             "wide4": fast.to_wide4(b.nodes).tobytes(), "wide8": fast.to_wide(b.nodes, 8).tobytes()}
+             "wide4": fast.to_wide(b.nodes, 4).tobytes(), "wide8": fast.to_wide(b.nodes, 8).tobytes()}
     return nodes, {0: mt.tobytes(), 1: wt.tobytes()}
 
 
@@ -375,9 +375,6 @@ def layout_of(v) -> str:
 def host_program(tmp_path, variant, s, driver, w, h):
     """fast.cu for VARIANT compiled for the CPU around DRIVER, its inputs for scene S at WxH
     written beside it (nodes.bin, tris.bin, params.bin): (executable, camera)."""
-    import subprocess
-    from pathlib import Path
-
     v = fast.VARIANTS[variant]
     nodes, tris = host_layouts(s, bvhmod.build(s))
     cam = frame(s, w, h)
@@ -385,18 +382,26 @@ def host_program(tmp_path, variant, s, driver, w, h):
     class P:
         scene = s
 
-    (tmp_path / "shim.h").write_text(SHIM)
-    (tmp_path / "drv.cpp").write_text(driver)
     (tmp_path / "nodes.bin").write_bytes(nodes[layout_of(v)])
     (tmp_path / "tris.bin").write_bytes(tris[v["WATERTIGHT"]])
     (tmp_path / "params.bin").write_bytes(fast.FastBackend.params(P, cam).tobytes())
-    defs = [o for o in fast.variant_options(v) if o.startswith("-D")]
+    return compile_host(tmp_path, variant, driver), cam
+
+
+def compile_host(tmp_path, variant, driver):
+    """fast.cu for VARIANT around DRIVER, built for the CPU with g++ over SHIM: the executable."""
+    import subprocess
+    from pathlib import Path
+
+    (tmp_path / "shim.h").write_text(SHIM)
+    (tmp_path / "drv.cpp").write_text(driver)
+    defs = [o for o in fast.variant_options(fast.VARIANTS[variant]) if o.startswith("-D")]
     exe = tmp_path / "drv"
     r = subprocess.run([GXX, "-std=c++17", "-O1", "-ffp-contract=off", "-w", "-I", str(Path(fast.__file__).parent),
                         "-include", str(tmp_path / "shim.h"), *defs, "-o", str(exe), str(tmp_path / "drv.cpp")],
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-3000:]
-    return exe, cam
+    return exe
 
 
 @pytest.mark.skipif(GXX is None, reason="g++ not on PATH")
@@ -460,17 +465,8 @@ class HostKernel:
     name, kind = "cuda-host", "cpu"
 
     def __init__(self, variant, tmp):
-        import subprocess
-        from pathlib import Path
-
         self.v, self.dir = fast.VARIANTS[variant], tmp
-        (tmp / "shim.h").write_text(SHIM)
-        (tmp / "drv.cpp").write_text(RAYS_DRIVER)
-        defs = [o for o in fast.variant_options(self.v) if o.startswith("-D")]
-        r = subprocess.run([GXX, "-std=c++17", "-O1", "-ffp-contract=off", "-w", "-I", str(Path(fast.__file__).parent),
-                            "-include", str(tmp / "shim.h"), *defs, "-o", str(tmp / "drv"), str(tmp / "drv.cpp")],
-                           capture_output=True, text=True, timeout=300)
-        assert r.returncode == 0, r.stderr[-3000:]
+        compile_host(tmp, variant, RAYS_DRIVER)
 
     def prepare(self, scene, bvh=None, builder="binned"):
         nodes, tris = host_layouts(scene, bvh or bvhmod.build(scene))

@@ -113,11 +113,6 @@ def variant_options(v: dict, counters: bool = False) -> tuple:
     return opts + (("-DCOUNTERS=1",) if counters else ())
 
 
-def to_wide4(nodes: np.ndarray) -> np.ndarray:
-    """BVH_NODE -> NODE4: to_wide with width 4."""
-    return to_wide(nodes, 4)
-
-
 def to_wide(nodes: np.ndarray, width: int = 4) -> np.ndarray:
     """BVH_NODE (binary, children adjacent) -> NODE4 / NODE8 (fast.cu struct Node4 / Node8):
     every inner node at a depth divisible by log2(width) becomes a wide node whose children are
@@ -512,4 +507,4 @@ class FastBackend(Backend):
         return tri.get() >= 0
 
 
-__all__ = ["FastBackend", "VARIANTS", "DEFAULT", "NODE4", "NODE8", "NODE64", "to_wide", "to_wide4", "unavailable"]
+__all__ = ["FastBackend", "VARIANTS", "DEFAULT", "NODE4", "NODE8", "NODE64", "to_wide", "unavailable"]
