@@ -190,3 +190,14 @@ def gpu_ms(start, end) -> float:
 
     end.synchronize()
     return float(cupy.cuda.get_elapsed_time(start, end))
+
+
+def timed(launch, cycles: int = GATE_CYCLES) -> float:
+    """GPU milliseconds of launch() (one or more kernel launches on the current stream): queued
+    behind the gate, between two events, so the host's launch overhead is not in the time."""
+    start, end = events()
+    gate(cycles)
+    start.record()
+    launch()
+    end.record()
+    return gpu_ms(start, end)

@@ -402,25 +402,29 @@ __device__ __forceinline__ Hit traverse(const void* __restrict__ nodes_, const f
 #else
     const Node64* __restrict__ nodes = (const Node64*)nodes_;
     int node = 0;  // inner node index, ~first for a leaf, SENTINEL when done
+// One inner node of the binary BVH (both loops below): visit the hit children, nearest first.
+#define BINARY_STEP() do { \
+        COUNT_NODE(); \
+        const Node64* p = nodes + node; \
+        float4 bx = __ldg(&p->x), by = __ldg(&p->y), bz = __ldg(&p->z); \
+        int4 ch = __ldg(&p->child); \
+        float tl = slab(r, bx.x, bx.y, by.x, by.y, bz.x, bz.y, h.t); \
+        float tr = slab(r, bx.z, bx.w, by.z, by.w, bz.z, bz.w, h.t); \
+        bool hl = tl != INF, hr = tr != INF; \
+        if (!hl && !hr) { \
+            POP(node); \
+        } else { \
+            bool left_first = hl && (!hr || tl <= tr); \
+            node = left_first ? ch.x : ch.y; \
+            if (hl && hr) PUSH(left_first ? ch.y : ch.x, left_first ? tr : tl); \
+        } \
+    } while (0)
 #if WHILE_WHILE
     int leaf = 0;  // a postponed leaf (< 0), else 0
     while (node != SENTINEL) {
         // Inner loop: descend until every active lane holds a leaf (Aila & Laine 2009).
         while ((unsigned)node < (unsigned)SENTINEL) {
-            COUNT_NODE();
-            const Node64* p = nodes + node;
-            float4 bx = __ldg(&p->x), by = __ldg(&p->y), bz = __ldg(&p->z);
-            int4 ch = __ldg(&p->child);
-            float tl = slab(r, bx.x, bx.y, by.x, by.y, bz.x, bz.y, h.t);
-            float tr = slab(r, bx.z, bx.w, by.z, by.w, bz.z, bz.w, h.t);
-            bool hl = tl != INF, hr = tr != INF;
-            if (!hl && !hr) {
-                POP(node);
-            } else {
-                bool left_first = hl && (!hr || tl <= tr);
-                node = left_first ? ch.x : ch.y;
-                if (hl && hr) PUSH(left_first ? ch.y : ch.x, left_first ? tr : tl);
-            }
+            BINARY_STEP();
             if (node < 0 && leaf == 0) {
                 leaf = node;
                 POP(node);
@@ -441,20 +445,7 @@ __device__ __forceinline__ Hit traverse(const void* __restrict__ nodes_, const f
     // if-if: one node per iteration, leaves tested as soon as they are reached.
     while (node != SENTINEL) {
         if (node >= 0) {
-            COUNT_NODE();
-            const Node64* p = nodes + node;
-            float4 bx = __ldg(&p->x), by = __ldg(&p->y), bz = __ldg(&p->z);
-            int4 ch = __ldg(&p->child);
-            float tl = slab(r, bx.x, bx.y, by.x, by.y, bz.x, bz.y, h.t);
-            float tr = slab(r, bx.z, bx.w, by.z, by.w, bz.z, bz.w, h.t);
-            bool hl = tl != INF, hr = tr != INF;
-            if (!hl && !hr) {
-                POP(node);
-            } else {
-                bool left_first = hl && (!hr || tl <= tr);
-                node = left_first ? ch.x : ch.y;
-                if (hl && hr) PUSH(left_first ? ch.y : ch.x, left_first ? tr : tl);
-            }
+            BINARY_STEP();
         } else {
             LEAF_TESTS(~node);
             POP(node);
@@ -468,6 +459,7 @@ done:
 #undef PUSH
 #undef POP
 #undef LEAF_TESTS
+#undef BINARY_STEP
 }
 
 __device__ __forceinline__ int tri_id(const float4* __restrict__ tris, int k) {

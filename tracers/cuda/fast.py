@@ -41,7 +41,7 @@ from harness.camera import AMBIENT, BACKGROUND, check_resolution
 from harness.errors import RtbenchError
 
 from ..base import Backend, Frame, Hits, Prepared
-from . import GATE_CYCLES, alloc, device_info, events, gpu_ms, load_module, row_range, to_device, upload_rays
+from . import GATE_CYCLES, alloc, device_info, load_module, row_range, timed, to_device, upload_rays
 from . import gate as _gate
 from . import unavailable as _unavailable
 
@@ -409,14 +409,13 @@ class FastBackend(Backend):
         head = (nodes, tris, b["params"], I32(width), I32(height), I32(step), I32(gw), I32(gh))
         coarse, fine = self._fn("refine_coarse"), self._fn("refine_fine")
         grid, block = self._grid_2d(b)
-        start, end = events()
         b["ctr"].fill(0)
-        self.gate()
-        start.record()
-        coarse((-(-gw * gh // TRACE_BLOCK), 1, 1), (TRACE_BLOCK, 1, 1), head + (grid_rgb, grid_cls, b["ctr"]))
-        fine(grid, block, head + (I32(tol), grid_rgb, grid_cls, b["img"], b["ctr"]))
-        end.record()
-        ms = gpu_ms(start, end)
+
+        def launch():
+            coarse((-(-gw * gh // TRACE_BLOCK), 1, 1), (TRACE_BLOCK, 1, 1), head + (grid_rgb, grid_cls, b["ctr"]))
+            fine(grid, block, head + (I32(tol), grid_rgb, grid_cls, b["img"], b["ctr"]))
+
+        ms = timed(launch)
         ctr = b["ctr"].get()
         image = cupy.asnumpy(b["img"])
         return {"image": image, "primary_rays": int(ctr[0]), "shadow_rays": int(ctr[1]), "frame_ms": ms,
@@ -426,13 +425,8 @@ class FastBackend(Backend):
         """One timed frame left on the GPU: (buffers, frame ms from CUDA events)."""
         b = self.frame_buffers(prep, camera, width, height, rows)
         self._scene_args(prep)
-        start, end = events()
         b["ctr"].fill(0)
-        self.gate()
-        start.record()
-        self.launch_frame(prep, b, reset=False)
-        end.record()
-        return b, gpu_ms(start, end)
+        return b, timed(lambda: self.launch_frame(prep, b, reset=False))
 
     def render(self, prep, camera, width, height, rows=None):
         t0 = time.perf_counter()
@@ -480,12 +474,7 @@ class FastBackend(Backend):
         n = rays[0].shape[0]
         out = self.trace_buffers(n)
         self._scene_args(prep)
-        start, end = events()
-        self.gate()
-        start.record()
-        self.launch_trace(prep, rays, out, any_hit)
-        end.record()
-        ms = gpu_ms(start, end)
+        ms = timed(lambda: self.launch_trace(prep, rays, out, any_hit))
         nv = nt = None
         if self.count and not any_hit:
             cnt = self.trace_buffers(n, counters=True)

@@ -93,6 +93,28 @@ __device__ __forceinline__ float half_area(float x0, float y0, float z0, float x
     return __fadd_rn(__fadd_rn(__fmul_rn(dx, dy), __fmul_rn(dy, dz)), __fmul_rn(dz, dx));
 }
 
+// Box, count, SAH cost and collapse flag of internal node p from its two children (bottom_up
+// and the treelet pass).
+__device__ __forceinline__ void refit(int p, const int* child, int max_leaf, float* box, int* cnt, float* cost,
+                                      int* collapse) {
+    int l = __ldcg(child + 2 * p), r = __ldcg(child + 2 * p + 1);
+    float c[6];
+    for (int a = 0; a < 3; ++a) {
+        c[a] = fminf(__ldcg(box + 6 * l + a), __ldcg(box + 6 * r + a));
+        c[3 + a] = fmaxf(__ldcg(box + 6 * l + 3 + a), __ldcg(box + 6 * r + 3 + a));
+        box[6 * p + a] = c[a];
+        box[6 * p + 3 + a] = c[3 + a];
+    }
+    int m = __ldcg(cnt + l) + __ldcg(cnt + r);
+    cnt[p] = m;
+    float A = half_area(c[0], c[1], c[2], c[3], c[4], c[5]);
+    float inner = __fadd_rn(__fadd_rn(A, __ldcg(cost + l)), __ldcg(cost + r));
+    float leaf = __fmul_rn(A, (float)m);
+    bool col = m <= max_leaf && leaf <= inner;
+    collapse[p] = col;
+    cost[p] = col ? leaf : inner;
+}
+
 // Boxes, triangle counts and SAH costs bottom-up: one thread per leaf climbs; at each internal
 // node the second child to arrive goes on (an atomic per node). Cost model as the binned
 // builder: C = A (traversal) + C_left + C_right, or A * count as a leaf; a node of <= max_leaf
@@ -119,24 +141,30 @@ extern "C" __global__ void bottom_up(const float* __restrict__ tri3, const unsig
         __threadfence();
         if (atomicAdd(flags + p, 1) == 0) return;  // the sibling is not done yet
         __threadfence();
-        int l = child[2 * p], r = child[2 * p + 1];
-        float c[6];
-        for (int a = 0; a < 3; ++a) {
-            c[a] = fminf(__ldcg(box + 6 * l + a), __ldcg(box + 6 * r + a));
-            c[3 + a] = fmaxf(__ldcg(box + 6 * l + 3 + a), __ldcg(box + 6 * r + 3 + a));
-            box[6 * p + a] = c[a];
-            box[6 * p + 3 + a] = c[3 + a];
-        }
-        int m = __ldcg(cnt + l) + __ldcg(cnt + r);
-        cnt[p] = m;
-        float A = half_area(c[0], c[1], c[2], c[3], c[4], c[5]);
-        float inner = __fadd_rn(__fadd_rn(A, __ldcg(cost + l)), __ldcg(cost + r));
-        float leaf = __fmul_rn(A, (float)m);
-        bool col = m <= max_leaf && leaf <= inner;
-        collapse[p] = col;
-        cost[p] = col ? leaf : inner;
+        refit(p, child, max_leaf, box, cnt, cost, collapse);
         node = p;
     }
+}
+
+// Both emitters: a node's box, and an inner node whose children go to slots lf, lf + 1 (and
+// into the next level's front at position at, at + 1).
+__device__ __forceinline__ BVHNode node_box(const float* box, int x) {
+    BVHNode o;
+    for (int a = 0; a < 3; ++a) {
+        o.bmin[a] = box[6 * x + a];
+        o.bmax[a] = box[6 * x + 3 + a];
+    }
+    return o;
+}
+
+__device__ __forceinline__ void emit_inner(BVHNode& o, int x, int lf, int at, const int* child, int* next_front,
+                                           int* next_slot) {
+    o.left_first = lf;
+    o.count = 0;
+    next_front[at] = child[2 * x];
+    next_front[at + 1] = child[2 * x + 1];
+    next_slot[at] = lf;
+    next_slot[at + 1] = lf + 1;
 }
 
 // Top-down emission of one level. front[k]: a tree node whose BVH_NODE slot is slot[k].
@@ -157,19 +185,9 @@ extern "C" __global__ void level_emit(const int* __restrict__ front, const int* 
     int k = blockIdx.x * blockDim.x + threadIdx.x;
     if (k >= m) return;
     int x = front[k];
-    BVHNode o;
-    for (int a = 0; a < 3; ++a) {
-        o.bmin[a] = box[6 * x + a];
-        o.bmax[a] = box[6 * x + 3 + a];
-    }
+    BVHNode o = node_box(box, x);
     if (inner[k]) {
-        int lf = base + 2 * excl[k];
-        o.left_first = lf;
-        o.count = 0;
-        next_front[2 * excl[k]] = child[2 * x];
-        next_front[2 * excl[k] + 1] = child[2 * x + 1];
-        next_slot[2 * excl[k]] = lf;
-        next_slot[2 * excl[k] + 1] = lf + 1;
+        emit_inner(o, x, base + 2 * excl[k], 2 * excl[k], child, next_front, next_slot);
     } else if (x >= n - 1) {
         o.left_first = x - (n - 1);
         o.count = 1;
@@ -186,27 +204,6 @@ extern "C" __global__ void level_emit(const int* __restrict__ front, const int* 
 #define TREELET 7
 #define LB_INF __int_as_float(0x7f800000)
 #define TREELET_SUBSETS (1 << TREELET)
-
-// Box, count, SAH cost and collapse flag of internal node p from its two children (as bottom_up).
-__device__ __forceinline__ void refit(int p, const int* child, int max_leaf, float* box, int* cnt, float* cost,
-                                      int* collapse) {
-    int l = __ldcg(child + 2 * p), r = __ldcg(child + 2 * p + 1);
-    float c[6];
-    for (int a = 0; a < 3; ++a) {
-        c[a] = fminf(__ldcg(box + 6 * l + a), __ldcg(box + 6 * r + a));
-        c[3 + a] = fmaxf(__ldcg(box + 6 * l + 3 + a), __ldcg(box + 6 * r + 3 + a));
-        box[6 * p + a] = c[a];
-        box[6 * p + 3 + a] = c[3 + a];
-    }
-    int m = __ldcg(cnt + l) + __ldcg(cnt + r);
-    cnt[p] = m;
-    float A = half_area(c[0], c[1], c[2], c[3], c[4], c[5]);
-    float inner = __fadd_rn(__fadd_rn(A, __ldcg(cost + l)), __ldcg(cost + r));
-    float leaf = __fmul_rn(A, (float)m);
-    bool col = m <= max_leaf && leaf <= inner;
-    collapse[p] = col;
-    cost[p] = col ? leaf : inner;
-}
 
 // Rebuild the treelet under p (its subtree is final and touched by no other thread) with the
 // topology of least SAH cost over all binary trees on its <= 7 leaves (dynamic programming over
@@ -336,19 +333,9 @@ extern "C" __global__ void level_emit2(const int* __restrict__ front, const int*
     int k = blockIdx.x * blockDim.x + threadIdx.x;
     if (k >= m) return;
     int x = front[k];
-    BVHNode o;
-    for (int a = 0; a < 3; ++a) {
-        o.bmin[a] = box[6 * x + a];
-        o.bmax[a] = box[6 * x + 3 + a];
-    }
+    BVHNode o = node_box(box, x);
     if (inner[k]) {
-        int lf = base + 2 * excl[k];
-        o.left_first = lf;
-        o.count = 0;
-        next_front[2 * excl[k]] = child[2 * x];
-        next_front[2 * excl[k] + 1] = child[2 * x + 1];
-        next_slot[2 * excl[k]] = lf;
-        next_slot[2 * excl[k] + 1] = lf + 1;
+        emit_inner(o, x, base + 2 * excl[k], 2 * excl[k], child, next_front, next_slot);
     } else {
         int first = tri_base + leaf_excl[k];
         o.left_first = first;

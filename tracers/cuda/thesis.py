@@ -28,7 +28,7 @@ from harness.camera import AMBIENT, BACKGROUND, check_resolution
 from harness.errors import RtbenchError
 
 from ..base import Backend, Frame, Hits, Prepared
-from . import alloc, device_info, events, gate, gpu_ms, load_module, row_range, to_device, upload_rays
+from . import alloc, device_info, gate, load_module, row_range, timed, to_device, upload_rays
 from . import unavailable as _unavailable
 
 F32 = np.float32
@@ -129,12 +129,7 @@ class ThesisBackend(Backend):
         out = alloc((y1 - y0, width, 4), np.uint8, f"a {width}x{y1 - y0} image")
         grid = (-(-width // bx), -(-(y1 - y0) // by), 1)
         kernel, args = self._kernel("render"), self._frame_args(prep, cam, width, height, y0, y1 - y0, out)
-        start, end = events()
-        gate()
-        start.record()
-        kernel(grid, (bx, by, 1), args)
-        end.record()
-        return out, gpu_ms(start, end)
+        return out, timed(lambda: kernel(grid, (bx, by, 1), args))
 
     def render(self, prep, camera, width, height, rows=None):
         t0 = time.perf_counter()
@@ -164,12 +159,7 @@ class ThesisBackend(Backend):
         heat = alloc((y1 - y0, width, 2), np.int32, "the counters")
         grid = (-(-width // bx), -(-(y1 - y0) // by), 1)
         kernel, args = self._kernel("render", True), self._frame_args(prep, cam, width, height, y0, y1 - y0, out, heat)
-        start, end = events()
-        gate()
-        start.record()
-        kernel(grid, (bx, by, 1), args)
-        end.record()
-        ms = gpu_ms(start, end)
+        ms = timed(lambda: kernel(grid, (bx, by, 1), args))
         sums = heat.sum(axis=(0, 1), dtype=np.int64).get()
         return (heat[:, :, 0] + heat[:, :, 1]).get(), int(sums[0]), int(sums[1]), ms
 
@@ -182,12 +172,8 @@ class ThesisBackend(Backend):
         extra = (alloc(n, I32, "node counters"), alloc(n, I32, "triangle counters")) if counters else ()
         args = (*self._scene_args(prep), o, d, tm, I32(n), I32(1 if any_hit else 0), t, tri, u, v, *extra)
         kernel = self._kernel("trace", counters)
-        start, end = events()
-        gate()
-        start.record()
-        kernel((-(-n // TRACE_BLOCK), 1, 1), (TRACE_BLOCK, 1, 1), args)
-        end.record()
-        return (t, tri, u, v, *extra), gpu_ms(start, end)
+        ms = timed(lambda: kernel((-(-n // TRACE_BLOCK), 1, 1), (TRACE_BLOCK, 1, 1), args))
+        return (t, tri, u, v, *extra), ms
 
 
     def trace(self, prep, origins, dirs, tmax=None):
