@@ -16,6 +16,9 @@ import pandas as pd  # noqa: E402
 from harness import distributed as dist  # noqa: E402
 from harness.errors import RtbenchError  # noqa: E402
 
+# Worker processes can hang where one process cannot: each test fails on its own after this.
+pytestmark = pytest.mark.timeout(300)
+
 # What must not depend on where a cell ran (the timing columns do).
 SAME = ["experiment", "backend", "scene", "triangles", "width", "height", "block", "repeat", "rays",
         "nodes_visited", "tris_tested", "hits", "shadow_rays"]

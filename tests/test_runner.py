@@ -263,6 +263,7 @@ def test_block_size_on_a_stand_in_gpu_backend(tmp_path, monkeypatch):
     assert results.read_json(out / "metadata.json")["backends"] == ["numba", "cuda-thesis"]
 
 
+@pytest.mark.timeout(400)
 def test_sigkill_at_random_moments_never_corrupts_and_resume_completes(tmp_path):
     """Issue 7: a run killed with SIGKILL (several times, at seeded random moments) leaves a
     readable folder, and the next run completes only the missing cells."""
