@@ -103,7 +103,7 @@ def run_pytest(args: list[str], timeout: float) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         xml = Path(tmp) / "junit.xml"
         # xunit1 keeps record_property() values (leak counts, pixel differences) in the XML
-        cmd = [sys.executable, "-m", "pytest", "-q", "-rfEs", "-p", "no:cacheprovider", "-o", "junit_family=xunit1",
+        cmd = [sys.executable, "-m", "pytest", "-q", "-rfEs", "--durations=8", "-p", "no:cacheprovider", "-o", "junit_family=xunit1",
                f"--junitxml={xml}", *args]
         t0 = time.perf_counter()
         try:
