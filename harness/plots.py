@@ -201,26 +201,37 @@ def fig_peers(pe: pd.DataFrame, path: Path) -> Path | None:
 
 
 def fig_refine(rf: pd.DataFrame, path: Path) -> Path | None:
-    """PSNR against the fraction of the full frame's rays, a point per step, a line per frame."""
+    """Left: PSNR against the fraction of the full frame's rays, a line per frame (one backend's:
+    the pictures agree across backends). Right: the speed-up per step, a line per backend (median
+    over its frames, the band their range), GPU time for native coarse to fine, else wall time."""
     need = {"backend", "scene", "width", "height", "step", "ray_fraction", "psnr_db", "speedup"}
     if rf is None or rf.empty or not need <= set(rf.columns):
         return None
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
-    for i, ((b, sc, w, h), d) in enumerate(rf.groupby(["backend", "scene", "width", "height"])):
+    shown = "embree" if "embree" in set(rf.backend) else sorted(rf.backend.unique())[0]
+    for i, ((sc, w, h), d) in enumerate(rf[rf.backend == shown].groupby(["scene", "width", "height"])):
         d = d.sort_values("step")
-        style = dict(color=f"C{i % 10}", marker="o", ms=4, label=f"{b} {sc} {w}x{h}")
-        axes[0].plot(d.ray_fraction, d.psnr_db, **style)
-        axes[1].plot(d.step, d.speedup, **style)
+        axes[0].plot(d.ray_fraction, d.psnr_db, color=f"C{i % 10}", marker="o", ms=4, label=f"{sc} {w}x{h}")
         for x, y, st in zip(d.ray_fraction, d.psnr_db, d.step):
             axes[0].annotate(str(st), (x, y), fontsize=6, xytext=(2, 2), textcoords="offset points")
+    timing = rf["timing"] if "timing" in rf.columns else pd.Series("wall", index=rf.index)
+    for i, (b, d) in enumerate(rf.assign(timing=timing).groupby("backend")):
+        g = d.groupby("step").speedup.agg(["median", "min", "max"]).reset_index()
+        style = dict(color=f"C{i % 10}")
+        label = f"{b} ({'GPU' if (d.timing == 'gpu').all() else 'wall'} time)"
+        axes[1].plot(g.step, g["median"], marker="o", ms=4, label=label, **style)
+        axes[1].fill_between(g.step, g["min"], g["max"], alpha=0.12, **style)
     axes[0].set_xlabel("rays traced / full frame's")
     axes[0].set_ylabel("PSNR against the full frame (dB)")
+    axes[0].set_title(f"the picture ({shown}'s frames)", fontsize=9)
+    axes[0].legend(fontsize=7)
     axes[1].set_xlabel("step (every STEP-th pixel first)")
-    axes[1].set_ylabel("wall-time speed-up over the full frame")
+    axes[1].set_ylabel("speed-up over the backend's full frame")
+    axes[1].set_title("the time: median over the frames, band = range", fontsize=9)
     axes[1].axhline(1.0, color="0.5", lw=0.8)
     for ax in axes:
         ax.grid(True, alpha=0.3)
-    axes[1].legend(fontsize=6, loc="upper left", bbox_to_anchor=(1.02, 1))
+    axes[1].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1))
     fig.suptitle("Coarse to fine (chapter 6's outlook): fewer rays, the same picture, the time it saves", y=1.02)
     return _save(fig, path)
 
