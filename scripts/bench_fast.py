@@ -10,7 +10,8 @@
    gate so launch gaps are not timed; warm-up, then the median of the repeats), primary-only
    and shadow-only rays/s through the trace kernel, block sizes for the default;
 3. the GPU LBVH: build time (median of repeats, after a warm-up) and SAH cost beside the CPU
-   binned builder's, frames on its trees.
+   binned builder's, frames on its trees;
+4. coarse to fine: the refine kernels (in place and compacted) against the full frame, GPU time.
 Every section is guarded: a failure is written into the JSON and the next section runs.
 """
 
@@ -115,7 +116,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", default="bench.json")
     ap.add_argument("--repeats", type=int, default=50)
-    ap.add_argument("--sections", default="meta,correct,variants,blocks,rays,lbvh")
+    ap.add_argument("--sections", default="meta,correct,variants,blocks,rays,lbvh,refine")
     ap.add_argument("--big", default="plane:8388608", help="the large LBVH scene")
     ap.add_argument("--binned-big", action="store_true", help="also build the large scene with binned (slow)")
     ap.add_argument("--correct-variants", default="node64,node64-nostackt,wide4-nostackt,node64-watertight-nostackt,"
@@ -344,9 +345,41 @@ def main(argv=None):
             log("frame big lbvh", name, f"{t['median_ms'] * 1e3:.1f} us", f"{t['fps']:.0f} fps")
         return out
 
+    @guarded(report, "refine")
+    def refine():
+        """Coarse to fine on GPU time: the default's megakernel frame against refine_coarse +
+        refine_fine, the refined pixels traced in place or from the compacted queue."""
+        out = {}
+        be = FastBackend(count=False)
+        for s in ("cow", "stanford-bunny", "sphere"):
+            sc = scene(s)
+            prep = prepared(s)
+            for w, h in ((1024, 768), (1920, 1080), (3840, 2160)):
+                cam = frame(sc, w, h)
+                full = time_frames(be, prep, be.frame_buffers(prep, cam, w, h), args.repeats)
+                full_img = be.render(prep, cam, w, h).image
+                row = {"full": full}
+                for step in (2, 4, 8):
+                    for compact in (False, True):
+                        be.render_refined(prep, cam, w, h, step, compact=compact)  # warm-up
+                        runs = [be.render_refined(prep, cam, w, h, step, compact=compact)
+                                for _ in range(max(5, args.repeats // 2))]
+                        ms = [r["frame_ms"] for r in runs]
+                        r = runs[-1]
+                        row[f"step{step}-{'compact' if compact else 'inplace'}"] = {
+                            "median_ms": statistics.median(ms), "min_ms": min(ms), "max_ms": max(ms),
+                            "repeats": len(ms), "speedup": full["median_ms"] / statistics.median(ms),
+                            "primary_rays": r["primary_rays"], "shadow_rays": r["shadow_rays"],
+                            "psnr_db": shading.psnr(full_img, r["image"])}
+                        log("refine", s, w, h, step, "compact" if compact else "inplace",
+                            f"{statistics.median(ms) * 1e3:.1f} us vs full {full['median_ms'] * 1e3:.1f} us")
+                out[f"{s}@{w}x{h}"] = row
+            save()
+        return out
+
     funcs = {"meta": meta, "correct": correct, "checks": checks, "variants": variants, "blocks": blocks,
-             "rays": rays, "lbvh": lbvh_bench}
-    for k in ("meta", "checks", "correct", "variants", "blocks", "rays", "lbvh"):
+             "rays": rays, "lbvh": lbvh_bench, "refine": refine}
+    for k in ("meta", "checks", "correct", "variants", "blocks", "rays", "lbvh", "refine"):
         if k in sections or (k == "checks" and "correct" in sections):
             log("section", k)
             funcs[k]()

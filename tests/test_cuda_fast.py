@@ -507,11 +507,12 @@ def test_default_kernel_is_watertight_on_the_cpu(tmp_path):
 
 
 REFINE_DRIVER = SLURP + r"""
-int main(int argc, char** argv) {  // nodes tris params w h step tol out: refine_coarse, then refine_fine
+int main(int argc, char** argv) {  // nodes tris params w h step tol compact out: the refine kernels
     std::vector<char> nodes = slurp(argv[1]), tris = slurp(argv[2]), params = slurp(argv[3]);
-    int w = atoi(argv[4]), h = atoi(argv[5]), step = atoi(argv[6]), tol = atoi(argv[7]);
+    int w = atoi(argv[4]), h = atoi(argv[5]), step = atoi(argv[6]), tol = atoi(argv[7]), compact = atoi(argv[8]);
     int gw = (w - 2 + step) / step + 1, gh = (h - 2 + step) / step + 1;
     std::vector<unsigned char> grid_rgb(3 * gw * gh), grid_cls(gw * gh), img(3 * w * h);
+    std::vector<int> queue(w * h);
     unsigned ctr[4] = {0, 0, 0, 0};
     blockDim = {1, 1, 1};
     threadIdx = {0, 0, 0};
@@ -524,11 +525,19 @@ int main(int argc, char** argv) {  // nodes tris params w h step tol out: refine
         for (int x = 0; x < w; ++x) {
             blockIdx = {(unsigned)x, (unsigned)y, 0};
             refine_fine(nodes.data(), (const float4*)tris.data(), (const float*)params.data(), w, h, step, gw, gh, tol,
-                        grid_rgb.data(), grid_cls.data(), img.data(), ctr);
+                        grid_rgb.data(), grid_cls.data(), img.data(), ctr, compact, queue.data());
         }
-    FILE* f = fopen(argv[8], "wb");
+    if (compact) {  // one single-thread block per queued pixel: each block's loop runs once
+        gridDim = {ctr[2], 1, 1};
+        for (unsigned k = 0; k < ctr[2]; ++k) {
+            blockIdx = {k, 0, 0};
+            refine_trace(nodes.data(), (const float4*)tris.data(), (const float*)params.data(), w, h, queue.data(),
+                         img.data(), ctr);
+        }
+    }
+    FILE* f = fopen(argv[9], "wb");
     fwrite(img.data(), 1, img.size(), f);
-    fwrite(ctr, 4, 2, f);
+    fwrite(ctr, 4, 3, f);
     fclose(f);
     return 0;
 }
@@ -538,17 +547,18 @@ int main(int argc, char** argv) {  // nodes tris params w h step tol out: refine
 @pytest.mark.skipif(GXX is None, reason="g++ not on PATH")
 def test_refine_kernels_on_the_cpu(tmp_path, reference):
     """fast.cu's coarse-to-fine passes, run on the CPU: step 1 traces every pixel once (a frame that
-    passes the Embree check), step 4 a fraction of them and stays close to it, as harness/refine.py."""
+    passes the Embree check), step 4 a fraction of them and stays close to it, as harness/refine.py;
+    the compacted form (queue, then refine_trace) gives the same image and counts."""
     import subprocess
 
     s = _scene("cow")
     w, h = 96, 72
     exe, cam = host_program(tmp_path, fast.DEFAULT, s, REFINE_DRIVER, w, h)
 
-    def run(step):
+    def run(step, compact=0):
         out = tmp_path / f"out{step}.bin"
         subprocess.run([str(exe), *(str(tmp_path / f) for f in ("nodes.bin", "tris.bin", "params.bin")), str(w),
-                        str(h), str(step), "12", str(out)], check=True, timeout=300)
+                        str(h), str(step), "12", str(compact), str(out)], check=True, timeout=300)
         raw = out.read_bytes()
         return np.frombuffer(raw[:3 * w * h], np.uint8).reshape(h, w, 3), np.frombuffer(raw[3 * w * h:], np.uint32)
 
@@ -557,6 +567,9 @@ def test_refine_kernels_on_the_cpu(tmp_path, reference):
     assert shading.psnr(reference.render(reference.prepare(s), cam, w, h).image, full) >= compare.PSNR_MIN_DB
     img4, ctr4 = run(4)
     assert ctr4[0] < 0.6 * w * h and shading.psnr(full, img4) > 35
+    img4c, ctr4c = run(4, compact=1)
+    gw, gh = (w - 2 + 4) // 4 + 1, (h - 2 + 4) // 4 + 1
+    assert np.array_equal(img4c, img4) and list(ctr4c[:2]) == list(ctr4[:2]) and ctr4c[2] == ctr4[0] - gw * gh
 
 
 @needs_gpu
@@ -571,5 +584,9 @@ def test_refine_on_the_gpu(prepped):
     full = be.render(prep, cam, 320, 240)
     one = be.render_refined(prep, cam, 320, 240, 1)
     assert np.array_equal(one["image"], full.image) and one["primary_rays"] == 320 * 240
+    # traced in place or from the compacted queue: the same frame, the same rays
+    a, b = (be.render_refined(prep, cam, 320, 240, 4, compact=c) for c in (False, True))
+    assert np.array_equal(a["image"], b["image"]) and (a["primary_rays"], a["shadow_rays"]) == (
+        b["primary_rays"], b["shadow_rays"])
     rows = refine.compare_refined(be, prep, cam, 320, 240, steps=(4,), repeats=2)
     assert rows[0]["timing"] == "gpu" and rows[0]["ray_fraction"] < 0.6 and rows[0]["psnr_db"] > 35

@@ -571,6 +571,19 @@ __device__ __forceinline__ void count_warp(unsigned* counters, bool hit, bool sh
     }
 }
 
+// Warp-aggregated append to a queue whose length is *count: one atomic per warp; returns this
+// thread's slot (meaningful where want). Every thread of the warp that is running must call it.
+__device__ __forceinline__ unsigned warp_append(unsigned* count, bool want) {
+    unsigned act = __activemask();
+    unsigned m = __ballot_sync(act, want);
+    int lane = (threadIdx.x + threadIdx.y * blockDim.x) & 31;
+    int leader = __ffs(act) - 1;
+    unsigned base = 0;
+    if (lane == leader && m) base = atomicAdd(count, __popc(m));
+    base = __shfl_sync(act, base, leader);
+    return base + __popc(m & ((1u << lane) - 1u));
+}
+
 __device__ __forceinline__ FrameParams load_params(const float* __restrict__ params) {
     return *(const FrameParams*)params;
 }
@@ -648,16 +661,17 @@ extern "C" __global__ void refine_coarse(const void* __restrict__ nodes, const f
 
 // Pass 2, every pixel: a grid pixel copies its colour; a pixel of a cell whose four corners share
 // their class and lie within TOL of each other (every channel) is interpolated bilinearly; any
-// other pixel is traced.
+// other pixel is traced, here, or (compact) appended to QUEUE for refine_trace: traced in place, a
+// warp with one such pixel left costs as much as one tracing 32 (results/gpu-refine).
 extern "C" __global__ void refine_fine(const void* __restrict__ nodes, const float4* __restrict__ tris,
                                        const float* __restrict__ params, int width, int height, int step, int gw,
                                        int gh, int tol, const unsigned char* __restrict__ grid_rgb,
                                        const unsigned char* __restrict__ grid_cls, unsigned char* __restrict__ img,
-                                       unsigned* counters) {
+                                       unsigned* counters, int compact, int* __restrict__ queue) {
     FrameParams fp = load_params(params);
     int x = blockIdx.x * blockDim.x + threadIdx.x;
     int y = blockIdx.y * blockDim.y + threadIdx.y;
-    bool traced = false, shadow = false;
+    bool traced = false, shadow = false, pending = false;
     if (x < width && y < height) {
         int pix = y * width + x;
         bool done = false;
@@ -692,15 +706,43 @@ extern "C" __global__ void refine_fine(const void* __restrict__ nodes, const flo
                 }
             }
         }
-        if (!done) {
+        if (!done && !compact) {
             bool hit = false;
             int nv = 0, nt = 0;
             float lit = trace_pixel(nodes, tris, fp, x, y, width, height, hit, shadow, nv, nt);
             write_pixel(img, pix, fp, hit, lit);
             traced = true;
         }
+        pending = !done && compact;
+    }
+    if (compact) {
+        unsigned slot = warp_append(counters + 2, pending);  // counters[2]: the queue's length
+        if (pending) queue[slot] = y * width + x;
     }
     count_warp(counters, traced, shadow);
+}
+
+// Pass 3 of the compacted form: the queued pixels, dense, grid-stride (block-uniform trip count,
+// so the warp-wide counting stays whole). A warp now traces 32 pixels that need it instead of
+// the few of its own 8x4 tile.
+extern "C" __global__ void refine_trace(const void* __restrict__ nodes, const float4* __restrict__ tris,
+                                        const float* __restrict__ params, int width, int height,
+                                        const int* __restrict__ queue, unsigned char* __restrict__ img,
+                                        unsigned* counters) {
+    FrameParams fp = load_params(params);
+    unsigned n = counters[2];
+    for (unsigned k0 = blockIdx.x * blockDim.x; k0 < n; k0 += gridDim.x * blockDim.x) {
+        unsigned k = k0 + threadIdx.x;
+        bool traced = k < n, shadow = false;
+        if (traced) {
+            int pix = queue[k], x = pix % width, y = pix / width;
+            bool hit = false;
+            int nv = 0, nt = 0;
+            float lit = trace_pixel(nodes, tris, fp, x, y, width, height, hit, shadow, nv, nt);
+            write_pixel(img, pix, fp, hit, lit);
+        }
+        count_warp(counters, traced, shadow);
+    }
 }
 
 // Persistent threads: a fixed grid of 1D blocks; each warp takes the next 8x4 tile of pixels
@@ -771,22 +813,13 @@ extern "C" __global__ void primary_spawn(const void* __restrict__ nodes, const f
         }
         if (!shadow) write_pixel(img, pix, fp, hit, 0.0f);
     }
-    // Warp-aggregated append: one atomic per warp.
-    unsigned act = __activemask();
-    unsigned m = __ballot_sync(act, shadow);
-    int lane = (threadIdx.x + threadIdx.y * blockDim.x) & 31;
-    int leader = __ffs(act) - 1;
-    unsigned base = 0;
-    if (lane == leader && m) base = atomicAdd(counters + 1, __popc(m));
-    base = __shfl_sync(act, base, leader);
+    unsigned slot = warp_append(counters + 1, shadow);  // counters[1]: the queue's length
     if (shadow) {
-        unsigned slot = base + __popc(m & ((1u << lane) - 1u));
         q_o[slot] = make_float4(s.p.x, s.p.y, s.p.z, s.dist);
         q_d[slot] = make_float4(s.l.x, s.l.y, s.l.z, s.ndl);
         q_pix[slot] = pix;
     }
-    unsigned mh = __ballot_sync(act, hit);
-    if (lane == leader && mh) atomicAdd(counters, __popc(mh));
+    count_warp(counters, hit, false);
 }
 
 // Split kernels, step 2: the compacted shadow rays (their count is counters[1]), grid-stride.

@@ -97,9 +97,14 @@ VARIANTS = {
 }
 # results/fast-kernel/bench-2709cb3.json: 4-wide BVH without stacked entry distances, with the
 # watertight test (Embree's hit counts exactly; within 4-7% of the fastest, the non-watertight
-# wide4-nodiv-nostackt), 8x16 blocks (3% faster than 8x8 on cow and bunny). docs/fast-kernel-notes.md
-DEFAULT = "wide4-watertight-nostackt"
+# wide4-nodiv-nostackt), 8x16 blocks (3% faster than 8x8 on cow and bunny); bench-413f013.json:
+# shadow segments walked from the light, the same image, 3-5% faster on cow and bunny (sphere -2%,
+# plane +1%); 8-wide nodes 23-30% slower. docs/fast-kernel-notes.md
+DEFAULT = "wide4-watertight-nostackt-fromlight"
 DEFAULT_BLOCK = (8, 16)
+# Coarse to fine: trace the refined pixels from a compacted queue (a third kernel) rather than in
+# place in the refinement pass (results/gpu-refine: in place is x0.60-1.08 of a full frame).
+REFINE_COMPACT = True
 
 
 def unavailable() -> str | None:
@@ -391,35 +396,42 @@ class FastBackend(Backend):
         self._fn("primary_only")(grid, block, (nodes, tris, b["params"], I32(b["width"]), I32(b["height"]),
                                                I32(b["y0"]), I32(b["rows"]), out_t, out_tri))
 
-    def render_refined(self, prep, camera, width, height, step: int = 4, tol: int = 12) -> dict:
-        """Coarse to fine on the GPU (fast.cu refine_coarse, then refine_fine), as
+    def render_refined(self, prep, camera, width, height, step: int = 4, tol: int = 12,
+                       compact: bool | None = None) -> dict:
+        """Coarse to fine on the GPU (fast.cu refine_coarse, then refine_fine; compact: the pixels
+        left to trace queued by refine_fine and traced densely by refine_trace), as
         harness.refine.render_refined does on the host: {'image', 'primary_rays', 'shadow_rays',
-        'frame_ms' (both passes, CUDA events behind the gate), 'wall_ms'}."""
+        'frame_ms' (every pass, CUDA events behind the gate), 'wall_ms'}."""
         import cupy
 
         t0 = time.perf_counter()
         width, height = check_resolution(width, height)
         if step < 1:
             raise RtbenchError(f"coarse-to-fine step must be 1 or more, got {step}")
+        compact = REFINE_COMPACT if compact is None else bool(compact)
         gw, gh = (width - 2 + step) // step + 1, (height - 2 + step) // step + 1
         b = self.frame_buffers(prep, camera, width, height)
         grid_rgb = alloc((gh * gw, 3), np.uint8, "the coarse grid")
         grid_cls = alloc(gh * gw, np.uint8, "the coarse grid")
+        queue = alloc(width * height if compact else 1, I32, "the refinement queue")
         nodes, tris = self._scene_args(prep)
         head = (nodes, tris, b["params"], I32(width), I32(height), I32(step), I32(gw), I32(gh))
-        coarse, fine = self._fn("refine_coarse"), self._fn("refine_fine")
+        coarse, fine, dense = self._fn("refine_coarse"), self._fn("refine_fine"), self._fn("refine_trace")
         grid, block = self._grid_2d(b)
         b["ctr"].fill(0)
 
         def launch():
             coarse((-(-gw * gh // TRACE_BLOCK), 1, 1), (TRACE_BLOCK, 1, 1), head + (grid_rgb, grid_cls, b["ctr"]))
-            fine(grid, block, head + (I32(tol), grid_rgb, grid_cls, b["img"], b["ctr"]))
+            fine(grid, block, head + (I32(tol), grid_rgb, grid_cls, b["img"], b["ctr"], I32(int(compact)), queue))
+            if compact:  # one wave of the device's SMs, grid-stride over the queue
+                dense((self._sms() * 16, 1, 1), (TRACE_BLOCK, 1, 1),
+                      (nodes, tris, b["params"], I32(width), I32(height), queue, b["img"], b["ctr"]))
 
         ms = timed(launch)
         ctr = b["ctr"].get()
         image = cupy.asnumpy(b["img"])
         return {"image": image, "primary_rays": int(ctr[0]), "shadow_rays": int(ctr[1]), "frame_ms": ms,
-                "wall_ms": (time.perf_counter() - t0) * 1e3}
+                "wall_ms": (time.perf_counter() - t0) * 1e3, "compact": compact}
 
     def frame_gpu(self, prep, camera, width, height, rows=None):
         """One timed frame left on the GPU: (buffers, frame ms from CUDA events)."""
