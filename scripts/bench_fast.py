@@ -121,6 +121,7 @@ def main(argv=None):
     ap.add_argument("--binned-big", action="store_true", help="also build the large scene with binned (slow)")
     ap.add_argument("--correct-variants", default="node64,node64-nostackt,wide4-nostackt,node64-watertight-nostackt,"
                                                      "wide4-watertight-nostackt,wide4-nodiv-nostackt")
+    ap.add_argument("--variants", default="", help="the variants section's variants (default: all)")
     ap.add_argument("--block-variants", default="node64,wide4-nostackt,node64-watertight-nostackt,node64-persistent,node64-split")
     ap.add_argument("--ray-variants", default="node32,node64,node64-nostackt,wide4,wide4-nostackt,node64-watertight")
     ap.add_argument("--big-variants", default="node64,node64-nostackt,wide4,wide4-nostackt,node64-watertight-nostackt")
@@ -238,7 +239,7 @@ def main(argv=None):
             prep = prepared(s)
             cam = frame(sc, w, h)
             rows = {}
-            for name in VARIANTS:
+            for name in (args.variants.split(",") if args.variants else VARIANTS):
                 try:
                     be = FastBackend(variant=name, count=False)
                     chk = frame_check(be, prep, sc, w, h, ref_img, ref_counts)
