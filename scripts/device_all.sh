@@ -8,7 +8,8 @@
 # Needs (carried): .wheels/*.tar.xz (pack-wheels.sh base [warp optix]), .models/*.obj, and
 # optionally .whl-dask/*.whl for the Dask sweep. With every wheel the tree is over the device's
 # 64 MiB: `bash scripts/device_tree.sh stash` first (KEEP= a run folder to resume), restore after.
-# Steps: smoke check fast profile run run-quick multigpu; limits CHECK_S FAST_S MULTI_S DEVICE_S,
+# Steps: smoke check pytest fast profile run run-quick multigpu; limits CHECK_S PYTEST_S FAST_S MULTI_S DEVICE_S,
+# PYTEST_ARGS (default tests/test_cuda_fast.py) for `pytest`,
 # RUN_EXP (default all) and RTBENCH_RUN (default results/gpu-full) for `run`, FAST_ARGS for `fast`.
 # Each step's output is kept in results/device-logs/.
 set -u
@@ -36,6 +37,7 @@ step() {  # step NAME SECONDS CMD...: run CMD with at most SECONDS (and never pa
 for s in "$@"; do
   case $s in
     check) step check ${CHECK_S:-120} python3 scripts/gpu_check.py --out results/gpu-check/report.json --budget $(( ${CHECK_S:-120} - 15 )) --pytest-timeout $(( ${CHECK_S:-120} - 100 )) --frames 5 ;;
+    pytest) step pytest ${PYTEST_S:-200} python3 -m pytest -q -rfEs -p no:cacheprovider --durations=5 ${PYTEST_ARGS:-tests/test_cuda_fast.py} ;;
     smoke) for b in cuda-thesis cuda warp; do  # seconds: does each GPU backend still agree with Embree?
              step "smoke-$b" 60 python3 -m harness.cli compare --backend $b --reference embree --scene cow --width 320 --height 240
            done ;;
