@@ -114,6 +114,7 @@ def compare_refined(backend, prep, camera, width, height, steps=STEPS, repeats: 
                      "ray_fraction": (r["primary_rays"] + r["shadow_rays"]) / base_rays,
                      "refined_cells": r.get("refined_cells"), "cells": r.get("cells"),
                      "ms": ms, "full_ms": full_ms, "timing": "gpu" if native else "wall",
+                     "compacted": r.get("compact"),  # native: refined pixels traced from a queue
                      "speedup": full_ms / ms if ms > 0 else None, "psnr_db": shading.psnr(base_img, r["image"]),
                      "pixels_off": int((np.abs(base_img.astype(int) - r["image"]).max(axis=2) > 8).sum())})
     return rows
