@@ -524,8 +524,11 @@ int main(int argc, char** argv) {  // nodes tris params w h step tol compact out
     for (int y = 0; y < h; ++y)
         for (int x = 0; x < w; ++x) {
             blockIdx = {(unsigned)x, (unsigned)y, 0};
-            refine_fine(nodes.data(), (const float4*)tris.data(), (const float*)params.data(), w, h, step, gw, gh, tol,
-                        grid_rgb.data(), grid_cls.data(), img.data(), ctr, compact, queue.data());
+            if (compact)
+                refine_mark(w, h, step, gw, gh, tol, grid_rgb.data(), grid_cls.data(), img.data(), ctr, queue.data());
+            else
+                refine_fine(nodes.data(), (const float4*)tris.data(), (const float*)params.data(), w, h, step, gw, gh,
+                            tol, grid_rgb.data(), grid_cls.data(), img.data(), ctr);
         }
     if (compact) {  // one single-thread block per queued pixel: each block's loop runs once
         gridDim = {ctr[2], 1, 1};

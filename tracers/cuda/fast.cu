@@ -659,67 +659,87 @@ extern "C" __global__ void refine_coarse(const void* __restrict__ nodes, const f
     count_warp(counters, traced, shadow);
 }
 
-// Pass 2, every pixel: a grid pixel copies its colour; a pixel of a cell whose four corners share
-// their class and lie within TOL of each other (every channel) is interpolated bilinearly; any
-// other pixel is traced, here, or (compact) appended to QUEUE for refine_trace: traced in place, a
-// warp with one such pixel left costs as much as one tracing 32 (results/gpu-refine).
+// Pass 2's colour step for pixel (x, y): a grid pixel copies its colour; a pixel of a cell whose
+// four corners share their class and lie within TOL of each other (every channel) is
+// interpolated bilinearly. Returns false for a pixel that must be traced.
+__device__ __forceinline__ bool refine_fill(int x, int y, int width, int height, int step, int gw, int gh, int tol,
+                                            const unsigned char* __restrict__ grid_rgb,
+                                            const unsigned char* __restrict__ grid_cls,
+                                            unsigned char* __restrict__ img) {
+    int pix = y * width + x;
+    bool done = false;
+    if (gw >= 2 && gh >= 2) {
+        int i = min(x / step, gw - 2), j = min(y / step, gh - 2);
+        int xa = min(i * step, width - 1), xb = min((i + 1) * step, width - 1);
+        int ya = min(j * step, height - 1), yb = min((j + 1) * step, height - 1);
+        int a = j * gw + i, q[4] = {a, a + 1, a + gw, a + gw + 1};
+        if ((x == xa || x == xb) && (y == ya || y == yb)) {  // a grid pixel
+            int g = q[(x == xb ? 1 : 0) + (y == yb ? 2 : 0)];
+            img[3 * pix] = grid_rgb[3 * g]; img[3 * pix + 1] = grid_rgb[3 * g + 1]; img[3 * pix + 2] = grid_rgb[3 * g + 2];
+            done = true;
+        } else {
+            bool smooth = grid_cls[q[1]] == grid_cls[q[0]] && grid_cls[q[2]] == grid_cls[q[0]] &&
+                          grid_cls[q[3]] == grid_cls[q[0]];
+            for (int ch = 0; ch < 3 && smooth; ++ch) {
+                int lo = 255, hi = 0;
+                for (int k = 0; k < 4; ++k) {
+                    int v = grid_rgb[3 * q[k] + ch];
+                    lo = min(lo, v); hi = max(hi, v);
+                }
+                smooth = hi - lo <= tol;
+            }
+            if (smooth) {
+                float fx = (float)(x - xa) / (float)(xb - xa), fy = (float)(y - ya) / (float)(yb - ya);
+                for (int ch = 0; ch < 3; ++ch) {
+                    float top = (1.0f - fx) * grid_rgb[3 * q[0] + ch] + fx * grid_rgb[3 * q[1] + ch];
+                    float bot = (1.0f - fx) * grid_rgb[3 * q[2] + ch] + fx * grid_rgb[3 * q[3] + ch];
+                    img[3 * pix + ch] = (unsigned char)((1.0f - fy) * top + fy * bot + 0.5f);
+                }
+                done = true;
+            }
+        }
+    }
+    return done;
+}
+
+// Pass 2, every pixel: refine_fill, and the pixels it leaves traced in place. Measured on the GPU
+// (results/gpu-refine): slower than the full frame, since a warp with one such pixel left costs
+// as much as one tracing 32; refine_mark + refine_trace are the compacted alternative.
 extern "C" __global__ void refine_fine(const void* __restrict__ nodes, const float4* __restrict__ tris,
                                        const float* __restrict__ params, int width, int height, int step, int gw,
                                        int gh, int tol, const unsigned char* __restrict__ grid_rgb,
                                        const unsigned char* __restrict__ grid_cls, unsigned char* __restrict__ img,
-                                       unsigned* counters, int compact, int* __restrict__ queue) {
+                                       unsigned* counters) {
     FrameParams fp = load_params(params);
     int x = blockIdx.x * blockDim.x + threadIdx.x;
     int y = blockIdx.y * blockDim.y + threadIdx.y;
-    bool traced = false, shadow = false, pending = false;
+    bool traced = false, shadow = false;
     if (x < width && y < height) {
         int pix = y * width + x;
-        bool done = false;
-        if (gw >= 2 && gh >= 2) {
-            int i = min(x / step, gw - 2), j = min(y / step, gh - 2);
-            int xa = min(i * step, width - 1), xb = min((i + 1) * step, width - 1);
-            int ya = min(j * step, height - 1), yb = min((j + 1) * step, height - 1);
-            int a = j * gw + i, q[4] = {a, a + 1, a + gw, a + gw + 1};
-            if ((x == xa || x == xb) && (y == ya || y == yb)) {  // a grid pixel
-                int g = q[(x == xb ? 1 : 0) + (y == yb ? 2 : 0)];
-                img[3 * pix] = grid_rgb[3 * g]; img[3 * pix + 1] = grid_rgb[3 * g + 1]; img[3 * pix + 2] = grid_rgb[3 * g + 2];
-                done = true;
-            } else {
-                bool smooth = grid_cls[q[1]] == grid_cls[q[0]] && grid_cls[q[2]] == grid_cls[q[0]] &&
-                              grid_cls[q[3]] == grid_cls[q[0]];
-                for (int ch = 0; ch < 3 && smooth; ++ch) {
-                    int lo = 255, hi = 0;
-                    for (int k = 0; k < 4; ++k) {
-                        int v = grid_rgb[3 * q[k] + ch];
-                        lo = min(lo, v); hi = max(hi, v);
-                    }
-                    smooth = hi - lo <= tol;
-                }
-                if (smooth) {
-                    float fx = (float)(x - xa) / (float)(xb - xa), fy = (float)(y - ya) / (float)(yb - ya);
-                    for (int ch = 0; ch < 3; ++ch) {
-                        float top = (1.0f - fx) * grid_rgb[3 * q[0] + ch] + fx * grid_rgb[3 * q[1] + ch];
-                        float bot = (1.0f - fx) * grid_rgb[3 * q[2] + ch] + fx * grid_rgb[3 * q[3] + ch];
-                        img[3 * pix + ch] = (unsigned char)((1.0f - fy) * top + fy * bot + 0.5f);
-                    }
-                    done = true;
-                }
-            }
-        }
-        if (!done && !compact) {
+        bool done = refine_fill(x, y, width, height, step, gw, gh, tol, grid_rgb, grid_cls, img);
+        if (!done) {
             bool hit = false;
             int nv = 0, nt = 0;
             float lit = trace_pixel(nodes, tris, fp, x, y, width, height, hit, shadow, nv, nt);
             write_pixel(img, pix, fp, hit, lit);
             traced = true;
         }
-        pending = !done && compact;
-    }
-    if (compact) {
-        unsigned slot = warp_append(counters + 2, pending);  // counters[2]: the queue's length
-        if (pending) queue[slot] = y * width + x;
     }
     count_warp(counters, traced, shadow);
+}
+
+// Pass 2 of the compacted form: refine_fill, and the pixels it leaves appended to QUEUE (its
+// length in counters[2], one atomic per warp) for refine_trace.
+extern "C" __global__ void refine_mark(int width, int height, int step, int gw, int gh, int tol,
+                                       const unsigned char* __restrict__ grid_rgb,
+                                       const unsigned char* __restrict__ grid_cls, unsigned char* __restrict__ img,
+                                       unsigned* counters, int* __restrict__ queue) {
+    int x = blockIdx.x * blockDim.x + threadIdx.x;
+    int y = blockIdx.y * blockDim.y + threadIdx.y;
+    bool pending = x < width && y < height &&
+                   !refine_fill(x, y, width, height, step, gw, gh, tol, grid_rgb, grid_cls, img);
+    unsigned slot = warp_append(counters + 2, pending);
+    if (pending) queue[slot] = y * width + x;
 }
 
 // Pass 3 of the compacted form: the queued pixels, dense, grid-stride (block-uniform trip count,
@@ -813,13 +833,23 @@ extern "C" __global__ void primary_spawn(const void* __restrict__ nodes, const f
         }
         if (!shadow) write_pixel(img, pix, fp, hit, 0.0f);
     }
-    unsigned slot = warp_append(counters + 1, shadow);  // counters[1]: the queue's length
+    // Warp-aggregated append, one atomic per warp (warp_append's logic, written out: this form is
+    // the one timed and tested on the GPU; fold it into warp_append with the next device run).
+    unsigned act = __activemask();
+    unsigned m = __ballot_sync(act, shadow);
+    int lane = (threadIdx.x + threadIdx.y * blockDim.x) & 31;
+    int leader = __ffs(act) - 1;
+    unsigned base = 0;
+    if (lane == leader && m) base = atomicAdd(counters + 1, __popc(m));
+    base = __shfl_sync(act, base, leader);
     if (shadow) {
+        unsigned slot = base + __popc(m & ((1u << lane) - 1u));
         q_o[slot] = make_float4(s.p.x, s.p.y, s.p.z, s.dist);
         q_d[slot] = make_float4(s.l.x, s.l.y, s.l.z, s.ndl);
         q_pix[slot] = pix;
     }
-    count_warp(counters, hit, false);
+    unsigned mh = __ballot_sync(act, hit);
+    if (lane == leader && mh) atomicAdd(counters, __popc(mh));
 }
 
 // Split kernels, step 2: the compacted shadow rays (their count is counters[1]), grid-stride.

@@ -102,9 +102,11 @@ VARIANTS = {
 # plane +1%); 8-wide nodes 23-30% slower. docs/fast-kernel-notes.md
 DEFAULT = "wide4-watertight-nostackt-fromlight"
 DEFAULT_BLOCK = (8, 16)
-# Coarse to fine: trace the refined pixels from a compacted queue (a third kernel) rather than in
-# place in the refinement pass (results/gpu-refine: in place is x0.60-1.08 of a full frame).
-REFINE_COMPACT = True
+# Coarse to fine: the refined pixels traced in place (refine_fine: measured on the GPU,
+# results/gpu-refine, x0.60-1.08 of a full frame) or compacted into a queue and traced densely
+# (refine_mark + refine_trace: checked on the CPU, not yet run on a GPU; make it the default once
+# bench_fast.py --sections refine says it is faster).
+REFINE_COMPACT = False
 
 
 def unavailable() -> str | None:
@@ -399,7 +401,7 @@ class FastBackend(Backend):
     def render_refined(self, prep, camera, width, height, step: int = 4, tol: int = 12,
                        compact: bool | None = None) -> dict:
         """Coarse to fine on the GPU (fast.cu refine_coarse, then refine_fine; compact: the pixels
-        left to trace queued by refine_fine and traced densely by refine_trace), as
+        left to trace queued by refine_mark and traced densely by refine_trace), as
         harness.refine.render_refined does on the host: {'image', 'primary_rays', 'shadow_rays',
         'frame_ms' (every pass, CUDA events behind the gate), 'wall_ms'}."""
         import cupy
@@ -416,16 +418,19 @@ class FastBackend(Backend):
         queue = alloc(width * height if compact else 1, I32, "the refinement queue")
         nodes, tris = self._scene_args(prep)
         head = (nodes, tris, b["params"], I32(width), I32(height), I32(step), I32(gw), I32(gh))
-        coarse, fine, dense = self._fn("refine_coarse"), self._fn("refine_fine"), self._fn("refine_trace")
         grid, block = self._grid_2d(b)
         b["ctr"].fill(0)
 
         def launch():
-            coarse((-(-gw * gh // TRACE_BLOCK), 1, 1), (TRACE_BLOCK, 1, 1), head + (grid_rgb, grid_cls, b["ctr"]))
-            fine(grid, block, head + (I32(tol), grid_rgb, grid_cls, b["img"], b["ctr"], I32(int(compact)), queue))
-            if compact:  # one wave of the device's SMs, grid-stride over the queue
-                dense((self._sms() * 16, 1, 1), (TRACE_BLOCK, 1, 1),
-                      (nodes, tris, b["params"], I32(width), I32(height), queue, b["img"], b["ctr"]))
+            self._fn("refine_coarse")((-(-gw * gh // TRACE_BLOCK), 1, 1), (TRACE_BLOCK, 1, 1),
+                                      head + (grid_rgb, grid_cls, b["ctr"]))
+            if not compact:
+                self._fn("refine_fine")(grid, block, head + (I32(tol), grid_rgb, grid_cls, b["img"], b["ctr"]))
+                return
+            self._fn("refine_mark")(grid, block, head[3:] + (I32(tol), grid_rgb, grid_cls, b["img"], b["ctr"], queue))
+            # one wave of the device's SMs, grid-stride over the queue
+            self._fn("refine_trace")((self._sms() * 16, 1, 1), (TRACE_BLOCK, 1, 1),
+                                     (nodes, tris, b["params"], I32(width), I32(height), queue, b["img"], b["ctr"]))
 
         ms = timed(launch)
         ctr = b["ctr"].get()
