@@ -55,23 +55,31 @@ def guarded(report, key):
     return deco
 
 
-def time_frames(be, prep, b, repeats, warmup=3):
-    """Per-frame GPU ms of `repeats` frames queued back to back behind a gate."""
+def time_queued(be, launch, repeats, warmup=3):
+    """Per-launch GPU ms of `repeats` launch() calls queued back to back behind a gate (one
+    event between each two), after `warmup` untimed ones."""
     import cupy
 
-    reset = be.variant["mode"] != "mega"  # the megakernel's counters only sum hits
     for _ in range(warmup):
-        be.launch_frame(prep, b)
+        launch()
     cupy.cuda.Device().synchronize()
     ev = [cupy.cuda.Event() for _ in range(repeats + 1)]
     be.gate(TIMED_GATE)
     ev[0].record()
     for r in range(repeats):
-        be.launch_frame(prep, b, reset=reset)
+        launch()
         ev[r + 1].record()
     ev[-1].synchronize()
     ms = [cupy.cuda.get_elapsed_time(ev[r], ev[r + 1]) for r in range(repeats)]
     return {"median_ms": statistics.median(ms), "min_ms": min(ms), "max_ms": max(ms), "repeats": repeats}
+
+
+def time_frames(be, prep, b, repeats, warmup=3):
+    """Full frames: the megakernel's counters only sum hits, the other modes reset theirs."""
+    reset = be.variant["mode"] != "mega"
+    for _ in range(warmup):
+        be.launch_frame(prep, b)
+    return time_queued(be, lambda: be.launch_frame(prep, b, reset=reset), repeats, warmup=0)
 
 
 def time_primary(be, prep, b, repeats, warmup=3):
@@ -80,36 +88,12 @@ def time_primary(be, prep, b, repeats, warmup=3):
 
     n = b["rows"] * b["width"]
     out_t, out_tri = cupy.empty(n, cupy.float32), cupy.empty(n, cupy.int32)
-    for _ in range(warmup):
-        be.launch_primary(prep, b, out_t, out_tri)
-    cupy.cuda.Device().synchronize()
-    ev = [cupy.cuda.Event() for _ in range(repeats + 1)]
-    be.gate(TIMED_GATE)
-    ev[0].record()
-    for r in range(repeats):
-        be.launch_primary(prep, b, out_t, out_tri)
-        ev[r + 1].record()
-    ev[-1].synchronize()
-    ms = [cupy.cuda.get_elapsed_time(ev[r], ev[r + 1]) for r in range(repeats)]
-    return {"median_ms": statistics.median(ms), "min_ms": min(ms), "repeats": repeats}
+    return time_queued(be, lambda: be.launch_primary(prep, b, out_t, out_tri), repeats, warmup)
 
 
 def time_trace(be, prep, rays, any_hit, repeats, warmup=3):
-    import cupy
-
     out = be.trace_buffers(rays[0].shape[0])
-    for _ in range(warmup):
-        be.launch_trace(prep, rays, out, any_hit)
-    cupy.cuda.Device().synchronize()
-    ev = [cupy.cuda.Event() for _ in range(repeats + 1)]
-    be.gate(TIMED_GATE)
-    ev[0].record()
-    for r in range(repeats):
-        be.launch_trace(prep, rays, out, any_hit)
-        ev[r + 1].record()
-    ev[-1].synchronize()
-    ms = [cupy.cuda.get_elapsed_time(ev[r], ev[r + 1]) for r in range(repeats)]
-    return {"median_ms": statistics.median(ms), "min_ms": min(ms), "repeats": repeats}
+    return time_queued(be, lambda: be.launch_trace(prep, rays, out, any_hit), repeats, warmup)
 
 
 def main(argv=None):
@@ -127,8 +111,10 @@ def main(argv=None):
     ap.add_argument("--big-variants", default="node64,node64-nostackt,wide4,wide4-nostackt,node64-watertight-nostackt")
     args = ap.parse_args(argv)
     sections = set(args.sections.split(","))
-
-    import cupy
+    unknown = sections - {"meta", "correct", "variants", "blocks", "rays", "lbvh", "refine"}
+    if unknown:
+        print(f"bench_fast: unknown section(s) {', '.join(sorted(unknown))}", file=sys.stderr)
+        return 2
 
     import tracers
     from harness import bvh as bvhmod
@@ -150,6 +136,8 @@ def main(argv=None):
         Path(args.out).write_text(json.dumps(report, indent=2), encoding="utf-8")
         log("cuda unavailable:", why)
         return 1
+    import cupy
+
     from tracers.embree import EmbreeBackend
 
     emb = EmbreeBackend()
