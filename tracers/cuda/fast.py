@@ -419,18 +419,21 @@ class FastBackend(Backend):
         nodes, tris = self._scene_args(prep)
         head = (nodes, tris, b["params"], I32(width), I32(height), I32(step), I32(gw), I32(gh))
         grid, block = self._grid_2d(b)
+        # kernels looked up (compiled at first use) and sizes read before the timed launches
+        coarse = self._fn("refine_coarse")
+        second = self._fn("refine_mark" if compact else "refine_fine")
+        dense, waves = (self._fn("refine_trace"), self._sms() * 16) if compact else (None, 0)
         b["ctr"].fill(0)
 
         def launch():
-            self._fn("refine_coarse")((-(-gw * gh // TRACE_BLOCK), 1, 1), (TRACE_BLOCK, 1, 1),
-                                      head + (grid_rgb, grid_cls, b["ctr"]))
+            coarse((-(-gw * gh // TRACE_BLOCK), 1, 1), (TRACE_BLOCK, 1, 1), head + (grid_rgb, grid_cls, b["ctr"]))
             if not compact:
-                self._fn("refine_fine")(grid, block, head + (I32(tol), grid_rgb, grid_cls, b["img"], b["ctr"]))
+                second(grid, block, head + (I32(tol), grid_rgb, grid_cls, b["img"], b["ctr"]))
                 return
-            self._fn("refine_mark")(grid, block, head[3:] + (I32(tol), grid_rgb, grid_cls, b["img"], b["ctr"], queue))
-            # one wave of the device's SMs, grid-stride over the queue
-            self._fn("refine_trace")((self._sms() * 16, 1, 1), (TRACE_BLOCK, 1, 1),
-                                     (nodes, tris, b["params"], I32(width), I32(height), queue, b["img"], b["ctr"]))
+            second(grid, block, head[3:] + (I32(tol), grid_rgb, grid_cls, b["img"], b["ctr"], queue))
+            # one wave of blocks on every SM, grid-stride over the queue
+            dense((waves, 1, 1), (TRACE_BLOCK, 1, 1),
+                  (nodes, tris, b["params"], I32(width), I32(height), queue, b["img"], b["ctr"]))
 
         ms = timed(launch)
         ctr = b["ctr"].get()
