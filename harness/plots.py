@@ -203,7 +203,8 @@ def fig_peers(pe: pd.DataFrame, path: Path) -> Path | None:
 def fig_refine(rf: pd.DataFrame, path: Path) -> Path | None:
     """Left: PSNR against the fraction of the full frame's rays, a line per frame (one backend's:
     the pictures agree across backends). Right: the speed-up per step, a line per backend (median
-    over its frames, the band their range), GPU time for native coarse to fine, else wall time."""
+    over its frames, the band their range): GPU or kernel time for native coarse to fine, else
+    the host pipeline's wall time."""
     need = {"backend", "scene", "width", "height", "step", "ray_fraction", "psnr_db", "speedup"}
     if rf is None or rf.empty or not need <= set(rf.columns):
         return None
@@ -218,7 +219,8 @@ def fig_refine(rf: pd.DataFrame, path: Path) -> Path | None:
     for i, (b, d) in enumerate(rf.assign(timing=timing).groupby("backend")):
         g = d.groupby("step").speedup.agg(["median", "min", "max"]).reset_index()
         style = dict(color=f"C{i % 10}")
-        label = f"{b} ({'GPU' if (d.timing == 'gpu').all() else 'wall'} time)"
+        how = {"gpu": "GPU time", "cpu": "kernel time"}.get(d.timing.iloc[0], "wall time, host pipeline")
+        label = f"{b} ({how})"
         axes[1].plot(g.step, g["median"], marker="o", ms=4, label=label, **style)
         axes[1].fill_between(g.step, g["min"], g["max"], alpha=0.12, **style)
     axes[0].set_xlabel("rays traced / full frame's")

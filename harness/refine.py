@@ -37,11 +37,16 @@ def _shade(backend, prep, scene, camera, o, d):
 
 def render_refined(backend, prep, camera, width: int, height: int, step: int = 4, tol: int = TOL) -> dict:
     """The coarse-to-fine frame: {'image', 'primary_rays', 'shadow_rays', 'wall_ms', ...}. A backend
-    with its own ``render_refined`` (the `cuda` kernels' two passes) does it; any other through
-    its trace and occluded, here."""
+    with its own ``render_refined`` (`cuda`'s kernels, `numba`'s parallel loop) does it; any other
+    through its trace and occluded (host_refined)."""
     native = getattr(backend, "render_refined", None)
     if native is not None:
         return native(prep, camera, width, height, step, tol)
+    return host_refined(backend, prep, camera, width, height, step, tol)
+
+
+def host_refined(backend, prep, camera, width: int, height: int, step: int = 4, tol: int = TOL) -> dict:
+    """Coarse to fine on any backend, through its trace and occluded and numpy shading."""
     width, height = check_resolution(width, height)
     if step < 1:
         raise RtbenchError(f"coarse-to-fine step must be 1 or more, got {step}")
@@ -93,9 +98,10 @@ def render_refined(backend, prep, camera, width: int, height: int, step: int = 4
 def compare_refined(backend, prep, camera, width, height, steps=STEPS, repeats: int = 3, tol: int = TOL) -> list[dict]:
     """Per step: rays, time and PSNR of the coarse-to-fine frame against the backend's own full
     frame, medians of ``repeats``. A backend with native coarse to fine is compared with its own
-    render() on GPU time (``timing`` gpu); any other with the host pipeline at step 1 (every pixel
-    through trace + occluded) on wall time."""
+    render() on its frame time (``timing`` gpu: CUDA events; cpu: the kernel's wall time); any
+    other with the host pipeline at step 1 (every pixel through trace + occluded) on wall time."""
     native = hasattr(backend, "render_refined")
+    timing = ("gpu" if backend.kind == "gpu" else "cpu") if native else "wall"
     if native:
         full = [backend.render(prep, camera, width, height) for _ in range(repeats)]
         base_img, base_rays = full[-1].image, full[-1].rays
@@ -113,7 +119,7 @@ def compare_refined(backend, prep, camera, width, height, steps=STEPS, repeats: 
         rows.append({"step": s, "primary_rays": r["primary_rays"], "shadow_rays": r["shadow_rays"],
                      "ray_fraction": (r["primary_rays"] + r["shadow_rays"]) / base_rays,
                      "refined_cells": r.get("refined_cells"), "cells": r.get("cells"),
-                     "ms": ms, "full_ms": full_ms, "timing": "gpu" if native else "wall",
+                     "ms": ms, "full_ms": full_ms, "timing": timing,
                      "compacted": r.get("compact"),  # native: refined pixels traced from a queue
                      "speedup": full_ms / ms if ms > 0 else None, "psnr_db": shading.psnr(base_img, r["image"]),
                      "pixels_off": int((np.abs(base_img.astype(int) - r["image"]).max(axis=2) > 8).sum())})

@@ -15,44 +15,78 @@ def numba():
     return tracers.get("numba")
 
 
-def test_step_one_is_the_traced_full_frame(numba):
+class HostOnly:
+    """numba without its native render_refined: harness.refine's host pipeline drives it."""
+
+    def __init__(self, be):
+        self._be = be
+        self.kind, self.name = be.kind, be.name
+
+    def __getattr__(self, name):
+        if name == "render_refined":
+            raise AttributeError(name)
+        return getattr(self._be, name)
+
+
+@pytest.fixture(scope="module", params=["host", "native"])
+def backend(request, numba):
+    """Each test once through the host pipeline and once through numba's own loop."""
+    return HostOnly(numba) if request.param == "host" else numba
+
+
+def test_step_one_is_the_traced_full_frame(backend):
     s = sphere()
-    prep = numba.prepare(s)
+    prep = backend.prepare(s)
     cam = frame(s, 64, 48)
-    r = refine.render_refined(numba, prep, cam, 64, 48, 1)
-    assert np.array_equal(r["image"], numba.render(prep, cam, 64, 48).image)
+    r = refine.render_refined(backend, prep, cam, 64, 48, 1)
+    assert np.array_equal(r["image"], backend.render(prep, cam, 64, 48).image)
     assert r["primary_rays"] == 64 * 48 and r["refined_cells"] == 0
 
 
-def test_coarse_frames_trace_fewer_rays_and_stay_close(numba):
+def test_coarse_frames_trace_fewer_rays_and_stay_close(backend):
     s = sphere()
-    prep = numba.prepare(s)
+    prep = backend.prepare(s)
     cam = frame(s, 160, 120)
-    rows = refine.compare_refined(numba, prep, cam, 160, 120, steps=(2, 4), repeats=1)
+    rows = refine.compare_refined(backend, prep, cam, 160, 120, steps=(2, 4), repeats=1)
     for r in rows:
         assert r["ray_fraction"] < 0.6 and r["psnr_db"] > 40 and 0 < r["refined_cells"] < r["cells"]
+        assert r["timing"] == ("wall" if isinstance(backend, HostOnly) else "cpu")
     assert rows[1]["primary_rays"] < rows[0]["primary_rays"]
 
 
-def test_edges_are_traced_not_interpolated(numba):
+def test_edges_are_traced_not_interpolated(backend):
     """Every pixel whose full-frame class (miss / hit) differs from a neighbour's lies in a traced
     cell, so the silhouette is exact; only shading inside smooth cells is interpolated."""
     s = sphere()
-    prep = numba.prepare(s)
+    prep = backend.prepare(s)
     cam = frame(s, 96, 72)
-    full = refine.render_refined(numba, prep, cam, 96, 72, 1)["image"]
-    r = refine.render_refined(numba, prep, cam, 96, 72, 4)["image"]
+    full = refine.render_refined(backend, prep, cam, 96, 72, 1)["image"]
+    r = refine.render_refined(backend, prep, cam, 96, 72, 4)["image"]
     bg = (full == shading.to_uint8(np.array(refine.shading.BACKGROUND, np.float32))).all(axis=2)
     bg_r = (r == shading.to_uint8(np.array(refine.shading.BACKGROUND, np.float32))).all(axis=2)
     assert (bg == bg_r).mean() > 0.995
 
 
-def test_a_flat_plane_needs_no_refinement_inside(numba):
+def test_a_flat_plane_needs_no_refinement_inside(backend):
     s = plane(2)
-    prep = numba.prepare(s)
+    prep = backend.prepare(s)
     cam = frame(s, 64, 48)
-    r = refine.render_refined(numba, prep, cam, 64, 48, 8)
+    r = refine.render_refined(backend, prep, cam, 64, 48, 8)
     assert r["refined_cells"] < r["cells"] and r["primary_rays"] < 64 * 48
+
+
+def test_native_and_host_agree(numba):
+    """The same cells refined and the same rays traced; pixels within one level (float32 against
+    numpy's float64 interpolation)."""
+    s = sphere()
+    prep = numba.prepare(s)
+    cam = frame(s, 128, 96)
+    for step in (2, 4, 8):
+        a = refine.host_refined(numba, prep, cam, 128, 96, step)
+        b = numba.render_refined(prep, cam, 128, 96, step)
+        assert (a["refined_cells"], a["cells"], a["primary_rays"], a["shadow_rays"]) == (
+            b["refined_cells"], b["cells"], b["primary_rays"], b["shadow_rays"]), step
+        assert np.abs(a["image"].astype(int) - b["image"]).max() <= 1
 
 
 def test_bad_step(numba):

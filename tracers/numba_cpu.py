@@ -19,6 +19,7 @@ import numpy as np
 from harness import bvh as bvhmod
 from harness.bvh.layout import STACK_SIZE
 from harness.camera import AMBIENT, BACKGROUND, check_resolution
+from harness.errors import RtbenchError
 
 from .base import Backend, Frame, Hits, Prepared, Timer
 
@@ -154,50 +155,141 @@ def _trace_many(nf, ni, tr, o, d, tmax, any_hit, t_out, k_out, u_out, v_out, nv_
             t_out[i], k_out[i], u_out[i], v_out[i], nv_out[i], nt_out[i] = t, k, u, v, nv, nt
 
 
+@nb.njit(inline="always", cache=True)
+def _pixel(nf, ni, tr, ox, oy, oz, dx, dy, dz, light, eps, stack, stack_t):
+    """One pixel of the frame: primary ray, Lambert, one shadow ray; mirrors harness.shading
+    exactly. Returns (lit: N.L where lit, else 0; hit; shadow ray traced; nodes; tris)."""
+    t, k, u, v, nv, nt = _trace_one(nf, ni, tr, ox, oy, oz, dx, dy, dz, INF, False, stack, stack_t)
+    if k < 0:
+        return F32(0.0), False, False, nv, nt  # a miss
+    e1x, e1y, e1z = tr[k, 4], tr[k, 5], tr[k, 6]
+    e2x, e2y, e2z = tr[k, 8], tr[k, 9], tr[k, 10]
+    nx = e1y * e2z - e1z * e2y
+    ny = e1z * e2x - e1x * e2z
+    nz = e1x * e2y - e1y * e2x
+    ln = np.sqrt((nx * nx + ny * ny) + nz * nz)
+    nx, ny, nz = nx / ln, ny / ln, nz / ln
+    if (nx * dx + ny * dy) + nz * dz > 0:
+        nx, ny, nz = -nx, -ny, -nz
+    px, py, pz = ox + t * dx, oy + t * dy, oz + t * dz
+    lx, ly, lz = light[0] - px, light[1] - py, light[2] - pz
+    dist = np.sqrt((lx * lx + ly * ly) + lz * lz)
+    lx, ly, lz = lx / dist, ly / dist, lz / dist
+    ndl = (nx * lx + ny * ly) + nz * lz
+    lit = F32(0.0)
+    shadow = False
+    if ndl > 0:
+        shadow = True
+        st, sk, su, sv, snv, snt = _trace_one(nf, ni, tr, px + eps * nx, py + eps * ny, pz + eps * nz,
+                                              lx, ly, lz, dist, True, stack, stack_t)
+        nv += snv
+        nt += snt
+        if sk < 0:
+            lit = ndl
+    return lit, True, shadow, nv, nt
+
+
 @nb.njit(parallel=True, cache=True)
 def _render(nf, ni, tr, o, d, light, eps, albedo, ambient, bg, img, heat):
-    """The fused frame: primary ray, Lambert, one shadow ray; mirrors harness.shading exactly."""
+    """The fused frame, a _pixel per ray; img in [0, 1] (quantised by the caller)."""
     n = o.shape[0]
     chunk = 256
     for c in nb.prange((n + chunk - 1) // chunk):
         stack = np.empty(STACK_SIZE, np.int32)
         stack_t = np.empty(STACK_SIZE, np.float32)
         for i in range(c * chunk, min(n, (c + 1) * chunk)):
-            ox, oy, oz = o[i, 0], o[i, 1], o[i, 2]
-            dx, dy, dz = d[i, 0], d[i, 1], d[i, 2]
-            t, k, u, v, nv, nt = _trace_one(nf, ni, tr, ox, oy, oz, dx, dy, dz, INF, False, stack, stack_t)
-            if k < 0:
-                img[i, 0], img[i, 1], img[i, 2] = bg[0], bg[1], bg[2]
-                heat[i, 0], heat[i, 1], heat[i, 2], heat[i, 3] = nv, nt, 0, 0
-                continue
-            e1x, e1y, e1z = tr[k, 4], tr[k, 5], tr[k, 6]
-            e2x, e2y, e2z = tr[k, 8], tr[k, 9], tr[k, 10]
-            nx = e1y * e2z - e1z * e2y
-            ny = e1z * e2x - e1x * e2z
-            nz = e1x * e2y - e1y * e2x
-            ln = np.sqrt((nx * nx + ny * ny) + nz * nz)
-            nx, ny, nz = nx / ln, ny / ln, nz / ln
-            if (nx * dx + ny * dy) + nz * dz > 0:
-                nx, ny, nz = -nx, -ny, -nz
-            px, py, pz = ox + t * dx, oy + t * dy, oz + t * dz
-            lx, ly, lz = light[0] - px, light[1] - py, light[2] - pz
-            dist = np.sqrt((lx * lx + ly * ly) + lz * lz)
-            lx, ly, lz = lx / dist, ly / dist, lz / dist
-            ndl = (nx * lx + ny * ly) + nz * lz
-            lit = F32(0.0)
-            shadow = 0
-            if ndl > 0:
-                shadow = 1
-                st, sk, su, sv, snv, snt = _trace_one(nf, ni, tr, px + eps * nx, py + eps * ny, pz + eps * nz,
-                                                      lx, ly, lz, dist, True, stack, stack_t)
-                nv += snv
-                nt += snt
-                if sk < 0:
-                    lit = ndl
+            lit, hit, shadow, nv, nt = _pixel(nf, ni, tr, o[i, 0], o[i, 1], o[i, 2], d[i, 0], d[i, 1], d[i, 2],
+                                              light, eps, stack, stack_t)
             s = ambient + (F32(1.0) - ambient) * lit
             for ch in range(3):
-                img[i, ch] = min(max(s * albedo[ch], F32(0.0)), F32(1.0))
-            heat[i, 0], heat[i, 1], heat[i, 2], heat[i, 3] = nv, nt, 1, shadow
+                img[i, ch] = min(max(s * albedo[ch], F32(0.0)), F32(1.0)) if hit else bg[ch]
+            heat[i, 0], heat[i, 1], heat[i, 2], heat[i, 3] = nv, nt, int(hit), int(shadow)
+
+
+@nb.njit(inline="always", cache=True)
+def _pixel_u8(nf, ni, tr, o, d, i, light, eps, albedo, ambient, bg, out, j, stack, stack_t):
+    """_pixel for ray i, quantised as render() does, into out[j]; returns (class, shadow ray):
+    class 0 miss, 1 hit in shadow or facing away, 2 lit (fast.cu's refine_coarse)."""
+    lit, hit, shadow, nv, nt = _pixel(nf, ni, tr, o[i, 0], o[i, 1], o[i, 2], d[i, 0], d[i, 1], d[i, 2],
+                                      light, eps, stack, stack_t)
+    s = ambient + (F32(1.0) - ambient) * lit
+    for ch in range(3):
+        c = min(max(s * albedo[ch], F32(0.0)), F32(1.0)) if hit else bg[ch]
+        out[j, ch] = np.uint8(c * F32(255) + F32(0.5))
+    if not hit:
+        return 0, shadow
+    return (2 if lit > 0 else 1), shadow
+
+
+@nb.njit(inline="always", cache=True)
+def _smooth(grid, cls, a, gw, tol):
+    """Cell a (its corners a, a + 1, a + gw, a + gw + 1): one class, every channel within tol."""
+    q0, q1, q2, q3 = a, a + 1, a + gw, a + gw + 1
+    if not (cls[q1] == cls[q0] and cls[q2] == cls[q0] and cls[q3] == cls[q0]):
+        return False
+    for ch in range(3):
+        lo = min(min(int(grid[q0, ch]), int(grid[q1, ch])), min(int(grid[q2, ch]), int(grid[q3, ch])))
+        hi = max(max(int(grid[q0, ch]), int(grid[q1, ch])), max(int(grid[q2, ch]), int(grid[q3, ch])))
+        if hi - lo > tol:
+            return False
+    return True
+
+
+@nb.njit(parallel=True, cache=True)
+def _refine(nf, ni, tr, o, d, light, eps, albedo, ambient, bg, width, height, step, tol, img, counts):
+    """Coarse to fine as fast.cu's refine_coarse + refine_fine: every STEP-th pixel traced, then
+    each pixel of a cell whose corners share their class and lie within TOL (every channel)
+    interpolated bilinearly in float32, every other pixel traced. counts[y]: (primary, shadow)
+    rays of row y's pass-2 work; returned: the coarse pass's (primary, shadow) rays, the cells
+    and how many of them were refined (0 and 0 at step 1, as harness.refine)."""
+    gw, gh = (width - 2 + step) // step + 1, (height - 2 + step) // step + 1
+    grid = np.empty((gw * gh, 3), np.uint8)
+    cls = np.empty(gw * gh, np.uint8)
+    gshadow = np.zeros(gw * gh, np.int32)
+    for g in nb.prange(gw * gh):
+        stack = np.empty(STACK_SIZE, np.int32)
+        stack_t = np.empty(STACK_SIZE, np.float32)
+        x, y = min((g % gw) * step, width - 1), min((g // gw) * step, height - 1)
+        c, sh = _pixel_u8(nf, ni, tr, o, d, y * width + x, light, eps, albedo, ambient, bg, grid, g, stack, stack_t)
+        cls[g] = c
+        gshadow[g] = int(sh)
+    n_cells = (gw - 1) * (gh - 1) if step > 1 and gw >= 2 and gh >= 2 else 0
+    rough = np.zeros(n_cells, np.int32)
+    for c in nb.prange(n_cells):
+        rough[c] = 0 if _smooth(grid, cls, (c // (gw - 1)) * gw + c % (gw - 1), gw, tol) else 1
+    for y in nb.prange(height):
+        stack = np.empty(STACK_SIZE, np.int32)
+        stack_t = np.empty(STACK_SIZE, np.float32)
+        n_primary = 0
+        n_shadow = 0
+        j = min(y // step, gh - 2) if gh >= 2 else 0
+        ya, yb = min(j * step, height - 1), min((j + 1) * step, height - 1)
+        for x in range(width):
+            pix = y * width + x
+            done = False
+            if gw >= 2 and gh >= 2:
+                i = min(x // step, gw - 2)
+                xa, xb = min(i * step, width - 1), min((i + 1) * step, width - 1)
+                a = j * gw + i
+                q0, q1, q2, q3 = a, a + 1, a + gw, a + gw + 1
+                if (x == xa or x == xb) and (y == ya or y == yb):  # a grid pixel
+                    g = (q1 if x == xb else q0) if y != yb else (q3 if x == xb else q2)
+                    img[pix, 0], img[pix, 1], img[pix, 2] = grid[g, 0], grid[g, 1], grid[g, 2]
+                    done = True
+                elif _smooth(grid, cls, a, gw, tol):
+                    fx = F32(x - xa) / F32(xb - xa)
+                    fy = F32(y - ya) / F32(yb - ya)
+                    for ch in range(3):
+                        top = (F32(1.0) - fx) * F32(grid[q0, ch]) + fx * F32(grid[q1, ch])
+                        bot = (F32(1.0) - fx) * F32(grid[q2, ch]) + fx * F32(grid[q3, ch])
+                        img[pix, ch] = np.uint8((F32(1.0) - fy) * top + fy * bot + F32(0.5))
+                    done = True
+            if not done:
+                c, sh = _pixel_u8(nf, ni, tr, o, d, pix, light, eps, albedo, ambient, bg, img, pix, stack, stack_t)
+                n_primary += 1
+                n_shadow += int(sh)
+        counts[y, 0], counts[y, 1] = n_primary, n_shadow
+    return gw * gh, gshadow.sum(), n_cells, rough.sum()
 
 
 class NumbaBackend(Backend):
@@ -257,3 +349,24 @@ class NumbaBackend(Backend):
                      counters={"nodes_visited": int(sums[0]), "tris_tested": int(sums[1]),
                                "hits": int(sums[2]), "shadow_rays": int(sums[3])},
                      heat=(heat[:, 0] + heat[:, 1]).reshape(y1 - y0, width))
+
+    def render_refined(self, prep, camera, width, height, step: int = 4, tol: int = 12) -> dict:
+        """Coarse to fine in one parallel kernel (_refine, fast.cu's two passes on the CPU): the
+        harness.refine.render_refined dict, frame_ms the kernel's time (as render()'s frame_ms)."""
+        width, height = check_resolution(width, height)
+        if step < 1:
+            raise RtbenchError(f"coarse-to-fine step must be 1 or more, got {step}")
+        nf, ni, tr, _ = prep.data
+        scene = prep.scene
+        with Timer() as total:
+            o, d = camera.rays(width, height)
+            img = np.empty((width * height, 3), np.uint8)
+            counts = np.empty((height, 2), np.int64)
+            with Timer() as tk:
+                n_coarse, n_coarse_shadow, cells, refined = _refine(
+                    nf, ni, tr, o, d, np.array(camera.light, F32), F32(scene.ray_epsilon), np.array(scene.color, F32),
+                    F32(AMBIENT), np.array(BACKGROUND, F32), width, height, step, tol, img, counts)
+        fine = counts.sum(axis=0)
+        return {"image": img.reshape(height, width, 3), "primary_rays": int(n_coarse + fine[0]),
+                "shadow_rays": int(n_coarse_shadow + fine[1]), "refined_cells": int(refined), "cells": int(cells),
+                "frame_ms": tk.ms, "wall_ms": total.ms}
