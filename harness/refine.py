@@ -59,7 +59,8 @@ def host_refined(backend, prep, camera, width: int, height: int, step: int = 4, 
     rgb_c, cls_c, n_shadow = _shade(backend, prep, scene, camera, o[corner], d[corner])
     if step == 1:  # every pixel is a corner: the full frame, traced once
         return {"image": rgb_c.reshape(height, width, 3), "primary_rays": int(len(corner)), "shadow_rays": int(n_shadow),
-                "refined_cells": 0, "cells": 0, "wall_ms": (time.perf_counter() - t0) * 1e3}
+                "refined_cells": 0, "cells": 0, "traced": np.ones((height, width), bool),
+                "wall_ms": (time.perf_counter() - t0) * 1e3}
     rgb_c = rgb_c.reshape(len(gy), len(gx), 3).astype(np.int16)
     cls_c = cls_c.reshape(len(gy), len(gx))
     # a cell (j, i) spans [gy[j], gy[j+1]] x [gx[i], gx[i+1]], corners included
@@ -84,6 +85,8 @@ def host_refined(backend, prep, camera, width: int, height: int, step: int = 4, 
     rough = ~smooth[cy][:, cx].ravel()
     rough[corner] = False
     pix = np.flatnonzero(rough)
+    traced = rough.copy()
+    traced[corner] = True
     n_primary = len(corner) + len(pix)
     if len(pix):
         rgb_f, _, n_fine_shadow = _shade(backend, prep, scene, camera, o[pix], d[pix])
@@ -92,7 +95,7 @@ def host_refined(backend, prep, camera, width: int, height: int, step: int = 4, 
     flat[corner] = rgb_c.reshape(-1, 3).astype(np.uint8)
     return {"image": img, "primary_rays": int(n_primary), "shadow_rays": int(n_shadow),
             "refined_cells": int((~smooth).sum()), "cells": int(smooth.size),
-            "wall_ms": (time.perf_counter() - t0) * 1e3}
+            "traced": traced.reshape(height, width), "wall_ms": (time.perf_counter() - t0) * 1e3}
 
 
 def compare_refined(backend, prep, camera, width, height, steps=STEPS, repeats: int = 3, tol: int = TOL) -> list[dict]:
@@ -111,13 +114,22 @@ def compare_refined(backend, prep, camera, width, height, steps=STEPS, repeats: 
         base_img, base_rays = full[-1]["image"], full[-1]["primary_rays"] + full[-1]["shadow_rays"]
         full_ms = float(np.median([f["wall_ms"] for f in full]))
     key = "frame_ms" if native else "wall_ms"
+    # per-pixel traversal work (nodes + triangles) of the full frame, where the backend counts it
+    heat = getattr(full[-1], "heat", None)
     rows = []
     for s in steps:
         runs = [render_refined(backend, prep, camera, width, height, s, tol) for _ in range(repeats)]
         r = runs[-1]
         ms = float(np.median([x[key] for x in runs]))
+        work = None
+        if heat is not None:  # which pixels were traced: the host pipeline's mask (same cells)
+            mask = r["traced"] if "traced" in r else host_refined(backend, prep, camera, width, height, s, tol)["traced"]
+            work = float(heat[mask].sum() / max(heat.sum(), 1))
         rows.append({"step": s, "primary_rays": r["primary_rays"], "shadow_rays": r["shadow_rays"],
                      "ray_fraction": (r["primary_rays"] + r["shadow_rays"]) / base_rays,
+                     # the traced pixels' share of the full frame's traversal work: 1 / it bounds
+                     # the speed-up better than the ray fraction (edge pixels are the costly ones)
+                     "work_fraction": work,
                      "refined_cells": r.get("refined_cells"), "cells": r.get("cells"),
                      "ms": ms, "full_ms": full_ms, "timing": timing,
                      "compacted": r.get("compact"),  # native: refined pixels traced from a queue

@@ -51,6 +51,9 @@ def test_coarse_frames_trace_fewer_rays_and_stay_close(backend):
     for r in rows:
         assert r["ray_fraction"] < 0.6 and r["psnr_db"] > 40 and 0 < r["refined_cells"] < r["cells"]
         assert r["timing"] == ("wall" if isinstance(backend, HostOnly) else "cpu")
+        # numba's own frames count their traversal work: the traced pixels' share of it
+        assert (r["work_fraction"] is None) == isinstance(backend, HostOnly)
+        assert r["work_fraction"] is None or r["ray_fraction"] / 2 < r["work_fraction"] < 1
     assert rows[1]["primary_rays"] < rows[0]["primary_rays"]
 
 
