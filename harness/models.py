@@ -81,7 +81,10 @@ def sha256(path: Path) -> str:
 
 
 def fetch_models(dest: Path | None = None, names=None, opener=urllib.request.urlopen) -> list[Path]:
-    """Download the pinned models into ``dest`` (the cache by default), refusing a changed file."""
+    """Download the pinned models into ``dest`` (the cache by default), refusing a changed file.
+    Without ``dest`` a model already found with its pin ($RTBENCH_MODELS, the cache) is kept where
+    it is: an offline machine with the models at hand needs no network."""
+    look = [Path(dest)] if dest else search_dirs()
     dest = Path(dest) if dest else cache_dir()
     dest.mkdir(parents=True, exist_ok=True)
     out = []
@@ -89,8 +92,9 @@ def fetch_models(dest: Path | None = None, names=None, opener=urllib.request.url
         if names and fname[:-4] not in names and fname not in names:
             continue
         target = dest / fname
-        if target.is_file() and sha256(target) == pin:
-            out.append(target)
+        have = next((d / fname for d in look if (d / fname).is_file() and sha256(d / fname) == pin), None)
+        if have is not None:
+            out.append(have)
             continue
         try:
             with opener(BASE_URL + fname, timeout=60) as r:

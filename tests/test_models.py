@@ -83,3 +83,20 @@ def test_fetch_network_error(tmp_path):
 
     with pytest.raises(RtbenchError, match="could not download cow.obj"):
         models.fetch_models(tmp_path, ["cow"], opener=down)
+
+
+def test_fetch_keeps_models_already_at_hand(tmp_path, monkeypatch, models_dir):
+    """Without --dest, a pinned model in $RTBENCH_MODELS is used where it is: no download, so the
+    README's main command runs offline when the models are there."""
+    monkeypatch.setenv("RTBENCH_MODELS", str(models_dir))
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    out = models.fetch_models(None, ["cow"], opener=lambda *a, **k: pytest.fail("downloaded"))
+    assert out == [Path(models_dir) / "cow.obj"]
+    # a changed copy there does not count: the pinned one is fetched into the cache
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / "cow.obj").write_bytes(b"v 0 0 0\n")
+    monkeypatch.setenv("RTBENCH_MODELS", str(bad))
+    real = (Path(models_dir) / "cow.obj").read_bytes()
+    out = models.fetch_models(None, ["cow"], opener=lambda url, timeout: FakeResponse(real))
+    assert out == [tmp_path / "cache" / "rtbench" / "models" / "cow.obj"]
