@@ -223,6 +223,9 @@ def fig_refine(rf: pd.DataFrame, path: Path) -> Path | None:
         label = f"{b} ({how})"
         axes[1].plot(g.step, g["median"], marker="o", ms=4, label=label, **style)
         axes[1].fill_between(g.step, g["min"], g["max"], alpha=0.12, **style)
+        if "work_fraction" in d.columns and d.work_fraction.notna().any():  # 1 / work share bounds it
+            bound = (1.0 / d.work_fraction).groupby(d.step).median()
+            axes[1].plot(bound.index, bound.values, ls="--", lw=1, label=f"{b}: bound, 1 / work traced", **style)
     axes[0].set_xlabel("rays traced / full frame's")
     axes[0].set_ylabel("PSNR against the full frame (dB)")
     axes[0].set_title(f"the picture ({shown}'s frames)", fontsize=9)
