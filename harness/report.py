@@ -167,9 +167,12 @@ def build_sections(run: Path, meta: dict) -> list[Section]:
     if figs.get("fig_refine"):
         s = Section("6 Outlook: coarse to fine", "refine")
         s.p("The thesis's last idea: render every STEP-th pixel first, then trace only the cells whose "
-            "corners disagree (harness/refine.py). Rays, wall time and PSNR against the same backend's full "
-            "frame through the same pipeline; the table (refine.csv) is under More tables.")
-        s.figure("fig_refine", figs.get("fig_refine"), "Coarse to fine: PSNR against rays traced; wall-time speed-up per step")
+            "corners disagree (harness/refine.py). Rays, time and PSNR against the same backend's full "
+            "frame: a backend with its own coarse to fine (cuda's kernels, numba's parallel loop) on its "
+            "frame time (GPU time, kernel time), any other through the host pipeline on wall time. "
+            "work_fraction, where the backend counts its traversal, is the traced pixels' share of the "
+            "full frame's work: 1 / it bounds the speed-up. The table (refine.csv) is under More tables.")
+        s.figure("fig_refine", figs.get("fig_refine"), "Coarse to fine: PSNR against rays traced; speed-up per step")
         secs.append(s)
 
     if figs.get("fig_peers") or figs.get("fig_scaling"):
