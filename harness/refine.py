@@ -35,6 +35,14 @@ def _shade(backend, prep, scene, camera, o, d):
     return rgb, cls, len(so)
 
 
+def check_step(width: int, height: int, step: int) -> int:
+    """The step a frame is refined with: STEP itself, or 1 (the full frame, every pixel traced once)
+    for a frame one pixel wide or high, which has no cells to interpolate."""
+    if step < 1:
+        raise RtbenchError(f"coarse-to-fine step must be 1 or more, got {step}")
+    return 1 if width < 2 or height < 2 else int(step)
+
+
 def render_refined(backend, prep, camera, width: int, height: int, step: int = 4, tol: int = TOL) -> dict:
     """The coarse-to-fine frame: {'image', 'primary_rays', 'shadow_rays', 'wall_ms', ...}. A backend
     with its own ``render_refined`` (`cuda`'s kernels, `numba`'s parallel loop) does it; any other
@@ -48,8 +56,7 @@ def render_refined(backend, prep, camera, width: int, height: int, step: int = 4
 def host_refined(backend, prep, camera, width: int, height: int, step: int = 4, tol: int = TOL) -> dict:
     """Coarse to fine on any backend, through its trace and occluded and numpy shading."""
     width, height = check_resolution(width, height)
-    if step < 1:
-        raise RtbenchError(f"coarse-to-fine step must be 1 or more, got {step}")
+    step = check_step(width, height, step)
     t0 = time.perf_counter()
     scene = prep.scene
     o, d = camera.rays(width, height)

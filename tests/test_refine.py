@@ -78,6 +78,16 @@ def test_a_flat_plane_needs_no_refinement_inside(backend):
     assert r["refined_cells"] < r["cells"] and r["primary_rays"] < 64 * 48
 
 
+@pytest.mark.parametrize("w, h", [(1, 48), (48, 1), (1, 1)])
+def test_a_frame_one_pixel_wide_is_the_full_frame(backend, w, h):
+    """No cells to interpolate: every pixel traced once, the full frame's image."""
+    s = sphere()
+    prep = backend.prepare(s)
+    cam = frame(s, w, h)
+    r = refine.render_refined(backend, prep, cam, w, h, 4)
+    assert np.array_equal(r["image"], backend.render(prep, cam, w, h).image) and r["primary_rays"] == w * h
+
+
 def test_native_and_host_agree(numba):
     """The same cells refined and the same rays traced; pixels within one level (float32 against
     numpy's float64 interpolation)."""

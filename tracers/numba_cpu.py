@@ -19,7 +19,7 @@ import numpy as np
 from harness import bvh as bvhmod
 from harness.bvh.layout import STACK_SIZE
 from harness.camera import AMBIENT, BACKGROUND, check_resolution
-from harness.errors import RtbenchError
+from harness.refine import check_step
 
 from .base import Backend, Frame, Hits, Prepared, Timer
 
@@ -267,7 +267,10 @@ def _refine(nf, ni, tr, o, d, light, eps, albedo, ambient, bg, width, height, st
         for x in range(width):
             pix = y * width + x
             done = False
-            if gw >= 2 and gh >= 2:
+            if step == 1:  # every pixel is a grid pixel, traced in the coarse pass
+                img[pix, 0], img[pix, 1], img[pix, 2] = grid[pix, 0], grid[pix, 1], grid[pix, 2]
+                done = True
+            elif gw >= 2 and gh >= 2:
                 i = min(x // step, gw - 2)
                 xa, xb = min(i * step, width - 1), min((i + 1) * step, width - 1)
                 a = j * gw + i
@@ -354,8 +357,7 @@ class NumbaBackend(Backend):
         """Coarse to fine in one parallel kernel (_refine, fast.cu's two passes on the CPU): the
         harness.refine.render_refined dict, frame_ms the kernel's time (as render()'s frame_ms)."""
         width, height = check_resolution(width, height)
-        if step < 1:
-            raise RtbenchError(f"coarse-to-fine step must be 1 or more, got {step}")
+        step = check_step(width, height, step)
         nf, ni, tr, _ = prep.data
         scene = prep.scene
         with Timer() as total:

@@ -39,6 +39,7 @@ NODE8 = np.dtype([(f, "<f4", (8,)) for f in ("lox", "hix", "loy", "hiy", "loz", 
 assert NODE8.itemsize == 224
 from harness.camera import AMBIENT, BACKGROUND, check_resolution
 from harness.errors import RtbenchError
+from harness.refine import check_step
 
 from ..base import Backend, Frame, Hits, Prepared
 from . import GATE_CYCLES, alloc, device_info, load_module, row_range, timed, to_device, upload_rays
@@ -408,8 +409,9 @@ class FastBackend(Backend):
 
         t0 = time.perf_counter()
         width, height = check_resolution(width, height)
-        if step < 1:
-            raise RtbenchError(f"coarse-to-fine step must be 1 or more, got {step}")
+        # (a frame one pixel wide or high is refined at step 1: its image is the full frame's, but
+        # refine_fine, which needs two grid columns and rows, traces it a second time)
+        step = check_step(width, height, step)
         compact = REFINE_COMPACT if compact is None else bool(compact)
         gw, gh = (width - 2 + step) // step + 1, (height - 2 + step) // step + 1
         b = self.frame_buffers(prep, camera, width, height)
