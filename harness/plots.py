@@ -23,6 +23,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from . import results  # noqa: E402
+from .refine import TIMING_NAMES  # noqa: E402
 
 DPI = 110
 # The thesis's renders are CUDA renders: show the closest backend's.
@@ -219,7 +220,7 @@ def fig_refine(rf: pd.DataFrame, path: Path) -> Path | None:
     for i, (b, d) in enumerate(rf.assign(timing=timing).groupby("backend")):
         g = d.groupby("step").speedup.agg(["median", "min", "max"]).reset_index()
         style = dict(color=f"C{i % 10}")
-        how = {"gpu": "GPU time", "cpu": "kernel time"}.get(d.timing.iloc[0], "wall time, host pipeline")
+        how = TIMING_NAMES.get(d.timing.iloc[0], TIMING_NAMES["wall"])
         label = f"{b} ({how})"
         axes[1].plot(g.step, g["median"], marker="o", ms=4, label=label, **style)
         axes[1].fill_between(g.step, g["min"], g["max"], alpha=0.12, **style)

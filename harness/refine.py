@@ -20,6 +20,8 @@ from .errors import RtbenchError
 
 TOL = 12  # largest corner-to-corner difference (0-255, any channel) a cell may interpolate over
 STEPS = (2, 4, 8)
+# compare_refined's `timing` column, in words
+TIMING_NAMES = {"gpu": "GPU time", "cpu": "kernel time", "wall": "wall time, host pipeline"}
 
 
 def _shade(backend, prep, scene, camera, o, d):

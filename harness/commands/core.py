@@ -100,7 +100,7 @@ def _render_refined(args, backend, prep, scene, cam, w, h):
     save_png(args.out, refine.render_refined(backend, prep, cam, w, h, args.refine)["image"])
     print(f"{args.out}: {scene.name} {w}x{h} on {backend.name}, coarse to fine every {args.refine} pixels: "
           f"{row['primary_rays'] + row['shadow_rays']} rays ({100 * row['ray_fraction']:.1f}% of the full frame's), "
-          f"{row['ms']:.2f} ms against {row['full_ms']:.2f} ms ({row['timing']} time, x{row['speedup']:.2f}), "
+          f"{row['ms']:.2f} ms against {row['full_ms']:.2f} ms ({refine.TIMING_NAMES[row['timing']]}, x{row['speedup']:.2f}), "
           f"PSNR {row['psnr_db']:.1f} dB against the full frame")
     return 0
 
