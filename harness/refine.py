@@ -37,6 +37,24 @@ def _shade(backend, prep, scene, camera, o, d):
     return rgb, cls, len(so)
 
 
+# A warp of fast.cu's 8x16 blocks: 8 pixels by 4 rows (for the warp-chain columns).
+WARP_TILE = (8, 4)
+
+
+def grid_axes(width: int, height: int, step: int):
+    """The coarse pass's pixel columns and rows: every STEP-th, and the last."""
+    return np.unique(np.r_[0:width:step, width - 1]), np.unique(np.r_[0:height:step, height - 1])
+
+
+def warp_chains(cost, tile=WARP_TILE):
+    """Per warp tile of an (h, w) per-pixel cost: its longest pixel (a warp runs as long as that)."""
+    h, w = cost.shape
+    tw, th = tile
+    pad = np.zeros((-(-h // th) * th, -(-w // tw) * tw), cost.dtype)
+    pad[:h, :w] = cost
+    return pad.reshape(pad.shape[0] // th, th, pad.shape[1] // tw, tw).max(axis=(1, 3))
+
+
 def check_step(width: int, height: int, step: int) -> int:
     """The step a frame is refined with: STEP itself, or 1 (the full frame, every pixel traced once)
     for a frame one pixel wide or high, which has no cells to interpolate."""
@@ -62,8 +80,7 @@ def host_refined(backend, prep, camera, width: int, height: int, step: int = 4, 
     t0 = time.perf_counter()
     scene = prep.scene
     o, d = camera.rays(width, height)
-    gx = np.unique(np.r_[0:width:step, width - 1])
-    gy = np.unique(np.r_[0:height:step, height - 1])
+    gx, gy = grid_axes(width, height, step)
     corner = (gy[:, None] * width + gx[None, :]).ravel()
     rgb_c, cls_c, n_shadow = _shade(backend, prep, scene, camera, o[corner], d[corner])
     if step == 1:  # every pixel is a corner: the full frame, traced once
@@ -130,15 +147,25 @@ def compare_refined(backend, prep, camera, width, height, steps=STEPS, repeats: 
         runs = [render_refined(backend, prep, camera, width, height, s, tol) for _ in range(repeats)]
         r = runs[-1]
         ms = float(np.median([x[key] for x in runs]))
-        work = None
+        work = chains = None
         if heat is not None:  # which pixels were traced: the host pipeline's mask (same cells)
             mask = r["traced"] if "traced" in r else host_refined(backend, prep, camera, width, height, s, tol)["traced"]
             work = float(heat[mask].sum() / max(heat.sum(), 1))
+            fine = mask.copy()  # the pixels the refinement pass traces, corners excluded
+            gx, gy = grid_axes(width, height, s)
+            fine[np.ix_(gy, gx)] = False
+            full_c, fine_c = warp_chains(heat), warp_chains(np.where(fine, heat, 0))
+            chains = (float(fine_c.sum() / max(full_c.sum(), 1)), float(fine_c.max() / max(full_c.max(), 1)),
+                      float((fine_c > 0).mean()))
         rows.append({"step": s, "primary_rays": r["primary_rays"], "shadow_rays": r["shadow_rays"],
                      "ray_fraction": (r["primary_rays"] + r["shadow_rays"]) / base_rays,
                      # the traced pixels' share of the full frame's traversal work: 1 / it bounds
                      # the speed-up better than the ray fraction (edge pixels are the costly ones)
                      "work_fraction": work,
+                     # the refinement pass alone, by warp tiles (SIMT: a warp lasts its longest pixel):
+                     # its summed warp time and its longest warp against the full frame's, and the
+                     # share of warps with a pixel to trace
+                     **dict(zip(("fine_warp_time", "fine_longest_warp", "fine_busy_warps"), chains or (None,) * 3)),
                      "refined_cells": r.get("refined_cells"), "cells": r.get("cells"),
                      "ms": ms, "full_ms": full_ms, "timing": timing,
                      "compacted": r.get("compact"),  # native: refined pixels traced from a queue

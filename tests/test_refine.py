@@ -54,6 +54,8 @@ def test_coarse_frames_trace_fewer_rays_and_stay_close(backend):
         # numba's own frames count their traversal work: the traced pixels' share of it
         assert (r["work_fraction"] is None) == isinstance(backend, HostOnly)
         assert r["work_fraction"] is None or r["ray_fraction"] / 2 < r["work_fraction"] < 1
+        if r["work_fraction"] is not None:  # the refinement pass by warps: a part of the full frame's
+            assert 0 < r["fine_busy_warps"] < 1 and 0 < r["fine_warp_time"] < 1 and 0 < r["fine_longest_warp"] <= 1
     assert rows[1]["primary_rays"] < rows[0]["primary_rays"]
 
 
@@ -86,6 +88,11 @@ def test_a_frame_one_pixel_wide_is_the_full_frame(backend, w, h):
     cam = frame(s, w, h)
     r = refine.render_refined(backend, prep, cam, w, h, 4)
     assert np.array_equal(r["image"], backend.render(prep, cam, w, h).image) and r["primary_rays"] == w * h
+
+
+def test_warp_chains():
+    cost = np.arange(12).reshape(3, 4)
+    assert refine.warp_chains(cost, (2, 2)).tolist() == [[5, 7], [9, 11]]
 
 
 def test_native_and_host_agree(numba):
