@@ -703,8 +703,8 @@ __device__ __forceinline__ bool refine_fill(int x, int y, int width, int height,
 }
 
 // Pass 2, every pixel: refine_fill, and the pixels it leaves traced in place. Measured on the GPU
-// (results/gpu-refine): slower than the full frame, since a warp with one such pixel left costs
-// as much as one tracing 32; refine_mark + refine_trace are the compacted alternative.
+// (results/gpu-refine): slower than the full frame, the pixels left holding the frame's longest
+// chains (results/cpu-refine); refine_mark + refine_trace are the compacted alternative.
 extern "C" __global__ void refine_fine(const void* __restrict__ nodes, const float4* __restrict__ tris,
                                        const float* __restrict__ params, int width, int height, int step, int gw,
                                        int gh, int tol, const unsigned char* __restrict__ grid_rgb,
