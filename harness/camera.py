@@ -17,6 +17,7 @@ import math
 import os
 from dataclasses import dataclass
 
+import numba as nb
 import numpy as np
 
 from .errors import RtbenchError
@@ -82,7 +83,17 @@ class Camera:
              self.x_scale, self.y_scale, *self.light, 0.0, 0.0, 0.0], F32)
 
     def rays(self, width: int, height: int):
-        """Origins (N,3) and unit directions (N,3), float32, row-major from the top-left pixel."""
+        """Origins (N,3) and unit directions (N,3), float32, row-major from the top-left pixel:
+        rays_numpy's arithmetic in a parallel kernel, bit for bit (tests/test_camera.py)."""
+        width, height = check_resolution(width, height)
+        o = np.empty((width * height, 3), F32)
+        d = np.empty((width * height, 3), F32)
+        _rays(np.array(self.position, F32), np.array(self.direction, F32), np.array(self.x_direction, F32),
+              np.array(self.y_direction, F32), F32(self.x_scale), F32(self.y_scale), width, height, o, d)
+        return o, d
+
+    def rays_numpy(self, width: int, height: int):
+        """The definition of the rays, in numpy (the kernels mirror it; rays() runs it fast)."""
         width, height = check_resolution(width, height)
         x = np.arange(width, dtype=F32)
         y = np.arange(height, dtype=F32)
@@ -101,6 +112,23 @@ class Camera:
         o = np.empty_like(d)
         o[:] = np.array(self.position, F32)
         return o, np.ascontiguousarray(d, dtype=F32)
+
+
+@nb.njit(parallel=True, cache=True)
+def _rays(pos, c, xd, yd, x_scale, y_scale, width, height, o, d):
+    fw, fh = np.float32(width), np.float32(height)
+    half = np.float32(0.5)
+    for y in nb.prange(height):
+        sy = ((np.float32(y) + half) / fh) * y_scale
+        for x in range(width):
+            sx = ((np.float32(x) + half) / fw) * x_scale
+            i = y * width + x
+            dx = (c[0] + xd[0] * sx) + yd[0] * sy
+            dy = (c[1] + xd[1] * sx) + yd[1] * sy
+            dz = (c[2] + xd[2] * sx) + yd[2] * sy
+            n = np.sqrt((dx * dx + dy * dy) + dz * dz)
+            d[i, 0], d[i, 1], d[i, 2] = dx / n, dy / n, dz / n
+            o[i, 0], o[i, 1], o[i, 2] = pos[0], pos[1], pos[2]
 
 
 def _unit(v):

@@ -65,3 +65,14 @@ def test_first_ray_is_top_left():
     down = np.array(cam.y_direction)
     assert d[0, -1] @ right > d[0, 0] @ right  # x grows to the right
     assert d[-1, 0] @ down > d[0, 0] @ down  # rows go down
+
+
+@pytest.mark.parametrize("w, h", [(1, 1), (33, 17), (640, 480), (1920, 1080), (7, 4097)])
+def test_rays_kernel_is_the_numpy_definition_bit_for_bit(w, h):
+    for s in (sphere(), plane(8)):
+        cam = frame(s, w, h)
+        o, d = cam.rays(w, h)
+        o_ref, d_ref = cam.rays_numpy(w, h)
+        assert o.dtype == d.dtype == np.float32 and d.shape == (w * h, 3) and d.flags.c_contiguous
+        assert np.array_equal(o.view(np.uint32), o_ref.view(np.uint32))
+        assert np.array_equal(d.view(np.uint32), d_ref.view(np.uint32))

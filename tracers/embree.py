@@ -95,16 +95,20 @@ class EmbreeBackend(Backend):
         with Timer() as total:
             o, d = camera.rays(width, height)
             o, d = o[y0 * width:y1 * width], d[y0 * width:y1 * width]
-            with Timer() as tp:
-                h = self.trace(prep, o, d)
-            idx, so, sd, st, ndl = shading.shadow_rays(scene.triangles, camera.light, scene.ray_epsilon, o, d, h.t, h.tri)
-            with Timer() as ts:
-                occ = self.occluded(prep, so, sd, st)
-            img = shading.compose(len(o), width, height, scene.color, h.tri, idx, ndl, occ)
+            # frame_ms starts with the rays made, as in every backend (the GPU kernels make
+            # theirs in the kernel, numba and the peers outside their timed part).
+            with Timer() as fr:
+                with Timer() as tp:
+                    h = self.trace(prep, o, d)
+                idx, so, sd, st, ndl = shading.shadow_rays(scene.triangles, camera.light, scene.ray_epsilon, o, d,
+                                                           h.t, h.tri)
+                with Timer() as ts:
+                    occ = self.occluded(prep, so, sd, st)
+                img = shading.compose(len(o), width, height, scene.color, h.tri, idx, ndl, occ)
         return Frame(
             img,
             rays=len(o) + len(so),
-            timings={"frame_ms": total.ms, "end_to_end_ms": total.ms, "primary_ms": tp.ms, "shadow_ms": ts.ms},
+            timings={"frame_ms": fr.ms, "end_to_end_ms": total.ms, "primary_ms": tp.ms, "shadow_ms": ts.ms},
             counters={"hits": int((h.tri >= 0).sum()), "shadow_rays": int(len(so))},
         )
 

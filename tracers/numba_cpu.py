@@ -191,25 +191,23 @@ def _pixel(nf, ni, tr, ox, oy, oz, dx, dy, dz, light, eps, stack, stack_t):
 
 @nb.njit(parallel=True, cache=True)
 def _render(nf, ni, tr, o, d, light, eps, albedo, ambient, bg, img, heat):
-    """The fused frame, a _pixel per ray; img in [0, 1] (quantised by the caller)."""
+    """The fused frame, a _pixel_u8 per ray into img (uint8, as harness.shading.to_uint8)."""
     n = o.shape[0]
     chunk = 256
     for c in nb.prange((n + chunk - 1) // chunk):
         stack = np.empty(STACK_SIZE, np.int32)
         stack_t = np.empty(STACK_SIZE, np.float32)
         for i in range(c * chunk, min(n, (c + 1) * chunk)):
-            lit, hit, shadow, nv, nt = _pixel(nf, ni, tr, o[i, 0], o[i, 1], o[i, 2], d[i, 0], d[i, 1], d[i, 2],
-                                              light, eps, stack, stack_t)
-            s = ambient + (F32(1.0) - ambient) * lit
-            for ch in range(3):
-                img[i, ch] = min(max(s * albedo[ch], F32(0.0)), F32(1.0)) if hit else bg[ch]
-            heat[i, 0], heat[i, 1], heat[i, 2], heat[i, 3] = nv, nt, int(hit), int(shadow)
+            cls, shadow, nv, nt = _pixel_u8(nf, ni, tr, o, d, i, light, eps, albedo, ambient, bg, img, i,
+                                            stack, stack_t)
+            heat[i, 0], heat[i, 1], heat[i, 2], heat[i, 3] = nv, nt, int(cls > 0), int(shadow)
 
 
 @nb.njit(inline="always", cache=True)
 def _pixel_u8(nf, ni, tr, o, d, i, light, eps, albedo, ambient, bg, out, j, stack, stack_t):
-    """_pixel for ray i, quantised as render() does, into out[j]; returns (class, shadow ray):
-    class 0 miss, 1 hit in shadow or facing away, 2 lit (fast.cu's refine_coarse)."""
+    """_pixel for ray i, quantised as harness.shading.to_uint8, into out[j]; returns (class,
+    shadow ray, nodes, tris): class 0 miss, 1 hit in shadow or facing away, 2 lit (fast.cu's
+    refine_coarse)."""
     lit, hit, shadow, nv, nt = _pixel(nf, ni, tr, o[i, 0], o[i, 1], o[i, 2], d[i, 0], d[i, 1], d[i, 2],
                                       light, eps, stack, stack_t)
     s = ambient + (F32(1.0) - ambient) * lit
@@ -217,8 +215,8 @@ def _pixel_u8(nf, ni, tr, o, d, i, light, eps, albedo, ambient, bg, out, j, stac
         c = min(max(s * albedo[ch], F32(0.0)), F32(1.0)) if hit else bg[ch]
         out[j, ch] = np.uint8(c * F32(255) + F32(0.5))
     if not hit:
-        return 0, shadow
-    return (2 if lit > 0 else 1), shadow
+        return 0, shadow, nv, nt
+    return (2 if lit > 0 else 1), shadow, nv, nt
 
 
 @nb.njit(inline="always", cache=True)
@@ -250,7 +248,8 @@ def _refine(nf, ni, tr, o, d, light, eps, albedo, ambient, bg, width, height, st
         stack = np.empty(STACK_SIZE, np.int32)
         stack_t = np.empty(STACK_SIZE, np.float32)
         x, y = min((g % gw) * step, width - 1), min((g // gw) * step, height - 1)
-        c, sh = _pixel_u8(nf, ni, tr, o, d, y * width + x, light, eps, albedo, ambient, bg, grid, g, stack, stack_t)
+        c, sh, _, _ = _pixel_u8(nf, ni, tr, o, d, y * width + x, light, eps, albedo, ambient, bg, grid, g, stack,
+                                 stack_t)
         cls[g] = c
         gshadow[g] = int(sh)
     n_cells = (gw - 1) * (gh - 1) if step > 1 and gw >= 2 and gh >= 2 else 0
@@ -288,7 +287,7 @@ def _refine(nf, ni, tr, o, d, light, eps, albedo, ambient, bg, width, height, st
                         img[pix, ch] = np.uint8((F32(1.0) - fy) * top + fy * bot + F32(0.5))
                     done = True
             if not done:
-                c, sh = _pixel_u8(nf, ni, tr, o, d, pix, light, eps, albedo, ambient, bg, img, pix, stack, stack_t)
+                c, sh, _, _ = _pixel_u8(nf, ni, tr, o, d, pix, light, eps, albedo, ambient, bg, img, pix, stack, stack_t)
                 n_primary += 1
                 n_shadow += int(sh)
         counts[y, 0], counts[y, 1] = n_primary, n_shadow
@@ -341,12 +340,12 @@ class NumbaBackend(Backend):
         with Timer() as total:
             o, d = camera.rays(width, height)
             o, d = o[y0 * width:y1 * width], d[y0 * width:y1 * width]
-            img = np.empty((len(o), 3), F32)
+            img = np.empty((len(o), 3), np.uint8)
             heat = np.empty((len(o), 4), np.int32)  # nodes visited, tris tested, hit, shadow ray
             with Timer() as tk:
                 _render(nf, ni, tr, o, d, np.array(camera.light, F32), F32(scene.ray_epsilon),
                         np.array(scene.color, F32), F32(AMBIENT), np.array(BACKGROUND, F32), img, heat)
-            out = (img * F32(255) + F32(0.5)).astype(np.uint8).reshape(y1 - y0, width, 3)
+            out = img.reshape(y1 - y0, width, 3)
         sums = heat.sum(axis=0, dtype=np.int64)
         return Frame(out, rays=len(o) + int(sums[3]), timings={"frame_ms": tk.ms, "end_to_end_ms": total.ms},
                      counters={"nodes_visited": int(sums[0]), "tris_tested": int(sums[1]),
