@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import time
 
+import numba as nb
 import numpy as np
 
 from . import shading
@@ -73,54 +74,86 @@ def render_refined(backend, prep, camera, width: int, height: int, step: int = 4
     return host_refined(backend, prep, camera, width, height, step, tol)
 
 
+@nb.njit(parallel=True, cache=True)
+def _fill(grid, cls, width, height, step, tol, img, pending):
+    """Pass 2's colour step, as fast.cu's refine_fill (and numba's _refine) in float32: a grid
+    pixel copies its colour, a pixel of a smooth cell (corners of one class, every channel within
+    TOL) is interpolated bilinearly, any other is left pending (to be traced). Returns the rough
+    cells."""
+    gw, gh = (width - 2 + step) // step + 1, (height - 2 + step) // step + 1
+    rough = np.zeros(gh - 1, np.int64)
+    for j in nb.prange(gh - 1):
+        for i in range(gw - 1):
+            a = j * gw + i
+            rough[j] += not _smooth(grid, cls, a, gw, tol)
+    for y in nb.prange(height):
+        j = min(y // step, gh - 2)
+        ya, yb = min(j * step, height - 1), min((j + 1) * step, height - 1)
+        fy = np.float32(y - ya) / np.float32(yb - ya)
+        for x in range(width):
+            pix = y * width + x
+            i = min(x // step, gw - 2)
+            xa, xb = min(i * step, width - 1), min((i + 1) * step, width - 1)
+            a = j * gw + i
+            pending[pix] = False
+            if (x == xa or x == xb) and (y == ya or y == yb):  # a grid pixel
+                g = (a + 1 if x == xb else a) if y != yb else (a + gw + 1 if x == xb else a + gw)
+                img[pix, 0], img[pix, 1], img[pix, 2] = grid[g, 0], grid[g, 1], grid[g, 2]
+            elif _smooth(grid, cls, a, gw, tol):
+                fx = np.float32(x - xa) / np.float32(xb - xa)
+                one = np.float32(1.0)
+                for ch in range(3):
+                    top = (one - fx) * np.float32(grid[a, ch]) + fx * np.float32(grid[a + 1, ch])
+                    bot = (one - fx) * np.float32(grid[a + gw, ch]) + fx * np.float32(grid[a + gw + 1, ch])
+                    img[pix, ch] = np.uint8((one - fy) * top + fy * bot + np.float32(0.5))
+            else:
+                pending[pix] = True
+    return rough.sum()
+
+
+@nb.njit(inline="always", cache=True)
+def _smooth(grid, cls, a, gw, tol):
+    """Cell a (corners a, a + 1, a + gw, a + gw + 1): one class, every channel within tol."""
+    q0, q1, q2, q3 = a, a + 1, a + gw, a + gw + 1
+    if not (cls[q1] == cls[q0] and cls[q2] == cls[q0] and cls[q3] == cls[q0]):
+        return False
+    for ch in range(3):
+        lo = min(min(int(grid[q0, ch]), int(grid[q1, ch])), min(int(grid[q2, ch]), int(grid[q3, ch])))
+        hi = max(max(int(grid[q0, ch]), int(grid[q1, ch])), max(int(grid[q2, ch]), int(grid[q3, ch])))
+        if hi - lo > tol:
+            return False
+    return True
+
+
 def host_refined(backend, prep, camera, width: int, height: int, step: int = 4, tol: int = TOL) -> dict:
-    """Coarse to fine on any backend, through its trace and occluded and numpy shading."""
+    """Coarse to fine on any backend, through its trace and occluded: the coarse pass's rays
+    traced and shaded (harness.shading), _fill, then the pending pixels' rays."""
     width, height = check_resolution(width, height)
     step = check_step(width, height, step)
     t0 = time.perf_counter()
     scene = prep.scene
     o, d = camera.rays(width, height)
+    if step == 1:  # every pixel is a corner: the full frame, traced once
+        rgb, _, n_shadow = _shade(backend, prep, scene, camera, o, d)
+        return {"image": rgb.reshape(height, width, 3), "primary_rays": int(len(o)), "shadow_rays": int(n_shadow),
+                "refined_cells": 0, "cells": 0, "traced": np.ones((height, width), bool),
+                "wall_ms": (time.perf_counter() - t0) * 1e3}
     gx, gy = grid_axes(width, height, step)
     corner = (gy[:, None] * width + gx[None, :]).ravel()
     rgb_c, cls_c, n_shadow = _shade(backend, prep, scene, camera, o[corner], d[corner])
-    if step == 1:  # every pixel is a corner: the full frame, traced once
-        return {"image": rgb_c.reshape(height, width, 3), "primary_rays": int(len(corner)), "shadow_rays": int(n_shadow),
-                "refined_cells": 0, "cells": 0, "traced": np.ones((height, width), bool),
-                "wall_ms": (time.perf_counter() - t0) * 1e3}
-    rgb_c = rgb_c.reshape(len(gy), len(gx), 3).astype(np.int16)
-    cls_c = cls_c.reshape(len(gy), len(gx))
-    # a cell (j, i) spans [gy[j], gy[j+1]] x [gx[i], gx[i+1]], corners included
-    q = [(slice(None, -1), slice(None, -1)), (slice(None, -1), slice(1, None)),
-         (slice(1, None), slice(None, -1)), (slice(1, None), slice(1, None))]
-    cls4 = np.stack([cls_c[a, b] for a, b in q])
-    rgb4 = np.stack([rgb_c[a, b] for a, b in q])
-    spread = (rgb4.max(axis=0) - rgb4.min(axis=0)).max(axis=-1)
-    smooth = (cls4 == cls4[0]).all(axis=0) & (spread <= tol)
-    # every pixel's cell and its position in it
-    cx = np.clip(np.searchsorted(gx, np.arange(width), side="right") - 1, 0, len(gx) - 2)
-    cy = np.clip(np.searchsorted(gy, np.arange(height), side="right") - 1, 0, len(gy) - 2)
-    fx = (np.arange(width) - gx[cx]) / np.maximum(gx[cx + 1] - gx[cx], 1)
-    fy = (np.arange(height) - gy[cy]) / np.maximum(gy[cy + 1] - gy[cy], 1)
-    wx, wy = fx[None, :, None], fy[:, None, None]
-    c00, c01 = rgb_c[cy][:, cx], rgb_c[cy][:, cx + 1]
-    c10, c11 = rgb_c[cy + 1][:, cx], rgb_c[cy + 1][:, cx + 1]
-    img = np.ascontiguousarray(((1 - wy) * ((1 - wx) * c00 + wx * c01) + wy * ((1 - wx) * c10 + wx * c11) + 0.5)
-                               .astype(np.uint8))
-    flat = img.reshape(-1, 3)  # a view: the traced pixels are written through it
-    # the rough cells' pixels, less the corners already traced
-    rough = ~smooth[cy][:, cx].ravel()
-    rough[corner] = False
-    pix = np.flatnonzero(rough)
-    traced = rough.copy()
+    img = np.empty((height * width, 3), np.uint8)
+    pending = np.empty(height * width, np.bool_)
+    n_rough = _fill(rgb_c, cls_c.astype(np.uint8), width, height, step, tol, img, pending)
+    pix = np.flatnonzero(pending)
+    traced = pending.copy()
     traced[corner] = True
     n_primary = len(corner) + len(pix)
     if len(pix):
         rgb_f, _, n_fine_shadow = _shade(backend, prep, scene, camera, o[pix], d[pix])
-        flat[pix] = rgb_f
+        img[pix] = rgb_f
         n_shadow += n_fine_shadow
-    flat[corner] = rgb_c.reshape(-1, 3).astype(np.uint8)
-    return {"image": img, "primary_rays": int(n_primary), "shadow_rays": int(n_shadow),
-            "refined_cells": int((~smooth).sum()), "cells": int(smooth.size),
+    return {"image": img.reshape(height, width, 3), "primary_rays": int(n_primary), "shadow_rays": int(n_shadow),
+            "refined_cells": int(n_rough), "cells": int((len(gx) - 1) * (len(gy) - 1)),
             "traced": traced.reshape(height, width), "wall_ms": (time.perf_counter() - t0) * 1e3}
 
 

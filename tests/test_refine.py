@@ -95,18 +95,18 @@ def test_warp_chains():
     assert refine.warp_chains(cost, (2, 2)).tolist() == [[5, 7], [9, 11]]
 
 
-def test_native_and_host_agree(numba):
-    """The same cells refined and the same rays traced; pixels within one level (float32 against
-    numpy's float64 interpolation)."""
+@pytest.mark.parametrize("w, h", [(128, 96), (67, 45)])
+def test_native_and_host_agree(numba, w, h):
+    """The same cells refined, the same rays traced, the same image (both fill in float32 as fast.cu)."""
     s = sphere()
     prep = numba.prepare(s)
-    cam = frame(s, 128, 96)
-    for step in (2, 4, 8):
-        a = refine.host_refined(numba, prep, cam, 128, 96, step)
-        b = numba.render_refined(prep, cam, 128, 96, step)
+    cam = frame(s, w, h)
+    for step in (2, 3, 4, 8):
+        a = refine.host_refined(numba, prep, cam, w, h, step)
+        b = numba.render_refined(prep, cam, w, h, step)
         assert (a["refined_cells"], a["cells"], a["primary_rays"], a["shadow_rays"]) == (
             b["refined_cells"], b["cells"], b["primary_rays"], b["shadow_rays"]), step
-        assert np.abs(a["image"].astype(int) - b["image"]).max() <= 1
+        assert np.array_equal(a["image"], b["image"]), step
 
 
 def test_bad_step(numba):

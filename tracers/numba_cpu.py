@@ -19,7 +19,7 @@ import numpy as np
 from harness import bvh as bvhmod
 from harness.bvh.layout import STACK_SIZE
 from harness.camera import AMBIENT, BACKGROUND, check_resolution
-from harness.refine import check_step
+from harness.refine import _smooth, check_step
 
 from .base import Backend, Frame, Hits, Prepared, Timer
 
@@ -217,20 +217,6 @@ def _pixel_u8(nf, ni, tr, o, d, i, light, eps, albedo, ambient, bg, out, j, stac
     if not hit:
         return 0, shadow, nv, nt
     return (2 if lit > 0 else 1), shadow, nv, nt
-
-
-@nb.njit(inline="always", cache=True)
-def _smooth(grid, cls, a, gw, tol):
-    """Cell a (its corners a, a + 1, a + gw, a + gw + 1): one class, every channel within tol."""
-    q0, q1, q2, q3 = a, a + 1, a + gw, a + gw + 1
-    if not (cls[q1] == cls[q0] and cls[q2] == cls[q0] and cls[q3] == cls[q0]):
-        return False
-    for ch in range(3):
-        lo = min(min(int(grid[q0, ch]), int(grid[q1, ch])), min(int(grid[q2, ch]), int(grid[q3, ch])))
-        hi = max(max(int(grid[q0, ch]), int(grid[q1, ch])), max(int(grid[q2, ch]), int(grid[q3, ch])))
-        if hi - lo > tol:
-            return False
-    return True
 
 
 @nb.njit(parallel=True, cache=True)
