@@ -215,7 +215,8 @@ def plan(names, backends, quick=False, repeats=None, models_dir=None):
     for spec in exps.expand(names, quick):
         kind = spec.get("kind")
         if kind not in KINDS:
-            raise RtbenchError(f"experiment '{spec['name']}': unknown kind '{kind}'; valid: {', '.join(KINDS)}")
+            what = "no kind given" if kind is None else f"unknown kind '{kind}'"
+            raise RtbenchError(f"experiment '{spec['name']}': {what}; valid: {', '.join(KINDS)}")
         allowed = spec.get("backends")
         bs = [b for b in backends if allowed is None or b in allowed]
         if kind == "regression":
