@@ -21,6 +21,7 @@ import numba as nb
 import numpy as np
 
 from .errors import RtbenchError
+from .parallel import serialised
 
 F32 = np.float32
 
@@ -114,6 +115,7 @@ class Camera:
         return o, np.ascontiguousarray(d, dtype=F32)
 
 
+@serialised
 @nb.njit(parallel=True, cache=True)
 def _rays(pos, c, xd, yd, x_scale, y_scale, width, height, o, d):
     fw, fh = np.float32(width), np.float32(height)

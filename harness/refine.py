@@ -18,6 +18,7 @@ import numpy as np
 from . import shading
 from .camera import check_resolution
 from .errors import RtbenchError
+from .parallel import serialised
 
 TOL = 12  # largest corner-to-corner difference (0-255, any channel) a cell may interpolate over
 STEPS = (2, 4, 8)
@@ -74,6 +75,7 @@ def render_refined(backend, prep, camera, width: int, height: int, step: int = 4
     return host_refined(backend, prep, camera, width, height, step, tol)
 
 
+@serialised
 @nb.njit(parallel=True, cache=True)
 def _fill(grid, cls, width, height, step, tol, img, pending):
     """Pass 2's colour step, as fast.cu's refine_fill (and numba's _refine) in float32: a grid

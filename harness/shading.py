@@ -21,6 +21,7 @@ import numba as nb
 import numpy as np
 
 from .camera import AMBIENT, BACKGROUND
+from .parallel import serialised
 
 F32 = np.float32
 _CHUNK = 4096  # rays per parallel task of the kernels
@@ -83,6 +84,7 @@ def _shade_one(tris, light, eps, o, d, t, k, i, out):
     out[7] = (nx * lx + ny * ly) + nz * lz
 
 
+@serialised
 @nb.njit(parallel=True, cache=True)
 def _shadow_count(tris, light, eps, o, d, t, tri, counts):
     """Pass 1: the lit hits of each chunk of rays."""
@@ -98,6 +100,7 @@ def _shadow_count(tris, light, eps, o, d, t, tri, counts):
         counts[c] = m
 
 
+@serialised
 @nb.njit(parallel=True, cache=True)
 def _shadow_write(tris, light, eps, o, d, t, tri, starts, idx, so, sd, st, ndl):
     """Pass 2: each chunk's lit hits written from its start, in ray order (as flatnonzero)."""
@@ -133,6 +136,7 @@ def shadow_rays(tris: np.ndarray, light, eps: float, o, d, t, tri):
     return idx, so, sd, st, ndl
 
 
+@serialised
 @nb.njit(parallel=True, cache=True)
 def _compose(tri, lit_idx, ndl, occluded, albedo, bg, ambient, diffuse, rgb):
     n = tri.shape[0]

@@ -18,6 +18,7 @@ import numpy as np
 
 from harness import bvh as bvhmod
 from harness.bvh.layout import STACK_SIZE
+from harness.parallel import serialised
 from harness.camera import AMBIENT, BACKGROUND, check_resolution
 from harness.refine import _smooth, check_step
 
@@ -142,6 +143,7 @@ def _trace_one(nf, ni, tr, ox, oy, oz, dx, dy, dz, tmax, any_hit, stack, stack_t
                 node = stack[sp]
 
 
+@serialised
 @nb.njit(parallel=True, cache=True)
 def _trace_many(nf, ni, tr, o, d, tmax, any_hit, t_out, k_out, u_out, v_out, nv_out, nt_out):
     n = o.shape[0]
@@ -189,6 +191,7 @@ def _pixel(nf, ni, tr, ox, oy, oz, dx, dy, dz, light, eps, stack, stack_t):
     return lit, True, shadow, nv, nt
 
 
+@serialised
 @nb.njit(parallel=True, cache=True)
 def _render(nf, ni, tr, o, d, light, eps, albedo, ambient, bg, img, heat):
     """The fused frame, a _pixel_u8 per ray into img (uint8, as harness.shading.to_uint8)."""
@@ -219,6 +222,7 @@ def _pixel_u8(nf, ni, tr, o, d, i, light, eps, albedo, ambient, bg, out, j, stac
     return (2 if lit > 0 else 1), shadow, nv, nt
 
 
+@serialised
 @nb.njit(parallel=True, cache=True)
 def _refine(nf, ni, tr, o, d, light, eps, albedo, ambient, bg, width, height, step, tol, img, counts):
     """Coarse to fine as fast.cu's refine_coarse + refine_fine: every STEP-th pixel traced, then
