@@ -10,7 +10,8 @@
 # 64 MiB: `bash scripts/device_tree.sh stash` first (KEEP= a run folder to resume), restore after.
 # Steps: smoke check pytest fast profile run run-quick multigpu; limits CHECK_S PYTEST_S FAST_S MULTI_S DEVICE_S,
 # PYTEST_ARGS (default tests/test_cuda_fast.py) for `pytest`,
-# RUN_EXP (default all) and RTBENCH_RUN (default results/gpu-full) for `run`, FAST_ARGS for `fast`.
+# RUN_EXP (default all), RUN_ARGS (more `rtbench run` options, e.g. --backends numba,embree) and
+# RTBENCH_RUN (default results/gpu-full) for `run`, FAST_ARGS for `fast`.
 # Each step's output is kept in results/device-logs/.
 set -u
 cd "$(dirname "$0")/.."
@@ -44,7 +45,7 @@ for s in "$@"; do
     run-quick) step run-quick 160 python3 -m harness.cli run all --quick --out "${RUN}-quick" ;;
     fast) step fast ${FAST_S:-70} python3 scripts/bench_fast.py --out results/fast-kernel/bench.json --repeats 30 ${FAST_ARGS:-} ;;
     profile) step profile 70 python3 -m harness.cli profile --scene cow --backend cuda-thesis,cuda --width 1024 --height 768 --out results/profile ;;
-    run) step run 600 python3 -m harness.cli run ${RUN_EXP:-all} --out "$RUN" ;;
+    run) step run 600 python3 -m harness.cli run ${RUN_EXP:-all} --out "$RUN" ${RUN_ARGS:-} ;;
     multigpu) step multigpu ${MULTI_S:-150} python3 scripts/multigpu_run.py --gpus 1 --models .models --dask-sweep a2-objects --out results/multigpu/one-gpu.json ;;
     *) echo "unknown step $s" ;;
   esac
