@@ -228,7 +228,10 @@ def test_render_writes_png(capsys, tmp_path):
     assert rc == 0, err
     im = np.asarray(Image.open(out))
     assert im.shape == (30, 40, 3)
-    assert "sphere" in text and "FPS" in text
+    assert "sphere" in text and "FPS" in text and "median of 5" in text and "rays/s" in text
+    rc, text, err = run_cli(["render", "--scene", "sphere", "--width", "40", "--height", "30", "--frames", "2",
+                             "--out", str(out)], capsys)
+    assert rc == 0 and "median of 2" in text, err
 
 
 REQUIRED = ["hit_agreement", "triangle_agreement", "t_rel_err_p50", "t_rel_err_p99", "shadow_agreement",

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import statistics
 
 from .. import models
 from ..errors import AgreementError, RtbenchError
@@ -82,11 +83,15 @@ def cmd_render(args):
     if getattr(args, "refine", None):
         return _render_refined(args, backend, prep, scene, cam, w, h)
     backend.render(prep, cam, w, h)  # warm-up (JIT, caches)
-    fr = backend.render(prep, cam, w, h)
+    frames = [backend.render(prep, cam, w, h) for _ in range(args.frames)]
+    fr = frames[-1]
     save_png(args.out, fr.image)
-    ms = fr.timings.get("frame_ms", 0.0)
+    ms = sorted(f.timings.get("frame_ms", 0.0) for f in frames)
+    med = statistics.median(ms)
+    spread = f" (median of {len(ms)}: {ms[0]:.2f}-{ms[-1]:.2f})" if len(ms) > 1 else ""
+    rate = f", {fr.rays / med / 1e3:.1f} M rays/s" if med else ""
     print(f"{args.out}: {scene.name} ({scene.n_triangles} triangles) {w}x{h} on {backend.name}: "
-          f"{ms:.2f} ms/frame ({1e3 / ms if ms else 0:.1f} FPS), {fr.rays} rays")
+          f"{med:.2f} ms/frame{spread}, {1e3 / med if med else 0:.1f} FPS, {fr.rays} rays{rate}")
     return 0
 
 
@@ -119,12 +124,14 @@ def _render_split(args):
     with multigpu.SplitRenderer(args.backend, scene, n, builder=args.builder,
                                 bands_per_device=args.bands_per_gpu, balance=args.balance) as r:
         r.render(cam, w, h)  # warm-up (JIT, module load on every GPU)
-        fr = r.render(cam, w, h)
+        frames = [r.render(cam, w, h) for _ in range(args.frames)]
+    fr = frames[-1]
     save_png(args.out, fr.image)
-    ms = fr.timings["frame_ms"]
+    ms = statistics.median(f.timings["frame_ms"] for f in frames)
     per = ", ".join(f"GPU {d['device']} {d.get('frame_ms', 0.0):.2f} ms" for d in fr.devices)
     print(f"{args.out}: {scene.name} ({scene.n_triangles} triangles) {w}x{h} on {args.backend} x{n} GPUs: "
-          f"{ms:.2f} ms/frame ({1e3 / ms if ms else 0:.1f} FPS), {fr.rays} rays; {per}")
+          f"{ms:.2f} ms/frame (median of {len(frames)}), {1e3 / ms if ms else 0:.1f} FPS, {fr.rays} rays; "
+          f"last frame: {per}")
     return 0
 
 
@@ -166,6 +173,8 @@ def register(sub):
     add_gpus_arg(p)
     p.add_argument("--refine", type=positive_int, default=None, metavar="STEP",
                    help="coarse to fine: trace every STEP-th pixel, then only the cells that differ (chapter 6)")
+    p.add_argument("--frames", type=positive_int, default=5,
+                   help="frames timed after one warm-up frame; their median is printed (default 5)")
     p.add_argument("--out", required=True)
     p.set_defaults(func=cmd_render)
 
