@@ -133,6 +133,35 @@ def _read_text(path: Path, label: str) -> str:
         ) from None
 
 
+_FACE_LINE = re.compile(r"^f[ \t]+([^\n#]*)", re.M)
+_VERTEX_LINE = re.compile(r"^v[ \t]", re.M)
+_VERTEX_REF = re.compile(r"(?:^|[ \t])([-+]?\d+)")  # the v of v, v/vt, v//vn, v/vt/vn
+
+
+def _check_face_refs(text: str, label: str) -> None:
+    """Every face's vertex references within the file's vertex count, before trimesh sees them:
+    trimesh sizes arrays by the largest vertex index, so a 70-byte file naming vertex 33333331
+    cost gigabytes (found by atheris). Texture and normal references trimesh ignores when they
+    are out of range, and so does this."""
+    if "\r" in text:  # CRLF or old Mac CR endings: lines as trimesh reads them
+        text = text.replace("\r\n", "\n").replace("\r", "\n")
+    n = len(_VERTEX_LINE.findall(text))
+    refs = _VERTEX_REF.findall(" ".join(_FACE_LINE.findall(text)))
+    if not refs:
+        return
+    if max(map(len, refs)) <= 18:  # fits int64: one vectorised test, the common case
+        i = np.fromiter(map(int, refs), np.int64, len(refs))
+        if not ((i == 0) | (i > n) | (i < -n)).any():
+            return
+    for m in _FACE_LINE.finditer(text):  # a bad one is there: name it and its line
+        for ref in _VERTEX_REF.findall(m.group(1)):
+            i = int(ref)
+            if i == 0 or i > n or i < -n:
+                line = text.count("\n", 0, m.start()) + 1
+                raise RtbenchError(f"{label}: face index out of range (line {line} names vertex {i}; the file "
+                                   f"has {n} {'vertex' if n == 1 else 'vertices'})")
+
+
 def load_obj(path: str | os.PathLike, name: str | None = None, color=DEFAULT_COLOR) -> Scene:
     """Load an OBJ through trimesh (polygons are triangulated), then validate it."""
     import io
@@ -146,6 +175,7 @@ def load_obj(path: str | os.PathLike, name: str | None = None, color=DEFAULT_COL
     if not path.is_file():
         raise RtbenchError(f"{label}: no such file")
     text = _read_text(path, label)
+    _check_face_refs(text, label)
     try:
         mesh = trimesh.load(io.StringIO(text), file_type="obj", force="mesh", process=False, maintain_order=True)
     except IndexError as e:

@@ -115,3 +115,21 @@ def test_big_index_and_many_vertices_quick():
     assert check((v + "f 1 2 50001\n").encode()) == "error"
     assert check((v + "f 1 2 -50001\n").encode()) == "error"
     assert check((v + "f 1 2 50000\n").encode()) == "scene"
+
+
+def test_atheris_coverage_guided_bout(tmp_path):
+    """A short bout of tests/fuzz_obj_atheris.py (coverage-guided, the same oracle as above, under
+    libFuzzer's 2 GB memory limit): no crash, no hang, no out-of-memory input. Run it for longer
+    by hand: python tests/fuzz_obj_atheris.py -atheris_runs=1000000."""
+    import subprocess
+    import sys
+
+    pytest.importorskip("atheris", reason="atheris is not installed (pip install atheris; Linux x86-64 wheels)")
+    script = Path(__file__).with_name("fuzz_obj_atheris.py")
+    # a fixed seed: the same bout every run (a finding reproduces); -timeout as check()'s own limit
+    r = subprocess.run([sys.executable, str(script), "-atheris_runs=20000", "-seed=20181", "-max_len=4096",
+                        "-timeout=20", "-rss_limit_mb=2048", f"-artifact_prefix={tmp_path}/"],
+                       capture_output=True, text=True, timeout=600)
+    found = {p.name: p.read_bytes()[:300] for p in tmp_path.iterdir()}
+    tail = "\n".join(ln for ln in r.stderr.splitlines() if "Instrumenting" not in ln)[-3000:]
+    assert r.returncode == 0 and not found, (r.returncode, found, tail)
