@@ -13,10 +13,15 @@ Keys of an experiment file:
   renders            optional: resolutions whose frames are kept as PNGs (Figures 5.2/5.3)
   include            for groups: the experiments to run, in order ("all")
   [quick]            keys that replace the ones above under ``rtbench run --quick``
+
+``load`` checks every file with ``validate`` before anything runs: an unknown key (a typo), a
+value of the wrong type, an empty axis, a bad resolution, block, scene or backend name is a
+one-line error naming the file and the key.
 """
 
 from __future__ import annotations
 
+import re
 import tomllib
 from importlib import resources
 from pathlib import Path
@@ -35,20 +40,78 @@ def load(name: str, quick: bool = False) -> dict:
         f = Path(name)
         if not f.is_file():
             raise RtbenchError(f"{name}: no such experiment file")
-        name = f.stem
+        name, label = f.stem, str(f)
     else:
         f = resources.files(__name__) / f"{name}.toml"
         if not f.is_file():
             raise RtbenchError(f"unknown experiment '{name}'; valid: {', '.join(names())} or a path to a .toml file")
+        label = f"experiment '{name}'"
     try:
         spec = tomllib.loads(f.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as e:
         raise RtbenchError(f"{f}: {e}") from None
+    validate(spec, label)
     q = spec.pop("quick", {})
     if quick:
         spec.update(q)
     spec["name"] = name
     return spec
+
+
+_STR_LISTS = ("scenes", "resolutions", "renders", "backends", "blocks", "include")
+KEYS = ("title", "section", "kind", "repeats", "warmup", "quick") + _STR_LISTS
+
+
+def validate(spec: dict, label: str, table: str = "") -> None:
+    """Every key known and of its type, every value usable, before anything runs: a typo
+    ("repeat = 3") or a bad axis is a one-line error naming the file and the key, not a silently
+    ignored key, a traceback or a run that fails cell by cell."""
+    import tracers
+    from harness.camera import check_resolution
+    from harness.scenes import scene_kind
+
+    where = f"{label}: {table}" if table else f"{label}: "
+    for key, value in spec.items():
+        if key not in KEYS or (table and key in ("quick", "include")):
+            raise RtbenchError(f"{where}unknown key '{key}'; valid: {', '.join(k for k in KEYS if not table or k not in ('quick', 'include'))}")
+        if key in ("title", "section", "kind"):
+            if not isinstance(value, str):
+                raise RtbenchError(f"{where}'{key}' must be a string, got {value!r}")
+        elif key in ("repeats", "warmup"):
+            low = 1 if key == "repeats" else 0
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                raise RtbenchError(f"{where}'{key}' must be a whole number >= {low}, got {value!r}")
+        elif key == "quick":
+            if not isinstance(value, dict):
+                raise RtbenchError(f"{where}'quick' must be a table ([quick]), got {value!r}")
+            validate(value, label, "[quick] ")
+        else:  # lists of strings
+            if not isinstance(value, list) or not value or not all(isinstance(v, str) for v in value):
+                raise RtbenchError(f"{where}'{key}' must be a non-empty list of strings, got {value!r}")
+            for v in value:
+                if key in ("resolutions", "renders", "blocks"):
+                    m = re.fullmatch(r"(\d+)x(\d+)", v.strip())
+                    if not m:
+                        raise RtbenchError(f"{where}'{key}': '{v}' is not " + ("BXxBY" if key == "blocks" else "WxH"))
+                    if key == "blocks":
+                        if not 1 <= int(m.group(1)) * int(m.group(2)) <= 1024:
+                            raise RtbenchError(f"{where}'blocks': '{v}' is not a CUDA block (1 to 1024 threads)")
+                    else:
+                        try:
+                            check_resolution(int(m.group(1)), int(m.group(2)))
+                        except RtbenchError as e:
+                            raise RtbenchError(f"{where}'{key}': {e}") from None
+                elif key == "scenes" and v != "models:*":
+                    try:
+                        scene_kind(v)
+                    except RtbenchError as e:
+                        raise RtbenchError(f"{where}'scenes': {e}") from None
+                elif key == "backends" and v not in tracers.names():
+                    raise RtbenchError(f"{where}'backends': unknown backend '{v}'; valid: {', '.join(tracers.names())}")
+    if not table and "include" not in spec:
+        for key in ("kind", "scenes", "resolutions"):
+            if key not in spec:
+                raise RtbenchError(f"{where}'{key}' is missing (an experiment needs kind, scenes and resolutions)")
 
 
 def expand(names_: list[str], quick: bool = False) -> list[dict]:

@@ -199,11 +199,16 @@ def _short(e: Exception) -> str:
     return str(e).splitlines()[0][:160] if str(e) else type(e).__name__
 
 
-def plane(n: int) -> Scene:
-    """The thesis's square plane (Table A.1), subdivided into n = 2 m^2 triangles, lying in XZ."""
+def _plane_side(n: int) -> int:
     m = math.isqrt(n // 2) if n > 0 else 0
     if n <= 0 or 2 * m * m != n:
         raise RtbenchError(f"plane:{n}: triangle count must be 2*m^2 (8, 32, 128, ... or e.g. 2000000)")
+    return m
+
+
+def plane(n: int) -> Scene:
+    """The thesis's square plane (Table A.1), subdivided into n = 2 m^2 triangles, lying in XZ."""
+    m = _plane_side(n)
     g = np.linspace(-1.0, 1.0, m + 1, dtype=np.float64)
     xx, zz = np.meshgrid(g, g, indexing="xy")
     verts = np.stack([xx.ravel(), np.zeros(xx.size), zz.ravel()], axis=1)
@@ -245,16 +250,32 @@ def sphere(slices: int = 24, stacks: int = 16) -> Scene:
 SCENE_HELP = "plane:N (N = 2*m^2), sphere, " + ", ".join(MODEL_NAMES) + ", or a path to an .obj file"
 
 
-def load_scene(spec: str, models_dir=None) -> Scene:
-    """Resolve a scene name (as the CLI and experiment files write it) to a Scene."""
+def scene_kind(spec: str) -> str:
+    """What a scene spec names, without loading it: 'plane', 'sphere', 'model' or 'file'; an
+    unknown spec or a bad plane size is a one-line error (an experiment file is checked with it
+    before anything runs)."""
     spec = spec.strip()
     m = re.fullmatch(r"plane:(\d+)", spec)
     if m:
-        return plane(int(m.group(1)))
+        _plane_side(int(m.group(1)))
+        return "plane"
     if spec == "sphere":
-        return sphere()
+        return "sphere"
     if spec in MODEL_NAMES:
-        return load_obj(find_model(spec, models_dir), name=spec, color=COLORS.get(spec, DEFAULT_COLOR))
+        return "model"
     if spec.lower().endswith(".obj") or os.sep in spec:
-        return load_obj(spec)
+        return "file"
     raise RtbenchError(f"unknown scene '{spec}'; valid: {SCENE_HELP}")
+
+
+def load_scene(spec: str, models_dir=None) -> Scene:
+    """Resolve a scene name (as the CLI and experiment files write it) to a Scene."""
+    spec = spec.strip()
+    kind = scene_kind(spec)
+    if kind == "plane":
+        return plane(int(spec.split(":", 1)[1]))
+    if kind == "sphere":
+        return sphere()
+    if kind == "model":
+        return load_obj(find_model(spec, models_dir), name=spec, color=COLORS.get(spec, DEFAULT_COLOR))
+    return load_obj(spec)

@@ -164,9 +164,11 @@ def test_killed_run_leaves_only_whole_files_and_resumes(tmp_path, monkeypatch):
 
 
 def test_failed_cell_is_recorded_and_run_goes_on(tmp_path):
-    exp = tiny(tmp_path, 'kind = "fps"\nscenes = ["plane:7", "sphere"]\nresolutions = ["16x16"]\nrepeats = 1', "bad")
+    # a scene that fails when its cell loads it (a bad spec is refused before the run: test_experiments)
+    missing = tmp_path / "gone.obj"
+    exp = tiny(tmp_path, f'kind = "fps"\nscenes = ["{missing}", "sphere"]\nresolutions = ["16x16"]\nrepeats = 1', "bad")
     s = runner.run([exp], tmp_path / "run", backends="numba", stream=io.StringIO())
-    assert s["ran"] == 1 and len(s["failures"]) == 1 and "plane:7" in s["failures"][0]["error"]
+    assert s["ran"] == 1 and len(s["failures"]) == 1 and "gone.obj" in s["failures"][0]["error"]
     with pytest.raises(RtbenchError, match="1 cells failed"):
         runner.check(s)
     # A backend's crash (not an RtbenchError) fails only its cell, with type and message.
