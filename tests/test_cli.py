@@ -1,5 +1,7 @@
 """The command line: bad inputs give one clear line and a non-zero exit, never a traceback."""
 
+import contextlib
+import io
 import json
 import os
 import subprocess
@@ -8,6 +10,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from harness import cli, compare
 from harness.errors import RtbenchError
@@ -329,3 +333,42 @@ def test_old_gpu_is_unavailable_with_the_reason():
     why = capability_problem(6, 1, "NVIDIA GeForce GTX 1060 6GB")
     assert "7.0" in why and "6.1" in why and "GTX 1060" in why
     assert capability_problem(9, 0) is None and capability_problem(7, 0) is None
+
+
+# Command-line values from a grammar of good and bad ones: whatever the mix, `render` either
+# writes its PNG and exits 0, or says one line and exits non-zero; never a traceback.
+_WORDS = st.sampled_from(["0", "-1", "1", "2", "7", "64", "1e3", "abc", "", " ", "nan", "99999999999", "2.5"])
+_RENDER_ARGS = st.fixed_dictionaries({}, optional={
+    "--scene": st.sampled_from(["sphere", "plane:8", "plane:7", "plane:-2", "nosuch", "cow.obj", "/", "plane:"]),
+    "--backend": st.sampled_from(["numba", "embree", "nosuch", "cuda", ""]),
+    "--width": _WORDS, "--height": _WORDS, "--frames": _WORDS, "--refine": _WORDS,
+    "--builder": st.sampled_from(["binned", "thesis", "nosuch"]),
+    "--gpus": st.sampled_from(["1", "0", "all", "x"]),
+})
+
+
+@settings(max_examples=150, deadline=None, derandomize=True, suppress_health_check=list(HealthCheck))
+@given(_RENDER_ARGS)
+def test_fuzz_render_arguments(tmp_path_factory, args):
+    out = tmp_path_factory.mktemp("fz") / "f.png"
+    argv = ["render", "--out", str(out)]
+    for k, v in args.items():
+        argv += [k, v]
+    if "--width" not in args:
+        argv += ["--width", "16"]
+    if "--height" not in args:
+        argv += ["--height", "12"]
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+        try:
+            rc = cli.main(argv)
+        except SystemExit as e:  # argparse: usage + one error line, exit 2
+            rc = e.code
+    text = err.getvalue()
+    assert "Traceback" not in text
+    if rc == 0:
+        assert out.is_file()
+    else:
+        assert not out.exists()
+        errors = [ln for ln in text.splitlines() if "error:" in ln]
+        assert len(errors) == 1 and rc in (2, 3), (argv, text)
