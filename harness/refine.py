@@ -75,41 +75,48 @@ def render_refined(backend, prep, camera, width: int, height: int, step: int = 4
     return host_refined(backend, prep, camera, width, height, step, tol)
 
 
+@nb.njit(inline="always", cache=True)
+def fill_pixel(grid, cls, x, y, width, height, step, gw, gh, tol, img, pix):
+    """Pass 2's colour step for pixel (x, y), as fast.cu's refine_fill in float32: a grid pixel
+    copies its colour, a pixel of a smooth cell (corners of one class, every channel within TOL)
+    is interpolated bilinearly; returns False for a pixel that must be traced. Shared by _fill
+    and numba's native _refine."""
+    if gw < 2 or gh < 2:
+        return False
+    j = min(y // step, gh - 2)
+    ya, yb = min(j * step, height - 1), min((j + 1) * step, height - 1)
+    i = min(x // step, gw - 2)
+    xa, xb = min(i * step, width - 1), min((i + 1) * step, width - 1)
+    a = j * gw + i
+    if (x == xa or x == xb) and (y == ya or y == yb):  # a grid pixel
+        g = (a + 1 if x == xb else a) if y != yb else (a + gw + 1 if x == xb else a + gw)
+        img[pix, 0], img[pix, 1], img[pix, 2] = grid[g, 0], grid[g, 1], grid[g, 2]
+        return True
+    if not _smooth(grid, cls, a, gw, tol):
+        return False
+    one = np.float32(1.0)
+    fx = np.float32(x - xa) / np.float32(xb - xa)
+    fy = np.float32(y - ya) / np.float32(yb - ya)
+    for ch in range(3):
+        top = (one - fx) * np.float32(grid[a, ch]) + fx * np.float32(grid[a + 1, ch])
+        bot = (one - fx) * np.float32(grid[a + gw, ch]) + fx * np.float32(grid[a + gw + 1, ch])
+        img[pix, ch] = np.uint8((one - fy) * top + fy * bot + np.float32(0.5))
+    return True
+
+
 @serialised
 @nb.njit(parallel=True, cache=True)
 def _fill(grid, cls, width, height, step, tol, img, pending):
-    """Pass 2's colour step, as fast.cu's refine_fill (and numba's _refine) in float32: a grid
-    pixel copies its colour, a pixel of a smooth cell (corners of one class, every channel within
-    TOL) is interpolated bilinearly, any other is left pending (to be traced). Returns the rough
-    cells."""
+    """fill_pixel over the frame: pending marks the pixels left to trace. Returns the rough cells."""
     gw, gh = (width - 2 + step) // step + 1, (height - 2 + step) // step + 1
     rough = np.zeros(gh - 1, np.int64)
     for j in nb.prange(gh - 1):
         for i in range(gw - 1):
-            a = j * gw + i
-            rough[j] += not _smooth(grid, cls, a, gw, tol)
+            rough[j] += not _smooth(grid, cls, j * gw + i, gw, tol)
     for y in nb.prange(height):
-        j = min(y // step, gh - 2)
-        ya, yb = min(j * step, height - 1), min((j + 1) * step, height - 1)
-        fy = np.float32(y - ya) / np.float32(yb - ya)
         for x in range(width):
             pix = y * width + x
-            i = min(x // step, gw - 2)
-            xa, xb = min(i * step, width - 1), min((i + 1) * step, width - 1)
-            a = j * gw + i
-            pending[pix] = False
-            if (x == xa or x == xb) and (y == ya or y == yb):  # a grid pixel
-                g = (a + 1 if x == xb else a) if y != yb else (a + gw + 1 if x == xb else a + gw)
-                img[pix, 0], img[pix, 1], img[pix, 2] = grid[g, 0], grid[g, 1], grid[g, 2]
-            elif _smooth(grid, cls, a, gw, tol):
-                fx = np.float32(x - xa) / np.float32(xb - xa)
-                one = np.float32(1.0)
-                for ch in range(3):
-                    top = (one - fx) * np.float32(grid[a, ch]) + fx * np.float32(grid[a + 1, ch])
-                    bot = (one - fx) * np.float32(grid[a + gw, ch]) + fx * np.float32(grid[a + gw + 1, ch])
-                    img[pix, ch] = np.uint8((one - fy) * top + fy * bot + np.float32(0.5))
-            else:
-                pending[pix] = True
+            pending[pix] = not fill_pixel(grid, cls, x, y, width, height, step, gw, gh, tol, img, pix)
     return rough.sum()
 
 

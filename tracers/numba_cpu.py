@@ -20,7 +20,7 @@ from harness import bvh as bvhmod
 from harness.bvh.layout import STACK_SIZE
 from harness.parallel import serialised
 from harness.camera import AMBIENT, BACKGROUND, check_resolution
-from harness.refine import _smooth, check_step
+from harness.refine import _smooth, check_step, fill_pixel
 
 from .base import Backend, Frame, Hits, Prepared, Timer
 
@@ -227,7 +227,7 @@ def _pixel_u8(nf, ni, tr, o, d, i, light, eps, albedo, ambient, bg, out, j, stac
 def _refine(nf, ni, tr, o, d, light, eps, albedo, ambient, bg, width, height, step, tol, img, counts):
     """Coarse to fine as fast.cu's refine_coarse + refine_fine: every STEP-th pixel traced, then
     each pixel of a cell whose corners share their class and lie within TOL (every channel)
-    interpolated bilinearly in float32, every other pixel traced. counts[y]: (primary, shadow)
+    interpolated bilinearly in float32 (harness.refine.fill_pixel), every other pixel traced. counts[y]: (primary, shadow)
     rays of row y's pass-2 work; returned: the coarse pass's (primary, shadow) rays, the cells
     and how many of them were refined (0 and 0 at step 1, as harness.refine)."""
     gw, gh = (width - 2 + step) // step + 1, (height - 2 + step) // step + 1
@@ -251,31 +251,13 @@ def _refine(nf, ni, tr, o, d, light, eps, albedo, ambient, bg, width, height, st
         stack_t = np.empty(STACK_SIZE, np.float32)
         n_primary = 0
         n_shadow = 0
-        j = min(y // step, gh - 2) if gh >= 2 else 0
-        ya, yb = min(j * step, height - 1), min((j + 1) * step, height - 1)
         for x in range(width):
             pix = y * width + x
-            done = False
             if step == 1:  # every pixel is a grid pixel, traced in the coarse pass
                 img[pix, 0], img[pix, 1], img[pix, 2] = grid[pix, 0], grid[pix, 1], grid[pix, 2]
                 done = True
-            elif gw >= 2 and gh >= 2:
-                i = min(x // step, gw - 2)
-                xa, xb = min(i * step, width - 1), min((i + 1) * step, width - 1)
-                a = j * gw + i
-                q0, q1, q2, q3 = a, a + 1, a + gw, a + gw + 1
-                if (x == xa or x == xb) and (y == ya or y == yb):  # a grid pixel
-                    g = (q1 if x == xb else q0) if y != yb else (q3 if x == xb else q2)
-                    img[pix, 0], img[pix, 1], img[pix, 2] = grid[g, 0], grid[g, 1], grid[g, 2]
-                    done = True
-                elif _smooth(grid, cls, a, gw, tol):
-                    fx = F32(x - xa) / F32(xb - xa)
-                    fy = F32(y - ya) / F32(yb - ya)
-                    for ch in range(3):
-                        top = (F32(1.0) - fx) * F32(grid[q0, ch]) + fx * F32(grid[q1, ch])
-                        bot = (F32(1.0) - fx) * F32(grid[q2, ch]) + fx * F32(grid[q3, ch])
-                        img[pix, ch] = np.uint8((F32(1.0) - fy) * top + fy * bot + F32(0.5))
-                    done = True
+            else:
+                done = fill_pixel(grid, cls, x, y, width, height, step, gw, gh, tol, img, pix)
             if not done:
                 c, sh, _, _ = _pixel_u8(nf, ni, tr, o, d, pix, light, eps, albedo, ambient, bg, img, pix, stack, stack_t)
                 n_primary += 1
