@@ -84,6 +84,11 @@ def fetch_models(dest: Path | None = None, names=None, opener=urllib.request.url
     """Download the pinned models into ``dest`` (the cache by default), refusing a changed file.
     Without ``dest`` a model already found with its pin ($RTBENCH_MODELS, the cache) is kept where
     it is: an offline machine with the models at hand needs no network."""
+    if names:
+        known = {f[:-4] for f in PINS}
+        unknown = [n for n in names if n not in known and n not in PINS]
+        if unknown:
+            raise RtbenchError(f"unknown model '{unknown[0]}'; valid: {', '.join(sorted(known))}")
     look = [Path(dest)] if dest else search_dirs()
     dest = Path(dest) if dest else cache_dir()
     dest.mkdir(parents=True, exist_ok=True)

@@ -372,3 +372,15 @@ def test_fuzz_render_arguments(tmp_path_factory, args):
         assert not out.exists()
         errors = [ln for ln in text.splitlines() if "error:" in ln]
         assert len(errors) == 1 and rc in (2, 3), (argv, text)
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["render", "--scene", "cow", "--models", "/nonexistent-folder", "--out", "x.png"], "no such folder"),
+    (["run", "a2-objects", "--models", "/nonexistent-folder", "--out", "r"], "no such folder"),
+    (["fetch-models", "nosuch"], "unknown model 'nosuch'"),
+])
+def test_bad_models_arguments_are_one_line(capsys, tmp_path, monkeypatch, argv, words):
+    monkeypatch.chdir(tmp_path)
+    rc, _, err = run_cli(argv, capsys)
+    assert_one_line_error(rc, err, words)
+    assert not any(tmp_path.iterdir())  # nothing written, nothing downloaded

@@ -25,12 +25,22 @@ def positive_int(s):
     return v
 
 
+def models_folder(s):
+    """--models: a folder that exists (a typo is one line here, not a model 'not found' per cell)."""
+    from pathlib import Path
+
+    if not Path(s).is_dir():
+        raise BadValue(f"no such folder: '{s}'")
+    return s
+
+
 def add_scene_args(p, backend_default="numba"):
     p.add_argument("--scene", required=True, help="plane:N, sphere, cow, a model name or an .obj path")
     p.add_argument("--backend", default=backend_default)
     p.add_argument("--width", default="640")
     p.add_argument("--height", default="480")
-    p.add_argument("--models", default=None, help="folder holding the models (else $RTBENCH_MODELS, else the cache)")
+    p.add_argument("--models", type=models_folder, default=None,
+                   help="folder holding the models (else $RTBENCH_MODELS, else the cache)")
     p.add_argument("--builder", default="binned", help="BVH builder: binned or thesis")
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from .core import positive_int
+from .core import models_folder, positive_int
 
 
 def cmd_run(args):
@@ -89,7 +89,8 @@ def register(sub):
     p.add_argument("--out", default=None, help="results folder (default results/EXPERIMENTS); re-running resumes")
     p.add_argument("--quick", action="store_true", help="the small variant of each experiment (CI, CPU-only machines)")
     p.add_argument("--repeats", type=positive_int, default=None, help="timed frames per cell (overrides the experiment's)")
-    p.add_argument("--models", default=None, help="folder holding the models (else $RTBENCH_MODELS, else the cache)")
+    p.add_argument("--models", type=models_folder, default=None,
+                   help="folder holding the models (else $RTBENCH_MODELS, else the cache)")
     p.add_argument("--builder", default="binned", help="BVH builder: binned or thesis")
     p.add_argument("--dry-run", action="store_true", help="list the cells per experiment and backend, run nothing")
     p.add_argument("--scheduler", default=None,

@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 from ..errors import RtbenchError
+from .core import models_folder
 
 
 def _count(s: str) -> int:
@@ -136,7 +137,7 @@ def register(sub):
     p.add_argument("--backend", default="cuda-thesis", help="one or more, comma-separated")
     p.add_argument("--width", default="1024")
     p.add_argument("--height", default="768")
-    p.add_argument("--models", default=None)
+    p.add_argument("--models", type=models_folder, default=None)
     p.add_argument("--builder", default="binned", help="BVH builder: binned or thesis")
     p.add_argument("--out", default="results/profile", help="profile folder (default results/profile)")
     p.add_argument("--frames", type=_count, default=1, help="frames profiled (default 1)")
