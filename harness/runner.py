@@ -244,6 +244,21 @@ def plan(names, backends, quick=False, repeats=None, models_dir=None):
     return cells, notes
 
 
+def prepare_run(names, backends, quick=False, repeats=None, models_dir=None, builder="binned"):
+    """What a run (or its --dry-run) checks before anything is measured: the builder, the backends,
+    every experiment's cells. Returns (usable, skipped, cells, notes)."""
+    from .bvh import BUILDERS
+
+    if builder not in BUILDERS:
+        raise RtbenchError(f"unknown BVH builder '{builder}'; valid: {', '.join(BUILDERS)}")
+    usable, skipped = resolve_backends(backends)
+    if not usable:
+        raise RtbenchError("no backend can run here: " + "; ".join(f"{n}: {w}" for n, w in skipped.items())
+                           if skipped else "no backend named (--backends is empty)")
+    cells, notes = plan(names, usable, quick, repeats, models_dir)
+    return usable, skipped, cells, notes
+
+
 def resolve_backends(requested: str | None):
     """(usable, skipped {name: why}); default: every backend available here."""
     import tracers
@@ -375,16 +390,8 @@ def run(names, out, backends=None, quick=False, repeats=None, models_dir=None, a
 
     import tracers
 
-    from .bvh import BUILDERS
-
     out = Path(out)
-    if builder not in BUILDERS:
-        raise RtbenchError(f"unknown BVH builder '{builder}'; valid: {', '.join(BUILDERS)}")
-    usable, skipped = resolve_backends(backends)
-    if not usable:
-        raise RtbenchError("no backend can run here: " + "; ".join(f"{n}: {w}" for n, w in skipped.items())
-                           if skipped else "no backend named (--backends is empty)")
-    cells, notes = plan(names, usable, quick, repeats, models_dir)
+    usable, skipped, cells, notes = prepare_run(names, backends, quick, repeats, models_dir, builder)
     if out.exists() and not out.is_dir():
         raise RtbenchError(f"{out}: exists and is not a folder")
     try:

@@ -230,6 +230,9 @@ def test_cli_dry_run_lists_cells_and_writes_nothing(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "a2-objects" in out and "10 cells" in out and "60 frames" in out
     assert not (tmp_path / "x").exists()
+    # a dry run checks what the run would: a bad builder is refused there too
+    assert main(["run", "a2-objects", "--backends", "numba", "--builder", "nope", "--dry-run"]) == 2
+    assert "unknown BVH builder 'nope'" in capsys.readouterr().err
 
 
 def test_block_size_on_a_stand_in_gpu_backend(tmp_path, monkeypatch):

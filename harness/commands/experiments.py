@@ -29,8 +29,8 @@ def _dry_run(args):
 
     from .. import runner
 
-    usable, skipped = runner.resolve_backends(args.backends)
-    cells, notes = runner.plan(args.experiments, usable, args.quick, args.repeats, args.models)
+    usable, skipped, cells, notes = runner.prepare_run(args.experiments, args.backends, args.quick, args.repeats,
+                                                       args.models, args.builder)
     for n, why in skipped.items():
         print(f"skipped backend {n}: {why}")
     for n in notes:
