@@ -73,6 +73,25 @@ def _gpu_cluster(n_gpus: int):
     return SpecCluster(workers=workers, scheduler=scheduler, silence_logs=logging.WARNING), "spec"
 
 
+def _connect(client_cls, scheduler: str, timeout: float):
+    """A client of the scheduler at ``scheduler``, or one line why not. distributed's handshake now
+    and then fails with a bare AssertionError against a healthy scheduler (seen in CI): that one
+    is tried three times."""
+    err = None
+    for _ in range(3):
+        try:
+            return client_cls(scheduler, timeout=timeout)
+        except AssertionError as e:
+            err = e
+            time.sleep(0.5)
+        except (OSError, TimeoutError, ValueError) as e:  # no answer; a malformed address
+            err = e
+            break
+    why = (str(err).splitlines() or [type(err).__name__])[0]
+    raise RtbenchError(f"cannot reach the Dask scheduler at {scheduler}: {why} "
+                       "(expected tcp://HOST:PORT of a running 'dask scheduler')") from None
+
+
 @contextlib.contextmanager
 def cluster(scheduler: str | None = None, workers: int | None = None, gpus: bool = False,
             connect_timeout: float = 10.0):
@@ -82,12 +101,7 @@ def cluster(scheduler: str | None = None, workers: int | None = None, gpus: bool
     from distributed import Client, LocalCluster
 
     if scheduler:
-        try:
-            client = Client(scheduler, timeout=connect_timeout)
-        except (OSError, TimeoutError, ValueError, AssertionError) as e:  # no answer; a malformed address
-            why = (str(e).splitlines() or [type(e).__name__])[0]
-            raise RtbenchError(f"cannot reach the Dask scheduler at {scheduler}: {why} "
-                               "(expected tcp://HOST:PORT of a running 'dask scheduler')") from None
+        client = _connect(Client, scheduler, connect_timeout)
         try:
             try:  # a scheduler with no workers would leave the sweep waiting for ever
                 client.wait_for_workers(1, timeout=max(connect_timeout, 2) * 3)

@@ -188,3 +188,32 @@ def test_rtbench_run_scheduler_address(models_dir, tmp_path, monkeypatch, reques
     assert meta["dask"]["cluster"] == "remote" and meta["dask"]["workers"] == 2
     assert len(list((tmp_path / "r" / "cells").glob("*.json"))) == 2
     assert cli.main(argv) == 0  # resumes: every cell kept
+
+
+def test_connect_retries_a_handshake_assertion_only():
+    """distributed's handshake now and then raises a bare AssertionError against a healthy
+    scheduler: _connect tries it three times; an unreachable address is not retried."""
+    calls = []
+
+    def flaky(addr, timeout):
+        calls.append(addr)
+        if len(calls) < 3:
+            raise AssertionError()
+        return "client"
+
+    assert dist._connect(flaky, "tcp://x:1", 1) == "client" and len(calls) == 3
+
+    def refused(addr, timeout):
+        calls.append(addr)
+        raise OSError("connection refused")
+
+    calls.clear()
+    with pytest.raises(RtbenchError, match="cannot reach the Dask scheduler at tcp://x:1: connection refused"):
+        dist._connect(refused, "tcp://x:1", 1)
+    assert len(calls) == 1
+
+    def always(addr, timeout):
+        raise AssertionError()
+
+    with pytest.raises(RtbenchError, match="AssertionError"):
+        dist._connect(always, "tcp://x:1", 1)
