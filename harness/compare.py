@@ -79,3 +79,34 @@ def failures(res: dict, psnr_min: float = PSNR_MIN_DB) -> list[str]:
     if res.get("image_psnr_db") is not None and res["image_psnr_db"] < psnr_min:
         bad.append(f"image_psnr_db {res['image_psnr_db']:.2f} < {psnr_min}")
     return bad
+
+
+def format_report(res: dict, psnr_min: float = PSNR_MIN_DB) -> str:
+    """compare()'s result for a person: each measure beside its threshold, then the verdict."""
+    b, r = res["backend"], res["reference"]
+    lines = [f"{b} against {r}: {res['scene']} ({res['triangles']} triangles) {res['width']}x{res['height']}, "
+             f"{res['rays']} primary and {res['shadow_rays']} shadow rays"]
+
+    def row(name, value, bound=None, ok=None):
+        verdict = "" if ok is None else ("  ok" if ok else "  FAILED")
+        lines.append(f"  {name:<20} {value:>12}  {bound or '':<12}{verdict}".rstrip())
+
+    t = THRESHOLDS
+    row("hit agreement", f"{res['hit_agreement']:.6f}", f">= {t['hit_agreement']}",
+        res["hit_agreement"] >= t["hit_agreement"])
+    row("triangle agreement", f"{res['triangle_agreement']:.6f}")
+    row("t rel. error p50", f"{res['t_rel_err_p50']:.3g}")
+    row("t rel. error p99", f"{res['t_rel_err_p99']:.3g}", f"<= {t['t_rel_err_p99']:g}",
+        res["t_rel_err_p99"] <= t["t_rel_err_p99"])
+    row("t rel. error max", f"{res['t_rel_err_max']:.3g}")
+    row("shadow agreement", f"{res['shadow_agreement']:.6f}", f">= {t['shadow_agreement']}",
+        res["shadow_agreement"] >= t["shadow_agreement"])
+    p = res.get("image_psnr_db")
+    row("image PSNR", "identical" if p is None else f"{p:.2f} dB", f">= {psnr_min:g} dB", p is None or p >= psnr_min)
+    rb, rr = res.get("backend_rays_per_s"), res.get("reference_rays_per_s")
+    if rb and rr:
+        lines.append(f"  primary rays/s       {b} {rb / 1e6:.1f} M, {r} {rr / 1e6:.1f} M ({b} {rb / rr:.2f}x {r}; "
+                     "best of 3 traces each)")
+    lines.append("passed" if res["passed"] else "FAILED: " + "; ".join(res["failures"]))
+    return "\n".join(lines)
+

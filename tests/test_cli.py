@@ -384,3 +384,12 @@ def test_bad_models_arguments_are_one_line(capsys, tmp_path, monkeypatch, argv, 
     rc, _, err = run_cli(argv, capsys)
     assert_one_line_error(rc, err, words)
     assert not any(tmp_path.iterdir())  # nothing written, nothing downloaded
+
+
+def test_compare_for_a_person(capsys, monkeypatch):
+    rc, out, _ = run_cli(["compare", "--scene", "sphere", "--width", "64", "--height", "48"], capsys)
+    assert rc == 0 and "numba against embree" in out and "hit agreement" in out and out.strip().endswith("passed")
+    monkeypatch.setitem(compare.THRESHOLDS, "hit_agreement", 1.5)  # unreachable
+    rc, out, err = run_cli(["compare", "--scene", "sphere", "--width", "64", "--height", "48"], capsys)
+    assert rc == 1 and "FAILED" in out
+    assert_one_line_error(rc, err, "disagrees", "hit_agreement")

@@ -157,8 +157,9 @@ def cmd_compare(args):
     if args.json:
         print(json.dumps(res, indent=2))
     else:
-        for k, v in res.items():
-            print(f"{k:>24}: {v}")
+        from ..compare import format_report
+
+        print(format_report(res))
     if not res["passed"]:
         raise AgreementError(f"{backend.name} disagrees with {reference.name}: " + "; ".join(res["failures"]))
     return 0
