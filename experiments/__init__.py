@@ -72,8 +72,9 @@ def validate(spec: dict, label: str, table: str = "") -> None:
 
     where = f"{label}: {table}" if table else f"{label}: "
     for key, value in spec.items():
-        if key not in KEYS or (table and key in ("quick", "include")):
-            raise RtbenchError(f"{where}unknown key '{key}'; valid: {', '.join(k for k in KEYS if not table or k not in ('quick', 'include'))}")
+        valid = [k for k in KEYS if not (table and k in ("quick", "include"))]
+        if key not in valid:
+            raise RtbenchError(f"{where}unknown key '{key}'; valid: {', '.join(valid)}")
         if key in ("title", "section", "kind"):
             if not isinstance(value, str):
                 raise RtbenchError(f"{where}'{key}' must be a string, got {value!r}")
