@@ -79,8 +79,9 @@ def build_sections(run: Path, meta: dict) -> list[Section]:
            "compare a CPU of today with a GPU of 2016." if not machine.get("gpu") else
            f"GPU in use: {machine['gpu'].get('gpu')}."))
     s.p(f"Experiments: {', '.join(meta.get('experiments', []))}{' (quick variant)' if meta.get('quick') else ''}. "
-        f"Backends: {', '.join(backends) or 'none'}. FPS = 1000 / median frame time; GPU backends' frame "
-        "time is GPU time. The thesis's figures (GTX 1060, from its Appendix A and chapter 6) stand beside "
+        f"Backends: {', '.join(backends) or 'none'}. FPS = 1000 / median frame time; a frame's time starts "
+        "with the camera's rays made and ends with its image (GPU backends: GPU time; CPU backends: wall "
+        "time). The thesis's figures (GTX 1060, from its Appendix A and chapter 6) stand beside "
         "ours in every table (columns 'thesis', 'speed-up') and as dashed lines in every plot.")
     loads = [x for inv in meta.get("invocations", []) for x in (inv.get("load_start"), inv.get("load_end")) if x is not None]
     if loads and max(loads) > (machine.get("cores") or 1):
