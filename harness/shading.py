@@ -60,28 +60,34 @@ def compose_numpy(n_rays: int, width: int, height: int, albedo, tri, lit_idx, nd
 
 
 @nb.njit(inline="always", cache=True)
-def _shade_one(tris, light, eps, o, d, t, k, i, out):
-    """shadow_rays_numpy's steps for hit ray i on triangle k; out[:] = so, L, dist, ndl."""
-    ax, ay, az = tris[k, 0, 0], tris[k, 0, 1], tris[k, 0, 2]
-    e1x, e1y, e1z = tris[k, 1, 0] - ax, tris[k, 1, 1] - ay, tris[k, 1, 2] - az
-    e2x, e2y, e2z = tris[k, 2, 0] - ax, tris[k, 2, 1] - ay, tris[k, 2, 2] - az
+def shade_hit(e1x, e1y, e1z, e2x, e2y, e2z, ox, oy, oz, dx, dy, dz, t, light, eps):
+    """The steps above for one hit, in float32 and numpy's order (the one scalar form: the host
+    kernels here and numba's fused frame). Returns the shadow ray's origin p + eps n, its unit
+    direction L, its tmax |light - p| and N.L."""
     nx = e1y * e2z - e1z * e2y
     ny = e1z * e2x - e1x * e2z
     nz = e1x * e2y - e1y * e2x
     ln = np.sqrt((nx * nx + ny * ny) + nz * nz)
     nx, ny, nz = nx / ln, ny / ln, nz / ln
-    dx, dy, dz = d[i, 0], d[i, 1], d[i, 2]
     if (nx * dx + ny * dy) + nz * dz > 0:
         nx, ny, nz = -nx, -ny, -nz
-    ti = t[i]
-    px, py, pz = o[i, 0] + ti * dx, o[i, 1] + ti * dy, o[i, 2] + ti * dz
+    px, py, pz = ox + t * dx, oy + t * dy, oz + t * dz
     lx, ly, lz = light[0] - px, light[1] - py, light[2] - pz
     dist = np.sqrt((lx * lx + ly * ly) + lz * lz)
     lx, ly, lz = lx / dist, ly / dist, lz / dist
-    out[0], out[1], out[2] = px + eps * nx, py + eps * ny, pz + eps * nz
-    out[3], out[4], out[5] = lx, ly, lz
-    out[6] = dist
-    out[7] = (nx * lx + ny * ly) + nz * lz
+    ndl = (nx * lx + ny * ly) + nz * lz
+    return px + eps * nx, py + eps * ny, pz + eps * nz, lx, ly, lz, dist, ndl
+
+
+@nb.njit(inline="always", cache=True)
+def _shade_one(tris, light, eps, o, d, t, k, i, out):
+    """shade_hit for hit ray i on triangle k (corners in tris); out[:] = so, L, dist, ndl."""
+    ax, ay, az = tris[k, 0, 0], tris[k, 0, 1], tris[k, 0, 2]
+    r = shade_hit(tris[k, 1, 0] - ax, tris[k, 1, 1] - ay, tris[k, 1, 2] - az,
+                  tris[k, 2, 0] - ax, tris[k, 2, 1] - ay, tris[k, 2, 2] - az,
+                  o[i, 0], o[i, 1], o[i, 2], d[i, 0], d[i, 1], d[i, 2], t[i], light, eps)
+    for q in range(8):
+        out[q] = r[q]
 
 
 @serialised

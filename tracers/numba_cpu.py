@@ -18,9 +18,10 @@ import numpy as np
 
 from harness import bvh as bvhmod
 from harness.bvh.layout import STACK_SIZE
-from harness.parallel import serialised
 from harness.camera import AMBIENT, BACKGROUND, check_resolution
+from harness.parallel import serialised
 from harness.refine import _smooth, check_step, fill_pixel
+from harness.shading import shade_hit
 
 from .base import Backend, Frame, Hits, Prepared, Timer
 
@@ -164,26 +165,13 @@ def _pixel(nf, ni, tr, ox, oy, oz, dx, dy, dz, light, eps, stack, stack_t):
     t, k, u, v, nv, nt = _trace_one(nf, ni, tr, ox, oy, oz, dx, dy, dz, INF, False, stack, stack_t)
     if k < 0:
         return F32(0.0), False, False, nv, nt  # a miss
-    e1x, e1y, e1z = tr[k, 4], tr[k, 5], tr[k, 6]
-    e2x, e2y, e2z = tr[k, 8], tr[k, 9], tr[k, 10]
-    nx = e1y * e2z - e1z * e2y
-    ny = e1z * e2x - e1x * e2z
-    nz = e1x * e2y - e1y * e2x
-    ln = np.sqrt((nx * nx + ny * ny) + nz * nz)
-    nx, ny, nz = nx / ln, ny / ln, nz / ln
-    if (nx * dx + ny * dy) + nz * dz > 0:
-        nx, ny, nz = -nx, -ny, -nz
-    px, py, pz = ox + t * dx, oy + t * dy, oz + t * dz
-    lx, ly, lz = light[0] - px, light[1] - py, light[2] - pz
-    dist = np.sqrt((lx * lx + ly * ly) + lz * lz)
-    lx, ly, lz = lx / dist, ly / dist, lz / dist
-    ndl = (nx * lx + ny * ly) + nz * lz
+    sox, soy, soz, lx, ly, lz, dist, ndl = shade_hit(tr[k, 4], tr[k, 5], tr[k, 6], tr[k, 8], tr[k, 9], tr[k, 10],
+                                                     ox, oy, oz, dx, dy, dz, t, light, eps)
     lit = F32(0.0)
     shadow = False
     if ndl > 0:
         shadow = True
-        st, sk, su, sv, snv, snt = _trace_one(nf, ni, tr, px + eps * nx, py + eps * ny, pz + eps * nz,
-                                              lx, ly, lz, dist, True, stack, stack_t)
+        st, sk, su, sv, snv, snt = _trace_one(nf, ni, tr, sox, soy, soz, lx, ly, lz, dist, True, stack, stack_t)
         nv += snv
         nt += snt
         if sk < 0:
@@ -227,8 +215,8 @@ def _pixel_u8(nf, ni, tr, o, d, i, light, eps, albedo, ambient, bg, out, j, stac
 def _refine(nf, ni, tr, o, d, light, eps, albedo, ambient, bg, width, height, step, tol, img, counts):
     """Coarse to fine as fast.cu's refine_coarse + refine_fine: every STEP-th pixel traced, then
     each pixel of a cell whose corners share their class and lie within TOL (every channel)
-    interpolated bilinearly in float32 (harness.refine.fill_pixel), every other pixel traced. counts[y]: (primary, shadow)
-    rays of row y's pass-2 work; returned: the coarse pass's (primary, shadow) rays, the cells
+    interpolated bilinearly in float32 (harness.refine.fill_pixel), every other pixel traced.
+    counts[y]: (primary, shadow) rays of row y's pass-2 work; returned: the coarse pass's (primary, shadow) rays, the cells
     and how many of them were refined (0 and 0 at step 1, as harness.refine)."""
     gw, gh = (width - 2 + step) // step + 1, (height - 2 + step) // step + 1
     grid = np.empty((gw * gh, 3), np.uint8)
