@@ -23,5 +23,4 @@ def serialised(kernel):
         with _LOCK:
             return kernel(*args)
 
-    call.kernel = kernel  # the dispatcher itself, for inspection
-    return call
+    return call  # functools.wraps keeps the dispatcher as call.__wrapped__
