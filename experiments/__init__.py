@@ -3,8 +3,8 @@
 Keys of an experiment file:
   title, section     what it reproduces (for the report)
   kind               the runner function that measures one cell: "fps" (render frames),
-                     "regression" (agreement with Embree); see harness.runner.KINDS
-  scenes             scene specs as harness.scenes.load_scene reads them ("models:*" = every
+                     "regression" (agreement with Embree); see rtbench.runner.KINDS
+  scenes             scene specs as rtbench.core.scenes.load_scene reads them ("models:*" = every
                      model found)
   resolutions        "WxH" strings
   backends           optional: only these backends (intersected with the ones asked for)
@@ -26,7 +26,7 @@ import tomllib
 from importlib import resources
 from pathlib import Path
 
-from harness.errors import RtbenchError
+from rtbench.core.errors import RtbenchError
 
 
 def names() -> list[str]:
@@ -66,9 +66,9 @@ def validate(spec: dict, label: str, table: str = "") -> None:
     """Every key known and of its type, every value usable, before anything runs: a typo
     ("repeat = 3") or a bad axis is a one-line error naming the file and the key, not a silently
     ignored key, a traceback or a run that fails cell by cell."""
-    import tracers
-    from harness.camera import check_resolution
-    from harness.scenes import scene_kind
+    from rtbench import tracers
+    from rtbench.core.camera import check_resolution
+    from rtbench.core.scenes import scene_kind
 
     where = f"{label}: {table}" if table else f"{label}: "
     for key, value in spec.items():

@@ -1,3 +1,14 @@
-"""rtbench harness: scenes, camera, BVH builders, comparison, experiments, reports."""
+"""rtbench: how much does a GPU speed up ray tracing? The application (runner, results, reports,
+CLI) lives here; rtbench.core is what the backends build on, rtbench.tracers the backends,
+rtbench.experiments the experiment files (docs/package-map.md)."""
+
+import os as _os
 
 __version__ = "0.1.0"
+
+# numba's on-disk cache (cache=True) goes to the user cache, never into the installed package:
+# files left in site-packages/rtbench/__pycache__ outlive a `pip uninstall` and shadow the next
+# install as a namespace package. Set before any module of ours imports numba.
+if "NUMBA_CACHE_DIR" not in _os.environ:
+    _os.environ["NUMBA_CACHE_DIR"] = _os.path.join(
+        _os.environ.get("XDG_CACHE_HOME") or _os.path.join(_os.path.expanduser("~"), ".cache"), "rtbench", "numba")

@@ -1,6 +1,6 @@
 """The `rtbench` command: thin verbs that parse, call the library and print.
 
-Each group of verbs lives in a module of harness.commands with a ``register(subparsers)``.
+Each group of verbs lives in a module of rtbench.commands with a ``register(subparsers)``.
 Errors of the user's making (RtbenchError) print one line and exit non-zero.
 """
 
@@ -11,12 +11,12 @@ import importlib
 import sys
 
 from . import __version__
-from .errors import RtbenchError
+from .core.errors import RtbenchError
 
 COMMAND_MODULES = [
-    "harness.commands.core",  # backends, render, compare, fetch-models
-    "harness.commands.experiments",  # run, report, compare-runs
-    "harness.commands.profile",  # profile
+    "rtbench.commands.core",  # backends, render, compare, fetch-models
+    "rtbench.commands.experiments",  # run, report, compare-runs
+    "rtbench.commands.profile",  # profile
 ]
 
 

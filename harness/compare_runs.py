@@ -13,7 +13,7 @@ import numpy as np
 import pandas as pd
 
 from . import results
-from .errors import RtbenchError
+from .core.errors import RtbenchError
 
 EXACT_MAX = 40  # n1 + n2 up to this: the exact U distribution, else the normal approximation
 

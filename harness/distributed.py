@@ -30,7 +30,7 @@ import os
 import time
 from pathlib import Path
 
-from .errors import RtbenchError
+from .core.errors import RtbenchError
 
 INSTALL_HINT = "pip install 'rtbench[dist]'"
 
@@ -210,11 +210,10 @@ _worker: dict = {"key": None}
 
 
 def _worker_context(cell, models_dir, builder, out):
-    import tracers
-
+    from rtbench import tracers
     from . import runner
-    from .bvh import build
-    from .scenes import load_scene
+    from .core.bvh import build
+    from .core.scenes import load_scene
 
     key = (cell.scene, str(models_dir), builder)
     if _worker["key"] != key:
@@ -292,8 +291,7 @@ def run_runner_cells(todo, out, progress, models_dir=None, builder="binned", sch
     ``scheduler``: "local" starts a cluster here (one worker per GPU for GPU backends), an
     address connects to a running one; ``client``: use that client instead (tests).
     """
-    import tracers
-
+    from rtbench import tracers
     from . import results
 
     out = Path(out)
@@ -303,7 +301,7 @@ def run_runner_cells(todo, out, progress, models_dir=None, builder="binned", sch
     for c in todo:
         first.setdefault(c.scene, len(first))
     todo = sorted(todo, key=lambda c: (first[c.scene], tracers.names().index(c.backend)))
-    gpu = any(tracers.REGISTRY[c.backend][0].startswith(("tracers.cuda", "tracers.warp", "tracers.optix"))
+    gpu = any(tracers.REGISTRY[c.backend][0].startswith(("rtbench.tracers.cuda", "rtbench.tracers.warp", "rtbench.tracers.optix"))
               for c in todo)
     failures = []
     backend_info = {}
@@ -349,11 +347,10 @@ def render_cell(cell: dict) -> dict:
     import socket
     import statistics
 
-    import tracers
-
-    from .bvh import build
-    from .camera import frame
-    from .scenes import load_scene
+    from rtbench import tracers
+    from .core.bvh import build
+    from .core.camera import frame
+    from .core.scenes import load_scene
 
     scene = load_scene(cell["scene"], cell.get("models"))
     b = tracers.get(cell["backend"])

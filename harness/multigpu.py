@@ -23,8 +23,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import RtbenchError
-from tracers.base import Frame
+from .core.errors import RtbenchError
+from rtbench.tracers.base import Frame
 
 ROW_ALIGN = 16  # the thesis's 16x16 blocks: a band boundary never cuts a block row
 CUDA_BACKENDS = ("cuda", "cuda-thesis")
@@ -140,9 +140,8 @@ class SplitRenderer:
     def __init__(self, backend: str, scene, n_devices: int, builder: str = "binned", bvh=None,
                  fake: bool = False, bands_per_device: int = 1, options: dict | None = None,
                  concurrent: bool | None = None, balance: str = "static"):
-        import tracers
-
-        from .bvh import build
+        from rtbench import tracers
+        from .core.bvh import build
 
         if n_devices < 1:
             raise RtbenchError(f"need at least one device, got {n_devices}")
@@ -190,7 +189,7 @@ class SplitRenderer:
             with _device_context(self.fake, i):
                 info = {"device": i, **b.describe()}
                 if not self.fake:  # a backend's describe() may name GPU 0 whatever is current
-                    from tracers.cuda import device_info
+                    from rtbench.tracers.cuda import device_info
 
                     info.update(device_info(i))
                 out.append(info)
@@ -205,7 +204,7 @@ class SplitRenderer:
         return parts, (time.perf_counter() - t0) * 1e3
 
     def render(self, camera, width: int, height: int) -> SplitFrame:
-        from .camera import check_resolution
+        from .core.camera import check_resolution
 
         width, height = check_resolution(width, height)
         n_bands = self.n * self.bands_per_device

@@ -7,7 +7,7 @@ Hooked into the runner by one line in harness/runner.py:  KINDS["peers"] = peer_
 Per repeat: one rendered frame (``frame_ms``, as the ``fps`` kind), one trace of the frame's
 primary rays (``primary_ms`` = Hits.trace_ms) and one any-hit query of its shadow rays
 (``shadow_ms``). Shadow rays are made once from the backend's own first hits with
-harness.shading, so every backend answers its own frame's queries. ``shadow_ms`` is the
+rtbench.core.shading, so every backend answers its own frame's queries. ``shadow_ms`` is the
 backend's ``last_occluded_ms`` when it sets one after ``occluded()`` (GPU time of the launch),
 else the wall time of the call (``shadow_timing`` says which).
 
@@ -27,8 +27,8 @@ import time
 
 import numpy as np
 
-from . import shading
-from .camera import frame
+from .core import shading
+from .core.camera import frame
 
 
 POOL_RESERVED, POOL_USED = 5, 7  # cudaMemPoolAttrReservedMemCurrent, cudaMemPoolAttrUsedMemCurrent

@@ -23,7 +23,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from . import results  # noqa: E402
-from .refine import TIMING_NAMES  # noqa: E402
+from .core.refine import TIMING_NAMES  # noqa: E402
 
 DPI = 110
 # The thesis's renders are CUDA renders: show the closest backend's.

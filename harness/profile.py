@@ -35,7 +35,7 @@ import sys
 import time
 from pathlib import Path
 
-from .errors import RtbenchError
+from .core.errors import RtbenchError
 
 ROOT = Path(__file__).resolve().parents[1]
 TARGET = ROOT / "scripts" / "profile_target.py"
@@ -133,8 +133,7 @@ def find_ncu() -> str:
 
 def check_profilable(backend_name: str) -> None:
     """Raises a one-line RtbenchError unless backend_name is a GPU backend that runs here."""
-    import tracers
-
+    from rtbench import tracers
     why = tracers.availability(backend_name)
     if why is not None:
         raise RtbenchError(f"cannot profile '{backend_name}': {why}")
@@ -319,10 +318,10 @@ def render_frames(scene_name, backend_name, width, height, builder="binned", mod
     """Renders warm-up then profiled frames; returns (info dict, heat array or None)."""
     import numpy as np
 
-    import tracers
-    from harness.bvh import build
-    from harness.camera import check_resolution, frame
-    from harness.scenes import load_scene
+    from rtbench import tracers
+    from rtbench.core.bvh import build
+    from rtbench.core.camera import check_resolution, frame
+    from rtbench.core.scenes import load_scene
 
     w, h = check_resolution(width, height)
     backend = tracers.get(backend_name)
@@ -365,7 +364,7 @@ def render_frames(scene_name, backend_name, width, height, builder="binned", mod
     }
     if backend.kind == "gpu":
         try:
-            from tracers.cuda import device_info
+            from rtbench.tracers.cuda import device_info
 
             info["device"] = device_info()
         except Exception as e:  # the frames rendered, so the device facts are a nice-to-have
@@ -877,7 +876,7 @@ THESIS_FINDINGS = (
 
 
 # What each backend's layout reads per step and how much of it is padding (from the structs in
-# harness.bvh.layout and the kernels' loads; no measurement): the yardstick for bytes per fetch.
+# rtbench.core.bvh.layout and the kernels' loads; no measurement): the yardstick for bytes per fetch.
 LAYOUT_NOTES = {
     "cuda-thesis": "the thesis's layout reads an int4 node info (16 B, 12 used) per node visited, two "
                    "48-B float4-padded child boxes (36 B used each) per inner node, and per triangle "

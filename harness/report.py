@@ -21,7 +21,7 @@ from string import Template
 import pandas as pd
 
 from . import __version__, plots, results
-from .errors import RtbenchError
+from .core.errors import RtbenchError
 
 TEMPLATE = Path(__file__).with_name("report_template.html")
 

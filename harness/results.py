@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .errors import RtbenchError
+from .core.errors import RtbenchError
 
 SCHEMA_VERSION = 1
 THESIS_DIR_ENV = "RTBENCH_THESIS"
@@ -138,7 +138,7 @@ def git_commit() -> dict:
 def gpu_info() -> dict | None:
     """Device facts of GPU 0 when cupy and a GPU are there, else None."""
     try:
-        from tracers import cuda
+        from rtbench.tracers import cuda
 
         if cuda.unavailable() is None:
             return cuda.device_info()

@@ -20,10 +20,9 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import experiments as exps
-
+from rtbench import experiments as exps
 from . import plots, results
-from .errors import AgreementError, RtbenchError
+from .core.errors import AgreementError, RtbenchError
 
 REFERENCE = "embree"
 
@@ -79,8 +78,7 @@ class Context:
         return self._prep[self.backend.name]
 
     def reference(self):
-        import tracers
-
+        from rtbench import tracers
         if "r" not in self._ref:
             self._ref["r"] = tracers.get(REFERENCE)
         return self._ref["r"]
@@ -116,8 +114,8 @@ def sample_row(ctx, prep, repeat: int, fr) -> dict:
 
 def kind_fps(ctx: Context) -> dict:
     """Warm-up frames, then timed frames; one samples row per timed frame."""
-    from .camera import frame
-    from .imageio import save_png
+    from .core.camera import frame
+    from .core.imageio import save_png
 
     c, b = ctx.cell, ctx.backend
     old_block = getattr(b, "block", None)
@@ -146,8 +144,8 @@ def kind_fps(ctx: Context) -> dict:
 
 
 def kind_regression(ctx: Context) -> dict:
-    """harness.compare.compare against Embree: agreement figures and speed ratio, one row."""
-    from .compare import compare
+    """rtbench.core.compare.compare against Embree: agreement figures and speed ratio, one row."""
+    from .core.compare import compare
 
     c = ctx.cell
     ctx._prep.clear()  # compare prepares its own copies
@@ -159,7 +157,7 @@ def kind_regression(ctx: Context) -> dict:
     row["failures"] = "; ".join(res["failures"])
     # watertightness as a measured column (issue 7): rays aimed at shared edges and vertices that
     # got through, beside Embree's own; once per backend and scene (not per resolution)
-    from .numerics import leaks
+    from .core.numerics import leaks
 
     for b, bvh in ((ctx.backend, ctx.bvh), (ctx.reference(), None)):
         key = ("leaks", b.name, c.scene)
@@ -180,7 +178,7 @@ def _more_kinds():
     from .profile import kind_profile  # issue 6: ncu, as `rtbench profile` does
 
     KINDS["profile"] = kind_profile
-    from .refine import kind_refine  # chapter 6's coarse-to-fine outlook
+    from .core.refine import kind_refine  # chapter 6's coarse-to-fine outlook
 
     KINDS["refine"] = kind_refine
 
@@ -198,7 +196,7 @@ def _parse_res(s: str) -> tuple[int, int]:
 
 
 def _scenes(spec: dict, models_dir) -> list[str]:
-    from .models import available_models
+    from .core.models import available_models
 
     out = []
     for s in spec.get("scenes", []):
@@ -247,7 +245,7 @@ def plan(names, backends, quick=False, repeats=None, models_dir=None):
 def prepare_run(names, backends, quick=False, repeats=None, models_dir=None, builder="binned"):
     """What a run (or its --dry-run) checks before anything is measured: the builder, the backends,
     every experiment's cells. Returns (usable, skipped, cells, notes)."""
-    from .bvh import BUILDERS
+    from .core.bvh import BUILDERS
 
     if builder not in BUILDERS:
         raise RtbenchError(f"unknown BVH builder '{builder}'; valid: {', '.join(BUILDERS)}")
@@ -261,8 +259,7 @@ def prepare_run(names, backends, quick=False, repeats=None, models_dir=None, bui
 
 def resolve_backends(requested: str | None):
     """(usable, skipped {name: why}); default: every backend available here."""
-    import tracers
-
+    from rtbench import tracers
     names = [n.strip() for n in requested.split(",") if n.strip()] if requested else tracers.names()
     usable, skipped = [], {}
     for n in names:
@@ -384,12 +381,11 @@ def run(names, out, backends=None, quick=False, repeats=None, models_dir=None, a
         stream=None, builder="binned", scheduler=None, workers=None) -> dict:
     """Run the experiments into ``out``; returns {"cells", "ran", "kept", "failures", "regression_failures", "notes"}.
     ``scheduler``: run the cells as Dask tasks instead ("local" or a scheduler's address;
-    harness.distributed), written here as they finish, resumable the same way."""
-    from .bvh import build
-    from .scenes import load_scene
+    rtbench.distributed), written here as they finish, resumable the same way."""
+    from .core.bvh import build
+    from .core.scenes import load_scene
 
-    import tracers
-
+    from rtbench import tracers
     out = Path(out)
     usable, skipped, cells, notes = prepare_run(names, backends, quick, repeats, models_dir, builder)
     if out.exists() and not out.is_dir():

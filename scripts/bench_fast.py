@@ -2,7 +2,7 @@
 
     RTBENCH_COMMIT=$(git rev-parse HEAD) python scripts/bench_fast.py --out bench.json
 
-1. correctness: harness.compare against Embree (the default variant, binned and lbvh BVHs) on
+1. correctness: rtbench.core.compare against Embree (the default variant, binned and lbvh BVHs) on
    sphere, cow, stanford-bunny, plane:32768 at 640x480 and 1920x1080; every variant's frame
    against Embree's frame (PSNR, hits, shadow rays); GPU LBVH and GPU NODE64 against their
    numpy/host twins, node for node;
@@ -116,17 +116,17 @@ def main(argv=None):
         print(f"bench_fast: unknown section(s) {', '.join(sorted(unknown))}", file=sys.stderr)
         return 2
 
-    import tracers
-    from harness import bvh as bvhmod
-    from harness import shading
-    from harness.bvh.flatten import to_node64
-    from harness.bvh.stats import sah_cost
-    from tracers.cuda import upload_rays
-    from harness.camera import frame
-    from harness.compare import compare
-    from harness.scenes import load_scene
-    from tracers.cuda import device_info, lbvh, to_device
-    from tracers.cuda.fast import DEFAULT, VARIANTS, FastBackend
+    from rtbench import tracers
+    from rtbench.core import bvh as bvhmod
+    from rtbench.core import shading
+    from rtbench.core.bvh.flatten import to_node64
+    from rtbench.core.bvh.stats import sah_cost
+    from rtbench.tracers.cuda import upload_rays
+    from rtbench.core.camera import frame
+    from rtbench.core.compare import compare
+    from rtbench.core.scenes import load_scene
+    from rtbench.tracers.cuda import device_info, lbvh, to_device
+    from rtbench.tracers.cuda.fast import DEFAULT, VARIANTS, FastBackend
 
     report = {"date": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
               "commit": os.environ.get("RTBENCH_COMMIT", "?"), "argv": sys.argv, "default_variant": DEFAULT}
@@ -138,7 +138,7 @@ def main(argv=None):
         return 1
     import cupy
 
-    from tracers.embree import EmbreeBackend
+    from rtbench.tracers.embree import EmbreeBackend
 
     emb = EmbreeBackend()
     scenes = {}

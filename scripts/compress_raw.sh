@@ -1,5 +1,5 @@
 #!/bin/bash
-# Gzip the big raw ncu files of committed runs (harness.profile reads NAME or NAME.gz), so the
+# Gzip the big raw ncu files of committed runs (rtbench.profile reads NAME or NAME.gz), so the
 # repository stays small enough to travel to the device machine (64 MiB with the carried wheels).
 #   bash scripts/compress_raw.sh results/gpu-full/profile/raw ...
 set -eu

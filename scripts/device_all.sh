@@ -21,7 +21,10 @@ for a in ${WHEELS:-.wheels}/*.tar.xz; do tar -xJf "$a" -C /tmp/site; done
 if ls .whl-dask/*.whl >/dev/null 2>&1; then
   python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --target /tmp/site-dask .whl-dask/*.whl
 fi
-export PYTHONPATH=$PWD:/tmp/site:/tmp/site-dask RTBENCH_MODELS=$PWD/.models PYTHONUNBUFFERED=1
+# The import package rtbench from this tree without building it: harness/ is rtbench, tracers/ and
+# experiments/ its subpackages (pyproject's package-dir), mirrored by links (scripts/devlink.sh).
+bash scripts/devlink.sh /tmp/rtbench-dev
+export PYTHONPATH=/tmp/rtbench-dev:/tmp/site:/tmp/site-dask RTBENCH_MODELS=$PWD/.models PYTHONUNBUFFERED=1
 nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv
 t0=$(date +%s)
 left() { echo $(( ${DEVICE_S:-540} - ($(date +%s) - t0) )); }
@@ -40,12 +43,12 @@ for s in "$@"; do
     check) step check ${CHECK_S:-120} python3 scripts/gpu_check.py --out results/gpu-check/report.json --budget $(( ${CHECK_S:-120} - 15 )) --pytest-timeout $(( ${CHECK_S:-120} - 100 )) --frames 5 ;;
     pytest) step pytest ${PYTEST_S:-200} python3 -m pytest -q -rfEs -p no:cacheprovider --durations=5 ${PYTEST_ARGS:-tests/test_cuda_fast.py} ;;
     smoke) for b in cuda-thesis cuda warp; do  # seconds: does each GPU backend still agree with Embree?
-             step "smoke-$b" 60 python3 -m harness.cli compare --backend $b --reference embree --scene cow --width 320 --height 240
+             step "smoke-$b" 60 python3 -m rtbench.cli compare --backend $b --reference embree --scene cow --width 320 --height 240
            done ;;
-    run-quick) step run-quick 160 python3 -m harness.cli run all --quick --out "${RUN}-quick" ;;
+    run-quick) step run-quick 160 python3 -m rtbench.cli run all --quick --out "${RUN}-quick" ;;
     fast) step fast ${FAST_S:-70} python3 scripts/bench_fast.py --out results/fast-kernel/bench.json --repeats 30 ${FAST_ARGS:-} ;;
-    profile) step profile 70 python3 -m harness.cli profile --scene cow --backend cuda-thesis,cuda --width 1024 --height 768 --out results/profile ;;
-    run) step run 600 python3 -m harness.cli run ${RUN_EXP:-all} --out "$RUN" ${RUN_ARGS:-} ;;
+    profile) step profile 70 python3 -m rtbench.cli profile --scene cow --backend cuda-thesis,cuda --width 1024 --height 768 --out results/profile ;;
+    run) step run 600 python3 -m rtbench.cli run ${RUN_EXP:-all} --out "$RUN" ${RUN_ARGS:-} ;;
     multigpu) step multigpu ${MULTI_S:-150} python3 scripts/multigpu_run.py --gpus 1 --models .models --dask-sweep a2-objects --out results/multigpu/one-gpu.json ;;
     *) echo "unknown step $s" ;;
   esac

@@ -139,16 +139,16 @@ def run_pytest(args: list[str], timeout: float) -> dict:
 # ---------------------------------------------------------------- checks
 
 def _scene(spec, models):
-    from harness.scenes import load_scene
+    from rtbench.core.scenes import load_scene
 
     return load_scene(spec, models)
 
 
 def compare_checks(names, scenes, resolutions, models) -> list[dict]:
-    import tracers
-    from harness import bvh as bvhmod
-    from harness import compare, shading
-    from harness.camera import frame
+    from rtbench import tracers
+    from rtbench.core import bvh as bvhmod
+    from rtbench.core import compare, shading
+    from rtbench.core.camera import frame
 
     ref = tracers.get("embree")
     numba = tracers.get("numba")
@@ -186,9 +186,9 @@ def compare_checks(names, scenes, resolutions, models) -> list[dict]:
 
 def timings(names, scenes, resolutions, models, frames: int) -> list[dict]:
     """Median of ``frames`` warm frames per case: frame kernel (CUDA events) and end to end."""
-    import tracers
-    from harness import bvh as bvhmod
-    from harness.camera import frame
+    from rtbench import tracers
+    from rtbench.core import bvh as bvhmod
+    from rtbench.core.camera import frame
 
     rows = []
     for name in names:
@@ -224,8 +224,7 @@ def timings(names, scenes, resolutions, models, frames: int) -> list[dict]:
 
 
 def kernel_attributes(names) -> dict:
-    import tracers
-
+    from rtbench import tracers
     out = {}
     for name in names:
         b = tracers.get(name)
@@ -253,7 +252,7 @@ def metadata(argv) -> dict:
             "command": " ".join([Path(sys.executable).name, *sys.argv]) if argv is None else " ".join(argv),
             "python": platform.python_version(), "platform": platform.platform(),
             "numpy": _version("numpy"), "numba": _version("numba"), "embreex": _version("embreex")}
-    from harness.results import git_commit
+    from rtbench.results import git_commit
 
     meta["commit"] = git_commit()["commit"]  # $RTBENCH_COMMIT first: the device's .git is stale
     smi = shutil.which("nvidia-smi")
@@ -262,7 +261,7 @@ def metadata(argv) -> dict:
                            capture_output=True, text=True, encoding="utf-8", errors="replace")
         meta["nvidia_smi"] = r.stdout.strip().splitlines()
     try:
-        from tracers.cuda import device_info
+        from rtbench.tracers.cuda import device_info
 
         meta.update(device_info())
     except Exception as e:
@@ -295,8 +294,7 @@ def main(argv=None) -> int:
                    help="seconds for the whole run: a section that would start past it is skipped (and said so)")
     a = p.parse_args(argv)
 
-    import tracers
-
+    from rtbench import tracers
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()

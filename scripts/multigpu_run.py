@@ -38,7 +38,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:  # run as a plain script from a checkout
     sys.path.insert(0, str(ROOT))
 
-from harness.errors import RtbenchError  # noqa: E402
+from rtbench.core.errors import RtbenchError  # noqa: E402
 
 COUNTS = (1, 2, 4, 8)
 SAME = ["experiment", "backend", "scene", "triangles", "width", "height", "block", "repeat", "rays",
@@ -80,7 +80,7 @@ def _list(s):
 
 def _configs(s):
     """"static:1,adaptive:1" -> [("static", 1), ("adaptive", 1)]; the first is the baseline."""
-    from harness.multigpu import BALANCE
+    from rtbench.multigpu import BALANCE
 
     out = []
     for item in _list(s):
@@ -103,7 +103,7 @@ def counts_up_to(n: int) -> list[int]:
 
 
 def metadata(argv, n_devices, fake) -> dict:
-    from harness import results
+    from rtbench import results
 
     meta = {"script": "scripts/multigpu_run.py", "command": " ".join(["multigpu_run.py", *argv]),
             "start": results.now(), "machine": results.machine_metadata(), "versions": results._versions(),
@@ -116,7 +116,7 @@ def metadata(argv, n_devices, fake) -> dict:
         except PackageNotFoundError:
             pass
     if not fake:
-        from tracers.cuda import device_info
+        from rtbench.tracers.cuda import device_info
 
         meta["gpus"] = [device_info(i) for i in range(n_devices)]
     return meta
@@ -164,12 +164,11 @@ def _time_split(r, cam, w, h, warmup, repeats):
 
 
 def split_runs(args, n_max, backends, log) -> list[dict]:
-    import tracers
-
-    from harness import multigpu
-    from harness.bvh import build
-    from harness.camera import frame
-    from harness.scenes import load_scene
+    from rtbench import tracers
+    from rtbench import multigpu
+    from rtbench.core.bvh import build
+    from rtbench.core.camera import frame
+    from rtbench.core.scenes import load_scene
 
     rows = []
     res = [_res(r) for r in _list(args.resolutions)]
@@ -238,14 +237,14 @@ def split_runs(args, n_max, backends, log) -> list[dict]:
 
 
 def dask_sweep(args, backend, log) -> dict:
-    from harness import distributed as dist
+    from rtbench import distributed as dist
 
     why = dist.unavailable()
     if why:
         return {"skipped": why}
     import pandas as pd
 
-    from harness import results, runner
+    from rtbench import results, runner
 
     exp = args.dask_sweep
     cells, notes = runner.plan([exp], [backend], quick=True, repeats=args.dask_repeats, models_dir=args.models)
@@ -283,15 +282,14 @@ def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     args = parse_args(argv)
     try:
-        from harness import multigpu, results
+        from rtbench import multigpu, results
 
         if args.fake:
             if args.fake < 1:
                 raise RtbenchError(f"--fake must be at least 1, got {args.fake}")
             n_max, backends = (args.fake if args.gpus == "all" else multigpu.parse_gpus(args.gpus, args.fake)), ["numba"]
         else:
-            import tracers
-
+            from rtbench import tracers
             n_max = multigpu.parse_gpus(args.gpus, multigpu.gpu_count())
             backends = [b for b in _list(args.backends) if tracers.availability(b) is None]
             if not backends:

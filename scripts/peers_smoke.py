@@ -4,7 +4,7 @@ with Embree, and timings, written as one JSON file.
     python scripts/peers_smoke.py OUT_DIR [--repeats 20] [--warmup 3]
     python scripts/peers_smoke.py --summarize DIR     # DIR/summary.md from DIR/smoke.json
 
-Agreement: harness.compare.compare against Embree on the cow at 640x480 (and a few more scenes).
+Agreement: rtbench.core.compare.compare against Embree on the cow at 640x480 (and a few more scenes).
 Timings: the `peers` kind (harness/peer_kinds.py: frame, primary rays alone, shadow rays alone,
 build, memory) on the cow at 1024x768 and the stanford bunny at 1920x1080, for the peers and,
 beside them on the same GPU, every other GPU backend that runs here. Each part is independent:
@@ -22,11 +22,11 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import tracers  # noqa: E402
-from harness import peer_kinds, runner  # noqa: E402
-from harness.camera import frame  # noqa: E402
-from harness.compare import compare  # noqa: E402
-from harness.scenes import load_scene  # noqa: E402
+from rtbench import tracers  # noqa: E402
+from rtbench import peer_kinds, runner  # noqa: E402
+from rtbench.core.camera import frame  # noqa: E402
+from rtbench.core.compare import compare  # noqa: E402
+from rtbench.core.scenes import load_scene  # noqa: E402
 
 PEERS = ["warp", "optix"]
 GPU = ["cuda-thesis", "cuda", "warp", "optix"]
@@ -48,7 +48,7 @@ def summarize(d: Path) -> Path:
     lines = [f"# Peers smoke on {dev.get('gpu', '?')} (CUDA driver {dev.get('driver', '?')})", "",
              "Written by `scripts/peers_smoke.py --summarize` from smoke.json. "
              + "; ".join(f"{n}: {v}" for n, v in ver.items() if v) + ".", "",
-             "## Against Embree (harness.compare.compare)", "",
+             "## Against Embree (rtbench.core.compare.compare)", "",
              "| backend | scene | WxH | passed | hit agr. | tri agr. | t rel err p99 | shadow agr. | PSNR dB |",
              "|---|---|---|---|---|---|---|---|---|"]
     for c in r["compare"]:
@@ -90,7 +90,7 @@ def main(argv=None):
     res = {"availability": {n: tracers.availability(n) for n in tracers.names()}, "describe": {},
            "device": None, "compare": [], "timings": []}
     try:
-        from tracers.cuda import device_info
+        from rtbench.tracers.cuda import device_info
 
         res["device"] = device_info()
     except Exception as e:
@@ -107,7 +107,7 @@ def main(argv=None):
             scenes[spec] = load_scene(spec)
         return scenes[spec]
 
-    from harness import bvh as bvhmod
+    from rtbench.core import bvh as bvhmod
 
     bvhs = {}
     for spec, w, h in AGREE:

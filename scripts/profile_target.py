@@ -34,8 +34,8 @@ def main(argv=None) -> int:
     p.add_argument("--meta", default=None, help="JSON file for what was rendered")
     p.add_argument("--heat", default=None, help=".npy file for the per-pixel heat map")
     a = p.parse_args(argv)
-    from harness.errors import RtbenchError
-    from harness.profile import render_frames
+    from rtbench.core.errors import RtbenchError
+    from rtbench.profile import render_frames
 
     try:
         info, heat = render_frames(a.scene, a.backend, a.width, a.height, a.builder, a.models,

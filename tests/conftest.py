@@ -13,8 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import tracers
-from harness.errors import RtbenchError
+from rtbench import tracers
+from rtbench.core.errors import RtbenchError
 
 REFERENCE = "embree"
 TESTED = [n for n in tracers.names() if n != REFERENCE]
@@ -59,7 +59,7 @@ def numba_backend():
 
 def need_model(name: str):
     """The scene of a pinned model, or a skip that says how to get it."""
-    from harness.scenes import load_scene
+    from rtbench.core.scenes import load_scene
 
     try:
         return load_scene(name)
@@ -70,7 +70,7 @@ def need_model(name: str):
 @pytest.fixture(scope="session")
 def models_dir():
     """The folder holding the pinned models (skips when none is found)."""
-    from harness.models import find_model
+    from rtbench.core.models import find_model
 
     try:
         return find_model("cow").parent
@@ -85,7 +85,7 @@ def cow():
 
 def prepare(backend, scene, builder="binned"):
     """Prepare ``scene`` for any backend; the shared BVH only for those that take one."""
-    from harness import bvh
+    from rtbench.core import bvh
 
     if backend.name == REFERENCE:
         return backend.prepare(scene)

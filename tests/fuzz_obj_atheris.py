@@ -26,7 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 with atheris.instrument_imports():
     import trimesh.exchange.obj  # noqa: F401  (imported lazily by load_obj: instrument it too)
 
-    import harness.scenes  # noqa: F401
+    import rtbench.core.scenes  # noqa: F401
 
 from test_fuzz_obj import SMALL, check  # noqa: E402  (the oracle, shared)
 

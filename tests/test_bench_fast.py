@@ -8,8 +8,7 @@ from pathlib import Path
 
 import pytest
 
-import tracers
-
+from rtbench import tracers
 SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "bench_fast.py"
 
 

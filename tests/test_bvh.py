@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 
 from conftest import need_model
-from harness import bvh
-from harness.bvh.flatten import to_node64, to_thesis
-from harness.bvh.layout import BVH_NODE, MAX_DEPTH, NODE64, THESIS_BOUNDS, THESIS_INFO, TRI_MT
-from harness.camera import frame
-from harness.errors import RtbenchError
-from harness.scenes import plane, sphere
+from rtbench.core import bvh
+from rtbench.core.bvh.flatten import to_node64, to_thesis
+from rtbench.core.bvh.layout import BVH_NODE, MAX_DEPTH, NODE64, THESIS_BOUNDS, THESIS_INFO, TRI_MT
+from rtbench.core.camera import frame
+from rtbench.core.errors import RtbenchError
+from rtbench.core.scenes import plane, sphere
 
 BUILDERS = ["binned", "thesis"]
 
@@ -63,7 +63,7 @@ def test_structure(builder, scene):
 
 
 def test_single_triangle():
-    from harness.scenes import from_arrays
+    from rtbench.core.scenes import from_arrays
 
     s = from_arrays("one", [[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 1, 2]])
     for builder in BUILDERS:
@@ -160,7 +160,7 @@ def test_build_time_excludes_compilation():
     import sys
     from pathlib import Path
 
-    code = ("from harness.scenes import sphere; from harness import bvh; "
+    code = ("from rtbench.core.scenes import sphere; from rtbench.core import bvh; "
             "print(max(bvh.build(sphere(), b).build_s for b in ('binned', 'thesis')))")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                        cwd=Path(__file__).resolve().parents[1], timeout=600)

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from harness.camera import MAX_PIXELS, check_resolution, frame
-from harness.errors import RtbenchError
-from harness.scenes import plane, sphere
+from rtbench.core.camera import MAX_PIXELS, check_resolution, frame
+from rtbench.core.errors import RtbenchError
+from rtbench.core.scenes import plane, sphere
 
 
 @pytest.mark.parametrize("w,h", [(0, 480), (640, 0), (-1, 480), (640, -5), ("x", 480), ("1.5", 2), (None, 3),

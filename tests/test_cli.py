@@ -13,8 +13,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from harness import cli, compare
-from harness.errors import RtbenchError
+from rtbench import cli
+from rtbench.core import compare
+from rtbench.core.errors import RtbenchError
 
 ROOT = Path(__file__).resolve().parents[1]
 TRI = "v 0 0 0\nv 1 0 0\nv 0 1 0\n"
@@ -98,7 +99,7 @@ def test_bad_file_one_line(tmp_path, capsys, name):
 def test_polygons_and_variants_load(tmp_path, capsys, name):
     content, n = GOOD_FILES[name]
     p = write(tmp_path, name, content)
-    from harness.scenes import load_scene
+    from rtbench.core.scenes import load_scene
 
     assert load_scene(str(p)).n_triangles == n
     rc, out, err = run_cli(["render", "--scene", str(p), "--width", "16", "--height", "12",
@@ -132,7 +133,7 @@ def test_no_traceback_in_a_real_process(tmp_path):
     """The same, end to end in a fresh interpreter: stderr is one line, exit code 2."""
     p = write(tmp_path, "bad", (TRI + "f 1 2 9\n").encode())
     env = dict(os.environ, PYTHONPATH=str(ROOT))
-    r = subprocess.run([sys.executable, "-m", "harness.cli", "render", "--scene", str(p), "--out",
+    r = subprocess.run([sys.executable, "-m", "rtbench.cli", "render", "--scene", str(p), "--out",
                         str(tmp_path / "x.png")], capture_output=True, text=True, env=env, timeout=300)
     assert r.returncode == 2
     assert r.stderr.count("\n") == 1 and "Traceback" not in r.stderr
@@ -146,7 +147,7 @@ def test_no_traceback_in_a_real_process(tmp_path):
                                      ("2.5", "480", "whole numbers"), ("1000000", "1000000", "larger than"),
                                      ("16384", "16384", "memory")])
 def test_bad_resolution(tmp_path, capsys, monkeypatch, w, h, why):
-    from harness import camera
+    from rtbench.core import camera
 
     monkeypatch.setattr(camera, "host_memory", lambda: 8 * 2**30)  # the same answer on any machine
     for verb in (["render", "--out", str(tmp_path / "x.png")], ["compare"]):
@@ -203,7 +204,7 @@ def test_bad_repeats(capsys, value):
 
 
 def test_positive_int_for_library_callers():
-    from harness.commands.core import positive_int
+    from rtbench.commands.core import positive_int
 
     assert positive_int("3") == 3
     for v in ("0", "-1", "x", None):
@@ -268,8 +269,8 @@ def test_compare_fails_on_thresholds(capsys, monkeypatch):
 
 def test_compare_fails_on_a_broken_backend(capsys, monkeypatch):
     """A backend that misses a tenth of its hits is caught (exit 1), JSON still printed."""
-    import tracers
-    from tracers.numba_cpu import NumbaBackend
+    from rtbench import tracers
+    from rtbench.tracers.numba_cpu import NumbaBackend
 
     class Broken(NumbaBackend):
         name = "broken"
@@ -280,7 +281,7 @@ def test_compare_fails_on_a_broken_backend(capsys, monkeypatch):
             h.t[::10] = np.inf
             return h
 
-    monkeypatch.setitem(tracers.REGISTRY, "broken", ("tracers.numba_cpu", "NumbaBackend"))
+    monkeypatch.setitem(tracers.REGISTRY, "broken", ("rtbench.tracers.numba_cpu", "NumbaBackend"))
     monkeypatch.setitem(tracers._cache, "broken", (Broken, None))
     rc, out, err = run_cli(["compare", "--backend", "broken", "--scene", "sphere", "--width", "64",
                             "--height", "48", "--json"], capsys)
@@ -300,8 +301,8 @@ def test_unknown_experiment_lists_valid(capsys, tmp_path):
 
 def test_gpu_failure_mid_run_is_one_line(capsys, monkeypatch):
     """A kernel launch that fails (cupy raises its driver error) ends in one line and exit 3."""
-    import tracers
-    from tracers.numba_cpu import NumbaBackend
+    from rtbench import tracers
+    from rtbench.tracers.numba_cpu import NumbaBackend
 
     LaunchError = type("CUDADriverError", (RuntimeError,), {"__module__": "cupy_backends.cuda.api.driver"})
 
@@ -311,7 +312,7 @@ def test_gpu_failure_mid_run_is_one_line(capsys, monkeypatch):
         def render(self, prep, camera, width, height, rows=None):
             raise LaunchError("CUDA_ERROR_LAUNCH_FAILED: unspecified launch failure\n(more)")
 
-    monkeypatch.setitem(tracers.REGISTRY, "faulty", ("tracers.numba_cpu", "NumbaBackend"))
+    monkeypatch.setitem(tracers.REGISTRY, "faulty", ("rtbench.tracers.numba_cpu", "NumbaBackend"))
     monkeypatch.setitem(tracers._cache, "faulty", (Faulty, None))
     rc, out, err = run_cli(["render", "--backend", "faulty", "--scene", "sphere", "--width", "32", "--height", "24",
                             "--out", "/nonexistent-dir-never-written/x.png"], capsys)
@@ -328,7 +329,7 @@ def test_other_exceptions_are_not_swallowed(monkeypatch):
 
 
 def test_old_gpu_is_unavailable_with_the_reason():
-    from tracers.cuda import capability_problem
+    from rtbench.tracers.cuda import capability_problem
 
     why = capability_problem(6, 1, "NVIDIA GeForce GTX 1060 6GB")
     assert "7.0" in why and "6.1" in why and "GTX 1060" in why

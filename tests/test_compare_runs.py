@@ -8,9 +8,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from harness import compare_runs as cr
-from harness.cli import main
-from harness.errors import RtbenchError
+from rtbench import compare_runs as cr
+from rtbench.cli import main
+from rtbench.core.errors import RtbenchError
 
 
 def test_mann_whitney_matches_known_values():

@@ -65,7 +65,7 @@ FAST_PATHS = ("wide4-watertight-nostackt", "wide8-watertight-nostackt", "wide8-n
 @needs_nvcc
 @pytest.mark.parametrize("variant", FAST_PATHS)
 def test_fast_variants_compile_without_warnings(variant, tmp_path):
-    from tracers.cuda import fast
+    from rtbench.tracers.cuda import fast
 
     defines = tuple(o for o in fast.variant_options(fast.VARIANTS[variant]) if o.startswith("-D"))
     r = subprocess.run(nvcc_cmd(CU_DIR / "fast.cu", tmp_path / "k.o", defines), capture_output=True, text=True,

@@ -7,15 +7,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-import tracers
-from harness import bvh as bvhmod
-from harness import compare, shading
-from harness.bvh.flatten import to_node64
-from harness.camera import frame
-from harness.errors import RtbenchError
-from harness.scenes import load_scene
-from tracers.cuda import row_range
-from tracers.cuda import fast
+from rtbench import tracers
+from rtbench.core import bvh as bvhmod
+from rtbench.core import compare, shading
+from rtbench.core.bvh.flatten import to_node64
+from rtbench.core.camera import frame
+from rtbench.core.errors import RtbenchError
+from rtbench.core.scenes import load_scene
+from rtbench.tracers.cuda import row_range
+from rtbench.tracers.cuda import fast
 
 from conftest import need_model
 
@@ -152,7 +152,7 @@ def test_timings_and_heat(prepped):
 def test_node64_on_device_equals_host(prepped):
     s, prep = prepped("stanford-bunny")
     b = bvhmod.build(s)
-    from tracers.cuda import to_device
+    from rtbench.tracers.cuda import to_device
 
     g = fast.FastBackend()._node64(to_device(b.nodes.view(np.float32).reshape(-1, 8), "nodes")).get()
     assert g.tobytes() == to_node64(b.nodes).tobytes()
@@ -179,7 +179,7 @@ def test_occluded_and_empty(prepped):
 
 @needs_gpu
 def test_out_of_memory_is_one_line():
-    from tracers.cuda import alloc
+    from rtbench.tracers.cuda import alloc
 
     with pytest.raises(RtbenchError, match="GPU out of memory"):
         alloc((1 << 40,), np.float32, "too much")
@@ -237,7 +237,7 @@ def test_wide_conversion_traces_like_binary(spec, width):
     assert sorted((~leaves).tolist()) == sorted(b.nodes["left_first"][b.nodes["count"] > 0].tolist())
     cam = frame(s, 16, 12)
     o, d = cam.rays(16, 12)
-    from tracers.numba_cpu import NumbaBackend
+    from rtbench.tracers.numba_cpu import NumbaBackend
 
     nb = NumbaBackend()
     ref = nb.trace(nb.prepare(s, bvh=b), o, d)
@@ -412,7 +412,7 @@ def compile_host(tmp_path, variant, driver):
 def test_kernel_source_on_the_cpu(variant, tmp_path, reference):
     import subprocess
 
-    from tracers.base import Hits
+    from rtbench.tracers.base import Hits
 
     s = _scene("cow")
     w, h = 96, 72
@@ -478,7 +478,7 @@ class HostKernel:
     def trace(self, prep, o, d, tmax=None):
         import subprocess
 
-        from tracers.base import Hits
+        from rtbench.tracers.base import Hits
 
         n = len(o)
         tm = np.full(n, np.inf, np.float32) if tmax is None else np.broadcast_to(np.float32(tmax), (n,))
@@ -497,7 +497,7 @@ def test_default_kernel_is_watertight_on_the_cpu(tmp_path):
     (shared edges and vertices, rays parallel to faces, origins on box faces): no leaks."""
     import test_numerics as tn
 
-    from harness.scenes import sphere
+    from rtbench.core.scenes import sphere
 
     k = HostKernel(fast.DEFAULT, tmp_path)
     for s in (sphere(), _scene("cow")):
@@ -578,8 +578,8 @@ def test_refine_kernels_on_the_cpu(tmp_path, reference):
 @needs_gpu
 def test_refine_on_the_gpu(prepped):
     """FastBackend.render_refined: step 1 is render()'s frame exactly; step 4 traces a fraction of
-    the rays, stays close, and harness.refine compares it on GPU time."""
-    from harness import refine
+    the rays, stays close, and rtbench.core.refine compares it on GPU time."""
+    from rtbench.core import refine
 
     s, prep = prepped("cow")
     be = fast.FastBackend()

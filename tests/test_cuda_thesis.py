@@ -7,12 +7,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-import tracers
-from harness import bvh as bvhmod
-from harness import compare, shading
-from harness.camera import frame
-from harness.errors import RtbenchError
-from harness.scenes import load_scene
+from rtbench import tracers
+from rtbench.core import bvh as bvhmod
+from rtbench.core import compare, shading
+from rtbench.core.camera import frame
+from rtbench.core.errors import RtbenchError
+from rtbench.core.scenes import load_scene
 
 from conftest import need_model
 
@@ -62,7 +62,7 @@ def test_unavailable_says_why():
 
 
 def test_source_inlines_common_header():
-    from tracers.cuda import source
+    from rtbench.tracers.cuda import source
 
     src = source("thesis.cu")
     assert "struct CameraParams" in src and '#include "common.cuh"' not in src
@@ -191,7 +191,7 @@ def test_large_plane_and_bunny(thesis, numba_backend):
 def test_out_of_memory_is_a_clear_error(thesis):
     import cupy
 
-    from tracers.cuda import alloc
+    from rtbench.tracers.cuda import alloc
 
     with pytest.raises(RtbenchError, match=r"GPU out of memory allocating .*MiB free"):
         alloc((1 << 46,), np.uint8, "an absurd buffer")
@@ -272,7 +272,7 @@ def host_kernels(tmp_path_factory):
     import shutil
     import subprocess
 
-    from tracers.cuda import source
+    from rtbench.tracers.cuda import source
 
     gxx = shutil.which("g++")
     if gxx is None:
@@ -306,7 +306,7 @@ def host_kernels(tmp_path_factory):
 
 @pytest.mark.parametrize("spec", ["sphere", "cow", "plane:32768"])
 def test_kernel_logic_on_host_matches_numba(host_kernels, numba_backend, spec):
-    from tracers.cuda.thesis import frame_scalars, host_arrays
+    from rtbench.tracers.cuda.thesis import frame_scalars, host_arrays
 
     s = _scene(spec)
     tree = bvhmod.build(s)
@@ -346,9 +346,9 @@ def test_a_failing_launch_on_the_gpu_is_one_line(capsys, monkeypatch):
     works again afterwards (an invalid configuration is not a sticky error)."""
     import cupy
 
-    from harness import cli
-    from tracers.cuda import load_module
-    from tracers.numba_cpu import NumbaBackend
+    from rtbench import cli
+    from rtbench.tracers.cuda import load_module
+    from rtbench.tracers.numba_cpu import NumbaBackend
 
     class Faulty(NumbaBackend):
         name = "faulty-gpu"
@@ -357,7 +357,7 @@ def test_a_failing_launch_on_the_gpu_is_one_line(capsys, monkeypatch):
             load_module("util.cu").get_function("gate")((1,), (64, 64, 1), (np.int64(0),))
             cupy.cuda.Device().synchronize()
 
-    monkeypatch.setitem(tracers.REGISTRY, "faulty-gpu", ("tracers.numba_cpu", "NumbaBackend"))
+    monkeypatch.setitem(tracers.REGISTRY, "faulty-gpu", ("rtbench.tracers.numba_cpu", "NumbaBackend"))
     monkeypatch.setitem(tracers._cache, "faulty-gpu", (Faulty, None))
     rc = cli.main(["render", "--backend", "faulty-gpu", "--scene", "sphere", "--width", "32", "--height", "24",
                    "--out", "/nonexistent-dir-never-written/x.png"])

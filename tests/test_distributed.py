@@ -13,8 +13,8 @@ pytest.importorskip("distributed")
 
 import pandas as pd  # noqa: E402
 
-from harness import distributed as dist  # noqa: E402
-from harness.errors import RtbenchError  # noqa: E402
+from rtbench import distributed as dist  # noqa: E402
+from rtbench.core.errors import RtbenchError  # noqa: E402
 
 # Worker processes can hang where one process cannot: each test fails on its own after this.
 pytestmark = pytest.mark.timeout(300)
@@ -81,8 +81,8 @@ def test_a_scheduler_without_workers_is_refused():
 
 
 def test_quick_experiment_same_table_as_one_process(client, models_dir, tmp_path, monkeypatch):
-    runner = pytest.importorskip("harness.runner")
-    from harness import results
+    runner = pytest.importorskip("rtbench.runner")
+    from rtbench import results
 
     # The quick a2-objects, its small resolutions only (keeps CI time down).
     plan = runner.plan
@@ -112,7 +112,7 @@ def test_quick_experiment_same_table_as_one_process(client, models_dir, tmp_path
 
 
 def test_runner_cell_failure_is_recorded_not_raised(client, tmp_path):
-    runner = pytest.importorskip("harness.runner")
+    runner = pytest.importorskip("rtbench.runner")
 
     cells = [runner.Cell("t", "fps", "numba", "plane:4", 8, 8, repeats=1, warmup=0),
              runner.Cell("t", "fps", "numba", "plane:8", 8, 8, repeats=1, warmup=0)]
@@ -172,10 +172,10 @@ def test_rtbench_run_scheduler_address(models_dir, tmp_path, monkeypatch, reques
     import inspect
     import json
 
-    runner = pytest.importorskip("harness.runner")
+    runner = pytest.importorskip("rtbench.runner")
     if "scheduler" not in inspect.signature(runner.run).parameters:
         pytest.skip("runner.run has no scheduler= yet (the hook is the lead's to add)")
-    from harness import cli
+    from rtbench import cli
 
     client = request.getfixturevalue("client")
     plan = runner.plan

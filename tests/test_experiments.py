@@ -5,9 +5,9 @@ from __future__ import annotations
 
 import pytest
 
-import experiments
-from harness import cli
-from harness.errors import RtbenchError
+from rtbench import experiments
+from rtbench import cli
+from rtbench.core.errors import RtbenchError
 
 GOOD = 'kind = "fps"\nscenes = ["sphere"]\nresolutions = ["64x48"]\n'
 

@@ -8,8 +8,8 @@ import inspect
 import pandas as pd
 import pytest
 
-from harness import flops
-from tracers import numba_cpu
+from rtbench import flops
+from rtbench.tracers import numba_cpu
 
 
 def test_the_thesis_brute_force_figures_reproduce():
@@ -27,7 +27,7 @@ def _arith_ops(fn) -> int:
 
 
 def test_flop_counts_are_those_of_the_code():
-    # Every +, -, *, / in the slab test and in Moeller-Trumbore, as harness.flops counts them.
+    # Every +, -, *, / in the slab test and in Moeller-Trumbore, as rtbench.flops counts them.
     assert _arith_ops(numba_cpu._slab) == flops.SLAB_FLOPS
     assert _arith_ops(numba_cpu._mt) == flops.MT_FLOPS
 

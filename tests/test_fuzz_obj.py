@@ -10,8 +10,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from harness.errors import RtbenchError
-from harness.scenes import load_obj
+from rtbench.core.errors import RtbenchError
+from rtbench.core.scenes import load_obj
 
 FUZZ = settings(max_examples=150, deadline=None, derandomize=True, suppress_health_check=list(HealthCheck))
 _DIR = Path(tempfile.mkdtemp(prefix="rtbench-fuzz-"))
@@ -88,7 +88,7 @@ def test_fuzz_mutated_small_mesh(flips):
 
 @pytest.fixture(scope="module")
 def cow_bytes():
-    from harness.models import find_model
+    from rtbench.core.models import find_model
 
     try:
         return find_model("cow").read_bytes()

@@ -7,12 +7,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-import tracers
-from harness.bvh import BVH
-from harness.bvh.flatten import leaf_triangles
-from harness.bvh.stats import bvh_stats
-from harness.scenes import load_scene, plane, sphere
-from tracers.cuda import lbvh
+from rtbench import tracers
+from rtbench.core.bvh import BVH
+from rtbench.core.bvh.flatten import leaf_triangles
+from rtbench.core.bvh.stats import bvh_stats
+from rtbench.core.scenes import load_scene, plane, sphere
+from rtbench.tracers.cuda import lbvh
 
 from conftest import need_model
 
@@ -112,7 +112,7 @@ def test_single_triangle_and_pairs():
 
 
 def test_plane_sah_matches_binned():
-    from harness import bvh as bvhmod
+    from rtbench.core import bvh as bvhmod
 
     s = plane(8192)
     nodes, _, _ = lbvh.reference(s.triangles)
@@ -120,8 +120,8 @@ def test_plane_sah_matches_binned():
 
 
 def test_reference_traces_like_embree(reference):
-    from harness.compare import compare
-    from tracers.numba_cpu import NumbaBackend
+    from rtbench.core.compare import compare
+    from rtbench.tracers.numba_cpu import NumbaBackend
 
     s = need_model("cow")
     nodes, order, _ = lbvh.reference(s.triangles)
@@ -133,7 +133,7 @@ def test_reference_traces_like_embree(reference):
 @needs_gpu
 @pytest.mark.parametrize("spec", ["sphere", "cow", "plane:32768"])
 def test_gpu_build_equals_reference(spec):
-    from tracers.cuda import to_device
+    from rtbench.tracers.cuda import to_device
 
     s = need_model(spec) if spec == "cow" else load_scene(spec)
     out = lbvh.build_device(to_device(s.triangles, "triangles"))
@@ -278,7 +278,7 @@ def cpu_build(tris, tmp_path, treelet, max_leaf=lbvh.MAX_LEAF):
     r = subprocess.run([str(exe), str(tmp_path / "tris.bin"), str(max_leaf), str(int(treelet)),
                         str(tmp_path / "nodes.bin"), str(tmp_path / "order.bin")],
                        capture_output=True, text=True, check=True, timeout=600)
-    from harness.bvh.layout import BVH_NODE
+    from rtbench.core.bvh.layout import BVH_NODE
 
     nodes = np.frombuffer((tmp_path / "nodes.bin").read_bytes(), BVH_NODE).copy()
     order = np.frombuffer((tmp_path / "order.bin").read_bytes(), np.int32).copy()
@@ -301,8 +301,8 @@ def test_cuda_source_equals_mirror_on_cpu(spec, tmp_path):
 @needs_gxx
 @pytest.mark.parametrize("spec", ["sphere", "cow", "stanford-bunny"])
 def test_treelet_pass_lowers_sah_and_stays_valid(spec, tmp_path, reference):
-    from harness.compare import compare
-    from tracers.numba_cpu import NumbaBackend
+    from rtbench.core.compare import compare
+    from rtbench.tracers.numba_cpu import NumbaBackend
 
     s = need_model(spec) if spec in ("cow", "stanford-bunny") else load_scene(spec)
     plain, _, _ = cpu_build(s.triangles, tmp_path, treelet=False)
@@ -321,7 +321,7 @@ def test_treelet_pass_lowers_sah_and_stays_valid(spec, tmp_path, reference):
 def test_gpu_treelet_build_equals_cpu_run(spec, tmp_path):
     if GXX is None:
         pytest.skip("g++ not on PATH")
-    from tracers.cuda import to_device
+    from rtbench.tracers.cuda import to_device
 
     s = need_model(spec) if spec == "cow" else load_scene(spec)
     out = lbvh.build_device(to_device(s.triangles, "triangles"), treelet=True)

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from harness import models
-from harness.errors import RtbenchError
+from rtbench.core import models
+from rtbench.core.errors import RtbenchError
 
 
 def test_lookup_order(tmp_path, monkeypatch):

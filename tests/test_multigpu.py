@@ -7,11 +7,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-import tracers
-from harness import multigpu
-from harness.bvh import build
-from harness.camera import frame
-from harness.errors import RtbenchError
+from rtbench import tracers
+from rtbench import multigpu
+from rtbench.core.bvh import build
+from rtbench.core.camera import frame
+from rtbench.core.errors import RtbenchError
 
 W, H = 96, 72
 
@@ -154,7 +154,7 @@ def test_multigpu_run_script_fake_devices(tmp_path, models_dir):
 
 def test_render_verb_gpus_same_png(monkeypatch, tmp_path, models_dir, capsys):
     """`rtbench render --gpus 2`, with numba standing in for a CUDA backend on 2 fake GPUs."""
-    from harness import cli
+    from rtbench import cli
 
     real = multigpu.SplitRenderer
     monkeypatch.setattr(multigpu, "gpu_count", lambda: 2)

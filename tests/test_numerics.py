@@ -4,12 +4,11 @@ degenerate triangles, rays parallel to faces, axis-aligned rays starting on box 
 import numpy as np
 import pytest
 
-import tracers
-
+from rtbench import tracers
 from conftest import check_against_brute, need_model, prepare
-from harness import numerics, shading
-from harness.camera import AMBIENT, BACKGROUND, frame
-from harness.scenes import Scene, from_arrays, plane, sphere
+from rtbench.core import numerics, shading
+from rtbench.core.camera import AMBIENT, BACKGROUND, frame
+from rtbench.core.scenes import Scene, from_arrays, plane, sphere
 
 W, H = 320, 240
 

@@ -1,4 +1,4 @@
-"""harness.parallel: numba's parallel kernels launched from several threads at once don't abort
+"""rtbench.core.parallel: numba's parallel kernels launched from several threads at once don't abort
 the process, on the one threading layer that every numba install has (workqueue)."""
 
 from __future__ import annotations
@@ -11,8 +11,8 @@ import textwrap
 SCRIPT = textwrap.dedent("""
     import numba, numpy as np, tracers
     from concurrent.futures import ThreadPoolExecutor
-    from harness.camera import frame
-    from harness.scenes import sphere
+    from rtbench.core.camera import frame
+    from rtbench.core.scenes import sphere
     s = sphere()
     out = {}
     for name in ("embree", "numba"):

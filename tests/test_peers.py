@@ -10,25 +10,25 @@ import numpy as np
 import pytest
 
 import test_tracers as tt
-import tracers
+from rtbench import tracers
 from conftest import need_model, prepare
-from harness import peer_kinds, runner
-from harness.camera import frame
-from harness.compare import compare
-from harness.scenes import sphere
+from rtbench import peer_kinds, runner
+from rtbench.core.camera import frame
+from rtbench.core.compare import compare
+from rtbench.core.scenes import sphere
 
 
 def _cpu_twin(name):
     """The CPU variant of a peer, or a skip saying why it cannot run here."""
     if name == "warp":
         mod = pytest.importorskip("warp", reason="needs warp-lang (pip install 'rtbench[warp]')")
-        from tracers.warp import WarpBackend
+        from rtbench.tracers.warp import WarpBackend
 
         make = lambda: WarpBackend("cpu")  # noqa: E731
         del mod
     else:
         pytest.importorskip("mitsuba", reason="needs mitsuba (pip install 'rtbench[optix]')")
-        from tracers.optix import OptixBackend
+        from rtbench.tracers.optix import OptixBackend
 
         make = lambda: OptixBackend("llvm_ad_rgb")  # noqa: E731
     try:
@@ -57,8 +57,8 @@ def gpu_peer(request):
 # --- availability --------------------------------------------------------------------------------
 
 def test_unavailable_says_what_to_install(monkeypatch):
-    import tracers.optix as to
-    import tracers.warp as tw
+    import rtbench.tracers.optix as to
+    import rtbench.tracers.warp as tw
 
     for n in ("warp", "optix"):  # first: the registry caches what it is told
         why = tracers.availability(n)

@@ -8,7 +8,7 @@ import pandas as pd
 import pytest
 from PIL import Image
 
-from harness import plots, runner
+from rtbench import plots, runner
 
 MINI = {
     "a1-planes": 'kind = "fps"\nscenes = ["plane:8", "plane:32"]\nresolutions = ["32x24", "64x48"]\nrepeats = 2\n',

@@ -14,9 +14,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from harness import profile as prof
-from harness.cli import main
-from harness.commands.profile import write_outputs
+from rtbench import profile as prof
+from rtbench.cli import main
+from rtbench.commands.profile import write_outputs
 
 DATA = Path(__file__).parent / "data" / "ncu"
 STORED = sorted(p.parent for p in DATA.glob("*/ncu_raw.csv"))
@@ -210,8 +210,7 @@ def test_cpu_or_missing_gpu_backend_is_refused(tmp_path, monkeypatch, capsys):
     rc = main(["profile", "--backend", "numba", "--out", str(tmp_path / "p")])
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and "CPU backend" in err[0]
-    import tracers
-
+    from rtbench import tracers
     if tracers.availability("cuda-thesis") is not None:  # a CPU-only machine: no GPU, one line
         rc = main(["profile", "--backend", "cuda-thesis", "--out", str(tmp_path / "p")])
         err = capsys.readouterr().err.strip().splitlines()
@@ -337,8 +336,7 @@ def test_auto_units_in_the_csv_are_undone():
 
 
 def test_one_failing_backend_leaves_the_others(tmp_path, capsys):
-    import tracers
-
+    from rtbench import tracers
     if tracers.availability("embree") is not None:
         pytest.skip("embree unavailable")
     out = tmp_path / "p"
@@ -353,8 +351,7 @@ def test_one_failing_backend_leaves_the_others(tmp_path, capsys):
 @pytest.mark.slow
 def test_real_ncu_on_the_gpu(tmp_path):
     """On a GPU machine with ncu: a small real profile of cuda-thesis parses into every table."""
-    import tracers
-
+    from rtbench import tracers
     if tracers.availability("cuda-thesis") is not None:
         pytest.skip(f"cuda-thesis: {tracers.availability('cuda-thesis')}")
     try:
@@ -375,8 +372,8 @@ def test_real_ncu_on_the_gpu(tmp_path):
 def test_runner_profile_kind_without_ncu_is_a_skip_not_a_failure(tmp_path, monkeypatch):
     from types import SimpleNamespace
 
-    from harness import runner
-    from harness.errors import RtbenchError
+    from rtbench import runner
+    from rtbench.core.errors import RtbenchError
 
     def no_ncu():
         raise RtbenchError("Nsight Compute (ncu) not found")

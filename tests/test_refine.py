@@ -4,10 +4,10 @@ stay close to it, flat regions are interpolated, edges are traced."""
 import numpy as np
 import pytest
 
-import tracers
-from harness import refine, shading
-from harness.camera import frame
-from harness.scenes import plane, sphere
+from rtbench import tracers
+from rtbench.core import refine, shading
+from rtbench.core.camera import frame
+from rtbench.core.scenes import plane, sphere
 
 
 @pytest.fixture(scope="module")
@@ -16,7 +16,7 @@ def numba():
 
 
 class HostOnly:
-    """numba without its native render_refined: harness.refine's host pipeline drives it."""
+    """numba without its native render_refined: rtbench.core.refine's host pipeline drives it."""
 
     def __init__(self, be):
         self._be = be
@@ -110,7 +110,7 @@ def test_native_and_host_agree(numba, w, h):
 
 
 def test_bad_step(numba):
-    from harness.errors import RtbenchError
+    from rtbench.core.errors import RtbenchError
 
     s = sphere()
     with pytest.raises(RtbenchError, match="step must be 1 or more"):
@@ -118,7 +118,7 @@ def test_bad_step(numba):
 
 
 def test_cli_render_refine(tmp_path, capsys):
-    from harness import cli
+    from rtbench import cli
 
     out = tmp_path / "c.png"
     assert cli.main(["render", "--scene", "sphere", "--backend", "numba", "--width", "64", "--height", "48",

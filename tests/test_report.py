@@ -7,9 +7,9 @@ import re
 import pandas as pd
 import pytest
 
-from harness import report
-from harness.cli import main
-from harness.errors import RtbenchError
+from rtbench import report
+from rtbench.cli import main
+from rtbench.core.errors import RtbenchError
 
 from test_plots import mini_run
 

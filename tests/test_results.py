@@ -9,8 +9,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from harness import results
-from harness.errors import RtbenchError
+from rtbench import results
+from rtbench.core.errors import RtbenchError
 
 
 def samples(rows):

@@ -8,10 +8,10 @@ import json
 import pandas as pd
 import pytest
 
-import experiments as exps
-from harness import runner
-from harness.cli import main
-from harness.errors import RtbenchError
+from rtbench import experiments as exps
+from rtbench import runner
+from rtbench.cli import main
+from rtbench.core.errors import RtbenchError
 
 TINY = """
 title = "tiny"
@@ -119,8 +119,7 @@ def test_run_writes_samples_metadata_and_resumes(tmp_path):
 
 
 def test_unavailable_backends_are_listed_as_skipped(tmp_path):
-    import tracers
-
+    from rtbench import tracers
     missing = [n for n in tracers.names() if tracers.availability(n)]
     if not missing:
         pytest.skip("every backend is available here")
@@ -237,9 +236,9 @@ def test_cli_dry_run_lists_cells_and_writes_nothing(tmp_path, capsys):
 
 def test_block_size_on_a_stand_in_gpu_backend(tmp_path, monkeypatch):
     """The block-size path end to end, without a GPU: a numba backend posing as cuda-thesis."""
-    import tracers
-    from harness import results
-    from tracers.numba_cpu import NumbaBackend
+    from rtbench import tracers
+    from rtbench import results
+    from rtbench.tracers.numba_cpu import NumbaBackend
 
     seen = []
 
@@ -281,7 +280,7 @@ def test_sigkill_at_random_moments_never_corrupts_and_resume_completes(tmp_path)
 
     exp = tiny(tmp_path, TINY.replace('["32x24", "48x32"]', '["32x24", "48x32", "64x48", "80x60", "96x72"]'), "kill")
     out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "harness.cli", "run", exp, "--backends", "numba", "--out", str(out)]
+    cmd = [sys.executable, "-m", "rtbench.cli", "run", exp, "--backends", "numba", "--out", str(out)]
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     rng = random.Random(7)
     for _ in range(3):

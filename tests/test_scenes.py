@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from conftest import need_model
-from harness.errors import RtbenchError
-from harness.scenes import from_arrays, load_scene, plane, sphere
+from rtbench.core.errors import RtbenchError
+from rtbench.core.scenes import from_arrays, load_scene, plane, sphere
 
 
 def edge_use(faces):

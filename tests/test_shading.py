@@ -1,21 +1,20 @@
-"""harness.shading: the parallel kernels give the numpy definition's output bit for bit."""
+"""rtbench.core.shading: the parallel kernels give the numpy definition's output bit for bit."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from harness import shading
-from harness.camera import frame
-from harness.scenes import load_scene, plane, sphere
+from rtbench.core import shading
+from rtbench.core.camera import frame
+from rtbench.core.scenes import load_scene, plane, sphere
 
 from conftest import need_model
 
 
 def _hits(scene, w=160, h=120):
     """A frame's primary rays and their hits (Embree's where it is here, else numba's)."""
-    import tracers
-
+    from rtbench import tracers
     name = "embree" if tracers.availability("embree") is None else "numba"
     b = tracers.get(name)
     cam = frame(scene, w, h)

@@ -10,13 +10,13 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-import tracers
+from rtbench import tracers
 from conftest import check_against_brute, need_model, prepare
-from harness import bvh
-from harness.camera import frame
-from harness.compare import THRESHOLDS, compare
-from harness.errors import RtbenchError
-from harness.scenes import from_arrays, load_scene, plane, sphere
+from rtbench.core import bvh
+from rtbench.core.camera import frame
+from rtbench.core.compare import THRESHOLDS, compare
+from rtbench.core.errors import RtbenchError
+from rtbench.core.scenes import from_arrays, load_scene, plane, sphere
 
 COMPARE_SCENES = ["sphere", "cow", "stanford-bunny", "plane:32768"]
 

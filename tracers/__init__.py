@@ -5,16 +5,16 @@ from __future__ import annotations
 
 import importlib
 
-from harness.errors import RtbenchError
+from rtbench.core.errors import RtbenchError
 
 # name -> (module, class). Order: reference first, then CPU, then GPU.
 REGISTRY = {
-    "embree": ("tracers.embree", "EmbreeBackend"),
-    "numba": ("tracers.numba_cpu", "NumbaBackend"),
-    "cuda-thesis": ("tracers.cuda.thesis", "ThesisBackend"),
-    "cuda": ("tracers.cuda.fast", "FastBackend"),
-    "warp": ("tracers.warp", "WarpBackend"),
-    "optix": ("tracers.optix", "OptixBackend"),
+    "embree": ("rtbench.tracers.embree", "EmbreeBackend"),
+    "numba": ("rtbench.tracers.numba_cpu", "NumbaBackend"),
+    "cuda-thesis": ("rtbench.tracers.cuda.thesis", "ThesisBackend"),
+    "cuda": ("rtbench.tracers.cuda.fast", "FastBackend"),
+    "warp": ("rtbench.tracers.warp", "WarpBackend"),
+    "optix": ("rtbench.tracers.optix", "OptixBackend"),
 }
 
 _cache: dict = {}

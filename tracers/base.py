@@ -69,8 +69,8 @@ class Backend:
         """One triangle prepared, rendered and shadow-traced, so that the one-time costs of the
         process (context, module or pipeline compilation, first allocations) land here, not in
         the first scene's build_ms/mem_bytes or its first frame."""
-        from harness.camera import frame
-        from harness.scenes import from_arrays
+        from rtbench.core.camera import frame
+        from rtbench.core.scenes import from_arrays
 
         s = from_arrays("warm-up", [[-1, -1, 0], [1, -1, 0], [0, 1, 0]], [[0, 1, 2]])
         prep = self.prepare(s)

@@ -12,8 +12,8 @@ from importlib.metadata import version
 
 import numpy as np
 
-from harness import shading
-from harness.camera import check_resolution
+from rtbench.core import shading
+from rtbench.core.camera import check_resolution
 
 from .base import Backend, Frame, Hits, Prepared, Timer
 

@@ -1,4 +1,4 @@
-"""Parallel CPU tracer in numba over the shared flattened BVH (harness.bvh.layout.BVH_NODE).
+"""Parallel CPU tracer in numba over the shared flattened BVH (rtbench.core.bvh.layout.BVH_NODE).
 
 Traversal, as in every backend: fixed stack of STACK_SIZE, nearest child first, a popped node
 skipped when its entry distance is beyond the closest hit, counters of nodes visited and
@@ -16,12 +16,12 @@ from importlib.metadata import version
 import numba as nb
 import numpy as np
 
-from harness import bvh as bvhmod
-from harness.bvh.layout import STACK_SIZE
-from harness.camera import AMBIENT, BACKGROUND, check_resolution
-from harness.parallel import serialised
-from harness.refine import _smooth, check_step, fill_pixel
-from harness.shading import shade_hit
+from rtbench.core import bvh as bvhmod
+from rtbench.core.bvh.layout import STACK_SIZE
+from rtbench.core.camera import AMBIENT, BACKGROUND, check_resolution
+from rtbench.core.parallel import serialised
+from rtbench.core.refine import _smooth, check_step, fill_pixel
+from rtbench.core.shading import shade_hit
 
 from .base import Backend, Frame, Hits, Prepared, Timer
 
@@ -160,7 +160,7 @@ def _trace_many(nf, ni, tr, o, d, tmax, any_hit, t_out, k_out, u_out, v_out, nv_
 
 @nb.njit(inline="always", cache=True)
 def _pixel(nf, ni, tr, ox, oy, oz, dx, dy, dz, light, eps, stack, stack_t):
-    """One pixel of the frame: primary ray, Lambert, one shadow ray; mirrors harness.shading
+    """One pixel of the frame: primary ray, Lambert, one shadow ray; mirrors rtbench.shading
     exactly. Returns (lit: N.L where lit, else 0; hit; shadow ray traced; nodes; tris)."""
     t, k, u, v, nv, nt = _trace_one(nf, ni, tr, ox, oy, oz, dx, dy, dz, INF, False, stack, stack_t)
     if k < 0:
@@ -182,7 +182,7 @@ def _pixel(nf, ni, tr, ox, oy, oz, dx, dy, dz, light, eps, stack, stack_t):
 @serialised
 @nb.njit(parallel=True, cache=True)
 def _render(nf, ni, tr, o, d, light, eps, albedo, ambient, bg, img, heat):
-    """The fused frame, a _pixel_u8 per ray into img (uint8, as harness.shading.to_uint8)."""
+    """The fused frame, a _pixel_u8 per ray into img (uint8, as rtbench.core.shading.to_uint8)."""
     n = o.shape[0]
     chunk = 256
     for c in nb.prange((n + chunk - 1) // chunk):
@@ -196,7 +196,7 @@ def _render(nf, ni, tr, o, d, light, eps, albedo, ambient, bg, img, heat):
 
 @nb.njit(inline="always", cache=True)
 def _pixel_u8(nf, ni, tr, o, d, i, light, eps, albedo, ambient, bg, out, j, stack, stack_t):
-    """_pixel for ray i, quantised as harness.shading.to_uint8, into out[j]; returns (class,
+    """_pixel for ray i, quantised as rtbench.core.shading.to_uint8, into out[j]; returns (class,
     shadow ray, nodes, tris): class 0 miss, 1 hit in shadow or facing away, 2 lit (fast.cu's
     refine_coarse)."""
     lit, hit, shadow, nv, nt = _pixel(nf, ni, tr, o[i, 0], o[i, 1], o[i, 2], d[i, 0], d[i, 1], d[i, 2],
@@ -215,9 +215,9 @@ def _pixel_u8(nf, ni, tr, o, d, i, light, eps, albedo, ambient, bg, out, j, stac
 def _refine(nf, ni, tr, o, d, light, eps, albedo, ambient, bg, width, height, step, tol, img, counts):
     """Coarse to fine as fast.cu's refine_coarse + refine_fine: every STEP-th pixel traced, then
     each pixel of a cell whose corners share their class and lie within TOL (every channel)
-    interpolated bilinearly in float32 (harness.refine.fill_pixel), every other pixel traced.
+    interpolated bilinearly in float32 (rtbench.core.refine.fill_pixel), every other pixel traced.
     counts[y]: (primary, shadow) rays of row y's pass-2 work; returned: the coarse pass's (primary, shadow) rays, the cells
-    and how many of them were refined (0 and 0 at step 1, as harness.refine)."""
+    and how many of them were refined (0 and 0 at step 1, as rtbench.core.refine)."""
     gw, gh = (width - 2 + step) // step + 1, (height - 2 + step) // step + 1
     grid = np.empty((gw * gh, 3), np.uint8)
     cls = np.empty(gw * gh, np.uint8)
@@ -314,7 +314,7 @@ class NumbaBackend(Backend):
 
     def render_refined(self, prep, camera, width, height, step: int = 4, tol: int = 12) -> dict:
         """Coarse to fine in one parallel kernel (_refine, fast.cu's two passes on the CPU): the
-        harness.refine.render_refined dict, frame_ms the kernel's time (as render()'s frame_ms)."""
+        rtbench.core.refine.render_refined dict, frame_ms the kernel's time (as render()'s frame_ms)."""
         width, height = check_resolution(width, height)
         step = check_step(width, height, step)
         nf, ni, tr, _ = prep.data

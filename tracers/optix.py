@@ -21,8 +21,8 @@ import time
 
 import numpy as np
 
-from harness.camera import AMBIENT, BACKGROUND, check_resolution
-from harness.errors import RtbenchError
+from rtbench.core.camera import AMBIENT, BACKGROUND, check_resolution
+from rtbench.core.errors import RtbenchError
 
 from .base import Backend, Frame, Hits, Prepared, Timer
 

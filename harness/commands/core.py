@@ -6,8 +6,8 @@ import argparse
 import json
 import statistics
 
-from .. import models
-from ..errors import AgreementError, RtbenchError
+from ..core import models
+from ..core.errors import AgreementError, RtbenchError
 
 
 class BadValue(RtbenchError, argparse.ArgumentTypeError):
@@ -45,8 +45,7 @@ def add_scene_args(p, backend_default="numba"):
 
 
 def cmd_backends(args):
-    import tracers
-
+    from rtbench import tracers
     rows = []
     for name in tracers.names():
         why = tracers.availability(name)
@@ -70,9 +69,9 @@ def cmd_backends(args):
 
 
 def _setup(args):
-    import tracers
-    from ..camera import check_resolution
-    from ..scenes import load_scene
+    from rtbench import tracers
+    from ..core.camera import check_resolution
+    from ..core.scenes import load_scene
 
     w, h = check_resolution(args.width, args.height)
     backend = tracers.get(args.backend)
@@ -81,9 +80,9 @@ def _setup(args):
 
 
 def cmd_render(args):
-    from ..bvh import build
-    from ..camera import frame
-    from ..imageio import save_png
+    from ..core.bvh import build
+    from ..core.camera import frame
+    from ..core.imageio import save_png
 
     if getattr(args, "gpus", None):
         return _render_split(args)
@@ -106,9 +105,9 @@ def cmd_render(args):
 
 
 def _render_refined(args, backend, prep, scene, cam, w, h):
-    """render --refine STEP: coarse to fine (harness.refine), beside the same pipeline's full frame."""
-    from .. import refine
-    from ..imageio import save_png
+    """render --refine STEP: coarse to fine (rtbench.core.refine), beside the same pipeline's full frame."""
+    from ..core import refine
+    from ..core.imageio import save_png
 
     refine.render_refined(backend, prep, cam, w, h, args.refine)  # warm-up (JIT, caches)
     (row,) = refine.compare_refined(backend, prep, cam, w, h, steps=(args.refine,), repeats=3)
@@ -121,11 +120,11 @@ def _render_refined(args, backend, prep, scene, cam, w, h):
 
 
 def _render_split(args):
-    """render --gpus N|all: the frame split across GPUs (harness.multigpu)."""
+    """render --gpus N|all: the frame split across GPUs (rtbench.multigpu)."""
     from .. import multigpu
-    from ..camera import check_resolution, frame
-    from ..imageio import save_png
-    from ..scenes import load_scene
+    from ..core.camera import check_resolution, frame
+    from ..core.imageio import save_png
+    from ..core.scenes import load_scene
 
     w, h = check_resolution(args.width, args.height)
     n = multigpu.resolve(args.backend, args.gpus)
@@ -146,10 +145,9 @@ def _render_split(args):
 
 
 def cmd_compare(args):
-    import tracers
-
-    from ..bvh import build
-    from ..compare import compare
+    from rtbench import tracers
+    from ..core.bvh import build
+    from ..core.compare import compare
 
     backend, scene, w, h = _setup(args)
     reference = tracers.get(args.reference)
@@ -157,7 +155,7 @@ def cmd_compare(args):
     if args.json:
         print(json.dumps(res, indent=2))
     else:
-        from ..compare import format_report
+        from ..core.compare import format_report
 
         print(format_report(res))
     if not res["passed"]:

@@ -76,7 +76,7 @@ def _ratio(s):
     try:
         v = float(s)
     except ValueError:
-        from ..errors import RtbenchError
+        from ..core.errors import RtbenchError
 
         raise RtbenchError(f"expected a number, got '{s}'") from None
     return v

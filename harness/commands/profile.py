@@ -9,7 +9,7 @@ import os
 import sys
 from pathlib import Path
 
-from ..errors import RtbenchError
+from ..core.errors import RtbenchError
 from .core import models_folder
 
 
@@ -86,7 +86,7 @@ def write_outputs(out: Path) -> list[str]:
 
 def cmd_profile(args):
     from .. import profile as prof
-    from ..camera import check_resolution
+    from ..core.camera import check_resolution
 
     out = Path(args.out)
     backends = _backends(args.backend)
@@ -98,8 +98,7 @@ def cmd_profile(args):
             for b in backends:
                 prof.check_profilable(b)
         else:
-            import tracers
-
+            from rtbench import tracers
             for b in backends:
                 why = tracers.availability(b)
                 if why is not None:

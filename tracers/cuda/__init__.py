@@ -8,7 +8,7 @@ from __future__ import annotations
 import functools
 from pathlib import Path
 
-from harness.errors import RtbenchError
+from rtbench.core.errors import RtbenchError
 
 HERE = Path(__file__).parent
 NVRTC_OPTIONS = ("--std=c++17", "-DRTBENCH_NVRTC")

@@ -2,9 +2,9 @@
 // (or harness/camera.py) byte for byte; change both together.
 #pragma once
 
-#define STACK_SIZE 64  // harness.bvh.layout.STACK_SIZE (builders cap depth at MAX_DEPTH = 60)
+#define STACK_SIZE 64  // rtbench.core.bvh.layout.STACK_SIZE (builders cap depth at MAX_DEPTH = 60)
 
-// harness.bvh.layout.BVH_NODE, 32 bytes
+// rtbench.core.bvh.layout.BVH_NODE, 32 bytes
 struct BVHNode {
     float bmin[3];
     int left_first;  // inner: left child (right = left + 1); leaf: first leaf-ordered triangle
@@ -12,14 +12,14 @@ struct BVHNode {
     int count;       // 0: inner node; > 0: leaf with this many triangles
 };
 
-// harness.bvh.layout.TRI_MT, 48 bytes: v0 (w = original triangle id, bit-cast), e1, e2
+// rtbench.core.bvh.layout.TRI_MT, 48 bytes: v0 (w = original triangle id, bit-cast), e1, e2
 struct TriMT {
     float4 v0;
     float4 e1;
     float4 e2;
 };
 
-// harness.camera.Camera.params(), 20 floats
+// rtbench.core.camera.Camera.params(), 20 floats
 struct CameraParams {
     float pos[3];
     float corner[3];
@@ -31,7 +31,7 @@ struct CameraParams {
 };
 
 // Listing 4.1 with pixel centres, then normalised. Non-fused intrinsics in the same order as
-// harness.camera.Camera.rays(), so that GPU rays are bit-identical to the CPU's.
+// rtbench.core.camera.Camera.rays(), so that GPU rays are bit-identical to the CPU's.
 __device__ __forceinline__ void make_ray(const CameraParams& c, int x, int y, int width, int height,
                                          float3& o, float3& d) {
     float a = __fdiv_rn(__fadd_rn((float)x, 0.5f), (float)width);

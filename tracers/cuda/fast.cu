@@ -56,7 +56,7 @@
 #define ID_MASK 0x7fffffff
 #define FAR_WIDEN (1.0f + 8.0f * 1.1920929e-7f)
 
-// harness.bvh.layout.NODE64
+// rtbench.core.bvh.layout.NODE64
 struct Node64 {
     float4 x;  // left.lo.x, left.hi.x, right.lo.x, right.hi.x
     float4 y;
@@ -870,7 +870,7 @@ extern "C" __global__ void shadow_shade(const void* __restrict__ nodes, const fl
 
 // ---- layout conversion on the device ----
 
-// BVH_NODE -> NODE64, as harness.bvh.flatten.to_node64 (remap: node -> inner index, -1 leaf).
+// BVH_NODE -> NODE64, as rtbench.core.bvh.flatten.to_node64 (remap: node -> inner index, -1 leaf).
 extern "C" __global__ void to_node64(const BVHNode* __restrict__ nodes, const int* __restrict__ remap, int n,
                                      Node64* __restrict__ out) {
     int i = blockIdx.x * blockDim.x + threadIdx.x;

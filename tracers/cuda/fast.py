@@ -8,7 +8,7 @@ queue, then shadow rays), or persistent threads. Each optimisation is a compile-
 scripts/bench_fast.py can time every step against the one before; VARIANTS names them and
 DEFAULT is the one measurement favoured (docs/fast-kernel-notes.md).
 
-Builders: "binned" / "thesis" (CPU, harness.bvh) or "lbvh" / "lbvh-treelet" (on the GPU,
+Builders: "binned" / "thesis" (CPU, rtbench.core.bvh) or "lbvh" / "lbvh-treelet" (on the GPU,
 tracers/cuda/lbvh.py), from ``FastBackend(builder=...)`` or ``prepare(..., builder=...)``.
 
 Timings: Prepared.timings build_ms (CPU builder, or the GPU LBVH), upload_ms (upload plus the
@@ -25,9 +25,9 @@ import time
 
 import numpy as np
 
-from harness import bvh as bvhmod
-from harness.bvh.flatten import to_node64
-from harness.bvh.layout import NODE64
+from rtbench.core import bvh as bvhmod
+from rtbench.core.bvh.flatten import to_node64
+from rtbench.core.bvh.layout import NODE64
 
 # fast.cu struct Node4, 112 bytes: the four children's boxes as lo/hi vectors per axis, then the
 # four child references (>= 0 inner node, < 0 ~first triangle of a leaf).
@@ -37,9 +37,9 @@ assert NODE4.itemsize == 112
 # fast.cu struct Node8, 224 bytes: the same with eight slots (three binary levels in one node).
 NODE8 = np.dtype([(f, "<f4", (8,)) for f in ("lox", "hix", "loy", "hiy", "loz", "hiz")] + [("child", "<i4", (8,))])
 assert NODE8.itemsize == 224
-from harness.camera import AMBIENT, BACKGROUND, check_resolution
-from harness.errors import RtbenchError
-from harness.refine import check_step
+from rtbench.core.camera import AMBIENT, BACKGROUND, check_resolution
+from rtbench.core.errors import RtbenchError
+from rtbench.core.refine import check_step
 
 from ..base import Backend, Frame, Hits, Prepared
 from . import GATE_CYCLES, alloc, device_info, load_module, row_range, timed, to_device, upload_rays
@@ -280,7 +280,7 @@ class FastBackend(Backend):
         return Prepared(scene, data, {"build_ms": build_ms, "upload_ms": upload_ms}, stats)
 
     def _node64(self, nodes32):
-        """NODE64 on the device, as harness.bvh.flatten.to_node64 computes it on the host."""
+        """NODE64 on the device, as rtbench.core.bvh.flatten.to_node64 computes it on the host."""
         import cupy
 
         n = int(nodes32.shape[0])
@@ -403,7 +403,7 @@ class FastBackend(Backend):
                        compact: bool | None = None) -> dict:
         """Coarse to fine on the GPU (fast.cu refine_coarse, then refine_fine; compact: the pixels
         left to trace queued by refine_mark and traced densely by refine_trace), as
-        harness.refine.render_refined does on the host: {'image', 'primary_rays', 'shadow_rays',
+        rtbench.core.refine.render_refined does on the host: {'image', 'primary_rays', 'shadow_rays',
         'frame_ms' (every pass, CUDA events behind the gate), 'wall_ms'}."""
         import cupy
 

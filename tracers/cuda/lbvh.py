@@ -2,7 +2,7 @@
 
 ``build_device`` runs the whole build on device arrays and returns BVH_NODE records (children
 adjacent, parents before children, level order) and the leaf order, ready for any traversal.
-``build_lbvh`` wraps it as a :class:`harness.bvh.BVH` on the host. ``reference`` is the same
+``build_lbvh`` wraps it as a :class:`rtbench.core.bvh.BVH` on the host. ``reference`` is the same
 algorithm in numpy, step for step in the same float32 arithmetic, so tests can check the GPU's
 tree node for node and the Morton code / Karras split logic is testable without a GPU.
 """
@@ -13,10 +13,10 @@ import time
 
 import numpy as np
 
-from harness.bvh import BVH
-from harness.bvh.flatten import leaf_triangles
-from harness.bvh.layout import BVH_NODE, MAX_DEPTH
-from harness.errors import RtbenchError
+from rtbench.core.bvh import BVH
+from rtbench.core.bvh.flatten import leaf_triangles
+from rtbench.core.bvh.layout import BVH_NODE, MAX_DEPTH
+from rtbench.core.errors import RtbenchError
 
 F32 = np.float32
 MAX_LEAF = 4  # as the binned builder
@@ -148,9 +148,9 @@ def _build_device(tri3, max_leaf, treelet):
 
 
 def stats(out: dict) -> dict:
-    """harness.bvh.stats.bvh_stats of a build_device result, vectorised: the level order gives
+    """rtbench.core.bvh.stats.bvh_stats of a build_device result, vectorised: the level order gives
     every node's depth (bvh_stats walks the nodes in Python, too slow for millions)."""
-    from harness.bvh.stats import sah_cost
+    from rtbench.core.bvh.stats import sah_cost
 
     nodes = to_host_nodes(out["nodes"])
     depth = np.repeat(np.arange(len(out["level_sizes"])), out["level_sizes"])

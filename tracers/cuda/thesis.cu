@@ -13,13 +13,13 @@
 // build has no counters at all.
 #include "common.cuh"
 
-struct ThesisNodeBounds {  // harness.bvh.layout.THESIS_BOUNDS, 48 bytes
+struct ThesisNodeBounds {  // rtbench.core.bvh.layout.THESIS_BOUNDS, 48 bytes
     float4 bmin;
     float4 bmax;
     float4 center;
 };
 
-// int4 info (harness.bvh.layout.THESIS_INFO): x = is_leaf, y = left child | first index,
+// int4 info (rtbench.core.bvh.layout.THESIS_INFO): x = is_leaf, y = left child | first index,
 // z = right child | triangle count.
 
 #define RT_INF __int_as_float(0x7f800000)

@@ -22,10 +22,10 @@ import time
 
 import numpy as np
 
-from harness import bvh as bvhmod
-from harness.bvh.flatten import to_thesis
-from harness.camera import AMBIENT, BACKGROUND, check_resolution
-from harness.errors import RtbenchError
+from rtbench.core import bvh as bvhmod
+from rtbench.core.bvh.flatten import to_thesis
+from rtbench.core.camera import AMBIENT, BACKGROUND, check_resolution
+from rtbench.core.errors import RtbenchError
 
 from ..base import Backend, Frame, Hits, Prepared
 from . import alloc, device_info, gate, load_module, row_range, timed, to_device, upload_rays

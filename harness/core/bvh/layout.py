@@ -1,6 +1,6 @@
 """BVH node layouts: each defined once here as a numpy dtype, mirrored exactly by a CUDA struct.
 
-Builders produce a :class:`harness.bvh.tree.BuildTree`; :func:`harness.bvh.flatten.flatten`
+Builders produce a :class:`rtbench.core.bvh.tree.BuildTree`; :func:`rtbench.core.bvh.flatten.flatten`
 turns it into the traversal array ``BVH_NODE``; the other layouts are derived from that array.
 """
 

@@ -136,7 +136,7 @@ def _smooth(grid, cls, a, gw, tol):
 
 def host_refined(backend, prep, camera, width: int, height: int, step: int = 4, tol: int = TOL) -> dict:
     """Coarse to fine on any backend, through its trace and occluded: the coarse pass's rays
-    traced and shaded (harness.shading), _fill, then the pending pixels' rays."""
+    traced and shaded (rtbench.core.shading), _fill, then the pending pixels' rays."""
     width, height = check_resolution(width, height)
     step = check_step(width, height, step)
     t0 = time.perf_counter()

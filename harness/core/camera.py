@@ -51,7 +51,7 @@ def check_resolution(width, height) -> tuple[int, int]:
 
 
 # Peak host bytes per pixel of a frame (rays, hits, shadow rays, image; the numpy path of
-# harness.shading is the largest): refuse up front rather than die half-way, or be OOM-killed.
+# rtbench.core.shading is the largest): refuse up front rather than die half-way, or be OOM-killed.
 HOST_BYTES_PER_PIXEL = 256
 
 
