@@ -297,10 +297,11 @@ def run_runner_cells(todo, out, progress, models_dir=None, builder="binned", sch
     out = Path(out)
     # Submitted grouped by scene, then backend, as the one-process runner runs them: a worker
     # that takes consecutive cells of one scene loads and prepares it once.
+    # With rounds, a round's cells all go before the next round's (the round-major order kept).
     first = {}
     for c in todo:
         first.setdefault(c.scene, len(first))
-    todo = sorted(todo, key=lambda c: (first[c.scene], tracers.names().index(c.backend)))
+    todo = sorted(todo, key=lambda c: (getattr(c, "round", 0), first[c.scene], tracers.names().index(c.backend)))
     gpu = any(tracers.REGISTRY[c.backend][0].startswith(("rtbench.tracers.cuda", "rtbench.tracers.warp", "rtbench.tracers.optix"))
               for c in todo)
     failures = []

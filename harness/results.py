@@ -37,12 +37,12 @@ os.umask(_UMASK)
 
 CELL_KEYS = ["experiment", "backend", "scene", "width", "height", "block"]
 SAMPLE_COLUMNS = [
-    "experiment", "backend", "kind", "scene", "triangles", "width", "height", "block", "repeat",
+    "experiment", "backend", "kind", "scene", "triangles", "width", "height", "block", "round", "repeat",
     "frame_ms", "gpu_ms", "build_ms", "upload_ms", "download_ms", "end_to_end_ms", "rays",
     "nodes_visited", "tris_tested", "hits", "shadow_rays", "rays_per_s", "fps",
 ]
 SUMMARY_COLUMNS = CELL_KEYS + [
-    "triangles", "n", "frame_ms_median", "frame_ms_q1", "frame_ms_q3", "frame_ms_min", "frame_ms_max",
+    "triangles", "n", "rounds", "round_spread_pct", "frame_ms_median", "frame_ms_q1", "frame_ms_q3", "frame_ms_min", "frame_ms_max",
     "spread_pct", "fps", "rays_per_s", "rays_median", "end_to_end_ms_median", "build_ms",
     "nodes_visited_median", "tris_tested_median", "hits_median",
 ]
@@ -187,7 +187,8 @@ def new_metadata(argv, experiments, backends, skipped, quick, repeats) -> dict:
 # ---------------------------------------------------------------- loading a run
 
 def cell_frames(run) -> dict[str, pd.DataFrame]:
-    """Every table the cells wrote ("samples", "regression", ...) as one DataFrame each."""
+    """Every table the cells wrote ("samples", "regression", ...) as one DataFrame each; every row
+    carries its cell's ``round`` (0 for runs made before rounds)."""
     tables: dict[str, list] = {}
     cells = Path(run) / "cells"
     for f in sorted(cells.glob("*.json")) if cells.is_dir() else []:
@@ -195,8 +196,9 @@ def cell_frames(run) -> dict[str, pd.DataFrame]:
             c = json.loads(f.read_text(encoding="utf-8"))
         except json.JSONDecodeError:
             continue  # cannot happen with atomic writes; never trust it anyway
+        rnd = int((c.get("cell") or {}).get("round", 0) or 0)
         for name, rows in c.get("tables", {}).items():
-            tables.setdefault(name, []).extend(rows)
+            tables.setdefault(name, []).extend({**r, "round": r.get("round", rnd)} for r in rows)
     return {k: pd.DataFrame(v) for k, v in tables.items()}
 
 
@@ -206,6 +208,8 @@ def load_samples(run) -> pd.DataFrame:
         raise RtbenchError(f"{run}: no samples.csv (is it a run folder? 'rtbench run ... --out {run}')")
     df = pd.read_csv(p, dtype={"block": str})
     df["block"] = df["block"].fillna("")
+    if "round" not in df.columns:  # a run made before rounds: one round
+        df["round"] = 0
     return df
 
 
@@ -222,13 +226,20 @@ def load_run(run) -> dict:
 # ---------------------------------------------------------------- summaries and tables
 
 def summarize(samples: pd.DataFrame) -> pd.DataFrame:
-    """Median and spread of each cell (IQR, min, max) over its repeats."""
+    """Median and spread of each cell (IQR, min, max) over its repeats, all rounds pooled; with
+    rounds, ``round_spread_pct`` is the range of the rounds' medians over the median."""
     if samples.empty:
         return pd.DataFrame(columns=SUMMARY_COLUMNS)
+    if "round" not in samples.columns:
+        samples = samples.assign(round=0)
     g = samples.groupby(CELL_KEYS + ["triangles"], sort=False, dropna=False)
     ms = g["frame_ms"]
+    per_round = samples.groupby(CELL_KEYS + ["triangles", "round"], sort=False, dropna=False)["frame_ms"].median()
+    rg = per_round.groupby(level=list(range(len(CELL_KEYS) + 1)), sort=False, dropna=False)
     out = pd.DataFrame({
         "n": ms.count(),
+        "rounds": g["round"].nunique(),
+        "round_spread_pct": 100 * (rg.max() - rg.min()) / ms.median(),
         "frame_ms_median": ms.median(),
         "frame_ms_q1": ms.quantile(0.25),
         "frame_ms_q3": ms.quantile(0.75),
@@ -360,7 +371,8 @@ def write_tables(run) -> dict[str, Path]:
             samples[c] = np.nan
     samples = samples[SAMPLE_COLUMNS + [c for c in samples.columns if c not in SAMPLE_COLUMNS]]
     samples["block"] = samples["block"].fillna("").astype(str)
-    samples = samples.sort_values(CELL_KEYS + ["repeat"], kind="stable").reset_index(drop=True)
+    samples["round"] = samples["round"].fillna(0).astype(int)
+    samples = samples.sort_values(CELL_KEYS + ["round", "repeat"], kind="stable").reset_index(drop=True)
     written["samples"] = write_csv(run / "samples.csv", samples)
     summary = summarize(samples)
     written["summary"] = write_csv(run / "summary.csv", summary)

@@ -17,7 +17,7 @@ import os
 import re
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from rtbench import experiments as exps
@@ -39,16 +39,19 @@ class Cell:
     repeats: int = 5
     warmup: int = 1
     render: bool = False  # keep the frame as a PNG (Figures 5.2/5.3)
+    round: int = 0  # --rounds K: the cell's K measurements are rounds 0 .. K-1, one cells/ file each
 
     @property
     def key(self) -> str:
         parts = [self.experiment, self.backend, self.scene, f"{self.width}x{self.height}", self.block or "-"]
+        parts += [f"round{self.round}"] if self.round else []  # round 0 keeps the key runs had before rounds
         return "__".join(re.sub(r"[^A-Za-z0-9.+-]", "_", p) for p in parts)
 
     @property
     def label(self) -> str:
         b = f" block {self.block}" if self.block else ""
-        return f"{self.experiment}: {self.backend} {self.scene} {self.width}x{self.height}{b}"
+        r = f" (round {self.round + 1})" if self.round else ""
+        return f"{self.experiment}: {self.backend} {self.scene} {self.width}x{self.height}{b}{r}"
 
     @property
     def cost(self) -> float:
@@ -207,8 +210,15 @@ def _scenes(spec: dict, models_dir) -> list[str]:
     return out
 
 
-def plan(names, backends, quick=False, repeats=None, models_dir=None):
-    """(cells, notes): every cell of the experiments for the usable backends, and why some are not run."""
+# Kinds that check or profile rather than time: measured in the first round only.
+ONCE_KINDS = {"regression", "profile"}
+
+
+def plan(names, backends, quick=False, repeats=None, models_dir=None, rounds=1):
+    """(cells, notes): every cell of the experiments for the usable backends, and why some are not run.
+    ``rounds`` K > 1: every timed cell K times, round-major (all cells, then all again), so that
+    between-round variance (drift, another process, a throttled spell) is measured, not only the
+    back-to-back frames of one cell."""
     cells, notes = [], []
     for spec in exps.expand(names, quick):
         kind = spec.get("kind")
@@ -239,10 +249,11 @@ def plan(names, backends, quick=False, repeats=None, models_dir=None):
                         cells.append(Cell(spec["name"], kind, b, scene, w, h, blk,
                                           int(repeats or spec.get("repeats", 5)), int(spec.get("warmup", 1)),
                                           (w, h) in renders))
+    cells = [replace(c, round=r) for r in range(rounds) for c in cells if r == 0 or c.kind not in ONCE_KINDS]
     return cells, notes
 
 
-def prepare_run(names, backends, quick=False, repeats=None, models_dir=None, builder="binned"):
+def prepare_run(names, backends, quick=False, repeats=None, models_dir=None, builder="binned", rounds=1):
     """What a run (or its --dry-run) checks before anything is measured: the builder, the backends,
     every experiment's cells. Returns (usable, skipped, cells, notes)."""
     from .core.bvh import BUILDERS
@@ -253,7 +264,9 @@ def prepare_run(names, backends, quick=False, repeats=None, models_dir=None, bui
     if not usable:
         raise RtbenchError("no backend can run here: " + "; ".join(f"{n}: {w}" for n, w in skipped.items())
                            if skipped else "no backend named (--backends is empty)")
-    cells, notes = plan(names, usable, quick, repeats, models_dir)
+    if int(rounds) < 1:
+        raise RtbenchError(f"--rounds must be 1 or more, got {rounds}")
+    cells, notes = plan(names, usable, quick, repeats, models_dir, int(rounds))
     return usable, skipped, cells, notes
 
 
@@ -378,7 +391,7 @@ def _free_gpu():
 
 
 def run(names, out, backends=None, quick=False, repeats=None, models_dir=None, argv=None,
-        stream=None, builder="binned", scheduler=None, workers=None) -> dict:
+        stream=None, builder="binned", scheduler=None, workers=None, rounds=1) -> dict:
     """Run the experiments into ``out``; returns {"cells", "ran", "kept", "failures", "regression_failures", "notes"}.
     ``scheduler``: run the cells as Dask tasks instead ("local" or a scheduler's address;
     rtbench.distributed), written here as they finish, resumable the same way."""
@@ -387,7 +400,7 @@ def run(names, out, backends=None, quick=False, repeats=None, models_dir=None, a
 
     from rtbench import tracers
     out = Path(out)
-    usable, skipped, cells, notes = prepare_run(names, backends, quick, repeats, models_dir, builder)
+    usable, skipped, cells, notes = prepare_run(names, backends, quick, repeats, models_dir, builder, rounds)
     if out.exists() and not out.is_dir():
         raise RtbenchError(f"{out}: exists and is not a folder")
     try:
@@ -412,6 +425,8 @@ def run(names, out, backends=None, quick=False, repeats=None, models_dir=None, a
         else:
             meta = results.new_metadata(argv, list(names), usable, skipped, quick, repeats)
         meta["invocations"].append({"command": " ".join(argv), "start": results.now(), "load_start": _load()})
+        # resuming with more rounds adds rounds; the cells of every round done stay in the tables
+        meta["rounds"] = max(int(meta.get("rounds", 1)), int(rounds))
         meta["notes"] = sorted(set(meta.get("notes", [])) | set(notes))
         meta["failures"] = []
         meta["end"] = None
@@ -429,9 +444,9 @@ def run(names, out, backends=None, quick=False, repeats=None, models_dir=None, a
         kept = len(cells) - len(todo)
         if kept:
             stream.write(f"resuming {out}: {kept} of {len(cells)} cells already done\n")
-        by_scene: dict[str, list[Cell]] = {}
+        by_scene: dict[tuple, list[Cell]] = {}  # (round, scene): a round's scenes before the next round's
         for c in todo:
-            by_scene.setdefault(c.scene, []).append(c)
+            by_scene.setdefault((c.round, c.scene), []).append(c)
         prog = Progress(todo, stream)
         live, refs, memo = {}, {}, {}
         failures = []
@@ -443,7 +458,7 @@ def run(names, out, backends=None, quick=False, repeats=None, models_dir=None, a
                                                               scheduler=scheduler, workers=workers)
                 meta["dask"] = info
                 by_scene = {}  # done
-            for spec, group in by_scene.items():
+            for (_round, spec), group in by_scene.items():
                 prog.show(f"loading {spec}")
                 try:
                     scene = load_scene(spec, models_dir)

@@ -302,3 +302,41 @@ def test_sigkill_at_random_moments_never_corrupts_and_resume_completes(tmp_path)
     meta = json.loads((out / "metadata.json").read_text())
     assert meta["end"]
     assert done_before <= len(cells)
+
+
+def test_rounds_interleave_every_cell_and_resume_per_round(tmp_path, monkeypatch):
+    exp = tiny(tmp_path)
+    cells, _ = runner.plan([exp], ["numba"], quick=True, rounds=3)
+    base = [c.key for c in cells if c.round == 0]
+    assert len(cells) == 3 * len(base) and len({c.key for c in cells}) == len(cells)
+    # round-major: all cells, then all again
+    assert [c.round for c in cells] == sorted(c.round for c in cells)
+    assert [c.key for c in cells[len(base):2 * len(base)]] == [k + "__round1" for k in base]
+    # a check (regression) is measured once, whatever the rounds
+    reg, _ = runner.plan(["embree-regression"], ["embree", "numba"], quick=True, rounds=3)
+    assert {c.round for c in reg} == {0}
+    order = []
+    real = runner.KINDS["fps"]
+
+    def spy(ctx):
+        order.append((ctx.cell.round, ctx.cell.scene))
+        return real(ctx)
+
+    monkeypatch.setitem(runner.KINDS, "fps", spy)
+    out = tmp_path / "run"
+    s = runner.run([exp], out, backends="numba", quick=True, rounds=2, stream=io.StringIO())
+    assert s["ran"] == 8 and [r for r, _ in order] == [0] * 4 + [1] * 4
+    df = pd.read_csv(out / "samples.csv")
+    assert sorted(df["round"].unique()) == [0, 1] and len(df) == 8
+    summ = pd.read_csv(out / "summary.csv")
+    assert (summ.rounds == 2).all() and (summ.n == 2).all() and summ.round_spread_pct.notna().all()
+    assert json.loads((out / "metadata.json").read_text())["rounds"] == 2
+    # resume per round: a lost round-1 cell alone runs again; more rounds add rounds
+    (out / "cells" / f"{cells[len(base)].key}.json").unlink()
+    s = runner.run([exp], out, backends="numba", quick=True, rounds=2, stream=io.StringIO())
+    assert (s["kept"], s["ran"]) == (7, 1)
+    s = runner.run([exp], out, backends="numba", quick=True, rounds=3, stream=io.StringIO())
+    assert (s["kept"], s["ran"]) == (8, 4)
+    assert sorted(pd.read_csv(out / "samples.csv")["round"].unique()) == [0, 1, 2]
+    with pytest.raises(RtbenchError, match="--rounds"):
+        runner.prepare_run([exp], "numba", rounds=0)

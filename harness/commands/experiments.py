@@ -16,7 +16,7 @@ def cmd_run(args):
     out = args.out or str(Path("results") / "-".join(Path(e).stem for e in args.experiments))
     s = runner.run(args.experiments, out, backends=args.backends, quick=args.quick, repeats=args.repeats,
                    models_dir=args.models, argv=["rtbench", *sys.argv[1:]], builder=args.builder,
-                   scheduler=args.scheduler, workers=args.workers)
+                   scheduler=args.scheduler, workers=args.workers, rounds=args.rounds)
     print(f"{out}: {s['ran']} cells measured, {s['kept']} kept from before, {len(s['failures'])} failed, "
           f"{len(s['regression_failures'])} below the Embree thresholds")
     runner.check(s)
@@ -30,7 +30,7 @@ def _dry_run(args):
     from .. import runner
 
     usable, skipped, cells, notes = runner.prepare_run(args.experiments, args.backends, args.quick, args.repeats,
-                                                       args.models, args.builder)
+                                                       args.models, args.builder, args.rounds)
     for n, why in skipped.items():
         print(f"skipped backend {n}: {why}")
     for n in notes:
@@ -89,6 +89,9 @@ def register(sub):
     p.add_argument("--out", default=None, help="results folder (default results/EXPERIMENTS); re-running resumes")
     p.add_argument("--quick", action="store_true", help="the small variant of each experiment (CI, CPU-only machines)")
     p.add_argument("--repeats", type=positive_int, default=None, help="timed frames per cell (overrides the experiment's)")
+    p.add_argument("--rounds", type=positive_int, default=1,
+                   help="measure every timed cell K times, all cells then all again (between-round spread "
+                        "for compare-runs; a resumed run can add rounds)")
     p.add_argument("--models", type=models_folder, default=None,
                    help="folder holding the models (else $RTBENCH_MODELS, else the cache)")
     p.add_argument("--builder", default="binned", help="BVH builder: binned or thesis")
