@@ -53,15 +53,20 @@ def main(argv=None) -> int:
         print("rtbench: error: out of host memory", file=sys.stderr)
         return 2
     except Exception as e:  # a GPU library's error (a failed kernel launch, a lost device): one line
-        if not type(e).__module__.startswith(GPU_ERROR_MODULES):
+        if not _device_error(e):
             raise
         print(f"rtbench: error: GPU failure ({type(e).__name__}): {str(e).strip().splitlines()[0][:300]}",
               file=sys.stderr)
         return 3
 
 
-# Modules whose exceptions mean the GPU or its driver failed under us (cupy, Warp, Dr.Jit).
-GPU_ERROR_MODULES = ("cupy", "cupy_backends", "warp", "drjit", "mitsuba")
+def _device_error(e: Exception) -> bool:
+    """Whether ``e`` comes from a module that a backend used in this process declares as its
+    device's (Backend.error_modules: cupy, Warp, Dr.Jit): the GPU or its driver failed under us."""
+    from rtbench import tracers
+
+    mod = type(e).__module__ or ""
+    return any(mod == m or mod.startswith(m + ".") for m in tracers.error_modules())
 
 
 if __name__ == "__main__":

@@ -302,8 +302,7 @@ def run_runner_cells(todo, out, progress, models_dir=None, builder="binned", sch
     for c in todo:
         first.setdefault(c.scene, len(first))
     todo = sorted(todo, key=lambda c: (getattr(c, "round", 0), first[c.scene], tracers.names().index(c.backend)))
-    gpu = any(tracers.REGISTRY[c.backend][0].startswith(("rtbench.tracers.cuda", "rtbench.tracers.warp", "rtbench.tracers.optix"))
-              for c in todo)
+    gpu = any(tracers.declared(c.backend, "kind") == "gpu" for c in todo)
     failures = []
     backend_info = {}
 
@@ -356,7 +355,7 @@ def render_cell(cell: dict) -> dict:
     scene = load_scene(cell["scene"], cell.get("models"))
     b = tracers.get(cell["backend"])
     try:
-        prep = b.prepare(scene, bvh=None if b.name == "embree" else build(scene, cell.get("builder", "binned")))
+        prep = b.prepare(scene, bvh=None if b.own_bvh else build(scene, cell.get("builder", "binned")))
         w, h = int(cell["width"]), int(cell["height"])
         cam = frame(scene, w, h)
         b.render(prep, cam, w, h)  # warm-up (JIT, module load)

@@ -32,8 +32,6 @@ SLAB_FLOPS = 13
 MT_FLOPS = 59
 MT_FLOPS_EARLY_OUT = 32
 
-GPU_BACKENDS = ("cuda", "warp", "optix")
-
 
 def brute_force_tests(pixels: int, hits: int, triangles: int) -> int:
     """Every primary ray against every triangle, then every hit's shadow ray against every triangle."""
@@ -51,8 +49,9 @@ def bvh_flops(nodes_visited: float, tris_tested: float) -> float:
     return nodes_visited * SLAB_FLOPS + tris_tested * MT_FLOPS
 
 
-def budget(summary: pd.DataFrame, gpu: dict | None = None) -> pd.DataFrame:
-    """The FLOP budget table from a run's summary (experiment 'flop-budget')."""
+def budget(summary: pd.DataFrame, gpu: dict | None = None, gpu_backends=()) -> pd.DataFrame:
+    """The FLOP budget table from a run's summary (experiment 'flop-budget'); ``gpu_backends``:
+    the backends that ran on the GPU (samples.csv's kind), measured against the GPU's bound."""
     s = summary[summary.experiment == "flop-budget"] if len(summary) else summary
     if s.empty:
         return pd.DataFrame()
@@ -89,7 +88,7 @@ def budget(summary: pd.DataFrame, gpu: dict | None = None) -> pd.DataFrame:
                          "source": f"bound: {r.nodes_visited_median / r.rays_median:.1f} nodes and "
                                    f"{r.tris_tested_median / r.rays_median:.1f} triangles a ray"})
     for r in s.itertuples():
-        on_gpu = r.backend.startswith(GPU_BACKENDS)
+        on_gpu = r.backend in set(gpu_backends)
         dev = devices[-1][0] if (on_gpu and len(devices) > 1) else THESIS_GPU
         b = bounds.get((r.backend, dev), bounds.get(("*", dev)))
         where = "" if on_gpu else "; a CPU backend, its fraction is of the GTX 1060's bound"

@@ -27,7 +27,6 @@ from .core.errors import RtbenchError
 from rtbench.tracers.base import Frame
 
 ROW_ALIGN = 16  # the thesis's 16x16 blocks: a band boundary never cuts a block row
-CUDA_BACKENDS = ("cuda", "cuda-thesis")
 BALANCE = ("static", "adaptive")
 
 
@@ -128,9 +127,9 @@ class SplitRenderer:
     """A scene prepared on N devices; ``render`` gives one assembled SplitFrame.
 
     ``fake=True`` runs a CPU backend as N pretend devices (tests); otherwise the backend must be
-    one of the CUDA backends and N at most the GPUs here. ``bands_per_device`` > 1 cuts the
-    frame finer for load balance. ``options`` are set on each device's backend instance where it
-    has the attribute (e.g. ``{"count": False}``: no counting launch in timed frames).
+    one that declares ``split_gpus`` and N at most the GPUs here. ``bands_per_device`` > 1 cuts the
+    frame finer for load balance. ``options`` go to each device's backend instance through
+    ``Backend.set_options`` (e.g. ``{"count": False}``: no counting launch in timed frames).
     ``concurrent`` (default: real GPUs yes, fake devices no) runs the devices in threads; fake
     devices of a backend that is safe in threads (Embree) can test that path on a CPU.
     ``balance="adaptive"`` cuts each frame from the previous frame's band times (of the same
@@ -149,9 +148,7 @@ class SplitRenderer:
             raise RtbenchError(f"bands per device must be at least 1, got {bands_per_device}")
         self.fake = fake
         if not fake:
-            if backend not in CUDA_BACKENDS:
-                raise RtbenchError(f"--gpus splits frames for the CUDA backends ({', '.join(CUDA_BACKENDS)}), "
-                                   f"not '{backend}'")
+            _check_splits(backend)
             have = gpu_count()
             if n_devices > have:
                 raise RtbenchError(f"{n_devices} GPU(s) asked for, {have} here")
@@ -163,16 +160,15 @@ class SplitRenderer:
         self._cost: dict = {}  # (width, height, bands) -> per-row cost estimate (ms), for "adaptive"
         self.scene = scene
         # One host BVH, uploaded to every device: every copy is the same tree.
-        self.bvh = bvh if bvh is not None else (None if backend == "embree" else build(scene, builder))
+        own = tracers.declared(backend, "own_bvh", False)
+        self.bvh = bvh if bvh is not None else (None if own else build(scene, builder))
         self.backends, self.preps, self.prepare_timings = [], [], []
         try:
             for i in range(n_devices):
                 with _device_context(fake, i):
                     b = tracers.get(backend)
                     self.backends.append(b)
-                    for k, v in (options or {}).items():
-                        if hasattr(b, k):
-                            setattr(b, k, v)
+                    b.set_options(**(options or {}))
                     p = b.prepare(scene, bvh=self.bvh, builder=builder)
                 self.preps.append(p)
                 self.prepare_timings.append(dict(p.timings))
@@ -288,7 +284,7 @@ def speedup(one_ms: float, n_ms: float) -> float | None:
 def add_gpus_arg(p) -> None:
     """The ``--gpus N|all`` option of the verbs that render (thin-CLI helper)."""
     p.add_argument("--gpus", default=None, metavar="N|all",
-                   help="split each frame across N GPUs (or all), CUDA backends only")
+                   help="split each frame across N GPUs (or all), for the backends that can (the CUDA ones)")
     p.add_argument("--bands-per-gpu", type=int, default=1, help="row bands per GPU (finer = better balance)")
     p.add_argument("--balance", default="static", choices=BALANCE,
                    help="bands of equal height, or of equal cost from the previous frame's times")
@@ -298,6 +294,20 @@ def resolve(backend: str, spec) -> int:
     """``--gpus`` for ``backend`` -> a device count (1 when not given)."""
     if spec is None:
         return 1
-    if backend not in CUDA_BACKENDS:
-        raise RtbenchError(f"--gpus is for the CUDA backends ({', '.join(CUDA_BACKENDS)}), not '{backend}'")
+    _check_splits(backend)
     return parse_gpus(spec, gpu_count())
+
+
+def split_backends() -> list[str]:
+    """The backends that declare ``split_gpus`` (whether or not they can run here)."""
+    from rtbench import tracers
+
+    return [n for n in tracers.names() if tracers.declared(n, "split_gpus", False)]
+
+
+def _check_splits(backend: str) -> None:
+    from rtbench import tracers
+
+    if not tracers.backend_class(backend).split_gpus:
+        raise RtbenchError(f"--gpus splits frames for the backends that can ({', '.join(split_backends())}), "
+                           f"not '{backend}'")

@@ -26,8 +26,6 @@ from . import results  # noqa: E402
 from .core.refine import TIMING_NAMES  # noqa: E402
 
 DPI = 110
-# The thesis's renders are CUDA renders: show the closest backend's.
-RENDER_PREFERENCE = ("cuda-thesis", "cuda", "optix", "warp", "numba", "embree")
 
 
 def _save(fig, path: Path) -> Path:
@@ -90,11 +88,19 @@ def fig_5_4(summary: pd.DataFrame, thesis: pd.DataFrame | None, path: Path) -> P
 
 
 def render_backend(run: Path) -> str | None:
+    """The thesis's renders are CUDA renders: show the closest backend's, by what each declares
+    (a GPU backend first, then one tracing rtbench's own BVH, then registry order)."""
+    from rtbench import tracers
+
     have = {p.name.split("__")[0] for p in (run / "renders").glob("*.png")}
-    for b in RENDER_PREFERENCE:
-        if b in have:
-            return b
-    return sorted(have)[0] if have else None
+    known = tracers.names()
+
+    def rank(b):
+        if b not in known:  # a backend not installed here: last
+            return (True, True, len(known), b)
+        return (tracers.declared(b, "kind") != "gpu", tracers.declared(b, "own_bvh", True), known.index(b), b)
+
+    return min(have, key=rank) if have else None
 
 
 def fig_renders(run: Path, scene: str, number: str, path: Path) -> Path | None:
@@ -210,7 +216,9 @@ def fig_refine(rf: pd.DataFrame, path: Path) -> Path | None:
     if rf is None or rf.empty or not need <= set(rf.columns):
         return None
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
-    shown = "embree" if "embree" in set(rf.backend) else sorted(rf.backend.unique())[0]
+    from rtbench.tracers import REFERENCE
+
+    shown = REFERENCE if REFERENCE in set(rf.backend) else sorted(rf.backend.unique())[0]
     for i, ((sc, w, h), d) in enumerate(rf[rf.backend == shown].groupby(["scene", "width", "height"])):
         d = d.sort_values("step")
         axes[0].plot(d.ray_fraction, d.psnr_db, color=f"C{i % 10}", marker="o", ms=4, label=f"{sc} {w}x{h}")

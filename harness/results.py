@@ -397,7 +397,8 @@ def write_tables(run) -> dict[str, Path]:
         from . import flops
 
         meta = read_json(run / "metadata.json") if (run / "metadata.json").is_file() else {}
-        fb = flops.budget(summary, (meta.get("machine") or {}).get("gpu"))
+        fb = flops.budget(summary, (meta.get("machine") or {}).get("gpu"),
+                          gpu_backends=set(samples.backend[samples.kind == "gpu"]))
         if not fb.empty:
             written["flop_budget"] = write_csv(run / "flop_budget.csv", fb)
     return written

@@ -24,7 +24,7 @@ from rtbench import experiments as exps
 from . import plots, results
 from .core.errors import AgreementError, RtbenchError
 
-REFERENCE = "embree"
+from rtbench.tracers import REFERENCE  # the default reference: a setting, not a behaviour
 
 
 @dataclass
@@ -74,7 +74,7 @@ class Context:
 
     def prepared(self):
         if self.backend.name not in self._prep:
-            bvh = None if self.backend.name == REFERENCE else self.bvh
+            bvh = None if self.backend.own_bvh else self.bvh
             self._prep.clear()  # one backend's copy of the scene at a time
             _free_gpu()
             self._prep[self.backend.name] = self.backend.prepare(self.scene, bvh=bvh)
@@ -123,7 +123,7 @@ def kind_fps(ctx: Context) -> dict:
     c, b = ctx.cell, ctx.backend
     old_block = getattr(b, "block", None)
     if c.block:
-        if not hasattr(b, "block"):
+        if not b.block_shape:
             raise RtbenchError(f"backend '{b.name}' has no settable block shape")
         bx, by = (int(x) for x in c.block.split("x"))
         b.block = (bx, by)
@@ -462,7 +462,8 @@ def run(names, out, backends=None, quick=False, repeats=None, models_dir=None, a
                 prog.show(f"loading {spec}")
                 try:
                     scene = load_scene(spec, models_dir)
-                    bvh = build(scene, builder) if any(c.backend != REFERENCE for c in group) else None
+                    bvh = (build(scene, builder) if any(not tracers.declared(c.backend, "own_bvh", False) for c in group)
+                           else None)
                 except Exception as e:  # noqa: BLE001  one scene that cannot load must not end the run
                     for c in group:
                         failures.append({"cell": c.label, "error": _why(e)})

@@ -38,7 +38,13 @@ if str(ROOT) not in sys.path:  # run as a plain script from a checkout
     sys.path.insert(0, str(ROOT))
 
 CU_DIR = ROOT / "tracers" / "cuda"
-GPU_BACKENDS = ("cuda-thesis", "cuda")
+
+
+def own_gpu_backends() -> list[str]:
+    """rtbench's own GPU kernels (tracers/cuda): the GPU backends that trace rtbench's BVH."""
+    from rtbench import tracers
+
+    return [n for n in tracers.names() if tracers.declared(n, "kind") == "gpu" and not tracers.declared(n, "own_bvh", True)]
 SCENES = ("sphere", "cow", "stanford-bunny", "plane:32768")
 RESOLUTIONS = ((640, 480), (1920, 1080))
 LARGE = "plane:8000000"
@@ -150,7 +156,7 @@ def compare_checks(names, scenes, resolutions, models) -> list[dict]:
     from rtbench.core import compare, shading
     from rtbench.core.camera import frame
 
-    ref = tracers.get("embree")
+    ref = tracers.get(tracers.REFERENCE)
     numba = tracers.get("numba")
     rows, built, numba_img = [], {}, {}
     for name in names:
@@ -193,9 +199,7 @@ def timings(names, scenes, resolutions, models, frames: int) -> list[dict]:
     rows = []
     for name in names:
         b = tracers.get(name)
-        had_count = getattr(b, "count", None)
-        if had_count is not None:
-            b.count = False  # no counting launch inside the timing loop
+        had_count = b.set_options(count=False)  # no counting launch inside the timing loop
         for spec in scenes:
             row = {"backend": name, "scene": spec}
             try:
@@ -217,8 +221,7 @@ def timings(names, scenes, resolutions, models, frames: int) -> list[dict]:
                 row["error"] = f"{type(e).__name__}: {str(e)[:300]}"
             rows.append(row)
             print(f"timing  {name:<12} {spec:<15} {json.dumps({k: v for k, v in row.items() if 'x' in k})[:200]}", flush=True)
-        if had_count is not None:
-            b.count = had_count
+        b.set_options(**had_count)
         b.close()
     return rows
 
@@ -228,11 +231,12 @@ def kernel_attributes(names) -> dict:
     out = {}
     for name in names:
         b = tracers.get(name)
-        if hasattr(b, "kernel_attributes"):
-            try:
-                out[name] = b.kernel_attributes()
-            except Exception as e:
-                out[name] = {"error": f"{type(e).__name__}: {str(e)[:300]}"}
+        try:
+            attrs = b.kernel_attributes()
+        except Exception as e:
+            attrs = {"error": f"{type(e).__name__}: {str(e)[:300]}"}
+        if attrs:
+            out[name] = attrs
     return out
 
 
@@ -299,7 +303,7 @@ def main(argv=None) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     report = {"meta": metadata(argv)}
-    avail = {n: tracers.availability(n) for n in GPU_BACKENDS}
+    avail = {n: tracers.availability(n) for n in own_gpu_backends()}
     report["backends"] = {n: ("available" if why is None else f"unavailable: {why}") for n, why in avail.items()}
     names = [n for n, why in avail.items() if why is None]
     resolutions = RESOLUTIONS[:1] if a.quick else RESOLUTIONS

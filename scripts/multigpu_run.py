@@ -181,9 +181,7 @@ def split_runs(args, n_max, backends, log) -> list[dict]:
             base = {"backend": name, "scene": scene.name, "triangles": scene.n_triangles}
             # The one-device reference: the backend itself, no split machinery.
             plain_b = tracers.get(name)
-            for k, v in options.items():
-                if hasattr(plain_b, k):
-                    setattr(plain_b, k, v)
+            plain_b.set_options(**options)
             plain_p = plain_b.prepare(scene, bvh=bvh)
             ref = {}
             for w, h in res:

@@ -28,8 +28,9 @@ from rtbench.core.camera import frame  # noqa: E402
 from rtbench.core.compare import compare  # noqa: E402
 from rtbench.core.scenes import load_scene  # noqa: E402
 
-PEERS = ["warp", "optix"]
-GPU = ["cuda-thesis", "cuda", "warp", "optix"]
+# The GPU backends, by what they declare: the peers build their own acceleration structures.
+GPU = [n for n in tracers.names() if tracers.declared(n, "kind") == "gpu"]
+PEERS = [n for n in GPU if tracers.declared(n, "own_bvh", False)]
 AGREE = [("cow", 640, 480), ("sphere", 640, 480), ("stanford-bunny", 640, 480), ("plane:32768", 640, 480),
          ("plane:2097152", 640, 480)]
 TIMED = [("cow", 1024, 768), ("stanford-bunny", 1920, 1080)]
@@ -99,7 +100,7 @@ def main(argv=None):
     live = {n: tracers.get(n) for n in GPU if res["availability"].get(n) is None}
     for n, b in live.items():
         res["describe"][n] = b.describe()
-    ref = tracers.get("embree")
+    ref = tracers.get(tracers.REFERENCE)
     scenes = {}
 
     def scene(spec):
@@ -143,8 +144,9 @@ def main(argv=None):
                 row["shadow_ms_all"] = [x["shadow_ms"] for x in t["samples"]]
                 row["shadow_only_rays"] = t["samples"][0]["shadow_only_rays"]
                 row["rays"] = t["samples"][0]["rays"]
-                if n == "optix":  # the launches of one frame and their GPU ms, from Dr.Jit's history
-                    live[n].render(ctx.prepared(), frame(s, w, h), w, h)
+                live[n].last_launches = None  # the launches of one frame and their GPU ms, where seen
+                live[n].render(ctx.prepared(), frame(s, w, h), w, h)
+                if live[n].last_launches is not None:
                     row["frame_launches_ms"] = live[n].last_launches
                 del ctx
             except Exception as e:

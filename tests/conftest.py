@@ -16,9 +16,8 @@ import pytest
 from rtbench import tracers
 from rtbench.core.errors import RtbenchError
 
-REFERENCE = "embree"
+REFERENCE = tracers.REFERENCE
 TESTED = [n for n in tracers.names() if n != REFERENCE]
-GPU_HINT = ("cuda", "warp", "optix")
 
 # CI keeps the pinned models beside the clone (../shared/models); use them when nobody said else.
 _BESIDE = Path(__file__).resolve().parents[1].parent / "shared" / "models"
@@ -27,7 +26,7 @@ if not os.environ.get("RTBENCH_MODELS") and _BESIDE.is_dir():
 
 
 def _backend_param(name):
-    marks = [pytest.mark.gpu] if name.startswith(GPU_HINT) else []
+    marks = [pytest.mark.gpu] if tracers.declared(name, "kind") == "gpu" else []
     return pytest.param(name, marks=marks, id=name)
 
 
@@ -87,7 +86,7 @@ def prepare(backend, scene, builder="binned"):
     """Prepare ``scene`` for any backend; the shared BVH only for those that take one."""
     from rtbench.core import bvh
 
-    if backend.name == REFERENCE:
+    if backend.own_bvh:
         return backend.prepare(scene)
     return backend.prepare(scene, bvh=bvh.build(scene, builder))
 

@@ -308,6 +308,7 @@ def test_gpu_failure_mid_run_is_one_line(capsys, monkeypatch):
 
     class Faulty(NumbaBackend):
         name = "faulty"
+        error_modules = ("cupy", "cupy_backends")  # declared: its errors are the device's
 
         def render(self, prep, camera, width, height, rows=None):
             raise LaunchError("CUDA_ERROR_LAUNCH_FAILED: unspecified launch failure\n(more)")

@@ -352,6 +352,7 @@ def test_a_failing_launch_on_the_gpu_is_one_line(capsys, monkeypatch):
 
     class Faulty(NumbaBackend):
         name = "faulty-gpu"
+        error_modules = ("cupy", "cupy_backends")  # declared: its errors are the device's
 
         def render(self, prep, camera, width, height, rows=None):
             load_module("util.cu").get_function("gate")((1,), (64, 64, 1), (np.int64(0),))

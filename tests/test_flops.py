@@ -57,7 +57,7 @@ def test_budget_rows_bounds_and_fractions():
 
 def test_budget_against_the_gpu_in_use():
     gpu = {"gpu": "NVIDIA H100", "fp32_peak_gflops": 60000.0}
-    fb = flops.budget(summary([("cuda", 2.0, 3e7, 5e6)]), gpu)
+    fb = flops.budget(summary([("cuda", 2.0, 3e7, 5e6)]), gpu, gpu_backends={"cuda"})
     assert (fb.device == "NVIDIA H100 (in use)").sum() == 4  # brute force at 20 and MT_FLOPS FLOPs, BVH, measured
     m = fb[fb.case == "measured: cuda"].iloc[0]
     assert m.device == "NVIDIA H100 (in use)"

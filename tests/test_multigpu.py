@@ -44,9 +44,9 @@ def test_parse_gpus():
 
 
 def test_gpus_refused_for_cpu_backends_and_missing_gpus(cow):
-    with pytest.raises(RtbenchError, match="CUDA backends"):
+    with pytest.raises(RtbenchError, match="backends that can .*cuda"):
         multigpu.SplitRenderer("numba", cow, 2)
-    with pytest.raises(RtbenchError, match="CUDA backends"):
+    with pytest.raises(RtbenchError, match="backends that can"):
         multigpu.resolve("embree", "2")
     assert multigpu.resolve("numba", None) == 1
     if multigpu.gpu_count() == 0:
@@ -111,7 +111,7 @@ def test_speedup():
 
 
 @pytest.mark.gpu
-@pytest.mark.parametrize("name", multigpu.CUDA_BACKENDS)
+@pytest.mark.parametrize("name", multigpu.split_backends())
 def test_gpu_split_is_byte_identical(cow, cow_bvh, name):
     why = tracers.availability(name)
     if why is not None:
@@ -158,7 +158,9 @@ def test_render_verb_gpus_same_png(monkeypatch, tmp_path, models_dir, capsys):
 
     real = multigpu.SplitRenderer
     monkeypatch.setattr(multigpu, "gpu_count", lambda: 2)
-    monkeypatch.setattr(multigpu, "CUDA_BACKENDS", ("numba",))
+    from rtbench.tracers.numba_cpu import NumbaBackend
+
+    monkeypatch.setattr(NumbaBackend, "split_gpus", True)
     monkeypatch.setattr(multigpu, "SplitRenderer", lambda *a, **k: real(*a, fake=True, **k))
     common = ["--scene", "cow", "--backend", "numba", "--width", "64", "--height", "48", "--models", str(models_dir)]
     assert cli.main(["render", *common, "--gpus", "2", "--bands-per-gpu", "2", "--balance", "adaptive",

@@ -22,6 +22,8 @@ class HostOnly:
         self._be = be
         self.kind, self.name = be.kind, be.name
 
+    native_refine = False
+
     def __getattr__(self, name):
         if name == "render_refined":
             raise AttributeError(name)

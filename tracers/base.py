@@ -43,12 +43,50 @@ class Prepared:
 
 
 class Backend:
+    """A tracer behind rtbench. What is true of a backend is declared here, as class attributes
+    with defaults that a subclass overrides; rtbench reads these and never tests a backend's name.
+    Register one by a line in rtbench.tracers.REGISTRY or an entry point in the group
+    ``rtbench.backends`` (README, "Extending rtbench")."""
+
     name = "?"
-    kind = "cpu"  # or "gpu"
-    counts = False  # whether Hits carry per-ray node/triangle counters
+    kind = "cpu"  # "cpu" or "gpu": where it traces; a GPU backend's frame_ms is GPU time
+    # Builds its own acceleration structure from the triangles (Embree, OptiX, Warp): callers
+    # build no rtbench BVH for it, and prepare() ignores one passed. False: prepare() takes the
+    # rtbench.core.bvh BVH it is given (and builds one itself when given none).
+    own_bvh = False
+    requires: tuple = ()  # distributions it needs ("a|b": either); named by `rtbench backends`
+    # Top-level modules whose exceptions mean the device or its library failed under us (a lost
+    # GPU, a failed launch): the CLI prints those as one line instead of a traceback.
+    error_modules: tuple = ()
+    # Optional abilities, each off unless declared:
+    counts = False  # Hits and Frame.counters carry per-ray nodes_visited / tris_tested
+    counts_switch = False  # has a ``count`` flag: False keeps counting launches out of timed frames
+    block_shape = False  # has a settable ``block = (bx, by)``: its frame kernel's thread block
+    native_refine = False  # render_refined() is its own coarse to fine (else the host pipeline)
+    split_gpus = False  # a frame can be split by rows across a host's GPUs (rtbench.multigpu)
+    split_rows = True  # render(rows=(y0, y1)) renders only those rows, byte for byte the full frame's
+    timed_occlusion = False  # occluded() sets last_occluded_ms: the GPU time of its launch
+    # What its BVH layout reads from memory per node visited (rtbench profile's summary); "" none
+    memory_note = ""
+
+    last_occluded_ms: float | None = None
+    last_launches: list | None = None  # GPU ms per launch of the last timed work, where it sees them
+    CONTRACT = ("kind", "own_bvh", "requires", "error_modules", "counts", "counts_switch", "block_shape",
+                "native_refine", "split_gpus", "split_rows", "timed_occlusion")
+
+    @classmethod
+    def unavailable(cls) -> str | None:
+        """None when it can run here, else a one-line reason (a missing package, no GPU).
+        Called once per process, before the first instance is made."""
+        return None
 
     def describe(self) -> dict:
         """Versions and device, for metadata and `rtbench backends`."""
+        return {}
+
+    def kernel_attributes(self) -> dict:
+        """Per compiled kernel: registers, spills, shared memory (GPU backends that compile
+        their own kernels); {} when it has none to report."""
         return {}
 
     def prepare(self, scene, bvh=None, builder: str = "binned") -> Prepared:
@@ -64,6 +102,27 @@ class Backend:
         """The frame of ``camera`` at width x height; with ``rows=(y0, y1)`` only those image rows
         (the same rays as in the full frame, so a split frame reassembles byte for byte)."""
         raise NotImplementedError
+
+    def render_refined(self, prep: Prepared, camera, width: int, height: int, step: int = 4, tol: int = 12) -> dict:
+        """Coarse to fine natively (only where ``native_refine``): the dict of
+        rtbench.core.refine.render_refined."""
+        raise NotImplementedError(f"backend '{self.name}' has no native coarse to fine")
+
+    def set_options(self, **opts) -> dict:
+        """Set the declared switches among ``opts``: ``count`` where ``counts_switch``, ``block``
+        where ``block_shape``; a backend without a switch keeps its behaviour (nothing to turn).
+        Returns the previous values of those set, for ``set_options(**old)`` to restore."""
+        from rtbench.core.errors import RtbenchError
+
+        have = {"count": self.counts_switch, "block": self.block_shape}
+        old = {}
+        for k, v in opts.items():
+            if k not in have:
+                raise RtbenchError(f"unknown backend option '{k}'; valid: {', '.join(have)}")
+            if have[k]:
+                old[k] = getattr(self, k)
+                setattr(self, k, v)
+        return old
 
     def warm_up(self) -> None:
         """One triangle prepared, rendered and shadow-traced, so that the one-time costs of the

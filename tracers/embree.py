@@ -33,6 +33,8 @@ def _embree_version() -> str:
 class EmbreeBackend(Backend):
     name = "embree"
     kind = "cpu"
+    own_bvh = True  # Embree builds its own BVH
+    requires = ("embreex",)
 
     def __init__(self, threads: int | None = None):
         self.threads = threads or os.cpu_count() or 1

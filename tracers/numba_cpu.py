@@ -257,7 +257,9 @@ def _refine(nf, ni, tr, o, d, light, eps, albedo, ambient, bg, width, height, st
 class NumbaBackend(Backend):
     name = "numba"
     kind = "cpu"
+    requires = ("numba",)
     counts = True
+    native_refine = True
 
     def describe(self):
         return {"numba": version("numba"), "threads": nb.get_num_threads(), "cores": os.cpu_count()}

@@ -77,7 +77,13 @@ class _Data:
 class OptixBackend(Backend):
     name = "optix"
     kind = "gpu"
+    own_bvh = True  # OptiX builds its own acceleration structure
+    requires = ("mitsuba", "drjit")
+    error_modules = ("drjit", "mitsuba")
     counts = False  # OptiX exposes no node/triangle counters
+    timed_occlusion = True
+
+    unavailable = staticmethod(unavailable)
 
     def __init__(self, variant: str = VARIANT):
         if mi is None:

@@ -147,7 +147,13 @@ class _Data:
 class WarpBackend(Backend):
     name = "warp"
     kind = "gpu"
+    own_bvh = True  # wp.Mesh builds its own BVH
+    requires = ("warp-lang",)
+    error_modules = ("warp",)
     counts = False  # mesh_query_ray has no node/triangle counters
+    timed_occlusion = True
+
+    unavailable = staticmethod(unavailable)
 
     def __init__(self, device: str | None = None):
         if wp is None:

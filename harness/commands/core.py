@@ -8,6 +8,7 @@ import statistics
 
 from ..core import models
 from ..core.errors import AgreementError, RtbenchError
+from ..tracers import REFERENCE
 
 
 class BadValue(RtbenchError, argparse.ArgumentTypeError):
@@ -57,12 +58,13 @@ def cmd_backends(args):
                 b.close()
             except RtbenchError as e:
                 why = str(e)
-        rows.append({"backend": name, "available": why is None, "why": why, **info})
+        rows.append({"backend": name, "available": why is None, "why": why, **info,
+                     "declares": tracers.contract(name)})
     if args.json:
         print(json.dumps(rows, indent=2))
     else:
         for r in rows:
-            extra = ", ".join(f"{k} {v}" for k, v in r.items() if k not in ("backend", "available", "why"))
+            extra = ", ".join(f"{k} {v}" for k, v in r.items() if k not in ("backend", "available", "why", "declares"))
             state = f"available ({extra})" if r["available"] else f"unavailable: {r['why']}"
             print(f"{r['backend']:<12} {state}")
     return 0
@@ -87,7 +89,7 @@ def cmd_render(args):
     if getattr(args, "gpus", None):
         return _render_split(args)
     backend, scene, w, h = _setup(args)
-    prep = backend.prepare(scene, bvh=None if backend.name == "embree" else build(scene, args.builder))
+    prep = backend.prepare(scene, bvh=None if backend.own_bvh else build(scene, args.builder))
     cam = frame(scene, w, h)
     if getattr(args, "refine", None):
         return _render_refined(args, backend, prep, scene, cam, w, h)
@@ -151,7 +153,7 @@ def cmd_compare(args):
 
     backend, scene, w, h = _setup(args)
     reference = tracers.get(args.reference)
-    res = compare(backend, reference, scene, w, h, bvh=None if backend.name == "embree" else build(scene, args.builder))
+    res = compare(backend, reference, scene, w, h, bvh=None if backend.own_bvh else build(scene, args.builder))
     if args.json:
         print(json.dumps(res, indent=2))
     else:
@@ -189,7 +191,7 @@ def register(sub):
 
     p = sub.add_parser("compare", help="check a backend against a reference (Embree)")
     add_scene_args(p)
-    p.add_argument("--reference", default="embree")
+    p.add_argument("--reference", default=REFERENCE, help=f"the backend checked against (default {REFERENCE})")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_compare)
 

@@ -67,11 +67,10 @@ def check_step(width: int, height: int, step: int) -> int:
 
 def render_refined(backend, prep, camera, width: int, height: int, step: int = 4, tol: int = TOL) -> dict:
     """The coarse-to-fine frame: {'image', 'primary_rays', 'shadow_rays', 'wall_ms', ...}. A backend
-    with its own ``render_refined`` (`cuda`'s kernels, `numba`'s parallel loop) does it; any other
-    through its trace and occluded (host_refined)."""
-    native = getattr(backend, "render_refined", None)
-    if native is not None:
-        return native(prep, camera, width, height, step, tol)
+    that declares ``native_refine`` (`cuda`'s kernels, `numba`'s parallel loop) does it in its own
+    ``render_refined``; any other through its trace and occluded (host_refined)."""
+    if backend.native_refine:
+        return backend.render_refined(prep, camera, width, height, step, tol)
     return host_refined(backend, prep, camera, width, height, step, tol)
 
 
@@ -171,7 +170,7 @@ def compare_refined(backend, prep, camera, width, height, steps=STEPS, repeats: 
     frame, medians of ``repeats``. A backend with native coarse to fine is compared with its own
     render() on its frame time (``timing`` gpu: CUDA events; cpu: the kernel's wall time); any
     other with the host pipeline at step 1 (every pixel through trace + occluded) on wall time."""
-    native = hasattr(backend, "render_refined")
+    native = backend.native_refine
     timing = ("gpu" if backend.kind == "gpu" else "cpu") if native else "wall"
     if native:
         full = [backend.render(prep, camera, width, height) for _ in range(repeats)]

@@ -169,7 +169,20 @@ def to_wide(nodes: np.ndarray, width: int = 4) -> np.ndarray:
 class FastBackend(Backend):
     name = "cuda"
     kind = "gpu"
+    requires = ("cupy-cuda12x|cupy-cuda13x|cupy",)
+    error_modules = ("cupy", "cupy_backends")
     counts = True
+    counts_switch = True
+    block_shape = True
+    native_refine = True
+    split_gpus = True
+    timed_occlusion = True
+    # The default layout, from rtbench.core.bvh.layout's NODE4 and fast.cu's loads (no measurement).
+    memory_note = ("the fast layout reads one 112-B 4-wide node (the four children's boxes and links, all "
+                   "used) per inner node visited and a 48-B triangle of three float4 (v0, e1, e2; v0.w "
+                   "holds the id and the last-in-leaf flag, 40 B used)")
+
+    unavailable = staticmethod(unavailable)
 
     def __init__(self, builder: str | None = None, variant=DEFAULT, block=DEFAULT_BLOCK, count: bool = True):
         self.variant_name = variant if isinstance(variant, str) else "custom"

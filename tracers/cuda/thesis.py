@@ -67,7 +67,20 @@ def frame_scalars(scene) -> tuple:
 class ThesisBackend(Backend):
     name = "cuda-thesis"
     kind = "gpu"
+    requires = ("cupy-cuda12x|cupy-cuda13x|cupy",)
+    error_modules = ("cupy", "cupy_backends")
     counts = True
+    counts_switch = True
+    block_shape = True
+    split_gpus = True
+    timed_occlusion = True
+    # From the structs in rtbench.core.bvh.layout and thesis.cu's loads (no measurement).
+    memory_note = ("the thesis's layout reads an int4 node info (16 B, 12 used) per node visited, two "
+                   "48-B float4-padded child boxes (36 B used each) per inner node, and per triangle "
+                   "a 4-B index, an int4 face (12 B used) and three float4 vertices (36 B used): a quarter "
+                   "of every 16-B load is padding")
+
+    unavailable = staticmethod(unavailable)
 
     def __init__(self, block=(16, 16), count: bool = True):
         self.block = tuple(block)
