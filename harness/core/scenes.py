@@ -35,6 +35,7 @@ class Scene:
     source: str = ""
     _tri: np.ndarray | None = field(default=None, repr=False)
     _cache: dict = field(default_factory=dict, repr=False)  # bounds, ray_epsilon: O(V), asked per frame
+    floor_start: int | None = None  # `+floor`: triangles from this index on are the floor (with_floor)
 
     @property
     def n_triangles(self) -> int:
@@ -247,14 +248,37 @@ def sphere(slices: int = 24, stacks: int = 16) -> Scene:
     return Scene("sphere", np.array(verts, np.float32), np.array(faces, np.int32), COLORS["sphere"], "procedural")
 
 
-SCENE_HELP = "plane:N (N = 2*m^2), sphere, " + ", ".join(MODEL_NAMES) + ", or a path to an .obj file"
+SCENE_HELP = "plane:N (N = 2*m^2), sphere, " + ", ".join(MODEL_NAMES) + ", or a path to an .obj file (any + '+floor')"
+
+
+FLOOR_SUFFIX = "+floor"
+FLOOR_COLOR = (0.75, 0.75, 0.72)
+
+
+def with_floor(scene: Scene) -> Scene:
+    """``spec+floor``: the scene with a square floor (two triangles, facing up) just under its
+    bounds, twice its largest horizontal extent on a side, centred under it; the floor's
+    triangles come last (Scene.floor_start), so the model's triangle ids are unchanged."""
+    lo, hi = (b.astype(np.float64) for b in scene.bounds)
+    c = 0.5 * (lo + hi)
+    diag = float(np.linalg.norm(hi - lo))
+    half = max(hi[0] - lo[0], hi[2] - lo[2], 1e-30)
+    y = lo[1] - 1e-3 * diag  # a hair below, so a flat-bottomed model does not share its plane
+    quad = np.array([[c[0] - half, y, c[2] - half], [c[0] + half, y, c[2] - half],
+                     [c[0] + half, y, c[2] + half], [c[0] - half, y, c[2] + half]], np.float32)
+    n = len(scene.vertices)
+    faces = np.array([[n, n + 3, n + 1], [n + 1, n + 3, n + 2]], np.int32)  # normals +y
+    return Scene(scene.name + FLOOR_SUFFIX, np.concatenate([scene.vertices, quad]),
+                 np.concatenate([scene.faces, faces]), scene.color, scene.source, floor_start=scene.n_triangles)
 
 
 def scene_kind(spec: str) -> str:
     """What a scene spec names, without loading it: 'plane', 'sphere', 'model' or 'file'; an
     unknown spec or a bad plane size is a one-line error (an experiment file is checked with it
-    before anything runs)."""
+    before anything runs). ``spec+floor`` is the kind of ``spec``."""
     spec = spec.strip()
+    if spec.endswith(FLOOR_SUFFIX) and spec != FLOOR_SUFFIX:
+        return scene_kind(spec[:-len(FLOOR_SUFFIX)])
     m = re.fullmatch(r"plane:(\d+)", spec)
     if m:
         _plane_side(int(m.group(1)))
@@ -272,6 +296,8 @@ def load_scene(spec: str, models_dir=None) -> Scene:
     """Resolve a scene name (as the CLI and experiment files write it) to a Scene."""
     spec = spec.strip()
     kind = scene_kind(spec)
+    if spec.endswith(FLOOR_SUFFIX):
+        return with_floor(load_scene(spec[:-len(FLOOR_SUFFIX)], models_dir))
     if kind == "plane":
         return plane(int(spec.split(":", 1)[1]))
     if kind == "sphere":
