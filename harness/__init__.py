@@ -12,3 +12,7 @@ __version__ = "0.1.0"
 if "NUMBA_CACHE_DIR" not in _os.environ:
     _os.environ["NUMBA_CACHE_DIR"] = _os.path.join(
         _os.environ.get("XDG_CACHE_HOME") or _os.path.join(_os.path.expanduser("~"), ".cache"), "rtbench", "numba")
+    import sys as _sys
+
+    if "numba.core.config" in _sys.modules:  # numba imported before us read its config already
+        _sys.modules["numba.core.config"].CACHE_DIR = _os.environ["NUMBA_CACHE_DIR"]

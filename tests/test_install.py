@@ -1,0 +1,53 @@
+"""An installed (not editable) rtbench leaves nothing of numba's cache inside its package folder
+(issue 14.1): files there outlive `pip uninstall` and once shadowed the next install as a
+namespace package. The wheel is built and unpacked into a folder put first on the path, then
+a cache=True kernel runs there with NUMBA_CACHE_DIR unset, numba imported before or after rtbench."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+RUN = """
+import sys
+if sys.argv[1] == "numba-first":
+    import numba  # noqa: F401  a caller that imported numba before rtbench
+import rtbench
+from rtbench.core import camera, scenes
+assert rtbench.__file__.startswith(sys.argv[2]), rtbench.__file__
+cam = camera.frame(scenes.sphere(), 8, 6)
+cam.rays(8, 6)  # the parallel cache=True kernel
+"""
+
+
+@pytest.fixture(scope="module")
+def installed(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("wheel")
+    r = subprocess.run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", str(ROOT), "-w", str(tmp)],
+                       capture_output=True, text=True, timeout=600)
+    if r.returncode != 0:
+        pytest.skip(f"cannot build the wheel here: {r.stderr.strip().splitlines()[-1:]}")
+    (whl,) = tmp.glob("rtbench-*.whl")
+    site = tmp / "site"
+    zipfile.ZipFile(whl).extractall(site)
+    return site
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("order", ["rtbench-first", "numba-first"])
+def test_numba_cache_stays_out_of_the_installed_package(installed, tmp_path, order):
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+    env.update(PYTHONPATH=str(installed), XDG_CACHE_HOME=str(tmp_path / "cache"), PYTHONDONTWRITEBYTECODE="1")
+    r = subprocess.run([sys.executable, "-c", RUN, order, str(installed)], env=env, cwd=tmp_path,
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    inside = sorted(p.relative_to(installed) for p in installed.rglob("*") if p.suffix in (".nbi", ".nbc"))
+    assert inside == [], f"numba cache files in the installed package: {inside[:5]}"
+    assert list((tmp_path / "cache" / "rtbench" / "numba").rglob("*.nbi")), "numba's cache is not in the user cache"
