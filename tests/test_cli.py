@@ -33,7 +33,7 @@ BAD_FILES = {
     "zero-index": ((TRI + "f 0 1 2\n").encode(), "out of range"),  # OBJ counts from 1
     # found by atheris (tests/fuzz_obj_atheris.py): trimesh sized its arrays by the index (> 2 GB)
     "huge-index-in-slashes": (b"v 8  0 0  3\n3333v 0 0   0 0 13333333333333\nf 1/1/1 33333331/1/-1\n",
-                              "line 3 names vertex 33333331"),
+                              "line 3: a face needs at least 3 vertices"),  # two references: too few
     "non-mesh-text": (b"Dear reader,\nthis is a letter, not a mesh.\n", "no triangles"),
     "vertices-only": (TRI.encode(), "no triangles"),
     "lines-only": ((TRI + "l 1 2\nl 2 3\n").encode(), "no triangles"),
