@@ -134,66 +134,35 @@ def _read_text(path: Path, label: str) -> str:
         ) from None
 
 
-_FACE_LINE = re.compile(r"^f[ \t]+([^\n#]*)", re.M)
-_VERTEX_LINE = re.compile(r"^v[ \t]", re.M)
-_VERTEX_REF = re.compile(r"(?:^|[ \t])([-+]?\d+)")  # the v of v, v/vt, v//vn, v/vt/vn
-
-
-def _check_face_refs(text: str, label: str) -> None:
-    """Every face's vertex references within the file's vertex count, before trimesh sees them:
-    trimesh sizes arrays by the largest vertex index, so a 70-byte file naming vertex 33333331
-    cost gigabytes (found by atheris). Texture and normal references trimesh ignores when they
-    are out of range, and so does this."""
-    if "\r" in text:  # CRLF or old Mac CR endings: lines as trimesh reads them
-        text = text.replace("\r\n", "\n").replace("\r", "\n")
-    n = len(_VERTEX_LINE.findall(text))
-    refs = _VERTEX_REF.findall(" ".join(_FACE_LINE.findall(text)))
-    if not refs:
-        return
-    if max(map(len, refs)) <= 18:  # fits int64: one vectorised test, the common case
-        i = np.fromiter(map(int, refs), np.int64, len(refs))
-        if not ((i == 0) | (i > n) | (i < -n)).any():
-            return
-    for m in _FACE_LINE.finditer(text):  # a bad one is there: name it and its line
-        for ref in _VERTEX_REF.findall(m.group(1)):
-            i = int(ref)
-            if i == 0 or i > n or i < -n:
-                line = text.count("\n", 0, m.start()) + 1
-                raise RtbenchError(f"{label}: face index out of range (line {line} names vertex {i}; the file "
-                                   f"has {n} {'vertex' if n == 1 else 'vertices'})")
-
-
 def load_obj(path: str | os.PathLike, name: str | None = None, color=DEFAULT_COLOR) -> Scene:
-    """Load an OBJ through trimesh (polygons are triangulated), then validate it."""
-    import io
-
-    import trimesh
+    """Load an OBJ with rtbench's own reader (rtbench.core.obj: polygons as fans), then validate it."""
+    from . import obj
 
     path = Path(path)
     label = str(path)
-    if path.is_dir():
-        raise RtbenchError(f"{label}: is a folder, not an OBJ file")
-    if not path.is_file():
-        raise RtbenchError(f"{label}: no such file")
-    text = _read_text(path, label)
-    _check_face_refs(text, label)
-    try:
-        mesh = trimesh.load(io.StringIO(text), file_type="obj", force="mesh", process=False, maintain_order=True)
-    except IndexError as e:
-        # trimesh raises IndexError (0-based) for face indices past the vertex list
-        raise RtbenchError(f"{label}: face index out of range ({_short(e)})") from None
-    except ValueError as e:
-        why = _short(e)
-        if "unmatched data" in why:  # numpy's words for a non-number among the values
-            why = "a vertex or face line holds something that is not a number"
-        raise RtbenchError(f"{label}: not a valid OBJ mesh ({why})") from None
-    except Exception as e:
-        raise RtbenchError(f"{label}: could not be read as OBJ ({type(e).__name__}: {_short(e)})") from None
-    verts = np.asarray(getattr(mesh, "vertices", np.zeros((0, 3))))
-    faces = np.asarray(getattr(mesh, "faces", np.zeros((0, 3), np.int64)))
+    _check_path(path, label)
+    verts, faces = obj.parse(_read_text(path, label), label)
     if faces.size == 0:
         raise RtbenchError(f"{label}: no triangles found (not a mesh, or faces missing)")
     return from_arrays(name or path.stem, verts, faces, color, source=label)
+
+
+def _check_path(path: Path, label: str) -> None:
+    """A regular file (or a link to one); a folder, a FIFO, a device or a missing path is one line
+    naming what it is (a FIFO would block the read forever)."""
+    import stat
+
+    try:
+        mode = path.stat().st_mode
+    except FileNotFoundError:
+        raise RtbenchError(f"{label}: no such file") from None
+    except OSError as e:
+        raise RtbenchError(f"{label}: cannot be read ({e.strerror})") from None
+    if stat.S_ISDIR(mode):
+        raise RtbenchError(f"{label}: is a folder, not an OBJ file")
+    if not stat.S_ISREG(mode):
+        what = "a FIFO (named pipe)" if stat.S_ISFIFO(mode) else "a socket" if stat.S_ISSOCK(mode) else "a device"
+        raise RtbenchError(f"{label}: is {what}, not a regular file")
 
 
 def _short(e: Exception) -> str:
