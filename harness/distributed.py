@@ -204,75 +204,38 @@ def run_cells(cells, execute_cell, on_result, client=None, progress=None, on_los
 
 # ---------------------------------------------------------------- the runner's cells on Dask
 
-# Per worker process: the scene, BVH and backends of the last cell, so that consecutive cells of
-# one scene (the runner submits them grouped) load and prepare it once, as a one-process run does.
-_worker: dict = {"key": None}
-
-
-def _worker_context(cell, models_dir, builder, out):
-    from rtbench import tracers
-    from . import runner
-    from .core.bvh import build
-    from .core.scenes import load_scene
-
-    key = (cell.scene, str(models_dir), builder)
-    if _worker["key"] != key:
-        for b in _worker.get("backends", {}).values():
-            b.close()
-        _worker.clear()
-        _worker["key"] = None
-        scene = load_scene(cell.scene, models_dir)
-        _worker.update(key=key, scene=scene, bvh=build(scene, builder), backends={}, refs={}, memo={}, ctx=None)
-    bs = _worker["backends"]
-    if cell.backend not in bs:
-        bs[cell.backend] = tracers.get(cell.backend)
-    ctx = _worker["ctx"]
-    if ctx is None or ctx.backend is not bs[cell.backend]:
-        ctx = runner.Context(cell, _worker["scene"], _worker["bvh"], bs[cell.backend], out, _ref=_worker["refs"],
-                             _memo=_worker["memo"])
-        _worker["ctx"] = ctx
-    ctx.cell = cell
-    ctx.out = out
-    return ctx
+# Per worker process: one CellRunner (rtbench.cells, the runner's own cell loop body), which keeps
+# the last scene, its BVH and the backends, so consecutive cells of one scene (the runner submits
+# them grouped) load and prepare it once, as a one-process run does.
+_worker: dict = {}
 
 
 def runner_cell(payload: dict) -> dict:
-    """Worker side of one runner cell: measures it with the runner's own kind function.
+    """Worker side of one runner cell: rtbench.cells.CellRunner.measure, as in one process.
 
     Files the kind writes (renders) go to a scratch folder and come back as bytes, so they land
-    in the run folder of the submitting machine whichever host ran the cell. An exception comes
-    back as ``{"error": one line}``, a failed cell as in the one-process run.
+    in the run folder of the submitting machine whichever host ran the cell. A failed cell comes
+    back as ``{"error": one line}``, as in the one-process run.
     """
     import tempfile
-    from pathlib import Path
 
-    from . import runner
+    from .cells import Cell, CellRunner
 
-    cell = runner.Cell(**payload["cell"])
+    cell = Cell(**payload["cell"])
+    key = (str(payload.get("models_dir")), payload.get("builder", "binned"))
+    if _worker.get("key") != key:
+        if "runner" in _worker:
+            _worker["runner"].close()
+        _worker.update(key=key, runner=CellRunner(payload.get("models_dir"), payload.get("builder", "binned")))
+    cr = _worker["runner"]
     with tempfile.TemporaryDirectory(prefix="rtbench-cell-") as tmp:
-        t0 = time.perf_counter()
-        try:
-            ctx = _worker_context(cell, payload.get("models_dir"), payload.get("builder", "binned"), Path(tmp))
-            tables = runner.KINDS[cell.kind](ctx)
-        except Exception as e:  # noqa: BLE001  as in the one-process run: the cell fails, not the sweep
-            if _worker.get("ctx") is not None:
-                _worker["ctx"]._prep.clear()
-            why = runner._why(e) if hasattr(runner, "_why") else str(e)
-            return {"error": why}
-        seconds = time.perf_counter() - t0
-        files = {str(f.relative_to(tmp)): f.read_bytes() for f in Path(tmp).rglob("*") if f.is_file()}
-    return {"tables": tables, "seconds": seconds, "files": files,
-            "worker": {"host": _hostname(), "pid": os.getpid(),
-                       "cuda_visible_devices": os.environ.get("CUDA_VISIBLE_DEVICES")},
-            "backend_info": _backend_info(cell.backend, ctx.backend)}
-
-
-def _backend_info(name, backend) -> dict:
-    """describe() of a worker's backend, once per worker and backend (it may ask the GPU)."""
-    seen = _worker.setdefault("described", {})
-    if name not in seen:
-        seen[name] = backend.describe()
-    return seen[name]
+        rec = cr.measure(cell, Path(tmp))
+        if "error" in rec:
+            return rec
+        rec["files"] = {str(f.relative_to(tmp)): f.read_bytes() for f in Path(tmp).rglob("*") if f.is_file()}
+    rec["worker"] = {"host": _hostname(), "pid": os.getpid(), "cuda_visible_devices": os.environ.get("CUDA_VISIBLE_DEVICES")}
+    rec["backend_info"] = cr.backend_info.get(cell.backend, {})
+    return rec
 
 
 def _hostname() -> str:
@@ -283,7 +246,7 @@ def _hostname() -> str:
 
 def run_runner_cells(todo, out, progress, models_dir=None, builder="binned", scheduler="local",
                      workers=None, client=None):
-    """The runner's cells ``todo`` (runner.Cell) as Dask tasks; each result written into ``out``
+    """The runner's cells ``todo`` (rtbench.cells.Cell) as Dask tasks; each result written into ``out``
     here as it arrives (cells/KEY.json, the unit of resume, and any renders) and the runner's
     ``progress`` stepped. Returns ``(failures, info)``: failures as the runner records them, and
     which cluster ran the cells and each backend's describe() from a worker (for metadata.json).
@@ -293,6 +256,7 @@ def run_runner_cells(todo, out, progress, models_dir=None, builder="binned", sch
     """
     from rtbench import tracers
     from . import results
+    from .cells import write_record
 
     out = Path(out)
     # Submitted grouped by scene, then backend, as the one-process runner runs them: a worker
@@ -308,15 +272,13 @@ def run_runner_cells(todo, out, progress, models_dir=None, builder="binned", sch
 
     def on_result(i, c, r):
         if "backend_info" in r:
-            backend_info[c.backend] = r["backend_info"]
+            backend_info[c.backend] = r.pop("backend_info")
         if "error" in r:
             failures.append({"cell": c.label, "error": r["error"]})
         else:
-            for rel, data in r.get("files", {}).items():
+            for rel, data in r.pop("files", {}).items():
                 results.atomic_write(out / rel, data)
-            results.write_json(out / "cells" / f"{c.key}.json",
-                               {"cell": c.__dict__, "seconds": r["seconds"], "tables": r["tables"],
-                                "worker": r.get("worker")})
+            write_record(out, c, r)
         progress.step(c)
         progress.show(c.label)
 

@@ -981,22 +981,3 @@ def heat_stats(heat) -> dict:
 
     h = np.asarray(heat, dtype=np.float64)
     return {"mean": float(h.mean()), "p99": float(np.percentile(h, 99)), "max": float(h.max())}
-
-
-def kind_profile(ctx) -> dict:
-    """The runner's `profile` kind: ncu on one backend's frame into <run>/profile/, as
-    `rtbench profile` does; where ncu is missing the cell says so instead of failing the run."""
-    from .commands.profile import write_outputs
-
-    c = ctx.cell
-    row = {"experiment": c.experiment, "backend": c.backend, "scene": c.scene, "width": c.width, "height": c.height}
-    try:
-        find_ncu()
-    except RtbenchError as e:
-        return {"profile": [{**row, "status": f"skipped: {e}"}]}
-    out = ctx.out / "profile"
-    profile_backend(c.backend, c.scene, c.width, c.height, out / "raw" / c.backend, models=None)
-    write_outputs(out)
-    totals = frame_totals(build_tables(out)).get(c.backend, {})
-    return {"profile": [{**row, "status": "profiled", "kernel_ms": totals.get("duration_ms"),
-                         "fp32_gflops": totals.get("fp32_gflops"), "fp32_pct_of_peak": totals.get("fp32_pct_of_peak")}]}

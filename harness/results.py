@@ -202,6 +202,41 @@ def cell_frames(run) -> dict[str, pd.DataFrame]:
     return {k: pd.DataFrame(v) for k, v in tables.items()}
 
 
+def cell_commits(run, meta: dict | None = None) -> dict[str, int]:
+    """How many of the run's cells each commit measured (cells/*.json's "git"; a cell from before
+    per-cell commits counts under the folder's first commit, metadata's "git")."""
+    meta = meta if meta is not None else (read_json(Path(run) / "metadata.json")
+                                          if (Path(run) / "metadata.json").is_file() else {})
+    folder = (meta.get("git") or {}).get("commit")
+    out: dict[str, int] = {}
+    cells = Path(run) / "cells"
+    for f in sorted(cells.glob("*.json")) if cells.is_dir() else []:
+        try:
+            c = json.loads(f.read_text(encoding="utf-8"))
+        except json.JSONDecodeError:
+            continue
+        commit = str((c.get("git") or {}).get("commit") or folder)
+        out[commit] = out.get(commit, 0) + 1
+    return out
+
+
+def note_commits(run, meta: dict) -> None:
+    """metadata's "commits" (cells per commit) and, when a resumed run mixed commits, a note."""
+    commits = cell_commits(run, meta)
+    meta["commits"] = commits
+    meta["notes"] = [n for n in meta.get("notes", []) if not n.startswith(MIXED_COMMITS)]
+    if len(commits) > 1:
+        meta["notes"].append(mixed_commits_note(commits))
+
+
+MIXED_COMMITS = "cells measured under different commits"
+
+
+def mixed_commits_note(commits: dict[str, int]) -> str:
+    return (f"{MIXED_COMMITS} (a run resumed under other code): "
+            + ", ".join(f"{c[:10]} ({n} cells)" for c, n in commits.items()))
+
+
 def load_samples(run) -> pd.DataFrame:
     p = Path(run) / "samples.csv"
     if not p.is_file():
@@ -221,6 +256,38 @@ def load_run(run) -> dict:
     if meta.get("schema_version") != SCHEMA_VERSION:
         raise RtbenchError(f"{run}: results schema {meta.get('schema_version')}, this rtbench reads {SCHEMA_VERSION}")
     return meta
+
+
+class Run:
+    """A run folder as the kinds see it (rtbench.kinds.base): ``path``, ``meta`` (metadata.json),
+    ``frames`` (every table its cells wrote, rtbench.results.cell_frames, or the CSVs where a
+    folder has no cells/), ``samples`` and ``summary`` (samples.csv, summary.csv), ``tables``
+    (all of these by name) and ``csv(name)`` (RUN/name.csv, or None)."""
+
+    def __init__(self, path):
+        self.path = Path(path)
+        self.meta = read_json(self.path / "metadata.json") if (self.path / "metadata.json").is_file() else {}
+        self.frames = cell_frames(self.path)
+        self.samples = self._read("samples", {"block": str}) if (self.path / "samples.csv").is_file() else pd.DataFrame()
+        self.summary = self._read("summary", {"block": str}) if (self.path / "summary.csv").is_file() else pd.DataFrame()
+        for df in (self.samples, self.summary):
+            if "block" in df.columns:
+                df["block"] = df["block"].fillna("")
+        self.tables = {**self.frames, "samples": self.samples, "summary": self.summary}
+
+    def _read(self, name, dtype=None):
+        try:
+            return pd.read_csv(self.path / f"{name}.csv", dtype=dtype, keep_default_na=False, na_values=[""])
+        except pd.errors.EmptyDataError:  # a run of table-only experiments (regression, refine)
+            return pd.DataFrame()
+
+    def csv(self, name, **kw):
+        p = self.path / f"{name}.csv"
+        return pd.read_csv(p, **kw) if p.is_file() else None
+
+    @property
+    def backends(self) -> list[str]:
+        return list(self.meta.get("backends", []))
 
 
 # ---------------------------------------------------------------- summaries and tables

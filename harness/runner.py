@@ -1,193 +1,30 @@
 """The one runner: experiments (data, experiments/*.toml) expanded into cells, each cell measured
-by its experiment's kind function, finished cells kept for resume.
+by its experiment's kind (rtbench.kinds), finished cells kept for resume. It only measures: the
+tables and figures are made afterwards from the cells (rtbench.outputs, by `rtbench run`).
 
 A cell is one (experiment, backend, scene, resolution, block) combination. Cells are run grouped
 by scene so that each scene is loaded and its BVH built once, prepared once per backend and freed
 before the next. A finished cell is one atomically written file under cells/; re-running into the
 same folder skips those, so a run killed at any moment resumes where it stopped.
 
-Adding an experiment: a .toml file; a new way of measuring: one function in KINDS.
+Adding an experiment: a .toml file; a new way of measuring: a kind (docs/package-map.md).
+The cell loop's body is rtbench.cells.CellRunner, the same here and on a Dask worker.
 """
 
 from __future__ import annotations
 
 import fcntl
-import gc
 import os
 import re
 import sys
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 from pathlib import Path
 
 from rtbench import experiments as exps
-from . import plots, results
+from . import kinds, results
+from .cells import Cell, CellRunner, Context, code_commit, write_record  # noqa: F401  Context: for callers
 from .core.errors import AgreementError, RtbenchError
-
-from rtbench.tracers import REFERENCE  # the default reference: a setting, not a behaviour
-
-
-@dataclass
-class Cell:
-    experiment: str
-    kind: str
-    backend: str
-    scene: str
-    width: int
-    height: int
-    block: str = ""
-    repeats: int = 5
-    warmup: int = 1
-    render: bool = False  # keep the frame as a PNG (Figures 5.2/5.3)
-    round: int = 0  # --rounds K: the cell's K measurements are rounds 0 .. K-1, one cells/ file each
-
-    @property
-    def key(self) -> str:
-        parts = [self.experiment, self.backend, self.scene, f"{self.width}x{self.height}", self.block or "-"]
-        parts += [f"round{self.round}"] if self.round else []  # round 0 keeps the key runs had before rounds
-        return "__".join(re.sub(r"[^A-Za-z0-9.+-]", "_", p) for p in parts)
-
-    @property
-    def label(self) -> str:
-        b = f" block {self.block}" if self.block else ""
-        r = f" (round {self.round + 1})" if self.round else ""
-        return f"{self.experiment}: {self.backend} {self.scene} {self.width}x{self.height}{b}{r}"
-
-    @property
-    def cost(self) -> float:
-        """Relative cost, for the time-left estimate: pixels times frames."""
-        return self.width * self.height * (self.repeats + self.warmup) * (3 if self.kind == "regression" else 1)
-
-
-@dataclass
-class Context:
-    """What a kind function sees: the cell, its scene and BVH, the backend and its prepared scene."""
-
-    cell: Cell
-    scene: object
-    bvh: object
-    backend: object
-    out: Path
-    _prep: dict = field(default_factory=dict)
-    _ref: dict = field(default_factory=dict)
-    _memo: dict = field(default_factory=dict)  # per-run figures a kind computes once (edge leaks)
-
-    def prepared(self):
-        if self.backend.name not in self._prep:
-            bvh = None if self.backend.own_bvh else self.bvh
-            self._prep.clear()  # one backend's copy of the scene at a time
-            _free_gpu()
-            self._prep[self.backend.name] = self.backend.prepare(self.scene, bvh=bvh)
-        return self._prep[self.backend.name]
-
-    def reference(self):
-        from rtbench import tracers
-        if "r" not in self._ref:
-            self._ref["r"] = tracers.get(REFERENCE)
-        return self._ref["r"]
-
-
-# ---------------------------------------------------------------- kinds
-
-def _num(d, k):
-    v = d.get(k)
-    return float(v) if v is not None else None
-
-
-def per_s(n, ms):
-    return n / (ms / 1e3) if ms and ms > 0 else None
-
-
-def sample_row(ctx, prep, repeat: int, fr) -> dict:
-    """One tidy samples.csv row: a timed frame of a cell (kinds add their own columns)."""
-    c, b = ctx.cell, ctx.backend
-    t, k = fr.timings, fr.counters
-    ms = float(t["frame_ms"])
-    return {
-        "experiment": c.experiment, "backend": b.name, "kind": b.kind, "scene": c.scene,
-        "triangles": ctx.scene.n_triangles, "width": c.width, "height": c.height, "block": c.block,
-        "repeat": repeat, "frame_ms": ms, "gpu_ms": ms if b.kind == "gpu" else None,
-        "build_ms": _num(prep.timings, "build_ms"), "upload_ms": _num(prep.timings, "upload_ms"),
-        "download_ms": _num(t, "download_ms"), "end_to_end_ms": _num(t, "end_to_end_ms"),
-        "rays": fr.rays, "nodes_visited": k.get("nodes_visited"), "tris_tested": k.get("tris_tested"),
-        "hits": k.get("hits"), "shadow_rays": k.get("shadow_rays"),
-        "rays_per_s": per_s(fr.rays, ms), "fps": 1e3 / ms if ms > 0 else None,
-    }
-
-
-def kind_fps(ctx: Context) -> dict:
-    """Warm-up frames, then timed frames; one samples row per timed frame."""
-    from .core.camera import frame
-    from .core.imageio import save_png
-
-    c, b = ctx.cell, ctx.backend
-    old_block = getattr(b, "block", None)
-    if c.block:
-        if not b.block_shape:
-            raise RtbenchError(f"backend '{b.name}' has no settable block shape")
-        bx, by = (int(x) for x in c.block.split("x"))
-        b.block = (bx, by)
-    try:
-        prep = ctx.prepared()
-        cam = frame(ctx.scene, c.width, c.height)
-        for _ in range(c.warmup):
-            b.render(prep, cam, c.width, c.height)
-        rows = []
-        for r in range(c.repeats):
-            fr = b.render(prep, cam, c.width, c.height)
-            rows.append(sample_row(ctx, prep, r, fr))
-        if c.render:
-            d = ctx.out / "renders"
-            d.mkdir(exist_ok=True)
-            save_png(d / f"{b.name}__{c.scene.replace(':', '_')}__{c.width}x{c.height}.png", fr.image)
-        return {"samples": rows}
-    finally:
-        if c.block:
-            b.block = old_block
-
-
-def kind_regression(ctx: Context) -> dict:
-    """rtbench.core.compare.compare against Embree: agreement figures and speed ratio, one row."""
-    from .core.compare import compare
-
-    c = ctx.cell
-    ctx._prep.clear()  # compare prepares its own copies
-    res = compare(ctx.backend, ctx.reference(), ctx.scene, c.width, c.height, bvh=ctx.bvh, repeats=c.repeats)
-    row = {k: v for k, v in res.items() if not k.endswith("_rays_per_s") or k.startswith(("backend", "reference"))}
-    row["experiment"] = c.experiment
-    row["speed_ratio"] = (res["backend_rays_per_s"] / res["reference_rays_per_s"]
-                          if res.get("reference_rays_per_s") else None)
-    row["failures"] = "; ".join(res["failures"])
-    # watertightness as a measured column (issue 7): rays aimed at shared edges and vertices that
-    # got through, beside Embree's own; once per backend and scene (not per resolution)
-    from .core.numerics import leaks
-
-    for b, bvh in ((ctx.backend, ctx.bvh), (ctx.reference(), None)):
-        key = ("leaks", b.name, c.scene)
-        if key not in ctx._memo:
-            ctx._memo[key] = leaks(b, b.prepare(ctx.scene, bvh=bvh), ctx.scene)
-    row["edge_leaks"], row["edge_rays"] = ctx._memo[("leaks", ctx.backend.name, c.scene)]
-    row["ref_edge_leaks"] = ctx._memo[("leaks", ctx.reference().name, c.scene)][0]
-    return {"regression": [row]}
-
-
-KINDS = {"fps": kind_fps, "regression": kind_regression}
-
-
-def _more_kinds():
-    from . import peer_kinds  # issue 5: peers and scaling
-
-    KINDS["peers"] = peer_kinds.kind_peers
-    from .profile import kind_profile  # issue 6: ncu, as `rtbench profile` does
-
-    KINDS["profile"] = kind_profile
-    from .core.refine import kind_refine  # chapter 6's coarse-to-fine outlook
-
-    KINDS["refine"] = kind_refine
-
-
-_more_kinds()
-
 
 # ---------------------------------------------------------------- expanding experiments
 
@@ -210,10 +47,6 @@ def _scenes(spec: dict, models_dir) -> list[str]:
     return out
 
 
-# Kinds that check or profile rather than time: measured in the first round only.
-ONCE_KINDS = {"regression", "profile"}
-
-
 def plan(names, backends, quick=False, repeats=None, models_dir=None, rounds=1):
     """(cells, notes): every cell of the experiments for the usable backends, and why some are not run.
     ``rounds`` K > 1: every timed cell K times, round-major (all cells, then all again), so that
@@ -222,16 +55,15 @@ def plan(names, backends, quick=False, repeats=None, models_dir=None, rounds=1):
     cells, notes = [], []
     for spec in exps.expand(names, quick):
         kind = spec.get("kind")
-        if kind not in KINDS:
-            what = "no kind given" if kind is None else f"unknown kind '{kind}'"
-            raise RtbenchError(f"experiment '{spec['name']}': {what}; valid: {', '.join(KINDS)}")
+        try:
+            k = kinds.get(kind)
+        except RtbenchError as e:
+            raise RtbenchError(f"experiment '{spec['name']}': {e}") from None
         allowed = spec.get("backends")
-        bs = [b for b in backends if allowed is None or b in allowed]
-        if kind == "regression":
-            if REFERENCE not in backends:
-                notes.append(f"{spec['name']}: skipped, needs the reference backend '{REFERENCE}'")
-                continue
-            bs = [b for b in bs if b != REFERENCE]
+        bs, why = k.plan_backends(spec, backends)
+        if why:
+            notes.append(f"{spec['name']}: {why}")
+            continue
         if not bs:
             notes.append(f"{spec['name']}: skipped, needs {' or '.join(allowed or ['another backend'])} "
                          f"(available here: {', '.join(backends) or 'none'})")
@@ -249,7 +81,8 @@ def plan(names, backends, quick=False, repeats=None, models_dir=None, rounds=1):
                         cells.append(Cell(spec["name"], kind, b, scene, w, h, blk,
                                           int(repeats or spec.get("repeats", 5)), int(spec.get("warmup", 1)),
                                           (w, h) in renders))
-    cells = [replace(c, round=r) for r in range(rounds) for c in cells if r == 0 or c.kind not in ONCE_KINDS]
+    cells = [replace(c, round=r) for r in range(rounds) for c in cells
+             if r == 0 or not kinds.get(c.kind).once]  # a check or a profile: the first round only
     return cells, notes
 
 
@@ -363,14 +196,6 @@ class Progress:
 
 # ---------------------------------------------------------------- the run
 
-def _why(e: Exception) -> str:
-    """One line: an RtbenchError's own message, else the exception's type and first line."""
-    if isinstance(e, RtbenchError):
-        return str(e)
-    first = str(e).splitlines()[0][:300] if str(e) else ""
-    return f"{type(e).__name__}: {first}" if first else type(e).__name__
-
-
 def _load():
     """1-minute load average (other work on the machine skews CPU timings: the report says so)."""
     try:
@@ -379,15 +204,23 @@ def _load():
         return None
 
 
-def _free_gpu():
-    gc.collect()
-    cp = sys.modules.get("cupy")
-    if cp is not None:
-        try:
-            cp.get_default_memory_pool().free_all_blocks()
-            cp.get_default_pinned_memory_pool().free_all_blocks()
-        except Exception:
-            pass
+def _run_here(todo, out, prog, meta, models_dir, builder) -> list[dict]:
+    """The cells in this process, one CellRunner for the run; returns the failures."""
+    cr = CellRunner(models_dir, builder)
+    failures = []
+    try:
+        for c in todo:
+            prog.show(c.label)
+            rec = cr.measure(c, out)
+            if "error" in rec:
+                failures.append({"cell": c.label, "error": rec["error"]})
+            else:
+                write_record(out, c, rec)
+            meta.setdefault("backend_info", {}).update(cr.backend_info)
+            prog.step(c)
+    finally:
+        cr.close()
+    return failures
 
 
 def run(names, out, backends=None, quick=False, repeats=None, models_dir=None, argv=None,
@@ -395,9 +228,6 @@ def run(names, out, backends=None, quick=False, repeats=None, models_dir=None, a
     """Run the experiments into ``out``; returns {"cells", "ran", "kept", "failures", "regression_failures", "notes"}.
     ``scheduler``: run the cells as Dask tasks instead ("local" or a scheduler's address;
     rtbench.distributed), written here as they finish, resumable the same way."""
-    from .core.bvh import build
-    from .core.scenes import load_scene
-
     from rtbench import tracers
     out = Path(out)
     usable, skipped, cells, notes = prepare_run(names, backends, quick, repeats, models_dir, builder, rounds)
@@ -424,7 +254,8 @@ def run(names, out, backends=None, quick=False, repeats=None, models_dir=None, a
                                    f"or choose another --out for {say(bool(quick), repeats)}")
         else:
             meta = results.new_metadata(argv, list(names), usable, skipped, quick, repeats)
-        meta["invocations"].append({"command": " ".join(argv), "start": results.now(), "load_start": _load()})
+        meta["invocations"].append({"command": " ".join(argv), "start": results.now(), "load_start": _load(),
+                                    "git": code_commit()})
         # resuming with more rounds adds rounds; the cells of every round done stay in the tables
         meta["rounds"] = max(int(meta.get("rounds", 1)), int(rounds))
         meta["notes"] = sorted(set(meta.get("notes", [])) | set(notes))
@@ -444,11 +275,12 @@ def run(names, out, backends=None, quick=False, repeats=None, models_dir=None, a
         kept = len(cells) - len(todo)
         if kept:
             stream.write(f"resuming {out}: {kept} of {len(cells)} cells already done\n")
-        by_scene: dict[tuple, list[Cell]] = {}  # (round, scene): a round's scenes before the next round's
+        # a round's scenes before the next round's; a scene's cells together, by backend
+        first = {}
         for c in todo:
-            by_scene.setdefault((c.round, c.scene), []).append(c)
+            first.setdefault((c.round, c.scene), len(first))
+        todo.sort(key=lambda c: (first[(c.round, c.scene)], usable.index(c.backend)))
         prog = Progress(todo, stream)
-        live, refs, memo = {}, {}, {}
         failures = []
         try:
             if scheduler:
@@ -457,57 +289,20 @@ def run(names, out, backends=None, quick=False, repeats=None, models_dir=None, a
                 failures, info = distributed.run_runner_cells(todo, out, prog, models_dir=models_dir, builder=builder,
                                                               scheduler=scheduler, workers=workers)
                 meta["dask"] = info
-                by_scene = {}  # done
-            for (_round, spec), group in by_scene.items():
-                prog.show(f"loading {spec}")
-                try:
-                    scene = load_scene(spec, models_dir)
-                    bvh = (build(scene, builder) if any(not tracers.declared(c.backend, "own_bvh", False) for c in group)
-                           else None)
-                except Exception as e:  # noqa: BLE001  one scene that cannot load must not end the run
-                    for c in group:
-                        failures.append({"cell": c.label, "error": _why(e)})
-                        prog.step(c)
-                    continue
-                group.sort(key=lambda c: usable.index(c.backend))
-                ctx = None
-                for c in group:
-                    prog.show(c.label)
-                    if c.backend not in live:
-                        live[c.backend] = tracers.get(c.backend)
-                        meta.setdefault("backend_info", {})[c.backend] = live[c.backend].describe()
-                    if ctx is None or ctx.backend is not live[c.backend]:
-                        ctx = Context(c, scene, bvh, live[c.backend], out, _ref=refs, _memo=memo)
-                    ctx.cell = c
-                    t0 = time.perf_counter()
-                    try:
-                        tables = KINDS[c.kind](ctx)
-                    except Exception as e:  # noqa: BLE001  a backend's crash fails its cell, not the run
-                        failures.append({"cell": c.label, "error": _why(e)})
-                        ctx._prep.clear()
-                        prog.step(c)
-                        continue
-                    results.write_json(out / "cells" / f"{c.key}.json",
-                                       {"cell": c.__dict__, "seconds": time.perf_counter() - t0, "tables": tables})
-                    prog.step(c)
-                ctx = None
-                del scene, bvh
-                _free_gpu()
-            prog.show("writing tables")
+                meta.setdefault("backend_info", {}).update(info.get("backend_info", {}))
+            else:
+                failures = _run_here(todo, out, prog, meta, models_dir, builder)
+            prog.show("done measuring")
         finally:
             prog.close()
-            for b in [*live.values(), *refs.values()]:
-                b.close()
             meta["failures"] = failures
             meta["end"] = results.now()
             meta["invocations"][-1]["end"] = meta["end"]
             meta["invocations"][-1]["load_end"] = _load()
+            results.note_commits(out, meta)
             results.write_json(meta_path, meta)
-            results.write_tables(out)
-            plots.write_all(out)
-        reg = results.cell_frames(out).get("regression")
-        bad = [] if reg is None or reg.empty else [
-            f"{r.backend} {r.scene} {r.width}x{r.height}: {r.failures}" for r in reg.itertuples() if not r.passed]
+        frames = results.cell_frames(out)
+        bad = [line for k in kinds.every() for line in k.failed(frames)]
     return {"cells": len(cells), "ran": len(todo) - len(failures), "kept": kept, "failures": failures,
             "regression_failures": bad, "notes": notes, "skipped": skipped}
 

@@ -5,7 +5,7 @@ with Embree, and timings, written as one JSON file.
     python scripts/peers_smoke.py --summarize DIR     # DIR/summary.md from DIR/smoke.json
 
 Agreement: rtbench.core.compare.compare against Embree on the cow at 640x480 (and a few more scenes).
-Timings: the `peers` kind (harness/peer_kinds.py: frame, primary rays alone, shadow rays alone,
+Timings: the `peers` kind (harness/kinds/peers.py: frame, primary rays alone, shadow rays alone,
 build, memory) on the cow at 1024x768 and the stanford bunny at 1920x1080, for the peers and,
 beside them on the same GPU, every other GPU backend that runs here. Each part is independent:
 one that fails is recorded with its error and the rest still runs.
@@ -23,7 +23,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from rtbench import tracers  # noqa: E402
-from rtbench import peer_kinds, runner  # noqa: E402
+from rtbench import cells  # noqa: E402
+from rtbench.kinds import peers as peer_kinds  # noqa: E402
 from rtbench.core.camera import frame  # noqa: E402
 from rtbench.core.compare import compare  # noqa: E402
 from rtbench.core.scenes import load_scene  # noqa: E402
@@ -135,8 +136,8 @@ def main(argv=None):
                 s = scene(spec)
                 b = bvhs.get(spec) or bvhmod.build(s)
                 bvhs[spec] = b
-                cell = runner.Cell("peers-smoke", "peers", n, spec, w, h, repeats=a.repeats, warmup=a.warmup)
-                ctx = runner.Context(cell, s, b, live[n], out)
+                cell = cells.Cell("peers-smoke", "peers", n, spec, w, h, repeats=a.repeats, warmup=a.warmup)
+                ctx = cells.Context(cell, s, b, live[n], out)
                 t = peer_kinds.kind_peers(ctx)
                 row = t["peers-smoke"][0]
                 row["frame_ms_all"] = [x["frame_ms"] for x in t["samples"]]
@@ -154,7 +155,7 @@ def main(argv=None):
             res["timings"].append(row)
             print("timing", n, spec, f"{w}x{h}", {k: row.get(k) for k in ("fps", "frame_ms", "primary_rays_per_s",
                   "shadow_rays_per_s", "build_ms", "mem_bytes", "frame_launches_ms", "error")}, flush=True)
-            runner._free_gpu()
+            cells.free_gpu()
     (out / "smoke.json").write_text(json.dumps(res, indent=1, default=str), encoding="utf-8")
     print(f"wrote {out / 'smoke.json'} and {summarize(out)}")
 

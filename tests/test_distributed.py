@@ -91,6 +91,7 @@ def test_quick_experiment_same_table_as_one_process(client, models_dir, tmp_path
     one, many = tmp_path / "one", tmp_path / "many"
     runner.run(["a2-objects"], one, backends="numba", quick=True, repeats=1, models_dir=models_dir, argv=["t"],
                stream=io.StringIO())
+    results.write_tables(one)
     cells, _ = runner.plan(["a2-objects"], ["numba"], quick=True, repeats=1, models_dir=models_dir)
     (many / "cells").mkdir(parents=True)
     prog = runner.Progress(cells, io.StringIO())

@@ -12,7 +12,8 @@ import pytest
 import test_tracers as tt
 from rtbench import tracers
 from conftest import need_model, prepare
-from rtbench import peer_kinds, runner
+from rtbench import cells, runner
+from rtbench.kinds import peers as peer_kinds
 from rtbench.core.camera import frame
 from rtbench.core.compare import compare
 from rtbench.core.scenes import sphere
@@ -140,8 +141,8 @@ def test_gpu_peer_times_on_the_gpu(gpu_peer, cow):
 # --- the peers kind and the two experiments ------------------------------------------------------------
 
 def test_kind_peers_rows(reference, cow, tmp_path):
-    cell = runner.Cell("peers", "peers", reference.name, "cow", 64, 48, repeats=2, warmup=1)
-    ctx = runner.Context(cell, cow, None, reference, tmp_path)
+    cell = cells.Cell("peers", "peers", reference.name, "cow", 64, 48, repeats=2, warmup=1)
+    ctx = cells.Context(cell, cow, None, reference, tmp_path)
     out = peer_kinds.kind_peers(ctx)
     rows, summ = out["samples"], out["peers"]
     assert len(rows) == 2 and len(summ) == 1
@@ -155,14 +156,13 @@ def test_kind_peers_rows(reference, cow, tmp_path):
 
 def test_kind_peers_uses_gpu_time_of_occluded(twin, cow, tmp_path):
     """A backend that reports last_occluded_ms gets it as shadow_ms ("gpu" timing)."""
-    cell = runner.Cell("scaling", "peers", twin.name, "cow", 48, 32, repeats=1, warmup=0)
-    out = peer_kinds.kind_peers(runner.Context(cell, cow, None, twin, tmp_path))
+    cell = cells.Cell("scaling", "peers", twin.name, "cow", 48, 32, repeats=1, warmup=0)
+    out = peer_kinds.kind_peers(cells.Context(cell, cow, None, twin, tmp_path))
     assert out["samples"][0]["shadow_timing"] == "gpu"
     assert out["scaling"][0]["shadow_rays_per_s"] > 0
 
 
-def test_experiments_plan(monkeypatch):
-    monkeypatch.setitem(runner.KINDS, "peers", peer_kinds.kind_peers)
+def test_experiments_plan():
     cells, notes = runner.plan(["peers"], ["embree", "numba", "cuda", "warp", "optix"])
     assert {c.backend for c in cells} == {"cuda", "warp", "optix"} and {c.kind for c in cells} == {"peers"}
     assert {c.scene for c in cells} == {"sphere", "cow", "stanford-bunny", "plane:2097152"}

@@ -8,7 +8,7 @@ import pandas as pd
 import pytest
 from PIL import Image
 
-from rtbench import plots, runner
+from rtbench import outputs, plots, runner
 
 MINI = {
     "a1-planes": 'kind = "fps"\nscenes = ["plane:8", "plane:32"]\nresolutions = ["32x24", "64x48"]\nrepeats = 2\n',
@@ -27,6 +27,7 @@ def mini_run(tmp, models_dir):
     out = tmp / "mini"
     runner.run([str(tmp / "all.toml")], out, backends="numba,embree", models_dir=models_dir,
                argv=["rtbench", "run", "all"], stream=io.StringIO())
+    outputs.make(out)
     return out
 
 

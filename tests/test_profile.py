@@ -372,7 +372,7 @@ def test_real_ncu_on_the_gpu(tmp_path):
 def test_runner_profile_kind_without_ncu_is_a_skip_not_a_failure(tmp_path, monkeypatch):
     from types import SimpleNamespace
 
-    from rtbench import runner
+    from rtbench import kinds
     from rtbench.core.errors import RtbenchError
 
     def no_ncu():
@@ -380,7 +380,7 @@ def test_runner_profile_kind_without_ncu_is_a_skip_not_a_failure(tmp_path, monke
 
     monkeypatch.setattr(prof, "find_ncu", no_ncu)
     cell = SimpleNamespace(experiment="profile", backend="cuda-thesis", scene="cow", width=1024, height=768)
-    out = runner.KINDS["profile"](SimpleNamespace(cell=cell, out=tmp_path))
+    out = kinds.get("profile").measure(SimpleNamespace(cell=cell, out=tmp_path))
     (row,) = out["profile"]
     assert row["status"].startswith("skipped: ") and "ncu" in row["status"]
     assert not (tmp_path / "profile").exists()

@@ -9,7 +9,7 @@ import pandas as pd
 import pytest
 
 from rtbench import experiments as exps
-from rtbench import runner
+from rtbench import kinds, outputs, runner
 from rtbench.cli import main
 from rtbench.core.errors import RtbenchError
 
@@ -24,6 +24,13 @@ repeats = 2
 [quick]
 repeats = 1
 """
+
+
+def run(names, out, **kw):
+    """What `rtbench run` does: measure (the runner), then the tables and figures from the cells."""
+    s = runner.run(names, out, **kw)
+    outputs.make(out)
+    return s
 
 
 def tiny(tmp_path, text=TINY, name="tiny"):
@@ -89,7 +96,7 @@ def test_run_writes_samples_metadata_and_resumes(tmp_path):
     exp = tiny(tmp_path)
     out = tmp_path / "run"
     err = io.StringIO()
-    s = runner.run([exp], out, backends="numba,embree", argv=["rtbench", "run", "x"], stream=err)
+    s = run([exp], out, backends="numba,embree", argv=["rtbench", "run", "x"], stream=err)
     assert s["ran"] == 8 and s["kept"] == 0 and not s["failures"]
     df = pd.read_csv(out / "samples.csv")
     assert len(df) == 8 * 2
@@ -105,17 +112,17 @@ def test_run_writes_samples_metadata_and_resumes(tmp_path):
     assert (out / "renders" / "numba__sphere__48x32.png").is_file()
     assert "8/8 cells" in err.getvalue() and "left" in err.getvalue()
     # Resume: everything kept; one cell lost -> only that one runs again.
-    s = runner.run([exp], out, backends="numba,embree", stream=io.StringIO())
+    s = run([exp], out, backends="numba,embree", stream=io.StringIO())
     assert s["kept"] == 8 and s["ran"] == 0
     victim = sorted((out / "cells").glob("*.json"))[0]
     victim.unlink()
-    s = runner.run([exp], out, backends="numba,embree", stream=io.StringIO())
+    s = run([exp], out, backends="numba,embree", stream=io.StringIO())
     assert s["kept"] == 7 and s["ran"] == 1
     assert len(pd.read_csv(out / "samples.csv")) == 16
     assert len(json.loads((out / "metadata.json").read_text())["invocations"]) == 3
     # Other settings into the same folder would mix cells of different meaning: refused.
     with pytest.raises(RtbenchError, match="was run with no --quick; resume it with the same"):
-        runner.run([exp], out, backends="numba", quick=True, stream=io.StringIO())
+        run([exp], out, backends="numba", quick=True, stream=io.StringIO())
 
 
 def test_unavailable_backends_are_listed_as_skipped(tmp_path):
@@ -124,7 +131,7 @@ def test_unavailable_backends_are_listed_as_skipped(tmp_path):
     if not missing:
         pytest.skip("every backend is available here")
     err = io.StringIO()
-    s = runner.run([tiny(tmp_path)], tmp_path / "run", backends=f"numba,{missing[0]}", quick=True, stream=err)
+    s = run([tiny(tmp_path)], tmp_path / "run", backends=f"numba,{missing[0]}", quick=True, stream=err)
     assert f"skipped backend {missing[0]}: " in err.getvalue() and missing[0] in s["skipped"]
     meta = json.loads((tmp_path / "run" / "metadata.json").read_text())
     assert meta["skipped_backends"][missing[0]] and meta["backends"] == ["numba"]
@@ -135,15 +142,15 @@ def test_second_run_into_the_same_folder_refuses(tmp_path):
     out.mkdir()
     with runner.RunLock(out):
         with pytest.raises(RtbenchError, match="another rtbench run .*pid .* is writing into this folder"):
-            runner.run([tiny(tmp_path)], out, backends="numba", stream=io.StringIO())
-    s = runner.run([tiny(tmp_path)], out, backends="numba", quick=True, stream=io.StringIO())  # lock released
+            run([tiny(tmp_path)], out, backends="numba", stream=io.StringIO())
+    s = run([tiny(tmp_path)], out, backends="numba", quick=True, stream=io.StringIO())  # lock released
     assert s["ran"] == 4
 
 
 def test_killed_run_leaves_only_whole_files_and_resumes(tmp_path, monkeypatch):
     out = tmp_path / "run"
     calls = {"n": 0}
-    real = runner.KINDS["fps"]
+    real = kinds.get("fps").measure
 
     def dies_on_third(ctx):
         calls["n"] += 1
@@ -151,14 +158,15 @@ def test_killed_run_leaves_only_whole_files_and_resumes(tmp_path, monkeypatch):
             raise KeyboardInterrupt
         return real(ctx)
 
-    monkeypatch.setitem(runner.KINDS, "fps", dies_on_third)
+    monkeypatch.setattr(kinds.get("fps"), "measure", dies_on_third)
     with pytest.raises(KeyboardInterrupt):
-        runner.run([tiny(tmp_path)], out, backends="numba", quick=True, stream=io.StringIO())
+        run([tiny(tmp_path)], out, backends="numba", quick=True, stream=io.StringIO())
     assert len(list((out / "cells").glob("*.json"))) == 2
     assert not [p for p in out.rglob("*") if p.name.endswith(".tmp")]
+    outputs.make(out)  # the tables of the cells a killed run finished
     assert len(pd.read_csv(out / "samples.csv")) == 2
-    monkeypatch.setitem(runner.KINDS, "fps", real)
-    s = runner.run([tiny(tmp_path)], out, backends="numba", quick=True, stream=io.StringIO())
+    monkeypatch.setattr(kinds.get("fps"), "measure", real)
+    s = run([tiny(tmp_path)], out, backends="numba", quick=True, stream=io.StringIO())
     assert s["kept"] == 2 and s["ran"] == 2
 
 
@@ -166,40 +174,40 @@ def test_failed_cell_is_recorded_and_run_goes_on(tmp_path):
     # a scene that fails when its cell loads it (a bad spec is refused before the run: test_experiments)
     missing = tmp_path / "gone.obj"
     exp = tiny(tmp_path, f'kind = "fps"\nscenes = ["{missing}", "sphere"]\nresolutions = ["16x16"]\nrepeats = 1', "bad")
-    s = runner.run([exp], tmp_path / "run", backends="numba", stream=io.StringIO())
+    s = run([exp], tmp_path / "run", backends="numba", stream=io.StringIO())
     assert s["ran"] == 1 and len(s["failures"]) == 1 and "gone.obj" in s["failures"][0]["error"]
     with pytest.raises(RtbenchError, match="1 cells failed"):
         runner.check(s)
     # A backend's crash (not an RtbenchError) fails only its cell, with type and message.
-    real = runner.KINDS["fps"]
+    real = kinds.get("fps").measure
 
     def crashes_on_sphere(ctx):
         if ctx.cell.scene == "sphere":
             raise ValueError("boom\nsecond line")
         return real(ctx)
 
-    runner.KINDS["fps"] = crashes_on_sphere
+    kinds.get("fps").measure = crashes_on_sphere
     try:
         exp2 = tiny(tmp_path, 'kind = "fps"\nscenes = ["sphere", "plane:8"]\nresolutions = ["16x16"]\nrepeats = 1', "crash")
-        s = runner.run([exp2], tmp_path / "run3", backends="numba", stream=io.StringIO())
+        s = run([exp2], tmp_path / "run3", backends="numba", stream=io.StringIO())
     finally:
-        runner.KINDS["fps"] = real
+        kinds.get("fps").measure = real
     assert s["ran"] == 1 and s["failures"][0]["error"] == "ValueError: boom"
     # A block shape on a backend without one fails that cell, with the reason.
     exp = tiny(tmp_path, 'kind = "fps"\nscenes = ["sphere"]\nresolutions = ["16x16"]\nblocks = ["8x8"]\nrepeats = 1', "blk")
-    s = runner.run([exp], tmp_path / "run2", backends="numba", stream=io.StringIO())
+    s = run([exp], tmp_path / "run2", backends="numba", stream=io.StringIO())
     assert "no settable block shape" in s["failures"][0]["error"]
 
 
 def test_bad_run_arguments_are_one_line(tmp_path):
     exp = tiny(tmp_path)
     with pytest.raises(RtbenchError, match="unknown BVH builder 'nope'"):
-        runner.run([exp], tmp_path / "a", backends="numba", builder="nope", stream=io.StringIO())
+        run([exp], tmp_path / "a", backends="numba", builder="nope", stream=io.StringIO())
     with pytest.raises(RtbenchError, match="no backend named"):
-        runner.run([exp], tmp_path / "a", backends=" , ", stream=io.StringIO())
+        run([exp], tmp_path / "a", backends=" , ", stream=io.StringIO())
     (tmp_path / "file").write_text("x")
     with pytest.raises(RtbenchError, match="not a folder"):
-        runner.run([exp], tmp_path / "file", backends="numba", stream=io.StringIO())
+        run([exp], tmp_path / "file", backends="numba", stream=io.StringIO())
     assert not (tmp_path / "a").exists()  # nothing written for a refused run
 
 
@@ -244,6 +252,7 @@ def test_block_size_on_a_stand_in_gpu_backend(tmp_path, monkeypatch):
 
     class FakeThesis(NumbaBackend):
         name, kind = "cuda-thesis", "gpu"
+        block_shape = True
 
         def __init__(self):
             self.block = (16, 16)
@@ -256,7 +265,7 @@ def test_block_size_on_a_stand_in_gpu_backend(tmp_path, monkeypatch):
     exp = tiny(tmp_path, 'kind = "fps"\nscenes = ["sphere"]\nresolutions = ["32x24"]\nbackends = ["cuda-thesis"]\n'
                          'blocks = ["8x8", "32x4"]\nwarmup = 1\nrepeats = 2', "block-size")
     out = tmp_path / "run"
-    s = runner.run([exp], out, backends="numba,cuda-thesis", stream=io.StringIO())
+    s = run([exp], out, backends="numba,cuda-thesis", stream=io.StringIO())
     assert s["ran"] == 2 and not s["failures"]
     assert seen == [(8, 8)] * 3 + [(32, 4)] * 3  # warm-up + repeats at each shape
     df = pd.read_csv(out / "samples.csv", dtype={"block": str})
@@ -316,15 +325,15 @@ def test_rounds_interleave_every_cell_and_resume_per_round(tmp_path, monkeypatch
     reg, _ = runner.plan(["embree-regression"], ["embree", "numba"], quick=True, rounds=3)
     assert {c.round for c in reg} == {0}
     order = []
-    real = runner.KINDS["fps"]
+    real = kinds.get("fps").measure
 
     def spy(ctx):
         order.append((ctx.cell.round, ctx.cell.scene))
         return real(ctx)
 
-    monkeypatch.setitem(runner.KINDS, "fps", spy)
+    monkeypatch.setattr(kinds.get("fps"), "measure", spy)
     out = tmp_path / "run"
-    s = runner.run([exp], out, backends="numba", quick=True, rounds=2, stream=io.StringIO())
+    s = run([exp], out, backends="numba", quick=True, rounds=2, stream=io.StringIO())
     assert s["ran"] == 8 and [r for r, _ in order] == [0] * 4 + [1] * 4
     df = pd.read_csv(out / "samples.csv")
     assert sorted(df["round"].unique()) == [0, 1] and len(df) == 8
@@ -333,9 +342,9 @@ def test_rounds_interleave_every_cell_and_resume_per_round(tmp_path, monkeypatch
     assert json.loads((out / "metadata.json").read_text())["rounds"] == 2
     # resume per round: a lost round-1 cell alone runs again; more rounds add rounds
     (out / "cells" / f"{cells[len(base)].key}.json").unlink()
-    s = runner.run([exp], out, backends="numba", quick=True, rounds=2, stream=io.StringIO())
+    s = run([exp], out, backends="numba", quick=True, rounds=2, stream=io.StringIO())
     assert (s["kept"], s["ran"]) == (7, 1)
-    s = runner.run([exp], out, backends="numba", quick=True, rounds=3, stream=io.StringIO())
+    s = run([exp], out, backends="numba", quick=True, rounds=3, stream=io.StringIO())
     assert (s["kept"], s["ran"]) == (8, 4)
     assert sorted(pd.read_csv(out / "samples.csv")["round"].unique()) == [0, 1, 2]
     with pytest.raises(RtbenchError, match="--rounds"):

@@ -9,7 +9,7 @@ from .core import models_folder, positive_int
 
 
 def cmd_run(args):
-    from .. import runner
+    from .. import outputs, runner
 
     if args.dry_run:
         return _dry_run(args)
@@ -17,6 +17,7 @@ def cmd_run(args):
     s = runner.run(args.experiments, out, backends=args.backends, quick=args.quick, repeats=args.repeats,
                    models_dir=args.models, argv=["rtbench", *sys.argv[1:]], builder=args.builder,
                    scheduler=args.scheduler, workers=args.workers, rounds=args.rounds)
+    outputs.make(out)  # the runner only measures: the tables and figures, from the cells
     print(f"{out}: {s['ran']} cells measured, {s['kept']} kept from before, {len(s['failures'])} failed, "
           f"{len(s['regression_failures'])} below the Embree thresholds")
     runner.check(s)

@@ -213,18 +213,3 @@ def compare_refined(backend, prep, camera, width, height, steps=STEPS, repeats: 
                      "speedup": full_ms / ms if ms > 0 else None, "psnr_db": shading.psnr(base_img, r["image"]),
                      "pixels_off": int((np.abs(base_img.astype(int) - r["image"]).max(axis=2) > 8).sum())})
     return rows
-
-
-def kind_refine(ctx) -> dict:
-    """The `refine` experiment's cell: compare_refined on the cell's backend, scene and resolution."""
-    from .camera import frame
-
-    c, b = ctx.cell, ctx.backend
-    prep = ctx.prepared()
-    cam = frame(ctx.scene, c.width, c.height)
-    render_refined(b, prep, cam, c.width, c.height, STEPS[0], TOL)  # warm-up (JIT, caches)
-    rows = compare_refined(b, prep, cam, c.width, c.height, STEPS, max(1, c.repeats))
-    for r in rows:
-        r.update({"experiment": c.experiment, "backend": b.name, "scene": c.scene,
-                  "triangles": ctx.scene.n_triangles, "width": c.width, "height": c.height})
-    return {"refine": rows}

@@ -2,7 +2,7 @@
 the primary rays alone and the shadow rays alone, the build time and the memory the prepared
 scene takes.
 
-Hooked into the runner by one line in harness/runner.py:  KINDS["peers"] = peer_kinds.kind_peers
+Listed in rtbench.kinds.REGISTRY as "peers" (protocol: rtbench.kinds.base).
 
 Per repeat: one rendered frame (``frame_ms``, as the ``fps`` kind), one trace of the frame's
 primary rays (``primary_ms`` = Hits.trace_ms) and one any-hit query of its shadow rays
@@ -27,8 +27,9 @@ import time
 
 import numpy as np
 
-from .core import shading
-from .core.camera import frame
+from ..core import shading
+from ..core.camera import frame
+from .base import Kind, num, per_s, sample_row
 
 
 POOL_RESERVED, POOL_USED = 5, 7  # cudaMemPoolAttrReservedMemCurrent, cudaMemPoolAttrUsedMemCurrent
@@ -91,7 +92,6 @@ def _prepared_with_memory(ctx):
 
 def kind_peers(ctx) -> dict:
     """Warm-up, then per repeat: a frame, the primary rays, the shadow rays."""
-    from .runner import _num, per_s, sample_row  # the runner registers this kind: import late
     c, b = ctx.cell, ctx.backend
     prep = _prepared_with_memory(ctx)
     cam = frame(ctx.scene, c.width, c.height)
@@ -132,9 +132,16 @@ def kind_peers(ctx) -> dict:
         "primary_rays_per_s": per_s(len(o), med("primary_ms")) if rows else None,
         "shadow_rays_per_s": per_s(len(so), med("shadow_ms")) if rows and len(so) else None,
         "shadow_timing": rows[0]["shadow_timing"] if rows else None,
-        "build_ms": _num(prep.timings, "build_ms"), "upload_ms": _num(prep.timings, "upload_ms"),
+        "build_ms": num(prep.timings, "build_ms"), "upload_ms": num(prep.timings, "upload_ms"),
         "mem_bytes": prep.timings.get("mem_bytes"), "bvh_bytes": (prep.bvh_stats or {}).get("bytes"),
     }
     # "samples" feeds samples.csv/summary.csv like the fps kind; the per-cell medians become
-    # <experiment>.csv (peers.csv, scaling.csv) through the runner's extra tables.
+    # <experiment>.csv (peers.csv, scaling.csv), written as the cells' own tables.
     return {"samples": rows, c.experiment: [summary]}
+
+
+class Peers(Kind):
+    name = "peers"
+
+    def measure(self, ctx) -> dict:
+        return kind_peers(ctx)

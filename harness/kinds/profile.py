@@ -1,0 +1,38 @@
+"""The ``profile`` kind (experiments/profile.toml): ncu on one backend's frame into RUN/profile/,
+as `rtbench profile` does (rtbench.profile); one profile.csv row per cell with the kernel time and
+FP32 rate. Where ncu is missing the cell says so instead of failing the run. The report's
+Profile section shows RUN/profile/ (its CSVs and PNGs), whoever wrote it.
+"""
+
+from __future__ import annotations
+
+from .base import Kind
+
+
+class Profile(Kind):
+    name = "profile"
+    once = True
+
+    def measure(self, ctx) -> dict:
+        from .. import profile as prof
+        from ..core.errors import RtbenchError
+
+        c = ctx.cell
+        row = {"experiment": c.experiment, "backend": c.backend, "scene": c.scene, "width": c.width, "height": c.height}
+        try:
+            prof.find_ncu()
+        except RtbenchError as e:
+            return {"profile": [{**row, "status": f"skipped: {e}"}]}
+        out = ctx.out / "profile"
+        prof.profile_backend(c.backend, c.scene, c.width, c.height, out / "raw" / c.backend, models=None)
+        _write_outputs(out)
+        totals = prof.frame_totals(prof.build_tables(out)).get(c.backend, {})
+        return {"profile": [{**row, "status": "profiled", "kernel_ms": totals.get("duration_ms"),
+                             "fp32_gflops": totals.get("fp32_gflops"), "fp32_pct_of_peak": totals.get("fp32_pct_of_peak")}]}
+
+
+def _write_outputs(out):
+    # TODO(issue 13, profile split): write_outputs moves out of the CLI module into the library
+    from ..commands.profile import write_outputs
+
+    return write_outputs(out)
