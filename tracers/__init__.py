@@ -17,6 +17,7 @@ from rtbench.core.errors import RtbenchError
 # name -> (module, class). Order: reference first, then CPU, then GPU.
 REGISTRY = {
     "embree": ("rtbench.tracers.embree", "EmbreeBackend"),
+    "embree-embreex": ("rtbench.tracers.embree", "EmbreexBackend"),  # embree's per-ray path, its check
     "numba": ("rtbench.tracers.numba_cpu", "NumbaBackend"),
     "cuda-thesis": ("rtbench.tracers.cuda.thesis", "ThesisBackend"),
     "cuda": ("rtbench.tracers.cuda.fast", "FastBackend"),

@@ -1,33 +1,58 @@
-"""Embree 4 through embreex: the reference for correctness and CPU speed.
+"""Embree 4: the reference for correctness and CPU speed.
 
-Called directly on batched float32 arrays, split across a thread pool: embreex releases the GIL
-while it traces, so every core works.
+Two paths to the same library (the one the embreex wheel ships), the same scene build and so the
+same hits:
+- packets (``embree``, where libembree4 loads through ctypes): rays packed into K-wide packets
+  (K = 16 where the CPU traces 16 natively, else 8, else 4) inside numba's parallel kernels and
+  traced with rtcIntersectK / rtcOccludedK, no Python per packet (rtbench.tracers.embree_packets);
+  a frame's primary rays go in square-ish tiles (4x4 for 16) so each packet is coherent;
+- embreex (``embree-embreex``, and ``embree``'s fallback where the library cannot be loaded):
+  embreex's per-ray calls on batched float32 arrays, split across a thread pool (embreex releases
+  the GIL while it traces).
+``rtbench backends`` says which path ``embree`` takes here and why.
 """
 
 from __future__ import annotations
 
 import os
 from concurrent.futures import ThreadPoolExecutor
-from importlib.metadata import version
+from importlib.metadata import PackageNotFoundError, version
 
+import numba as nb
 import numpy as np
 
 from rtbench.core import shading
 from rtbench.core.camera import check_resolution
 
+from . import embree_lib, embree_packets
 from .base import Backend, Frame, Hits, Prepared, Timer
 
-from embreex import rtcore_scene as rtcs  # noqa: E402  (ImportError -> 'unavailable')
-from embreex.mesh_construction import TriangleMesh  # noqa: E402
-
-CHUNK = 1 << 15
+CHUNK = 1 << 15  # rays per embreex call
+NO_TMAX = np.float32(1e37)  # embreex's tfar when given no distances: both paths trace the same rays
 
 
-def _embree_version() -> str:
-    """The Embree library's own version, which embreex's device prints ("Embree version: 4.4.0")."""
-    from embreex.rtcore import EmbreeDevice
+def _embreex_missing() -> str | None:
+    try:
+        import embreex.mesh_construction  # noqa: F401
+        import embreex.rtcore_scene  # noqa: F401
+    except ImportError as e:
+        return f"needs the Python package 'embreex' ({str(e).splitlines()[0]})"
+    return None
 
-    return repr(EmbreeDevice()).split(":")[-1].strip() or "?"
+
+def _embreex_version() -> str | None:
+    try:
+        return version("embreex")
+    except PackageNotFoundError:
+        return None
+
+
+def _tmax(tmax, n):
+    """tmax as n writable float32 (embreex writes its distances buffer)."""
+    t = np.asarray(tmax, np.float32)
+    if t.shape == (n,) and t.flags.c_contiguous and t.flags.writeable:
+        return t
+    return np.array(np.broadcast_to(t, (n,)), np.float32)
 
 
 class EmbreeBackend(Backend):
@@ -35,60 +60,119 @@ class EmbreeBackend(Backend):
     kind = "cpu"
     own_bvh = True  # Embree builds its own BVH
     requires = ("embreex",)
+    # Trace through Embree's packet API when libembree4 loads (else through embreex).
+    packets = True
 
-    def __init__(self, threads: int | None = None):
+    @classmethod
+    def unavailable(cls) -> str | None:
+        if cls.packets and embree_lib.load() is not None:
+            return None
+        return _embreex_missing()
+
+    def __init__(self, threads: int | None = None, packet_width: int | None = None):
         self.threads = threads or os.cpu_count() or 1
-        self.pool = ThreadPoolExecutor(self.threads)
+        self.lib = embree_lib.load() if self.packets else None
+        if self.lib is not None:
+            native = self.lib.native_widths
+            self.K = packet_width or (16 if 16 in native else 8 if 8 in native else 4)
+            if self.K not in (4, 8, 16):
+                raise ValueError("packet width must be 4, 8 or 16")
+            self.tile = embree_packets.TILES[self.K]
+            self._fn = {q: self.lib.address(f"rtc{q}{self.K}") for q in ("Intersect", "Occluded")}
+            self.pool = None
+        else:
+            self.pool = ThreadPoolExecutor(self.threads)
+
+    @property
+    def path(self) -> str:
+        """Which path traces, and why: for ``rtbench backends`` and run metadata."""
+        if self.lib is not None:
+            return (f"packets: rtcIntersect{self.K}/rtcOccluded{self.K} from numba, frames in "
+                    f"{self.tile[0]}x{self.tile[1]} tiles ({self.lib.path})")
+        if not self.packets:
+            return "embreex: per-ray calls (the packet path's check)"
+        return f"embreex: per-ray calls ({embree_lib.why_not()})"
 
     def describe(self):
-        return {"embree": _embree_version(), "embreex": version("embreex"), "threads": self.threads}
+        out = {"embree": self.lib.version if self.lib else _embreex_library_version(), "path": self.path}
+        if _embreex_version():
+            out["embreex"] = _embreex_version()
+        out["threads"] = self.threads
+        return out
+
+    def _workers(self) -> int:
+        return max(1, min(self.threads, nb.get_num_threads()))
+
+    # --- scene ---------------------------------------------------------------------------------
 
     def prepare(self, scene, bvh=None, builder="binned"):
         with Timer() as tm:
-            s = rtcs.EmbreeScene()
-            TriangleMesh(s, scene.vertices, scene.faces)
-            # Embree builds lazily on the first query: force it so that build time is build time.
-            s.run(np.zeros((1, 3), np.float32), np.ones((1, 3), np.float32), output=0)
+            if self.lib is not None:
+                s = embree_lib.Scene(self.lib, scene.vertices, scene.faces)
+            else:
+                from embreex import rtcore_scene as rtcs
+                from embreex.mesh_construction import TriangleMesh
+
+                s = rtcs.EmbreeScene()
+                TriangleMesh(s, scene.vertices, scene.faces)
+                # Embree builds lazily on the first query: force it so that build time is build time.
+                s.run(np.zeros((1, 3), np.float32), np.ones((1, 3), np.float32), output=0)
         return Prepared(scene, s, {"build_ms": tm.ms, "upload_ms": 0.0})
 
-    def _chunks(self, n):
-        size = max(CHUNK, -(-n // (self.threads * 4)))
-        return [slice(i, min(n, i + size)) for i in range(0, n, size)]
+    # --- rays ----------------------------------------------------------------------------------
 
-    def trace(self, prep, origins, dirs, tmax=None):
-        s = prep.data
+    def trace(self, prep, origins, dirs, tmax=None, width: int = 0):
+        """Closest hits. ``width`` > 0 (packet path): the rays are a row-major image of that
+        width, traced in tiles; else K consecutive rays a packet."""
         o = np.ascontiguousarray(origins, np.float32)
         d = np.ascontiguousarray(dirs, np.float32)
         n = len(o)
-        tm_ = None if tmax is None else np.array(np.broadcast_to(tmax, (n,)), np.float32)
+        tm_ = np.full(1, NO_TMAX) if tmax is None else _tmax(tmax, n)
         t = np.empty(n, np.float32)
         tri = np.empty(n, np.int32)
         u = np.empty(n, np.float32)
         v = np.empty(n, np.float32)
-
-        def work(sl):
-            r = s.run(o[sl], d[sl], dists=None if tm_ is None else tm_[sl], output=1)
-            tri[sl] = r["primID"]
-            t[sl] = np.where(r["primID"] >= 0, r["tfar"], np.inf)
-            u[sl], v[sl] = r["u"], r["v"]
-
         with Timer() as tm:
-            list(self.pool.map(work, self._chunks(n)))
+            if self.lib is not None:
+                tw, th = self.tile
+                embree_packets.intersect(self._fn["Intersect"], prep.data.handle, 0, self.K, tw, th, width,
+                                           o, d, tm_, t, tri, u, v, self._workers())
+            else:
+                self._embreex_trace(prep.data, o, d, None if tmax is None else tm_, t, tri, u, v)
         return Hits(t, tri, u, v, trace_ms=tm.ms)
 
     def occluded(self, prep, origins, dirs, tmax):
-        s = prep.data
         o = np.ascontiguousarray(origins, np.float32)
         d = np.ascontiguousarray(dirs, np.float32)
         n = len(o)
-        tm_ = np.array(np.broadcast_to(tmax, (n,)), np.float32)
+        tm_ = _tmax(tmax, n)
         out = np.empty(n, bool)
+        if self.lib is not None:
+            embree_packets.occluded(self._fn["Occluded"], prep.data.handle, 0, self.K, o, d, tm_, out,
+                                      self._workers())
+            return out
+        s = prep.data
 
         def work(sl):
             out[sl] = s.run(o[sl], d[sl], dists=tm_[sl], query="OCCLUDED") >= 0
 
         list(self.pool.map(work, self._chunks(n)))
         return out
+
+    def _chunks(self, n):
+        size = max(CHUNK, -(-n // (self.threads * 4)))
+        return [slice(i, min(n, i + size)) for i in range(0, n, size)]
+
+    def _embreex_trace(self, s, o, d, tm_, t, tri, u, v):
+        def work(sl):
+            r = s.run(o[sl], d[sl], dists=None if tm_ is None else tm_[sl], output=1)
+            tri[sl] = r["primID"]
+            t[sl] = np.where(r["primID"] >= 0, r["tfar"], np.inf)
+            u[sl], v[sl] = r["u"], r["v"]
+
+        list(self.pool.map(work, self._chunks(len(o))))
+
+    # --- the frame -----------------------------------------------------------------------------
 
     def render(self, prep, camera, width, height, rows=None):
         width, height = check_resolution(width, height)
@@ -101,7 +185,7 @@ class EmbreeBackend(Backend):
             # theirs in the kernel, numba and the peers outside their timed part).
             with Timer() as fr:
                 with Timer() as tp:
-                    h = self.trace(prep, o, d)
+                    h = self.trace(prep, o, d, width=width)
                 idx, so, sd, st, ndl = shading.shadow_rays(scene.triangles, camera.light, scene.ray_epsilon, o, d,
                                                            h.t, h.tri)
                 with Timer() as ts:
@@ -115,4 +199,22 @@ class EmbreeBackend(Backend):
         )
 
     def close(self):
-        self.pool.shutdown(wait=False)
+        if self.pool is not None:
+            self.pool.shutdown(wait=False)
+
+
+class EmbreexBackend(EmbreeBackend):
+    """The same library through embreex's per-ray calls: the packet path's check
+    (``rtbench compare --backend embree --reference embree-embreex`` agrees exactly) and its
+    speed-up's baseline."""
+
+    name = "embree-embreex"
+    packets = False
+
+
+def _embreex_library_version() -> str:
+    """The Embree library's own version, which embreex's device prints ("Embree version: 4.4.0")."""
+    from embreex.rtcore import EmbreeDevice
+
+    return repr(EmbreeDevice()).split(":")[-1].strip() or "?"
+
