@@ -1,0 +1,251 @@
+"""Mesh files of any format trimesh reads, the fast OBJ path and the scene cache (issue 18)."""
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+from conftest import need_model
+from rtbench.core import fast_obj, meshfiles, scene_cache
+from rtbench.core.errors import RtbenchError
+from rtbench.core.scenes import load_obj, load_scene
+
+
+@pytest.fixture
+def cache(tmp_path, monkeypatch):
+    d = tmp_path / "scene-cache"
+    monkeypatch.setenv("RTBENCH_SCENE_CACHE", str(d))
+    monkeypatch.setattr(scene_cache, "MIN_BYTES", 0)
+    return d
+
+
+@pytest.fixture
+def nocache(monkeypatch):
+    monkeypatch.setenv("RTBENCH_SCENE_CACHE", "off")
+
+
+def numba_image(scene, w=96, h=72):
+    from rtbench import tracers
+    from rtbench.core.camera import frame
+
+    b = tracers.get("numba")
+    return b.render(b.prepare(scene), frame(scene, w, h), w, h).image
+
+
+@pytest.mark.parametrize("ext", ["ply", "stl", "glb", "off", "obj"])
+def test_formats_load_the_same_triangles(tmp_path, nocache, ext):
+    s = load_scene("grid:cow:2x1")
+    t = load_scene(str(meshfiles.save(s, tmp_path / f"g.{ext}")))
+    assert t.n_triangles == s.n_triangles and t.vertices.dtype == np.float32 and t.faces.dtype == np.int32
+    if ext in ("ply", "stl", "glb"):  # binary float32: bit for bit
+        assert np.array_equal(t.triangles, s.triangles)
+    else:  # text: trimesh writes 8 decimals
+        assert np.abs(t.triangles - s.triangles).max() < 1e-6
+
+
+def test_a_file_renders_as_the_same_mesh_saved_as_obj(tmp_path, nocache):
+    s = load_scene("grid:cow:2x1")
+    ref = numba_image(load_scene(str(meshfiles.save(s, tmp_path / "g.obj"))))
+    for ext in ("ply", "stl", "glb"):
+        img = numba_image(load_scene(str(meshfiles.save(s, tmp_path / f"g.{ext}"))))
+        same = (img == ref).all(axis=-1).mean()
+        assert same >= 0.999, (ext, same)
+
+
+def test_multi_mesh_glb_is_flattened_with_transforms(tmp_path, nocache):
+    import trimesh
+
+    a, b = trimesh.creation.box(), trimesh.creation.icosphere(subdivisions=1)
+    sc = trimesh.Scene()
+    ta = trimesh.transformations.translation_matrix([3.0, 0.0, 0.0])
+    tb = trimesh.transformations.rotation_matrix(0.5, [0, 1, 0])
+    sc.add_geometry(a, transform=ta)
+    sc.add_geometry(b, transform=tb)
+    sc.export(str(tmp_path / "m.glb"))
+    s = load_scene(str(tmp_path / "m.glb"))
+    assert s.n_triangles == len(a.faces) + len(b.faces)
+    want = np.concatenate([a.copy().apply_transform(ta).triangles, b.copy().apply_transform(tb).triangles])
+    got = s.triangles.astype(np.float64)
+    key = lambda t: np.lexsort(np.round(t.reshape(len(t), -1), 4).T)  # noqa: E731  order of parts is the file's
+    assert np.allclose(got[key(got)], want[key(want)], atol=1e-5)
+
+
+def test_bad_files_are_one_line(tmp_path, nocache):
+    cases = {
+        "empty.ply": b"",
+        "junk.stl": b"\x00\x01garbage" * 3,
+        "junk.glb": b"glTF\x02\x00\x00\x00\xff\xff",
+        "trunc.ply": b"ply\nformat binary_little_endian 1.0\nelement vertex 3\nproperty float x\n"
+                     b"property float y\nproperty float z\nelement face 1\nproperty list uchar int vertex_indices\n"
+                     b"end_header\n\x00\x00",
+        "nan.off": b"OFF\n3 1 0\n0 0 0\nnan 1 0\n0 1 1\n3 0 1 2\n",
+        "flat.off": b"OFF\n3 1 0\n0 0 0\n1 1 1\n2 2 2\n3 0 1 2\n",
+        "range.off": b"OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 7\n",
+        "points.ply": b"ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\n"
+                      b"property float z\nend_header\n0 0 0\n1 1 1\n",
+    }
+    for name, data in cases.items():
+        (tmp_path / name).write_bytes(data)
+        with pytest.raises(RtbenchError) as e:
+            load_scene(str(tmp_path / name))
+        msg = str(e.value)
+        assert "\n" not in msg and str(tmp_path / name) in msg, (name, msg)
+    assert "non-finite" in _err(tmp_path / "nan.off")
+    assert "degenerate" in _err(tmp_path / "flat.off")
+    with pytest.raises(RtbenchError, match="unsupported mesh format"):
+        meshfiles.load_mesh(tmp_path / "nan.off.xyz") if (tmp_path / "nan.off.xyz").write_bytes(b"1") else None
+    with pytest.raises(RtbenchError, match="no such file"):
+        load_scene(str(tmp_path / "none.ply"))
+    with pytest.raises(RtbenchError, match="folder"):
+        meshfiles.load_mesh(tmp_path)
+
+
+def _err(p):
+    with pytest.raises(RtbenchError) as e:
+        load_scene(str(p))
+    return str(e.value)
+
+
+# ---------------------------------------------------------------- the fast OBJ path
+
+def test_fast_obj_equals_the_general_reader_on_the_models():
+    for m in ("cow", "stanford-bunny", "homer", "teapot"):
+        s = need_model(m)
+        got = fast_obj.read_file(s.source)
+        assert got is not None, m
+        assert np.array_equal(got[0].astype(np.float32), s.vertices) and np.array_equal(got[1], s.faces), m
+
+
+def test_fast_obj_relative_indices_count_back_from_the_line(tmp_path):
+    p = tmp_path / "rel.obj"
+    p.write_bytes(b"v -2 0 0\nv -1 0 0\nv -1.5 1 0\nf -3 -2 -1\nv 1 0 0\nv 2 0 0\nv 1.5 1 0\nf -3 -2 -1\n")
+    v, f = fast_obj.read_file(p)
+    assert f.tolist() == [[0, 1, 2], [3, 4, 5]]
+    assert v[3].tolist() == [1, 0, 0]
+
+
+@pytest.mark.parametrize("text", [
+    b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3 \n\tf 1 2 3\n",  # a tab
+    b"v 0 0 0\r\nv 1 0 0\r\nv 0 1 0\r\nf 1 2 3\r\n",  # CR
+    b"v 0 0 0\nv 1 0 0\nv 0 1 0\nvn 0 0 1\nf 1//1 2//1 3//1\n",  # normals, slashes
+    b"v 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\nf 1 2 4 3\n",  # a quad
+    b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 9\n",  # out of range
+    b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 0\n",  # index 0
+    b"v 0 0 0\nv nan 0 0\nv 0 1 0\nf 1 2 3\n",  # not a plain number
+    b"v 0 0 0 1\nv 1 0 0 1\nv 0 1 0 1\nf 1 2 3\n",  # w
+    b"v 0 0 0\nv 1 0 0\nv 0 1 0\n f 1 2 3\n",  # indented
+    b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3 # comment\n",
+    b"v 0 0 0\nv 1.2.3 0 0\nv 0 1 0\nf 1 2 3\n",
+    b"g part\nv 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n",
+])
+def test_fast_obj_leaves_anything_else_to_the_general_reader(tmp_path, text):
+    p = tmp_path / "x.obj"
+    p.write_bytes(text)
+    assert fast_obj.read_file(p) is None
+
+
+def test_big_obj_goes_the_fast_path_and_matches(tmp_path, nocache, monkeypatch):
+    s = load_scene("grid:cow:2x2")
+    p = meshfiles.save(s, tmp_path / "g.obj")
+    monkeypatch.setattr(meshfiles, "FAST_OBJ_BYTES", 0)
+    calls = []
+    real = fast_obj.read_file
+    monkeypatch.setattr(fast_obj, "read_file", lambda q: calls.append(q) or real(q))
+    fast = meshfiles.load_mesh(p)
+    assert calls
+    slow = load_obj(p)
+    assert np.array_equal(fast.vertices, slow.vertices) and np.array_equal(fast.faces, slow.faces)
+
+
+# ---------------------------------------------------------------- the cache
+
+def test_cache_second_load_is_a_map_of_the_same_arrays(tmp_path, cache):
+    s = load_scene("grid:cow:2x2")
+    p = meshfiles.save(s, tmp_path / "g.ply")
+    a = load_scene(str(p))
+    e = scene_cache.entry_path(scene_cache.digest_of(p))
+    assert {f.name for f in e.iterdir()} == {"vertices.npy", "faces.npy", "meta.json"}
+    b = load_scene(str(p))
+    assert isinstance(b.vertices.base, np.memmap)  # a view of the map, not a parse
+    assert np.array_equal(a.vertices, b.vertices) and np.array_equal(a.faces, b.faces)
+    assert b.vertices.flags.writeable  # copy-on-write: writing never reaches the cache file
+    b.vertices[0] = 99
+    c = load_scene(str(p))
+    assert np.array_equal(c.vertices, a.vertices)
+
+
+def test_cache_key_follows_content_and_version(tmp_path, cache, monkeypatch):
+    s = load_scene("grid:cow:1x1")
+    p = meshfiles.save(s, tmp_path / "g.ply")
+    load_scene(str(p))
+    monkeypatch.setattr(scene_cache, "version", lambda: "9.9.9")
+    load_scene(str(p))
+    p.write_bytes(meshfiles.save(load_scene("grid:cow:2x1"), tmp_path / "h.ply").read_bytes())
+    t = load_scene(str(p))
+    assert t.n_triangles == 2 * s.n_triangles  # a changed file is never served the old entry
+    names = sorted(e.name for e in cache.iterdir() if e.name.endswith("-f1"))
+    assert sum(n.endswith("-9.9.9-f1") for n in names) >= 2 and sum(not n.endswith("-9.9.9-f1") for n in names) >= 1
+
+
+@pytest.mark.parametrize("damage", ["flip", "truncate", "meta", "missing", "shape"])
+def test_a_corrupt_entry_is_rebuilt_not_trusted(tmp_path, cache, damage):
+    s = load_scene("grid:cow:1x1")
+    p = meshfiles.save(s, tmp_path / "g.ply")
+    good = load_scene(str(p))
+    e = scene_cache.entry_path(scene_cache.digest_of(p))
+    f = e / "faces.npy"
+    if damage == "flip":
+        data = bytearray(f.read_bytes())
+        data[-5] ^= 0x40
+        f.write_bytes(bytes(data))
+    elif damage == "truncate":
+        f.write_bytes(f.read_bytes()[:-100])
+    elif damage == "meta":
+        (e / "meta.json").write_text("{not json")
+    elif damage == "missing":
+        (e / "vertices.npy").unlink()
+    else:
+        meta = json.loads((e / "meta.json").read_text())
+        meta["faces"]["shape"] = [1, 3]
+        (e / "meta.json").write_text(json.dumps(meta))
+    again = load_scene(str(p))
+    assert np.array_equal(again.vertices, good.vertices) and np.array_equal(again.faces, good.faces)
+    third = scene_cache.load(scene_cache.digest_of(p))  # rebuilt entry is whole again
+    assert third is not None and np.array_equal(third[1], good.faces)
+
+
+def test_an_unwritable_cache_leaves_loading_as_it_was(tmp_path, monkeypatch):
+    ro = tmp_path / "ro"
+    ro.write_text("a file, so no folder can be made under it")
+    monkeypatch.setenv("RTBENCH_SCENE_CACHE", str(ro / "cache"))
+    monkeypatch.setattr(scene_cache, "MIN_BYTES", 0)
+    s = load_scene("grid:cow:1x1")
+    p = meshfiles.save(s, tmp_path / "g.ply")
+    assert load_scene(str(p)).n_triangles == s.n_triangles
+
+
+def test_no_temporary_left_and_entry_atomic(tmp_path, cache, monkeypatch):
+    s = load_scene("grid:cow:1x1")
+    p = meshfiles.save(s, tmp_path / "g.ply")
+
+    def boom(*a, **k):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(np, "save", boom)
+    assert load_scene(str(p)).n_triangles == s.n_triangles
+    assert not [x for x in cache.iterdir() if x.name.startswith(".")]  # nothing half-written kept
+    assert not scene_cache.entry_path(scene_cache.digest_of(p)).exists()
+
+
+def test_digest_is_remembered_until_the_file_changes(tmp_path, cache, monkeypatch):
+    p = tmp_path / "f.bin"
+    p.write_bytes(b"abc")
+    d1 = scene_cache.digest_of(p)
+    calls = []
+    real = scene_cache.file_digest
+    monkeypatch.setattr(scene_cache, "file_digest", lambda q: calls.append(q) or real(q))
+    assert scene_cache.digest_of(p) == d1 and not calls
+    p.write_bytes(b"abd")
+    os.utime(p, ns=(1, 1))
+    assert scene_cache.digest_of(p) != d1 and calls
