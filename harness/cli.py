@@ -17,6 +17,7 @@ COMMAND_MODULES = [
     "rtbench.commands.core",  # backends, render, compare, fetch-models
     "rtbench.commands.experiments",  # run, report, compare-runs
     "rtbench.commands.profile",  # profile
+    "rtbench.commands.view",  # view (the live view in the browser)
 ]
 
 

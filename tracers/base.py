@@ -103,6 +103,13 @@ class Backend:
         (the same rays as in the full frame, so a split frame reassembles byte for byte)."""
         raise NotImplementedError
 
+    def render_view(self, prep: Prepared, camera, width: int, height: int):
+        """One frame for the live view (rtbench.view): (image, frame_ms). The image may stay where
+        the backend made it: a GPU backend returns its device array ((H, W, 3) or (H, W, 4) uint8,
+        the 4th byte ignored), downloaded once, by the view's encoder. Default: render()'s image."""
+        fr = self.render(prep, camera, width, height)
+        return fr.image, float(fr.timings["frame_ms"])
+
     def render_refined(self, prep: Prepared, camera, width: int, height: int, step: int = 4, tol: int = 12) -> dict:
         """Coarse to fine natively (only where ``native_refine``): the dict of
         rtbench.core.refine.render_refined."""

@@ -140,6 +140,21 @@ def _unit(v):
 
 def frame(scene, width: int, height: int, fov_y_deg: float = FOV_Y_DEG) -> Camera:
     """A camera looking at the scene's bounding sphere from the front, above; light above it."""
+    return orbit(scene, width, height, fov_y_deg=fov_y_deg)
+
+
+# The live view's orbit limits (rtbench.view clamps what the page sends to these).
+PITCH_LIMIT_DEG = 89.0
+ZOOM_RANGE = (0.05, 20.0)
+PAN_LIMIT = 10.0  # in scene radii
+
+
+def orbit(scene, width: int, height: int, yaw: float = 0.0, pitch: float = 0.0, zoom: float = 1.0,
+          pan=(0.0, 0.0), fov_y_deg: float = FOV_Y_DEG) -> Camera:
+    """frame()'s camera moved about the scene: ``yaw`` degrees around the vertical axis, ``pitch``
+    degrees up (the elevation kept within +-PITCH_LIMIT_DEG), the distance times ``zoom``, the
+    point looked at moved by ``pan`` (right, up) in scene radii. The light stays where frame()
+    puts it, so the shading changes as the camera moves. All zero (zoom 1) is frame() exactly."""
     width, height = check_resolution(width, height)
     lo, hi = (b.astype(np.float64) for b in scene.bounds)
     center = 0.5 * (lo + hi)
@@ -148,10 +163,21 @@ def frame(scene, width: int, height: int, fov_y_deg: float = FOV_Y_DEG) -> Camer
     half_w = half_h * width / height
     fit = min(half_h, half_w)
     dist = radius * math.sqrt(1 + fit * fit) / fit * 1.02
-    fwd = -_unit(VIEW_FROM)
-    pos = center - fwd * dist
+    view = _unit(VIEW_FROM)
+    if yaw or pitch:
+        elev = math.asin(view[1])
+        azim = math.atan2(view[0], view[2]) + math.radians(yaw)
+        lim = math.radians(PITCH_LIMIT_DEG)
+        elev = min(max(elev + math.radians(pitch), -lim), lim)
+        view = np.array([math.cos(elev) * math.sin(azim), math.sin(elev), math.cos(elev) * math.cos(azim)])
+    if zoom != 1.0:
+        dist *= min(max(float(zoom), ZOOM_RANGE[0]), ZOOM_RANGE[1])
+    fwd = -view
     right = _unit(np.cross(fwd, (0.0, 1.0, 0.0)))
     up = np.cross(right, fwd)
+    px, py = (min(max(float(v), -PAN_LIMIT), PAN_LIMIT) for v in pan)
+    target = center + (right * px + up * py) * radius if (px or py) else center
+    pos = target - fwd * dist
     corner = fwd - right * half_w + up * half_h
     light = center + radius * np.asarray(LIGHT_FROM)
     t = lambda v: tuple(float(F32(c)) for c in v)  # noqa: E731

@@ -463,6 +463,11 @@ class FastBackend(Backend):
         b["ctr"].fill(0)
         return b, timed(lambda: self.launch_frame(prep, b, reset=False))
 
+    def render_view(self, prep, camera, width, height):
+        """The frame left on the GPU for the live view: (device RGB image, GPU ms)."""
+        b, frame_ms = self.frame_gpu(prep, camera, width, height)
+        return b["img"], frame_ms
+
     def render(self, prep, camera, width, height, rows=None):
         t0 = time.perf_counter()
         b, frame_ms = self.frame_gpu(prep, camera, width, height, rows)

@@ -144,6 +144,10 @@ class ThesisBackend(Backend):
         kernel, args = self._kernel("render"), self._frame_args(prep, cam, width, height, y0, y1 - y0, out)
         return out, timed(lambda: kernel(grid, (bx, by, 1), args))
 
+    def render_view(self, prep, camera, width, height):
+        """The frame left on the GPU for the live view: (device uchar4 image, kernel GPU ms)."""
+        return self.frame_gpu(prep, camera, width, height)
+
     def render(self, prep, camera, width, height, rows=None):
         t0 = time.perf_counter()
         out, frame_ms = self.frame_gpu(prep, camera, width, height, rows)

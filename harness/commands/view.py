@@ -1,0 +1,94 @@
+"""view: the live view in the browser (rtbench.view)."""
+
+from __future__ import annotations
+
+import sys
+
+from .core import models_folder
+
+
+def port_number(s):
+    from .core import BadValue
+
+    try:
+        v = int(s)
+    except (TypeError, ValueError):
+        raise BadValue(f"expected a port number, got '{s}'") from None
+    if not 0 <= v <= 65535:
+        raise BadValue(f"a port is 0..65535, got {v}")
+    return v
+
+
+def cmd_view(args):
+    import asyncio
+
+    from rtbench import tracers
+    from ..core.camera import check_resolution
+    from ..core.scenes import load_scene
+    from ..view.render import Renderer
+    from ..view.server import LOCAL_HOSTS, LiveView, ViewServer
+
+    from ..core.bvh import BUILDERS
+    from ..core.errors import RtbenchError
+
+    width, height = check_resolution(args.width, args.height)
+    if args.builder not in BUILDERS:
+        raise RtbenchError(f"unknown BVH builder '{args.builder}'; valid: {', '.join(BUILDERS)}")
+    backend = tracers.get(args.backend)  # an unknown or unavailable backend: one line, here
+    if args.host not in LOCAL_HOSTS:
+        print(f"rtbench view: warning: listening on {args.host}: anyone who can reach this machine on port "
+              f"{args.port} can watch and steer the view", file=sys.stderr)
+    ViewServer.check_port(args.host, args.port)
+    scene = load_scene(args.scene, args.models)
+    offered = [n for n in tracers.available()]
+    if args.backend not in offered:
+        offered.insert(0, args.backend)
+    print(f"rtbench view: preparing {args.scene} for {args.backend} ...", file=sys.stderr, flush=True)
+    renderer = Renderer(scene, args.scene, offered, instances={args.backend: backend}, builder=args.builder)
+    server = None
+    try:
+        view = LiveView(renderer, width, height, args.backend)
+        server = ViewServer(view, args.host, args.port, exit_when_closed=None if args.keep else 3.0)
+
+        async def main():
+            await server.start()
+            print(f"rtbench view: {server.url} (Ctrl-C stops{'' if args.keep else '; so does closing the page'})",
+                  file=sys.stderr, flush=True)
+            if not args.no_browser:
+                import webbrowser
+
+                webbrowser.open(server.url)
+            try:
+                await server.serve()
+            finally:
+                await server.close()
+
+        try:
+            asyncio.run(main())
+        except KeyboardInterrupt:
+            pass
+        c = view.counters
+        print(f"rtbench view: stopped ({c.sent} frames sent, {c.dropped_render + c.dropped_send} dropped, "
+              f"{c.bad_messages} bad messages)", file=sys.stderr)
+    finally:
+        renderer.close()
+        backend.close()
+    return 0
+
+
+def register(sub):
+    p = sub.add_parser("view", help="show a backend's frames live in the browser and steer the camera")
+    p.add_argument("--scene", required=True, help="plane:N, sphere, cow, a model name or an .obj path")
+    p.add_argument("--backend", default="numba")
+    p.add_argument("--width", default="640")
+    p.add_argument("--height", default="480")
+    p.add_argument("--port", type=port_number, default=8765, help="default 8765; 0: any free port")
+    p.add_argument("--host", default="127.0.0.1",
+                   help="address to listen on (default 127.0.0.1: this machine only)")
+    p.add_argument("--no-browser", action="store_true", help="print the address, open no browser")
+    p.add_argument("--keep", action="store_true", help="keep serving when the page is closed")
+    p.add_argument("--models", type=models_folder, default=None,
+                   help="folder holding the models (else $RTBENCH_MODELS, else the cache)")
+    p.add_argument("--builder", default="binned", help="BVH builder: binned or thesis")
+    p.set_defaults(func=cmd_view)
+
