@@ -74,7 +74,7 @@ def test_fetch_accepts_pinned_and_refuses_changed(tmp_path, monkeypatch, models_
 
     with pytest.raises(RtbenchError, match="does not match the pin"):
         models.fetch_models(tmp_path / "bad", ["cow"], opener=tampered)
-    assert list((tmp_path / "bad").iterdir()) == [], "a refused file is never written"
+    assert not (tmp_path / "bad").exists(), "a refused file is never written (nor its folder made)"
 
 
 def test_fetch_network_error(tmp_path):
@@ -100,3 +100,30 @@ def test_fetch_keeps_models_already_at_hand(tmp_path, monkeypatch, models_dir):
     real = (Path(models_dir) / "cow.obj").read_bytes()
     out = models.fetch_models(None, ["cow"], opener=lambda url, timeout: FakeResponse(real))
     assert out == [tmp_path / "cache" / "rtbench" / "models" / "cow.obj"]
+
+
+def test_fetch_offline_says_what_it_tried_and_the_way_forward(tmp_path, monkeypatch):
+    """Issue 14.2: offline, the one line names the URL tried and the other way (a folder and
+    RTBENCH_MODELS / --models), and no empty cache folder is left behind."""
+    import urllib.error
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    monkeypatch.delenv("RTBENCH_MODELS", raising=False)
+
+    def offline(url, timeout):
+        raise urllib.error.URLError(OSError(-3, "Temporary failure in name resolution"))
+
+    with pytest.raises(RtbenchError) as e:
+        models.fetch_models(None, ["cow"], opener=offline)
+    msg = str(e.value)
+    assert models.BASE_URL + "cow.obj" in msg and "name resolution" in msg, msg
+    assert "RTBENCH_MODELS" in msg and "--models" in msg, msg
+    assert not (tmp_path / "cache").exists(), "no empty cache folder left behind"
+    # an explicit --dest that did not exist is not left behind either; one that did is kept
+    with pytest.raises(RtbenchError):
+        models.fetch_models(tmp_path / "new" / "dest", ["cow"], opener=offline)
+    assert not (tmp_path / "new").exists()
+    (tmp_path / "kept").mkdir()
+    with pytest.raises(RtbenchError):
+        models.fetch_models(tmp_path / "kept", ["cow"], opener=offline)
+    assert (tmp_path / "kept").is_dir()

@@ -91,27 +91,52 @@ def fetch_models(dest: Path | None = None, names=None, opener=urllib.request.url
             raise RtbenchError(f"unknown model '{unknown[0]}'; valid: {', '.join(sorted(known))}")
     look = [Path(dest)] if dest else search_dirs()
     dest = Path(dest) if dest else cache_dir()
-    dest.mkdir(parents=True, exist_ok=True)
+    made: list[Path] = []  # folders this call creates (innermost first): removed again if left empty
     out = []
-    for fname, pin in PINS.items():
-        if names and fname[:-4] not in names and fname not in names:
-            continue
-        target = dest / fname
-        have = next((d / fname for d in look if (d / fname).is_file() and sha256(d / fname) == pin), None)
-        if have is not None:
-            out.append(have)
-            continue
-        try:
-            with opener(BASE_URL + fname, timeout=60) as r:
-                data = r.read()
-        except Exception as e:  # network errors come in many types
-            raise RtbenchError(f"could not download {fname}: {e}") from None
-        got = hashlib.sha256(data).hexdigest()
-        if got != pin:
-            raise RtbenchError(f"{fname}: SHA-256 {got} does not match the pin {pin}; refused")
+    try:
+        for fname, pin in PINS.items():
+            if names and fname[:-4] not in names and fname not in names:
+                continue
+            have = next((d / fname for d in look if (d / fname).is_file() and sha256(d / fname) == pin), None)
+            if have is not None:
+                out.append(have)
+                continue
+            out.append(_download(fname, pin, dest, opener, made))
+    finally:
+        for d in made:
+            try:
+                d.rmdir()  # only if still empty
+            except OSError:
+                break
+    return out
+
+
+def _download(fname: str, pin: str, dest: Path, opener, made: list) -> Path:
+    url = BASE_URL + fname
+    try:
+        with opener(url, timeout=60) as r:
+            data = r.read()
+    except Exception as e:  # network errors come in many types
+        why = getattr(e, "reason", None) or e
+        raise RtbenchError(f"could not download {fname} from {url} ({why}); or put the files "
+                           f"({', '.join(PINS)}) in a folder and set RTBENCH_MODELS or pass --models") from None
+    got = hashlib.sha256(data).hexdigest()
+    if got != pin:
+        raise RtbenchError(f"{fname}: SHA-256 {got} does not match the pin {pin}; refused")
+    missing = [p for p in [dest, *dest.parents] if not p.exists()]
+    try:
+        dest.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise RtbenchError(f"{dest}: cannot create the models folder ({e.strerror})") from None
+    made += [p for p in missing if p not in made]
+    tmp = None
+    try:
         fd, tmp = tempfile.mkstemp(dir=dest, prefix=f".{fname}.")
         with os.fdopen(fd, "wb") as f:
             f.write(data)
-        os.replace(tmp, target)
-        out.append(target)
-    return out
+        os.replace(tmp, dest / fname)
+    except OSError as e:
+        if tmp and os.path.exists(tmp):
+            os.unlink(tmp)
+        raise RtbenchError(f"{dest / fname}: could not write ({e.strerror})") from None
+    return dest / fname
