@@ -36,6 +36,7 @@ class Scene:
     source: str = ""
     _tri: np.ndarray | None = field(default=None, repr=False)
     _cache: dict = field(default_factory=dict, repr=False)  # bounds, ray_epsilon: O(V), asked per frame
+    floor_start: int | None = None  # `+floor`: triangles from this index on are the floor (with_floor)
 
     @property
     def n_triangles(self) -> int:
@@ -136,66 +137,35 @@ def _read_text(path: Path, label: str) -> str:
         ) from None
 
 
-_FACE_LINE = re.compile(r"^f[ \t]+([^\n#]*)", re.M)
-_VERTEX_LINE = re.compile(r"^v[ \t]", re.M)
-_VERTEX_REF = re.compile(r"(?:^|[ \t])([-+]?\d+)")  # the v of v, v/vt, v//vn, v/vt/vn
-
-
-def _check_face_refs(text: str, label: str) -> None:
-    """Every face's vertex references within the file's vertex count, before trimesh sees them:
-    trimesh sizes arrays by the largest vertex index, so a 70-byte file naming vertex 33333331
-    cost gigabytes (found by atheris). Texture and normal references trimesh ignores when they
-    are out of range, and so does this."""
-    if "\r" in text:  # CRLF or old Mac CR endings: lines as trimesh reads them
-        text = text.replace("\r\n", "\n").replace("\r", "\n")
-    n = len(_VERTEX_LINE.findall(text))
-    refs = _VERTEX_REF.findall(" ".join(_FACE_LINE.findall(text)))
-    if not refs:
-        return
-    if max(map(len, refs)) <= 18:  # fits int64: one vectorised test, the common case
-        i = np.fromiter(map(int, refs), np.int64, len(refs))
-        if not ((i == 0) | (i > n) | (i < -n)).any():
-            return
-    for m in _FACE_LINE.finditer(text):  # a bad one is there: name it and its line
-        for ref in _VERTEX_REF.findall(m.group(1)):
-            i = int(ref)
-            if i == 0 or i > n or i < -n:
-                line = text.count("\n", 0, m.start()) + 1
-                raise RtbenchError(f"{label}: face index out of range (line {line} names vertex {i}; the file "
-                                   f"has {n} {'vertex' if n == 1 else 'vertices'})")
-
-
 def load_obj(path: str | os.PathLike, name: str | None = None, color=DEFAULT_COLOR) -> Scene:
-    """Load an OBJ through trimesh (polygons are triangulated), then validate it."""
-    import io
-
-    import trimesh
+    """Load an OBJ with rtbench's own reader (rtbench.core.obj: polygons as fans), then validate it."""
+    from . import obj
 
     path = Path(path)
     label = str(path)
-    if path.is_dir():
-        raise RtbenchError(f"{label}: is a folder, not an OBJ file")
-    if not path.is_file():
-        raise RtbenchError(f"{label}: no such file")
-    text = _read_text(path, label)
-    _check_face_refs(text, label)
-    try:
-        mesh = trimesh.load(io.StringIO(text), file_type="obj", force="mesh", process=False, maintain_order=True)
-    except IndexError as e:
-        # trimesh raises IndexError (0-based) for face indices past the vertex list
-        raise RtbenchError(f"{label}: face index out of range ({_short(e)})") from None
-    except ValueError as e:
-        why = _short(e)
-        if "unmatched data" in why:  # numpy's words for a non-number among the values
-            why = "a vertex or face line holds something that is not a number"
-        raise RtbenchError(f"{label}: not a valid OBJ mesh ({why})") from None
-    except Exception as e:
-        raise RtbenchError(f"{label}: could not be read as OBJ ({type(e).__name__}: {_short(e)})") from None
-    verts = np.asarray(getattr(mesh, "vertices", np.zeros((0, 3))))
-    faces = np.asarray(getattr(mesh, "faces", np.zeros((0, 3), np.int64)))
+    _check_path(path, label)
+    verts, faces = obj.parse(_read_text(path, label), label)
     if faces.size == 0:
         raise RtbenchError(f"{label}: no triangles found (not a mesh, or faces missing)")
     return from_arrays(name or path.stem, verts, faces, color, source=label)
+
+
+def _check_path(path: Path, label: str) -> None:
+    """A regular file (or a link to one); a folder, a FIFO, a device or a missing path is one line
+    naming what it is (a FIFO would block the read forever)."""
+    import stat
+
+    try:
+        mode = path.stat().st_mode
+    except FileNotFoundError:
+        raise RtbenchError(f"{label}: no such file") from None
+    except OSError as e:
+        raise RtbenchError(f"{label}: cannot be read ({e.strerror})") from None
+    if stat.S_ISDIR(mode):
+        raise RtbenchError(f"{label}: is a folder, not an OBJ file")
+    if not stat.S_ISREG(mode):
+        what = "a FIFO (named pipe)" if stat.S_ISFIFO(mode) else "a socket" if stat.S_ISSOCK(mode) else "a device"
+        raise RtbenchError(f"{label}: is {what}, not a regular file")
 
 
 def _short(e: Exception) -> str:
@@ -251,14 +221,37 @@ def sphere(slices: int = 24, stacks: int = 16) -> Scene:
 
 
 SCENE_HELP = ("plane:N (N = 2*m^2), sphere, " + ", ".join(MODEL_NAMES) + ", grid:MODEL:NxM, soup:N, "
-              "or a path to a mesh file (.obj .ply .stl .glb .gltf .off)")
+              "or a path to a mesh file (.obj .ply .stl .glb .gltf .off) (any + '+floor')")
+
+
+FLOOR_SUFFIX = "+floor"
+FLOOR_COLOR = (0.75, 0.75, 0.72)
+
+
+def with_floor(scene: Scene) -> Scene:
+    """``spec+floor``: the scene with a square floor (two triangles, facing up) just under its
+    bounds, twice its largest horizontal extent on a side, centred under it; the floor's
+    triangles come last (Scene.floor_start), so the model's triangle ids are unchanged."""
+    lo, hi = (b.astype(np.float64) for b in scene.bounds)
+    c = 0.5 * (lo + hi)
+    diag = float(np.linalg.norm(hi - lo))
+    half = max(hi[0] - lo[0], hi[2] - lo[2], 1e-30)
+    y = lo[1] - 1e-3 * diag  # a hair below, so a flat-bottomed model does not share its plane
+    quad = np.array([[c[0] - half, y, c[2] - half], [c[0] + half, y, c[2] - half],
+                     [c[0] + half, y, c[2] + half], [c[0] - half, y, c[2] + half]], np.float32)
+    n = len(scene.vertices)
+    faces = np.array([[n, n + 3, n + 1], [n + 1, n + 3, n + 2]], np.int32)  # normals +y
+    return Scene(scene.name + FLOOR_SUFFIX, np.concatenate([scene.vertices, quad]),
+                 np.concatenate([scene.faces, faces]), scene.color, scene.source, floor_start=scene.n_triangles)
 
 
 def scene_kind(spec: str) -> str:
     """What a scene spec names, without loading it: 'plane', 'sphere', 'model' or 'file'; an
     unknown spec or a bad plane size is a one-line error (an experiment file is checked with it
-    before anything runs)."""
+    before anything runs). ``spec+floor`` is the kind of ``spec``."""
     spec = spec.strip()
+    if spec.endswith(FLOOR_SUFFIX) and spec != FLOOR_SUFFIX:
+        return scene_kind(spec[:-len(FLOOR_SUFFIX)])
     m = re.fullmatch(r"plane:(\d+)", spec)
     if m:
         _plane_side(int(m.group(1)))
@@ -278,6 +271,8 @@ def load_scene(spec: str, models_dir=None) -> Scene:
     """Resolve a scene name (as the CLI and experiment files write it) to a Scene."""
     spec = spec.strip()
     kind = scene_kind(spec)
+    if spec.endswith(FLOOR_SUFFIX):
+        return with_floor(load_scene(spec[:-len(FLOOR_SUFFIX)], models_dir))
     if kind == "plane":
         return plane(int(spec.split(":", 1)[1]))
     if kind == "sphere":
