@@ -207,7 +207,78 @@ def test_bad_settings_are_one_line(kw, msg):
 
 
 def test_default_materials_follow_the_effects():
-    assert (effects.settings("reflection,refraction").material, effects.settings("reflection,refraction").floor_material) == ("glass", "mirror")
-    assert effects.settings("reflection").material == "mirror"
+    s = effects.settings("reflection,refraction")
+    assert (s.material, s.floor_material) == ("glass", "diffuse")
+    s = effects.settings("reflection")
+    assert (s.material, s.floor_material) == ("mirror", "mirror")
+    s = effects.settings("reflection,refraction", material="glass,mirror")
+    assert (s.material, s.floor_material) == ("glass", "mirror")
     assert effects.settings("ao").material == "diffuse" and effects.settings("ao").floor_material == "diffuse"
     assert effects.settings("ao", material="glass").floor_material == "diffuse"
+
+
+# ---- the per-ray-type compare
+
+ALL = "reflection,refraction,soft-shadows,ao,diffuse,shadows"
+
+
+@pytest.mark.parametrize("spec", ["cow+floor", "stanford-bunny+floor"])
+def test_numba_passes_every_ray_type(spec, embree):
+    from rtbench.core.compare import compare_effects
+
+    s = need_model(spec)
+    res = compare_effects(tracers.get("numba"), embree, s, 64, 48, effects.settings(ALL, spp=2))
+    assert res["passed"], res["failures"]
+    assert set(res["per_ray_type"]) == {"primary", "shadow", "soft-shadow", "reflection", "refraction", "ao", "diffuse"}
+    assert all(r["rays"] > 0 and r["backend_rays_per_s"] for r in res["per_ray_type"].values())
+
+
+class _BadAO:
+    """numba with its occlusion answers flipped for rays shorter than 10 (the AO rays, radius 5)."""
+
+    name = "bad-ao"
+
+    def __init__(self):
+        self.b = tracers.get("numba")
+
+    def prepare(self, scene, bvh=None):
+        return self.b.prepare(scene, bvh=bvh)
+
+    def trace(self, prep, o, d, tmax=None):
+        return self.b.trace(prep, o, d, tmax)
+
+    def occluded(self, prep, o, d, tmax):
+        occ = self.b.occluded(prep, o, d, tmax)
+        return np.where(np.asarray(tmax) < 10, ~occ, occ)
+
+
+def test_a_wrong_ray_type_fails_alone(embree):
+    from rtbench.core.compare import compare_effects, format_effects_report
+
+    s = need_model("cow+floor")
+    r = compare_effects(_BadAO(), embree, s, 48, 36, effects.settings("ao", spp=2, ao_radius=5.0))
+    assert not r["passed"] and all(f.startswith("ao ") or f.startswith("image") for f in r["failures"])
+    assert r["per_ray_type"]["primary"]["hit_agreement"] == 1.0
+    assert "FAILED" in format_effects_report(r)
+
+
+def test_cli_render_and_compare_json(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    out = tmp_path / "x.png"
+    cmd = [sys.executable, "-m", "rtbench.cli"]
+    r = subprocess.run(cmd + ["render", "--scene", "sphere+floor", "--effects", "ao,soft-shadows,diffuse", "--spp", "2",
+                              "--width", "32", "--height", "24", "--frames", "1", "--out", str(out)],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr and out.exists() and "ao" in r.stdout
+    r = subprocess.run(cmd + ["compare", "--scene", "sphere+floor", "--effects", "reflection,refraction", "--depth", "2",
+                              "--width", "32", "--height", "24", "--json"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    res = json.loads(r.stdout)
+    assert res["passed"] and {"primary", "reflection", "refraction"} <= set(res["per_ray_type"])
+    bad = tmp_path / "bad.png"
+    r = subprocess.run(cmd + ["render", "--scene", "sphere", "--effects", "ao,glow", "--out", str(bad)],
+                       capture_output=True, text=True)
+    assert r.returncode != 0 and r.stderr.count("\n") == 1 and "unknown effect 'glow'" in r.stderr and not bad.exists()

@@ -86,11 +86,18 @@ def cmd_render(args):
     from ..core.camera import frame
     from ..core.imageio import save_png
 
+    from . import effects as effects_cli
+
+    fx = effects_cli.settings_from(args)  # checked before anything loads
+    if fx is not None and (getattr(args, "gpus", None) or getattr(args, "refine", None)):
+        raise RtbenchError("--effects renders on one device, without --refine (--gpus and --refine are today's frame)")
     if getattr(args, "gpus", None):
         return _render_split(args)
     backend, scene, w, h = _setup(args)
     prep = backend.prepare(scene, bvh=None if backend.own_bvh else build(scene, args.builder))
     cam = frame(scene, w, h)
+    if fx is not None:
+        return effects_cli.render(args, backend, prep, scene, cam, w, h, fx)
     if getattr(args, "refine", None):
         return _render_refined(args, backend, prep, scene, cam, w, h)
     backend.render(prep, cam, w, h)  # warm-up (JIT, caches)
@@ -151,8 +158,14 @@ def cmd_compare(args):
     from ..core.bvh import build
     from ..core.compare import compare
 
+    from . import effects as effects_cli
+
+    fx = effects_cli.settings_from(args)
     backend, scene, w, h = _setup(args)
     reference = tracers.get(args.reference)
+    if fx is not None:
+        return effects_cli.compare(args, backend, reference, scene, w, h, fx,
+                                   None if backend.own_bvh else build(scene, args.builder))
     res = compare(backend, reference, scene, w, h, bvh=None if backend.own_bvh else build(scene, args.builder))
     if args.json:
         print(json.dumps(res, indent=2))
@@ -182,6 +195,9 @@ def register(sub):
     from ..multigpu import add_gpus_arg
 
     add_gpus_arg(p)
+    from .effects import add_effects_args
+
+    add_effects_args(p)
     p.add_argument("--refine", type=positive_int, default=None, metavar="STEP",
                    help="coarse to fine: trace every STEP-th pixel, then only the cells that differ (chapter 6)")
     p.add_argument("--frames", type=positive_int, default=5,
@@ -193,6 +209,9 @@ def register(sub):
     add_scene_args(p)
     p.add_argument("--reference", default=REFERENCE, help=f"the backend checked against (default {REFERENCE})")
     p.add_argument("--json", action="store_true")
+    from .effects import add_effects_args
+
+    add_effects_args(p)
     p.set_defaults(func=cmd_compare)
 
     p = sub.add_parser("fetch-models", help="download the pinned test models into the cache")

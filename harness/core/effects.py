@@ -105,16 +105,17 @@ def parse_effects(text) -> frozenset:
 def settings(effects="shadows", spp: int = 4, depth: int = 4, material: str | None = None, seed: int = 0,
              ao_radius: float | None = None) -> Settings:
     """Checked Settings. ``material`` is MODEL or MODEL,FLOOR; left out, the effects asked for
-    choose it so that they show: refraction -> a glass model, reflection -> a mirror floor (and a
-    mirror model when there is no refraction), else diffuse. 'glass,mirror' is the glass cow on
-    a mirror floor."""
+    choose it so that they show: refraction -> a glass model on a diffuse floor (the Fresnel
+    reflections are its reflection rays; soft shadows, AO and the diffuse bounce show on the
+    floor), reflection without refraction -> a mirror model on a mirror floor, else diffuse.
+    'glass,mirror' is the glass cow on a mirror floor."""
     eff = parse_effects(effects) if not isinstance(effects, frozenset) else effects
     for name, v, hi in (("spp", spp, MAX_SPP), ("depth", depth, MAX_DEPTH)):
         if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or not (0 if name == "depth" else 1) <= v <= hi:
             raise RtbenchError(f"{name} must be a whole number in {0 if name == 'depth' else 1}..{hi}, got {v!r}")
     if material is None:
         model = "glass" if "refraction" in eff else ("mirror" if "reflection" in eff else "diffuse")
-        floor = "mirror" if "reflection" in eff else "diffuse"
+        floor = "mirror" if "reflection" in eff and "refraction" not in eff else "diffuse"
     else:
         parts = [m.strip() for m in str(material).split(",")]
         if len(parts) > 2 or any(m not in MATERIALS for m in parts):

@@ -225,7 +225,7 @@ SCENE_HELP = ("plane:N (N = 2*m^2), sphere, " + ", ".join(MODEL_NAMES) + ", grid
 
 
 FLOOR_SUFFIX = "+floor"
-FLOOR_COLOR = (0.75, 0.75, 0.72)
+FLOOR_COLOR = (0.55, 0.55, 0.52)
 
 
 def with_floor(scene: Scene) -> Scene:
