@@ -16,7 +16,8 @@ import pytest
 
 from rtbench import profile as prof
 from rtbench.cli import main
-from rtbench.commands.profile import write_outputs
+from rtbench.core.errors import RtbenchError
+from rtbench.profile import ncu, parse, tables, write_outputs
 
 DATA = Path(__file__).parent / "data" / "ncu"
 STORED = sorted(p.parent for p in DATA.glob("*/ncu_raw.csv"))
@@ -68,32 +69,32 @@ def _profile_dir(tmp_path, text, meta=None, backend="cuda-thesis"):
 # ---------------------------------------------------------------- parsing
 
 def test_raw_csv_skips_noise_reads_units_and_thousands():
-    recs = prof.read_raw_csv(_synthetic_csv([("render", 2.5e6), ("cupy_sum", 1e4)]))
+    recs = parse.read_raw_csv(_synthetic_csv([("render", 2.5e6), ("cupy_sum", 1e4)]))
     assert [r["kernel"] for r in recs] == ["render", "cupy_sum"]
     r = recs[0]
     assert r["metrics"]["gpu__time_duration.sum"] == 2.5e6  # "2,500,000"
     assert r["metrics"]["smsp__sass_thread_inst_executed_op_fadd_pred_on.sum"] == 1000.0
     assert r["units"]["gpu__time_duration.sum"] == "ns"
     assert r["block"] == "(16, 16, 1)"
-    assert prof.is_frame_kernel(recs[0]["kernel"]) and not prof.is_frame_kernel(recs[1]["kernel"])
-    assert not prof.is_frame_kernel("gate") and prof.is_frame_kernel("render_mega")
+    assert parse.is_frame_kernel(recs[0]["kernel"]) and not parse.is_frame_kernel(recs[1]["kernel"])
+    assert not parse.is_frame_kernel("gate") and parse.is_frame_kernel("render_mega")
 
 
 def test_raw_csv_rejects_other_text():
-    with pytest.raises(prof.RtbenchError, match="not Nsight Compute raw CSV"):
-        prof.read_raw_csv("==PROF== nothing profiled\n")
+    with pytest.raises(RtbenchError, match="not Nsight Compute raw CSV"):
+        parse.read_raw_csv("==PROF== nothing profiled\n")
     header = _synthetic_csv().split("\n")
-    with pytest.raises(prof.RtbenchError, match="no profiled kernel"):
-        prof.read_raw_csv("\n".join(header[:4]))  # header and units, no kernel
+    with pytest.raises(RtbenchError, match="no profiled kernel"):
+        parse.read_raw_csv("\n".join(header[:4]))  # header and units, no kernel
 
 
 def test_flops_count_fma_twice_and_gflops_against_peak():
-    rec = prof.read_raw_csv(_synthetic_csv())[0]
-    rows = {(r["precision"], r["kind"]): r for r in prof.flop_rows(rec)}
+    rec = parse.read_raw_csv(_synthetic_csv())[0]
+    rows = {(r["precision"], r["kind"]): r for r in tables.flop_rows(rec)}
     assert rows[("fp32", "fma")]["flop"] == 6000 and rows[("fp32", "add")]["flop"] == 1000
     assert rows[("fp64", "fma")]["flop"] == 0
     assert math.isclose(sum(r["share"] for r in rows.values()), 1.0)
-    k = prof.kernel_row(rec, {"device": {"fp32_peak_gflops": 512.0, "sms": 2, "clock_mhz": 1000.0}})
+    k = tables.kernel_row(rec, {"device": {"fp32_peak_gflops": 512.0, "sms": 2, "clock_mhz": 1000.0}})
     assert k["fp32_flop"] == 9000
     assert math.isclose(k["fp32_gflops"], 9000 / 2.5e6)  # FLOP per ns = GFLOP/s
     assert math.isclose(k["fp32_pct_of_peak"], 100 * 9000 / 2.5e6 / 512)
@@ -101,8 +102,8 @@ def test_flops_count_fma_twice_and_gflops_against_peak():
 
 
 def test_stalls_prefer_sampling_and_leave_issued_out_of_the_shares():
-    rec = prof.read_raw_csv(_synthetic_csv())[0]
-    rows = prof.stall_rows(rec)
+    rec = parse.read_raw_csv(_synthetic_csv())[0]
+    rows = tables.stall_rows(rec)
     by = {r["reason"]: r for r in rows}
     assert set(by) == {"long_scoreboard", "wait", "selected"}  # not_issued and the ratio family left out
     assert all(r["family"] == "pcsamp" for r in rows)
@@ -131,29 +132,29 @@ def test_stalls_prefer_sampling_and_leave_issued_out_of_the_shares():
     ("WHATEVER R0", "other"),
 ])
 def test_opcode_classes(sass, cat):
-    assert prof.classify_opcode(sass)[0] == cat
+    assert parse.classify_opcode(sass)[0] == cat
 
 
 def test_instances_both_notations():
-    assert prof.parse_instances("(FFMA: 1,234; IMAD: 5)") == {"FFMA": 1234.0, "IMAD": 5.0}
-    assert prof.parse_instances("FFMA:3;IADD3:4") == {"FFMA": 3.0, "IADD3": 4.0}
-    assert prof.parse_instances(12.0) == {}
+    assert parse.parse_instances("(FFMA: 1,234; IMAD: 5)") == {"FFMA": 1234.0, "IMAD": 5.0}
+    assert parse.parse_instances("FFMA:3;IADD3:4") == {"FFMA": 3.0, "IADD3": 4.0}
+    assert parse.parse_instances(12.0) == {}
 
 
 def test_query_metrics_and_filter():
     text = ("Device GH100\n------------------- ------------\nMetric Name         Metric Description\n"
             "dram__bytes_read     # of bytes read from DRAM\nsmsp__inst_executed  # of warp instructions\n")
-    known = prof.parse_query_metrics(text)
+    known = ncu.parse_query_metrics(text)
     assert known == {"dram__bytes_read", "smsp__inst_executed"}
-    assert prof.usable_metrics(["dram__bytes_read.sum", "lts__nothing.sum"], known) == ["dram__bytes_read.sum"]
-    assert prof.usable_metrics(["x__y.sum"], None) == ["x__y.sum"]
+    assert ncu.usable_metrics(["dram__bytes_read.sum", "lts__nothing.sum"], known) == ["dram__bytes_read.sum"]
+    assert ncu.usable_metrics(["x__y.sum"], None) == ["x__y.sum"]
 
 
 def test_source_page_mix():
     text = ('"Kernel Name: render"\n"# Address","Source","Instructions Executed","Thread Instructions Executed"\n'
             '"0","IMAD.SHL.U32 R2, R0, 0x4, RZ","10","320"\n"16","FFMA R1, R2, R3, R1","10","300"\n'
             '"32","@P0 BRA 0x40","10","0"\n')
-    mix = prof.read_source_csv(text)
+    mix = parse.read_source_csv(text)
     assert mix == {"render": {"int shift": 320.0, "fp32 fma": 300.0}}
 
 
@@ -183,7 +184,7 @@ def test_outputs_from_raw(tmp_path):
 
 def test_frame_totals_leave_helpers_out(tmp_path):
     d = _profile_dir(tmp_path, _synthetic_csv([("render", 2.5e6), ("cupy_sum", 1e4)]))
-    t = prof.frame_totals(prof.build_tables(d))["cuda-thesis"]
+    t = tables.frame_totals(tables.build_tables(d))["cuda-thesis"]
     assert t["kernels"] == ["render"] and t["duration_ms"] == 2.5
     assert t["fp32_flop"] == 9000
 
@@ -194,7 +195,7 @@ def test_no_ncu_is_one_line_and_writes_nothing(tmp_path, monkeypatch, capsys):
     monkeypatch.delenv("RTBENCH_NCU", raising=False)
     monkeypatch.setenv("PATH", str(tmp_path))
     monkeypatch.setenv("CUDA_HOME", str(tmp_path))
-    monkeypatch.setattr(prof.Path, "is_file", lambda self: False)
+    monkeypatch.setattr(Path, "is_file", lambda self: False)
     out = tmp_path / "p"
     rc = main(["profile", "--scene", "cow", "--backend", "cuda-thesis", "--out", str(out)])
     err = capsys.readouterr().err.strip().splitlines()
@@ -241,17 +242,17 @@ def test_heatmap_only_numba(tmp_path, capsys):
 @pytest.mark.skipif(not STORED, reason="no stored ncu output under tests/data/ncu/")
 @pytest.mark.parametrize("raw", STORED, ids=[p.name for p in STORED])
 def test_stored_ncu_output(raw, tmp_path):
-    recs, meta, src = prof.load_raw(raw)
-    frame = [r for r in recs if prof.is_frame_kernel(r["kernel"])]
+    recs, meta, src = parse.load_raw(raw)
+    frame = [r for r in recs if parse.is_frame_kernel(r["kernel"])]
     assert frame, "the frame kernel was profiled"
     for r in frame:
-        k = prof.kernel_row(r, meta)
+        k = tables.kernel_row(r, meta)
         assert k["duration_ms"] > 0 and k["registers_per_thread"] > 0
         assert k["fp32_flop"] > 0 and k["fp64_flop"] == 0  # single precision only, as in the thesis
         assert 0 < k["achieved_occupancy_pct"] <= 100
-        st = [s for s in prof.stall_rows(r) if s["reason"] != "selected"]
+        st = [s for s in tables.stall_rows(r) if s["reason"] != "selected"]
         assert st and math.isclose(sum(s["share"] for s in st), 1.0)
-        mix = prof.instruction_rows(r, src)
+        mix = tables.instruction_rows(r, src)
         assert mix and math.isclose(sum(m["share"] for m in mix), 1.0)
         assert {"float", "integer", "memory"} <= {m["group"] for m in mix}
     dst = tmp_path / "raw" / raw.name
@@ -264,10 +265,10 @@ def test_instance_export_joins_by_id_and_keeps_plain_scalars():
     plain = _synthetic_csv([("render", 2.5e6)]).replace('"(FFMA: 10; IMAD: 30; SHF: 8; LDG: 9)"', '"57"')
     inst = plain.replace('"57"', '"57 (FFMA: 10; IMAD.SHL.U32: 30; SHF.R.U32: 8; LDG.E.128: 9)"')
     inst = inst.replace('"2,500,000"', '"2.5e+06 (0: 2.5e+06)"')
-    (rec,) = prof.read_raw_csv(plain, inst)
+    (rec,) = parse.read_raw_csv(plain, inst)
     assert rec["metrics"]["gpu__time_duration.sum"] == 2.5e6
-    assert prof._num("158 (0: 158)") == 158.0
-    mix = {r["category"]: r["count"] for r in prof.instruction_rows(rec, None)}
+    assert parse._num("158 (0: 158)") == 158.0
+    mix = {r["category"]: r["count"] for r in tables.instruction_rows(rec, None)}
     assert mix == {"fp32 fma": 10, "int shift": 38, "load global": 9}
 
 
@@ -288,7 +289,7 @@ if "--metrics" in a and "sass__" in a[a.index("--metrics") + 1]:
     print("==ERROR== Failed to find metric sass__x"); sys.exit(1)
 with open(os.environ["FAKE_NCU_ARGS"], "a") as f:
     f.write(" ".join(a) + "\n")
-t = next(i for i, x in enumerate(a) if x.endswith("profile_target.py")) - 1
+t = a.index("rtbench.profile.target") - 2  # python -m rtbench.profile.target ...
 r = subprocess.run(a[t:])
 open(a[a.index("--export") + 1] + ".ncu-rep", "w").write("rep")
 sys.exit(r.returncode)
@@ -308,8 +309,8 @@ def test_profile_backend_drives_ncu(tmp_path, monkeypatch):
     monkeypatch.setenv("RTBENCH_NCU", str(fake))
     monkeypatch.setenv("FAKE_NCU_CSV", str(csv_file))
     monkeypatch.setenv("FAKE_NCU_ARGS", str(tmp_path / "args.txt"))
-    monkeypatch.setattr(prof, "check_profilable", lambda name: None)
-    raw = prof.profile_backend("numba", "sphere", 32, 24, tmp_path / "raw" / "numba", warmup=1)
+    monkeypatch.setattr(ncu, "check_profilable", lambda name: None)
+    raw = ncu.profile_backend("numba", "sphere", 32, 24, tmp_path / "raw" / "numba", warmup=1)
     calls = (tmp_path / "args.txt").read_text().splitlines()
     assert len(calls) == 1 and "--profile-from-start off" in calls[0] and "--clock-control none" in calls[0]
     assert "dram__bytes_read.sum" in calls[0] and "lts__t_bytes.sum" not in calls[0]  # filtered by query
@@ -326,13 +327,13 @@ def test_profile_backend_drives_ncu(tmp_path, monkeypatch):
     ("%", 1), ("register/thread", 1), ("", 1), ("inst", 1),
 ])
 def test_units_scale_to_base(unit, factor):
-    assert prof.unit_factor(unit) == factor
+    assert parse.unit_factor(unit) == factor
 
 
 def test_auto_units_in_the_csv_are_undone():
     text = _synthetic_csv().replace('"ns"', '"msecond"').replace('"2,500,000"', '"2.50"')
-    rec = prof.read_raw_csv(text)[0]
-    assert math.isclose(prof.kernel_row(rec, {})["duration_ms"], 2.5)
+    rec = parse.read_raw_csv(text)[0]
+    assert math.isclose(tables.kernel_row(rec, {})["duration_ms"], 2.5)
 
 
 def test_one_failing_backend_leaves_the_others(tmp_path, capsys):
@@ -356,15 +357,15 @@ def test_real_ncu_on_the_gpu(tmp_path):
         pytest.skip(f"cuda-thesis: {tracers.availability('cuda-thesis')}")
     try:
         prof.find_ncu()
-    except prof.RtbenchError as e:
+    except RtbenchError as e:
         pytest.skip(str(e))
     rc = main(["profile", "--scene", "sphere", "--backend", "cuda-thesis", "--width", "128", "--height", "96",
                "--out", str(tmp_path), "--set", "full", "--timeout", "300"])
     assert rc == 0
     raw = tmp_path / "raw" / "cuda-thesis"
-    recs, meta, src = prof.load_raw(raw)
+    recs, meta, src = parse.load_raw(raw)
     assert meta["profiler_range"] and meta["counting_launch_skipped"]
-    assert [prof.short_name(r["kernel"]) for r in recs if prof.is_frame_kernel(r["kernel"])] == ["render"]
+    assert [parse.short_name(r["kernel"]) for r in recs if parse.is_frame_kernel(r["kernel"])] == ["render"]
     for f in ("kernels.csv", "flops.csv", "stalls.csv", "instructions.csv", "bytes_per_ray.csv", "summary.md"):
         assert (tmp_path / f).is_file(), f
 
@@ -401,3 +402,24 @@ def test_every_text_file_names_its_encoding():
                 if re.search(r"\.(read|write)_text\(|\bopen\(.*[\"'](w|a\+|r)[\"']", line) and "encoding" not in line:
                     bad.append(f"{p.relative_to(root)}:{n}: {line.strip()}")
     assert not bad, "\n".join(bad)
+
+
+def test_the_profiled_target_ships_in_the_package(tmp_path):
+    """ncu runs ``python -m rtbench.profile.target``: a module of the installed package, so
+    `rtbench profile` needs no checkout (scripts/ is not installed); it runs from any folder."""
+    import importlib.util
+    import subprocess
+    import sys
+
+    import rtbench
+
+    spec = importlib.util.find_spec("rtbench.profile.target")
+    assert Path(spec.origin).parent.parent == Path(rtbench.__file__).parent
+    r = subprocess.run([sys.executable, "-m", "rtbench.profile.target", "--scene", "sphere", "--backend", "numba",
+                        "--width", "16", "--height", "12", "--warmup", "1", "--meta", str(tmp_path / "t.json")],
+                       cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    assert json.loads((tmp_path / "t.json").read_text())["rays"] >= 16 * 12
+    r = subprocess.run([sys.executable, "-m", "rtbench.profile.target", "--scene", "no-such-model", "--backend",
+                        "numba"], cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert r.returncode != 0 and r.stderr.startswith("profile_target: error: ")

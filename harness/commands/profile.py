@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from pathlib import Path
 
@@ -42,46 +41,6 @@ def _heatmap(args, backend, raw: Path, w, h):
     raw.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(raw / "heat.npz", heat=np.asarray(heat, np.int32))
     (raw / "target.json").write_text(json.dumps(info, indent=2, default=str), encoding="utf-8")
-
-
-def write_outputs(out: Path) -> list[str]:
-    """Tidy CSVs, figures, heat maps, meta.json and summary.md from out/raw/; returns lines to print."""
-    import numpy as np
-
-    from .. import profile as prof
-    from .. import profile_plots as plots
-
-    tables = prof.write_tables(out)
-    totals = prof.frame_totals(tables)
-    plots.plot_all(totals, out)
-    meta, heat = {}, {}
-    for raw in sorted(p for p in (out / "raw").glob("*") if p.is_dir()):
-        if (raw / "target.json").exists():
-            meta[raw.name] = json.loads((raw / "target.json").read_text(encoding="utf-8"))
-        if (raw / "heat.npz").exists():
-            hm = np.load(raw / "heat.npz")["heat"]
-            m = meta.get(raw.name, {})
-            name = f"heat_{raw.name}.png"
-            plots.plot_heatmap(hm, out / name, f"{raw.name}: {m.get('scene', '?')} "
-                                               f"{m.get('width', '?')}x{m.get('height', '?')}")
-            heat[raw.name] = {**prof.heat_stats(hm), "file": name}
-    if not meta:
-        raise RtbenchError(f"{out}: nothing profiled yet (no raw/<backend>/ folder)")
-    tmp = out / ".meta.json.tmp"
-    tmp.write_text(json.dumps({"backends": meta, "heat": heat}, indent=2, default=str), encoding="utf-8")
-    os.replace(tmp, out / "meta.json")
-    tmp = out / ".summary.md.tmp"
-    tmp.write_text(prof.summary_markdown(totals, heat, meta), encoding="utf-8")
-    os.replace(tmp, out / "summary.md")
-    lines = []
-    for b, t in totals.items():
-        st = [r for r in t["stalls"] if r["reason"] != "selected"]
-        top = f", top stall {st[0]['reason']} {100 * st[0]['share']:.0f}%" if st else ""
-        lines.append(f"{b}: {t['duration_ms']:.3f} ms, {t['fp32_gflops']:.0f} GFLOP/s "
-                     f"({t['fp32_pct_of_peak']:.2f}% of FP32 peak){top}")
-    for b, hs in heat.items():
-        lines.append(f"{b}: heat map {hs['file']} (mean {hs['mean']:.1f} nodes + triangles per pixel)")
-    return lines
 
 
 def cmd_profile(args):
@@ -124,7 +83,7 @@ def cmd_profile(args):
         raise RtbenchError(f"{out}: no raw/ folder to re-parse")
     if len(failed) == len(backends):
         raise RtbenchError("no backend was profiled: " + "; ".join(failed))
-    for line in write_outputs(out):
+    for line in prof.write_outputs(out):
         print(line)
     print(f"profile written to {out}/ (summary.md, *.csv, *.png)")
     return 1 if failed else 0

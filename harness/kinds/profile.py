@@ -25,14 +25,8 @@ class Profile(Kind):
             return {"profile": [{**row, "status": f"skipped: {e}"}]}
         out = ctx.out / "profile"
         prof.profile_backend(c.backend, c.scene, c.width, c.height, out / "raw" / c.backend, models=None)
-        _write_outputs(out)
+        prof.write_outputs(out)
         totals = prof.frame_totals(prof.build_tables(out)).get(c.backend, {})
         return {"profile": [{**row, "status": "profiled", "kernel_ms": totals.get("duration_ms"),
                              "fp32_gflops": totals.get("fp32_gflops"), "fp32_pct_of_peak": totals.get("fp32_pct_of_peak")}]}
 
-
-def _write_outputs(out):
-    # TODO(issue 13, profile split): write_outputs moves out of the CLI module into the library
-    from ..commands.profile import write_outputs
-
-    return write_outputs(out)
