@@ -10,6 +10,7 @@ first frame (Encoder.choose), not assumed, so a machine where it differs picks f
 from __future__ import annotations
 
 import io
+import threading
 import time
 
 import numpy as np
@@ -70,8 +71,7 @@ def candidates() -> dict:
 
 class Encoder:
     """Encodes frames, choosing per resolution the fastest candidate on that resolution's first
-    frame (each encodes it twice, the faster time counts). Thread-safe: the choice is a dict
-    write of a value computed the same way by whichever thread gets there first."""
+    frame (each encodes it twice, the faster time counts); once chosen, it stays (thread-safe)."""
 
     def __init__(self, only: str | None = None):
         self.encoders = candidates()
@@ -79,10 +79,15 @@ class Encoder:
             self.encoders = {k: v for k, v in self.encoders.items() if k == only}
         self.chosen: dict = {}  # (w, h) -> name
         self.measured: dict = {}  # (w, h) -> {name: ms}
+        self._lock = threading.Lock()
 
     def choose(self, img: np.ndarray) -> str:
         key = img.shape[1], img.shape[0]
-        if key not in self.chosen:
+        if key in self.chosen:
+            return self.chosen[key]
+        with self._lock:
+            if key in self.chosen:
+                return self.chosen[key]
             times = {}
             for name, (_, fn) in self.encoders.items():
                 best = float("inf")

@@ -60,11 +60,19 @@
     $("backend-now").textContent = h.backend;
     $("size").textContent = `${h.w}x${h.h}`;
     $("fmt").textContent = h.fmt;
-    if (canvas.width !== h.w || canvas.height !== h.h) { canvas.width = h.w; canvas.height = h.h; }
+    if (canvas.width !== h.w || canvas.height !== h.h) { canvas.width = h.w; canvas.height = h.h; fit(); }
     // newest frame only: a frame that arrives while one is decoding replaces the waiting one
     pendingBlob = new Blob([new Uint8Array(buf, 4 + n)], { type: `image/${h.fmt}` });
     if (!drawing) draw();
   }
+
+  // the frame as large as the window allows, its aspect kept (the pixels are the backend's)
+  function fit() {
+    const k = Math.min(window.innerWidth / canvas.width, window.innerHeight / canvas.height);
+    canvas.style.width = `${Math.floor(canvas.width * k)}px`;
+    canvas.style.height = `${Math.floor(canvas.height * k)}px`;
+  }
+  window.addEventListener("resize", fit);
 
   async function draw() {
     drawing = true;
@@ -165,6 +173,7 @@
     });
   }
 
+  fit();
   connect();
   requestAnimationFrame(tick);
 })();

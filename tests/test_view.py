@@ -1,0 +1,388 @@
+"""The live view (rtbench.view): the protocol, the orbit camera, the newest-frame rule, the server
+end to end through aiohttp (camera and set messages, bad messages, security checks), the scripted
+orbit of the `interactive` experiment and the `rtbench view` command's errors."""
+
+import asyncio
+import json
+import socket
+import threading
+import time
+
+import numpy as np
+import pytest
+
+aiohttp = pytest.importorskip("aiohttp")
+
+from rtbench.core.camera import frame, orbit  # noqa: E402
+from rtbench.core.errors import RtbenchError  # noqa: E402
+from rtbench.core.scenes import sphere  # noqa: E402
+from rtbench.view import bench, protocol  # noqa: E402
+from rtbench.view.encode import Encoder  # noqa: E402
+from rtbench.view.protocol import BadMessage, CameraState  # noqa: E402
+from rtbench.view.server import Background, Counters, LiveView, Sender, Slot, ViewServer  # noqa: E402
+
+
+# ---------------------------------------------------------------- protocol
+
+def cam_msg(seq=1, **kw):
+    m = {"t": "camera", "seq": seq, "yaw": 10.0, "pitch": -5.0, "zoom": 1.5, "pan": [0.1, -0.2]}
+    m.update(kw)
+    return json.dumps(m)
+
+
+def test_parse_camera():
+    what, c = protocol.parse(cam_msg(7))
+    assert what == "camera" and c == CameraState(7, 10.0, -5.0, 1.5, (0.1, -0.2))
+    _, c = protocol.parse(cam_msg(1, yaw=370.0, zoom=1e9, pan=[1e9, -1e9]))
+    assert c.yaw == pytest.approx(10.0) and c.zoom == 20.0 and c.pan == (10.0, -10.0)
+
+
+@pytest.mark.parametrize("raw", [
+    "not json", "[1, 2]", "null", '{"t": "camera"}', cam_msg(extra=1), cam_msg(seq=-1), cam_msg(seq=True),
+    cam_msg(seq=1.5), cam_msg(seq=2**60), cam_msg(yaw="1"), cam_msg(yaw=None), cam_msg(pan=[1]),
+    cam_msg(pan="ab"), cam_msg().replace("10.0", "NaN"), cam_msg().replace("10.0", "Infinity"),
+    '{"t": "set"}', '{"t": "set", "backend": "a", "effect": "b"}', '{"t": "set", "scene": "/etc/passwd"}',
+    '{"t": "set", "backend": 3}', '{"t": "set", "backend": "' + "x" * 100 + '"}', '{"t": "load", "path": "/"}',
+    "x" * (protocol.MAX_MESSAGE + 1), "[" * 100000, b"\x00\x01", 42,
+])
+def test_parse_bad(raw):
+    with pytest.raises(BadMessage):
+        protocol.parse(raw)
+
+
+def test_frame_packing():
+    data = protocol.pack_frame({"n": 3, "seq": 9}, b"\xff\xd8jpeg")
+    assert protocol.unpack_frame(data) == ({"n": 3, "seq": 9}, b"\xff\xd8jpeg")
+
+
+# ---------------------------------------------------------------- the orbit camera
+
+def test_orbit_neutral_is_frame():
+    s = sphere()
+    for w, h in ((64, 48), (48, 64)):
+        assert orbit(s, w, h) == frame(s, w, h)
+        assert orbit(s, w, h, yaw=0.0, pitch=0.0, zoom=1.0, pan=(0, 0)) == frame(s, w, h)
+
+
+def test_orbit_moves_about_the_centre():
+    s = sphere()
+    lo, hi = (b.astype(np.float64) for b in s.bounds)
+    c = 0.5 * (lo + hi)
+    base = frame(s, 64, 48)
+    r0 = np.linalg.norm(np.subtract(base.position, c))
+    for yaw in (90.0, 180.0, -45.0):
+        cam = orbit(s, 64, 48, yaw=yaw)
+        assert np.linalg.norm(np.subtract(cam.position, c)) == pytest.approx(r0, rel=1e-5)
+        assert cam.position[1] == pytest.approx(base.position[1], rel=1e-5)  # same height
+        assert cam.light == base.light  # the light stays with the scene
+    full = orbit(s, 64, 48, yaw=360.0)
+    assert np.allclose(full.position, base.position, atol=1e-5)
+    top = orbit(s, 64, 48, pitch=1000.0)  # clamped below the pole: still a valid camera
+    assert top.position[1] > base.position[1]
+    assert all(np.isfinite(top.params()))
+    far = orbit(s, 64, 48, zoom=2.0)
+    assert np.linalg.norm(np.subtract(far.position, c)) == pytest.approx(2 * r0, rel=1e-5)
+    panned = orbit(s, 64, 48, pan=(1.0, 0.0))
+    assert panned.direction == base.direction and panned.position != base.position
+
+
+# ---------------------------------------------------------------- the newest-frame rule
+
+def test_slot_keeps_only_the_newest():
+    s = Slot()
+    assert s.put(1) is False
+    assert s.put(2) is True and s.put(3) is True
+    assert s.get() == 3 and s.replaced == 2
+    assert s.get(timeout=0.01) is None
+
+
+def test_sender_sends_only_the_newest_when_the_socket_is_slow():
+    async def main():
+        gate = asyncio.Event()
+        sent = []
+
+        async def send(data):
+            sent.append(protocol.unpack_frame(data)[0]["n"])
+            await gate.wait()  # a page that does not read: the send does not finish
+
+        c = Counters()
+        sender = Sender(send, c)
+        task = asyncio.ensure_future(sender.run())
+        pkt = lambda n: {"header": {"n": n, "seq": n}, "data": b"x", "received": time.perf_counter()}  # noqa: E731
+        sender.offer(pkt(1))
+        await asyncio.sleep(0.01)
+        for n in range(2, 11):
+            sender.offer(pkt(n))
+        sender.offer(pkt(5))  # an encoder that finished late
+        await asyncio.sleep(0.01)
+        assert sent == [1], "nothing queues behind a send that has not finished"
+        gate.set()
+        await asyncio.sleep(0.02)
+        task.cancel()
+        return sent, c
+
+    sent, c = asyncio.run(main())
+    assert sent == [1, 10]
+    assert c.dropped_send == 8 and c.stale_encode == 1 and c.sent == 2
+
+
+# ---------------------------------------------------------------- the server, end to end
+
+class FakeRenderer:
+    """Frames that depend on the camera, fast; ``delay`` seconds a frame."""
+
+    scene_name = "fake"
+
+    def __init__(self, delay=0.0, noise=False):
+        self.backends = ["fake-a", "fake-b"]
+        self.delay = delay
+        self.noise = noise  # incompressible frames, large on the wire
+        self.last_good = None
+        self.calls = []
+
+    def effects(self, name):
+        return ["shadows", "ao"] if name == "fake-b" else ["shadows"]
+
+    def render(self, name, effect, cam, width, height, notice=None):
+        if self.delay:
+            time.sleep(self.delay)
+        self.calls.append((name, effect, cam.seq, width, height))
+        if self.noise:
+            img = np.random.default_rng(cam.seq % 4).integers(0, 256, (height, width, 3), dtype=np.uint8)
+        else:
+            img = np.zeros((height, width, 3), np.uint8)
+        img[:, :, 0] = int(cam.yaw) % 256
+        img[:, : width // 2, 1] = 200
+        self.last_good = name
+        return img, 1.25, "wall"
+
+    def close(self):
+        pass
+
+
+@pytest.fixture
+def server():
+    view = LiveView(FakeRenderer(), 64, 48, "fake-a", resolutions=("32x24",), encode_threads=2)
+    with Background(ViewServer(view, "127.0.0.1", 0)) as srv:
+        yield srv
+
+
+async def _ws(url, **kw):
+    session = aiohttp.ClientSession()
+    ws = await session.ws_connect(url.replace("http", "ws") + "ws", **kw)
+    return session, ws
+
+
+async def _until_frame(ws, pred=lambda h: True, timeout=10):
+    end = time.monotonic() + timeout
+    while True:
+        msg = await ws.receive(timeout=max(0.01, end - time.monotonic()))
+        if msg.type == aiohttp.WSMsgType.BINARY:
+            h, img = protocol.unpack_frame(msg.data)
+            if pred(h):
+                return h, img
+        elif msg.type != aiohttp.WSMsgType.TEXT:
+            raise AssertionError(f"connection closed: {msg.type}")
+
+
+def test_server_camera_messages_and_options(server):
+    async def main():
+        session, ws = await _ws(server.url)
+        hello = json.loads((await ws.receive()).data)
+        assert hello["t"] == "hello" and hello["scene"] == "fake"
+        assert hello["options"] == {"resolutions": ["32x24", "64x48"], "backends": ["fake-a", "fake-b"],
+                                    "effects": ["shadows"]}
+        h0, _ = await _until_frame(ws)  # a new page gets a frame at once
+        assert (h0["w"], h0["h"]) == (64, 48) and h0["fmt"] in ("jpeg", "png")
+        await ws.send_str(cam_msg(1, yaw=90.0))
+        h1, img1 = await _until_frame(ws, lambda h: h["seq"] == 1)
+        for k in ("render_ms", "download_ms", "encode_ms", "server_ms", "dropped", "bad", "n", "bytes"):
+            assert k in h1
+        assert h1["render_ms"] == 1.25 and h1["clock"] == "wall" and h1["n"] > h0["n"]
+        assert img1[:2] == b"\xff\xd8" if h1["fmt"] == "jpeg" else img1[:4] == b"\x89PNG"
+        assert h1["fmt"] == h0["fmt"]  # chosen once per resolution
+        await ws.send_str(json.dumps({"t": "set", "resolution": "32x24"}))
+        h2, _ = await _until_frame(ws, lambda h: h["w"] == 32)
+        assert h2["h"] == 24 and h2["seq"] == 1
+        await ws.send_str(json.dumps({"t": "set", "backend": "fake-b"}))
+        h3, _ = await _until_frame(ws, lambda h: h["backend"] == "fake-b")
+        await ws.send_str(cam_msg(1, yaw=5.0))  # stale: not above the last seq
+        await ws.send_str(cam_msg(2, yaw=7.0))
+        await _until_frame(ws, lambda h: h["seq"] == 2)
+        await ws.close()
+        await session.close()
+
+    asyncio.run(main())
+    c = server.view.counters
+    assert c.stale_camera == 1 and c.bad_messages == 0
+    assert server.view.options["effects"] == ["shadows", "ao"]  # fake-b's, sent in a new hello
+    assert server.view.renderer.calls[-1][:3] == ("fake-b", "shadows", 2)
+
+
+def test_server_drops_and_counts_bad_messages(server):
+    bad = ["nope", "{}", json.dumps({"t": "set", "scene": "/etc/passwd"}), cam_msg(1, yaw=float("nan")),
+           "x" * 5000, json.dumps({"t": "camera", "seq": 1})]
+
+    async def main():
+        session, ws = await _ws(server.url)
+        await ws.receive()
+        await _until_frame(ws)
+        for b in bad:
+            await ws.send_str(b)
+        await ws.send_bytes(b"\x00" * 100)
+        await ws.send_str(json.dumps({"t": "set", "backend": "../../etc"}))  # well-formed, not listed
+        await ws.send_str(json.dumps({"t": "set", "effect": "ao"}))  # not fake-a's
+        await ws.send_str(cam_msg(3, yaw=33.0))
+        h, _ = await _until_frame(ws, lambda h: h["seq"] == 3)  # still answering
+        await ws.close()
+        # a message over the transport's limit closes that connection; the server lives on
+        await ws.close()
+        session2, ws2 = await _ws(server.url)
+        await ws2.receive()
+        await ws2.send_str("y" * 100_000)
+        msg = await ws2.receive(timeout=10)
+        while msg.type in (aiohttp.WSMsgType.BINARY, aiohttp.WSMsgType.TEXT):
+            msg = await ws2.receive(timeout=10)
+        assert msg.type in (aiohttp.WSMsgType.CLOSE, aiohttp.WSMsgType.CLOSED, aiohttp.WSMsgType.CLOSING)
+        await session2.close()
+        await asyncio.sleep(0.2)
+        session3, ws3 = await _ws(server.url)
+        await ws3.receive()
+        await ws3.send_str(cam_msg(4))
+        await _until_frame(ws3, lambda h: h["seq"] == 4)
+        await ws3.close()
+        await session.close()
+        await session3.close()
+        return h
+
+    h = asyncio.run(main())
+    c = server.view.counters
+    assert h["bad"] == len(bad) + 1
+    assert c.bad_messages == len(bad) + 2  # + the oversized one that closed its connection
+    assert c.rejected == 2
+    assert server.view.state.effect == "shadows" and server.view.state.backend == "fake-a"
+
+
+def test_server_refuses_foreign_pages_and_a_second_page(server):
+    async def main():
+        async with aiohttp.ClientSession() as s:
+            async with s.get(server.url) as r:
+                assert r.status == 200 and "view.js" in await r.text()
+            async with s.get(server.url + "view.js") as r:
+                assert r.status == 200
+            async with s.get(server.url, headers={"Host": "evil.example:80"}) as r:
+                assert r.status == 403  # DNS rebinding
+            with pytest.raises(aiohttp.WSServerHandshakeError):
+                await s.ws_connect(server.url.replace("http", "ws") + "ws", headers={"Origin": "http://evil.example"})
+            async with s.get(server.url + "etc/passwd") as r:
+                assert r.status == 404
+            ws = await s.ws_connect(server.url.replace("http", "ws") + "ws",
+                                    headers={"Origin": server.url.rstrip("/")})
+            with pytest.raises(aiohttp.WSServerHandshakeError) as e:
+                await s.ws_connect(server.url.replace("http", "ws") + "ws")
+            assert e.value.status == 409
+            await ws.close()
+
+    asyncio.run(main())
+
+
+def test_slow_page_gets_fewer_fresher_frames():
+    """A page that does not read while the camera moves: no queue builds up (the frames, ~0.5 MB
+    each, soon fill the socket's buffers); when it reads again it gets the newest camera's frame
+    after the few the buffers held."""
+    view = LiveView(FakeRenderer(delay=0.002, noise=True), 512, 384, "fake-a", resolutions=(), encode_threads=1)
+    with Background(ViewServer(view, "127.0.0.1", 0)) as srv:
+        async def main():
+            session, ws = await _ws(srv.url)
+            await ws.receive()
+            for i in range(1, 301):
+                await ws.send_str(cam_msg(i, yaw=float(i)))
+                await asyncio.sleep(0.001)
+            await asyncio.sleep(0.5)  # not reading
+            got = []
+            while True:
+                h, _ = await _until_frame(ws)
+                got.append(h["seq"])
+                if h["seq"] == 300:
+                    break
+            await ws.close()
+            await session.close()
+            return got
+
+        got = asyncio.run(main())
+    c = view.counters
+    assert got[-1] == 300 and len(got) < 150, (len(got), c)
+    assert c.dropped_render + c.dropped_send > 0
+    assert c.sent < c.rendered
+
+
+def test_port_in_use_is_one_line():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        with pytest.raises(RtbenchError, match=f"port {port} on 127.0.0.1 is in use"):
+            ViewServer.check_port("127.0.0.1", port)
+        view = LiveView(FakeRenderer(), 32, 24, "fake-a", resolutions=())
+        with pytest.raises(RtbenchError, match="in use"):
+            with Background(ViewServer(view, "127.0.0.1", port)):
+                pass
+    assert threading.active_count() < 50
+
+
+def test_encoder_chooses_by_measured_time():
+    enc = Encoder()
+    img = np.random.default_rng(0).integers(0, 255, (48, 64, 3), dtype=np.uint8)
+    fmt, data, ms = enc.encode(img)
+    assert fmt in ("jpeg", "png") and ms >= 0 and len(data) > 0
+    times = enc.measured[(64, 48)]
+    assert enc.chosen[(64, 48)] == min(times, key=times.get)
+    rgbx = np.concatenate([img, np.zeros((48, 64, 1), np.uint8)], axis=2)
+    for name in enc.encoders:
+        one = Encoder(only=name)
+        a, b = one.encode(img), one.encode(rgbx)
+        assert a[0] == b[0] and len(b[1]) > 0  # the 4th byte ignored
+
+
+# ---------------------------------------------------------------- the scripted orbit
+
+def test_bench_orbit_through_the_protocol():
+    rows = bench.measure(FakeRenderer(delay=0.001), "fake-a", 64, 48, steps=24, warmup=2)
+    (r,) = rows
+    assert r["steps"] == 24 and r["frames"] == 24  # window 1: every step its own frame
+    assert r["delivered_fps"] > 0 and 0 < r["latency_p50_ms"] <= r["latency_p95_ms"]
+    assert r["render_ms"] == 1.25 and r["encode_ms"] >= 0 and r["transfer_ms"] is not None
+    assert r["usable"] == (r["delivered_fps"] >= bench.USABLE_FPS and r["latency_p95_ms"] <= bench.USABLE_P95_MS)
+    assert r["encoder"] and r["bad_messages"] == 0
+    rows = bench.measure(FakeRenderer(delay=0.001), "fake-a", 64, 48, steps=24, window=3, warmup=1)
+    assert rows[0]["frames"] <= 24 and rows[0]["window"] == 3
+
+
+@pytest.mark.slow
+def test_bench_numba_sphere():
+    from rtbench.view.render import Renderer
+
+    r = Renderer(sphere(), "sphere", ["numba"])
+    try:
+        (row,) = bench.measure(r, "numba", 96, 64, steps=12, warmup=1)
+    finally:
+        r.close()
+    assert row["frames"] == 12 and row["clock"] == "wall" and row["render_ms"] > 0
+
+
+# ---------------------------------------------------------------- the command
+
+def test_view_command_errors(capsys):
+    from rtbench.cli import main
+
+    assert main(["view", "--scene", "sphere", "--backend", "nope", "--no-browser"]) != 0
+    assert "unknown backend" in capsys.readouterr().err
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        assert main(["view", "--scene", "sphere", "--no-browser", "--port", str(port)]) != 0
+        err = capsys.readouterr().err.strip().splitlines()
+        assert err[-1] == f"rtbench: error: port {port} on 127.0.0.1 is in use; choose another with --port"
+    assert main(["view", "--scene", "sphere", "--no-browser", "--width", "0"]) != 0
+    assert "resolution" in capsys.readouterr().err
