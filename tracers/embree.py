@@ -22,7 +22,7 @@ import numba as nb
 import numpy as np
 
 from rtbench.core import shading
-from rtbench.core.camera import check_resolution
+from rtbench.core.camera import AMBIENT, BACKGROUND, check_resolution
 
 from . import embree_lib, embree_packets
 from .base import Backend, Frame, Hits, Prepared, Timer
@@ -55,6 +55,15 @@ def _tmax(tmax, n):
     return np.array(np.broadcast_to(t, (n,)), np.float32)
 
 
+def _frame_args(scene, camera):
+    """The fused frame kernel's camera, scene and shading arguments, as the host pipeline's."""
+    f = lambda v: np.asarray(v, np.float32)  # noqa: E731
+    return (f(camera.position), f(camera.direction), f(camera.x_direction), f(camera.y_direction),
+            np.float32(camera.x_scale), np.float32(camera.y_scale), scene.triangles, f(camera.light),
+            np.float32(scene.ray_epsilon), f(scene.color), f(BACKGROUND), np.float32(AMBIENT),
+            np.float32(1 - AMBIENT))
+
+
 class EmbreeBackend(Backend):
     name = "embree"
     kind = "cpu"
@@ -62,6 +71,10 @@ class EmbreeBackend(Backend):
     requires = ("embreex",)
     # Trace through Embree's packet API when libembree4 loads (else through embreex).
     packets = True
+    # Packet path: a frame is one kernel (rays made, traced, shaded, shadow-traced and written per
+    # tile, rtbench.tracers.embree_packets.render); False: the host pipeline (trace, then
+    # rtbench.core.shading's kernels, occluded, compose), the same image bit for bit.
+    fused = True
 
     @classmethod
     def unavailable(cls) -> str | None:
@@ -177,6 +190,8 @@ class EmbreeBackend(Backend):
     def render(self, prep, camera, width, height, rows=None):
         width, height = check_resolution(width, height)
         y0, y1 = rows or (0, height)
+        if self.lib is not None and self.fused:
+            return self._render_packets(prep, camera, width, height, y0, y1)
         scene = prep.scene
         with Timer() as total:
             o, d = camera.rays(width, height)
@@ -197,6 +212,22 @@ class EmbreeBackend(Backend):
             timings={"frame_ms": fr.ms, "end_to_end_ms": total.ms, "primary_ms": tp.ms, "shadow_ms": ts.ms},
             counters={"hits": int((h.tri >= 0).sum()), "shadow_rays": int(len(so))},
         )
+
+    def _render_packets(self, prep, camera, width, height, y0, y1):
+        scene = prep.scene
+        with Timer() as total:
+            img = np.empty((y1 - y0, width, 3), np.uint8)
+            workers = self._workers()
+            stats = np.zeros((workers, 2), np.int64)
+            args = _frame_args(scene, camera)
+            tw, th = self.tile
+            with Timer() as fr:  # the rays are made inside, so frame_ms spans them too
+                embree_packets.render(self._fn["Intersect"], self._fn["Occluded"], prep.data.handle, 0, self.K,
+                                      tw, th, width, height, y0, y1, *args, img, stats, workers)
+        hits, shadow = (int(x) for x in stats.sum(axis=0))
+        return Frame(img, rays=img.shape[0] * width + shadow,
+                     timings={"frame_ms": fr.ms, "end_to_end_ms": total.ms},
+                     counters={"hits": hits, "shadow_rays": shadow})
 
     def close(self):
         if self.pool is not None:

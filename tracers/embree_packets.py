@@ -21,10 +21,13 @@ from llvmlite import ir
 from numba import types
 from numba.extending import intrinsic
 
+from rtbench.core.camera import pixel_dir
 from rtbench.core.parallel import serialised
+from rtbench.core.shading import shade_hit
 
 F32 = np.float32
 INVALID = -1  # RTC_INVALID_GEOMETRY_ID as int32
+NO_TMAX = np.float32(1e37)  # embreex's tfar when given no distances: both paths trace the same rays
 # word offsets of the fields, in units of K
 ORG_X, ORG_Y, ORG_Z, TNEAR, DIR_X, DIR_Y, DIR_Z, TIME, TFAR, MASK, ID, FLAGS = range(12)
 NG_X, NG_Y, NG_Z, U, V, PRIM_ID, GEOM_ID, INST_ID, INST_PRIM_ID = range(12, 21)
@@ -181,3 +184,115 @@ def occluded(fn, scene, args, K, o, d, tmax, out, workers):
                 for lane in range(K):
                     if p * K + lane < n:
                         out[p * K + lane] = f[orh + TFAR * K + lane] < 0
+
+
+@serialised
+@nb.njit(parallel=True, cache=True)
+def render(fi, fo, scene, args, K, tw, th, width, height, y0, y1, pos, c, xd, yd, x_scale, y_scale, tris, light, eps,
+           albedo, bg, ambient, diffuse, img, stats, workers):
+    """The frame's rows y0..y1 in one kernel, a tw x th tile a packet: the camera's rays made in
+    place (rtbench.core.camera.pixel_dir), rtcIntersectK through fi, Lambert and the shadow ray of
+    each lit hit (rtbench.core.shading.shade_hit), those rays as one packet through fo =
+    rtcOccludedK, the pixels as rtbench.core.shading.compose: the host pipeline's image, bit for
+    bit, without its arrays. stats[w] = (hits, shadow rays) of worker w."""
+    fw, fh = np.float32(width), np.float32(height)
+    band = y1 - y0
+    tiles_x = (width + tw - 1) // tw
+    npk = tiles_x * ((band + th - 1) // th)
+    ngroups = (npk + GROUP - 1) // GROUP
+    nw = min(workers, max(ngroups, 1))
+    for w in nb.prange(nw):
+        raw, f, ov, orh, pv, prh = _buffer()
+        sraw, sf, sov, sorh, spv, sprh = _buffer()
+        xs = np.empty(16, np.int64)
+        ys = np.empty(16, np.int64)
+        ndl = np.empty(16, np.float32)
+        hits = 0
+        shadows = 0
+        for g in range(w, ngroups, nw):
+            for p in range(g * GROUP, min(npk, (g + 1) * GROUP)):
+                ty = p // tiles_x
+                bx, by = (p - ty * tiles_x) * tw, y0 + ty * th
+                lane = 0
+                for y in range(by, by + th):
+                    for x in range(bx, bx + tw):
+                        if x < width and y < y1:
+                            xs[lane], ys[lane] = x, y
+                            raw[ov + lane] = -1
+                            dx, dy, dz = pixel_dir(c, xd, yd, x_scale, y_scale, fw, fh, x, y)
+                            f[orh + ORG_X * K + lane] = pos[0]
+                            f[orh + ORG_Y * K + lane] = pos[1]
+                            f[orh + ORG_Z * K + lane] = pos[2]
+                            f[orh + TNEAR * K + lane] = 0
+                            f[orh + DIR_X * K + lane] = dx
+                            f[orh + DIR_Y * K + lane] = dy
+                            f[orh + DIR_Z * K + lane] = dz
+                            f[orh + TIME * K + lane] = 0
+                            f[orh + TFAR * K + lane] = NO_TMAX
+                            raw[orh + MASK * K + lane] = -1
+                            raw[orh + ID * K + lane] = lane
+                            raw[orh + FLAGS * K + lane] = 0
+                            raw[orh + GEOM_ID * K + lane] = INVALID
+                            raw[orh + PRIM_ID * K + lane] = INVALID
+                            raw[orh + INST_ID * K + lane] = INVALID
+                        else:
+                            xs[lane] = -1
+                            raw[ov + lane] = 0
+                        lane += 1
+                _call4(fi, pv, scene, prh, args)
+                any_lit = False
+                for lane in range(K):
+                    ndl[lane] = -1  # a miss
+                    sraw[sov + lane] = 0
+                    if xs[lane] < 0 or raw[orh + GEOM_ID * K + lane] == INVALID:
+                        continue
+                    hits += 1
+                    k = raw[orh + PRIM_ID * K + lane]
+                    ax, ay, az = tris[k, 0, 0], tris[k, 0, 1], tris[k, 0, 2]
+                    sox, soy, soz, lx, ly, lz, dist, nl = shade_hit(
+                        tris[k, 1, 0] - ax, tris[k, 1, 1] - ay, tris[k, 1, 2] - az,
+                        tris[k, 2, 0] - ax, tris[k, 2, 1] - ay, tris[k, 2, 2] - az,
+                        f[orh + ORG_X * K + lane], f[orh + ORG_Y * K + lane], f[orh + ORG_Z * K + lane],
+                        f[orh + DIR_X * K + lane], f[orh + DIR_Y * K + lane], f[orh + DIR_Z * K + lane],
+                        f[orh + TFAR * K + lane], light, eps)
+                    ndl[lane] = nl if nl > 0 else np.float32(0)
+                    if nl > 0:
+                        any_lit = True
+                        shadows += 1
+                        sraw[sov + lane] = -1
+                        sf[sorh + ORG_X * K + lane] = sox
+                        sf[sorh + ORG_Y * K + lane] = soy
+                        sf[sorh + ORG_Z * K + lane] = soz
+                        sf[sorh + TNEAR * K + lane] = 0
+                        sf[sorh + DIR_X * K + lane] = lx
+                        sf[sorh + DIR_Y * K + lane] = ly
+                        sf[sorh + DIR_Z * K + lane] = lz
+                        sf[sorh + TIME * K + lane] = 0
+                        sf[sorh + TFAR * K + lane] = dist
+                        sraw[sorh + MASK * K + lane] = -1
+                        sraw[sorh + ID * K + lane] = lane
+                        sraw[sorh + FLAGS * K + lane] = 0
+                if any_lit:
+                    _call4(fo, spv, scene, sprh, args)
+                for lane in range(K):
+                    if xs[lane] < 0:
+                        continue
+                    row, col = ys[lane] - y0, xs[lane]
+                    if ndl[lane] < 0:
+                        for ch in range(3):
+                            img[row, col, ch] = _u8(bg[ch])
+                        continue
+                    inten = ndl[lane]
+                    if sraw[sov + lane] == -1 and sf[sorh + TFAR * K + lane] < 0:
+                        inten = np.float32(0)  # the light is blocked
+                    s = ambient + diffuse * inten
+                    for ch in range(3):
+                        img[row, col, ch] = _u8(s * albedo[ch])
+        stats[w, 0] = hits
+        stats[w, 1] = shadows
+
+
+@nb.njit(inline="always", cache=True)
+def _u8(v):
+    """rtbench.core.shading.to_uint8 of one channel."""
+    return np.uint8(min(max(v, np.float32(0)), np.float32(1)) * np.float32(255) + np.float32(0.5))

@@ -115,21 +115,28 @@ class Camera:
         return o, np.ascontiguousarray(d, dtype=F32)
 
 
+@nb.njit(inline="always", cache=True)
+def pixel_dir(c, xd, yd, x_scale, y_scale, fw, fh, x, y):
+    """The unit direction of pixel (x, y) of an fw x fh image (float32 sizes), rays_numpy's
+    arithmetic: the one scalar form, for _rays and the kernels that make their rays in place."""
+    half = np.float32(0.5)
+    sy = ((np.float32(y) + half) / fh) * y_scale
+    sx = ((np.float32(x) + half) / fw) * x_scale
+    dx = (c[0] + xd[0] * sx) + yd[0] * sy
+    dy = (c[1] + xd[1] * sx) + yd[1] * sy
+    dz = (c[2] + xd[2] * sx) + yd[2] * sy
+    n = np.sqrt((dx * dx + dy * dy) + dz * dz)
+    return dx / n, dy / n, dz / n
+
+
 @serialised
 @nb.njit(parallel=True, cache=True)
 def _rays(pos, c, xd, yd, x_scale, y_scale, width, height, o, d):
     fw, fh = np.float32(width), np.float32(height)
-    half = np.float32(0.5)
     for y in nb.prange(height):
-        sy = ((np.float32(y) + half) / fh) * y_scale
         for x in range(width):
-            sx = ((np.float32(x) + half) / fw) * x_scale
             i = y * width + x
-            dx = (c[0] + xd[0] * sx) + yd[0] * sy
-            dy = (c[1] + xd[1] * sx) + yd[1] * sy
-            dz = (c[2] + xd[2] * sx) + yd[2] * sy
-            n = np.sqrt((dx * dx + dy * dy) + dz * dz)
-            d[i, 0], d[i, 1], d[i, 2] = dx / n, dy / n, dz / n
+            d[i, 0], d[i, 1], d[i, 2] = pixel_dir(c, xd, yd, x_scale, y_scale, fw, fh, x, y)
             o[i, 0], o[i, 1], o[i, 2] = pos[0], pos[1], pos[2]
 
 
