@@ -11,6 +11,7 @@ from ..core.errors import RtbenchError
 # kind name -> "module:Class" (the module is imported on first use)
 REGISTRY = {
     "fps": "rtbench.kinds.thesis:Thesis",  # chapter 5's timed frames and the thesis-shaped tables
+    "interactive": "rtbench.kinds.interactive:Interactive",  # Table 5.1 measured through the live view
     "regression": "rtbench.kinds.regression:Regression",
     "refine": "rtbench.kinds.refine:Refine",
     "peers": "rtbench.kinds.peers:Peers",

@@ -158,18 +158,3 @@ def measure(renderer, backend: str, width: int, height: int, repeats: int = 1, s
         row["bad_messages"] = view.counters.bad_messages
     return rows
 
-
-def kind_interactive(ctx) -> dict:
-    """The `interactive` experiment's cell: scripted orbits of the cell's backend, scene and
-    resolution through the live view (its prepared scene reused)."""
-    from .render import Renderer
-
-    c, b = ctx.cell, ctx.backend
-    prep = ctx.prepared()
-    renderer = Renderer(ctx.scene, c.scene, [b.name], bvh=ctx.bvh, instances={b.name: b},
-                        prepared={b.name: prep})
-    rows = measure(renderer, b.name, c.width, c.height, repeats=max(1, c.repeats), warmup=max(1, c.warmup))
-    for row in rows:
-        row.update({"experiment": c.experiment, "backend": b.name, "kind": b.kind, "scene": c.scene,
-                    "triangles": ctx.scene.n_triangles, "width": c.width, "height": c.height})
-    return {"interactive": rows}
