@@ -103,9 +103,14 @@ def _unpack_hit(raw, f, orh, lane, K, i, t_out, tri_out, u_out, v_out):
     if raw[orh + GEOM_ID * K + lane] == INVALID:
         k = -1
     tri_out[i] = k
-    t_out[i] = f[orh + TFAR * K + lane] if k >= 0 else np.inf
-    u_out[i] = f[orh + U * K + lane]
-    v_out[i] = f[orh + V * K + lane]
+    if k >= 0:
+        t_out[i] = f[orh + TFAR * K + lane]
+        u_out[i] = f[orh + U * K + lane]
+        v_out[i] = f[orh + V * K + lane]
+    else:  # Embree leaves a miss's hit untouched
+        t_out[i] = np.inf
+        u_out[i] = 0
+        v_out[i] = 0
 
 
 @nb.njit(inline="always", cache=True)
