@@ -201,13 +201,43 @@ def _pixel_u8(nf, ni, tr, o, d, i, light, eps, albedo, ambient, bg, out, j, stac
     refine_coarse)."""
     lit, hit, shadow, nv, nt = _pixel(nf, ni, tr, o[i, 0], o[i, 1], o[i, 2], d[i, 0], d[i, 1], d[i, 2],
                                       light, eps, stack, stack_t)
+    _store_u8(lit, hit, ambient, albedo, bg, out, j)
+    if not hit:
+        return 0, shadow, nv, nt
+    return (2 if lit > 0 else 1), shadow, nv, nt
+
+
+@nb.njit(inline="always", cache=True)
+def _store_u8(lit, hit, ambient, albedo, bg, out, j):
+    """A pixel's colour, quantised as rtbench.core.shading.to_uint8, into out[j]."""
     s = ambient + (F32(1.0) - ambient) * lit
     for ch in range(3):
         c = min(max(s * albedo[ch], F32(0.0)), F32(1.0)) if hit else bg[ch]
         out[j, ch] = np.uint8(c * F32(255) + F32(0.5))
-    if not hit:
-        return 0, shadow, nv, nt
-    return (2 if lit > 0 else 1), shadow, nv, nt
+
+
+@serialised
+@nb.njit(parallel=True, cache=True)
+def _render_view(nf, ni, tr, pos, c, xd, yd, x_scale, y_scale, width, height, light, eps, albedo, ambient, bg,
+                 img):
+    """The live view's frame (rtbench.view): _render's image, each ray made in place with
+    rtbench.core.camera._rays's arithmetic and no counters, so no ray or counter arrays go
+    through memory (on a 2-core machine they were a quarter of the frame's wall time)."""
+    fw, fh = np.float32(width), np.float32(height)
+    half = np.float32(0.5)
+    for y in nb.prange(height):
+        stack = np.empty(STACK_SIZE, np.int32)
+        stack_t = np.empty(STACK_SIZE, np.float32)
+        sy = ((np.float32(y) + half) / fh) * y_scale
+        for x in range(width):
+            sx = ((np.float32(x) + half) / fw) * x_scale
+            dx = (c[0] + xd[0] * sx) + yd[0] * sy
+            dy = (c[1] + xd[1] * sx) + yd[1] * sy
+            dz = (c[2] + xd[2] * sx) + yd[2] * sy
+            n = np.sqrt((dx * dx + dy * dy) + dz * dz)
+            lit, hit, shadow, nv, nt = _pixel(nf, ni, tr, pos[0], pos[1], pos[2], dx / n, dy / n, dz / n,
+                                              light, eps, stack, stack_t)
+            _store_u8(lit, hit, ambient, albedo, bg, img, y * width + x)
 
 
 @serialised
@@ -293,6 +323,20 @@ class NumbaBackend(Backend):
 
     def occluded(self, prep, origins, dirs, tmax):
         return self._run(prep, origins, dirs, tmax, True).tri >= 0
+
+    def render_view(self, prep, camera, width, height):
+        """render()'s image from one kernel that makes its rays in place and counts nothing
+        (_render_view): (image, wall ms of the kernel)."""
+        width, height = check_resolution(width, height)
+        nf, ni, tr, _ = prep.data
+        scene = prep.scene
+        img = np.empty((width * height, 3), np.uint8)
+        a = lambda v: np.array(v, F32)  # noqa: E731
+        with Timer() as tk:
+            _render_view(nf, ni, tr, a(camera.position), a(camera.direction), a(camera.x_direction),
+                         a(camera.y_direction), F32(camera.x_scale), F32(camera.y_scale), width, height,
+                         a(camera.light), F32(scene.ray_epsilon), a(scene.color), F32(AMBIENT), a(BACKGROUND), img)
+        return img.reshape(height, width, 3), tk.ms
 
     def render(self, prep, camera, width, height, rows=None):
         width, height = check_resolution(width, height)
