@@ -12,20 +12,27 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+import pandas as pd
+
 from . import kinds, results
 
 
 def make(run) -> tuple[dict, dict]:
-    """(tables {name: DataFrame}, figures {name: Path}) of the run folder, written into it."""
+    """(tables {name: DataFrame}, figures {name: Path}) of the run folder, written into it. The
+    tables are handed on as read back from their CSVs, so figures and report show exactly what
+    the folder holds (the CSVs keep 6 significant digits)."""
     run = Path(run)
-    results.write_tables(run)
+    if (run / "cells").is_dir():
+        results.write_tables(run)
     data = results.Run(run)
-    tables = dict(data.tables)
+    tables = {name: _read(run, name, False) if (run / f"{name}.csv").is_file() else df
+              for name, df in data.tables.items()}
     for k in kinds.every():
         for name, df in k.tables(data).items():
             if df is not None and not df.empty:
-                results.write_csv(run / f"{name}.csv", df, index=_has_index(df))
-                tables[name] = df
+                indexed = df.index.name is not None  # Table A.1's triangles: the index means a thing
+                results.write_csv(run / f"{name}.csv", df, index=indexed)
+                tables[name] = _read(run, name, indexed)
     figures: dict = {}
     for k in kinds.every():
         try:
@@ -33,12 +40,12 @@ def make(run) -> tuple[dict, dict]:
         except Exception as e:  # noqa: BLE001  a figure that cannot be drawn must not cost the tables
             print(f"rtbench: warning: {k.name}'s figures not drawn: {type(e).__name__}: "
                   f"{str(e).splitlines()[0][:200] if str(e) else ''}", file=sys.stderr)
-    from . import plots  # the thesis's figures, until they move into rtbench.kinds.thesis
-
-    figures.update(plots.write_all(run))
     return tables, figures
 
 
-def _has_index(df) -> bool:
-    """A table indexed by something that means a thing (Table A.1's triangles) keeps its index."""
-    return df.index.name is not None
+def _read(run: Path, name: str, indexed: bool) -> pd.DataFrame:
+    try:
+        df = pd.read_csv(run / f"{name}.csv", dtype={"block": str})
+    except pd.errors.EmptyDataError:
+        return pd.DataFrame()
+    return df.set_index(df.columns[0]) if indexed and not df.empty else df

@@ -1,10 +1,10 @@
 """`rtbench report results/NAME`: reports/NAME.html (one self-contained file, images inlined) and
 reports/NAME.pdf (matplotlib PdfPages, tables as real text so pdftotext/pypdf read them).
 
-Both are drawn from one list of sections (chapter 5, Appendix A, chapter 6, then ours), each a
-list of blocks: paragraphs, tables (DataFrames) and figures (PNGs of the run folder). A
-``profile/`` folder in the run (written by `rtbench profile`) adds a section: its CSVs as tables,
-its PNGs as figures.
+Assembly only: both are drawn from one list of sections (rtbench.section): what the run is,
+then every experiment kind's own sections in registry order (rtbench.kinds: the thesis's
+chapter 5, Appendix A and chapter 6 first, then ours), then every table of the run folder no
+section showed, then the machine and software.
 """
 
 from __future__ import annotations
@@ -14,37 +14,16 @@ import html
 import io
 import json
 import textwrap
-from dataclasses import dataclass, field
 from pathlib import Path
 from string import Template
 
 import pandas as pd
 
-from . import __version__, plots, results
+from . import __version__, kinds, outputs, results
 from .core.errors import RtbenchError
+from .section import Section  # noqa: F401  (rtbench.report.Section: where callers found it)
 
 TEMPLATE = Path(__file__).with_name("report_template.html")
-
-
-@dataclass
-class Section:
-    title: str
-    anchor: str
-    blocks: list = field(default_factory=list)  # ("p", text) | ("table", name, df, caption) | ("figure", name, path, caption) | ("pre", text)
-
-    def p(self, text):
-        self.blocks.append(("p", text))
-
-    def table(self, name, df, caption):
-        if df is not None and not df.empty:
-            self.blocks.append(("table", name, df, caption))
-
-    def figure(self, name, path, caption):
-        if path is not None and Path(path).is_file():
-            self.blocks.append(("figure", name, Path(path), caption))
-
-    def pre(self, text):
-        self.blocks.append(("pre", text))
 
 
 def _fmt(x):
@@ -55,31 +34,17 @@ def _fmt(x):
     return x
 
 
-def _read(run: Path, name: str) -> pd.DataFrame | None:
-    p = run / name
-    if not p.is_file():
-        return None
-    df = pd.read_csv(p)
-    return df
-
-
-def _indexed(df):
-    return df.set_index(df.columns[0]) if df is not None and not df.empty else df
-
-
-def build_sections(run: Path, meta: dict) -> list[Section]:
-    figs = {p.stem: p for p in sorted((run / "figures").glob("*.png"))}
-    backends = [b for b in meta.get("backends", [])]
+def about(run: Path, meta: dict) -> Section:
+    """What the run is: machine, experiments, backends, what a frame's time spans, the load,
+    the commits its cells were measured under, what was skipped, noted and failed."""
     machine = meta.get("machine", {})
-    secs = []
-
     s = Section("About this run", "about")
     s.p(f"Machine: {machine.get('label', '?')}. "
         + ("These are CPU results: no GPU was in use, so the speed-ups over the thesis's GTX 1060 "
            "compare a CPU of today with a GPU of 2016." if not machine.get("gpu") else
            f"GPU in use: {machine['gpu'].get('gpu')}."))
     s.p(f"Experiments: {', '.join(meta.get('experiments', []))}{' (quick variant)' if meta.get('quick') else ''}. "
-        f"Backends: {', '.join(backends) or 'none'}. FPS = 1000 / median frame time; a frame's time starts "
+        f"Backends: {', '.join(meta.get('backends', [])) or 'none'}. FPS = 1000 / median frame time; a frame's time starts "
         "with the camera's rays made and ends with its image (GPU backends: GPU time; CPU backends: wall "
         "time). The thesis's figures (GTX 1060, from its Appendix A and chapter 6) stand beside "
         "ours in every table (columns 'thesis', 'speed-up') and as dashed lines in every plot.")
@@ -87,123 +52,45 @@ def build_sections(run: Path, meta: dict) -> list[Section]:
     if loads and max(loads) > (machine.get("cores") or 1):
         s.p(f"The machine was busy with other work: 1-minute load average up to {max(loads):g} on "
             f"{machine.get('cores')} cores; CPU timings are noisier and slower than on an idle machine.")
+    commits = results.cell_commits(run, meta)
+    notes = list(meta.get("notes", []))
+    if len(commits) > 1:
+        mixed = results.mixed_commits_note(commits)
+        notes = [n for n in notes if not n.startswith(results.MIXED_COMMITS)]
+        s.p(f"Mixed code: {mixed}. Cells of different commits are compared in the same tables.")
     for n, why in meta.get("skipped_backends", {}).items():
         s.p(f"Skipped backend {n}: {why}.")
-    for n in meta.get("notes", []):
+    for n in notes:
         s.p(f"Note: {n}.")
     for f in meta.get("failures", []):
         s.p(f"Failed cell {f['cell']}: {f['error']}")
-    secs.append(s)
+    return s
 
-    s = Section("5.1 Planes: Table A.1 and Figure 5.1", "planes")
-    for b in backends:
-        s.table(f"table_a1_{b}", _indexed(_read(run, f"table_a1_{b}.csv")),
-                f"Table A.1 ({b}): median FPS of a plane of N triangles (rows) at five resolutions, beside the thesis")
-        s.figure(f"fig_5_1_{b}", figs.get(f"fig_5_1_{b}"), f"Figure 5.1 ({b}): triangles against FPS; thesis dashed")
-    s.table("table_rays_a1", _read(run, "table_rays_a1.csv"),
-            "Planes, every cell: median frame time, spread (IQR as % of the median), FPS and million rays/s")
-    secs.append(s)
 
-    s = Section("5.2 Objects: Table A.2, Table 5.1, Figures 5.2 to 5.4", "objects")
-    for b in backends:
-        s.table(f"table_a2_{b}", _indexed(_read(run, f"table_a2_{b}.csv")),
-                f"Table A.2 ({b}): median FPS of the sphere (720 triangles) and the cow (5804), beside the thesis")
-    for b in backends:
-        s.table(f"table_5_1_{b}", _indexed(_read(run, f"table_5_1_{b}.csv")),
-                f"Table 5.1 ({b}): FPS and whether the interactive camera is usable (FPS >= {results.USABLE_FPS:g})")
-    s.table("table_rays_a2", _read(run, "table_rays_a2.csv"),
-            "Objects, every cell: median frame time, spread (IQR as % of the median), FPS and million rays/s")
-    s.figure("fig_5_4", figs.get("fig_5_4"), "Figure 5.4: pixels against FPS for the sphere and the cow; thesis dashed")
-    s.figure("fig_5_2", figs.get("fig_5_2"), "Figure 5.2: the sphere at 320x240, 640x480 and 1024x768")
-    s.figure("fig_5_3", figs.get("fig_5_3"), "Figure 5.3: the cow at 320x240, 640x480 and 1024x768")
-    s.p("The thesis's own renders (its Figures 5.2 and 5.3) are images of its PDF that the text we have "
-        "does not hold; its measured figures, which it does hold, are in the tables and plots above.")
-    secs.append(s)
+def build_sections(run: Path, meta: dict, tables: dict | None = None, figures: dict | None = None) -> list[Section]:
+    """About, every kind's sections, More tables, Machine and software. ``tables`` and ``figures``
+    as rtbench.outputs.make returns them (made here when not given)."""
+    if tables is None or figures is None:
+        tables, figures = outputs.make(run)
+    data = results.Run(run)
+    secs, appendix = [about(run, meta)], []
+    for k in kinds.every():
+        for sec in k.sections(data, tables, figures):
+            (appendix if sec.appendix else secs).append(sec)
 
-    s = Section("6 The FLOP budget", "flops")
-    from . import flops
-
-    s.p(f"Brute force at 1920x1080 with the cow: pixels x triangles primary tests plus hits x triangles shadow "
-        f"tests. The thesis counted {flops.THESIS_TESTS:,} tests at {flops.THESIS_FLOPS_PER_TEST} FLOPs against "
-        f"the GTX 1060's {flops.THESIS_PEAK_GFLOPS:,.0f} GFLOP/s: {flops.THESIS_FPS_BOUND} FPS at best. Our camera "
-        f"gives our own hit count. With the BVH the bound comes from the measured counters at "
-        f"{flops.SLAB_FLOPS} FLOPs a box test and {flops.MT_FLOPS} a triangle test (counted from the code).")
-    fb = _read(run, "flop_budget.csv")
-    s.table("flop_budget", fb, "FLOP budget: FPS bounds from peak FP32, and measured FPS as a fraction of the BVH bound")
-    s.figure("fig_flop_budget", figs.get("fig_flop_budget"), "FLOP budget (log scale)")
-    if fb is None:
-        s.p("Not measured in this run (experiment flop-budget).")
-    secs.append(s)
-
-    s = Section("3.3.2 Block size", "block")
-    bs = _read(run, "table_block_size.csv")
-    s.table("table_block_size", bs, "Block shapes: cuda-thesis on the cow at 1024x768 (the thesis found 16x16x1 best)")
-    s.figure("fig_block_size", figs.get("fig_block_size"), "Frame time per block shape")
-    if bs is None:
-        s.p("Not measured: " + "; ".join(n for n in meta.get("notes", []) if n.startswith("block-size"))
-            if any(n.startswith("block-size") for n in meta.get("notes", [])) else "Not measured in this run.")
-    secs.append(s)
-
-    s = Section("Embree regression", "regression")
-    reg = _read(run, "regression.csv")
-    if reg is not None and not reg.empty:
-        bad = reg[~reg.passed.astype(bool)]
-        s.p(f"{len(reg)} comparisons with Embree, {len(bad)} below the thresholds "
-            f"(hit agreement, t error p99, shadow agreement, image PSNR)." + (" FAILED." if len(bad) else " All passed."))
-        cols = [c for c in ("backend", "scene", "triangles", "width", "height", "hit_agreement", "triangle_agreement",
-                            "t_rel_err_p99", "shadow_agreement", "image_psnr_db", "image_identical", "speed_ratio", "passed", "failures")
-                if c in reg.columns]
-        s.table("regression", reg[cols], "Every backend against Embree: agreement, and primary-ray speed ratio (backend / Embree)")
-        if "edge_leaks" in reg.columns:
-            lk = (reg.dropna(subset=["edge_leaks"]).drop_duplicates(["backend", "scene"])
-                  [["backend", "scene", "edge_rays", "edge_leaks", "ref_edge_leaks"]])
-            s.p("Watertightness: rays aimed exactly at shared edges and vertices (harness/numerics.py) that "
-                "got through the surface, per backend, beside Embree's own (ref_edge_leaks). rtbench's "
-                "own tracers (numba, cuda) must show 0; the peers' counts are measured, not fixed.")
-            s.table("leaks", lk, "Edge and vertex rays that leaked, per backend and scene")
-    else:
-        s.p("Not measured in this run (experiment embree-regression).")
-    secs.append(s)
-
-    if figs.get("fig_refine"):
-        s = Section("6 Outlook: coarse to fine", "refine")
-        s.p("The thesis's last idea: render every STEP-th pixel first, then trace only the cells whose "
-            "corners disagree (harness/refine.py). Rays, time and PSNR against the same backend's full "
-            "frame: a backend with its own coarse to fine (cuda's kernels, numba's parallel loop) on its "
-            "frame time (GPU time, kernel time), any other through the host pipeline on wall time. "
-            "work_fraction, where the backend counts its traversal, is the traced pixels' share of the "
-            "full frame's work: 1 / it bounds the speed-up. The table (refine.csv) is under More tables.")
-        s.figure("fig_refine", figs.get("fig_refine"), "Coarse to fine: PSNR against rays traced; speed-up per step")
-        secs.append(s)
-
-    if figs.get("fig_peers") or figs.get("fig_scaling"):
-        s = Section("Past the thesis: GPU peers and scaling", "peers")
-        s.p("Every GPU backend on the same frames and the same rays (peers.csv), and build time, frame "
-            "time and memory from 8 to 8,388,608 triangles (scaling.csv); the tables are under More tables.")
-        s.figure("fig_peers", figs.get("fig_peers"), "Peers: full-frame FPS per frame and backend (log scale)")
-        s.figure("fig_scaling", figs.get("fig_scaling"), "Scaling: build, frame and memory against triangles (log-log)")
-        secs.append(s)
-
-    shown = {b[1] for sec in secs for b in sec.blocks if b[0] == "table"}
+    shown = set().union(*(sec.tables() for sec in secs + appendix))
     more = [p for p in sorted(run.glob("*.csv")) if p.stem not in shown | {"samples", "summary"}]
-    if more:  # tables of experiments added later (peers, scaling, ...)
+    if more:  # tables no section shows (peers.csv, scaling.csv, refine.csv, ...)
         s = Section("More tables", "more")
         for p in more:
             s.table(p.stem, pd.read_csv(p), f"{p.stem} ({p.name})")
         secs.append(s)
-
-    prof = run / "profile"
-    if prof.is_dir():
-        s = Section("Profile", "profile")
-        for p in sorted(prof.glob("*.csv")):
-            s.table(f"profile_{p.stem}", pd.read_csv(p), f"Profile: {p.stem}")
-        for p in sorted(prof.glob("*.png")):
-            s.figure(f"profile_{p.stem}", p, f"Profile: {p.stem}")
-        secs.append(s)
+    secs += appendix
 
     s = Section("Machine and software", "machine")
-    keep = {k: meta.get(k) for k in ("machine", "backend_info", "versions", "git", "command", "invocations", "start", "end",
-                                     "schema_version", "quick", "repeats_override")}
+    keep = {k: meta.get(k) for k in ("machine", "backend_info", "versions", "git", "commits", "command", "invocations",
+                                     "start", "end", "schema_version", "quick", "repeats_override")
+            if k != "commits" or meta.get(k)}
     s.pre(json.dumps(keep, indent=2, default=str))
     secs.append(s)
     return secs
@@ -312,19 +199,25 @@ def render_pdf(path: Path, title: str, subtitle: str, secs: list[Section]) -> No
 
 # ---------------------------------------------------------------- the verb
 
+def _commits(run: Path, meta: dict) -> str:
+    commits = results.cell_commits(run, meta)
+    first = str((meta.get("git") or {}).get("commit"))[:10]
+    if len(commits) <= 1:
+        return first
+    return f"{', '.join(c[:10] for c in commits)} (mixed: a run resumed under other code)"
+
+
 def write_report(run, out_dir="reports", html=True, pdf=True) -> list[Path]:
     run = Path(run)
     meta = results.load_run(run)
-    if (run / "cells").is_dir():
-        results.write_tables(run)  # from the cells, so a report always matches them
-    elif not (run / "samples.csv").is_file():
+    if not (run / "cells").is_dir() and not (run / "samples.csv").is_file():
         raise RtbenchError(f"{run}: no cells/ and no samples.csv: not a finished run folder")
-    plots.write_all(run)
+    tables, figures = outputs.make(run)  # from the cells, so a report always matches them
     name = run.resolve().name
     title = f"rtbench: {name}"
     subtitle = (f"{meta.get('machine', {}).get('label', '?')} | {meta.get('start')} .. {meta.get('end')} | "
-                f"git {str((meta.get('git') or {}).get('commit'))[:10]} | {meta.get('command', '')}")
-    secs = build_sections(run, meta)
+                f"git {_commits(run, meta)} | {meta.get('command', '')}")
+    secs = build_sections(run, meta, tables, figures)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     written = []

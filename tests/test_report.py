@@ -11,7 +11,7 @@ from rtbench import report
 from rtbench.cli import main
 from rtbench.core.errors import RtbenchError
 
-from test_plots import mini_run
+from test_outputs import mini_run
 
 pypdf = pytest.importorskip("pypdf")
 

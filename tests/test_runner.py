@@ -349,3 +349,27 @@ def test_rounds_interleave_every_cell_and_resume_per_round(tmp_path, monkeypatch
     assert sorted(pd.read_csv(out / "samples.csv")["round"].unique()) == [0, 1, 2]
     with pytest.raises(RtbenchError, match="--rounds"):
         runner.prepare_run([exp], "numba", rounds=0)
+
+
+def test_the_commit_is_recorded_per_cell_and_a_mixed_resume_says_so(tmp_path, monkeypatch):
+    from rtbench import report, results
+
+    exp = tiny(tmp_path)
+    out = tmp_path / "run"
+    monkeypatch.setenv("RTBENCH_COMMIT", "a" * 40)
+    run([exp], out, backends="numba", quick=True, stream=io.StringIO())
+    cells = sorted((out / "cells").glob("*.json"))
+    assert {json.loads(p.read_text())["git"]["commit"] for p in cells} == {"a" * 40}
+    meta = json.loads((out / "metadata.json").read_text())
+    assert meta["commits"] == {"a" * 40: 4} and not [n for n in meta["notes"] if "commits" in n]
+    cells[0].unlink()
+    monkeypatch.setenv("RTBENCH_COMMIT", "b" * 40)
+    run([exp], out, backends="numba", quick=True, stream=io.StringIO())
+    meta = json.loads((out / "metadata.json").read_text())
+    assert meta["commits"] == {"a" * 40: 3, "b" * 40: 1}
+    assert [n for n in meta["notes"] if n.startswith(results.MIXED_COMMITS)] == [
+        f"{results.MIXED_COMMITS} (a run resumed under other code): {'a' * 10} (3 cells), {'b' * 10} (1 cells)"]
+    assert meta["invocations"][-1]["git"]["commit"] == "b" * 40
+    (html,) = report.write_report(out, tmp_path / "rep", pdf=False)
+    text = html.read_text()
+    assert "Mixed code: cells measured under different commits" in text and "(mixed: a run resumed under other code)" in text

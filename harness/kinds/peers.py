@@ -26,9 +26,12 @@ import sys
 import time
 
 import numpy as np
+import pandas as pd
 
+from .. import plots
 from ..core import shading
 from ..core.camera import frame
+from ..section import Section
 from .base import Kind, num, per_s, sample_row
 
 
@@ -141,7 +144,76 @@ def kind_peers(ctx) -> dict:
 
 
 class Peers(Kind):
+    """peers.csv and scaling.csv are the cells' own tables (one row per cell, named after the
+    experiment); this kind draws them and says what they are."""
+
     name = "peers"
 
     def measure(self, ctx) -> dict:
         return kind_peers(ctx)
+
+    def figures(self, run, tables, out) -> dict:
+        return plots.draw_each({
+            "fig_scaling": lambda: fig_scaling(tables.get("scaling"), out / "fig_scaling.png"),
+            "fig_peers": lambda: fig_peers(tables.get("peers"), out / "fig_peers.png"),
+        })
+
+    def sections(self, run, tables, figures) -> list:
+        if not (figures.get("fig_peers") or figures.get("fig_scaling")):
+            return []
+        s = Section("Past the thesis: GPU peers and scaling", "peers")
+        s.p("Every GPU backend on the same frames and the same rays (peers.csv), and build time, frame "
+            "time and memory from 8 to 8,388,608 triangles (scaling.csv); the tables are under More tables.")
+        s.figure("fig_peers", figures.get("fig_peers"), "Peers: full-frame FPS per frame and backend (log scale)")
+        s.figure("fig_scaling", figures.get("fig_scaling"), "Scaling: build, frame and memory against triangles (log-log)")
+        return [s]
+
+
+# ---------------------------------------------------------------- figures
+
+def fig_scaling(sc: pd.DataFrame, path: Path) -> Path | None:
+    """Figure 5.1 continued: planes of 8 to 8M triangles (lines) and the models (markers)."""
+    if sc is None or sc.empty or not {"backend", "scene", "triangles"} <= set(sc.columns):
+        return None
+    panels = [("build_ms", "BVH build ms"), ("frame_ms", "full frame ms (1024x768)"), ("mem_bytes", "memory bytes")]
+    panels = [(c, t) for c, t in panels if c in sc.columns and (pd.to_numeric(sc[c], errors="coerce") > 0).any()]
+    if not panels:
+        return None
+    fig, axes = plots.plt.subplots(1, len(panels), figsize=(5 * len(panels), 4.2), squeeze=False)
+    planes = sc.scene.str.startswith("plane:")
+    for ax, (col, title) in zip(axes[0], panels):
+        for i, b in enumerate(sc.backend.unique()):
+            d = sc[(sc.backend == b) & planes & (sc[col] > 0)].sort_values("triangles")
+            m = sc[(sc.backend == b) & ~planes & (sc[col] > 0)]
+            ax.plot(d.triangles, d[col], "-o", color=f"C{i}", ms=3, label=b)
+            ax.plot(m.triangles, m[col], "s", color=f"C{i}", ms=5, mfc="none")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("triangles (planes: lines; models: squares)")
+        ax.set_title(title)
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0][0].legend(fontsize=8)
+    fig.suptitle("Scaling: Figure 5.1 continued to 8,388,608 triangles", y=1.03)
+    return plots.save(fig, path)
+
+
+def fig_peers(pe: pd.DataFrame, path: Path) -> Path | None:
+    """Full-frame FPS per frame (scene at resolution), a bar per GPU backend."""
+    if pe is None or pe.empty or not {"backend", "scene", "width", "height", "fps"} <= set(pe.columns):
+        return None
+    pe = pe.assign(frame=pe.scene + "\n" + pe.width.astype(str) + "x" + pe.height.astype(str))
+    frames = list(dict.fromkeys(pe.sort_values(["scene", "width"]).frame))
+    backends = list(pe.backend.unique())
+    w = 0.8 / max(1, len(backends))
+    fig, ax = plots.plt.subplots(figsize=(max(8, 1.3 * len(frames)), 4.5))
+    for i, b in enumerate(backends):
+        d = pe[pe.backend == b].set_index("frame").reindex(frames)
+        ax.bar([x + i * w for x in range(len(frames))], d.fps, w, color=f"C{i}", label=b)
+    ax.set_xticks([x + 0.4 - w / 2 for x in range(len(frames))])
+    ax.set_xticklabels(frames, fontsize=8)
+    ax.set_yscale("log")
+    ax.set_ylabel("full-frame FPS (median)")
+    ax.set_title("Peers: every GPU backend on the same frames and rays")
+    ax.grid(True, axis="y", which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    return plots.save(fig, path)

@@ -6,6 +6,9 @@ Profile section shows RUN/profile/ (its CSVs and PNGs), whoever wrote it.
 
 from __future__ import annotations
 
+import pandas as pd
+
+from ..section import Section
 from .base import Kind
 
 
@@ -29,4 +32,15 @@ class Profile(Kind):
         totals = prof.frame_totals(prof.build_tables(out)).get(c.backend, {})
         return {"profile": [{**row, "status": "profiled", "kernel_ms": totals.get("duration_ms"),
                              "fp32_gflops": totals.get("fp32_gflops"), "fp32_pct_of_peak": totals.get("fp32_pct_of_peak")}]}
+
+    def sections(self, run, tables, figures) -> list:
+        prof = run.path / "profile"
+        if not prof.is_dir():
+            return []
+        s = Section("Profile", "profile", appendix=True)
+        for p in sorted(prof.glob("*.csv")):
+            s.table(f"profile_{p.stem}", pd.read_csv(p), f"Profile: {p.stem}")
+        for p in sorted(prof.glob("*.png")):
+            s.figure(f"profile_{p.stem}", p, f"Profile: {p.stem}")
+        return [s]
 

@@ -5,6 +5,11 @@ rays, time and PSNR per step, one refine.csv row each.
 
 from __future__ import annotations
 
+import pandas as pd
+
+from .. import plots
+from ..core.refine import TIMING_NAMES
+from ..section import Section
 from .base import Kind
 
 
@@ -24,3 +29,64 @@ class Refine(Kind):
             r.update({"experiment": c.experiment, "backend": b.name, "scene": c.scene,
                       "triangles": ctx.scene.n_triangles, "width": c.width, "height": c.height})
         return {"refine": rows}
+
+    def figures(self, run, tables, out) -> dict:
+        return plots.draw_each({"fig_refine": lambda: fig_refine(tables.get("refine"), out / "fig_refine.png")})
+
+    def sections(self, run, tables, figures) -> list:
+        if not figures.get("fig_refine"):
+            return []
+        s = Section("6 Outlook: coarse to fine", "refine")
+        s.p("The thesis's last idea: render every STEP-th pixel first, then trace only the cells whose "
+            "corners disagree (harness/refine.py). Rays, time and PSNR against the same backend's full "
+            "frame: a backend with its own coarse to fine (cuda's kernels, numba's parallel loop) on its "
+            "frame time (GPU time, kernel time), any other through the host pipeline on wall time. "
+            "work_fraction, where the backend counts its traversal, is the traced pixels' share of the "
+            "full frame's work: 1 / it bounds the speed-up. The table (refine.csv) is under More tables.")
+        s.figure("fig_refine", figures.get("fig_refine"), "Coarse to fine: PSNR against rays traced; speed-up per step")
+        return [s]
+
+
+# ---------------------------------------------------------------- figures
+
+def fig_refine(rf: pd.DataFrame, path: Path) -> Path | None:
+    """Left: PSNR against the fraction of the full frame's rays, a line per frame (one backend's:
+    the pictures agree across backends). Right: the speed-up per step, a line per backend (median
+    over its frames, the band their range): GPU or kernel time for native coarse to fine, else
+    the host pipeline's wall time."""
+    need = {"backend", "scene", "width", "height", "step", "ray_fraction", "psnr_db", "speedup"}
+    if rf is None or rf.empty or not need <= set(rf.columns):
+        return None
+    fig, axes = plots.plt.subplots(1, 2, figsize=(11, 4.2))
+    from rtbench.tracers import REFERENCE
+
+    shown = REFERENCE if REFERENCE in set(rf.backend) else sorted(rf.backend.unique())[0]
+    for i, ((sc, w, h), d) in enumerate(rf[rf.backend == shown].groupby(["scene", "width", "height"])):
+        d = d.sort_values("step")
+        axes[0].plot(d.ray_fraction, d.psnr_db, color=f"C{i % 10}", marker="o", ms=4, label=f"{sc} {w}x{h}")
+        for x, y, st in zip(d.ray_fraction, d.psnr_db, d.step):
+            axes[0].annotate(str(st), (x, y), fontsize=6, xytext=(2, 2), textcoords="offset points")
+    timing = rf["timing"] if "timing" in rf.columns else pd.Series("wall", index=rf.index)
+    for i, (b, d) in enumerate(rf.assign(timing=timing).groupby("backend")):
+        g = d.groupby("step").speedup.agg(["median", "min", "max"]).reset_index()
+        style = dict(color=f"C{i % 10}")
+        how = TIMING_NAMES.get(d.timing.iloc[0], TIMING_NAMES["wall"])
+        label = f"{b} ({how})"
+        axes[1].plot(g.step, g["median"], marker="o", ms=4, label=label, **style)
+        axes[1].fill_between(g.step, g["min"], g["max"], alpha=0.12, **style)
+        if "work_fraction" in d.columns and d.work_fraction.notna().any():  # 1 / work share bounds it
+            bound = (1.0 / d.work_fraction).groupby(d.step).median()
+            axes[1].plot(bound.index, bound.values, ls="--", lw=1, label=f"{b}: bound, 1 / work traced", **style)
+    axes[0].set_xlabel("rays traced / full frame's")
+    axes[0].set_ylabel("PSNR against the full frame (dB)")
+    axes[0].set_title(f"the picture ({shown}'s frames)", fontsize=9)
+    axes[0].legend(fontsize=7)
+    axes[1].set_xlabel("step (every STEP-th pixel first)")
+    axes[1].set_ylabel("speed-up over the backend's full frame")
+    axes[1].set_title("the time: median over the frames, band = range", fontsize=9)
+    axes[1].axhline(1.0, color="0.5", lw=0.8)
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+    axes[1].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1))
+    fig.suptitle("Coarse to fine (chapter 6's outlook): fewer rays, the same picture, the time it saves", y=1.02)
+    return plots.save(fig, path)

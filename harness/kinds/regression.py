@@ -8,7 +8,11 @@ from __future__ import annotations
 
 from rtbench.tracers import REFERENCE  # the default reference: a setting, not a behaviour
 
+from ..section import Section
 from .base import Kind
+
+SHOWN = ("backend", "scene", "triangles", "width", "height", "hit_agreement", "triangle_agreement", "t_rel_err_p99",
+         "shadow_agreement", "image_psnr_db", "image_identical", "speed_ratio", "passed", "failures")
 
 
 class Regression(Kind):
@@ -48,3 +52,23 @@ class Regression(Kind):
         if reg is None or reg.empty:
             return []
         return [f"{r.backend} {r.scene} {r.width}x{r.height}: {r.failures}" for r in reg.itertuples() if not r.passed]
+
+    def sections(self, run, tables, figures) -> list:
+        s = Section("Embree regression", "regression")
+        reg = tables.get("regression")
+        if reg is not None and not reg.empty:
+            bad = reg[~reg.passed.astype(bool)]
+            s.p(f"{len(reg)} comparisons with Embree, {len(bad)} below the thresholds "
+                f"(hit agreement, t error p99, shadow agreement, image PSNR)." + (" FAILED." if len(bad) else " All passed."))
+            s.table("regression", reg[[c for c in SHOWN if c in reg.columns]],
+                    "Every backend against Embree: agreement, and primary-ray speed ratio (backend / Embree)")
+            if "edge_leaks" in reg.columns:
+                lk = (reg.dropna(subset=["edge_leaks"]).drop_duplicates(["backend", "scene"])
+                      [["backend", "scene", "edge_rays", "edge_leaks", "ref_edge_leaks"]])
+                s.p("Watertightness: rays aimed exactly at shared edges and vertices (harness/numerics.py) that "
+                    "got through the surface, per backend, beside Embree's own (ref_edge_leaks). rtbench's "
+                    "own tracers (numba, cuda) must show 0; the peers' counts are measured, not fixed.")
+                s.table("leaks", lk, "Edge and vertex rays that leaked, per backend and scene")
+        else:
+            s.p("Not measured in this run (experiment embree-regression).")
+        return [s]
