@@ -166,7 +166,7 @@ class CellRunner:
                 self.backends[cell.backend] = tracers.get(cell.backend)
                 self.backend_info[cell.backend] = self.backends[cell.backend].describe()
             b = self.backends[cell.backend]
-            bvh = self._bvh(b)
+            bvh = None if kinds.get(cell.kind).builds_bvh else self._bvh(b)
             if self.ctx is None or self.ctx.backend is not b:
                 self.ctx = Context(cell, self.scene, bvh, b, Path(out), _ref=self.refs, _memo=self.memo)
             self.ctx.cell, self.ctx.out, self.ctx.bvh = cell, Path(out), bvh

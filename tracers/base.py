@@ -54,6 +54,8 @@ class Backend:
     # build no rtbench BVH for it, and prepare() ignores one passed. False: prepare() takes the
     # rtbench.core.bvh BVH it is given (and builds one itself when given none).
     own_bvh = False
+    # BVH builders it runs on its own device when given no BVH: prepare(scene, builder=NAME)
+    device_builders: tuple = ()
     requires: tuple = ()  # distributions it needs ("a|b": either); named by `rtbench backends`
     # Top-level modules whose exceptions mean the device or its library failed under us (a lost
     # GPU, a failed launch): the CLI prints those as one line instead of a traceback.

@@ -16,6 +16,7 @@ REGISTRY = {
     "refine": "rtbench.kinds.refine:Refine",
     "peers": "rtbench.kinds.peers:Peers",
     "profile": "rtbench.kinds.profile:Profile",
+    "big-scenes": "rtbench.kinds.big_scenes:BigScenes",  # issue 18: 10^3 to 10^8 triangles
 }
 
 _loaded: dict = {}

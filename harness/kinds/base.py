@@ -35,6 +35,7 @@ class Kind:
     name: str = ""
     cost: float = 1.0  # relative cost of a cell (x pixels x frames), for the time-left estimate
     once: bool = False  # a check or a profile, not a timing: measured in the first round only
+    builds_bvh: bool = False  # measure() builds (and times) its BVHs itself: the cell loop builds none
 
     def measure(self, ctx) -> dict[str, list[dict]]:
         raise NotImplementedError

@@ -172,6 +172,7 @@ class FastBackend(Backend):
     requires = ("cupy-cuda12x|cupy-cuda13x|cupy",)
     error_modules = ("cupy", "cupy_backends")
     counts = True
+    device_builders = ("lbvh", "lbvh-treelet")  # tracers/cuda/lbvh.py
     counts_switch = True
     block_shape = True
     native_refine = True

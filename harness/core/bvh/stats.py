@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numba as nb
 import numpy as np
 
 
@@ -10,13 +11,17 @@ def _half_area(lo, hi):
     return d[..., 0] * d[..., 1] + d[..., 1] * d[..., 2] + d[..., 2] * d[..., 0]
 
 
+@nb.njit(cache=True)
+def _depths(left_first, count, depth):
+    for i in range(left_first.shape[0]):  # children always come after their parent
+        if count[i] == 0:
+            c = left_first[i]
+            depth[c] = depth[c + 1] = depth[i] + 1
+
+
 def depths(nodes: np.ndarray) -> np.ndarray:
     depth = np.zeros(len(nodes), np.int64)
-    inner = np.flatnonzero(nodes["count"] == 0)
-    # children always come after their parent in the flattened array
-    for i in inner:
-        c = nodes["left_first"][i]
-        depth[c] = depth[c + 1] = depth[i] + 1
+    _depths(np.ascontiguousarray(nodes["left_first"]), np.ascontiguousarray(nodes["count"]), depth)
     return depth
 
 

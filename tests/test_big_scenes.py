@@ -1,0 +1,119 @@
+"""The big-scenes kind (rtbench.kinds.big_scenes): builders, memory checks before allocating,
+tables, figures and the report section."""
+
+from __future__ import annotations
+
+import io
+
+import pandas as pd
+import pytest
+
+from rtbench import experiments as exps
+from rtbench import kinds, outputs, runner
+from rtbench.kinds import big_scenes as bs
+
+TINY = """
+title = "tiny big scenes"
+kind = "big-scenes"
+scenes = ["soup:300", "grid:sphere:2x1"]
+resolutions = ["64x48"]
+warmup = 0
+repeats = 2
+"""
+
+
+def run_tiny(tmp_path, backends="numba,embree"):
+    p = tmp_path / "bigtiny.toml"
+    p.write_text(TINY)
+    out = tmp_path / "run"
+    s = runner.run([str(p)], out, backends=backends, stream=io.StringIO())
+    tables, figures = outputs.make(out)
+    return out, s, tables, figures
+
+
+def test_shipped_experiment_is_in_all_and_validates():
+    spec = exps.load("big-scenes")
+    assert spec["kind"] == "big-scenes" and "grid:stanford-bunny:32x32" in spec["scenes"]
+    assert "big-scenes" in [s["name"] for s in exps.expand(["all"])]
+    assert kinds.get("big-scenes").builds_bvh
+
+
+def test_tiny_run_rows_tables_figures_section(tmp_path):
+    out, s, tables, figures = run_tiny(tmp_path)
+    assert not s["failures"]
+    df = pd.read_csv(out / "big_scenes.csv")
+    assert set(df.backend) == {"numba", "embree"} and (df.status == "ok").all()
+    nb = df[df.backend == "numba"]
+    assert set(nb.builder) == {"binned"} and (nb.sah_cost > 0).all() and (nb.bvh_bytes > 0).all()
+    assert set(df[df.backend == "embree"].builder) == {"own"}
+    assert (df.fps > 0).all() and (df.build_mtris_per_s > 0).all()
+    for name in ("big_scenes_fps", "big_scenes_build", "big_scenes_limits"):
+        assert (out / f"{name}.csv").is_file(), name
+    for f in ("fig_big_fps", "fig_big_build", "fig_big_sah"):
+        assert (out / "figures" / f"{f}.png").is_file(), f
+    secs = kinds.get("big-scenes").sections(None, {**tables, "big_scenes": df}, figures)
+    assert secs and secs[0].anchor == "big-scenes"
+
+
+def test_derived_tables(tmp_path):
+    out, _, tables, _ = run_tiny(tmp_path)
+    df = pd.read_csv(out / "big_scenes.csv")
+    got = kinds.get("big-scenes").tables(type("R", (), {"tables": {"big_scenes": df}})())
+    assert set(got) == {"big_scenes_fps", "big_scenes_build", "big_scenes_limits"}
+    assert got["big_scenes_build"].sah_vs_binned.dropna().eq(1.0).all()
+
+
+def test_a_scene_that_does_not_fit_is_a_row_and_nothing_is_allocated(tmp_path, monkeypatch):
+    from rtbench.tracers.numba_cpu import NumbaBackend
+
+    monkeypatch.setattr(bs, "host_available", lambda: 1000)  # 1000 bytes free
+    called = []
+    monkeypatch.setattr(NumbaBackend, "prepare", lambda self, *a, **k: called.append(1))
+    monkeypatch.setattr(bs.BigScenes, "_build_binned", staticmethod(lambda *a: called.append(2)))
+    out, s, _, _ = run_tiny(tmp_path, backends="numba")
+    df = pd.read_csv(out / "big_scenes.csv")
+    assert not called and not s["failures"]
+    assert (df.status == "does not fit").all() and (df.fit_where == "host").all()
+    assert (df.need_bytes > df.have_bytes).all()
+    assert df.error.str.contains("does not fit the host memory").all() and not df.error.str.contains("\n").any()
+
+
+def test_estimates_grow_with_triangles_and_pixels():
+    class B:
+        kind, own_bvh = "gpu", False
+        device_builders = ("lbvh",)
+
+    small = bs.estimate(B(), "lbvh", 1000, 100, False)
+    big = bs.estimate(B(), "lbvh", 10**8, 100, False)
+    assert big["gpu"] > 100 * small["gpu"] and big["gpu"] >= 10**8 * bs.EST["lbvh_gpu"]
+    assert bs.builders_of(B()) == ["binned", "lbvh"]
+    B.own_bvh = True
+    assert bs.builders_of(B()) == ["own"]
+
+
+def test_binned_build_shared_by_a_scenes_backends_and_skipped_past_the_budget(tmp_path, monkeypatch):
+    builds = []
+    real = bs.BigScenes._build_binned
+    monkeypatch.setattr(bs.BigScenes, "_build_binned", staticmethod(lambda s, row: builds.append(s.name) or real(s, row)))
+    p = tmp_path / "two.toml"
+    p.write_text(TINY.replace('"soup:300", "grid:sphere:2x1"', '"soup:300"'))
+    runner.run([str(p)], tmp_path / "r1", backends="numba,cuda-thesis,cuda", stream=io.StringIO())
+    assert builds == ["soup:300"]  # numba here; the GPU backends skip without a GPU
+    monkeypatch.setattr(bs, "BINNED_S_PER_TRI", 10.0)
+    runner.run([str(p)], tmp_path / "r2", backends="numba", stream=io.StringIO())
+    outputs.make(tmp_path / "r2")
+    df = pd.read_csv(tmp_path / "r2" / "big_scenes.csv")
+    assert (df.status == "skipped").all() and df.error.str.contains("predicted").all()
+
+
+def test_a_builder_that_fails_is_its_row(tmp_path, monkeypatch):
+    from rtbench.core.errors import RtbenchError
+    from rtbench.tracers.numba_cpu import NumbaBackend
+
+    def boom(self, *a, **k):
+        raise RtbenchError("out of something")
+
+    monkeypatch.setattr(NumbaBackend, "prepare", boom)
+    out, s, _, _ = run_tiny(tmp_path, backends="numba")
+    df = pd.read_csv(out / "big_scenes.csv")
+    assert (df.status == "failed").all() and df.error.eq("out of something").all()
