@@ -3,9 +3,9 @@
 Two paths to the same library (the one the embreex wheel ships), the same scene build and so the
 same hits:
 - packets (``embree``, where libembree4 loads through ctypes): rays packed into K-wide packets
-  (K = 16 where the CPU traces 16 natively, else 8, else 4) inside numba's parallel kernels and
+  (K = 8 by default, 16 and 4 on request) inside numba's parallel kernels and
   traced with rtcIntersectK / rtcOccludedK, no Python per packet (rtbench.tracers.embree_packets);
-  a frame's primary rays go in square-ish tiles (4x4 for 16) so each packet is coherent;
+  a frame is one kernel whose packets are image tiles (4x2 for 8), so each packet is coherent;
 - embreex (``embree-embreex``, and ``embree``'s fallback where the library cannot be loaded):
   embreex's per-ray calls on batched float32 arrays, split across a thread pool (embreex releases
   the GIL while it traces).
@@ -75,6 +75,9 @@ class EmbreeBackend(Backend):
     # tile, rtbench.tracers.embree_packets.render); False: the host pipeline (trace, then
     # rtbench.core.shading's kernels, occluded, compose), the same image bit for bit.
     fused = True
+    # Rays a packet where the CPU has it natively: 8 traced the cow fastest on the 2-core AVX-512
+    # machine (robust mode; 16 was 20% slower, 4 10%; docs/cpu-notes.md); bench_cpu.py times all.
+    packet_width = 8
 
     @classmethod
     def unavailable(cls) -> str | None:
@@ -87,7 +90,7 @@ class EmbreeBackend(Backend):
         self.lib = embree_lib.load() if self.packets else None
         if self.lib is not None:
             native = self.lib.native_widths
-            self.K = packet_width or (16 if 16 in native else 8 if 8 in native else 4)
+            self.K = packet_width or (self.packet_width if self.packet_width in native else max(native))
             if self.K not in (4, 8, 16):
                 raise ValueError("packet width must be 4, 8 or 16")
             self.tile = embree_packets.TILES[self.K]

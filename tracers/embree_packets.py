@@ -21,7 +21,7 @@ from llvmlite import ir
 from numba import types
 from numba.extending import intrinsic
 
-from rtbench.core.camera import pixel_dir
+from rtbench.core.camera import pixel_dir, pixel_offset
 from rtbench.core.parallel import serialised
 from rtbench.core.shading import shade_hit
 
@@ -196,7 +196,7 @@ def occluded(fn, scene, args, K, o, d, tmax, out, workers):
 def render(fi, fo, scene, args, K, tw, th, width, height, y0, y1, pos, c, xd, yd, x_scale, y_scale, tris, light, eps,
            albedo, bg, ambient, diffuse, img, stats, workers):
     """The frame's rows y0..y1 in one kernel, a tw x th tile a packet: the camera's rays made in
-    place (rtbench.core.camera.pixel_dir), rtcIntersectK through fi, Lambert and the shadow ray of
+    place (rtbench.core.camera.pixel_offset, pixel_dir), rtcIntersectK through fi, Lambert and the shadow ray of
     each lit hit (rtbench.core.shading.shade_hit), those rays as one packet through fo =
     rtcOccludedK, the pixels as rtbench.core.shading.compose: the host pipeline's image, bit for
     bit, without its arrays. stats[w] = (hits, shadow rays) of worker w."""
@@ -212,19 +212,23 @@ def render(fi, fo, scene, args, K, tw, th, width, height, y0, y1, pos, c, xd, yd
         xs = np.empty(16, np.int64)
         ys = np.empty(16, np.int64)
         ndl = np.empty(16, np.float32)
+        sxs = np.empty(16, np.float32)
         hits = 0
         shadows = 0
         for g in range(w, ngroups, nw):
             for p in range(g * GROUP, min(npk, (g + 1) * GROUP)):
                 ty = p // tiles_x
                 bx, by = (p - ty * tiles_x) * tw, y0 + ty * th
+                for x in range(bx, min(bx + tw, width)):
+                    sxs[x - bx] = pixel_offset(x, fw, x_scale)
                 lane = 0
                 for y in range(by, by + th):
+                    sy = pixel_offset(y, fh, y_scale)
                     for x in range(bx, bx + tw):
                         if x < width and y < y1:
                             xs[lane], ys[lane] = x, y
                             raw[ov + lane] = -1
-                            dx, dy, dz = pixel_dir(c, xd, yd, x_scale, y_scale, fw, fh, x, y)
+                            dx, dy, dz = pixel_dir(c, xd, yd, sxs[x - bx], sy)
                             f[orh + ORG_X * K + lane] = pos[0]
                             f[orh + ORG_Y * K + lane] = pos[1]
                             f[orh + ORG_Z * K + lane] = pos[2]

@@ -116,12 +116,15 @@ class Camera:
 
 
 @nb.njit(inline="always", cache=True)
-def pixel_dir(c, xd, yd, x_scale, y_scale, fw, fh, x, y):
-    """The unit direction of pixel (x, y) of an fw x fh image (float32 sizes), rays_numpy's
-    arithmetic: the one scalar form, for _rays and the kernels that make their rays in place."""
-    half = np.float32(0.5)
-    sy = ((np.float32(y) + half) / fh) * y_scale
-    sx = ((np.float32(x) + half) / fw) * x_scale
+def pixel_offset(i, size, scale):
+    """Pixel i's offset along an image axis of ``size`` pixels (float32) and ``scale``: sx or sy."""
+    return ((np.float32(i) + np.float32(0.5)) / size) * scale
+
+
+@nb.njit(inline="always", cache=True)
+def pixel_dir(c, xd, yd, sx, sy):
+    """The unit direction at offsets (sx, sy) (pixel_offset), rays_numpy's arithmetic: the one
+    scalar form, for _rays and the kernels that make their rays in place."""
     dx = (c[0] + xd[0] * sx) + yd[0] * sy
     dy = (c[1] + xd[1] * sx) + yd[1] * sy
     dz = (c[2] + xd[2] * sx) + yd[2] * sy
@@ -134,9 +137,10 @@ def pixel_dir(c, xd, yd, x_scale, y_scale, fw, fh, x, y):
 def _rays(pos, c, xd, yd, x_scale, y_scale, width, height, o, d):
     fw, fh = np.float32(width), np.float32(height)
     for y in nb.prange(height):
+        sy = pixel_offset(y, fh, y_scale)
         for x in range(width):
             i = y * width + x
-            d[i, 0], d[i, 1], d[i, 2] = pixel_dir(c, xd, yd, x_scale, y_scale, fw, fh, x, y)
+            d[i, 0], d[i, 1], d[i, 2] = pixel_dir(c, xd, yd, pixel_offset(x, fw, x_scale), sy)
             o[i, 0], o[i, 1], o[i, 2] = pos[0], pos[1], pos[2]
 
 
