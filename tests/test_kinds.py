@@ -149,3 +149,55 @@ def test_refine_chart(tmp_path):
                         "ray_fraction": 1 / st, "psnr_db": 60 - st, "speedup": 1 + st / 10} for st in (2, 4, 8)])
     assert refine.fig_refine(rf, tmp_path / "r.png").is_file()
     assert refine.fig_refine(rf.drop(columns="psnr_db"), tmp_path / "s.png") is None
+
+
+TOY = '''
+from rtbench.core.camera import frame
+from rtbench.kinds.base import Kind
+from rtbench.section import Section
+
+
+class Toy(Kind):
+    name = "toy"
+
+    def measure(self, ctx):
+        c = ctx.cell
+        fr = ctx.backend.render(ctx.prepared(), frame(ctx.scene, c.width, c.height), c.width, c.height)
+        return {"toy": [{"experiment": c.experiment, "backend": ctx.backend.name, "scene": c.scene,
+                         "frame_ms": fr.timings["frame_ms"]}]}
+
+    def tables(self, run):
+        t = run.frames.get("toy")
+        return {} if t is None else {"toy_per_backend": t.groupby("backend", as_index=False).frame_ms.median()}
+
+    def sections(self, run, tables, figures):
+        s = Section("A toy kind", "toy")
+        s.table("toy_per_backend", tables.get("toy_per_backend"), "Toy: median frame time per backend")
+        return [s]
+'''
+
+
+def test_a_kind_is_one_module_one_registry_line_and_one_toml(tmp_path, monkeypatch):
+    """README's "Extending rtbench": a kind of its own, run and reported through the CLI."""
+    import sys
+
+    from rtbench.cli import main
+
+    (tmp_path / "toy_kind.py").write_text(TOY, encoding="utf-8")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setitem(kinds.REGISTRY, "toy", "toy_kind:Toy")
+    monkeypatch.delitem(sys.modules, "toy_kind", raising=False)
+    exp = tmp_path / "toy.toml"
+    exp.write_text('kind = "toy"\nscenes = ["sphere", "plane:8"]\nresolutions = ["16x12"]\nrepeats = 1\n', encoding="utf-8")
+    out = tmp_path / "run"
+    try:
+        assert main(["run", str(exp), "--backends", "numba,embree", "--out", str(out)]) == 0
+        t = pd.read_csv(out / "toy.csv")
+        assert len(t) == 4 and set(t.backend) == {"numba", "embree"} and (t.frame_ms > 0).all()
+        assert set(pd.read_csv(out / "toy_per_backend.csv").backend) == {"numba", "embree"}
+        assert main(["report", str(out), "--html", "--out-dir", str(tmp_path / "rep")]) == 0
+        html = (tmp_path / "rep" / "run.html").read_text(encoding="utf-8")
+        assert '<h2 id="toy">A toy kind</h2>' in html and 'id="table-toy_per_backend"' in html
+        assert 'id="table-toy"' in html  # the cells' own table, under More tables
+    finally:
+        kinds._loaded.pop("toy", None)
