@@ -273,6 +273,8 @@ def main(argv=None):
     ap.add_argument("--widths", default="16,8,4", help="packet widths to time")
     ap.add_argument("--models", default=None)
     ap.add_argument("--threads", type=int, default=0, help="threads of every tracer (default: numba's, all cores)")
+    ap.add_argument("--native-exe", default=None,
+                    help="a built scripts/embree_native.c to use instead of compiling one (a host without a compiler)")
     ap.add_argument("--out", required=True)
     a = ap.parse_args(argv)
     from rtbench.results import git_commit, machine_metadata, now
@@ -294,7 +296,9 @@ def main(argv=None):
     rep["threads"] = numba.get_num_threads()
     with tempfile.TemporaryDirectory() as work:
         try:
-            exe = build_native(work)
+            exe = Path(a.native_exe).resolve() if a.native_exe else build_native(work)
+            if not exe.is_file():
+                raise RuntimeError(f"--native-exe {a.native_exe}: no such file")
         except RuntimeError as e:
             exe = None
             rep["native_unavailable"] = str(e)

@@ -8,8 +8,8 @@
 # Needs (carried): .wheels/*.tar.xz (pack-wheels.sh base [warp optix]), .models/*.obj, and
 # optionally .whl-dask/*.whl for the Dask sweep. With every wheel the tree is over the device's
 # 64 MiB: `bash scripts/device_tree.sh stash` first (KEEP= a run folder to resume), restore after.
-# Steps: smoke check pytest fast profile run run-quick multigpu interactive; limits CHECK_S PYTEST_S FAST_S MULTI_S
-# INTERACTIVE_S DEVICE_S,
+# Steps: smoke check pytest fast profile run run-quick multigpu interactive cpu; limits CHECK_S PYTEST_S FAST_S MULTI_S
+# INTERACTIVE_S CPU_S DEVICE_S,
 # PYTEST_ARGS (default tests/test_cuda_fast.py) for `pytest`,
 # RUN_EXP (default all), RUN_ARGS (more `rtbench run` options, e.g. --backends numba,embree) and
 # RTBENCH_RUN (default results/gpu-full) for `run`, FAST_ARGS for `fast`.
@@ -51,6 +51,7 @@ for s in "$@"; do
     profile) step profile 70 python3 -m rtbench.cli profile --scene cow --backend cuda-thesis,cuda --width 1024 --height 768 --out results/profile ;;
     run) step run 600 python3 -m rtbench.cli run ${RUN_EXP:-all} --out "$RUN" ${RUN_ARGS:-} ;;
     interactive) step interactive ${INTERACTIVE_S:-420} python3 -m rtbench.cli run interactive --backends ${INTERACTIVE_BACKENDS:-cuda,cuda-thesis,warp,optix} --out ${INTERACTIVE_RUN:-results/gpu-interactive} ;;
+    cpu) step cpu ${CPU_S:-300} python3 scripts/bench_cpu.py --cases ${CPU_CASES:-cow:1024x768,stanford-bunny:1920x1080} --rounds ${CPU_ROUNDS:-5} --models .models --out results/cpu-embree-packets/device-bench.json ;;  # issue 16: embree's packet path vs native Embree on the host's cores
     multigpu) step multigpu ${MULTI_S:-150} python3 scripts/multigpu_run.py --gpus 1 --models .models --dask-sweep a2-objects --out results/multigpu/one-gpu.json ;;
     *) echo "unknown step $s" ;;
   esac

@@ -10,6 +10,9 @@
  *   cc -O2 -pthread -o embree_native scripts/embree_native.c -ldl
  *   embree_native LIB SCENE RAYS [K=16] [REPEATS=10] [THREADS=cores] [HITS_OUT]
  *
+ * K = 1: rtcIntersect1 / rtcOccluded1, a ray a call (what embreex does per ray; RTCRayHit is
+ * RTCRayHitK's layout with K = 1).
+ *
  * SCENE: "RTBS" u32 nv u32 nf, nv*3 float32 vertices, nf*3 uint32 indices.
  * RAYS:  "RTBR" u32 n u32 query (0 closest hit, 1 occluded), n*3 float32 origins, n*3 directions,
  *        n float32 tmax. HITS_OUT (closest hit): n float32 t (inf = miss) then n int32 triangle
@@ -43,6 +46,7 @@ typedef void (*void_fn_t)(void *);
 typedef unsigned (*attach_t)(void *, void *);
 typedef int (*error_t)(void *);
 typedef void (*packet_t)(const int *, void *, void *, void *);
+typedef void (*single_t)(void *, void *, void *);
 
 typedef struct {
   int K, query, w, nw;
@@ -53,6 +57,7 @@ typedef struct {
   uint8_t *occ_out;
   void *scene;
   packet_t fn;
+  single_t fn1; /* K = 1: rtcIntersect1 / rtcOccluded1, one ray a call (embreex's way) */
   double cpu_s; /* this thread's CPU time: a shared machine's noise shows in wall time, less here */
 } job_t;
 
@@ -92,7 +97,8 @@ static void *worker(void *arg) {
         buf[FLAGS * K + l] = 0;
         if (!j->query) buf[GEOM_ID * K + l] = buf[PRIM_ID * K + l] = buf[INST_ID * K + l] = INVALID;
       }
-      j->fn(valid, j->scene, buf, NULL);
+      if (K == 1) j->fn1(j->scene, buf, NULL);
+      else j->fn(valid, j->scene, buf, NULL);
       for (int l = 0; l < K; l++) {
         uint64_t i = p * K + l;
         if (i >= j->n) continue;
@@ -145,8 +151,8 @@ int main(int argc, char **argv) {
   int K = argc > 4 ? atoi(argv[4]) : 16;
   int repeats = argc > 5 ? atoi(argv[5]) : 10;
   int threads = argc > 6 && atoi(argv[6]) > 0 ? atoi(argv[6]) : (int)sysconf(_SC_NPROCESSORS_ONLN);
-  if ((K != 4 && K != 8 && K != 16) || repeats < 1 || threads < 1 || threads > 1024) {
-    fprintf(stderr, "K must be 4, 8 or 16, REPEATS and THREADS positive\n");
+  if ((K != 1 && K != 4 && K != 8 && K != 16) || repeats < 1 || threads < 1 || threads > 1024) {
+    fprintf(stderr, "K must be 1, 4, 8 or 16, REPEATS and THREADS positive\n");
     return 2;
   }
   void *lib = dlopen(argv[1], RTLD_NOW | RTLD_LOCAL);
@@ -176,6 +182,7 @@ int main(int argc, char **argv) {
   if (rsize != 12 + (size_t)n * 28) { fprintf(stderr, "%s: bad size\n", argv[3]); return 2; }
   snprintf(name, sizeof name, query ? "rtcOccluded%d" : "rtcIntersect%d", K);
   SYM(fn, packet_t, name);
+  single_t fn1 = (single_t)(void *)fn;
 
   /* the scene, as rtbench.tracers.embree_lib.Scene builds it */
   float *vert = calloc((size_t)(nv + 1) * 4, sizeof(float));
@@ -207,7 +214,7 @@ int main(int argc, char **argv) {
   for (int r = 0; r <= repeats; r++) { /* r = 0: warm-up */
     double t0 = now();
     for (int w = 0; w < threads; w++) {
-      jobs[w] = (job_t){K, (int)query, w, threads, n, o, d, tmax, t_out, tri_out, occ_out, scene, fn};
+      jobs[w] = (job_t){K, (int)query, w, threads, n, o, d, tmax, t_out, tri_out, occ_out, scene, fn, fn1, 0};
       pthread_create(&tid[w], NULL, worker, &jobs[w]);
     }
     cpu[r] = 0;
