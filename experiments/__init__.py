@@ -38,7 +38,9 @@ def load(name: str, quick: bool = False) -> dict:
     also be a path to a .toml file of one's own (its name is then the file's stem)."""
     if name.endswith(".toml"):
         f = Path(name)
-        if not f.is_file():
+        if f.is_dir():
+            raise RtbenchError(f"{name}: is a folder, not an experiment file")
+        if not f.exists():
             raise RtbenchError(f"{name}: no such experiment file")
         name, label = f.stem, str(f)
     else:
@@ -47,7 +49,17 @@ def load(name: str, quick: bool = False) -> dict:
             raise RtbenchError(f"unknown experiment '{name}'; valid: {', '.join(names())} or a path to a .toml file")
         label = f"experiment '{name}'"
     try:
-        spec = tomllib.loads(f.read_text(encoding="utf-8"))
+        data = f.read_bytes()
+    except OSError as e:  # unreadable, a folder named .toml, ...
+        raise RtbenchError(f"{f}: cannot be read ({e.strerror or e})") from None
+    try:
+        text = data.decode("utf-8-sig")  # a BOM (editors on Windows write one) is not part of the TOML
+    except UnicodeDecodeError as e:
+        line = data.count(b"\n", 0, e.start) + 1
+        raise RtbenchError(f"{f}: not UTF-8 text (byte 0x{data[e.start]:02x} on line {line}); "
+                           "an experiment file is UTF-8 TOML") from None
+    try:
+        spec = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise RtbenchError(f"{f}: {e}") from None
     validate(spec, label)
@@ -55,6 +67,7 @@ def load(name: str, quick: bool = False) -> dict:
     if quick:
         spec.update(q)
     spec["name"] = name
+    spec["source"] = str(f) if label == str(f) else f"built-in {name}"  # where it came from (resume checks it)
     return spec
 
 

@@ -13,6 +13,8 @@ tables and the commit of the code that measured it, or ``{"error": one line}``.
 from __future__ import annotations
 
 import gc
+import hashlib
+import json
 import os
 import re
 import sys
@@ -24,6 +26,33 @@ from rtbench.tracers import REFERENCE  # the default reference: a setting, not a
 
 from . import kinds, results
 from .core.errors import RtbenchError
+
+
+MAX_KEY = 160  # characters (ASCII) of a cell's key: with ".json" well under a file name's 255 bytes
+
+
+def file_part(spec: str) -> str:
+    """A scene spec as part of a file name: 'plane:8' -> 'plane_8'; a path or anything else with
+    characters a file name cannot hold ('/') -> its readable stem and a hash of the whole spec
+    (issue 14.9: an .obj path scene's render named a file in a folder that did not exist)."""
+    plain = spec.replace(":", "_")
+    if re.fullmatch(r"[A-Za-z0-9._+-]{1,80}", plain):
+        return plain
+    stem = re.sub(r"[^A-Za-z0-9.+-]", "_", Path(spec).name or spec)[:60]
+    return f"{stem}-{hashlib.sha256(spec.encode()).hexdigest()[:10]}"
+
+
+def identity_hash(identity: tuple) -> str:
+    return hashlib.sha256(json.dumps(list(identity)).encode()).hexdigest()[:16]
+
+
+def identity_of(cell: dict) -> tuple | None:
+    """Cell.identity of a cell file's "cell" record (a file from before rounds is round 0)."""
+    try:
+        return (str(cell["experiment"]), str(cell["kind"]), str(cell["backend"]), str(cell["scene"]),
+                int(cell["width"]), int(cell["height"]), str(cell.get("block") or ""), int(cell.get("round", 0) or 0))
+    except (KeyError, TypeError, ValueError):
+        return None
 
 
 @dataclass
@@ -41,10 +70,20 @@ class Cell:
     round: int = 0  # --rounds K: the cell's K measurements are rounds 0 .. K-1, one cells/ file each
 
     @property
+    def identity(self) -> tuple:
+        """What makes two cells the same measurement; a resumed run matches cell files by it."""
+        return (self.experiment, self.kind, self.backend, self.scene, int(self.width), int(self.height),
+                self.block or "", int(self.round))
+
+    @property
     def key(self) -> str:
+        """cells/KEY.json: a readable stem, then a hash of the whole identity, so that two cells
+        differing only in punctuation ('a b.obj' and 'a_b.obj') never share a file (issue 14.6);
+        at most MAX_KEY characters whatever a scene path's length (file names: 255 bytes)."""
         parts = [self.experiment, self.backend, self.scene, f"{self.width}x{self.height}", self.block or "-"]
-        parts += [f"round{self.round}"] if self.round else []  # round 0 keeps the key runs had before rounds
-        return "__".join(re.sub(r"[^A-Za-z0-9.+-]", "_", p) for p in parts)
+        parts += [f"round{self.round}"] if self.round else []
+        stem = "__".join(re.sub(r"[^A-Za-z0-9.+-]", "_", p) for p in parts)
+        return f"{stem[:MAX_KEY - 18]}__{identity_hash(self.identity)}"
 
     @property
     def label(self) -> str:
@@ -166,7 +205,7 @@ class CellRunner:
                 self.backends[cell.backend] = tracers.get(cell.backend)
                 self.backend_info[cell.backend] = self.backends[cell.backend].describe()
             b = self.backends[cell.backend]
-            bvh = None if kinds.get(cell.kind).builds_bvh else self._bvh(b)
+            bvh = self._bvh(b)
             if self.ctx is None or self.ctx.backend is not b:
                 self.ctx = Context(cell, self.scene, bvh, b, Path(out), _ref=self.refs, _memo=self.memo)
             self.ctx.cell, self.ctx.out, self.ctx.bvh = cell, Path(out), bvh

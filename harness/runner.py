@@ -14,16 +14,23 @@ The cell loop's body is rtbench.cells.CellRunner, the same here and on a Dask wo
 from __future__ import annotations
 
 import fcntl
+import hashlib
+import json
 import os
 import re
+import shlex
+import signal
 import sys
+import threading
 import time
+from contextlib import contextmanager
 from dataclasses import replace
 from pathlib import Path
 
 from rtbench import experiments as exps
 from . import kinds, results
-from .cells import Cell, CellRunner, Context, code_commit, write_record  # noqa: F401  Context: for callers
+from .cells import (Cell, CellRunner, Context, code_commit, identity_hash, identity_of,  # noqa: F401  Context: for callers
+                    write_record)
 from .core.errors import AgreementError, RtbenchError
 
 # ---------------------------------------------------------------- expanding experiments
@@ -241,8 +248,9 @@ def run(names, out, backends=None, quick=False, repeats=None, models_dir=None, a
     with RunLock(out):
         meta_path = out / "metadata.json"
         argv = list(argv if argv is not None else sys.argv)
+        defs = experiment_defs(names, quick)
         if meta_path.is_file():
-            meta = results.read_json(meta_path)
+            meta = results.read_metadata(meta_path)
             if meta.get("schema_version") != results.SCHEMA_VERSION:
                 raise RtbenchError(f"{out}: holds results of schema {meta.get('schema_version')}; choose another --out")
             # Resuming with other settings would mix cells of different meaning in one table.
@@ -252,10 +260,16 @@ def run(names, out, backends=None, quick=False, repeats=None, models_dir=None, a
                     return ("--quick" if q else "no --quick") + (f", --repeats {r}" if r else "")
                 raise RtbenchError(f"{out} was run with {say(*was)}; resume it with the same, "
                                    f"or choose another --out for {say(bool(quick), repeats)}")
+            _check_same_conditions(out, meta, builder, defs)
         else:
             meta = results.new_metadata(argv, list(names), usable, skipped, quick, repeats)
         meta["invocations"].append({"command": " ".join(argv), "start": results.now(), "load_start": _load(),
                                     "git": code_commit()})
+        meta["builder"] = builder
+        meta["experiment_defs"] = {**(meta.get("experiment_defs") or {}), **defs}
+        # what this invocation set out to measure: a stopped run says how much of it is done
+        meta["planned"] = [identity_hash(c.identity) for c in cells]
+        meta["cells_planned"], meta["cells_done"], meta["status"] = len(cells), None, "running"
         # resuming with more rounds adds rounds; the cells of every round done stay in the tables
         meta["rounds"] = max(int(meta.get("rounds", 1)), int(rounds))
         meta["notes"] = sorted(set(meta.get("notes", [])) | set(notes))
@@ -271,7 +285,8 @@ def run(names, out, backends=None, quick=False, repeats=None, models_dir=None, a
         for n in notes:
             stream.write(f"note: {n}\n")
 
-        todo = [c for c in cells if not (out / "cells" / f"{c.key}.json").is_file()]
+        done = _done_cells(out, stream)
+        todo = [c for c in cells if c.identity not in done]
         kept = len(cells) - len(todo)
         if kept:
             stream.write(f"resuming {out}: {kept} of {len(cells)} cells already done\n")
@@ -282,6 +297,7 @@ def run(names, out, backends=None, quick=False, repeats=None, models_dir=None, a
         todo.sort(key=lambda c: (first[(c.round, c.scene)], usable.index(c.backend)))
         prog = Progress(todo, stream)
         failures = []
+        stopped = None
         try:
             if scheduler:
                 from . import distributed
@@ -291,20 +307,100 @@ def run(names, out, backends=None, quick=False, repeats=None, models_dir=None, a
                 meta["dask"] = info
                 meta.setdefault("backend_info", {}).update(info.get("backend_info", {}))
             else:
-                failures = _run_here(todo, out, prog, meta, models_dir, builder)
+                with _sigterm_as_interrupt():
+                    failures = _run_here(todo, out, prog, meta, models_dir, builder)
             prog.show("done measuring")
+        except KeyboardInterrupt as e:  # Ctrl-C or SIGTERM: the metadata says how far it got
+            stopped = e
         finally:
             prog.close()
+            have = _done_cells(out, None)
+            meta["cells_done"] = sum(c.identity in have for c in cells)
+            meta["status"] = "complete" if meta["cells_done"] == len(cells) else "incomplete"
+            if stopped is not None:
+                meta["status"] = "stopped"
+            meta["resume"] = shlex.join(argv)
             meta["failures"] = failures
             meta["end"] = results.now()
             meta["invocations"][-1]["end"] = meta["end"]
             meta["invocations"][-1]["load_end"] = _load()
             results.note_commits(out, meta)
             results.write_json(meta_path, meta)
+        if stopped is not None:
+            raise RunStopped(f"stopped: incomplete, {meta['cells_done']} of {len(cells)} cells done; "
+                             f"resume with the same command: {shlex.join(argv)}") from None
         frames = results.cell_frames(out)
         bad = [line for k in kinds.every() for line in k.failed(frames)]
     return {"cells": len(cells), "ran": len(todo) - len(failures), "kept": kept, "failures": failures,
             "regression_failures": bad, "notes": notes, "skipped": skipped}
+
+
+class RunStopped(RtbenchError, KeyboardInterrupt):
+    """A run stopped by Ctrl-C or SIGTERM, its metadata written: one line saying how far it got and
+    how to resume (still a KeyboardInterrupt for callers that stop on one)."""
+
+    exit_code = 130
+
+
+@contextmanager
+def _sigterm_as_interrupt():
+    """SIGTERM (a scheduler's kill, `timeout`) unwinds like Ctrl-C, so the metadata is written."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def stop(signum, frame):
+        raise KeyboardInterrupt
+
+    old = signal.signal(signal.SIGTERM, stop)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
+def experiment_defs(names, quick) -> dict:
+    """{experiment: {"source", "sha256"}}: where each experiment's definition came from and a digest
+    of what it says (after --quick), to tell on resume whether it is still the same experiment."""
+    out = {}
+    for spec in exps.expand(names, quick):
+        body = {k: v for k, v in spec.items() if k not in ("name", "source")}
+        digest = hashlib.sha256(json.dumps(body, sort_keys=True, default=str).encode()).hexdigest()
+        out[spec["name"]] = {"source": spec.get("source", spec["name"]), "sha256": digest}
+    return out
+
+
+def _check_same_conditions(out: Path, meta: dict, builder: str, defs: dict) -> None:
+    """Resume measures under the folder's conditions or not at all (issue 14.8): another BVH
+    builder, an edited experiment file or another file of the same experiment name would mix
+    cells of different meaning in one table."""
+    was = meta.get("builder")
+    if was is not None and was != builder:
+        raise RtbenchError(f"{out} was run with --builder {was}; resume it with the same, "
+                           f"or choose another --out for --builder {builder}")
+    for name, d in defs.items():
+        old = (meta.get("experiment_defs") or {}).get(name)
+        if isinstance(old, dict) and old.get("sha256") != d["sha256"]:
+            where = (f"from {old.get('source')}, now from {d['source']}" if old.get("source") != d["source"]
+                     else f"{d['source']} was edited since")
+            raise RtbenchError(f"{out}: experiment '{name}' is not the one this folder measured ({where}); "
+                               "resume with the same definition, or choose another --out")
+
+
+def _done_cells(out: Path, stream) -> set:
+    """Identities of the cells with a whole record in cells/. A file that is not one (truncated,
+    empty, not a record) is moved aside as NAME.corrupt and its cell measured again."""
+    good, bad = results.read_cells(out)
+    if bad and stream is not None:
+        for f in bad:
+            try:
+                f.replace(f.with_name(f.name + ".corrupt"))
+            except OSError:
+                pass
+        stream.write(f"note: {len(bad)} cell {'file is' if len(bad) == 1 else 'files are'} not a whole record "
+                     f"({', '.join(f.name for f in bad[:3])}{', ...' if len(bad) > 3 else ''}): moved aside "
+                     "as .corrupt, measured again\n")
+    return {i for i in (identity_of(rec["cell"]) for _, rec in good) if i is not None}
 
 
 def check(summary: dict) -> None:
