@@ -83,4 +83,6 @@ def sample_row(ctx, prep, repeat: int, fr) -> dict:
         "rays": fr.rays, "nodes_visited": k.get("nodes_visited"), "tris_tested": k.get("tris_tested"),
         "hits": k.get("hits"), "shadow_rays": k.get("shadow_rays"),
         "rays_per_s": per_s(fr.rays, ms), "fps": 1e3 / ms if ms > 0 else None,
+        # the BVH the frame ran on, where rtbench built it (issue 18: computed, and dropped, before)
+        "bvh_bytes": (prep.bvh_stats or {}).get("bytes"), "sah_cost": (prep.bvh_stats or {}).get("sah_cost"),
     }

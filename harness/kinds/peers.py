@@ -137,6 +137,7 @@ def kind_peers(ctx) -> dict:
         "shadow_timing": rows[0]["shadow_timing"] if rows else None,
         "build_ms": num(prep.timings, "build_ms"), "upload_ms": num(prep.timings, "upload_ms"),
         "mem_bytes": prep.timings.get("mem_bytes"), "bvh_bytes": (prep.bvh_stats or {}).get("bytes"),
+        "sah_cost": (prep.bvh_stats or {}).get("sah_cost"),
     }
     # "samples" feeds samples.csv/summary.csv like the fps kind; the per-cell medians become
     # <experiment>.csv (peers.csv, scaling.csv), written as the cells' own tables.
