@@ -1,12 +1,13 @@
-"""A run folder: metadata.json, finished cells, tidy samples.csv, summaries and thesis-shaped tables.
+"""A run folder: metadata.json, finished cells, tidy samples.csv and summary.csv.
 
 Layout of results/NAME/:
-  metadata.json          schema version, machine, versions, git commit, command lines, start/end
-  cells/*.json           one file per finished cell (the unit of resume), written atomically
+  metadata.json          schema version, machine, versions, git commit(s), command lines, start/end
+  cells/*.json           one file per finished cell (the unit of resume), written atomically, each
+                         with the commit of the code that measured it
   samples.csv            one row per timed repeat (rebuilt from cells/)
   summary.csv            one row per cell: median and spread
-  table_a1_<b>.csv ...   thesis-shaped pivots beside the thesis's figures and the speed-up
-  regression.csv         embree-regression: agreement figures and speed ratios
+  <table>.csv            every other table the cells wrote (regression.csv, peers.csv, ...)
+  <name>.csv, figures/   what each experiment kind makes of them (rtbench.outputs, rtbench.kinds)
 Every file is written to a temporary name and renamed, so a killed run never leaves half a file.
 """
 
@@ -27,10 +28,6 @@ import pandas as pd
 from .core.errors import RtbenchError
 
 SCHEMA_VERSION = 1
-THESIS_DIR_ENV = "RTBENCH_THESIS"
-# The thesis's GPU and its peak (chapter 6), for labels.
-THESIS_GPU = "GTX 1060 6 GB"
-USABLE_FPS = 10.0  # Table 5.1: the interactive camera needs about 10 FPS
 
 _UMASK = os.umask(0)
 os.umask(_UMASK)
@@ -39,12 +36,12 @@ CELL_KEYS = ["experiment", "backend", "scene", "width", "height", "block"]
 SAMPLE_COLUMNS = [
     "experiment", "backend", "kind", "scene", "triangles", "width", "height", "block", "round", "repeat",
     "frame_ms", "gpu_ms", "build_ms", "upload_ms", "download_ms", "end_to_end_ms", "rays",
-    "nodes_visited", "tris_tested", "hits", "shadow_rays", "rays_per_s", "fps", "bvh_bytes", "sah_cost",
+    "nodes_visited", "tris_tested", "hits", "shadow_rays", "rays_per_s", "fps",
 ]
 SUMMARY_COLUMNS = CELL_KEYS + [
     "triangles", "n", "rounds", "round_spread_pct", "frame_ms_median", "frame_ms_q1", "frame_ms_q3", "frame_ms_min", "frame_ms_max",
     "spread_pct", "fps", "rays_per_s", "rays_median", "end_to_end_ms_median", "build_ms",
-    "nodes_visited_median", "tris_tested_median", "hits_median", "bvh_bytes", "sah_cost",
+    "nodes_visited_median", "tris_tested_median", "hits_median",
 ]
 
 
@@ -168,8 +165,6 @@ def gpu_info() -> dict | None:
 
 
 def machine_metadata() -> dict:
-    from . import machine
-
     gpu = gpu_info()
     return {
         "hostname": platform.node(),
@@ -177,7 +172,6 @@ def machine_metadata() -> dict:
         "cpu": _cpu_model(),
         "cores": os.cpu_count(),
         "gpu": gpu,
-        "host": machine.static(),  # CPU model, ISA flags, cores, RAM (rtbench.machine)
         "label": (f"GPU: {gpu['gpu']} (CPU: {_cpu_model()}, {os.cpu_count()} cores)" if gpu
                   else f"CPU only ({_cpu_model()}, {os.cpu_count()} cores), no GPU"),
     }
@@ -262,7 +256,7 @@ def cell_commits(run, meta: dict | None = None) -> dict[str, int]:
         git = c.get("git")
         commit = str((git.get("commit") if isinstance(git, dict) else None) or folder)
         out[commit] = out.get(commit, 0) + 1
-    return out
+    return dict(sorted(out.items(), key=lambda kv: (-kv[1], kv[0])))  # most cells first
 
 
 def run_status(run, meta: dict) -> str | None:
@@ -340,9 +334,17 @@ class Run:
     def __init__(self, path):
         self.path = Path(path)
         self.meta = read_metadata(self.path / "metadata.json") if (self.path / "metadata.json").is_file() else {}
-        self.frames = cell_frames(self.path)
-        self.samples = self._read("samples", {"block": str}) if (self.path / "samples.csv").is_file() else pd.DataFrame()
-        self.summary = self._read("summary", {"block": str}) if (self.path / "summary.csv").is_file() else pd.DataFrame()
+        if (self.path / "cells").is_dir():  # from the cells, at full precision
+            self.frames = cell_frames(self.path)
+            self.samples = tidy_samples(self.frames)
+            self.summary = summarize(self.samples)
+            if self.samples.empty:
+                self.samples = self.summary = pd.DataFrame()
+        else:  # a folder of tables only (no cells/): its CSVs stand for the cells' tables
+            self.frames = {p.stem: pd.read_csv(p) for p in sorted(self.path.glob("*.csv"))
+                           if p.stem not in ("samples", "summary")}
+            self.samples = self._read("samples", {"block": str}) if (self.path / "samples.csv").is_file() else pd.DataFrame()
+            self.summary = self._read("summary", {"block": str}) if (self.path / "summary.csv").is_file() else pd.DataFrame()
         for df in (self.samples, self.summary):
             if "block" in df.columns:
                 df["block"] = df["block"].fillna("")
@@ -388,8 +390,6 @@ def summarize(samples: pd.DataFrame) -> pd.DataFrame:
         "end_to_end_ms_median": g["end_to_end_ms"].median(),
         "rays_median": g["rays"].median(),
         "build_ms": g["build_ms"].first(),
-        "bvh_bytes": g["bvh_bytes"].first() if "bvh_bytes" in samples.columns else np.nan,
-        "sah_cost": g["sah_cost"].first() if "sah_cost" in samples.columns else np.nan,
         "nodes_visited_median": g["nodes_visited"].median(),
         "tris_tested_median": g["tris_tested"].median(),
         "hits_median": g["hits"].median(),
@@ -400,113 +400,8 @@ def summarize(samples: pd.DataFrame) -> pd.DataFrame:
     return out[SUMMARY_COLUMNS]
 
 
-def thesis_dir() -> Path | None:
-    """The thesis's CSVs: $RTBENCH_THESIS, else the copy shipped in harness/thesis_data."""
-    env = os.environ.get(THESIS_DIR_ENV)
-    for d in ([Path(env)] if env else []) + [Path(__file__).parent / "thesis_data"]:
-        if (d / "table_a1_planes_fps.csv").is_file():
-            return d
-    return None
-
-
-def thesis_tables() -> dict[str, pd.DataFrame]:
-    """Table A.1 (index triangles), A.2 (index resolution) and 5.1; empty dict when not found."""
-    d = thesis_dir()
-    if d is None:
-        return {}
-    a1 = pd.read_csv(d / "table_a1_planes_fps.csv").set_index("triangles")
-    a2 = pd.read_csv(d / "table_a2_objects_fps.csv").set_index("resolution")
-    t51 = pd.read_csv(d / "table_5_1_camera.csv").set_index("resolution")
-    return {"a1": a1, "a2": a2, "5.1": t51}
-
-
-def _res(df):
-    return df["width"].astype(int).astype(str) + "x" + df["height"].astype(int).astype(str)
-
-
-def _beside(ours: pd.DataFrame, thesis: pd.DataFrame | None) -> pd.DataFrame:
-    """Columns c, 'c thesis', 'c speed-up' for each column c of ours (rows aligned on the index)."""
-    cols = {}
-    for c in ours.columns:
-        cols[c] = ours[c]
-        if thesis is not None and c in thesis.columns:
-            th = thesis[c].reindex(ours.index)
-            cols[f"{c} thesis"] = th
-            cols[f"{c} speed-up"] = ours[c] / th
-    return pd.DataFrame(cols, index=ours.index)
-
-
-def table_a1(summary: pd.DataFrame, backend: str, thesis=None) -> pd.DataFrame:
-    s = summary[(summary.experiment == "a1-planes") & (summary.backend == backend)].copy()
-    s["resolution"] = _res(s)
-    p = s.pivot_table(index="triangles", columns="resolution", values="fps", aggfunc="median", sort=False)
-    p = p[sorted(p.columns, key=_pixels)].sort_index()
-    return _beside(p, thesis)
-
-
-def table_a2(summary: pd.DataFrame, backend: str, thesis=None) -> pd.DataFrame:
-    s = summary[(summary.experiment == "a2-objects") & (summary.backend == backend)].copy()
-    s["resolution"] = _res(s)
-    p = s.pivot_table(index="resolution", columns="scene", values="fps", aggfunc="median", sort=False)
-    p = p.reindex(sorted(p.index, key=_pixels))
-    p.columns = [f"{c}_fps" for c in p.columns]
-    out = _beside(p, thesis)
-    out.insert(0, "pixels", [_pixels(r) for r in out.index])
-    return out
-
-
-def table_5_1(summary: pd.DataFrame, backend: str, thesis=None) -> pd.DataFrame:
-    """Table 5.1: FPS and 'camera usable' (FPS >= 10) at the thesis's three resolutions."""
-    a2 = table_a2(summary, backend)
-    rows = list(thesis.index) if thesis is not None else ["320x240", "640x480", "1024x768"]
-    out = pd.DataFrame(index=pd.Index(rows, name="resolution"))
-    for scene in ("sphere", "cow"):
-        col = f"{scene}_fps"
-        if col not in a2.columns:
-            continue
-        fps = a2[col].reindex(rows)
-        out[col] = fps
-        out[f"{scene}_camera_usable"] = np.where(fps.isna(), "", np.where(fps >= USABLE_FPS, "yes", "no"))
-        if thesis is not None:
-            out[f"{col} thesis"] = thesis[col]
-            out[f"{scene}_camera_usable thesis"] = thesis[f"{scene}_camera_usable"]
-    return out
-
-
-def table_rays(summary: pd.DataFrame, experiment: str) -> pd.DataFrame:
-    """Per cell: FPS beside rays/s and the spread of the frame times."""
-    s = summary[summary.experiment == experiment]
-    if s.empty:
-        return pd.DataFrame()
-    out = pd.DataFrame({
-        "backend": s.backend, "scene": s.scene, "triangles": s.triangles, "resolution": _res(s),
-        "frames": s.n, "frame_ms": s.frame_ms_median, "spread_pct": s.spread_pct, "fps": s.fps,
-        "mrays_per_s": s.rays_per_s / 1e6,
-    })
-    return out.sort_values(["backend", "triangles", "resolution"], key=lambda c: c.map(_pixels) if c.name == "resolution" else c,
-                           kind="stable").reset_index(drop=True)
-
-
-def table_block_size(summary: pd.DataFrame) -> pd.DataFrame:
-    s = summary[summary.experiment == "block-size"]
-    if s.empty:
-        return pd.DataFrame()
-    out = s[["backend", "block", "frame_ms_median", "frame_ms_q1", "frame_ms_q3", "fps"]].copy()
-    best = out.groupby("backend")["frame_ms_median"].transform("min")
-    out["vs_best"] = out["frame_ms_median"] / best
-    return out.sort_values(["backend", "frame_ms_median"]).reset_index(drop=True)
-
-
-def _pixels(res: str) -> int:
-    w, h = res.split("x")
-    return int(w) * int(h)
-
-
-def write_tables(run) -> dict[str, Path]:
-    """samples.csv, summary.csv and every thesis-shaped table from the finished cells."""
-    run = Path(run)
-    frames = cell_frames(run)
-    written = {}
+def tidy_samples(frames: dict) -> pd.DataFrame:
+    """samples.csv's rows from the cells' tables: every column of SAMPLE_COLUMNS, in cell order."""
     samples = frames.get("samples", pd.DataFrame(columns=SAMPLE_COLUMNS))
     for c in SAMPLE_COLUMNS:
         if c not in samples.columns:
@@ -514,34 +409,18 @@ def write_tables(run) -> dict[str, Path]:
     samples = samples[SAMPLE_COLUMNS + [c for c in samples.columns if c not in SAMPLE_COLUMNS]]
     samples["block"] = samples["block"].fillna("").astype(str)
     samples["round"] = samples["round"].fillna(0).astype(int)
-    samples = samples.sort_values(CELL_KEYS + ["round", "repeat"], kind="stable").reset_index(drop=True)
-    written["samples"] = write_csv(run / "samples.csv", samples)
-    summary = summarize(samples)
-    written["summary"] = write_csv(run / "summary.csv", summary)
-    th = thesis_tables()
-    for b in sorted(samples.backend.unique()) if len(samples) else []:
-        if ((summary.experiment == "a1-planes") & (summary.backend == b)).any():
-            written[f"table_a1_{b}"] = write_csv(run / f"table_a1_{b}.csv", table_a1(summary, b, th.get("a1")), index=True)
-        if ((summary.experiment == "a2-objects") & (summary.backend == b)).any():
-            written[f"table_a2_{b}"] = write_csv(run / f"table_a2_{b}.csv", table_a2(summary, b, th.get("a2")), index=True)
-            written[f"table_5_1_{b}"] = write_csv(run / f"table_5_1_{b}.csv", table_5_1(summary, b, th.get("5.1")), index=True)
-    for exp, name in (("a1-planes", "table_rays_a1"), ("a2-objects", "table_rays_a2")):
-        t = table_rays(summary, exp)
-        if not t.empty:
-            written[name] = write_csv(run / f"{name}.csv", t)
-    bs = table_block_size(summary)
-    if not bs.empty:
-        written["table_block_size"] = write_csv(run / "table_block_size.csv", bs)
+    return samples.sort_values(CELL_KEYS + ["round", "repeat"], kind="stable").reset_index(drop=True)
+
+
+def write_tables(run) -> dict[str, Path]:
+    """samples.csv, summary.csv and every other table the cells wrote (RUN/<name>.csv), from the
+    finished cells. The kinds' own tables are made by rtbench.outputs."""
+    run = Path(run)
+    frames = cell_frames(run)
+    samples = tidy_samples(frames)
+    written = {"samples": write_csv(run / "samples.csv", samples),
+               "summary": write_csv(run / "summary.csv", summarize(samples))}
     for name, df in frames.items():
         if name != "samples" and not df.empty:
             written[name] = write_csv(run / f"{name}.csv", df)
-    if "flop-budget" in set(samples.experiment):
-        from . import flops
-
-        meta = read_json(run / "metadata.json") if (run / "metadata.json").is_file() else {}
-        fb = flops.budget(summary, (meta.get("machine") or {}).get("gpu"),
-                          gpu_backends=set(samples.backend[samples.kind == "gpu"]))
-        if not fb.empty:
-            written["flop_budget"] = write_csv(run / "flop_budget.csv", fb)
     return written
-

@@ -45,7 +45,7 @@ def test_every_shipped_experiment_loads_and_all_expands():
         assert n in names
     members = [s["name"] for s in exps.expand(["all"])]
     assert members == ["a1-planes", "a2-objects", "flop-budget", "block-size", "embree-regression", "peers", "scaling", "profile",
-                       "refine"]
+                       "refine", "big-scenes"]
     full, quick = exps.load("a1-planes"), exps.load("a1-planes", quick=True)
     assert "plane:8388608" in full["scenes"] and "plane:8388608" not in quick["scenes"]
     assert quick["repeats"] < full["repeats"]
@@ -79,7 +79,9 @@ def test_plan_axes_backend_filters_and_notes(models_dir):
     cells, _ = runner.plan(["all"], ["embree", "numba"], models_dir=models_dir)
     # peers needs a GPU backend: no cells here
     refine = [c for c in cells if c.experiment == "refine"]  # 3 scenes x 2 resolutions x 2 backends
-    assert len({c.key for c in cells}) == len(cells) == 11 * 5 * 2 + 2 * 5 * 2 + 2 + 8 * 2 + len(scaling) + len(refine)
+    big = [c for c in cells if c.experiment == "big-scenes"]  # issue 18: 12 scenes x 2 backends
+    assert len(big) == 12 * 2
+    assert len({c.key for c in cells}) == len(cells) == 11 * 5 * 2 + 2 * 5 * 2 + 2 + 8 * 2 + len(scaling) + len(refine) + len(big)
     assert len(refine) == 3 * 2 * 2
 
 
@@ -350,3 +352,27 @@ def test_rounds_interleave_every_cell_and_resume_per_round(tmp_path, monkeypatch
     assert sorted(pd.read_csv(out / "samples.csv")["round"].unique()) == [0, 1, 2]
     with pytest.raises(RtbenchError, match="--rounds"):
         runner.prepare_run([exp], "numba", rounds=0)
+
+
+def test_the_commit_is_recorded_per_cell_and_a_mixed_resume_says_so(tmp_path, monkeypatch):
+    from rtbench import report, results
+
+    exp = tiny(tmp_path)
+    out = tmp_path / "run"
+    monkeypatch.setenv("RTBENCH_COMMIT", "a" * 40)
+    run([exp], out, backends="numba", quick=True, stream=io.StringIO())
+    cells = sorted((out / "cells").glob("*.json"))
+    assert {json.loads(p.read_text())["git"]["commit"] for p in cells} == {"a" * 40}
+    meta = json.loads((out / "metadata.json").read_text())
+    assert meta["commits"] == {"a" * 40: 4} and not [n for n in meta["notes"] if "commits" in n]
+    cells[0].unlink()
+    monkeypatch.setenv("RTBENCH_COMMIT", "b" * 40)
+    run([exp], out, backends="numba", quick=True, stream=io.StringIO())
+    meta = json.loads((out / "metadata.json").read_text())
+    assert meta["commits"] == {"a" * 40: 3, "b" * 40: 1}
+    assert [n for n in meta["notes"] if n.startswith(results.MIXED_COMMITS)] == [
+        f"{results.MIXED_COMMITS} (a run resumed under other code): {'a' * 10} (3 cells), {'b' * 10} (1 cells)"]
+    assert meta["invocations"][-1]["git"]["commit"] == "b" * 40
+    (html,) = report.write_report(out, tmp_path / "rep", pdf=False)
+    text = html.read_text()
+    assert "Mixed code: cells measured under different commits" in text and "(mixed: a run resumed under other code)" in text
