@@ -232,7 +232,8 @@ def _run_here(todo, out, prog, meta, models_dir, builder) -> list[dict]:
 
 def run(names, out, backends=None, quick=False, repeats=None, models_dir=None, argv=None,
         stream=None, builder="binned", scheduler=None, workers=None, rounds=1) -> dict:
-    """Run the experiments into ``out``; returns {"cells", "ran", "kept", "failures", "regression_failures", "notes"}.
+    """Run the experiments into ``out``; returns {"cells", "ran", "kept", "failures", "check_failures", "notes"}
+    (check_failures: what each kind's ``failed`` found, e.g. backends below the Embree thresholds).
     ``scheduler``: run the cells as Dask tasks instead ("local" or a scheduler's address;
     rtbench.distributed), written here as they finish, resumable the same way."""
     from rtbench import tracers
@@ -332,7 +333,7 @@ def run(names, out, backends=None, quick=False, repeats=None, models_dir=None, a
         frames = results.cell_frames(out)
         bad = [line for k in kinds.every() for line in k.failed(frames)]
     return {"cells": len(cells), "ran": len(todo) - len(failures), "kept": kept, "failures": failures,
-            "regression_failures": bad, "notes": notes, "skipped": skipped}
+            "check_failures": bad, "regression_failures": bad, "notes": notes, "skipped": skipped}
 
 
 class RunStopped(RtbenchError, KeyboardInterrupt):
@@ -405,8 +406,8 @@ def _done_cells(out: Path, stream) -> set:
 
 def check(summary: dict) -> None:
     """Raise for what should make `rtbench run` exit non-zero (after everything is written)."""
-    if summary["regression_failures"]:
-        raise AgreementError("embree-regression: " + " | ".join(summary["regression_failures"]))
+    if summary["check_failures"]:
+        raise AgreementError(" | ".join(summary["check_failures"]))
     if summary["failures"]:
         raise RtbenchError(f"{len(summary['failures'])} cells failed: "
                            + " | ".join(f"{f['cell']}: {f['error']}" for f in summary["failures"][:5]))

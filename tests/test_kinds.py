@@ -47,7 +47,7 @@ def test_regression_needs_the_reference_and_fails_below_thresholds():
     assert reg.plan_backends({}, ["embree", "numba"]) == (["numba"], None)
     df = pd.DataFrame([{"backend": "numba", "scene": "cow", "width": 8, "height": 8, "passed": False, "failures": "hits"},
                        {"backend": "cuda", "scene": "cow", "width": 8, "height": 8, "passed": True, "failures": ""}])
-    assert reg.failed({"regression": df}) == ["numba cow 8x8: hits"]
+    assert reg.failed({"regression": df.assign(experiment="embree-regression")}) == ["embree-regression: numba cow 8x8: hits"]
     assert reg.once and kinds.get("profile").once and not kinds.get("fps").once
 
 

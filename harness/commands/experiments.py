@@ -19,7 +19,7 @@ def cmd_run(args):
                    scheduler=args.scheduler, workers=args.workers, rounds=args.rounds)
     outputs.make(out)  # the runner only measures: the tables and figures, from the cells
     print(f"{out}: {s['ran']} cells measured, {s['kept']} kept from before, {len(s['failures'])} failed, "
-          f"{len(s['regression_failures'])} below the Embree thresholds")
+          f"{len(s['check_failures'])} below their checks' thresholds")
     runner.check(s)
     return 0
 
@@ -59,21 +59,18 @@ def cmd_report(args):
 
 
 def cmd_compare_runs(args):
-    import json
-
     from .. import compare_runs
 
-    c = compare_runs.compare_runs(args.a, args.b, threshold=args.threshold, alpha=args.alpha,
-                                  drift=not args.no_drift)
-    if args.json:
-        print(json.dumps(c.to_json(), indent=2))
-    else:
-        print(c.format())
+    table, slower = compare_runs.compare_runs(args.a, args.b, threshold=args.threshold, alpha=args.alpha)
+    print(compare_runs.format_table(table))
     if args.csv:
         from ..results import write_csv
 
-        write_csv(args.csv, c.table)
-    return c.exit_code
+        write_csv(args.csv, table)
+    if len(slower):
+        print(f"{len(slower)} cells of {args.b} are slower than {args.a} beyond x{args.threshold:g} (significant)")
+        return 1
+    return 0
 
 
 def _ratio(s):
@@ -112,18 +109,10 @@ def register(sub):
     p.add_argument("--out-dir", default="reports", help="where NAME.html and NAME.pdf go (default reports/)")
     p.set_defaults(func=cmd_report)
 
-    from ..compare_runs import ALPHA, EXIT_CODES, THRESHOLD
-
-    p = sub.add_parser("compare-runs", help="per cell ratio of run B to run A, with significance and drift",
-                       epilog="exit codes: " + "; ".join(f"{k} {v}" for k, v in EXIT_CODES.items()))
+    p = sub.add_parser("compare-runs", help="per cell ratio of run B to run A, with significance")
     p.add_argument("a", help="results/A (the baseline)")
     p.add_argument("b", help="results/B")
-    p.add_argument("--threshold", type=_ratio, default=THRESHOLD,
-                   help=f"B/A frame-time ratio counted as slower when significant (default {THRESHOLD})")
-    p.add_argument("--alpha", type=_ratio, default=ALPHA,
-                   help=f"significance level (default {ALPHA}): Welch's t on rounds, else Mann-Whitney U on frames")
-    p.add_argument("--no-drift", action="store_true",
-                   help="test the raw ratios even when every cell of a device kind moved together")
-    p.add_argument("--json", action="store_true", help="the comparison as JSON (rule, warnings, drift, cells)")
+    p.add_argument("--threshold", type=_ratio, default=1.10, help="B/A frame-time ratio counted as slower (default 1.10)")
+    p.add_argument("--alpha", type=_ratio, default=0.05, help="significance level of the Mann-Whitney U test")
     p.add_argument("--csv", default=None, help="also write the table to this CSV")
     p.set_defaults(func=cmd_compare_runs)

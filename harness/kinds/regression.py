@@ -51,7 +51,8 @@ class Regression(Kind):
         reg = frames.get("regression")
         if reg is None or reg.empty:
             return []
-        return [f"{r.backend} {r.scene} {r.width}x{r.height}: {r.failures}" for r in reg.itertuples() if not r.passed]
+        return [f"{r.experiment}: {r.backend} {r.scene} {r.width}x{r.height}: {r.failures}"
+                for r in reg.itertuples() if not r.passed]
 
     def sections(self, run, tables, figures) -> list:
         s = Section("Embree regression", "regression")
