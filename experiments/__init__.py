@@ -2,8 +2,9 @@
 
 Keys of an experiment file:
   title, section     what it reproduces (for the report)
-  kind               the runner function that measures one cell: "fps" (render frames),
-                     "regression" (agreement with Embree); see rtbench.runner.KINDS
+  kind               the experiment kind that measures its cells and makes its tables, figures and
+                     report section: "fps" (timed frames), "regression" (agreement with Embree),
+                     ...; the list is rtbench.kinds.REGISTRY (docs/package-map.md)
   scenes             scene specs as rtbench.core.scenes.load_scene reads them ("models:*" = every
                      model found)
   resolutions        "WxH" strings
