@@ -13,13 +13,16 @@ rtbench.kinds.REGISTRY. It owns the whole life of its experiments' data:
     figures(run, tables, out) -> {name: Path}  PNGs it draws into ``out`` (RUN/figures/)
     sections(run, tables, figures) -> [Section]  its part of the report (rtbench.section)
 
-``run`` is rtbench.results.Run (the folder, metadata, cell tables, samples, summary); ``tables``
-and ``figures`` are everything every kind made, so a section may show another kind's. Every
-method but measure has a default that does nothing, so a new kind starts as one method.
+``run`` is rtbench.results.Run (the folder, metadata, cell tables at full precision, samples,
+summary); ``tables`` and ``figures`` are everything every kind made (the tables as their CSVs
+hold them), so a section may show another kind's. Every method but measure has a default that
+does nothing, so a new kind starts as one method.
 
 Planning hooks, with defaults: ``plan_backends(spec, backends)`` picks the backends an
-experiment runs on (and may say why it is skipped), ``cost`` weighs a cell for the time-left
-estimate, ``once`` keeps it out of rounds after the first (`run --rounds`), ``failed(frames)`` lists what in the measured tables fails a check (`rtbench run`
+experiment runs on (and may say why it is skipped); ``cost`` weighs a cell for the time-left
+estimate; ``once`` keeps it out of rounds after the first (`run --rounds`); ``builds_bvh``
+says measure() builds its own BVHs (the cell loop builds none); ``failed(frames)`` lists, one
+line each naming its experiment, what in the measured tables fails a check (`rtbench run`
 then exits non-zero).
 
 The runner only measures; `rtbench run` and `rtbench report` make the tables, figures and
