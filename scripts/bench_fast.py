@@ -1,14 +1,15 @@
-"""The `cuda` backend's device benchmark: correctness first, then every variant timed.
+"""The `cuda` backend's device benchmark: correctness first, then its kernel timed.
 
     RTBENCH_COMMIT=$(git rev-parse HEAD) python scripts/bench_fast.py --out bench.json
 
-1. correctness: rtbench.core.compare against Embree (the default variant, binned and lbvh BVHs) on
-   sphere, cow, stanford-bunny, plane:32768 at 640x480 and 1920x1080; every variant's frame
-   against Embree's frame (PSNR, hits, shadow rays); GPU LBVH and GPU NODE64 against their
-   numpy/host twins, node for node;
-2. speed: each variant's full frame (CUDA events per frame, all frames queued behind a GPU-side
-   gate so launch gaps are not timed; warm-up, then the median of the repeats), primary-only
-   and shadow-only rays/s through the trace kernel, block sizes for the default;
+1. correctness: rtbench.core.compare against Embree (binned, lbvh and lbvh-treelet BVHs) on
+   sphere, cow, stanford-bunny, plane:32768 at 640x480 and 1920x1080; the frame against
+   Embree's frame (PSNR, hits, shadow rays); the GPU LBVH against its numpy twin, node for node;
+2. speed: the full frame (CUDA events per frame, all frames queued behind a GPU-side gate so
+   launch gaps are not timed; warm-up, then the median of the repeats), under the name
+   fast.DEFAULT as in the earlier bench-*.json (section "variants", which held every variant
+   until they were dropped: docs/fast-kernel-notes.md), primary-only and shadow-only rays/s
+   through the trace kernel, block sizes;
 3. the GPU LBVH: build time (median of repeats, after a warm-up) and SAH cost beside the CPU
    binned builder's, frames on its trees;
 4. coarse to fine: the refine kernels (in place and compacted) against the full frame, GPU time.
@@ -75,11 +76,10 @@ def time_queued(be, launch, repeats, warmup=3):
 
 
 def time_frames(be, prep, b, repeats, warmup=3):
-    """Full frames: the megakernel's counters only sum hits, the other modes reset theirs."""
-    reset = be.variant["mode"] != "mega"
+    """Full frames (the megakernel's counters only sum hits: no reset between the timed ones)."""
     for _ in range(warmup):
         be.launch_frame(prep, b)
-    return time_queued(be, lambda: be.launch_frame(prep, b, reset=reset), repeats, warmup=0)
+    return time_queued(be, lambda: be.launch_frame(prep, b, reset=False), repeats, warmup=0)
 
 
 def time_primary(be, prep, b, repeats, warmup=3):
@@ -103,12 +103,6 @@ def main(argv=None):
     ap.add_argument("--sections", default="meta,correct,variants,blocks,rays,lbvh,refine")
     ap.add_argument("--big", default="plane:8388608", help="the large LBVH scene")
     ap.add_argument("--binned-big", action="store_true", help="also build the large scene with binned (slow)")
-    ap.add_argument("--correct-variants", default="node64,node64-nostackt,wide4-nostackt,node64-watertight-nostackt,"
-                                                     "wide4-watertight-nostackt,wide4-nodiv-nostackt")
-    ap.add_argument("--variants", default="", help="the variants section's variants (default: all)")
-    ap.add_argument("--block-variants", default="node64,wide4-nostackt,node64-watertight-nostackt,node64-persistent,node64-split")
-    ap.add_argument("--ray-variants", default="node32,node64,node64-nostackt,wide4,wide4-nostackt,node64-watertight")
-    ap.add_argument("--big-variants", default="node64,node64-nostackt,wide4,wide4-nostackt,node64-watertight-nostackt")
     args = ap.parse_args(argv)
     sections = set(args.sections.split(","))
     unknown = sections - {"meta", "correct", "variants", "blocks", "rays", "lbvh", "refine"}
@@ -119,14 +113,13 @@ def main(argv=None):
     from rtbench import tracers
     from rtbench.core import bvh as bvhmod
     from rtbench.core import shading
-    from rtbench.core.bvh.flatten import to_node64
     from rtbench.core.bvh.stats import sah_cost
     from rtbench.tracers.cuda import upload_rays
     from rtbench.core.camera import frame
     from rtbench.core.compare import compare
     from rtbench.core.scenes import load_scene
     from rtbench.tracers.cuda import device_info, lbvh, to_device
-    from rtbench.tracers.cuda.fast import DEFAULT, VARIANTS, FastBackend
+    from rtbench.tracers.cuda.fast import DEFAULT, FastBackend
 
     report = {"date": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
               "commit": os.environ.get("RTBENCH_COMMIT", "?"), "argv": sys.argv, "default_variant": DEFAULT}
@@ -170,15 +163,13 @@ def main(argv=None):
     @guarded(report, "correct")
     def correct():
         out = []
-        cases = [("binned", v) for v in args.correct_variants.split(",")] + [("lbvh", DEFAULT),
-                                                                             ("lbvh-treelet", DEFAULT)]
-        for builder, v in cases:
+        for builder in ("binned", "lbvh", "lbvh-treelet"):
             for s in ("sphere", "cow", "stanford-bunny", "plane:32768"):
                 for w, h in ((640, 480), (1920, 1080)):
-                    r = compare(FastBackend(builder=builder, variant=v), emb, scene(s), w, h)
-                    r["builder"], r["variant"] = builder, v
+                    r = compare(FastBackend(builder=builder), emb, scene(s), w, h)
+                    r["builder"], r["variant"] = builder, DEFAULT
                     out.append(r)
-                    log("compare", builder, v, s, w, h, "passed" if r["passed"] else r["failures"])
+                    log("compare", builder, s, w, h, "passed" if r["passed"] else r["failures"])
         return out
 
     @guarded(report, "checks")
@@ -191,12 +182,7 @@ def main(argv=None):
             gn = lbvh.to_host_nodes(dev["nodes"])
             same = (len(gn) == len(ref_nodes) and gn.tobytes() == ref_nodes.tobytes()
                     and np.array_equal(dev["tri_order"].get(), ref_order))
-            b = bvhmod.build(sc, "binned")
-            be = FastBackend()
-            g64 = be._node64(to_device(b.nodes.view(np.float32).reshape(-1, 8), "nodes")).get()
-            h64 = to_node64(b.nodes).view(np.float32).reshape(-1, 16)
-            res[s] = {"lbvh_equals_reference": bool(same), "depth": dev["depth"], "ref_depth": ref_depth,
-                      "node64_equals_host": bool(g64.tobytes() == h64.tobytes())}
+            res[s] = {"lbvh_equals_reference": bool(same), "depth": dev["depth"], "ref_depth": ref_depth}
             log("checks", s, res[s])
         return res
 
@@ -227,9 +213,9 @@ def main(argv=None):
             prep = prepared(s)
             cam = frame(sc, w, h)
             rows = {}
-            for name in (args.variants.split(",") if args.variants else VARIANTS):
+            for name in (DEFAULT,):
                 try:
-                    be = FastBackend(variant=name, count=False)
+                    be = FastBackend(count=False)
                     chk = frame_check(be, prep, sc, w, h, ref_img, ref_counts)
                     b = be.frame_buffers(prep, cam, w, h)
                     t = time_frames(be, prep, b, args.repeats)
@@ -258,9 +244,9 @@ def main(argv=None):
             prep = prepared(s)
             cam = frame(sc, w, h)
             rows = {}
-            for name in args.block_variants.split(","):
+            for name in (DEFAULT,):
                 for blk in ((8, 8), (16, 16), (8, 4), (16, 8), (32, 2), (8, 16), (32, 4), (16, 4)):
-                    be = FastBackend(variant=name, count=False, block=blk)
+                    be = FastBackend(count=False, block=blk)
                     b = be.frame_buffers(prep, cam, w, h)
                     t = time_frames(be, prep, b, args.repeats)
                     rows[f"{name} {blk[0]}x{blk[1]}"] = t
@@ -278,8 +264,8 @@ def main(argv=None):
             idx, so, sd, st, _ = shading.shadow_rays(sc.triangles, cam.light, sc.ray_epsilon, o, d, hh.t, hh.tri)
             prep = prepared(s)
             rows = {}
-            for name in args.ray_variants.split(","):
-                be = FastBackend(variant=name, count=False)
+            for name in (DEFAULT,):
+                be = FastBackend(count=False)
                 prim = time_trace(be, prep, upload_rays(o, d, None), False, args.repeats)
                 shad = time_trace(be, prep, upload_rays(so, sd, st), True, args.repeats)
                 rows[name] = {"primary": dict(prim, rays=len(o), grays_per_s=len(o) / prim["median_ms"] / 1e6),
@@ -324,8 +310,8 @@ def main(argv=None):
         w, h = 1920, 1080
         prep = FastBackend(builder="lbvh", count=False).prepare(sc)
         cam = frame(sc, w, h)
-        for name in args.big_variants.split(","):
-            be = FastBackend(variant=name, builder="lbvh", count=False)
+        for name in (DEFAULT,):
+            be = FastBackend(builder="lbvh", count=False)
             b = be.frame_buffers(prep, cam, w, h)
             t = time_frames(be, prep, b, args.repeats)
             t["fps"] = 1e3 / t["median_ms"]

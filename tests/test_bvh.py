@@ -7,8 +7,8 @@ import pytest
 
 from conftest import need_model
 from rtbench.core import bvh
-from rtbench.core.bvh.flatten import to_node64, to_thesis
-from rtbench.core.bvh.layout import BVH_NODE, MAX_DEPTH, NODE64, THESIS_BOUNDS, THESIS_INFO, TRI_MT
+from rtbench.core.bvh.flatten import to_node4, to_thesis
+from rtbench.core.bvh.layout import BVH_NODE, MAX_DEPTH, NODE4, THESIS_BOUNDS, THESIS_INFO, TRI_MT
 from rtbench.core.camera import frame
 from rtbench.core.errors import RtbenchError
 from rtbench.core.scenes import plane, sphere
@@ -69,7 +69,7 @@ def test_single_triangle():
     for builder in BUILDERS:
         b = bvh.build(s, builder)
         assert len(b.nodes) == 1 and b.nodes["count"][0] == 1
-        assert len(to_node64(b.nodes)) == 1
+        assert len(to_node4(b.nodes)) == 1
 
 
 def test_thesis_leaves_below_four():
@@ -103,12 +103,11 @@ def test_derived_layouts():
     tb, ti = to_thesis(nodes)
     assert tb.dtype == THESIS_BOUNDS and ti.dtype == THESIS_INFO and len(tb) == len(nodes)
     assert np.allclose(tb["center"][:, :3], 0.5 * (nodes["bmin"] + nodes["bmax"]))
-    n64 = to_node64(nodes)
-    assert n64.dtype == NODE64 and len(n64) == int((nodes["count"] == 0).sum())
-    # leaf children of the 64-byte layout still cover every triangle once
-    ch = n64["child"]
-    total = sum(int(ch[i, 2 + j]) for i in range(len(n64)) for j in (0, 1) if ch[i, 2 + j] > 0)
-    assert total == len(b.tri_order)
+    n4 = to_node4(nodes)
+    assert n4.dtype == NODE4 and len(n4) < int((nodes["count"] == 0).sum())
+    # the 4-wide layout's leaf references are the binary tree's leaves, each once
+    leaves = n4["child"][n4["child"] < 0]
+    assert sorted((~leaves).tolist()) == sorted(nodes["left_first"][nodes["count"] > 0].tolist())
 
 
 def _warm():
@@ -166,3 +165,106 @@ def test_build_time_excludes_compilation():
                        cwd=Path(__file__).resolve().parents[1], timeout=600)
     assert r.returncode == 0, r.stderr[-2000:]
     assert float(r.stdout.strip()) < 0.5
+
+
+def _node4_trace(w4, tris, o, d):
+    """A plain Python closest-hit walk of NODE4 nodes (the CPU check of to_node4)."""
+    best = (np.inf, -1)
+    stack = [0]
+    inv = 1.0 / np.where(d == 0, 1e-30, d)
+    while stack:
+        ref = stack.pop()
+        if ref < 0:
+            k = ~ref
+            while True:
+                v0, e1, e2 = tris[k, :3], tris[k, 4:7], tris[k, 8:11]
+                q = np.cross(d, e2)
+                a = e1 @ q
+                if a != 0:
+                    s = o - v0
+                    u, r = (s @ q) / a, np.cross(s, e1)
+                    v, t = (d @ r) / a, (e2 @ r) / a
+                    if u >= 0 and v >= 0 and u + v <= 1 and 0 < t < best[0]:
+                        best = (t, k)
+                if tris.view(np.uint32)[k, 3] & 0x80000000:
+                    break
+                k += 1
+            continue
+        nd = w4[ref]
+        for j in range(4):
+            lo = np.array([nd["lox"][j], nd["loy"][j], nd["loz"][j]])
+            hi = np.array([nd["hix"][j], nd["hiy"][j], nd["hiz"][j]])
+            with np.errstate(invalid="ignore"):
+                t0, t1 = (lo - o) * inv, (hi - o) * inv
+            tn, tf = np.nanmax(np.minimum(t0, t1)), np.nanmin(np.maximum(t0, t1))
+            if np.isfinite(lo).all() and max(tn, 0) <= tf * (1 + 1e-6) and tn < best[0]:
+                stack.append(int(nd["child"][j]))
+    return best
+
+
+@pytest.mark.parametrize("spec", ["sphere", "plane:32"])
+def test_node4_conversion_traces_like_binary(spec):
+    from rtbench.core.scenes import load_scene
+    from rtbench.tracers.numba_cpu import NumbaBackend
+
+    s = load_scene(spec)
+    b = bvh.build(s)
+    w4 = to_node4(b.nodes)
+    tris = b.tri_array().copy()
+    for leaf in np.flatnonzero(b.nodes["count"] > 0):  # the last-in-leaf flags, as mark_leaf_ends
+        last = b.nodes["left_first"][leaf] + b.nodes["count"][leaf] - 1
+        tris.view(np.uint32)[last, 3] |= 0x80000000
+    cam = frame(s, 16, 12)
+    o, d = cam.rays(16, 12)
+    nb = NumbaBackend()
+    ref = nb.trace(nb.prepare(s, bvh=b), o, d)
+    for i in range(0, len(o), 7):
+        t, k = _node4_trace(w4, tris, o[i].astype(np.float64), d[i].astype(np.float64))
+        assert (k >= 0) == (ref.tri[i] >= 0)
+        if k >= 0:
+            assert b.tri_order[k] == ref.tri[i] and t == pytest.approx(ref.t[i], rel=1e-4)
+
+
+def test_node4_root_leaf():
+    b = bvh.build(plane(2))
+    w = to_node4(b.nodes)
+    assert len(w) == 1 and w["child"][0, 0] == ~0 and np.isinf(w["lox"][0, 1:]).all()
+
+
+# ---- every layout's CUDA mirror: the static_asserts of tracers/cuda/*.cu(h) against the dtypes
+
+_ASSERT_SIZE = r'static_assert\(sizeof\((\w+)\) == (\d+), "rtbench\.core\.bvh\.layout\.(\w+)"\);'
+_ASSERT_OFFSET = r'static_assert\(__builtin_offsetof\((\w+), (\w+)\) == (\d+), "rtbench\.core\.bvh\.layout\.(\w+)"\);'
+
+
+def _cuda_asserts():
+    import re
+    from pathlib import Path
+
+    import rtbench.tracers.cuda as cu
+
+    sizes, offsets = {}, {}
+    for f in sorted(Path(cu.__file__).parent.glob("*.cu*")):
+        text = f.read_text(encoding="utf-8")
+        for struct, n, dtype in re.findall(_ASSERT_SIZE, text):
+            sizes[dtype] = (struct, int(n), f.name)
+        for struct, field, n, dtype in re.findall(_ASSERT_OFFSET, text):
+            offsets.setdefault(dtype, {})[field] = int(n)
+    return sizes, offsets
+
+
+def test_every_cuda_mirror_matches_its_dtype():
+    """Each static_assert names a dtype of rtbench.core.bvh.layout: its size and every field
+    offset are the dtype's (nvcc/NVRTC check the struct against the same numbers)."""
+    from rtbench.core.bvh import layout
+
+    sizes, offsets = _cuda_asserts()
+    assert {"BVH_NODE", "NODE4", "TRI_VERTS", "THESIS_BOUNDS", "THESIS_INFO"} <= set(sizes)
+    for name, (struct, n, where) in sizes.items():
+        dt = getattr(layout, name)
+        assert dt.itemsize == n, f"{where}: sizeof({struct}) {n}, layout.{name} {dt.itemsize}"
+        if name in offsets:  # a struct with named fields: every field, at the dtype's offset
+            assert offsets[name] == {f: dt.fields[f][1] for f in dt.names}, (where, struct)
+    # every layout the GPU reads has a mirror (TRI_MT is numba's only)
+    gpu = {n for n in dir(layout) if isinstance(getattr(layout, n), np.dtype)} - {"TRI_MT"}
+    assert gpu <= set(sizes), gpu - set(sizes)

@@ -56,20 +56,12 @@ def test_every_cu_is_listed():
     assert (CU_DIR / "common.cuh").is_file()
 
 
-# fast.cu's switches select code paths the plain build above does not compile: the default
-# variant and the paths no device has run yet compile for both architectures too.
-FAST_PATHS = ("wide4-watertight-nostackt", "wide8-watertight-nostackt", "wide8-nodiv-nostackt",
-              "wide4-watertight-nostackt-fromlight")
-
-
+# fast.cu's kernel, as loaded (its only switch is the counting build): no register spills.
 @needs_nvcc
-@pytest.mark.parametrize("variant", FAST_PATHS)
-def test_fast_variants_compile_without_warnings(variant, tmp_path):
-    from rtbench.tracers.cuda import fast
-
-    defines = tuple(o for o in fast.variant_options(fast.VARIANTS[variant]) if o.startswith("-D"))
-    r = subprocess.run(nvcc_cmd(CU_DIR / "fast.cu", tmp_path / "k.o", defines), capture_output=True, text=True,
-                       timeout=900)
+@pytest.mark.parametrize("variant", list(VARIANTS))
+def test_fast_kernel_does_not_spill(variant, tmp_path):
+    r = subprocess.run(nvcc_cmd(CU_DIR / "fast.cu", tmp_path / "k.o", VARIANTS[variant]), capture_output=True,
+                       text=True, timeout=900)
     log = r.stdout + r.stderr
     assert r.returncode == 0 and "warning" not in log.lower(), f"fast.cu ({variant}):\n{log[-4000:]}"
-    assert not any(u["spill_stores"] for u in _gpu_check().parse_ptxas(log)), f"{variant} spills"
+    assert not any(u["spill_stores"] for u in _gpu_check().parse_ptxas(log)), f"fast.cu ({variant}) spills"

@@ -1,6 +1,7 @@
-"""The fast `cuda` backend: every variant against Embree on the thesis's scenes, split frames,
+"""The fast `cuda` backend: its kernel against Embree on the thesis's scenes, split frames,
 counters from the counting build, the GPU LBVH as its builder, clear errors. The GPU tests skip
-with the reason where cupy or a GPU is missing; the CPU-side logic is tested everywhere."""
+with the reason where cupy or a GPU is missing; the CPU-side logic (fast.cu itself, compiled with
+g++ over a shim of the CUDA built-ins) is tested everywhere."""
 
 from __future__ import annotations
 
@@ -10,7 +11,8 @@ import pytest
 from rtbench import tracers
 from rtbench.core import bvh as bvhmod
 from rtbench.core import compare, shading
-from rtbench.core.bvh.flatten import to_node64
+from rtbench.core.bvh.flatten import to_node4
+from rtbench.core.bvh.layout import TRI_VERTS
 from rtbench.core.camera import frame
 from rtbench.core.errors import RtbenchError
 from rtbench.core.scenes import load_scene
@@ -31,23 +33,22 @@ def _scene(spec):
     return need_model(spec) if spec in ("cow", "stanford-bunny") else load_scene(spec)
 
 
-def test_variants_and_options():
-    assert fast.DEFAULT in fast.VARIANTS
-    opts = fast.variant_options(fast.VARIANTS["node32"], counters=True)
-    assert "-DNODE32=1" in opts and "-DCOUNTERS=1" in opts
-    for v in fast.VARIANTS.values():
-        assert v["mode"] in fast.MODES
+def test_one_kernel_one_set_of_defaults():
+    """fast.cu has one switch left, the counting twin; its other defaults are fast.py's."""
+    import re
+    from pathlib import Path
+
+    assert fast.kernel_options() == () and fast.kernel_options(counters=True) == ("-DCOUNTERS=1",)
+    src = (Path(fast.__file__).parent / "fast.cu").read_text(encoding="utf-8")
+    assert re.findall(r"^#ifndef (\w+)", src, re.M) == ["COUNTERS"]
+    assert fast.FastBackend().block == fast.DEFAULT_BLOCK == (8, 16)
 
 
 def test_bad_arguments_are_one_line_errors():
-    with pytest.raises(RtbenchError, match="unknown cuda variant"):
-        fast.FastBackend(variant="nope")
     with pytest.raises(RtbenchError, match="unknown BVH builder"):
         fast.FastBackend(builder="nope")
     with pytest.raises(RtbenchError, match="block"):
         fast.FastBackend(block=(0, 8))._block()
-    with pytest.raises(RtbenchError, match="multiple of 32"):
-        fast.FastBackend(variant="persistent", block=(3, 3))._block()
 
 
 def test_frame_params_layout():
@@ -89,21 +90,13 @@ def test_agrees_with_embree(spec, res, reference):
     assert r["passed"], r["failures"]
 
 
-# One variant per code path of fast.cu (the others combine these switches); counting builds
-# only for the default, to keep the GPU suite's compile time small.
-PATHS = ("node32", "node64", "whilewhile", "node64-nodiv", "node64-regs40", "node64-watertight", "wide4-nostackt",
-         "wide4-watertight", "node64-shadowclosest", "node64-split", "node64-persistent",
-         "wide4-watertight-nostackt-fmaslab", "wide4-watertight-nostackt-fromlight", "wide8-watertight-nostackt")
-
-
 @needs_gpu
-@pytest.mark.parametrize("variant", PATHS)
-def test_every_path_renders_like_embree(variant, prepped, reference):
+def test_frame_and_rays_like_embree(prepped, reference):
     s, prep = prepped("cow")
     w, h = 320, 240
     cam = frame(s, w, h)
     ref = reference.render(reference.prepare(s), cam, w, h)
-    be = fast.FastBackend(variant=variant, count=False)
+    be = fast.FastBackend(count=False)
     f = be.render(prep, cam, w, h)
     assert shading.psnr(ref.image, f.image) >= compare.PSNR_MIN_DB
     o, d = cam.rays(w, h)
@@ -119,12 +112,6 @@ def test_counters_from_the_counting_build(prepped):
     s, prep = prepped("cow")
     f = fast.FastBackend().render(prep, frame(s, 320, 240), 320, 240)
     assert f.counters["nodes_visited"] > 0 and f.counters["tris_tested"] > 0
-
-
-def test_paths_cover_every_switch():
-    for k in fast.SWITCHES:  # every value any variant gives a switch (WIDE: 0, 1 = 4-wide, 8)
-        assert {fast.VARIANTS[v][k] for v in PATHS} == {fast.VARIANTS[v][k] for v in fast.VARIANTS} >= {0, 1}
-    assert {fast.VARIANTS[v]["mode"] for v in PATHS} == set(fast.MODES)
 
 
 @needs_gpu
@@ -149,13 +136,15 @@ def test_timings_and_heat(prepped):
 
 
 @needs_gpu
-def test_node64_on_device_equals_host(prepped):
-    s, prep = prepped("stanford-bunny")
+def test_device_layouts_equal_the_host_ones(reference):
+    """What prepare() puts on the GPU is host_layouts' (what the CPU tests of fast.cu run on):
+    NODE4 from to_node4, TRI_VERTS in leaf order made and flagged by make_tris/mark_leaf_ends."""
+    s = _scene("stanford-bunny")
     b = bvhmod.build(s)
-    from rtbench.tracers.cuda import to_device
-
-    g = fast.FastBackend()._node64(to_device(b.nodes.view(np.float32).reshape(-1, 8), "nodes")).get()
-    assert g.tobytes() == to_node64(b.nodes).tobytes()
+    prep = fast.FastBackend().prepare(s, bvh=b)
+    nodes, tris = host_layouts(s, b)
+    assert prep.data["nodes4"].get().tobytes() == nodes
+    assert prep.data["tris"].get().tobytes() == tris
 
 
 @needs_gpu
@@ -183,79 +172,6 @@ def test_out_of_memory_is_one_line():
 
     with pytest.raises(RtbenchError, match="GPU out of memory"):
         alloc((1 << 40,), np.float32, "too much")
-
-
-def _wide_trace(w4, tris, o, d):
-    """A plain Python closest-hit walk of NODE4 nodes (the CPU check of to_wide)."""
-    best = (np.inf, -1)
-    stack = [0]
-    inv = 1.0 / np.where(d == 0, 1e-30, d)
-    while stack:
-        ref = stack.pop()
-        if ref < 0:
-            k = ~ref
-            while True:
-                v0, e1, e2 = tris[k, :3], tris[k, 4:7], tris[k, 8:11]
-                q = np.cross(d, e2)
-                a = e1 @ q
-                if a != 0:
-                    s = o - v0
-                    u, r = (s @ q) / a, np.cross(s, e1)
-                    v, t = (d @ r) / a, (e2 @ r) / a
-                    if u >= 0 and v >= 0 and u + v <= 1 and 0 < t < best[0]:
-                        best = (t, k)
-                if tris.view(np.uint32)[k, 3] & 0x80000000:
-                    break
-                k += 1
-            continue
-        nd = w4[ref]
-        for j in range(len(nd["child"])):
-            lo = np.array([nd["lox"][j], nd["loy"][j], nd["loz"][j]])
-            hi = np.array([nd["hix"][j], nd["hiy"][j], nd["hiz"][j]])
-            with np.errstate(invalid="ignore"):
-                t0, t1 = (lo - o) * inv, (hi - o) * inv
-            tn, tf = np.nanmax(np.minimum(t0, t1)), np.nanmin(np.maximum(t0, t1))
-            if np.isfinite(lo).all() and max(tn, 0) <= tf * (1 + 1e-6) and tn < best[0]:
-                stack.append(int(nd["child"][j]))
-    return best
-
-
-@pytest.mark.parametrize("width", [4, 8])
-@pytest.mark.parametrize("spec", ["sphere", "plane:32"])
-def test_wide_conversion_traces_like_binary(spec, width):
-    s = load_scene(spec)
-    b = bvhmod.build(s)
-    w4 = fast.to_wide(b.nodes, width)
-    assert fast.NODE4.itemsize == 112 and fast.NODE8.itemsize == 224
-    inner = (b.nodes["count"] == 0).sum()
-    assert len(w4) < inner  # fewer nodes than the binary tree has inner ones
-    tris = b.tri_array().copy()
-    for leaf in np.flatnonzero(b.nodes["count"] > 0):  # the last-in-leaf flags, as mark_leaf_ends
-        last = b.nodes["left_first"][leaf] + b.nodes["count"][leaf] - 1
-        tris.view(np.uint32)[last, 3] |= 0x80000000
-    leaves = w4["child"][w4["child"] < 0]
-    assert sorted((~leaves).tolist()) == sorted(b.nodes["left_first"][b.nodes["count"] > 0].tolist())
-    cam = frame(s, 16, 12)
-    o, d = cam.rays(16, 12)
-    from rtbench.tracers.numba_cpu import NumbaBackend
-
-    nb = NumbaBackend()
-    ref = nb.trace(nb.prepare(s, bvh=b), o, d)
-    for i in range(0, len(o), 7):
-        t, k = _wide_trace(w4, tris, o[i].astype(np.float64), d[i].astype(np.float64))
-        assert (k >= 0) == (ref.tri[i] >= 0)
-        if k >= 0:
-            assert b.tri_order[k] == ref.tri[i] and t == pytest.approx(ref.t[i], rel=1e-4)
-
-
-def test_wide_root_leaf():
-    s = load_scene("plane:2")
-    b = bvhmod.build(s)
-    for width in (4, 8):
-        w = fast.to_wide(b.nodes, width)
-        assert len(w) == 1 and w["child"][0, 0] == ~0 and np.isinf(w["lox"][0, 1:]).all()
-    with pytest.raises(RtbenchError, match="no 16-wide layout"):
-        fast.to_wide(b.nodes, 16)
 
 
 # ---- fast.cu itself, run on the CPU: compiled with g++ over a shim of the CUDA built-ins (one
@@ -331,11 +247,11 @@ int main(int argc, char** argv) {
     for (int y = 0; y < h; ++y)
         for (int x = 0; x < w; ++x) {
             bool hit = false, shadow = false;
-            mega_pixel(nodes.data(), (const float4*)tris.data(), fp, x, y, 0, w, h, img.data(), nullptr, hit, shadow);
+            mega_pixel((const Node4*)nodes.data(), (const float4*)tris.data(), fp, x, y, 0, w, h, img.data(), nullptr, hit, shadow);
             float3 o, d;
             make_ray(fp.cam, x, y, w, h, o, d);
             int nv = 0, nt = 0;
-            Hit hh = traverse<false>(nodes.data(), (const float4*)tris.data(), make(o, d), INF, nv, nt);
+            Hit hh = traverse<false>((const Node4*)nodes.data(), (const float4*)tris.data(), make(o, d), INF, nv, nt);
             t[y * w + x] = hh.t;
             tri[y * w + x] = hh.k >= 0 ? tri_id((const float4*)tris.data(), hh.k) : -1;
         }
@@ -352,71 +268,57 @@ GXX = __import__("shutil").which("g++")
 
 
 def host_layouts(scene, b):
-    """What prepare() puts on the GPU, built on the host: nodes per layout, flagged triangles."""
-    mt = b.tri_array().copy()
+    """What prepare() puts on the GPU, built on the host: NODE4 nodes, TRI_VERTS triangles in
+    leaf order with the last of each leaf flagged (bytes of each)."""
     t = scene.triangles[b.tri_order]
-    wt = np.zeros_like(mt)
-    wt[:, 0:3], wt[:, 4:7], wt[:, 8:11] = t[:, 0], t[:, 1], t[:, 2]
-    wt[:, 3] = mt[:, 3]
-    for tris in (mt, wt):
-        leaf = b.nodes["count"] > 0
-        last = b.nodes["left_first"][leaf] + b.nodes["count"][leaf] - 1
-        tris.view(np.uint32)[last, 3] |= np.uint32(0x80000000)
-    nodes = {"node32": b.nodes.tobytes(), "node64": to_node64(b.nodes).tobytes(),
-             "wide4": fast.to_wide(b.nodes, 4).tobytes(), "wide8": fast.to_wide(b.nodes, 8).tobytes()}
-    return nodes, {0: mt.tobytes(), 1: wt.tobytes()}
+    tv = np.zeros(len(t), TRI_VERTS)
+    tv["v0"][:, :3], tv["v1"][:, :3], tv["v2"][:, :3] = t[:, 0], t[:, 1], t[:, 2]
+    tv["v0"][:, 3] = b.tri_order.astype(np.int32).view(np.float32)
+    leaf = b.nodes["count"] > 0
+    last = b.nodes["left_first"][leaf] + b.nodes["count"][leaf] - 1
+    tv["v0"].view(np.uint32)[last, 3] |= np.uint32(0x80000000)
+    return to_node4(b.nodes).tobytes(), tv.tobytes()
 
 
-def layout_of(v) -> str:
-    """The host_layouts key a variant traverses."""
-    return "node32" if v["NODE32"] else (f"wide{8 if v['WIDE'] == 8 else 4}" if v["WIDE"] else "node64")
-
-
-def host_program(tmp_path, variant, s, driver, w, h):
-    """fast.cu for VARIANT compiled for the CPU around DRIVER, its inputs for scene S at WxH
-    written beside it (nodes.bin, tris.bin, params.bin): (executable, camera)."""
-    v = fast.VARIANTS[variant]
+def host_program(tmp_path, s, driver, w, h):
+    """fast.cu compiled for the CPU around DRIVER, its inputs for scene S at WxH written beside it
+    (nodes.bin, tris.bin, params.bin): (executable, camera)."""
     nodes, tris = host_layouts(s, bvhmod.build(s))
     cam = frame(s, w, h)
 
     class P:
         scene = s
 
-    (tmp_path / "nodes.bin").write_bytes(nodes[layout_of(v)])
-    (tmp_path / "tris.bin").write_bytes(tris[v["WATERTIGHT"]])
+    (tmp_path / "nodes.bin").write_bytes(nodes)
+    (tmp_path / "tris.bin").write_bytes(tris)
     (tmp_path / "params.bin").write_bytes(fast.FastBackend.params(P, cam).tobytes())
-    return compile_host(tmp_path, variant, driver), cam
+    return compile_host(tmp_path, driver), cam
 
 
-def compile_host(tmp_path, variant, driver):
-    """fast.cu for VARIANT around DRIVER, built for the CPU with g++ over SHIM: the executable."""
+def compile_host(tmp_path, driver):
+    """fast.cu around DRIVER, built for the CPU with g++ over SHIM: the executable."""
     import subprocess
     from pathlib import Path
 
-    (tmp_path / "shim.h").write_text(SHIM)
-    (tmp_path / "drv.cpp").write_text(driver)
-    defs = [o for o in fast.variant_options(fast.VARIANTS[variant]) if o.startswith("-D")]
+    (tmp_path / "shim.h").write_text(SHIM, encoding="utf-8")
+    (tmp_path / "drv.cpp").write_text(driver, encoding="utf-8")
     exe = tmp_path / "drv"
     r = subprocess.run([GXX, "-std=c++17", "-O1", "-ffp-contract=off", "-w", "-I", str(Path(fast.__file__).parent),
-                        "-include", str(tmp_path / "shim.h"), *defs, "-o", str(exe), str(tmp_path / "drv.cpp")],
+                        "-include", str(tmp_path / "shim.h"), "-o", str(exe), str(tmp_path / "drv.cpp")],
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-3000:]
     return exe
 
 
 @pytest.mark.skipif(GXX is None, reason="g++ not on PATH")
-@pytest.mark.parametrize("variant", ["node32", "node64", "whilewhile", "whilewhile-nostackt", "node64-nodiv",
-                                     "node64-watertight", "wide4", "wide4-watertight-nostackt",
-                                     "node64-shadowclosest", "wide4-watertight-nostackt-fromlight",
-                                     "wide8-watertight-nostackt", "wide8-nodiv-nostackt"])
-def test_kernel_source_on_the_cpu(variant, tmp_path, reference):
+def test_kernel_source_on_the_cpu(tmp_path, reference):
     import subprocess
 
     from rtbench.tracers.base import Hits
 
     s = _scene("cow")
     w, h = 96, 72
-    exe, cam = host_program(tmp_path, variant, s, DRIVER, w, h)
+    exe, cam = host_program(tmp_path, s, DRIVER, w, h)
     out = tmp_path / "out.bin"
     subprocess.run([str(exe), *(str(tmp_path / f) for f in ("nodes.bin", "tris.bin", "params.bin")), str(w),
                     str(h), str(out)], check=True, timeout=300)
@@ -445,7 +347,7 @@ int main(int argc, char** argv) {  // nodes tris rays(o, d, tmax: 7 floats each)
     for (int i = 0; i < n; ++i) {
         int nv = 0, nt = 0;
         Ray r = make(make_float3(R[7 * i], R[7 * i + 1], R[7 * i + 2]), make_float3(R[7 * i + 3], R[7 * i + 4], R[7 * i + 5]));
-        Hit h = traverse<false>(nodes.data(), (const float4*)tris.data(), r, R[7 * i + 6], nv, nt);
+        Hit h = traverse<false>((const Node4*)nodes.data(), (const float4*)tris.data(), r, R[7 * i + 6], nv, nt);
         t[i] = h.t;
         k[i] = h.k >= 0 ? tri_id((const float4*)tris.data(), h.k) : -1;
     }
@@ -463,16 +365,16 @@ class HostKernel:
     does not contract its _rn intrinsics either), behind the backend interface test_numerics uses."""
 
     name, kind = "cuda-host", "cpu"
+    own_bvh = False  # the contract test_numerics' helpers read (rtbench.tracers.base.Backend)
 
-    def __init__(self, variant, tmp):
-        self.v, self.dir = fast.VARIANTS[variant], tmp
-        compile_host(tmp, variant, RAYS_DRIVER)
+    def __init__(self, tmp):
+        self.dir = tmp
+        compile_host(tmp, RAYS_DRIVER)
 
     def prepare(self, scene, bvh=None, builder="binned"):
         nodes, tris = host_layouts(scene, bvh or bvhmod.build(scene))
-        layout = layout_of(self.v)
-        (self.dir / "nodes.bin").write_bytes(nodes[layout])
-        (self.dir / "tris.bin").write_bytes(tris[self.v["WATERTIGHT"]])
+        (self.dir / "nodes.bin").write_bytes(nodes)
+        (self.dir / "tris.bin").write_bytes(tris)
         return scene
 
     def trace(self, prep, o, d, tmax=None):
@@ -493,13 +395,13 @@ class HostKernel:
 
 @pytest.mark.skipif(GXX is None, reason="g++ not on PATH")
 def test_default_kernel_is_watertight_on_the_cpu(tmp_path):
-    """issue 7 in CI: the default variant's own source, on the rays of tests/test_numerics.py
+    """issue 7 in CI: the kernel's own source, on the rays of tests/test_numerics.py
     (shared edges and vertices, rays parallel to faces, origins on box faces): no leaks."""
     import test_numerics as tn
 
     from rtbench.core.scenes import sphere
 
-    k = HostKernel(fast.DEFAULT, tmp_path)
+    k = HostKernel(tmp_path)
     for s in (sphere(), _scene("cow")):
         assert tn.leaks(k, s)[0] == 0, s.name
     tn.test_rays_parallel_to_faces(k)
@@ -518,7 +420,7 @@ int main(int argc, char** argv) {  // nodes tris params w h step tol compact out
     threadIdx = {0, 0, 0};
     for (int i = 0; i < gw * gh; ++i) {
         blockIdx = {(unsigned)i, 0, 0};
-        refine_coarse(nodes.data(), (const float4*)tris.data(), (const float*)params.data(), w, h, step, gw, gh,
+        refine_coarse((const Node4*)nodes.data(), (const float4*)tris.data(), (const float*)params.data(), w, h, step, gw, gh,
                       grid_rgb.data(), grid_cls.data(), ctr);
     }
     for (int y = 0; y < h; ++y)
@@ -527,14 +429,14 @@ int main(int argc, char** argv) {  // nodes tris params w h step tol compact out
             if (compact)
                 refine_mark(w, h, step, gw, gh, tol, grid_rgb.data(), grid_cls.data(), img.data(), ctr, queue.data());
             else
-                refine_fine(nodes.data(), (const float4*)tris.data(), (const float*)params.data(), w, h, step, gw, gh,
+                refine_fine((const Node4*)nodes.data(), (const float4*)tris.data(), (const float*)params.data(), w, h, step, gw, gh,
                             tol, grid_rgb.data(), grid_cls.data(), img.data(), ctr);
         }
     if (compact) {  // one single-thread block per queued pixel: each block's loop runs once
         gridDim = {ctr[2], 1, 1};
         for (unsigned k = 0; k < ctr[2]; ++k) {
             blockIdx = {k, 0, 0};
-            refine_trace(nodes.data(), (const float4*)tris.data(), (const float*)params.data(), w, h, queue.data(),
+            refine_trace((const Node4*)nodes.data(), (const float4*)tris.data(), (const float*)params.data(), w, h, queue.data(),
                          img.data(), ctr);
         }
     }
@@ -550,13 +452,13 @@ int main(int argc, char** argv) {  // nodes tris params w h step tol compact out
 @pytest.mark.skipif(GXX is None, reason="g++ not on PATH")
 def test_refine_kernels_on_the_cpu(tmp_path, reference):
     """fast.cu's coarse-to-fine passes, run on the CPU: step 1 traces every pixel once (a frame that
-    passes the Embree check), step 4 a fraction of them and stays close to it, as harness/refine.py;
+    passes the Embree check), step 4 a fraction of them and stays close to it, as rtbench.core.refine;
     the compacted form (queue, then refine_trace) gives the same image and counts."""
     import subprocess
 
     s = _scene("cow")
     w, h = 96, 72
-    exe, cam = host_program(tmp_path, fast.DEFAULT, s, REFINE_DRIVER, w, h)
+    exe, cam = host_program(tmp_path, s, REFINE_DRIVER, w, h)
 
     def run(step, compact=0):
         out = tmp_path / f"out{step}.bin"

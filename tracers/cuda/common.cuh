@@ -1,5 +1,6 @@
-// Structs shared by the CUDA kernels. Each mirrors a numpy dtype in harness/bvh/layout.py
-// (or harness/camera.py) byte for byte; change both together.
+// Structs shared by the CUDA kernels. Each mirrors a numpy dtype of rtbench.core.bvh.layout (or
+// rtbench.core.camera) byte for byte, checked by the static_asserts beside it (tests/test_bvh.py
+// checks their numbers against the dtypes); change both together.
 #pragma once
 
 #define STACK_SIZE 64  // rtbench.core.bvh.layout.STACK_SIZE (builders cap depth at MAX_DEPTH = 60)
@@ -11,13 +12,11 @@ struct BVHNode {
     float bmax[3];
     int count;       // 0: inner node; > 0: leaf with this many triangles
 };
-
-// rtbench.core.bvh.layout.TRI_MT, 48 bytes: v0 (w = original triangle id, bit-cast), e1, e2
-struct TriMT {
-    float4 v0;
-    float4 e1;
-    float4 e2;
-};
+static_assert(sizeof(BVHNode) == 32, "rtbench.core.bvh.layout.BVH_NODE");
+static_assert(__builtin_offsetof(BVHNode, bmin) == 0, "rtbench.core.bvh.layout.BVH_NODE");
+static_assert(__builtin_offsetof(BVHNode, left_first) == 12, "rtbench.core.bvh.layout.BVH_NODE");
+static_assert(__builtin_offsetof(BVHNode, bmax) == 16, "rtbench.core.bvh.layout.BVH_NODE");
+static_assert(__builtin_offsetof(BVHNode, count) == 28, "rtbench.core.bvh.layout.BVH_NODE");
 
 // rtbench.core.camera.Camera.params(), 20 floats
 struct CameraParams {
@@ -29,6 +28,7 @@ struct CameraParams {
     float light[3];
     float pad[3];
 };
+static_assert(sizeof(CameraParams) == 20 * sizeof(float), "rtbench.core.camera.Camera.params");
 
 // Listing 4.1 with pixel centres, then normalised. Non-fused intrinsics in the same order as
 // rtbench.core.camera.Camera.rays(), so that GPU rays are bit-identical to the CPU's.

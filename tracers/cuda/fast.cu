@@ -1,51 +1,19 @@
-// The fast `cuda` backend's kernels. One source, compiled per variant with -D switches so
-// that every optimisation step can be timed against the one before (docs/fast-kernel-notes.md):
-//   NODE32=1       32-byte BVH_NODE, plain struct loads, one node per step (the baseline)
-//   NODE32=0       64-byte Aila-Laine nodes (both children's boxes), float4 __ldg loads
-//   WHILE_WHILE=1  Aila-Laine while-while loop with postponed leaves (NODE32=0 only)
-//   WIDE=1         4-wide nodes (112 bytes: four children's boxes), built from the binary BVH
-//   WIDE=8         8-wide nodes (224 bytes: eight children's boxes), three binary levels a node
-//   WATERTIGHT=1   Woop-Benthin-Wald watertight test on (v0, v1, v2) instead of Moeller-Trumbore
-//   DEFER_DIV=1    Moeller-Trumbore with the division only once a hit is accepted
-//   STACK_T=1      keep each pushed node's entry distance; skip popped nodes beyond the hit
-//   SHADOW_ANY=1   shadow rays stop at their first hit (0: they search the closest, for timing)
-//   FMA_SLAB=1     slab planes as one FMA on a precomputed o * inv: faster, but its rounding scales
-//                  with |o * inv|, not with t, so the far widening cannot cover it and boxes that a
-//                  ray touches at a point are lost (3 of 37,327 edge rays of the cow, tests/test_numerics.py)
-//   SHADOW_FROM_LIGHT=1  the megakernel's shadow segment walked from the light end (shadow_ray)
-//   COUNTERS=1     count nodes visited / triangles tested (a separate module, never timed)
+// The fast `cuda` backend's kernels: one megakernel per frame over the 4-wide BVH (struct Node4,
+// 112 bytes: the four children's boxes), the Woop-Benthin-Wald watertight triangle test on
+// leaf-ordered (v0, v1, v2) triangles, any-hit shadow rays walked from the light end, 8x16 blocks
+// (tracers/cuda/fast.py). COUNTERS=1 compiles the counting twin (nodes visited, triangles tested;
+// a separate module, never timed). Every struct here mirrors a numpy dtype of
+// rtbench.core.bvh.layout, checked by the static_asserts beside it (and tests/test_bvh.py).
+// The variants measured on the way and dropped (32- and 64-byte binary nodes, 8-wide nodes, the
+// while-while loop, entry distances on the stack, Moeller-Trumbore and its deferred division,
+// FMA slabs, closest-hit shadows, shadows from the point, split kernels, persistent threads,
+// register caps): their numbers are in docs/fast-kernel-notes.md, their code in git history
+// (before the commit that made this header).
 // Semantics mirror tracers/numba_cpu.py: closest hit with t > 0, slab test with the far
 // distance widened by 8 ulps (each plane distance (l - o) * inv rounds three times: flat boxes
 // and boxes touched at a point are never missed), nearest child first.
 #include "common.cuh"
 
-#ifndef NODE32
-#define NODE32 0
-#endif
-#ifndef WHILE_WHILE
-#define WHILE_WHILE 1
-#endif
-#ifndef WATERTIGHT
-#define WATERTIGHT 0
-#endif
-#ifndef WIDE
-#define WIDE 0
-#endif
-#ifndef DEFER_DIV
-#define DEFER_DIV 0
-#endif
-#ifndef STACK_T
-#define STACK_T 1
-#endif
-#ifndef SHADOW_ANY
-#define SHADOW_ANY 1
-#endif
-#ifndef FMA_SLAB
-#define FMA_SLAB 0
-#endif
-#ifndef SHADOW_FROM_LIGHT
-#define SHADOW_FROM_LIGHT 0
-#endif
 #ifndef COUNTERS
 #define COUNTERS 0
 #endif
@@ -55,29 +23,36 @@
 #define LAST_BIT 0x80000000u  // set in v0.w of the last triangle of each leaf
 #define ID_MASK 0x7fffffff
 #define FAR_WIDEN (1.0f + 8.0f * 1.1920929e-7f)
+#define TRAVERSAL_STACK (STACK_SIZE * 3 / 2)  // up to 3 pushes per 4-wide level, half the levels
 
-// rtbench.core.bvh.layout.NODE64
-struct Node64 {
-    float4 x;  // left.lo.x, left.hi.x, right.lo.x, right.hi.x
-    float4 y;
-    float4 z;
-    int4 child;  // left, right (>= 0 inner node, < 0 ~first triangle), left count, right count
-};
-
-// 4-wide node, 112 bytes: the four children's boxes as x/y/z lo/hi vectors, then the four
-// references (>= 0 inner node, < 0 ~first triangle of a leaf; an empty slot has an inverted box).
+// rtbench.core.bvh.layout.NODE4, 112 bytes: the four children's boxes as x/y/z lo/hi vectors,
+// then the four references (>= 0 inner node, < 0 ~first triangle of a leaf; an empty slot has
+// the box lo = hi = +inf, which every slab test misses).
 struct Node4 {
     float4 lox, hix, loy, hiy, loz, hiz;
     int4 child;
 };
+static_assert(sizeof(Node4) == 112, "rtbench.core.bvh.layout.NODE4");
+static_assert(__builtin_offsetof(Node4, lox) == 0, "rtbench.core.bvh.layout.NODE4");
+static_assert(__builtin_offsetof(Node4, hix) == 16, "rtbench.core.bvh.layout.NODE4");
+static_assert(__builtin_offsetof(Node4, loy) == 32, "rtbench.core.bvh.layout.NODE4");
+static_assert(__builtin_offsetof(Node4, hiy) == 48, "rtbench.core.bvh.layout.NODE4");
+static_assert(__builtin_offsetof(Node4, loz) == 64, "rtbench.core.bvh.layout.NODE4");
+static_assert(__builtin_offsetof(Node4, hiz) == 80, "rtbench.core.bvh.layout.NODE4");
+static_assert(__builtin_offsetof(Node4, child) == 96, "rtbench.core.bvh.layout.NODE4");
 
-// tracers.cuda.fast.NODE8, 224 bytes: as Node4 with eight slots (two float4 per vector)
-struct Node8 {
-    float4 lox[2], hix[2], loy[2], hiy[2], loz[2], hiz[2];
-    int4 child[2];
+// rtbench.core.bvh.layout.TRI_VERTS, 48 bytes: a leaf-ordered triangle's corners, v0.w the
+// original id with LAST_BIT on the last triangle of its leaf. Read as three float4 (tris + 3 k).
+struct TriVerts {
+    float4 v0, v1, v2;
 };
+static_assert(sizeof(TriVerts) == 48, "rtbench.core.bvh.layout.TRI_VERTS");
+static_assert(__builtin_offsetof(TriVerts, v0) == 0, "rtbench.core.bvh.layout.TRI_VERTS");
+static_assert(__builtin_offsetof(TriVerts, v1) == 16, "rtbench.core.bvh.layout.TRI_VERTS");
+static_assert(__builtin_offsetof(TriVerts, v2) == 32, "rtbench.core.bvh.layout.TRI_VERTS");
 
-// Parameters of one frame: CameraParams (20 floats), then the shading constants.
+// Parameters of one frame (tracers.cuda.fast.FastBackend.params): CameraParams (20 floats),
+// then the shading constants.
 struct FrameParams {
     CameraParams cam;
     float eps;
@@ -85,16 +60,14 @@ struct FrameParams {
     float ambient;
     float bg[3];
 };
+static_assert(sizeof(FrameParams) == 28 * sizeof(float), "tracers.cuda.fast.FastBackend.params");
 
+// A ray with the watertight test's per-ray constants: the axis of the largest direction
+// component (kz) and the shear that makes it the ray's axis.
 struct Ray {
     float3 o, d, inv;
-#if FMA_SLAB
-    float3 oi;  // o * inv, so each slab plane is one FMA
-#endif
-#if WATERTIGHT
     int kx, ky, kz;
     float sx, sy, sz;
-#endif
 };
 
 struct Hit {
@@ -113,10 +86,6 @@ __device__ __forceinline__ Ray make(float3 o, float3 d) {
     r.o = o;
     r.d = d;
     r.inv = make_float3(safe_inv(d.x), safe_inv(d.y), safe_inv(d.z));
-#if FMA_SLAB
-    r.oi = make_float3(o.x * r.inv.x, o.y * r.inv.y, o.z * r.inv.z);
-#endif
-#if WATERTIGHT
     float ax = fabsf(d.x), ay = fabsf(d.y), az = fabsf(d.z);
     int kz = (ax > ay) ? (ax > az ? 0 : 2) : (ay > az ? 1 : 2);
     int kx = kz == 2 ? 0 : kz + 1;
@@ -127,18 +96,15 @@ __device__ __forceinline__ Ray make(float3 o, float3 d) {
     r.sx = comp(d, kx) / dz;
     r.sy = comp(d, ky) / dz;
     r.sz = 1.0f / dz;
-#endif
     return r;
 }
 
-// Entry distance into [lo, hi] on all three axes within [0, tmax], or INF.
+// Entry distance into [lo, hi] on all three axes within [0, tmax], or INF. Each plane is
+// (l - o) * inv: its rounding scales with the distance, which the far widening covers (the FMA
+// form on a precomputed o * inv does not: tests/test_numerics.py).
 __device__ __forceinline__ float slab(const Ray& r, float lx, float hx, float ly, float hy, float lz, float hz,
                                       float tmax) {
-#if FMA_SLAB
-#define PLANE(l, c) fmaf(l, r.inv.c, -r.oi.c)
-#else
 #define PLANE(l, c) ((l - r.o.c) * r.inv.c)
-#endif
     float t0 = PLANE(lx, x), t1 = PLANE(hx, x);
     float tn = fminf(t0, t1), tf = fmaxf(t0, t1);
     t0 = PLANE(ly, y); t1 = PLANE(hy, y);
@@ -151,13 +117,12 @@ __device__ __forceinline__ float slab(const Ray& r, float lx, float hx, float ly
     return tn <= tf ? tn : INF;
 }
 
-// Triangle k of the leaf-ordered array (3 float4: TRI_MT v0, e1, e2, or v0, v1, v2 when
-// WATERTIGHT). Updates h when closer. Returns the raw v0.w bits (id and last-in-leaf flag).
+// Triangle k of the leaf-ordered TriVerts array, the watertight test (Woop, Benthin and Wald
+// 2013). Updates h when closer. Returns the raw v0.w bits (id and last-in-leaf flag).
 __device__ __forceinline__ unsigned tri_test(const float4* __restrict__ tris, int k, const Ray& r, Hit& h) {
     float4 a = __ldg(tris + 3 * k);
     float4 b = __ldg(tris + 3 * k + 1);
     float4 c = __ldg(tris + 3 * k + 2);
-#if WATERTIGHT
     float3 A = make_float3(a.x - r.o.x, a.y - r.o.y, a.z - r.o.z);
     float3 B = make_float3(b.x - r.o.x, b.y - r.o.y, b.z - r.o.z);
     float3 C = make_float3(c.x - r.o.x, c.y - r.o.y, c.z - r.o.z);
@@ -184,54 +149,6 @@ __device__ __forceinline__ unsigned tri_test(const float4* __restrict__ tris, in
         float t = T * rcp;
         if (t > 0.0f && t < h.t) { h.t = t; h.u = V * rcp; h.v = W * rcp; h.k = k; }
     }
-#elif DEFER_DIV
-    // Edge tests on the undivided values, their sign flipped to det's; one division per hit.
-    float qx = r.d.y * c.z - r.d.z * c.y;
-    float qy = r.d.z * c.x - r.d.x * c.z;
-    float qz = r.d.x * c.y - r.d.y * c.x;
-    float det = b.x * qx + b.y * qy + b.z * qz;
-    unsigned sgn = __float_as_uint(det) & 0x80000000u;
-    float adet = fabsf(det);
-    float sx = r.o.x - a.x, sy = r.o.y - a.y, sz = r.o.z - a.z;
-    float U = sx * qx + sy * qy + sz * qz;
-    float us = __uint_as_float(__float_as_uint(U) ^ sgn);
-    if (det != 0.0f && us >= 0.0f && us <= adet) {
-        float rx = sy * b.z - sz * b.y;
-        float ry = sz * b.x - sx * b.z;
-        float rz = sx * b.y - sy * b.x;
-        float V = r.d.x * rx + r.d.y * ry + r.d.z * rz;
-        float vs = __uint_as_float(__float_as_uint(V) ^ sgn);
-        if (vs >= 0.0f && us + vs <= adet) {
-            float T = c.x * rx + c.y * ry + c.z * rz;
-            float ts = __uint_as_float(__float_as_uint(T) ^ sgn);
-            if (ts > 0.0f && ts < h.t * adet) {
-                float f = 1.0f / det;
-                float t = f * T;
-                if (t > 0.0f && t < h.t) { h.t = t; h.u = f * U; h.v = f * V; h.k = k; }
-            }
-        }
-    }
-#else
-    float qx = r.d.y * c.z - r.d.z * c.y;
-    float qy = r.d.z * c.x - r.d.x * c.z;
-    float qz = r.d.x * c.y - r.d.y * c.x;
-    float det = b.x * qx + b.y * qy + b.z * qz;
-    if (det != 0.0f) {
-        float f = 1.0f / det;
-        float sx = r.o.x - a.x, sy = r.o.y - a.y, sz = r.o.z - a.z;
-        float u = f * (sx * qx + sy * qy + sz * qz);
-        if (u >= 0.0f && u <= 1.0f) {
-            float rx = sy * b.z - sz * b.y;
-            float ry = sz * b.x - sx * b.z;
-            float rz = sx * b.y - sy * b.x;
-            float v = f * (r.d.x * rx + r.d.y * ry + r.d.z * rz);
-            if (v >= 0.0f && u + v <= 1.0f) {
-                float t = f * (c.x * rx + c.y * ry + c.z * rz);
-                if (t > 0.0f && t < h.t) { h.t = t; h.u = u; h.v = v; h.k = k; }
-            }
-        }
-    }
-#endif
     return __float_as_uint(a.w);
 }
 
@@ -243,129 +160,18 @@ __device__ __forceinline__ unsigned tri_test(const float4* __restrict__ tris, in
 #define COUNT_TRI() ((void)0)
 #endif
 
-// Closest (ANY = false) or first (ANY = true) hit within (0, tmax). h.k = -1 on a miss.
+// Closest (ANY = false) or first (ANY = true) hit within (0, tmax) in the 4-wide BVH: test the
+// four boxes, sort the hit children by entry distance, descend into the nearest and push the
+// others far to near; a leaf's triangles until its flagged last one. h.k = -1 on a miss.
 template <bool ANY>
-__device__ __forceinline__ Hit traverse(const void* __restrict__ nodes_, const float4* __restrict__ tris,
+__device__ __forceinline__ Hit traverse(const Node4* __restrict__ nodes, const float4* __restrict__ tris,
                                         const Ray& r, float tmax, int& nv, int& nt) {
     Hit h;
     h.t = tmax; h.u = 0.0f; h.v = 0.0f; h.k = -1;
-#if WIDE == 8
-#define TRAVERSAL_STACK (STACK_SIZE * 7 / 3 + 1)  // up to 7 pushes per 8-wide level, a third of the levels
-#elif WIDE
-#define TRAVERSAL_STACK (STACK_SIZE * 3 / 2)  // up to 3 pushes per 4-wide level, half the levels
-#else
-#define TRAVERSAL_STACK STACK_SIZE  // one push per binary level
-#endif
     int stack[TRAVERSAL_STACK];
-#if STACK_T
-    float stack_t[TRAVERSAL_STACK];
-#define PUSH(n, t) do { stack[sp] = (n); stack_t[sp] = (t); ++sp; } while (0)
-#define POP(dst) do { (dst) = SENTINEL; while (sp > 0) { --sp; if (stack_t[sp] < h.t) { (dst) = stack[sp]; break; } } } while (0)
-#else
-#define PUSH(n, t) do { stack[sp] = (n); ++sp; } while (0)
-#define POP(dst) do { (dst) = sp > 0 ? stack[--sp] : SENTINEL; } while (0)
-#endif
     int sp = 0;
-// The triangles of one flagged leaf from slot FIRST on; an any-hit query ends at its first hit.
-#define LEAF_TESTS(first)                                   \
-    for (int k = (first);; ++k) {                           \
-        COUNT_TRI();                                        \
-        float before = h.t;                                 \
-        unsigned w = tri_test(tris, k, r, h);               \
-        if (ANY && h.t < before) goto done;                 \
-        if (w & LAST_BIT) break;                            \
-    }
-#if NODE32
-    // The baseline: numba's loop over 32-byte nodes, one node per iteration.
-    const BVHNode* __restrict__ nodes = (const BVHNode*)nodes_;
-    COUNT_NODE();
-    {
-        const BVHNode& n0 = nodes[0];
-        if (slab(r, n0.bmin[0], n0.bmax[0], n0.bmin[1], n0.bmax[1], n0.bmin[2], n0.bmax[2], tmax) == INF) {
-            h.k = -1; h.t = INF;
-            return h;
-        }
-    }
-    int node = 0;
-    for (;;) {
-        const BVHNode& nd = nodes[node];
-        int cnt = nd.count;
-        if (cnt > 0) {
-            int first = nd.left_first;
-            for (int k = first; k < first + cnt; ++k) {
-                COUNT_TRI();
-                float before = h.t;
-                tri_test(tris, k, r, h);
-                if (ANY && h.t < before) goto done;
-            }
-            node = -1;
-        } else {
-            int l = nd.left_first;
-            const BVHNode& a = nodes[l];
-            const BVHNode& b = nodes[l + 1];
-            float tl = slab(r, a.bmin[0], a.bmax[0], a.bmin[1], a.bmax[1], a.bmin[2], a.bmax[2], h.t);
-            float tr = slab(r, b.bmin[0], b.bmax[0], b.bmin[1], b.bmax[1], b.bmin[2], b.bmax[2], h.t);
-            if (tl <= tr) {
-                if (tr != INF) PUSH(l + 1, tr);
-                node = tl != INF ? l : -1;
-            } else {
-                if (tl != INF) PUSH(l, tl);
-                node = l + 1;
-            }
-        }
-        if (node < 0) {
-            POP(node);
-            if (node == SENTINEL) break;
-        }
-        COUNT_NODE();
-    }
-#elif WIDE == 8
-    // 8-wide: test the eight boxes, sort the hit children by entry distance (a 19-comparator
-    // network), descend into the nearest and push the others far to near.
-    const Node8* __restrict__ nodes = (const Node8*)nodes_;
-    int node = 0;
-    while (node != SENTINEL) {
-        if (node >= 0) {
-            COUNT_NODE();
-            const Node8* p = nodes + node;
-            float t[8];
-            int c[8];
-#pragma unroll
-            for (int q = 0; q < 2; ++q) {
-                float4 lx = __ldg(&p->lox[q]), hx = __ldg(&p->hix[q]), ly = __ldg(&p->loy[q]), hy = __ldg(&p->hiy[q]);
-                float4 lz = __ldg(&p->loz[q]), hz = __ldg(&p->hiz[q]);
-                int4 ch = __ldg(&p->child[q]);
-                t[4 * q + 0] = slab(r, lx.x, hx.x, ly.x, hy.x, lz.x, hz.x, h.t);
-                t[4 * q + 1] = slab(r, lx.y, hx.y, ly.y, hy.y, lz.y, hz.y, h.t);
-                t[4 * q + 2] = slab(r, lx.z, hx.z, ly.z, hy.z, lz.z, hz.z, h.t);
-                t[4 * q + 3] = slab(r, lx.w, hx.w, ly.w, hy.w, lz.w, hz.w, h.t);
-                c[4 * q + 0] = ch.x; c[4 * q + 1] = ch.y; c[4 * q + 2] = ch.z; c[4 * q + 3] = ch.w;
-            }
-#define CSWAP(a, b) do { if (t[b] < t[a]) { float tt = t[a]; t[a] = t[b]; t[b] = tt; int cc = c[a]; c[a] = c[b]; c[b] = cc; } } while (0)
-            CSWAP(0, 2); CSWAP(1, 3); CSWAP(4, 6); CSWAP(5, 7);
-            CSWAP(0, 4); CSWAP(1, 5); CSWAP(2, 6); CSWAP(3, 7);
-            CSWAP(0, 1); CSWAP(2, 3); CSWAP(4, 5); CSWAP(6, 7);
-            CSWAP(2, 4); CSWAP(3, 5);
-            CSWAP(1, 4); CSWAP(3, 6);
-            CSWAP(1, 2); CSWAP(3, 4); CSWAP(5, 6);
-#undef CSWAP
-#pragma unroll
-            for (int j = 7; j > 0; --j)
-                if (t[j] != INF) PUSH(c[j], t[j]);
-            if (t[0] != INF) {
-                node = c[0];
-            } else {
-                POP(node);
-            }
-        } else {
-            LEAF_TESTS(~node);
-            POP(node);
-        }
-    }
-#elif WIDE
-    // 4-wide: test the four boxes, sort the hit children by entry distance, descend into the
-    // nearest and push the others far to near.
-    const Node4* __restrict__ nodes = (const Node4*)nodes_;
+#define PUSH(n) do { stack[sp] = (n); ++sp; } while (0)
+#define POP(dst) do { (dst) = sp > 0 ? stack[--sp] : SENTINEL; } while (0)
     int node = 0;
     while (node != SENTINEL) {
         if (node >= 0) {
@@ -386,80 +192,30 @@ __device__ __forceinline__ Hit traverse(const void* __restrict__ nodes_, const f
             CSWAP(t1, c1, t3, c3);
             CSWAP(t1, c1, t2, c2);
 #undef CSWAP
-            if (t3 != INF) PUSH(c3, t3);
-            if (t2 != INF) PUSH(c2, t2);
-            if (t1 != INF) PUSH(c1, t1);
+            if (t3 != INF) PUSH(c3);
+            if (t2 != INF) PUSH(c2);
+            if (t1 != INF) PUSH(c1);
             if (t0 != INF) {
                 node = c0;
             } else {
                 POP(node);
             }
         } else {
-            LEAF_TESTS(~node);
+            for (int k = ~node;; ++k) {  // an any-hit query ends at its first hit
+                COUNT_TRI();
+                float before = h.t;
+                unsigned w = tri_test(tris, k, r, h);
+                if (ANY && h.t < before) goto done;
+                if (w & LAST_BIT) break;
+            }
             POP(node);
         }
     }
-#else
-    const Node64* __restrict__ nodes = (const Node64*)nodes_;
-    int node = 0;  // inner node index, ~first for a leaf, SENTINEL when done
-// One inner node of the binary BVH (both loops below): visit the hit children, nearest first.
-#define BINARY_STEP() do { \
-        COUNT_NODE(); \
-        const Node64* p = nodes + node; \
-        float4 bx = __ldg(&p->x), by = __ldg(&p->y), bz = __ldg(&p->z); \
-        int4 ch = __ldg(&p->child); \
-        float tl = slab(r, bx.x, bx.y, by.x, by.y, bz.x, bz.y, h.t); \
-        float tr = slab(r, bx.z, bx.w, by.z, by.w, bz.z, bz.w, h.t); \
-        bool hl = tl != INF, hr = tr != INF; \
-        if (!hl && !hr) { \
-            POP(node); \
-        } else { \
-            bool left_first = hl && (!hr || tl <= tr); \
-            node = left_first ? ch.x : ch.y; \
-            if (hl && hr) PUSH(left_first ? ch.y : ch.x, left_first ? tr : tl); \
-        } \
-    } while (0)
-#if WHILE_WHILE
-    int leaf = 0;  // a postponed leaf (< 0), else 0
-    while (node != SENTINEL) {
-        // Inner loop: descend until every active lane holds a leaf (Aila & Laine 2009).
-        while ((unsigned)node < (unsigned)SENTINEL) {
-            BINARY_STEP();
-            if (node < 0 && leaf == 0) {
-                leaf = node;
-                POP(node);
-            }
-            if (!__any_sync(__activemask(), leaf == 0)) break;
-        }
-        // Leaf loop: test the postponed leaf, and the next ones while the node is a leaf.
-        while (leaf < 0) {
-            LEAF_TESTS(~leaf);
-            leaf = 0;
-            if (node < 0) {
-                leaf = node;
-                POP(node);
-            }
-        }
-    }
-#else
-    // if-if: one node per iteration, leaves tested as soon as they are reached.
-    while (node != SENTINEL) {
-        if (node >= 0) {
-            BINARY_STEP();
-        } else {
-            LEAF_TESTS(~node);
-            POP(node);
-        }
-    }
-#endif
-#endif
 done:
     if (h.k < 0) h.t = INF;
     return h;
 #undef PUSH
 #undef POP
-#undef LEAF_TESTS
-#undef BINARY_STEP
 }
 
 __device__ __forceinline__ int tri_id(const float4* __restrict__ tris, int k) {
@@ -467,7 +223,7 @@ __device__ __forceinline__ int tri_id(const float4* __restrict__ tris, int k) {
 }
 
 // Arbitrary rays (N x 3 origins and directions), closest or any hit.
-extern "C" __global__ void trace_rays(const void* __restrict__ nodes, const float4* __restrict__ tris,
+extern "C" __global__ void trace_rays(const Node4* __restrict__ nodes, const float4* __restrict__ tris,
                                       const float* __restrict__ o, const float* __restrict__ d,
                                       const float* __restrict__ tmax, int n, int any_hit, float* __restrict__ out_t,
                                       int* __restrict__ out_tri, float* __restrict__ out_u, float* __restrict__ out_v,
@@ -487,7 +243,7 @@ extern "C" __global__ void trace_rays(const void* __restrict__ nodes, const floa
 #endif
 }
 
-// ---- shading: harness/shading.py step by step, in round-to-nearest intrinsics (no FMA) ----
+// ---- shading: rtbench.core.shading step by step, in round-to-nearest intrinsics (no FMA) ----
 
 struct Shade {
     float3 p, n, l;
@@ -497,13 +253,9 @@ struct Shade {
 __device__ __forceinline__ Shade shade_hit(const float4* __restrict__ tris, const FrameParams& fp, const Ray& r,
                                            const Hit& h) {
     Shade s;
-#if WATERTIGHT
     float4 a = __ldg(tris + 3 * h.k), b4 = __ldg(tris + 3 * h.k + 1), c4 = __ldg(tris + 3 * h.k + 2);
     float4 e1 = make_float4(__fsub_rn(b4.x, a.x), __fsub_rn(b4.y, a.y), __fsub_rn(b4.z, a.z), 0.0f);
     float4 e2 = make_float4(__fsub_rn(c4.x, a.x), __fsub_rn(c4.y, a.y), __fsub_rn(c4.z, a.z), 0.0f);
-#else
-    float4 e1 = __ldg(tris + 3 * h.k + 1), e2 = __ldg(tris + 3 * h.k + 2);
-#endif
     float nx = __fsub_rn(__fmul_rn(e1.y, e2.z), __fmul_rn(e1.z, e2.y));
     float ny = __fsub_rn(__fmul_rn(e1.z, e2.x), __fmul_rn(e1.x, e2.z));
     float nz = __fsub_rn(__fmul_rn(e1.x, e2.y), __fmul_rn(e1.y, e2.x));
@@ -529,17 +281,13 @@ __device__ __forceinline__ Shade shade_hit(const float4* __restrict__ tris, cons
 }
 
 // The shadow ray of a shaded hit: the segment from the offset point s.p towards the light, length
-// s.dist. SHADOW_FROM_LIGHT=1 walks the same segment from its far end back (origin at ~the light,
-// direction -l): a warp's shadow rays then share their origin and their first steps down the tree,
-// and an occluder above the point is met first instead of the point's own neighbourhood.
+// s.dist, walked from its far end back (origin at ~the light, direction -l): a warp's shadow rays
+// then share their origin and their first steps down the tree, and an occluder above the point
+// is met first instead of the point's own neighbourhood.
 __device__ __forceinline__ Ray shadow_ray(const Shade& s) {
-#if SHADOW_FROM_LIGHT
     float3 q = make_float3(__fadd_rn(s.p.x, __fmul_rn(s.dist, s.l.x)), __fadd_rn(s.p.y, __fmul_rn(s.dist, s.l.y)),
                            __fadd_rn(s.p.z, __fmul_rn(s.dist, s.l.z)));
     return make(q, make_float3(-s.l.x, -s.l.y, -s.l.z));
-#else
-    return make(s.p, s.l);
-#endif
 }
 
 __device__ __forceinline__ unsigned char to_u8(float c) {
@@ -588,9 +336,8 @@ __device__ __forceinline__ FrameParams load_params(const float* __restrict__ par
     return *(const FrameParams*)params;
 }
 
-// One pixel of the megakernel: primary ray, shading, one shadow ray, the pixel.
-// Pixel (x, y): its primary ray, shading and shadow ray; returns N.L where lit, else 0.
-__device__ __forceinline__ float trace_pixel(const void* __restrict__ nodes, const float4* __restrict__ tris,
+// Pixel (x, y): its primary ray, shading and any-hit shadow ray; returns N.L where lit, else 0.
+__device__ __forceinline__ float trace_pixel(const Node4* __restrict__ nodes, const float4* __restrict__ tris,
                                              const FrameParams& fp, int x, int y, int width, int height, bool& hit,
                                              bool& shadow, int& nv, int& nt) {
     float3 o, d;
@@ -603,14 +350,14 @@ __device__ __forceinline__ float trace_pixel(const void* __restrict__ nodes, con
         Shade s = shade_hit(tris, fp, r, h);
         if (s.ndl > 0.0f) {
             shadow = true;
-            Hit sh = traverse<SHADOW_ANY != 0>(nodes, tris, shadow_ray(s), s.dist, nv, nt);
+            Hit sh = traverse<true>(nodes, tris, shadow_ray(s), s.dist, nv, nt);
             if (sh.k < 0) lit = s.ndl;
         }
     }
     return lit;
 }
 
-__device__ __forceinline__ void mega_pixel(const void* __restrict__ nodes, const float4* __restrict__ tris,
+__device__ __forceinline__ void mega_pixel(const Node4* __restrict__ nodes, const float4* __restrict__ tris,
                                            const FrameParams& fp, int x, int y, int y0, int width, int height,
                                            unsigned char* __restrict__ img, int2* heat, bool& hit, bool& shadow) {
     int nv = 0, nt = 0;
@@ -624,7 +371,7 @@ __device__ __forceinline__ void mega_pixel(const void* __restrict__ nodes, const
 
 // The megakernel: one thread per pixel of rows [y0, y0 + rows), 2D blocks (a warp covers
 // blockDim.x x 32 / blockDim.x pixels).
-extern "C" __global__ void render_mega(const void* __restrict__ nodes, const float4* __restrict__ tris,
+extern "C" __global__ void render_mega(const Node4* __restrict__ nodes, const float4* __restrict__ tris,
                                        const float* __restrict__ params, int width, int height, int y0, int rows,
                                        unsigned char* __restrict__ img, unsigned* counters, int2* heat) {
     FrameParams fp = load_params(params);
@@ -635,12 +382,12 @@ extern "C" __global__ void render_mega(const void* __restrict__ nodes, const flo
     count_warp(counters, hit, shadow);
 }
 
-// ---- coarse to fine (chapter 6's outlook; harness/refine.py does the same on the host) ----
+// ---- coarse to fine (chapter 6's outlook; rtbench.core.refine does the same on the host) ----
 // Grid point i of an axis of n pixels: min(i * step, n - 1), i < gw = (n - 1 + step - 1) / step + 1.
 
 // Pass 1: the grid pixels, their colours and classes (0 miss, 1 hit unlit or in shadow, 2 lit).
 // counters[0] += primary rays traced, counters[1] += shadow rays.
-extern "C" __global__ void refine_coarse(const void* __restrict__ nodes, const float4* __restrict__ tris,
+extern "C" __global__ void refine_coarse(const Node4* __restrict__ nodes, const float4* __restrict__ tris,
                                          const float* __restrict__ params, int width, int height, int step, int gw,
                                          int gh, unsigned char* __restrict__ grid_rgb,
                                          unsigned char* __restrict__ grid_cls, unsigned* counters) {
@@ -705,7 +452,7 @@ __device__ __forceinline__ bool refine_fill(int x, int y, int width, int height,
 // Pass 2, every pixel: refine_fill, and the pixels it leaves traced in place. Measured on the GPU
 // (results/gpu-refine): slower than the full frame, the pixels left holding the frame's longest
 // chains (results/cpu-refine); refine_mark + refine_trace are the compacted alternative.
-extern "C" __global__ void refine_fine(const void* __restrict__ nodes, const float4* __restrict__ tris,
+extern "C" __global__ void refine_fine(const Node4* __restrict__ nodes, const float4* __restrict__ tris,
                                        const float* __restrict__ params, int width, int height, int step, int gw,
                                        int gh, int tol, const unsigned char* __restrict__ grid_rgb,
                                        const unsigned char* __restrict__ grid_cls, unsigned char* __restrict__ img,
@@ -745,7 +492,7 @@ extern "C" __global__ void refine_mark(int width, int height, int step, int gw, 
 // Pass 3 of the compacted form: the queued pixels, dense, grid-stride (block-uniform trip count,
 // so the warp-wide counting stays whole). A warp now traces 32 pixels that need it instead of
 // the few of its own 8x4 tile.
-extern "C" __global__ void refine_trace(const void* __restrict__ nodes, const float4* __restrict__ tris,
+extern "C" __global__ void refine_trace(const Node4* __restrict__ nodes, const float4* __restrict__ tris,
                                         const float* __restrict__ params, int width, int height,
                                         const int* __restrict__ queue, unsigned char* __restrict__ img,
                                         unsigned* counters) {
@@ -765,32 +512,9 @@ extern "C" __global__ void refine_trace(const void* __restrict__ nodes, const fl
     }
 }
 
-// Persistent threads: a fixed grid of 1D blocks; each warp takes the next 8x4 tile of pixels
-// from a global counter (counters[2]) until the frame is done.
-extern "C" __global__ void render_persistent(const void* __restrict__ nodes, const float4* __restrict__ tris,
-                                             const float* __restrict__ params, int width, int height, int y0,
-                                             int rows, unsigned char* __restrict__ img, unsigned* counters,
-                                             int2* heat) {
-    FrameParams fp = load_params(params);
-    int lane = threadIdx.x & 31;
-    int tiles_x = (width + 7) / 8, tiles = tiles_x * ((rows + 3) / 4);
-    for (;;) {
-        unsigned tile = 0;
-        if (lane == 0) tile = atomicAdd(counters + 2, 1u);
-        tile = __shfl_sync(0xffffffffu, tile, 0);
-        if (tile >= (unsigned)tiles) break;
-        int x = (tile % tiles_x) * 8 + (lane & 7);
-        int y = y0 + (tile / tiles_x) * 4 + (lane >> 3);
-        bool hit = false, shadow = false;
-        if (x < width && y < y0 + rows) mega_pixel(nodes, tris, fp, x, y, y0, width, height, img, heat, hit, shadow);
-        __syncwarp();
-        count_warp(counters, hit, shadow);
-    }
-}
-
 // Primary rays alone (the rays of the frame, made on the GPU in the frame's 2D blocks):
 // closest t and original triangle id per pixel, for primary-ray throughput.
-extern "C" __global__ void primary_only(const void* __restrict__ nodes, const float4* __restrict__ tris,
+extern "C" __global__ void primary_only(const Node4* __restrict__ nodes, const float4* __restrict__ tris,
                                         const float* __restrict__ params, int width, int height, int y0, int rows,
                                         float* __restrict__ out_t, int* __restrict__ out_tri) {
     FrameParams fp = load_params(params);
@@ -807,108 +531,21 @@ extern "C" __global__ void primary_only(const void* __restrict__ nodes, const fl
     out_tri[pix] = h.k >= 0 ? tri_id(tris, h.k) : -1;
 }
 
-// Split kernels, step 1: primary rays; misses and unlit hits are written at once, lit hits
-// append a shadow ray (origin + tmax, direction + N.L, pixel) to a compacted queue.
-extern "C" __global__ void primary_spawn(const void* __restrict__ nodes, const float4* __restrict__ tris,
-                                         const float* __restrict__ params, int width, int height, int y0, int rows,
-                                         unsigned char* __restrict__ img, unsigned* counters, float4* __restrict__ q_o,
-                                         float4* __restrict__ q_d, int* __restrict__ q_pix) {
-    FrameParams fp = load_params(params);
-    int x = blockIdx.x * blockDim.x + threadIdx.x;
-    int y = y0 + blockIdx.y * blockDim.y + threadIdx.y;
-    bool valid = x < width && y < y0 + rows;
-    bool hit = false, shadow = false;
-    Shade s = {};
-    int pix = (y - y0) * width + x;
-    if (valid) {
-        float3 o, d;
-        make_ray(fp.cam, x, y, width, height, o, d);
-        Ray r = make(o, d);
-        int nv = 0, nt = 0;
-        Hit h = traverse<false>(nodes, tris, r, INF, nv, nt);
-        hit = h.k >= 0;
-        if (hit) {
-            s = shade_hit(tris, fp, r, h);
-            shadow = s.ndl > 0.0f;
-        }
-        if (!shadow) write_pixel(img, pix, fp, hit, 0.0f);
-    }
-    // Warp-aggregated append, one atomic per warp (warp_append's logic, written out: this form is
-    // the one timed and tested on the GPU; fold it into warp_append with the next device run).
-    unsigned act = __activemask();
-    unsigned m = __ballot_sync(act, shadow);
-    int lane = (threadIdx.x + threadIdx.y * blockDim.x) & 31;
-    int leader = __ffs(act) - 1;
-    unsigned base = 0;
-    if (lane == leader && m) base = atomicAdd(counters + 1, __popc(m));
-    base = __shfl_sync(act, base, leader);
-    if (shadow) {
-        unsigned slot = base + __popc(m & ((1u << lane) - 1u));
-        q_o[slot] = make_float4(s.p.x, s.p.y, s.p.z, s.dist);
-        q_d[slot] = make_float4(s.l.x, s.l.y, s.l.z, s.ndl);
-        q_pix[slot] = pix;
-    }
-    unsigned mh = __ballot_sync(act, hit);
-    if (lane == leader && mh) atomicAdd(counters, __popc(mh));
-}
-
-// Split kernels, step 2: the compacted shadow rays (their count is counters[1]), grid-stride.
-extern "C" __global__ void shadow_shade(const void* __restrict__ nodes, const float4* __restrict__ tris,
-                                        const float* __restrict__ params, const unsigned* counters,
-                                        const float4* __restrict__ q_o, const float4* __restrict__ q_d,
-                                        const int* __restrict__ q_pix, unsigned char* __restrict__ img) {
-    FrameParams fp = load_params(params);
-    unsigned n = counters[1];
-    for (unsigned i = blockIdx.x * blockDim.x + threadIdx.x; i < n; i += gridDim.x * blockDim.x) {
-        float4 a = q_o[i], b = q_d[i];
-        Ray r = make(make_float3(a.x, a.y, a.z), make_float3(b.x, b.y, b.z));
-        int nv = 0, nt = 0;
-        Hit sh = traverse<SHADOW_ANY != 0>(nodes, tris, r, a.w, nv, nt);
-        write_pixel(img, q_pix[i], fp, true, sh.k < 0 ? b.w : 0.0f);
-    }
-}
-
 // ---- layout conversion on the device ----
 
-// BVH_NODE -> NODE64, as rtbench.core.bvh.flatten.to_node64 (remap: node -> inner index, -1 leaf).
-extern "C" __global__ void to_node64(const BVHNode* __restrict__ nodes, const int* __restrict__ remap, int n,
-                                     Node64* __restrict__ out) {
-    int i = blockIdx.x * blockDim.x + threadIdx.x;
-    if (i >= n || nodes[i].count != 0) return;
-    int l = nodes[i].left_first, rr = l + 1;
-    const BVHNode &a = nodes[l], &b = nodes[rr];
-    Node64 o;
-    o.x = make_float4(a.bmin[0], a.bmax[0], b.bmin[0], b.bmax[0]);
-    o.y = make_float4(a.bmin[1], a.bmax[1], b.bmin[1], b.bmax[1]);
-    o.z = make_float4(a.bmin[2], a.bmax[2], b.bmin[2], b.bmax[2]);
-    o.child = make_int4(a.count > 0 ? ~a.left_first : remap[l], b.count > 0 ? ~b.left_first : remap[rr],
-                        a.count > 0 ? a.count : 0, b.count > 0 ? b.count : 0);
-    out[remap[i]] = o;
-}
-
-// Leaf-ordered triangles from the scene's (F, 3, 3) corners: TRI_MT (v0, e1, e2) or, for the
-// watertight test, (v0, v1, v2); v0.w = original id.
+// Leaf-ordered TriVerts from the scene's (F, 3, 3) corners: v0, v1, v2; v0.w = original id.
 extern "C" __global__ void make_tris(const float* __restrict__ tri3, const int* __restrict__ order, int n,
-                                     int watertight, float4* __restrict__ out) {
+                                     float4* __restrict__ out) {
     int k = blockIdx.x * blockDim.x + threadIdx.x;
     if (k >= n) return;
     int id = order[k];
     const float* t = tri3 + 9 * (long long)id;
-    float4 v0 = make_float4(t[0], t[1], t[2], __int_as_float(id));
-    float4 b, c;
-    if (watertight) {
-        b = make_float4(t[3], t[4], t[5], 0.0f);
-        c = make_float4(t[6], t[7], t[8], 0.0f);
-    } else {
-        b = make_float4(__fsub_rn(t[3], t[0]), __fsub_rn(t[4], t[1]), __fsub_rn(t[5], t[2]), 0.0f);
-        c = make_float4(__fsub_rn(t[6], t[0]), __fsub_rn(t[7], t[1]), __fsub_rn(t[8], t[2]), 0.0f);
-    }
-    out[3 * k] = v0;
-    out[3 * k + 1] = b;
-    out[3 * k + 2] = c;
+    out[3 * k] = make_float4(t[0], t[1], t[2], __int_as_float(id));
+    out[3 * k + 1] = make_float4(t[3], t[4], t[5], 0.0f);
+    out[3 * k + 2] = make_float4(t[6], t[7], t[8], 0.0f);
 }
 
-// Flag the last triangle of every leaf, so 64-byte traversal needs no counts.
+// Flag the last triangle of every leaf, so the traversal needs no counts.
 extern "C" __global__ void mark_leaf_ends(const BVHNode* __restrict__ nodes, int n, float4* __restrict__ tris) {
     int i = blockIdx.x * blockDim.x + threadIdx.x;
     if (i >= n || nodes[i].count <= 0) return;

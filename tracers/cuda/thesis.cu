@@ -18,9 +18,14 @@ struct ThesisNodeBounds {  // rtbench.core.bvh.layout.THESIS_BOUNDS, 48 bytes
     float4 bmax;
     float4 center;
 };
+static_assert(sizeof(ThesisNodeBounds) == 48, "rtbench.core.bvh.layout.THESIS_BOUNDS");
+static_assert(__builtin_offsetof(ThesisNodeBounds, bmin) == 0, "rtbench.core.bvh.layout.THESIS_BOUNDS");
+static_assert(__builtin_offsetof(ThesisNodeBounds, bmax) == 16, "rtbench.core.bvh.layout.THESIS_BOUNDS");
+static_assert(__builtin_offsetof(ThesisNodeBounds, center) == 32, "rtbench.core.bvh.layout.THESIS_BOUNDS");
 
 // int4 info (rtbench.core.bvh.layout.THESIS_INFO): x = is_leaf, y = left child | first index,
 // z = right child | triangle count.
+static_assert(sizeof(int4) == 16, "rtbench.core.bvh.layout.THESIS_INFO");
 
 #define RT_INF __int_as_float(0x7f800000)
 // The far slab distance is widened by this relative amount: the centre/half-size form rounds

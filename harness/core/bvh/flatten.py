@@ -6,7 +6,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from .layout import BVH_NODE, NODE64, THESIS_BOUNDS, THESIS_INFO, TRI_MT
+from .layout import BVH_NODE, NODE4, THESIS_BOUNDS, THESIS_INFO, TRI_MT
 from .tree import BuildTree
 
 
@@ -79,31 +79,38 @@ def to_thesis(nodes: np.ndarray):
     return b, info
 
 
-def to_node64(nodes: np.ndarray) -> np.ndarray:
-    """Aila-Laine 64-byte nodes: one per inner node, holding both children's boxes.
-    A child reference >= 0 is an inner node's index in this array; a leaf child is ~first
-    with its count in child[2 or 3]. A root that is itself a leaf becomes one node whose
-    left child is that leaf and whose right child is empty (count 0, an inverted box)."""
-    inner = np.flatnonzero(nodes["count"] == 0)
-    if len(inner) == 0:
-        out = np.zeros(1, NODE64)
-        lo, hi = nodes["bmin"][0], nodes["bmax"][0]
-        for k, ax in enumerate("xyz"):
-            out[ax][0] = (lo[k], hi[k], np.inf, -np.inf)
-        out["child"][0] = (~nodes["left_first"][0], -1, nodes["count"][0], 0)
-        return out
-    remap = np.full(len(nodes), -1, np.int64)
-    remap[inner] = np.arange(len(inner))
-    out = np.zeros(len(inner), NODE64)
-    lc = nodes["left_first"][inner]
-    rc = lc + 1
-    for k, ax in enumerate("xyz"):
-        out[ax][:, 0] = nodes["bmin"][lc, k]
-        out[ax][:, 1] = nodes["bmax"][lc, k]
-        out[ax][:, 2] = nodes["bmin"][rc, k]
-        out[ax][:, 3] = nodes["bmax"][rc, k]
-    for j, c in ((0, lc), (1, rc)):
-        leaf = nodes["count"][c] > 0
-        out["child"][:, j] = np.where(leaf, ~nodes["left_first"][c], remap[c])
-        out["child"][:, 2 + j] = np.where(leaf, nodes["count"][c], 0)
+def to_node4(nodes: np.ndarray) -> np.ndarray:
+    """BVH_NODE (binary, children adjacent) -> NODE4 (fast.cu's struct Node4): every inner node at
+    an even depth becomes a 4-wide node whose children are its descendants two levels down (a leaf
+    met earlier stays itself). An empty slot's box is lo = hi = +inf: every slab then misses it
+    (an inverted box would not: the slab test orders each axis's two distances). Leaf references
+    are ~first. A root that is itself a leaf becomes one node with that leaf in slot 0."""
+    inner = nodes["count"] == 0
+    lf = nodes["left_first"].astype(np.int64)
+    n = len(nodes)
+    depth = np.zeros(n, np.int64)
+    front = np.array([0]) if inner[0] else np.zeros(0, np.int64)
+    while len(front):  # parents come before children: level by level, vectorised
+        c = lf[front]
+        depth[c] = depth[c + 1] = depth[front] + 1
+        kids = np.concatenate([c, c + 1])
+        front = kids[inner[kids]]
+    wide = np.flatnonzero(inner & (depth % 2 == 0)) if inner[0] else np.array([0])
+    widx = np.full(n, -1, np.int64)
+    widx[wide] = np.arange(len(wide))
+    out = np.zeros(len(wide), NODE4)
+    if not inner[0]:  # the root is a leaf
+        slots = [np.array([0]), np.array([-1]), np.array([-1]), np.array([-1])]
+    else:  # both children, each opened into its two children where it is an inner node
+        slots = []
+        for k in (lf[wide], lf[wide] + 1):
+            open_ = inner[k]
+            slots += [np.where(open_, lf[k], k), np.where(open_, lf[k] + 1, -1)]
+    for j, k in enumerate(slots):
+        ok = k >= 0
+        kk = np.where(ok, k, 0)
+        for a, ax in enumerate("xyz"):
+            out["lo" + ax][:, j] = np.where(ok, nodes["bmin"][kk, a], np.inf)
+            out["hi" + ax][:, j] = np.where(ok, nodes["bmax"][kk, a], np.inf)
+        out["child"][:, j] = np.where(~ok, 0, np.where(inner[kk], widx[kk], ~lf[kk]))
     return out

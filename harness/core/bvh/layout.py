@@ -1,4 +1,6 @@
-"""BVH node layouts: each defined once here as a numpy dtype, mirrored exactly by a CUDA struct.
+"""BVH node and triangle layouts: each defined once here as a numpy dtype; a CUDA kernel's struct
+that mirrors one says so by ``static_assert``s of its size and field offsets next to it (message:
+this module's name of the dtype), and tests/test_bvh.py checks those numbers against the dtypes.
 
 Builders produce a :class:`rtbench.core.bvh.tree.BuildTree`; :func:`rtbench.core.bvh.flatten.flatten`
 turns it into the traversal array ``BVH_NODE``; the other layouts are derived from that array.
@@ -7,11 +9,11 @@ turns it into the traversal array ``BVH_NODE``; the other layouts are derived fr
 import numpy as np
 
 # Builders stop splitting at this depth, so a traversal stack of STACK_SIZE entries never
-# overflows (a ray pushes at most one node per level). CUDA: #define STACK_SIZE in bvh.cuh.
+# overflows (a ray pushes at most one node per level). CUDA: #define STACK_SIZE in common.cuh.
 MAX_DEPTH = 60
 STACK_SIZE = 64
 
-# BVHNode, 32 bytes (the tinybvh / "How to build a BVH" layout; CUDA: struct BVHNode in bvh.cuh)
+# BVHNode, 32 bytes (the tinybvh / "How to build a BVH" layout; CUDA: struct BVHNode in common.cuh)
 #   0  float32[3] bmin
 #  12  int32      left_first  inner: index of the left child, the right child is left_first + 1
 #                             leaf:  first index into the leaf-ordered triangle arrays
@@ -38,19 +40,30 @@ assert THESIS_BOUNDS.itemsize == 48
 THESIS_INFO = np.dtype([("is_leaf", "<i4"), ("a", "<i4"), ("b", "<i4"), ("pad", "<i4")])
 assert THESIS_INFO.itemsize == 16
 
-# WideNode2, 64 bytes (Aila & Laine 2009, "Understanding the efficiency of ray traversal on GPUs";
-# CUDA: struct Node64 in fast.cu): both children's boxes in the parent, read as four float4s.
-#   0  float32[4] lo_x_hi_x   left.lo.x, left.hi.x, right.lo.x, right.hi.x
-#  16  float32[4] lo_y_hi_y   left.lo.y, left.hi.y, right.lo.y, right.hi.y
-#  32  float32[4] lo_z_hi_z   left.lo.z, left.hi.z, right.lo.z, right.hi.z
-#  48  int32[4]   child       left, right (>= 0: node index; < 0: ~first triangle), left count,
-#                             right count (count > 0 marks a leaf child)
-NODE64 = np.dtype([("x", "<f4", (4,)), ("y", "<f4", (4,)), ("z", "<f4", (4,)), ("child", "<i4", (4,))])
-assert NODE64.itemsize == 64
+# 4-wide node, 112 bytes (CUDA: struct Node4 in fast.cu; rtbench.core.bvh.flatten.to_node4): the
+# four children's boxes as lo/hi vectors per axis, read as seven float4s.
+#   0  float32[4] lox   the four children's lo.x
+#  16  float32[4] hix   ... hi.x
+#  32  float32[4] loy
+#  48  float32[4] hiy
+#  64  float32[4] loz
+#  80  float32[4] hiz
+#  96  int32[4]   child >= 0: a 4-wide node's index; < 0: ~first triangle of a leaf; an empty slot
+#                       has lo = hi = +inf (every slab test misses it) and child 0
+NODE4 = np.dtype([("lox", "<f4", (4,)), ("hix", "<f4", (4,)), ("loy", "<f4", (4,)), ("hiy", "<f4", (4,)),
+                  ("loz", "<f4", (4,)), ("hiz", "<f4", (4,)), ("child", "<i4", (4,))])
+assert NODE4.itemsize == 112
 
-# Leaf-ordered triangle for Moeller-Trumbore, 48 bytes (CUDA: struct TriMT, three float4s):
+# Leaf-ordered triangle for Moeller-Trumbore, 48 bytes (numba's; no CUDA kernel reads it):
 #   0  float32[4] v0 (w: the original triangle id, bit-cast)
 #  16  float32[4] e1 = v1 - v0
 #  32  float32[4] e2 = v2 - v0
 TRI_MT = np.dtype([("v0", "<f4", (4,)), ("e1", "<f4", (4,)), ("e2", "<f4", (4,))])
 assert TRI_MT.itemsize == 48
+
+# Leaf-ordered triangle for the watertight test, 48 bytes (CUDA: struct TriVerts in fast.cu):
+#   0  float32[4] v0 (w: the original triangle id, bit-cast; bit 31 set on the last triangle of a leaf)
+#  16  float32[4] v1 (w unused)
+#  32  float32[4] v2 (w unused)
+TRI_VERTS = np.dtype([("v0", "<f4", (4,)), ("v1", "<f4", (4,)), ("v2", "<f4", (4,))])
+assert TRI_VERTS.itemsize == 48
