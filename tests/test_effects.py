@@ -282,3 +282,16 @@ def test_cli_render_and_compare_json(tmp_path):
     r = subprocess.run(cmd + ["render", "--scene", "sphere", "--effects", "ao,glow", "--out", str(bad)],
                        capture_output=True, text=True)
     assert r.returncode != 0 and r.stderr.count("\n") == 1 and "unknown effect 'glow'" in r.stderr and not bad.exists()
+
+
+@pytest.mark.parametrize("eff", ["reflection,refraction,soft-shadows,ao,diffuse,shadows"])
+def test_rows_reassemble_byte_for_byte(eff, embree):
+    # every ray keyed by its image pixel, every weight by its ray: bands make the full frame
+    s = need_model("cow+floor")
+    cam = frame(s, 80, 60)
+    prep = embree.prepare(s)
+    st = effects.settings(eff, spp=2, material="glass,mirror")
+    full = effects.render_host(embree, prep, cam, 80, 60, st).image
+    bands = np.concatenate([effects.render_host(embree, prep, cam, 80, 60, st, rows=(y, y + 15)).image
+                            for y in range(0, 60, 15)])
+    assert np.array_equal(full, bands)

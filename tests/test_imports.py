@@ -17,7 +17,6 @@ CLI = ("rtbench.cli", "rtbench.commands")
 # owners; any other circle fails at once, and test_no_import_circles_at_all lists these as XFAIL.
 KNOWN_CIRCLES = {
     ("rtbench.core.families", "rtbench.core.meshfiles", "rtbench.core.scenes"),  # issue 18: families and meshfiles build their Scenes through scenes, which imports them
-    ("rtbench.commands.core", "rtbench.commands.effects"),  # issue 17: CLI argument types in commands.core
     ("rtbench.cells", "rtbench.results"),  # issue 14: results.run_status reads cells' identities
 }
 

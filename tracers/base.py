@@ -66,15 +66,21 @@ class Backend:
     block_shape = False  # has a settable ``block = (bx, by)``: its frame kernel's thread block
     native_refine = False  # render_refined() is its own coarse to fine (else the host pipeline)
     split_gpus = False  # a frame can be split by rows across a host's GPUs (rtbench.multigpu)
-    split_rows = True  # render(rows=(y0, y1)) renders only those rows, byte for byte the full frame's
+    split_rows = False  # render(rows=(y0, y1)) renders only those rows, byte for byte the full frame's
     timed_occlusion = False  # occluded() sets last_occluded_ms: the GPU time of its launch
+    # Effects (rtbench.core.effects, issue 17): render_effects() runs their frame on its device
+    # (every bounce's rays made, traced and shaded there); else the host pipeline runs it through
+    # trace/occluded. effects_unsupported: effect -> why not, one line each ({}: it does them all).
+    effects_device = False
+    effects_unsupported: dict = {}
     # What its BVH layout reads from memory per node visited (rtbench profile's summary); "" none
     memory_note = ""
 
     last_occluded_ms: float | None = None
     last_launches: list | None = None  # GPU ms per launch of the last timed work, where it sees them
     CONTRACT = ("kind", "own_bvh", "requires", "error_modules", "counts", "counts_switch", "block_shape",
-                "native_refine", "split_gpus", "split_rows", "timed_occlusion")
+                "native_refine", "split_gpus", "split_rows", "timed_occlusion", "effects_device",
+                "effects_unsupported")
 
     @classmethod
     def unavailable(cls) -> str | None:
@@ -116,6 +122,12 @@ class Backend:
         """Coarse to fine natively (only where ``native_refine``): the dict of
         rtbench.core.refine.render_refined."""
         raise NotImplementedError(f"backend '{self.name}' has no native coarse to fine")
+
+    def render_effects(self, prep: Prepared, camera, width: int, height: int, settings, record: bool = False,
+                       rows=None, timed_: bool = False) -> dict:
+        """The effects frame on its device (only where ``effects_device``): {'result':
+        rtbench.core.effects.Result, 'frame_ms'}."""
+        raise NotImplementedError(f"backend '{self.name}' renders effects through the host pipeline")
 
     def set_options(self, **opts) -> dict:
         """Set the declared switches among ``opts``: ``count`` where ``counts_switch``, ``block``

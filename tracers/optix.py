@@ -77,8 +77,10 @@ class _Data:
 class OptixBackend(Backend):
     name = "optix"
     kind = "gpu"
+    effects_device = True  # render_effects(): every bounce on the GPU (tracers/cuda/effects.py)
     own_bvh = True  # OptiX builds its own acceleration structure
     requires = ("mitsuba", "drjit")
+    split_rows = True
     error_modules = ("drjit", "mitsuba")
     counts = False  # OptiX exposes no node/triangle counters
     timed_occlusion = True
@@ -164,6 +166,68 @@ class OptixBackend(Backend):
         occ = prep.data.scene.ray_test(ray)
         self.last_occluded_ms = self._eval_timed(occ)
         return occ.numpy().astype(bool)
+
+    # -- effects (issue 17): every bounce's rays on the device, cupy arrays in and out
+
+    interop = "dlpack"  # how trace_device's arrays crossed: "dlpack" (device memory) or "host" (copied)
+
+    def _from_cupy(self, a):
+        import cupy
+
+        a = cupy.ascontiguousarray(a)
+        try:
+            return mi.Float(a)  # Dr.Jit takes DLPack producers
+        except Exception:  # noqa: BLE001  an older Dr.Jit: through the host, and say so
+            self.interop = "host"
+            return mi.Float(cupy.asnumpy(a))
+
+    def _to_cupy(self, x, dtype):
+        import cupy
+
+        try:
+            return cupy.from_dlpack(x).astype(dtype, copy=True)
+        except Exception:  # noqa: BLE001
+            self.interop = "host"
+            return cupy.asarray(np.asarray(x.numpy(), dtype))
+
+    def trace_device(self, prep, o, d, tmax, any_hit: bool, timed_: bool = True):
+        """Rays in cupy arrays: (t, tri, ms) as cupy arrays, through ray_intersect_preliminary /
+        ray_test on Dr.Jit arrays over the same device memory (DLPack)."""
+        import cupy
+
+        cupy.cuda.get_current_stream().synchronize()  # cupy's writes land before Dr.Jit reads them
+        oo = [self._from_cupy(o[:, c]) for c in range(3)]
+        dd = [self._from_cupy(d[:, c]) for c in range(3)]
+        ray = mi.Ray3f(mi.Point3f(*oo), mi.Vector3f(*dd))
+        ray.maxt = self._from_cupy(tmax)
+        if any_hit:
+            occ = prep.data.scene.ray_test(ray)
+            ms = self._eval_timed(occ) if timed_ else (dr.eval(occ) or 0.0)
+            dr.sync_thread()
+            hit = self._to_cupy(dr.select(occ, mi.Int32(0), mi.Int32(-1)), np.int32)
+            return None, hit, ms
+        pi = prep.data.scene.ray_intersect_preliminary(ray, coherent=False)
+        hit = pi.is_valid()
+        tri = dr.select(hit, mi.Int32(pi.prim_index), -1)
+        t = dr.select(hit, pi.t, dr.inf)
+        ms = self._eval_timed(t, tri) if timed_ else (dr.eval(t, tri) or 0.0)
+        dr.sync_thread()
+        return self._to_cupy(t, np.float32), self._to_cupy(tri, np.int32), ms
+
+    def render_effects(self, prep, camera, width, height, settings, record=False, rows=None, timed_: bool = False):
+        """rtbench.core.effects' frame on the device (tracers/cuda/effects.py), where cupy is
+        here; else the host pipeline (effects.render_host)."""
+        from rtbench.core import effects
+
+        from .cuda import unavailable as no_cupy
+
+        if not self.variant.startswith("cuda") or no_cupy() is not None:
+            t0 = time.perf_counter()
+            res = effects.render_host(self, prep, camera, width, height, settings, record, rows)
+            return {"result": res, "frame_ms": (time.perf_counter() - t0) * 1e3}
+        from .cuda.effects import render_on_device
+
+        return render_on_device(self, prep, camera, width, height, settings, record, rows, timed_)
 
     def _frame(self, data, camera, d, eps, albedo):
         """harness/shading.py in Dr.Jit; returns one UInt32 per pixel: R | G<<8 | B<<16 | flags<<24."""

@@ -147,8 +147,10 @@ class _Data:
 class WarpBackend(Backend):
     name = "warp"
     kind = "gpu"
+    effects_device = True  # render_effects(): every bounce on the GPU (tracers/cuda/effects.py)
     own_bvh = True  # wp.Mesh builds its own BVH
     requires = ("warp-lang",)
+    split_rows = True
     error_modules = ("warp",)
     counts = False  # mesh_query_ray has no node/triangle counters
     timed_occlusion = True
@@ -249,6 +251,52 @@ class WarpBackend(Backend):
         self.last_occluded_ms = self._timed(
             lambda: wp.launch(occluded_k, dim=n, inputs=[prep.data.mesh.id, o, d, tm, out], device=self.device))
         return out.numpy() != 0
+
+    # -- effects (issue 17): every bounce's rays on the device, cupy arrays in and out
+
+    def trace_device(self, prep, o, d, tmax, any_hit: bool, timed_: bool = True):
+        """Rays in cupy arrays ((N, 3) origins and directions, (N,) tmax): (t, tri, ms), cupy
+        arrays, traced by trace_k / occluded_k on views of the same device memory."""
+        import cupy
+
+        from .cuda.effects import cupy_copy
+
+        trace_k, occluded_k = _kernels()[:2]
+        n = len(o)
+        cupy.cuda.get_current_stream().synchronize()  # cupy's writes land before Warp's stream reads
+        view = lambda a, dt: wp.array(ptr=a.data.ptr, dtype=dt, shape=(n,), device=self.device)  # noqa: E731
+        wo, wd, wt = view(o, wp.vec3), view(d, wp.vec3), view(tmax, float)
+        mesh = prep.data.mesh.id
+        if any_hit:
+            out = wp.empty(n, dtype=wp.int32, device=self.device)
+            fn = lambda: wp.launch(occluded_k, dim=n, inputs=[mesh, wo, wd, wt, out], device=self.device)  # noqa: E731
+        else:
+            t = wp.empty(n, dtype=float, device=self.device)
+            k = wp.empty(n, dtype=wp.int32, device=self.device)
+            u = wp.zeros(n, dtype=float, device=self.device)
+            v = wp.zeros(n, dtype=float, device=self.device)
+            fn = lambda: wp.launch(trace_k, dim=n, inputs=[mesh, wo, wd, wt, t, k, u, v], device=self.device)  # noqa: E731
+        ms = self._timed(fn) if timed_ else (fn() or 0.0)
+        wp.synchronize_device(self.device)
+        if any_hit:
+            return None, cupy.where(cupy_copy(out.ptr, n, np.int32, out) != 0, 0, -1).astype(cupy.int32), ms
+        tri = cupy_copy(k.ptr, n, np.int32, k)
+        return cupy.where(tri >= 0, cupy_copy(t.ptr, n, np.float32, t), cupy.float32(np.inf)), tri, ms
+
+    def render_effects(self, prep, camera, width, height, settings, record=False, rows=None, timed_: bool = False):
+        """rtbench.core.effects' frame on the device (tracers/cuda/effects.py), where cupy is
+        here; else the host pipeline (effects.render_host)."""
+        from rtbench.core import effects
+
+        from .cuda import unavailable as no_cupy
+
+        if not self.gpu or no_cupy() is not None:
+            t0 = time.perf_counter()
+            res = effects.render_host(self, prep, camera, width, height, settings, record, rows)
+            return {"result": res, "frame_ms": (time.perf_counter() - t0) * 1e3}
+        from .cuda.effects import render_on_device
+
+        return render_on_device(self, prep, camera, width, height, settings, record, rows, timed_)
 
     def render(self, prep, camera, width, height, rows=None):
         width, height = check_resolution(width, height)

@@ -2,34 +2,37 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import statistics
 
 
-def _depth(s):
-    from .core import BadValue
+def _whole(minimum: int):
+    """An argparse type: a whole number >= minimum (a bad one is argparse's one-line usage error)."""
 
-    try:
-        v = int(s)
-    except (TypeError, ValueError):
-        raise BadValue(f"expected a whole number, got '{s}'") from None
-    if v < 0:
-        raise BadValue(f"expected 0 or more, got {v}")
-    return v
+    def parse(s):
+        try:
+            v = int(s)
+        except (TypeError, ValueError):
+            raise argparse.ArgumentTypeError(f"expected a whole number, got '{s}'") from None
+        if v < minimum:
+            raise argparse.ArgumentTypeError(f"expected {minimum} or more, got {v}")
+        return v
+
+    return parse
 
 
 def add_effects_args(p):
     from ..core.effects import EFFECTS, MATERIALS
-    from .core import positive_int
 
     g = p.add_argument_group("effects (chapter 2's, past hard shadows)")
     g.add_argument("--effects", default=None, metavar="LIST",
                    help=f"comma-separated: {','.join(EFFECTS)} (default shadows: today's frame)")
-    g.add_argument("--spp", type=positive_int, default=None, help="samples a pixel: soft shadows, AO, diffuse (default 4)")
-    g.add_argument("--depth", type=_depth, default=None, help="reflection/refraction bounces (default 4)")
+    g.add_argument("--spp", type=_whole(1), default=None, help="samples a pixel: soft shadows, AO, diffuse (default 4)")
+    g.add_argument("--depth", type=_whole(0), default=None, help="reflection/refraction bounces (default 4)")
     g.add_argument("--material", default=None, metavar="MODEL[,FLOOR]",
                    help=f"of {'|'.join(MATERIALS)} (default: what the effects need to show)")
-    g.add_argument("--seed", type=_depth, default=None, help="random-number seed (default 0)")
+    g.add_argument("--seed", type=_whole(0), default=None, help="random-number seed (default 0)")
 
 
 def settings_from(args):

@@ -27,6 +27,8 @@ same queries and each ray type can be checked against Embree on its own:
                              soft-shadows is on); else 0
   sky(d): what secondary rays see past the scene (the primary rays keep the thesis's dark
   BACKGROUND): HORIZON + (ZENITH - HORIZON) * d.y above the horizon, GROUND below.
+  Mirror and glass bounce about the interpolated vertex normal (smooth_normals; their rays
+  leave from the facet, p +- eps * its normal); diffuse shading keeps the facet's normal.
   Children lighter than MIN_WEIGHT (every channel) are not traced (adaptive depth, Hall and
   Greenberg): they could not move a pixel by a level.
 
@@ -252,6 +254,51 @@ def hit_frame(tris, o, d, t, tri, xp=np):
     return p, n
 
 
+def corner_normals(scene) -> np.ndarray:
+    """(F, 3, 3) float32: each triangle's vertex normals, the area-weighted mean of the face
+    normals at each shared vertex (a mesh without shared vertices keeps its face normals)."""
+    if "corner_normals" not in scene._cache:
+        v = scene.vertices.astype(np.float64)
+        f = scene.faces
+        fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])  # length = 2 x area
+        vn = np.zeros_like(v)
+        for k in range(3):
+            np.add.at(vn, f[:, k], fn)
+        ln = np.linalg.norm(vn, axis=1)
+        vn = vn / np.where(ln > 0, ln, 1)[:, None]
+        scene._cache["corner_normals"] = np.ascontiguousarray(vn[f], np.float32)
+    return scene._cache["corner_normals"]
+
+
+def smooth_normals(tris, cn, o, d, tri, ng, xp=np):
+    """The interpolated vertex normal at the hit of rays (o, d) on triangles tri (barycentrics
+    from Moeller-Trumbore, computed here from the ray and the triangle: the same on every
+    backend), turned to the side of the geometric normal ng (facing the ray). Specular
+    bounces use it, so that a facet edge does not split the light (two tracers that hit the
+    two triangles of an edge then send their rays on almost the same way)."""
+    tv = tris[tri]
+    v0 = tv[:, 0]
+    e1, e2 = tv[:, 1] - v0, tv[:, 2] - v0
+
+    def cross(a, b):
+        return xp.stack([a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1], a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
+                         a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]], axis=1)
+
+    q = cross(d, e2)
+    det = dot3(e1, q)
+    det = xp.where(det == 0, F32(1e-30), det).astype(F32)
+    sv = o - v0
+    u = xp.clip(dot3(sv, q) / det, F32(0), F32(1))
+    v = xp.clip(dot3(d, cross(sv, e1)) / det, F32(0), F32(1))
+    v = xp.minimum(v, F32(1) - u)
+    c = cn[tri]
+    ns = ((F32(1) - u - v)[:, None] * c[:, 0] + u[:, None] * c[:, 1]) + v[:, None] * c[:, 2]
+    ln = xp.sqrt(dot3(ns, ns))
+    ok = ln > F32(1e-12)
+    ns = xp.where(ok[:, None], ns / xp.where(ok, ln, F32(1))[:, None], ng)
+    return xp.where((dot3(ns, ng) < 0)[:, None], -ns, ns).astype(F32)
+
+
 def camera_rays(cam, width, height, rows=None, xp=np):
     """The camera's rays (rtbench.core.camera.Camera.rays_numpy's arithmetic over xp), rows y0..y1."""
     y0, y1 = rows or (0, height)
@@ -333,8 +380,12 @@ def render(ops, scene, cam, width, height, s: Settings, record: bool = False, ro
     xp = ops.xp
     y0, y1 = rows or (0, height)
     mat_h, alb_h = materials(scene, s)
-    tris = xp.asarray(scene.triangles)
-    mat, alb = xp.asarray(mat_h), xp.asarray(alb_h)
+    cn_h = corner_normals(scene) if s.material != "diffuse" or s.floor_material != "diffuse" else None
+    if hasattr(ops, "scene_arrays"):  # a device pipeline keeps them across frames
+        tris, mat, alb, cn = ops.scene_arrays(scene, mat_h, alb_h, cn_h)
+    else:
+        tris, mat, alb = xp.asarray(scene.triangles), xp.asarray(mat_h), xp.asarray(alb_h)
+        cn = None if cn_h is None else xp.asarray(cn_h)
     eps = F32(scene.ray_epsilon)
     diag = diagonal(scene)
     ao_r = F32(s.ao_radius if s.ao_radius is not None else AO_RADIUS * diag)
@@ -385,7 +436,7 @@ def render(ops, scene, cam, width, height, s: Settings, record: bool = False, ro
         m = s.spp
         pt = xp.repeat(xp.arange(n_pts, dtype=xp.int32), m)
         smp = xp.tile(xp.arange(m, dtype=xp.uint32), n_pts)
-        u1, u2 = ops.rand(pix[pt], smp, bounce, s.seed, dim)
+        u1, u2 = ops.rand(pix[pt] + first_pixel, smp, bounce, s.seed, dim)  # keyed by the image's pixel
         return pt, u1, u2
 
     def shade_diffuse(bounce, p, n, a, w, pix):
@@ -449,6 +500,7 @@ def render(ops, scene, cam, width, height, s: Settings, record: bool = False, ro
 
     o, d = camera_rays(cam, width, height, (y0, y1), xp)
     n_pix = len(o)
+    first_pixel = y0 * width
     rgb = xp.zeros((n_pix, 3), F32)
     pix = xp.arange(n_pix, dtype=xp.int32)
     w = xp.ones((n_pix, 3), F32)
@@ -478,14 +530,24 @@ def render(ops, scene, cam, width, height, s: Settings, record: bool = False, ro
         mirror = (m == MAT_ID["mirror"]) & ("reflection" in eff) & can
         glass = (m == MAT_ID["glass"]) & ("refraction" in eff) & can
         dif = xp.flatnonzero(~(mirror | glass))
-        shade_diffuse(b, p[dif], n[dif], alb[trh[dif]], w[dif], pix[hit[dif]])
+        shade_diffuse(b, p[dif], n[dif], alb[trh[dif]], w[hit[dif]], pix[hit[dif]])
         # the next level: reflection rays of mirrors and glass, then refraction rays of glass
         mi, gi = xp.flatnonzero(mirror), xp.flatnonzero(glass)
         dh = d[hit]
         ri = xp.concatenate([mi, gi])
+        spec = xp.flatnonzero(mirror | glass)
+        ns = n.copy()
+        if len(spec):
+            ns[spec] = smooth_normals(tris, cn, o[hit[spec]], dh[spec], trh[spec], n[spec], xp)
         refl_o = p[ri] + eps * n[ri]
-        refl_d = reflect(dh[ri], n[ri], xp)
-        rdir, fr, tir = refract(dh[gi], n[gi], inside[hit[gi]], xp)
+        refl_d = reflect(dh[ri], ns[ri], xp)
+        under = dot3(refl_d, n[ri]) <= 0  # the smooth normal sent it into the surface: the facet's mirror
+        refl_d = xp.where(under[:, None], reflect(dh[ri], n[ri], xp), refl_d)
+        rdir, fr, tir = refract(dh[gi], ns[gi], inside[hit[gi]], xp)
+        rdir_g, fr_g, tir_g = refract(dh[gi], n[gi], inside[hit[gi]], xp)
+        out = (dot3(rdir, n[gi]) >= 0) & ~tir  # a transmitted ray must leave through the far side
+        rdir = xp.where(out[:, None], rdir_g, rdir)
+        fr, tir = xp.where(out, fr_g, fr).astype(F32), xp.where(out, tir_g, tir)
         refl_w = xp.concatenate([w[hit[mi]] * alb[trh[mi]], w[hit[gi]] * fr[:, None]])
         ti = xp.flatnonzero(~tir)
         gt = gi[ti]
@@ -520,16 +582,15 @@ def unsupported(backend, s: Settings) -> str | None:
 
 
 def render_frame(backend, prep, cam, width, height, s: Settings, record: bool = False, rows=None) -> dict:
-    """One effects frame on ``backend``: its own device pipeline where it has one
+    """One effects frame on ``backend``: on its device where it declares ``effects_device``
     (``render_effects``), else the host pipeline. {'image', 'rays' (by type), 'trace_ms' (by
     type), 'frame_ms' (GPU time where the backend times on the GPU, else wall), 'records'}."""
     why = unsupported(backend, s)
     if why:
         raise RtbenchError(why)
     t0 = time.perf_counter()
-    native = getattr(backend, "render_effects", None)
-    if native is not None:
-        out = native(prep, cam, width, height, s, record=record, rows=rows)
+    if getattr(type(backend), "effects_device", False):
+        out = backend.render_effects(prep, cam, width, height, s, record=record, rows=rows)
         res, frame_ms = out["result"], out["frame_ms"]
     else:
         res = render_host(backend, prep, cam, width, height, s, record, rows)

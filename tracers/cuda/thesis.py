@@ -67,12 +67,14 @@ def frame_scalars(scene) -> tuple:
 class ThesisBackend(Backend):
     name = "cuda-thesis"
     kind = "gpu"
+    effects_device = True  # render_effects(): every bounce on the GPU (tracers/cuda/effects.py)
     requires = ("cupy-cuda12x|cupy-cuda13x|cupy",)
     error_modules = ("cupy", "cupy_backends")
     counts = True
     counts_switch = True
     block_shape = True
     split_gpus = True
+    split_rows = True
     timed_occlusion = True
     # From the structs in rtbench.core.bvh.layout and thesis.cu's loads (no measurement).
     memory_note = ("the thesis's layout reads an int4 node info (16 B, 12 used) per node visited, two "
@@ -109,6 +111,9 @@ class ThesisBackend(Backend):
         if bvh is None:
             bvh = bvhmod.build(scene, builder)
         host = host_arrays(scene, bvh)
+        from .memory import check_fits  # issue 18: refuse before anything is uploaded
+
+        check_fits(f"{scene.name} ({scene.n_triangles:,} triangles)", sum(int(v.nbytes) for v in host.values()))
         for c in (False, True):  # compile both builds now, not inside a timed frame
             for k in KERNELS:
                 self._kernel(k, c)
@@ -212,6 +217,17 @@ class ThesisBackend(Backend):
             return np.empty(0, bool)
         (_, tri, _, _), self.last_occluded_ms = self._launch_trace(prep, o, d, tm, True, False)
         return tri.get() >= 0
+
+    def trace_device(self, prep, o, d, tmax, any_hit: bool, timed_: bool = True):
+        """Rays already on the device (cupy arrays): (t, tri, GPU ms), left on the device (issue 17)."""
+        (t, tri, _, _), ms = self._launch_trace(prep, o, d, tmax, any_hit, False)
+        return t, tri, ms if timed_ else 0.0
+
+    def render_effects(self, prep, camera, width, height, settings, record=False, rows=None, timed_: bool = False):
+        """rtbench.core.effects' frame with every bounce on the device (tracers/cuda/effects.py)."""
+        from .effects import render_on_device
+
+        return render_on_device(self, prep, camera, width, height, settings, record, rows, timed_)
 
     def rays_gpu(self, camera, width, height, rows=None):
         """The primary rays exactly as the frame kernel makes them, as host (N,3) arrays (tests)."""

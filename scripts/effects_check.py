@@ -1,0 +1,80 @@
+"""rtbench compare with effects for backends x scenes x effects, one JSON report (issue 17).
+
+    python scripts/effects_check.py --backends numba --out effects-check.json
+    python scripts/effects_check.py --backends cuda,cuda-thesis,warp,optix --out effects-check-gpu.json
+
+Each effect alone (with hard shadows where it lights), then all of them together, on cow+floor and
+stanford-bunny+floor at 640x480 (spp 4, depth 4; the glass cow on a mirror floor as its own case):
+per ray type the agreement with Embree and both rays/s, the image's PSNR; exit 0 when all pass.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+CASES = {  # name -> (effects, material or None)
+    "shadows": ("shadows", None),
+    "soft-shadows": ("soft-shadows", None),
+    "reflection": ("reflection,shadows", None),
+    "refraction": ("refraction,shadows", None),
+    "ao": ("ao", None),
+    "diffuse": ("diffuse,shadows", None),
+    "glass-on-mirror": ("reflection,refraction,shadows", "glass,mirror"),
+    "all": ("reflection,refraction,soft-shadows,ao,diffuse", None),
+}
+
+
+def main(argv=None) -> int:
+    from rtbench import tracers
+    from rtbench.core import effects
+    from rtbench.core.bvh import build
+    from rtbench.core.compare import compare_effects, format_effects_report
+    from rtbench.core.errors import RtbenchError
+    from rtbench.core.scenes import load_scene
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--backends", default="numba")
+    ap.add_argument("--scenes", default="cow+floor,stanford-bunny+floor")
+    ap.add_argument("--cases", default=",".join(CASES))
+    ap.add_argument("--width", type=int, default=640)
+    ap.add_argument("--height", type=int, default=480)
+    ap.add_argument("--spp", type=int, default=4)
+    ap.add_argument("--depth", type=int, default=4)
+    ap.add_argument("--out", default="effects-check.json")
+    a = ap.parse_args(argv)
+    ref = tracers.get(tracers.REFERENCE)
+    rows, ok = [], True
+    for spec in a.scenes.split(","):
+        scene = load_scene(spec)
+        for bname in a.backends.split(","):
+            why = tracers.availability(bname)
+            if why:
+                rows.append({"backend": bname, "scene": spec, "skipped": why})
+                print(f"{bname}: skipped ({why})")
+                continue
+            b = tracers.get(bname)
+            bvh = None if b.own_bvh else build(scene)
+            for case in a.cases.split(","):
+                eff, mat = CASES[case]
+                s = effects.settings(eff, spp=a.spp, depth=a.depth, material=mat)
+                t0 = time.perf_counter()
+                try:
+                    res = compare_effects(b, ref, scene, a.width, a.height, s, bvh=bvh)
+                except RtbenchError as e:  # a backend that cannot do an effect says why
+                    res = {"backend": bname, "scene": spec, "error": str(e), "passed": False}
+                res.update(case=case, seconds=time.perf_counter() - t0)
+                ok &= bool(res["passed"]) or "cannot do" in res.get("error", "")
+                rows.append(res)
+                print(format_effects_report(res) if "error" not in res else f"{bname} {spec} {case}: {res['error']}",
+                      flush=True)
+    Path(a.out).write_text(json.dumps({"command": " ".join(sys.argv), "rows": rows}, indent=2))
+    print("all passed" if ok else "FAILED", "->", a.out)
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
