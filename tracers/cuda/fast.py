@@ -259,6 +259,9 @@ class FastBackend(Backend):
         builder = self.builder or builder
         if builder not in BUILDERS:
             raise RtbenchError(f"unknown BVH builder '{builder}'; valid: {', '.join(BUILDERS)}")
+        from .memory import check_fits, fast_bytes  # issue 18: refuse before anything is allocated
+
+        check_fits(f"{scene.name} ({scene.n_triangles:,} triangles)", fast_bytes(scene.n_triangles, builder, bvh))
         for c in (False, True):  # compile now, not inside a timed frame
             self._fn("trace_rays", c)
         _gate(0)  # compile util.cu now, not inside a timed frame
