@@ -16,3 +16,13 @@ if "NUMBA_CACHE_DIR" not in _os.environ:
 
     if "numba.core.config" in _sys.modules:  # numba imported before us read its config already
         _sys.modules["numba.core.config"].CACHE_DIR = _os.environ["NUMBA_CACHE_DIR"]
+
+
+def __getattr__(name):
+    # rtbench.load_run(path): a run folder as pandas frames (rtbench.api; imported on first use,
+    # so that `import rtbench` stays light)
+    if name in ("load_run", "RunData"):
+        from . import api
+
+        return getattr(api, name)
+    raise AttributeError(f"module 'rtbench' has no attribute {name!r}")

@@ -209,13 +209,17 @@ class CellRunner:
             if self.ctx is None or self.ctx.backend is not b:
                 self.ctx = Context(cell, self.scene, bvh, b, Path(out), _ref=self.refs, _memo=self.memo)
             self.ctx.cell, self.ctx.out, self.ctx.bvh = cell, Path(out), bvh
+            from . import machine
+
+            state = {"start": machine.snapshot()}  # clocks, power, throttling: apart from the samples
             tables = kinds.get(cell.kind).measure(self.ctx)
+            state["end"] = machine.snapshot()
         except Exception as e:  # noqa: BLE001  a backend's crash fails its cell, not the run
             if self.ctx is not None:
                 self.ctx._prep.clear()
             return {"error": why(e)}
         return {"cell": dict(cell.__dict__), "seconds": time.perf_counter() - t0, "tables": tables,
-                "git": code_commit()}
+                "git": code_commit(), "state": state}
 
     def close(self):
         self.ctx = None

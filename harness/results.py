@@ -165,6 +165,8 @@ def gpu_info() -> dict | None:
 
 
 def machine_metadata() -> dict:
+    from . import machine
+
     gpu = gpu_info()
     return {
         "hostname": platform.node(),
@@ -172,6 +174,7 @@ def machine_metadata() -> dict:
         "cpu": _cpu_model(),
         "cores": os.cpu_count(),
         "gpu": gpu,
+        "host": machine.static(),  # CPU model, ISA flags, cores, RAM (rtbench.machine)
         "label": (f"GPU: {gpu['gpu']} (CPU: {_cpu_model()}, {os.cpu_count()} cores)" if gpu
                   else f"CPU only ({_cpu_model()}, {os.cpu_count()} cores), no GPU"),
     }

@@ -59,17 +59,39 @@ def cmd_report(args):
 
 
 def cmd_compare_runs(args):
+    import json
+
     from .. import compare_runs
 
-    table, slower = compare_runs.compare_runs(args.a, args.b, threshold=args.threshold, alpha=args.alpha)
-    print(compare_runs.format_table(table))
+    c = compare_runs.compare_runs(args.a, args.b, threshold=args.threshold, alpha=args.alpha,
+                                  drift=not args.no_drift)
+    if args.json:
+        print(json.dumps(c.to_json(), indent=2))
+    else:
+        print(c.format())
     if args.csv:
         from ..results import write_csv
 
-        write_csv(args.csv, table)
-    if len(slower):
-        print(f"{len(slower)} cells of {args.b} are slower than {args.a} beyond x{args.threshold:g} (significant)")
-        return 1
+        write_csv(args.csv, c.table)
+    return c.exit_code
+
+
+def cmd_export(args):
+    from .. import api
+
+    text = api.export(args.run, args.format)
+    if args.out:
+        from ..results import atomic_write
+
+        try:
+            atomic_write(args.out, text)
+        except OSError as e:
+            from ..core.errors import RtbenchError
+
+            raise RtbenchError(f"{args.out}: cannot write ({e.strerror})") from None
+        print(args.out)
+    else:
+        sys.stdout.write(text)
     return 0
 
 
@@ -109,10 +131,26 @@ def register(sub):
     p.add_argument("--out-dir", default="reports", help="where NAME.html and NAME.pdf go (default reports/)")
     p.set_defaults(func=cmd_report)
 
-    p = sub.add_parser("compare-runs", help="per cell ratio of run B to run A, with significance")
+    from ..compare_runs import ALPHA, EXIT_CODES, THRESHOLD
+
+    p = sub.add_parser("compare-runs", help="per cell ratio of run B to run A, with significance and drift",
+                       epilog="exit codes: " + "; ".join(f"{k} {v}" for k, v in EXIT_CODES.items()))
     p.add_argument("a", help="results/A (the baseline)")
     p.add_argument("b", help="results/B")
-    p.add_argument("--threshold", type=_ratio, default=1.10, help="B/A frame-time ratio counted as slower (default 1.10)")
-    p.add_argument("--alpha", type=_ratio, default=0.05, help="significance level of the Mann-Whitney U test")
+    p.add_argument("--threshold", type=_ratio, default=THRESHOLD,
+                   help=f"B/A frame-time ratio counted as slower when significant (default {THRESHOLD})")
+    p.add_argument("--alpha", type=_ratio, default=ALPHA,
+                   help=f"significance level (default {ALPHA}): Welch's t on rounds, else Mann-Whitney U on frames")
+    p.add_argument("--no-drift", action="store_true",
+                   help="test the raw ratios even when every cell of a device kind moved together")
+    p.add_argument("--json", action="store_true", help="the comparison as JSON (rule, warnings, drift, cells)")
     p.add_argument("--csv", default=None, help="also write the table to this CSV")
     p.set_defaults(func=cmd_compare_runs)
+
+    p = sub.add_parser("export", help="a run for other tools: pyperf's JSON, the samples as CSV, or everything as JSON")
+    p.add_argument("run", help="results/NAME")
+    p.add_argument("--format", choices=["pyperf", "csv", "json"], default="json",
+                   help="pyperf: pyperf's JSON (python -m pyperf compare_to a.json b.json); csv: samples; "
+                        "json: metadata, samples, summary, machine state, tables (default)")
+    p.add_argument("--out", default=None, help="write to this file (default: standard output)")
+    p.set_defaults(func=cmd_export)
