@@ -147,6 +147,8 @@ class SplitRenderer:
         if bands_per_device < 1:
             raise RtbenchError(f"bands per device must be at least 1, got {bands_per_device}")
         self.fake = fake
+        if not tracers.declared(backend, "split_rows", False):
+            raise RtbenchError(f"backend '{backend}' cannot render a band of rows (split_rows), so no frame split")
         if not fake:
             _check_splits(backend)
             have = gpu_count()

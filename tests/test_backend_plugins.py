@@ -91,3 +91,20 @@ def test_declared_defaults_are_the_base_contract():
             assert b.set_options(count=False) == {"count": True} and b.count is False
             b.close()
     assert tracers.declared("embree", "own_bvh") is True and tracers.declared("numba", "own_bvh") is False
+
+
+def test_a_backend_that_cannot_render_rows_is_not_split(monkeypatch):
+    """An ability off by default (split_rows) is refused where it is needed, by what is declared."""
+    from rtbench import multigpu
+    from rtbench.core.errors import RtbenchError
+    from rtbench.core.scenes import sphere
+    from rtbench.tracers.numba_cpu import NumbaBackend
+
+    class NoRows(NumbaBackend):
+        name = "norows"
+        split_rows = False
+
+    monkeypatch.setitem(tracers.REGISTRY, "norows", ("rtbench.tracers.numba_cpu", "NumbaBackend"))
+    monkeypatch.setitem(tracers._cache, "norows", (NoRows, None))
+    with pytest.raises(RtbenchError, match="split_rows"):
+        multigpu.SplitRenderer("norows", sphere(), 2, fake=True)

@@ -69,6 +69,7 @@ class EmbreeBackend(Backend):
     kind = "cpu"
     own_bvh = True  # Embree builds its own BVH
     requires = ("embreex",)
+    split_rows = True
     # Trace through Embree's packet API when libembree4 loads (else through embreex).
     packets = True
     # Packet path: a frame is one kernel (rays made, traced, shaded, shadow-traced and written per

@@ -288,6 +288,7 @@ class NumbaBackend(Backend):
     name = "numba"
     kind = "cpu"
     requires = ("numba",)
+    split_rows = True
     counts = True
     native_refine = True
 

@@ -81,6 +81,7 @@ class OptixBackend(Backend):
     own_bvh = True  # OptiX builds its own acceleration structure
     requires = ("mitsuba", "drjit")
     split_rows = True
+    split_rows = True
     error_modules = ("drjit", "mitsuba")
     counts = False  # OptiX exposes no node/triangle counters
     timed_occlusion = True

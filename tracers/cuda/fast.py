@@ -180,6 +180,7 @@ class FastBackend(Backend):
     block_shape = True
     native_refine = True
     split_gpus = True
+    split_rows = True
     timed_occlusion = True
     # The default layout, from rtbench.core.bvh.layout's NODE4 and fast.cu's loads (no measurement).
     memory_note = ("the fast layout reads one 112-B 4-wide node (the four children's boxes and links, all "
