@@ -59,8 +59,9 @@ def render_frames(scene_name, backend_name, width, height, builder="binned", mod
     w, h = check_resolution(width, height)
     backend = tracers.get(backend_name)
     scene = load_scene(scene_name, models)
-    bvh = None if backend.own_bvh else build(scene, builder)
-    prep = backend.prepare(scene, bvh=bvh)
+    # a builder the backend runs on its own device (cuda's lbvh, lbvh-treelet) builds there (issue 18)
+    bvh = None if backend.own_bvh or builder in backend.device_builders else build(scene, builder)
+    prep = backend.prepare(scene, bvh=bvh, builder=builder)
     cam = frame(scene, w, h)
     warm_ms = []
     counted = None
