@@ -87,8 +87,8 @@ def digest_of(path) -> str:
         try:
             ip.parent.mkdir(parents=True, exist_ok=True)
             tmp = ip.with_name(f".{ip.name}.{os.getpid()}.tmp")
-            tmp.write_text(json.dumps({"path": os.path.realpath(path), "stat": key, "sha256": digest}),
-                           encoding="utf-8")
+            rec = {"path": os.path.realpath(path), "stat": key, "sha256": digest}
+            tmp.write_text(json.dumps(rec), encoding="utf-8")
             os.replace(tmp, ip)
         except OSError:
             pass
