@@ -24,7 +24,7 @@ COMPARE_SCENES = ["sphere", "cow", "stanford-bunny", "plane:32768"]
 @pytest.mark.parametrize("spec", COMPARE_SCENES)
 def test_agrees_with_embree(backend, reference, spec):
     scene = need_model(spec) if spec in ("cow", "stanford-bunny") else load_scene(spec)
-    b = None if backend.name == "embree" else bvh.build(scene)
+    b = None if backend.own_bvh else bvh.build(scene)
     res = compare(backend, reference, scene, 640, 480, bvh=b, repeats=1)
     print({k: res[k] for k in ("hit_agreement", "triangle_agreement", "t_rel_err_p99", "shadow_agreement",
                                "image_psnr_db")})
