@@ -130,6 +130,15 @@ def med(xs):
 
 # --- one case ----------------------------------------------------------------------------------
 
+def _host_pipeline_class():
+    from rtbench.tracers.embree import EmbreeBackend
+
+    class HostPipeline(EmbreeBackend):
+        fused = False
+
+    return HostPipeline
+
+
 def bench_case(spec, width, height, rounds, repeats, frames, widths, native_exe, work, models=None, threads=0):
     from rtbench import tracers
     from rtbench.core import bvh as bvhmod
@@ -140,6 +149,7 @@ def bench_case(spec, width, height, rounds, repeats, frames, widths, native_exe,
     from rtbench.tracers.embree import EmbreeBackend, EmbreexBackend
     from rtbench.tracers.embree_packets import TILES
 
+    HostPipeline = _host_pipeline_class()
     scene = load_scene(spec, models)
     cam = frame(scene, width, height)
     o, d = cam.rays(width, height)
@@ -160,6 +170,8 @@ def bench_case(spec, width, height, rounds, repeats, frames, widths, native_exe,
     prep = {K: b.prepare(scene) for K, b in by_k.items()}
     pe = prep[emb.K]
     pr = ref.prepare(scene)
+    host = HostPipeline(threads=t)  # the packet path's traces under the host pipeline's frame
+    ph = host.prepare(scene)
     pn = nb_be.prepare(scene, bvh=bvhmod.build(scene))
 
     # the frame's shadow rays, from the packet path's hits (identical to embreex's: the check)
@@ -183,6 +195,17 @@ def bench_case(spec, width, height, rounds, repeats, frames, widths, native_exe,
         out["native_identical"] = bool(np.array_equal(tri_nat, h.tri[perm]) and np.array_equal(t_nat, h.t[perm])
                                        and np.array_equal(occ_nat, emb.occluded(pe, so, sd, st)))
 
+    # where the primary rays' time goes: the hit rays alone (consecutive), and every ray reversed
+    # (all miss the scene: the per-ray cost outside the BVH)
+    hit = h.tri >= 0
+    oh, dh = np.ascontiguousarray(o[hit]), np.ascontiguousarray(d[hit])
+    dm = np.ascontiguousarray(-d)
+    if native_exe:
+        perm = tile_order(width, height, *TILES[emb.K])
+        miss_bin = dump_rays(Path(work) / "miss.bin", o[perm], dm[perm], 1e37, False)
+        hits_bin = dump_rays(Path(work) / "hitrays.bin", oh, dh, 1e37, False)
+    out["primary_hit_rays"] = int(hit.sum())
+
     per_round = []
     for r in range(rounds):
         log(spec, f"{width}x{height}: round {r + 1}/{rounds}")
@@ -199,10 +222,24 @@ def bench_case(spec, width, height, rounds, repeats, frames, widths, native_exe,
                 nat = run_native(native_exe, emb.lib.path, scene_bin, shadow_bin, K, repeats, threads)
                 row["shadow"][f"native{K}"] = {k: nat[k] for k in ("rays_per_s_best", "rays_per_s_median",
                                                                    "rays_per_cpu_s")}
+        if native_exe:  # a ray a call, as embreex calls Embree
+            nat = run_native(native_exe, emb.lib.path, scene_bin, rays_bin[emb.K], 1, max(2, repeats // 3), threads)
+            row["primary"]["native1"] = {k: nat[k] for k in ("rays_per_s_best", "rays_per_s_median", "rays_per_cpu_s")}
         row["primary"]["embreex"] = rates(n, timed(lambda: ref.trace(pr, o, d), max(2, repeats // 3)))
+        row["anatomy"] = {
+            "packets_miss": rates(n, timed(lambda: emb.trace(pe, o, dm, width=width), repeats)),
+            "packets_hits": rates(len(oh), timed(lambda: emb.trace(pe, oh, dh), repeats)),
+            "numba_miss": rates(n, timed(lambda: nb_be.trace(pn, o, dm), repeats)),
+            "numba_hits": rates(len(oh), timed(lambda: nb_be.trace(pn, oh, dh), repeats)),
+        }
+        if native_exe:
+            for name, path, k in (("native_miss", miss_bin, emb.K), ("native_hits", hits_bin, emb.K)):
+                nat = run_native(native_exe, emb.lib.path, scene_bin, path, k, repeats, threads)
+                row["anatomy"][name] = {k_: nat[k_] for k_ in ("rays_per_s_best", "rays_per_s_median", "rays_per_cpu_s")}
         nb_be.trace(pn, o, d)
         row["primary"]["numba"] = rates(n, timed(lambda: nb_be.trace(pn, o, d), repeats))
-        for name, b, p in (("embree", emb, pe), ("embree-embreex", ref, pr), ("numba", nb_be, pn)):
+        for name, b, p in (("embree", emb, pe), ("embree-host-pipeline", host, ph), ("embree-embreex", ref, pr),
+                           ("numba", nb_be, pn)):
             b.render(p, cam, width, height)  # warm
             fr = [b.render(p, cam, width, height) for _ in range(frames if name != "embree-embreex" else
                                                                   max(2, frames // 3))]
@@ -216,7 +253,7 @@ def bench_case(spec, width, height, rounds, repeats, frames, widths, native_exe,
         per_round.append(row)
     out["rounds"] = per_round
     out["summary"] = summarize(per_round, widths, emb.K, bool(native_exe))
-    for b in (emb, ref, nb_be, *by_k.values()):
+    for b in (emb, ref, nb_be, host, *by_k.values()):
         b.close()
     return out
 
@@ -244,8 +281,18 @@ def summarize(rows, widths, K, native: bool) -> dict:
     if native:
         s["primary_numba_of_native"] = ratio("primary", "numba", f"native{K}")
         s["primary_numba_of_native_cpu"] = ratio("primary", "numba", f"native{K}", "rays_per_cpu_s")
-    for name in ("embree", "embree-embreex", "numba"):
+    if native:
+        s["primary_native1_rays_per_s"] = m("primary", "native1")
+        s["primary_embreex_of_native1"] = ratio("primary", "embreex", "native1")
+        s[f"primary_native{K}_x_native1"] = ratio("primary", f"native{K}", "native1")
+    for k in ("packets_miss", "packets_hits", "numba_miss", "numba_hits", "native_miss", "native_hits"):
+        if all(k in r["anatomy"] for r in rows):
+            s[f"anatomy_{k}_rays_per_s"] = m("anatomy", k)
+            s[f"anatomy_{k}_rays_per_cpu_s"] = m("anatomy", k, "rays_per_cpu_s")
+    for name in ("embree", "embree-host-pipeline", "embree-embreex", "numba"):
         s[f"frame_fps_{name}"] = med([r["frames"][name]["fps_median"] for r in rows])
+    s["frame_fused_x_host_pipeline"] = med([r["frames"]["embree"]["fps_median"] /
+                                            r["frames"]["embree-host-pipeline"]["fps_median"] for r in rows])
     s["frame_embree_x_embreex"] = med([r["frames"]["embree"]["fps_median"] / r["frames"]["embree-embreex"]["fps_median"]
                                        for r in rows])
     s["frame_embree_x_numba"] = med([r["frames"]["embree"]["fps_median"] / r["frames"]["numba"]["fps_median"]

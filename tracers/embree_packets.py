@@ -76,21 +76,27 @@ def _buffer():
 
 
 @nb.njit(inline="always", cache=True)
+def _constants(raw, f, orh, K):
+    """The fields Embree never writes, set once per buffer: tnear 0, time 0, mask all, id, flags 0."""
+    for lane in range(K):
+        f[orh + TNEAR * K + lane] = 0
+        f[orh + TIME * K + lane] = 0
+        raw[orh + MASK * K + lane] = -1
+        raw[orh + ID * K + lane] = lane
+        raw[orh + FLAGS * K + lane] = 0
+
+
+@nb.njit(inline="always", cache=True)
 def _pack(raw, f, orh, ov, lane, K, o, d, tmax, i, closest):
     """Ray i into the packet's lane (tmax of length 1: the same for every ray)."""
     raw[ov + lane] = -1
     f[orh + ORG_X * K + lane] = o[i, 0]
     f[orh + ORG_Y * K + lane] = o[i, 1]
     f[orh + ORG_Z * K + lane] = o[i, 2]
-    f[orh + TNEAR * K + lane] = 0
     f[orh + DIR_X * K + lane] = d[i, 0]
     f[orh + DIR_Y * K + lane] = d[i, 1]
     f[orh + DIR_Z * K + lane] = d[i, 2]
-    f[orh + TIME * K + lane] = 0
     f[orh + TFAR * K + lane] = tmax[i] if tmax.shape[0] > 1 else tmax[0]
-    raw[orh + MASK * K + lane] = -1
-    raw[orh + ID * K + lane] = lane
-    raw[orh + FLAGS * K + lane] = 0
     if closest:
         raw[orh + GEOM_ID * K + lane] = INVALID
         raw[orh + PRIM_ID * K + lane] = INVALID
@@ -152,6 +158,7 @@ def intersect(fn, scene, args, K, tw, th, width, o, d, tmax, t_out, tri_out, u_o
     nw = min(workers, max(ngroups, 1))
     for w in nb.prange(nw):
         raw, f, ov, orh, pv, prh = _buffer()
+        _constants(raw, f, orh, K)
         idx = np.empty(16, np.int64)
         for g in range(w, ngroups, nw):
             for p in range(g * GROUP, min(npk, (g + 1) * GROUP)):
@@ -178,6 +185,7 @@ def occluded(fn, scene, args, K, o, d, tmax, out, workers):
     nw = min(workers, max(ngroups, 1))
     for w in nb.prange(nw):
         raw, f, ov, orh, pv, prh = _buffer()
+        _constants(raw, f, orh, K)
         for g in range(w, ngroups, nw):
             for p in range(g * GROUP, min(npk, (g + 1) * GROUP)):
                 for lane in range(K):
@@ -196,64 +204,58 @@ def occluded(fn, scene, args, K, o, d, tmax, out, workers):
 def render(fi, fo, scene, args, K, tw, th, width, height, y0, y1, pos, c, xd, yd, x_scale, y_scale, tris, light, eps,
            albedo, bg, ambient, diffuse, img, stats, workers):
     """The frame's rows y0..y1 in one kernel, a tw x th tile a packet: the camera's rays made in
-    place (rtbench.core.camera.pixel_offset, pixel_dir), rtcIntersectK through fi, Lambert and the shadow ray of
-    each lit hit (rtbench.core.shading.shade_hit), those rays as one packet through fo =
-    rtcOccludedK, the pixels as rtbench.core.shading.compose: the host pipeline's image, bit for
-    bit, without its arrays. stats[w] = (hits, shadow rays) of worker w."""
+    place (rtbench.core.camera.pixel_offset, pixel_dir; a loop over the lanes that LLVM makes
+    SIMD), rtcIntersectK through fi, Lambert and the shadow ray of each lit hit
+    (rtbench.core.shading.shade_hit), those rays as one packet through fo = rtcOccludedK, the
+    pixels as rtbench.core.shading.compose: the host pipeline's image, bit for bit, without its
+    arrays. stats[w] = (hits, shadow rays) of worker w."""
     fw, fh = np.float32(width), np.float32(height)
+    cc, xx, yy = (c[0], c[1], c[2]), (xd[0], xd[1], xd[2]), (yd[0], yd[1], yd[2])  # scalars: no aliasing
     band = y1 - y0
     tiles_x = (width + tw - 1) // tw
     npk = tiles_x * ((band + th - 1) // th)
     ngroups = (npk + GROUP - 1) // GROUP
     nw = min(workers, max(ngroups, 1))
+    bg8 = np.empty(3, np.uint8)
+    for ch in range(3):
+        bg8[ch] = _u8(bg[ch])
     for w in nb.prange(nw):
         raw, f, ov, orh, pv, prh = _buffer()
         sraw, sf, sov, sorh, spv, sprh = _buffer()
-        xs = np.empty(16, np.int64)
-        ys = np.empty(16, np.int64)
+        _constants(raw, f, orh, K)
+        _constants(sraw, sf, sorh, K)
+        lx_ = np.empty(16, np.int64)  # a lane's pixel in its tile
+        ly_ = np.empty(16, np.int64)
         ndl = np.empty(16, np.float32)
-        sxs = np.empty(16, np.float32)
+        for lane in range(K):
+            lx_[lane], ly_[lane] = lane % tw, lane // tw
+            f[orh + ORG_X * K + lane] = pos[0]  # every primary ray starts at the camera
+            f[orh + ORG_Y * K + lane] = pos[1]
+            f[orh + ORG_Z * K + lane] = pos[2]
         hits = 0
         shadows = 0
         for g in range(w, ngroups, nw):
             for p in range(g * GROUP, min(npk, (g + 1) * GROUP)):
                 ty = p // tiles_x
                 bx, by = (p - ty * tiles_x) * tw, y0 + ty * th
-                for x in range(bx, min(bx + tw, width)):
-                    sxs[x - bx] = pixel_offset(x, fw, x_scale)
-                lane = 0
-                for y in range(by, by + th):
-                    sy = pixel_offset(y, fh, y_scale)
-                    for x in range(bx, bx + tw):
-                        if x < width and y < y1:
-                            xs[lane], ys[lane] = x, y
-                            raw[ov + lane] = -1
-                            dx, dy, dz = pixel_dir(c, xd, yd, sxs[x - bx], sy)
-                            f[orh + ORG_X * K + lane] = pos[0]
-                            f[orh + ORG_Y * K + lane] = pos[1]
-                            f[orh + ORG_Z * K + lane] = pos[2]
-                            f[orh + TNEAR * K + lane] = 0
-                            f[orh + DIR_X * K + lane] = dx
-                            f[orh + DIR_Y * K + lane] = dy
-                            f[orh + DIR_Z * K + lane] = dz
-                            f[orh + TIME * K + lane] = 0
-                            f[orh + TFAR * K + lane] = NO_TMAX
-                            raw[orh + MASK * K + lane] = -1
-                            raw[orh + ID * K + lane] = lane
-                            raw[orh + FLAGS * K + lane] = 0
-                            raw[orh + GEOM_ID * K + lane] = INVALID
-                            raw[orh + PRIM_ID * K + lane] = INVALID
-                            raw[orh + INST_ID * K + lane] = INVALID
-                        else:
-                            xs[lane] = -1
-                            raw[ov + lane] = 0
-                        lane += 1
+                for lane in range(K):  # branch-free: SIMD
+                    dx, dy, dz = pixel_dir(cc, xx, yy, pixel_offset(bx + lx_[lane], fw, x_scale),
+                                           pixel_offset(by + ly_[lane], fh, y_scale))
+                    f[orh + DIR_X * K + lane] = dx
+                    f[orh + DIR_Y * K + lane] = dy
+                    f[orh + DIR_Z * K + lane] = dz
+                    f[orh + TFAR * K + lane] = NO_TMAX
+                    raw[orh + GEOM_ID * K + lane] = INVALID
+                    raw[orh + PRIM_ID * K + lane] = INVALID
+                    raw[orh + INST_ID * K + lane] = INVALID
+                for lane in range(K):
+                    raw[ov + lane] = -1 if bx + lx_[lane] < width and by + ly_[lane] < y1 else 0
                 _call4(fi, pv, scene, prh, args)
                 any_lit = False
                 for lane in range(K):
                     ndl[lane] = -1  # a miss
                     sraw[sov + lane] = 0
-                    if xs[lane] < 0 or raw[orh + GEOM_ID * K + lane] == INVALID:
+                    if raw[ov + lane] == 0 or raw[orh + GEOM_ID * K + lane] == INVALID:
                         continue
                     hits += 1
                     k = raw[orh + PRIM_ID * K + lane]
@@ -272,24 +274,18 @@ def render(fi, fo, scene, args, K, tw, th, width, height, y0, y1, pos, c, xd, yd
                         sf[sorh + ORG_X * K + lane] = sox
                         sf[sorh + ORG_Y * K + lane] = soy
                         sf[sorh + ORG_Z * K + lane] = soz
-                        sf[sorh + TNEAR * K + lane] = 0
                         sf[sorh + DIR_X * K + lane] = lx
                         sf[sorh + DIR_Y * K + lane] = ly
                         sf[sorh + DIR_Z * K + lane] = lz
-                        sf[sorh + TIME * K + lane] = 0
                         sf[sorh + TFAR * K + lane] = dist
-                        sraw[sorh + MASK * K + lane] = -1
-                        sraw[sorh + ID * K + lane] = lane
-                        sraw[sorh + FLAGS * K + lane] = 0
                 if any_lit:
                     _call4(fo, spv, scene, sprh, args)
                 for lane in range(K):
-                    if xs[lane] < 0:
+                    if raw[ov + lane] == 0:
                         continue
-                    row, col = ys[lane] - y0, xs[lane]
+                    row, col = by + ly_[lane] - y0, bx + lx_[lane]
                     if ndl[lane] < 0:
-                        for ch in range(3):
-                            img[row, col, ch] = _u8(bg[ch])
+                        img[row, col, 0], img[row, col, 1], img[row, col, 2] = bg8[0], bg8[1], bg8[2]
                         continue
                     inten = ndl[lane]
                     if sraw[sov + lane] == -1 and sf[sorh + TFAR * K + lane] < 0:
