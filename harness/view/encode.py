@@ -1,10 +1,10 @@
 """Frames to bytes for the page: JPEG or PNG, whichever encodes a frame of the resolution faster.
 
-Measured on the 2-core CI machine, the cow (ms; sizes in KB): JPEG q80 is 5-10x faster than PNG
-at every size (640x480: Pillow JPEG 1.7, PNG level 1 9.9; 1920x1080: 14.2 against 68.6), and
-simplejpeg (libjpeg-turbo, no PIL image in between) halves Pillow's JPEG time at 1920x1080
-(7.1 ms), so it is used when installed. The choice is still measured per resolution on the
-first frame (Encoder.choose), not assumed, so a machine where it differs picks for itself.
+The choice is measured per resolution on its first frame (Encoder.choose), not assumed, and each
+`interactive` cell records every candidate's time (interactive.csv, encode_<name>_ms): on the 2-core
+CI machine PNG (zlib level 1) was 5-90x slower than the faster JPEG (quality 80) in every cell of
+results/cpu-interactive, and simplejpeg (libjpeg-turbo with no PIL image in between) mostly beat
+Pillow's JPEG, by up to 10x at 1024x768 and above, so it is a dependency.
 """
 
 from __future__ import annotations
@@ -16,6 +16,14 @@ import time
 import numpy as np
 
 JPEG_QUALITY = 80
+TRIES = 5  # per close candidate, when choosing
+PRUNE = 3.0
+
+
+def _time(fn, img) -> float:
+    t0 = time.perf_counter()
+    fn(img)
+    return (time.perf_counter() - t0) * 1e3
 
 
 def _pixels(image) -> np.ndarray:
@@ -71,7 +79,7 @@ def candidates() -> dict:
 
 class Encoder:
     """Encodes frames, choosing per resolution the fastest candidate on that resolution's first
-    frame (each encodes it twice, the faster time counts); once chosen, it stays (thread-safe)."""
+    frame (the least of TRIES interleaved times); once chosen, it stays (thread-safe)."""
 
     def __init__(self, only: str | None = None):
         self.encoders = candidates()
@@ -88,14 +96,13 @@ class Encoder:
         with self._lock:
             if key in self.chosen:
                 return self.chosen[key]
-            times = {}
-            for name, (_, fn) in self.encoders.items():
-                best = float("inf")
-                for _ in range(2):
-                    t0 = time.perf_counter()
-                    fn(img)
-                    best = min(best, (time.perf_counter() - t0) * 1e3)
-                times[name] = best
+            # min of interleaved tries (a busy machine slows single tries by 2-3x); a candidate
+            # over PRUNE x the best after the first round is not tried again (PNG, 5-10x slower)
+            times = {name: _time(fn, img) for name, (_, fn) in self.encoders.items()}
+            close = [n for n, t in times.items() if t <= PRUNE * min(times.values())]
+            for _ in range(TRIES - 1):
+                for n in close:
+                    times[n] = min(times[n], _time(self.encoders[n][1], img))
             self.measured[key] = times
             self.chosen[key] = min(times, key=times.get)
         return self.chosen[key]
