@@ -115,9 +115,16 @@ def read_metadata(path) -> dict:
 # ---------------------------------------------------------------- metadata
 
 def _versions() -> dict:
+    """Python's, rtbench's own dependencies' and those of every registered backend (what each
+    declares it needs, Backend.requires), where installed."""
+    from rtbench import tracers
+
     out = {"python": platform.python_version()}
-    for pkg in ("rtbench", "numpy", "numba", "embreex", "cupy-cuda12x", "cupy-cuda13x", "cupy",
-                "pandas", "matplotlib", "warp-lang"):
+    need = ["rtbench", "numpy", "pandas", "matplotlib"]
+    for name in tracers.names():
+        for req in tracers.declared(name, "requires", ()) or ():
+            need += [p for p in req.split("|") if p not in need]
+    for pkg in need:
         try:
             out[pkg] = version(pkg)
         except PackageNotFoundError:
