@@ -58,3 +58,10 @@ def test_table_5_1_measured_beside_the_thesis():
     assert list(w.index) == ["320x240", "640x480", "1280x720"]
     assert w.loc["640x480", "cow_camera_usable"] == "no" and w.loc["640x480", "cow_camera_usable thesis"] == "no"
     assert w.loc["320x240", "sphere_camera_usable"] == ""  # not measured
+
+
+def test_in_all():
+    from rtbench import experiments as exps
+
+    spec = {s["name"]: s for s in exps.expand(["all"])}["interactive"]
+    assert spec["kind"] == "interactive" and {"sphere", "cow"} <= set(spec["scenes"])
