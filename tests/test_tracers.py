@@ -40,7 +40,7 @@ def test_registry_lists_and_explains():
     for n in tracers.names():
         why = tracers.availability(n)
         assert why is None or (isinstance(why, str) and why)
-    with pytest.raises(RtbenchError, match="valid: embree, numba"):
+    with pytest.raises(RtbenchError, match="valid: embree, embree-embreex, numba"):
         tracers.get("nope")
 
 
