@@ -8,7 +8,7 @@
 # Needs (carried): .wheels/*.tar.xz (pack-wheels.sh base [warp optix]), .models/*.obj, and
 # optionally .whl-dask/*.whl for the Dask sweep. With every wheel the tree is over the device's
 # 64 MiB: `bash scripts/device_tree.sh stash` first (KEEP= a run folder to resume), restore after.
-# Steps: smoke check pytest fast profile run run-quick multigpu interactive cpu; limits CHECK_S PYTEST_S FAST_S MULTI_S
+# Steps: smoke check pytest fast profile run run-quick multigpu interactive cpu effects; limits CHECK_S PYTEST_S FAST_S MULTI_S
 # INTERACTIVE_S CPU_S DEVICE_S,
 # PYTEST_ARGS (default tests/test_cuda_fast.py) for `pytest`,
 # RUN_EXP (default all), RUN_ARGS (more `rtbench run` options, e.g. --backends numba,embree) and
@@ -53,6 +53,10 @@ for s in "$@"; do
     interactive) step interactive ${INTERACTIVE_S:-420} python3 -m rtbench.cli run interactive --backends ${INTERACTIVE_BACKENDS:-cuda,cuda-thesis,warp,optix} --out ${INTERACTIVE_RUN:-results/gpu-interactive} ;;
     cpu) step cpu ${CPU_S:-300} python3 scripts/bench_cpu.py --cases ${CPU_CASES:-cow:1024x768,stanford-bunny:1920x1080} --rounds ${CPU_ROUNDS:-5} --models .models --out results/cpu-embree-packets/device-bench.json ;;  # issue 16: embree's packet path vs native Embree on the host's cores
     multigpu) step multigpu ${MULTI_S:-150} python3 scripts/multigpu_run.py --gpus 1 --models .models --dask-sweep a2-objects --out results/multigpu/one-gpu.json ;;
+    # issue 17: the effects' GPU tests, each GPU backend against Embree per ray type and effect, then the run
+    effects) step effects-pytest ${FXTEST_S:-300} python3 -m pytest -q -rfEs -p no:cacheprovider tests/test_cuda_effects.py tests/test_rng.py tests/test_effects.py
+             step effects-check ${FXCHECK_S:-400} python3 scripts/effects_check.py --backends ${FX_BACKENDS:-cuda,cuda-thesis,warp,optix} --out results/gpu-effects/check.json
+             step effects-run ${FXRUN_S:-570} python3 -m rtbench.cli run effects --backends ${FX_BACKENDS:-cuda,cuda-thesis,warp,optix} --out ${FX_RUN:-results/gpu-effects} ;;
     *) echo "unknown step $s" ;;
   esac
 done

@@ -17,6 +17,7 @@ REGISTRY = {
     "peers": "rtbench.kinds.peers:Peers",
     "profile": "rtbench.kinds.profile:Profile",
     "big-scenes": "rtbench.kinds.big_scenes:BigScenes",  # issue 18: 10^3 to 10^8 triangles
+    "effects": "rtbench.kinds.effects:Effects",  # issue 17: chapter 2's effects, per ray type
 }
 
 _loaded: dict = {}

@@ -1,0 +1,254 @@
+"""The ``effects`` kind (experiments/effects.toml, issue 17): chapter 2's effects past hard shadows
+(rtbench.core.effects) on the cell's backend, scene and resolution, one case at a time (CASES):
+
+  effects.csv       one row per case: FPS (median of the timed frames; GPU time on the GPU
+                    backends' device pipeline, wall time through the host pipeline), rays per frame,
+                    the image's PSNR against Embree's, passed (every ray type and the image);
+                    own_frame_fps (case 'shadows'): the backend's own render() of today's frame
+  effects_rays.csv  one row per case and ray type: rays per frame, Mrays/s of the backend and of
+                    Embree on that type's rays as Embree's frame made them (one trace of them all:
+                    GPU time of the trace kernel on the GPU), the agreement with Embree's answers
+
+and each case's image as RUN/effects/BACKEND__SCENE__CASE__WxH.png.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from .. import plots
+from ..section import Section
+from .base import Kind, per_s
+
+# name -> (effects, spp, depth, material or None: chosen by the effects). The targets of issue 17
+# are 'ao' and 'diffuse' (16 spp, bunny+floor 1920x1080) and 'glass-on-mirror' (depth 4, 1024x768).
+CASES = {
+    "shadows": ("shadows", 1, 0, None),
+    "soft-shadows": ("soft-shadows", 16, 0, None),
+    "reflection": ("reflection,shadows", 1, 4, None),
+    "refraction": ("refraction,shadows", 1, 4, None),
+    "glass-on-mirror": ("reflection,refraction,shadows", 1, 4, "glass,mirror"),
+    "ao": ("ao", 16, 0, None),
+    "diffuse": ("diffuse", 16, 0, None),
+    "all": ("reflection,refraction,soft-shadows,ao,diffuse", 4, 4, None),
+}
+
+
+def case_settings(case: str):
+    from ..core import effects
+
+    eff, spp, depth, mat = CASES[case]
+    return effects.settings(eff, spp=spp, depth=depth, material=mat)
+
+
+class Effects(Kind):
+    name = "effects"
+    cost = 12.0
+
+    def measure(self, ctx) -> dict:
+        from ..cells import file_part
+        from ..core import effects
+        from ..core.camera import frame
+        from ..core.compare import _grouped, effects_failures
+        from ..core.imageio import save_png
+        from ..core.shading import psnr
+
+        c, b = ctx.cell, ctx.backend
+        prep = ctx.prepared()
+        cam = frame(ctx.scene, c.width, c.height)
+        ref = ctx.reference()
+        rows, ray_rows = [], []
+        folder = ctx.out / "effects"
+        folder.mkdir(exist_ok=True)
+        for case in CASES:
+            s = case_settings(case)
+            # Embree's frame and its rays, once per scene and resolution (every backend's cells of
+            # them come one after the other); only the latest scene and resolution are kept
+            memo = ctx._memo.get("effects-ref")
+            if memo is None or memo["at"] != (c.scene, c.width, c.height):
+                memo = ctx._memo["effects-ref"] = {"at": (c.scene, c.width, c.height), "cases": {},
+                                                   "prep": prep if ref.name == b.name else ref.prepare(ctx.scene)}
+            rprep = memo["prep"]
+            if case not in memo["cases"]:
+                r = effects.render_frame(ref, rprep, cam, c.width, c.height, s, record=True)
+                memo["cases"][case] = (r["image"], _grouped(r["records"]))
+            ref_img, groups = memo["cases"][case]
+            for _ in range(max(1, c.warmup)):
+                effects.render_frame(b, prep, cam, c.width, c.height, s)
+            frames = [effects.render_frame(b, prep, cam, c.width, c.height, s) for _ in range(max(1, c.repeats))]
+            ms = sorted(f["frame_ms"] for f in frames)
+            fr = frames[-1]
+            save_png(folder / f"{b.name}__{file_part(c.scene)}__{case}__{c.width}x{c.height}.png", fr["image"])
+            ob, orf = effects.HostOps(b, prep), effects.HostOps(ref, rprep)
+            per = {}
+            for kind, g in groups.items():
+                n = len(g["o"])
+                row = {"rays": n}
+                if kind in effects.ANY_HIT_TYPES:
+                    occ, t_ms = ob.occluded(g["o"], g["d"], g["tmax"])
+                    _, r_ms = orf.occluded(g["o"], g["d"], g["tmax"])
+                    row["occlusion_agreement"] = float((occ == g["occluded"]).mean()) if n else 1.0
+                else:
+                    from types import SimpleNamespace
+
+                    from ..core.compare import agreement
+
+                    t, tri, t_ms = ob.trace(g["o"], g["d"], g["tmax"])
+                    _, _, r_ms = orf.trace(g["o"], g["d"], g["tmax"])
+                    a = agreement(SimpleNamespace(t=g["t"], tri=g["tri"]), SimpleNamespace(t=t, tri=tri))
+                    row.update(hit_agreement=a["hit_agreement"], t_rel_err_p99=a["t_rel_err_p99"])
+                row.update(backend_rays_per_s=per_s(n, t_ms), reference_rays_per_s=per_s(n, r_ms), trace_ms=t_ms)
+                per[kind] = row
+            native = None
+            if case == "shadows":  # the backend's own frame of today's shading (the floor in the model's albedo), for scale
+                b.render(prep, cam, c.width, c.height)
+                nat = sorted(b.render(prep, cam, c.width, c.height).timings["frame_ms"] for _ in range(max(1, c.repeats)))
+                native = 1e3 / float(np.median(nat)) if np.median(nat) > 0 else None
+            p = psnr(ref_img, fr["image"])
+            check = {"per_ray_type": per, "image_psnr_db": p if np.isfinite(p) else None}
+            fails = effects_failures(check)
+            med = float(np.median(ms))
+            base = {"experiment": c.experiment, "backend": b.name, "scene": c.scene,
+                    "triangles": ctx.scene.n_triangles, "width": c.width, "height": c.height, "case": case,
+                    "effects": ",".join(sorted(s.effects, key=effects.EFFECTS.index)), "spp": s.spp,
+                    "depth": s.depth, "material": f"{s.material},{s.floor_material}"}
+            rays = int(sum(fr["rays"].values()))
+            rows.append({**base, "frame_ms": med, "frame_ms_min": ms[0], "frame_ms_max": ms[-1],
+                         "fps": 1e3 / med if med > 0 else None, "rays": rays, "rays_per_s": per_s(rays, med),
+                         "timing": "gpu" if b.effects_device and b.kind == "gpu" else "wall",
+                         "image_psnr_db": check["image_psnr_db"], "passed": not fails,
+                         "failures": "; ".join(fails), "frames": len(ms), "own_frame_fps": native})
+            for kind in [k for k in effects.RAY_TYPES if k in per]:
+                ray_rows.append({**base, "ray_type": kind, **per[kind], "rays_per_frame": fr["rays"].get(kind, 0)})
+        return {"effects": rows, "effects_rays": ray_rows}
+
+    def failed(self, frames) -> list[str]:
+        t = frames.get("effects")
+        if t is None or t.empty:
+            return []
+        return [f"{r.experiment}: {r.backend} {r.scene} {r.width}x{r.height} {r.case}: {r.failures}"
+                for r in t.itertuples() if not bool(r.passed)]
+
+    def tables(self, run) -> dict:
+        fx, rays = run.frames.get("effects"), run.frames.get("effects_rays")
+        if fx is None or fx.empty or rays is None or rays.empty:
+            return {}
+        g = rays.assign(grays_per_s=rays.backend_rays_per_s / 1e9)
+        wide = g.pivot_table(index=["backend", "scene", "width", "height", "case"], columns="ray_type",
+                             values="grays_per_s", aggfunc="median").reset_index()
+        keep = fx[["backend", "scene", "width", "height", "case", "fps", "rays", "image_psnr_db", "passed"]]
+        table = keep.merge(wide, on=["backend", "scene", "width", "height", "case"], how="left")
+        return {"table_effects": table}
+
+    def figures(self, run, tables, out) -> dict:
+        return plots.draw_each({
+            "fig_effects_rays": lambda: fig_rays(tables.get("effects_rays"), out / "fig_effects_rays.png"),
+            "fig_effects_images": lambda: fig_images(run.path / "effects", tables.get("effects"),
+                                                     out / "fig_effects_images.png"),
+        })
+
+    def sections(self, run, tables, figures) -> list:
+        t = tables.get("table_effects")
+        if t is None or t.empty:
+            return []
+        s = Section("Beyond the thesis: chapter 2's effects", "effects")
+        fx = tables.get("effects")
+        bad = int((~fx.passed.astype(bool)).sum()) if fx is not None else 0
+        s.p("Chapter 2 explains reflection, refraction and soft shadows, then turns them off: \"only hard "
+            "shadows and no reflection or refraction were computed, since the performance was not sufficient "
+            "even without these features\" (chapter 5). Here they are on (rtbench.core.effects): soft shadows "
+            "from a square light, Whitted reflection and refraction (Snell, Schlick's Fresnel) to depth 4, "
+            "ambient occlusion (radius 10% of the scene diagonal) and one path-traced diffuse bounce, every "
+            "random number from one counter hash of (pixel, sample, bounce, seed), so every backend traces "
+            "the same rays. FPS: the median frame (GPU time where the backend runs the effects on its "
+            "device, else wall time through the host pipeline). Grays/s per ray type: the backend tracing "
+            "that type's rays as Embree's frame made them, all of a frame's in one call (GPU time of the "
+            f"trace kernel on the GPU). {len(fx) if fx is not None else 0} cases checked against Embree per ray type "
+            f"and by the image (PSNR >= 50 dB): {bad} failed.")
+        show = t.copy()
+        for col in show.columns:
+            if show[col].dtype.kind == "f":
+                show[col] = show[col].round(3)
+        s.table("table_effects", show, "FPS, rays per frame, image PSNR against Embree and Grays/s by ray type")
+        s.figure("fig_effects_rays", figures.get("fig_effects_rays"), "Grays/s by ray type, per backend")
+        s.figure("fig_effects_images", figures.get("fig_effects_images"),
+                 "The rendered frames side by side: one row per effect, one column per backend")
+        return [s]
+
+
+# ---------------------------------------------------------------- figures
+
+def _largest(df):
+    """The rows of the frame with the most pixels (the most rays: the fullest batches)."""
+    px = df.width * df.height
+    return df[px == px.max()]
+
+
+def fig_rays(rays: pd.DataFrame, path: Path) -> Path | None:
+    """Grays/s by ray type, a panel per scene (at its largest resolution), a bar per backend;
+    each type's rate on the case that traced the most of its rays (small batches time the call)."""
+    if rays is None or rays.empty:
+        return None
+    from ..core.effects import RAY_TYPES
+
+    scenes = sorted(rays.scene.unique())
+    fig, axes = plots.plt.subplots(1, len(scenes), figsize=(5.2 * len(scenes), 4), squeeze=False)
+    backends = sorted(rays.backend.unique())
+    for ax, sc in zip(axes[0], scenes):
+        d = _largest(rays[rays.scene == sc])
+        types = [k for k in RAY_TYPES if k in set(d.ray_type)]
+        x = np.arange(len(types))
+        wbar = 0.8 / max(1, len(backends))
+        for i, b in enumerate(backends):
+            # each type's rate on its fullest batch (the case that traced the most of them)
+            g = d[d.backend == b].sort_values("rays").groupby("ray_type").backend_rays_per_s.last() / 1e9
+            ax.bar(x + (i - (len(backends) - 1) / 2) * wbar, [g.get(k, np.nan) for k in types], wbar,
+                   label=b, color=f"C{i % 10}")
+        ax.set_xticks(x)
+        ax.set_xticklabels(types, rotation=30, fontsize=8)
+        ax.set_yscale("log")
+        ax.set_ylabel("Grays/s")
+        w, h = int(d.width.iloc[0]), int(d.height.iloc[0])
+        ax.set_title(f"{sc} {w}x{h}", fontsize=9)
+        ax.grid(True, axis="y", alpha=0.3)
+    axes[0][-1].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1))
+    fig.suptitle("Rays per second by ray type (each type's rays as Embree's frame made them; its fullest case)", y=1.02)
+    return plots.save(fig, path)
+
+
+def fig_images(folder: Path, fx: pd.DataFrame, path: Path) -> Path | None:
+    """One row per effect (case), one column per backend: the first scene's frames at the
+    smallest resolution measured."""
+    if fx is None or fx.empty or not folder.is_dir():
+        return None
+    from PIL import Image
+
+    from ..cells import file_part
+
+    sc = sorted(fx.scene.unique())[0]
+    d = fx[fx.scene == sc]
+    px = d.width * d.height
+    d = d[px == px.min()]
+    w, h = int(d.width.iloc[0]), int(d.height.iloc[0])
+    backends = sorted(d.backend.unique())
+    cases = [c for c in CASES if c in set(d.case)]
+    fig, axes = plots.plt.subplots(len(cases), len(backends), figsize=(2.6 * len(backends), 2.0 * len(cases)),
+                                   squeeze=False)
+    for i, case in enumerate(cases):
+        for j, b in enumerate(backends):
+            ax = axes[i][j]
+            ax.set_xticks([])
+            ax.set_yticks([])
+            p = folder / f"{b}__{file_part(sc)}__{case}__{w}x{h}.png"
+            if p.is_file():
+                ax.imshow(np.asarray(Image.open(p)))
+            if i == 0:
+                ax.set_title(b, fontsize=8)
+            if j == 0:
+                ax.set_ylabel(case, fontsize=8)
+    fig.suptitle(f"{sc} {w}x{h}: each effect on each backend")
+    fig.tight_layout(rect=(0, 0, 1, 0.99))
+    return plots.save(fig, path)
