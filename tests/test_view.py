@@ -390,18 +390,16 @@ def test_view_command_errors(capsys):
 
 # ---------------------------------------------------------------- backends' frames for the view
 
-@pytest.mark.parametrize("name", ["numba", "embree"])
-def test_render_view_is_renders_image(name):
-    """render_view (numba: its own kernel, rays made in place, no counters) gives render()'s image."""
-    from rtbench import tracers
+def test_render_view_is_renders_image(backend):
+    """Every backend's render_view (numba: its own kernel, rays made in place, no counters; cuda,
+    cuda-thesis: the device image) gives render()'s image (GPU backends: on the device run)."""
     from rtbench.core.scenes import plane
     from rtbench.view.encode import to_host
 
-    b = tracers.get(name)
     for sc in (sphere(), plane(32)):
-        prep = b.prepare(sc)
+        prep = backend.prepare(sc)
         for w, h in ((64, 48), (37, 23)):
             for cam in (frame(sc, w, h), orbit(sc, w, h, yaw=77.0, pitch=-20.0, zoom=0.7, pan=(0.1, 0.2))):
-                img, ms = b.render_view(prep, cam, w, h)
+                img, ms = backend.render_view(prep, cam, w, h)
                 host, _ = to_host(img)
-                assert ms >= 0 and np.array_equal(host[:, :, :3], b.render(prep, cam, w, h).image)
+                assert ms >= 0 and np.array_equal(host[:, :, :3], backend.render(prep, cam, w, h).image)
