@@ -11,7 +11,10 @@ load falls on all of it alike; ratios are taken within a round, then their media
    (scripts/embree_native.c, built here with the C compiler, run on a dump of those rays) and the
    backend's kernel, for each packet width K; embreex's path; numba's tracer;
 3. shadow rays of that frame (from its hits, as the frame makes them): native and backend, per K;
-4. full frames (render: primary + shading + shadow rays + image): embree, embree-embreex, numba.
+   incoherent rays (from the hits, random directions: the effects' secondary rays), also natively
+   one ray a call (K = 1); the anatomy of the primary rays (the hit rays alone, every ray missing);
+4. full frames (render: primary + shading + shadow rays + image): embree (its one frame kernel),
+   the host pipeline on the packet path, embree-embreex, numba.
 Rates are rays per wall-clock second (best of the repeats in a round) and, for the traces, rays
 per CPU second of the process (less sensitive to other processes on the machine).
 """
@@ -205,6 +208,13 @@ def bench_case(spec, width, height, rounds, repeats, frames, widths, native_exe,
         miss_bin = dump_rays(Path(work) / "miss.bin", o[perm], dm[perm], 1e37, False)
         hits_bin = dump_rays(Path(work) / "hitrays.bin", oh, dh, 1e37, False)
     out["primary_hit_rays"] = int(hit.sum())
+    # incoherent rays (the effects' secondary rays): from the hit points, uniformly random directions
+    rng = np.random.default_rng(16)
+    oi = np.ascontiguousarray(o[hit] + d[hit] * (h.t[hit, None] * np.float32(0.999)), np.float32)
+    di = rng.normal(size=oi.shape).astype(np.float32)
+    di /= np.linalg.norm(di, axis=1, keepdims=True)
+    if native_exe:
+        inc_bin = dump_rays(Path(work) / "incoherent.bin", oi, di, 1e37, False)
 
     per_round = []
     for r in range(rounds):
@@ -232,7 +242,13 @@ def bench_case(spec, width, height, rounds, repeats, frames, widths, native_exe,
             "numba_miss": rates(n, timed(lambda: nb_be.trace(pn, o, dm), repeats)),
             "numba_hits": rates(len(oh), timed(lambda: nb_be.trace(pn, oh, dh), repeats)),
         }
+        row["incoherent"] = {f"packets{K}": rates(len(oi), timed(lambda: by_k[K].trace(prep[K], oi, di), repeats))
+                             for K in widths}
         if native_exe:
+            for k in (1, *widths):
+                nat = run_native(native_exe, emb.lib.path, scene_bin, inc_bin, k, repeats, threads)
+                row["incoherent"][f"native{k}"] = {k_: nat[k_] for k_ in ("rays_per_s_best", "rays_per_s_median",
+                                                                          "rays_per_cpu_s")}
             for name, path, k in (("native_miss", miss_bin, emb.K), ("native_hits", hits_bin, emb.K)):
                 nat = run_native(native_exe, emb.lib.path, scene_bin, path, k, repeats, threads)
                 row["anatomy"][name] = {k_: nat[k_] for k_ in ("rays_per_s_best", "rays_per_s_median", "rays_per_cpu_s")}
@@ -285,6 +301,9 @@ def summarize(rows, widths, K, native: bool) -> dict:
         s["primary_native1_rays_per_s"] = m("primary", "native1")
         s["primary_embreex_of_native1"] = ratio("primary", "embreex", "native1")
         s[f"primary_native{K}_x_native1"] = ratio("primary", f"native{K}", "native1")
+    for k in [f"packets{w}" for w in widths] + ([f"native{w}" for w in (1, *widths)] if native else []):
+        s[f"incoherent_{k}_rays_per_s"] = m("incoherent", k)
+        s[f"incoherent_{k}_rays_per_cpu_s"] = m("incoherent", k, "rays_per_cpu_s")
     for k in ("packets_miss", "packets_hits", "numba_miss", "numba_hits", "native_miss", "native_hits"):
         if all(k in r["anatomy"] for r in rows):
             s[f"anatomy_{k}_rays_per_s"] = m("anatomy", k)
