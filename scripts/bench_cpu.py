@@ -361,14 +361,32 @@ def main(argv=None):
         numba.set_num_threads(a.threads)
     rep["threads"] = numba.get_num_threads()
     with tempfile.TemporaryDirectory() as work:
-        try:
-            exe = Path(a.native_exe).resolve() if a.native_exe else build_native(work)
-            if not exe.is_file():
-                raise RuntimeError(f"--native-exe {a.native_exe}: no such file")
-        except RuntimeError as e:
-            exe = None
-            rep["native_unavailable"] = str(e)
-            log("native reference unavailable:", e)
+        exe, why = None, []
+        if compiler() is not None:  # built here, from this tree's source
+            try:
+                exe = build_native(work)
+            except RuntimeError as e:
+                why.append(str(e))
+        else:
+            why.append("no C compiler (cc, gcc, clang or $CC)")
+        if exe is None and a.native_exe:  # one built elsewhere (a host without a compiler)
+            exe = Path(a.native_exe).resolve() if Path(a.native_exe).is_file() else None
+            if exe is None:
+                why.append(f"--native-exe {a.native_exe}: no such file")
+        if exe is not None:
+            try:  # it must run here (a binary built elsewhere may need a newer C library): its usage line
+                r = subprocess.run([str(exe)], capture_output=True, text=True, timeout=30)
+                ok, msg = r.returncode == 2 and "usage" in r.stderr, r.stderr.strip()[-300:]
+            except OSError as e:
+                ok, msg = False, str(e)
+            if not ok:
+                why.append(f"{exe} does not run here: {msg}")
+                exe = None
+        if exe is None:
+            rep["native_unavailable"] = "; ".join(why)
+            log("native reference unavailable:", rep["native_unavailable"])
+        else:
+            rep["native_exe"] = str(exe) if a.native_exe and str(exe) == str(Path(a.native_exe).resolve()) else "built here"
         for spec, w, h in cases:
             rep["cases"].append(bench_case(spec, w, h, a.rounds, a.repeats, a.frames, widths, exe, work, a.models,
                                            rep["threads"]))

@@ -51,8 +51,17 @@ for s in "$@"; do
     profile) step profile 70 python3 -m rtbench.cli profile --scene cow --backend cuda-thesis,cuda --width 1024 --height 768 --out results/profile ;;
     run) step run 600 python3 -m rtbench.cli run ${RUN_EXP:-all} --out "$RUN" ${RUN_ARGS:-} ;;
     interactive) step interactive ${INTERACTIVE_S:-420} python3 -m rtbench.cli run interactive --backends ${INTERACTIVE_BACKENDS:-cuda,cuda-thesis,warp,optix} --out ${INTERACTIVE_RUN:-results/gpu-interactive} ;;
-    cpu) step cpu ${CPU_S:-300} python3 scripts/bench_cpu.py --cases ${CPU_CASES:-cow:1024x768,stanford-bunny:1920x1080} --rounds ${CPU_ROUNDS:-5} --models .models --out results/cpu-embree-packets/device-bench.json ;;  # issue 16: embree's packet path vs native Embree on the host's cores
+    cpu) step cpu ${CPU_S:-300} python3 scripts/bench_cpu.py --cases ${CPU_CASES:-cow:1024x768,stanford-bunny:1920x1080} --rounds ${CPU_ROUNDS:-5} --models .models --out results/cpu-embree-packets/device-bench.json ${CPU_ARGS:-} ;;  # issue 16: embree's packet path vs native Embree on the host's cores
     multigpu) step multigpu ${MULTI_S:-150} python3 scripts/multigpu_run.py --gpus 1 --models .models --dask-sweep a2-objects --out results/multigpu/one-gpu.json ;;
+    # issue 18: scenes of 10^3..10^8 triangles on every backend (resumes: repeat the call until it says 0 left),
+    # then each GPU backend against Embree on a 1.1M-triangle grid, and the profile of a big cell beside a small one
+    big) step big ${BIG_S:-570} python3 -m rtbench.cli run big-scenes --backends ${BIG_BACKENDS:-cuda,cuda-thesis,warp,optix,numba,embree} --out ${BIG_RUN:-results/gpu-big-scenes} ;;
+    big-compare) for b in cuda-thesis cuda warp optix; do
+             step "big-compare-$b" 120 python3 -m rtbench.cli compare --backend $b --reference embree --scene grid:stanford-bunny:4x4 --width 1920 --height 1080 --json
+           done ;;
+    big-profile) for sc in grid:stanford-bunny:1x1 grid:stanford-bunny:32x32; do
+             step "big-profile-${sc##*:}" ${BIGPROF_S:-270} python3 -m rtbench.cli profile --scene $sc --backend cuda --builder lbvh-treelet --width 1920 --height 1080 --out ${BIG_RUN:-results/gpu-big-scenes}/profile-${sc##*:}
+           done ;;
     # issue 17: the effects' GPU tests, each GPU backend against Embree per ray type and effect, then the run
     effects) step effects-pytest ${FXTEST_S:-300} python3 -m pytest -q -rfEs -p no:cacheprovider tests/test_cuda_effects.py tests/test_rng.py tests/test_effects.py
              step effects-check ${FXCHECK_S:-400} python3 scripts/effects_check.py --backends ${FX_BACKENDS:-cuda,cuda-thesis,warp,optix} --out results/gpu-effects/check.json
@@ -60,6 +69,6 @@ for s in "$@"; do
     *) echo "unknown step $s" ;;
   esac
 done
-rm -f "$RUN"/.lock "${RUN}-quick"/.lock "${INTERACTIVE_RUN:-results/gpu-interactive}"/.lock
+rm -f "$RUN"/.lock "${BIG_RUN:-results/gpu-big-scenes}"/.lock "${RUN}-quick"/.lock "${INTERACTIVE_RUN:-results/gpu-interactive}"/.lock
 tar -czf "$OUT/bundle.tar.gz" results tests/data 2>/dev/null || tar -czf "$OUT/bundle.tar.gz" results
 ls -la "$OUT"
