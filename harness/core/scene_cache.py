@@ -151,10 +151,8 @@ def store(digest: str, vertices: np.ndarray, faces: np.ndarray, source: str = ""
         meta = {"format": FORMAT, "rtbench": version(), "file_sha256": digest, "source": source}
         for name, a, dtype in (("vertices", vertices, np.float32), ("faces", faces, np.int32)):
             a = np.ascontiguousarray(a, dtype=dtype)
-            with open(tmp / f"{name}.npy", "wb") as fh:
+            with open(tmp / f"{name}.npy", "wb") as fh:  # no fsync: a torn entry fails its digest
                 np.save(fh, a, allow_pickle=False)
-                fh.flush()
-                os.fsync(fh.fileno())
             meta[name] = {"shape": list(a.shape), "sha256": _array_digest(a)}
         (tmp / "meta.json").write_text(json.dumps(meta, indent=1), encoding="utf-8")
         os.chmod(tmp, 0o755)

@@ -1,0 +1,92 @@
+"""Loading at scale (issue 18): the times and host memory of generating and loading big scenes,
+each measured in a fresh process (the peak resident set VmHWM, reset by /proc/self/clear_refs
+after the imports, over the resident set then), written as JSON with the machine's metadata.
+
+    python scripts/scene_load_bench.py --out results/cpu-big-scenes/loading.json
+
+Measured: grid:stanford-bunny:32x32 generated (71M triangles); soup:10000000; an OBJ of ~2M
+triangles (grid:stanford-bunny:6x5 saved by trimesh, ~87 MB) loaded cold (no cache entry: the
+fast OBJ path, validation, the cache written) and warm (from the cache, a memory map), and the
+same with the cache off; the same scene as PLY cold and warm.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+CHILD = r"""
+import gc, json, os, sys, time
+spec, cache = sys.argv[1], sys.argv[2]
+os.environ["RTBENCH_SCENE_CACHE"] = cache
+import numpy as np
+from rtbench.core import fast_obj, meshfiles, scenes
+from rtbench.core.bvh import stats  # noqa: F401  (numba and the readers loaded before the baseline)
+fast_obj.read_file(os.path.join(os.environ["RTBENCH_MODELS"], "cow.obj"))
+scenes.load_scene("cow")
+gc.collect()
+def status(key):
+    for line in open("/proc/self/status"):
+        if line.startswith(key + ":"):
+            return int(line.split()[1]) * 1024
+with open("/proc/self/clear_refs", "w") as f:  # the peak (VmHWM) starts again from here
+    f.write("5")
+base = status("VmRSS")
+t = time.perf_counter()
+s = scenes.load_scene(spec)
+dt = time.perf_counter() - t
+peak = status("VmHWM")
+print(json.dumps({"spec": spec, "seconds": dt, "triangles": int(s.n_triangles), "vertices": int(s.vertices.shape[0]),
+                  "peak_bytes_over_baseline": int(peak - base), "bytes_per_triangle": (peak - base) / s.n_triangles,
+                  "array_bytes_per_triangle": (s.vertices.nbytes + s.faces.nbytes) / s.n_triangles}))
+"""
+
+
+def child(spec: str, cache: str) -> dict:
+    r = subprocess.run([sys.executable, "-c", CHILD, spec, cache], capture_output=True, text=True, check=True)
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--out", required=True)
+    a = ap.parse_args()
+    from rtbench import results
+    from rtbench.core.meshfiles import save
+    from rtbench.core.scenes import load_scene
+
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        cache = os.path.join(tmp, "cache")
+        s = load_scene("grid:stanford-bunny:6x5")
+        obj, ply = save(s, Path(tmp) / "bunny30.obj"), save(s, Path(tmp) / "bunny30.ply")
+        del s
+        for label, spec, c in [
+            ("generate grid:stanford-bunny:32x32", "grid:stanford-bunny:32x32", "off"),
+            ("generate soup:10000000", "soup:10000000", "off"),
+            ("OBJ, cache off (parse + validate)", str(obj), "off"),
+            ("OBJ, first load (parse + validate + cache entry written)", str(obj), cache),
+            ("OBJ, second load (from the cache)", str(obj), cache),
+            ("PLY, first load", str(ply), cache),
+            ("PLY, second load (from the cache)", str(ply), cache),
+        ]:
+            r = child(spec, c)
+            r["what"] = label
+            r["file_bytes"] = os.path.getsize(spec) if os.path.isfile(spec) else None
+            rows.append(r)
+            print(f"{label}: {r['seconds']:.2f} s, {r['bytes_per_triangle']:.1f} B/tri", file=sys.stderr)
+    out = {"command": " ".join(sys.argv), "when": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+           "git": results.git_commit(), "machine": results.machine_metadata(), "load_avg": os.getloadavg(),
+           "rows": rows}
+    results.write_json(a.out, out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
