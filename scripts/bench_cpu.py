@@ -254,8 +254,9 @@ def bench_case(spec, width, height, rounds, repeats, frames, widths, native_exe,
                 row["anatomy"][name] = {k_: nat[k_] for k_ in ("rays_per_s_best", "rays_per_s_median", "rays_per_cpu_s")}
         nb_be.trace(pn, o, d)
         row["primary"]["numba"] = rates(n, timed(lambda: nb_be.trace(pn, o, d), repeats))
-        for name, b, p in (("embree", emb, pe), ("embree-host-pipeline", host, ph), ("embree-embreex", ref, pr),
-                           ("numba", nb_be, pn)):
+        others = [(f"embree{K}", by_k[K], prep[K]) for K in widths if K != emb.K]  # the frame at each width
+        for name, b, p in [("embree", emb, pe), ("embree-host-pipeline", host, ph), ("embree-embreex", ref, pr),
+                           ("numba", nb_be, pn)] + others:
             b.render(p, cam, width, height)  # warm
             fr = [b.render(p, cam, width, height) for _ in range(frames if name != "embree-embreex" else
                                                                   max(2, frames // 3))]
@@ -310,6 +311,9 @@ def summarize(rows, widths, K, native: bool) -> dict:
             s[f"anatomy_{k}_rays_per_cpu_s"] = m("anatomy", k, "rays_per_cpu_s")
     for name in ("embree", "embree-host-pipeline", "embree-embreex", "numba"):
         s[f"frame_fps_{name}"] = med([r["frames"][name]["fps_median"] for r in rows])
+    for k in widths:
+        name = "embree" if k == K else f"embree{k}"
+        s[f"frame_fps_packets{k}"] = med([r["frames"][name]["fps_median"] for r in rows])
     s["frame_fused_x_host_pipeline"] = med([r["frames"]["embree"]["fps_median"] /
                                             r["frames"]["embree-host-pipeline"]["fps_median"] for r in rows])
     s["frame_embree_x_embreex"] = med([r["frames"]["embree"]["fps_median"] / r["frames"]["embree-embreex"]["fps_median"]
