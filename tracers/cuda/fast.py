@@ -1,22 +1,22 @@
 """`cuda`: the fast GPU backend (fast.cu), and its GPU BVH builder (lbvh).
 
 Same rays (make_ray), same traversal semantics and the same shading as tracers/numba_cpu.py;
-what differs is how: 64-byte Aila-Laine nodes or a 4-wide BVH read as float4 through __ldg,
-leaf-ordered triangles with a last-in-leaf flag, Moeller-Trumbore or the watertight test, the
-if-if or the while-while loop, any-hit shadow rays, and a choice of frame kernels (``mode``): one megakernel, split kernels (primary + shade + compacted shadow
-queue, then shadow rays), or persistent threads. Each optimisation is a compile-time switch, so
-scripts/bench_fast.py can time every step against the one before; VARIANTS names them and
-DEFAULT is the one measurement favoured (docs/fast-kernel-notes.md).
+what differs is how: a 4-wide BVH (rtbench.core.bvh.layout.NODE4, 112 bytes) read as float4
+through __ldg, children visited nearest first, leaf-ordered triangles (TRI_VERTS) with a
+last-in-leaf flag, the watertight triangle test, any-hit shadow rays walked from the light, one
+megakernel per frame in 8x16 blocks. That is the one kernel left of the variants measured
+(``DEFAULT`` names it, as scripts/bench_fast.py's results do); the others and their numbers are
+in docs/fast-kernel-notes.md and git history.
 
 Builders: "binned" / "thesis" (CPU, rtbench.core.bvh) or "lbvh" / "lbvh-treelet" (on the GPU,
 tracers/cuda/lbvh.py), from ``FastBackend(builder=...)`` or ``prepare(..., builder=...)``.
 
-Timings: Prepared.timings build_ms (CPU builder, or the GPU LBVH), upload_ms (upload plus the
-device-side layout conversion); Frame.timings frame_ms (CUDA events around the frame's kernels,
+Timings: Prepared.timings build_ms (CPU builder, or the GPU LBVH), upload_ms (upload, the 4-wide
+layout made from the binary BVH, the triangles put in leaf order on the device); Frame.timings frame_ms (CUDA events around the frame's kernels,
 launched behind a short GPU-side gate so Python's launch gaps are not timed), download_ms,
 end_to_end_ms. Counters hits and shadow_rays come from the timed frame (one atomic per warp);
 nodes_visited and tris_tested from a separately compiled -DCOUNTERS build, run after the timed
-one when ``count`` is on (nodes_visited counts node fetches: one 64-byte node tests two boxes).
+one when ``count`` is on (nodes_visited counts node fetches: one 112-byte node tests four boxes).
 """
 
 from __future__ import annotations
@@ -26,17 +26,7 @@ import time
 import numpy as np
 
 from rtbench.core import bvh as bvhmod
-from rtbench.core.bvh.flatten import to_node64
-from rtbench.core.bvh.layout import NODE64
-
-# fast.cu struct Node4, 112 bytes: the four children's boxes as lo/hi vectors per axis, then the
-# four child references (>= 0 inner node, < 0 ~first triangle of a leaf).
-NODE4 = np.dtype([("lox", "<f4", (4,)), ("hix", "<f4", (4,)), ("loy", "<f4", (4,)), ("hiy", "<f4", (4,)),
-                  ("loz", "<f4", (4,)), ("hiz", "<f4", (4,)), ("child", "<i4", (4,))])
-assert NODE4.itemsize == 112
-# fast.cu struct Node8, 224 bytes: the same with eight slots (three binary levels in one node).
-NODE8 = np.dtype([(f, "<f4", (8,)) for f in ("lox", "hix", "loy", "hiy", "loz", "hiz")] + [("child", "<i4", (8,))])
-assert NODE8.itemsize == 224
+from rtbench.core.bvh.flatten import to_node4
 from rtbench.core.camera import AMBIENT, BACKGROUND, check_resolution
 from rtbench.core.errors import RtbenchError
 from rtbench.core.refine import check_step
@@ -49,58 +39,12 @@ from . import unavailable as _unavailable
 F32 = np.float32
 I32 = np.int32
 TRACE_BLOCK = 128
-MODES = ("mega", "split", "persistent")
 BUILDERS = ("binned", "thesis", "lbvh", "lbvh-treelet")
 
-# Compile-time switches of fast.cu (see its header), the register cap and the frame kernel.
-SWITCHES = ("NODE32", "WIDE", "WHILE_WHILE", "WATERTIGHT", "DEFER_DIV", "STACK_T", "SHADOW_ANY", "FMA_SLAB",
-            "SHADOW_FROM_LIGHT")
-_BASE = {"NODE32": 1, "WIDE": 0, "WHILE_WHILE": 0, "WATERTIGHT": 0, "DEFER_DIV": 0, "STACK_T": 1, "SHADOW_ANY": 1,
-         "FMA_SLAB": 0, "SHADOW_FROM_LIGHT": 0, "maxrreg": 0, "mode": "mega"}
-_N64 = dict(_BASE, NODE32=0)
-_W4 = dict(_BASE, NODE32=0, WIDE=1)
-VARIANTS = {
-    # measured in results/fast-kernel/run1-e5a510a.json (same names, same switches)
-    "node32": dict(_BASE),  # the plain megakernel: 32-byte nodes, struct loads, stack traversal
-    "node64": _N64,  # 64-byte Aila-Laine nodes, float4 __ldg, flagged leaf triangles, if-if loop
-    "whilewhile": dict(_N64, WHILE_WHILE=1),
-    "whilewhile-nostackt": dict(_N64, WHILE_WHILE=1, STACK_T=0),
-    "whilewhile-shadowclosest": dict(_N64, WHILE_WHILE=1, SHADOW_ANY=0),
-    "split": dict(_N64, WHILE_WHILE=1, mode="split"),
-    "persistent": dict(_N64, WHILE_WHILE=1, mode="persistent"),
-    "watertight": dict(_N64, WHILE_WHILE=1, WATERTIGHT=1),
-    # written after that run, for the next one (scripts/bench_fast.py times them all)
-    "node64-nostackt": dict(_N64, STACK_T=0),
-    "node64-nodiv": dict(_N64, DEFER_DIV=1),
-    "node64-shadowclosest": dict(_N64, SHADOW_ANY=0),
-    "node64-regs40": dict(_N64, maxrreg=40),
-    "node64-regs32": dict(_N64, maxrreg=32),
-    "node64-split": dict(_N64, mode="split"),
-    "node64-persistent": dict(_N64, mode="persistent"),
-    "node64-watertight": dict(_N64, WATERTIGHT=1),
-    "node64-watertight-nostackt": dict(_N64, WATERTIGHT=1, STACK_T=0),
-    "wide4": _W4,
-    "wide4-nostackt": dict(_W4, STACK_T=0),
-    "wide4-nodiv": dict(_W4, DEFER_DIV=1),
-    "wide4-watertight": dict(_W4, WATERTIGHT=1),
-    "wide4-watertight-nostackt": dict(_W4, WATERTIGHT=1, STACK_T=0),
-    "wide4-nodiv-nostackt": dict(_W4, DEFER_DIV=1, STACK_T=0),
-    "wide4-regs40": dict(_W4, maxrreg=40),
-    # the slab planes as one FMA on o * inv (the form of every variant above until 8df625d): its cost
-    "wide4-watertight-nostackt-fmaslab": dict(_W4, WATERTIGHT=1, STACK_T=0, FMA_SLAB=1),
-    "wide4-nodiv-nostackt-fmaslab": dict(_W4, DEFER_DIV=1, STACK_T=0, FMA_SLAB=1),
-    # 8-wide nodes, three binary levels each (not timed yet: CPU emulation only, see the notes)
-    "wide8-watertight-nostackt": dict(_W4, WIDE=8, WATERTIGHT=1, STACK_T=0),
-    "wide8-nodiv-nostackt": dict(_W4, WIDE=8, DEFER_DIV=1, STACK_T=0),
-    "wide8-watertight-nostackt-fromlight": dict(_W4, WIDE=8, WATERTIGHT=1, STACK_T=0, SHADOW_FROM_LIGHT=1),
-    # shadow segments walked from the light end (not timed yet: CPU emulation only, see the notes)
-    "wide4-watertight-nostackt-fromlight": dict(_W4, WATERTIGHT=1, STACK_T=0, SHADOW_FROM_LIGHT=1),
-}
-# results/fast-kernel/bench-2709cb3.json: 4-wide BVH without stacked entry distances, with the
-# watertight test (Embree's hit counts exactly; within 4-7% of the fastest, the non-watertight
-# wide4-nodiv-nostackt), 8x16 blocks (3% faster than 8x8 on cow and bunny); bench-413f013.json:
-# shadow segments walked from the light, the same image, 3-5% faster on cow and bunny (sphere -2%,
-# plane +1%); 8-wide nodes 23-30% slower. docs/fast-kernel-notes.md
+# The kernel (fast.cu) by the name its measurements carry (results/fast-kernel/bench-*.json):
+# 4-wide BVH without stacked entry distances, the watertight test (Embree's hit counts exactly),
+# shadow segments walked from the light, 8x16 blocks. docs/fast-kernel-notes.md has every variant
+# measured on the way there and why it was dropped.
 DEFAULT = "wide4-watertight-nostackt-fromlight"
 DEFAULT_BLOCK = (8, 16)
 # Coarse to fine: the refined pixels traced in place (refine_fine: measured on the GPU,
@@ -116,56 +60,9 @@ def unavailable() -> str | None:
     return _unavailable()
 
 
-def variant_options(v: dict, counters: bool = False) -> tuple:
-    opts = tuple(f"-D{k}={int(v[k])}" for k in SWITCHES)
-    if v.get("maxrreg"):
-        opts += (f"--maxrregcount={int(v['maxrreg'])}",)
-    return opts + (("-DCOUNTERS=1",) if counters else ())
-
-
-def to_wide(nodes: np.ndarray, width: int = 4) -> np.ndarray:
-    """BVH_NODE (binary, children adjacent) -> NODE4 / NODE8 (fast.cu struct Node4 / Node8):
-    every inner node at a depth divisible by log2(width) becomes a wide node whose children are
-    its descendants that many levels down (a leaf met earlier stays itself). An empty slot's box
-    is lo = hi = +inf: every slab then misses it (an inverted box would not: the slab test orders
-    each axis's two distances). Leaf references are ~first."""
-    levels = {4: 2, 8: 3}.get(width)
-    if levels is None:
-        raise RtbenchError(f"no {width}-wide layout; valid: 4, 8")
-    inner = nodes["count"] == 0
-    lf = nodes["left_first"].astype(np.int64)
-    n = len(nodes)
-    depth = np.zeros(n, np.int64)
-    front = np.array([0]) if inner[0] else np.zeros(0, np.int64)
-    while len(front):  # parents come before children: level by level, vectorised
-        c = lf[front]
-        depth[c] = depth[c + 1] = depth[front] + 1
-        kids = np.concatenate([c, c + 1])
-        front = kids[inner[kids]]
-    wide = np.flatnonzero(inner & (depth % levels == 0)) if inner[0] else np.array([0])
-    widx = np.full(n, -1, np.int64)
-    widx[wide] = np.arange(len(wide))
-    out = np.zeros(len(wide), NODE4 if width == 4 else NODE8)
-    if not inner[0]:  # the root is a leaf
-        slots = [np.array([0])] + [np.array([-1])] * (width - 1)
-    else:
-        slots = [lf[wide], lf[wide] + 1]
-        for _ in range(levels - 1):  # open every inner slot into its two children
-            nxt = []
-            for k in slots:
-                kk = np.maximum(k, 0)
-                open_ = (k >= 0) & inner[kk]
-                nxt.append(np.where(open_, lf[kk], k))
-                nxt.append(np.where(open_, lf[kk] + 1, -1))
-            slots = nxt
-    for j, k in enumerate(slots):
-        ok = k >= 0
-        kk = np.where(ok, k, 0)
-        for a, ax in enumerate("xyz"):
-            out["lo" + ax][:, j] = np.where(ok, nodes["bmin"][kk, a], np.inf)
-            out["hi" + ax][:, j] = np.where(ok, nodes["bmax"][kk, a], np.inf)
-        out["child"][:, j] = np.where(~ok, 0, np.where(inner[kk], widx[kk], ~lf[kk]))
-    return out
+def kernel_options(counters: bool = False) -> tuple:
+    """NVRTC options of fast.cu: the counting twin is its only switch."""
+    return ("-DCOUNTERS=1",) if counters else ()
 
 
 class FastBackend(Backend):
@@ -182,22 +79,14 @@ class FastBackend(Backend):
     split_gpus = True
     split_rows = True
     timed_occlusion = True
-    # The default layout, from rtbench.core.bvh.layout's NODE4 and fast.cu's loads (no measurement).
+    # From rtbench.core.bvh.layout's NODE4 and TRI_VERTS and fast.cu's loads (no measurement).
     memory_note = ("the fast layout reads one 112-B 4-wide node (the four children's boxes and links, all "
-                   "used) per inner node visited and a 48-B triangle of three float4 (v0, e1, e2; v0.w "
+                   "used) per inner node visited and a 48-B triangle of three float4 (v0, v1, v2; v0.w "
                    "holds the id and the last-in-leaf flag, 40 B used)")
 
     unavailable = staticmethod(unavailable)
 
-    def __init__(self, builder: str | None = None, variant=DEFAULT, block=DEFAULT_BLOCK, count: bool = True):
-        self.variant_name = variant if isinstance(variant, str) else "custom"
-        if isinstance(variant, str):
-            if variant not in VARIANTS:
-                raise RtbenchError(f"unknown cuda variant '{variant}'; valid: {', '.join(VARIANTS)}")
-            variant = VARIANTS[variant]
-        self.variant = dict(_BASE, **variant)
-        if self.variant["mode"] not in MODES:
-            raise RtbenchError(f"unknown frame mode '{self.variant['mode']}'; valid: {', '.join(MODES)}")
+    def __init__(self, builder: str | None = None, block=DEFAULT_BLOCK, count: bool = True):
         if builder is not None and builder not in BUILDERS:
             raise RtbenchError(f"unknown BVH builder '{builder}'; valid: {', '.join(BUILDERS)}")
         self.builder = builder
@@ -207,7 +96,7 @@ class FastBackend(Backend):
     # ---------------------------------------------------------------- kernels
 
     def _fn(self, name: str, counters: bool = False):
-        return load_module("fast.cu", variant_options(self.variant, counters)).get_function(name)
+        return load_module("fast.cu", kernel_options(counters)).get_function(name)
 
     def _util(self, name: str):
         return load_module("fast.cu").get_function(name)
@@ -219,24 +108,20 @@ class FastBackend(Backend):
             raise RtbenchError(f"block must be two whole numbers (bx, by), got {self.block!r}") from None
         if bx <= 0 or by <= 0 or bx * by > 1024:
             raise RtbenchError(f"block {bx}x{by}: each side must be positive and bx*by <= 1024")
-        if self.variant["mode"] == "persistent" and (bx * by) % 32:
-            raise RtbenchError(f"block {bx}x{by}: persistent threads need a multiple of 32 threads")
         return bx, by
 
     def describe(self):
         info = device_info()
         info["block"] = "x".join(str(b) for b in self.block)
-        info["variant"] = self.variant_name
+        info["variant"] = DEFAULT
         info["builder"] = self.builder or "binned"
         return info
 
     def kernel_attributes(self) -> dict:
         """Registers and local memory of the frame and trace kernels as loaded (NVRTC)."""
         out = {}
-        names = {"mega": ("render_mega",), "split": ("primary_spawn", "shadow_shade"),
-                 "persistent": ("render_persistent",)}[self.variant["mode"]] + ("trace_rays",)
         for c in (False, True):
-            for k in names:
+            for k in ("render_mega", "trace_rays"):
                 f = self._fn(k, c)
                 out[k + (" (COUNTERS)" if c else "")] = {"registers": int(f.num_regs),
                                                          "local_bytes": int(f.local_size_bytes)}
@@ -293,54 +178,32 @@ class FastBackend(Backend):
             order = to_device(np.ascontiguousarray(bvh.tri_order, I32), "the leaf order")
             extra_up = 0.0
         data.update(tri3=tri3, order=order, nodes32=nodes32, n_nodes=int(nodes32.shape[0]))
-        data["nodes64"] = self._node64(nodes32)
-        data["tris"] = {}
-        self._tris(data, bool(self.variant["WATERTIGHT"]))
+        self._tris(data)
+        self._nodes4(data)
         cupy.cuda.Device().synchronize()
         upload_ms = (time.perf_counter() - t0) * 1e3 + extra_up
         return Prepared(scene, data, {"build_ms": build_ms, "upload_ms": upload_ms}, stats)
 
-    def _node64(self, nodes32):
-        """NODE64 on the device, as rtbench.core.bvh.flatten.to_node64 computes it on the host."""
-        import cupy
-
-        n = int(nodes32.shape[0])
-        inner = (nodes32.view(cupy.int32)[:, 7] == 0).astype(cupy.int32)
-        k = int(inner.sum())
-        if k == 0:  # the root is a leaf: one node, built on the host
-            host = nodes32.get().view(bvhmod.BVH_NODE).reshape(-1)
-            return to_device(to_node64(host).view(F32).reshape(-1, 16), "the 64-byte BVH")
-        remap = cupy.cumsum(inner, dtype=cupy.int32) - 1
-        out = alloc((k, 16), F32, "the 64-byte BVH")
-        self._util("to_node64")(((n + 255) // 256,), (256,), (nodes32, remap, I32(n), out))
-        return out
-
-    def _tris(self, data, watertight: bool):
-        """Leaf-ordered triangles (TRI_MT, or v0 v1 v2 for the watertight test), leaf ends flagged."""
-        if watertight not in data["tris"]:
+    def _tris(self, data):
+        """Leaf-ordered TRI_VERTS triangles (v0 v1 v2, v0.w the id), the last of each leaf flagged."""
+        if "tris" not in data:
             n = data["n_tris"]
             t = alloc((n, 12), F32, "the leaf-ordered triangles")
-            g = ((n + 255) // 256,)
-            self._util("make_tris")(g, (256,), (data["tri3"], data["order"], I32(n), I32(int(watertight)), t))
+            self._util("make_tris")(((n + 255) // 256,), (256,), (data["tri3"], data["order"], I32(n), t))
             m = data["n_nodes"]
             self._util("mark_leaf_ends")(((m + 255) // 256,), (256,), (data["nodes32"], I32(m), t))
-            data["tris"][watertight] = t
-        return data["tris"][watertight]
+            data["tris"] = t
+        return data["tris"]
+
+    def _nodes4(self, data):
+        """NODE4 from the binary BVH (on the host: the GPU LBVH's comes back for it)."""
+        if "nodes4" not in data:
+            host = data["nodes32"].get().view(bvhmod.BVH_NODE).reshape(-1)
+            data["nodes4"] = to_device(to_node4(host).view(F32).reshape(-1, 28), "the 4-wide BVH")
+        return data["nodes4"]
 
     def _scene_args(self, prep):
-        d = prep.data
-        if self.variant["NODE32"]:
-            nodes = d["nodes32"]
-        elif self.variant["WIDE"]:
-            width = 8 if self.variant["WIDE"] == 8 else 4
-            key = f"nodes{width}"
-            if key not in d:  # built on first use, on the host (the binary BVH comes back)
-                host = d["nodes32"].get().view(bvhmod.BVH_NODE).reshape(-1)
-                d[key] = to_device(to_wide(host, width).view(F32).reshape(-1, 7 * width), f"the {width}-wide BVH")
-            nodes = d[key]
-        else:
-            nodes = d["nodes64"]
-        return nodes, self._tris(d, bool(self.variant["WATERTIGHT"]))
+        return self._nodes4(prep.data), self._tris(prep.data)
 
     # ---------------------------------------------------------------- frames
 
@@ -359,15 +222,10 @@ class FastBackend(Backend):
 
         width, height = check_resolution(width, height)
         y0, y1 = row_range(rows, height)
-        n = (y1 - y0) * width
         b = {"width": width, "height": height, "y0": y0, "rows": y1 - y0,
              "params": to_device(self.params(prep, camera), "frame parameters"),
              "img": alloc((y1 - y0, width, 3), np.uint8, f"a {width}x{y1 - y0} image"),
              "ctr": cupy.zeros(4, cupy.uint32)}
-        if self.variant["mode"] == "split":
-            b["q_o"] = alloc((n, 4), F32, "the shadow-ray queue")
-            b["q_d"] = alloc((n, 4), F32, "the shadow-ray queue")
-            b["q_pix"] = alloc(n, I32, "the shadow-ray queue")
         return b
 
     def _grid_2d(self, b):
@@ -381,37 +239,15 @@ class FastBackend(Backend):
             self._n_sms = cupy.cuda.runtime.getDeviceProperties(cupy.cuda.Device().id)["multiProcessorCount"]
         return self._n_sms
 
-    def _persistent_grid(self, fn):
-        bx, by = self._block()
-        threads = bx * by
-        sms = self._sms()
-        regs = max(int(fn.num_regs), 1)
-        warps = min(64, 65536 // (((regs + 7) // 8) * 8 * 32))  # warps per SM the registers allow
-        blocks = max(1, warps * 32 // threads)
-        return (sms * blocks, 1, 1), (threads, 1, 1)
-
     def launch_frame(self, prep, b, counters: bool = False, heat=None, reset: bool = True):
-        """Queue one frame's kernels, after resetting its counters (the split kernels' queue
-        length and the persistent threads' tile counter live there); nothing is synchronised."""
+        """Queue one frame's megakernel, after resetting its counters; nothing is synchronised."""
         if reset:
             b["ctr"].fill(0)
         nodes, tris = self._scene_args(prep)
-        common = (nodes, tris, b["params"], I32(b["width"]), I32(b["height"]), I32(b["y0"]), I32(b["rows"]),
-                  b["img"], b["ctr"])
-        mode = self.variant["mode"]
-        if counters or mode == "mega":
-            grid, block = self._grid_2d(b)
-            h = heat if heat is not None else b["ctr"]
-            self._fn("render_mega", counters)(grid, block, common + (h,))
-        elif mode == "persistent":
-            fn = self._fn("render_persistent")
-            grid, block = self._persistent_grid(fn)
-            fn(grid, block, common + (b["ctr"],))
-        else:
-            grid, block = self._grid_2d(b)
-            self._fn("primary_spawn")(grid, block, common + (b["q_o"], b["q_d"], b["q_pix"]))
-            self._fn("shadow_shade")((self._sms() * 16, 1, 1), (128, 1, 1),
-                                     (nodes, tris, b["params"], b["ctr"], b["q_o"], b["q_d"], b["q_pix"], b["img"]))
+        grid, block = self._grid_2d(b)
+        self._fn("render_mega", counters)(grid, block, (nodes, tris, b["params"], I32(b["width"]), I32(b["height"]),
+                                                        I32(b["y0"]), I32(b["rows"]), b["img"], b["ctr"],
+                                                        heat if heat is not None else b["ctr"]))
 
     def launch_primary(self, prep, b, out_t, out_tri):
         """Queue the primary-rays-only kernel over the frame's pixels (closest t, triangle id)."""
@@ -561,5 +397,4 @@ class FastBackend(Backend):
         return render_on_device(self, prep, camera, width, height, settings, record, rows, timed_)
 
 
-
-__all__ = ["FastBackend", "VARIANTS", "DEFAULT", "NODE4", "NODE8", "NODE64", "to_wide", "unavailable"]
+__all__ = ["FastBackend", "DEFAULT", "unavailable"]
