@@ -194,6 +194,7 @@ def test_server_camera_messages_and_options(server):
                                     "effects": ["shadows"]}
         h0, _ = await _until_frame(ws)  # a new page gets a frame at once
         assert (h0["w"], h0["h"]) == (64, 48) and h0["fmt"] in ("jpeg", "png")
+        assert 0 <= h0["server_ms"] < 10_000  # from the connection, not from the start of time
         await ws.send_str(cam_msg(1, yaw=90.0))
         h1, img1 = await _until_frame(ws, lambda h: h["seq"] == 1)
         for k in ("render_ms", "download_ms", "encode_ms", "server_ms", "dropped", "bad", "n", "bytes"):

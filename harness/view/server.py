@@ -353,6 +353,7 @@ class ViewServer:
         task = asyncio.ensure_future(sender.run())
         await ws.send_str(json.dumps(self.view.hello()))
         with self.view._cv:  # a fresh page gets a frame of the present state at once
+            self.view.state.received = time.perf_counter()
             self.view.state.version += 1
             self.view._cv.notify_all()
         try:
