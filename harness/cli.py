@@ -7,7 +7,9 @@ Errors of the user's making (RtbenchError) print one line and exit non-zero.
 from __future__ import annotations
 
 import argparse
+import errno
 import importlib
+import os
 import sys
 
 from . import __version__
@@ -44,7 +46,12 @@ def main(argv=None) -> int:
         parser.print_help()
         return 2
     try:
-        return int(args.func(args) or 0)
+        rc = int(args.func(args) or 0)
+        sys.stdout.flush()  # inside the try: a reader gone away shows here, not at exit
+        return rc
+    except BrokenPipeError:  # `rtbench backends --json | head`: the reader left, as with any tool
+        _stdout_to_devnull()
+        return 141
     except RtbenchError as e:
         print(f"rtbench: error: {e}", file=sys.stderr)
         return e.exit_code
@@ -54,12 +61,32 @@ def main(argv=None) -> int:
     except MemoryError:
         print("rtbench: error: out of host memory", file=sys.stderr)
         return 2
+    except OSError as e:  # the machine, not the input: a full disk, a read-only or missing folder
+        if _device_error(e):
+            return _gpu_failure(e)
+        where = f"{e.filename}: " if getattr(e, "filename", None) else ""
+        hint = " (the disk is full)" if e.errno == errno.ENOSPC else ""
+        print(f"rtbench: error: {where}{e.strerror or e}{hint}", file=sys.stderr)
+        return 2
     except Exception as e:  # a GPU library's error (a failed kernel launch, a lost device): one line
         if not _device_error(e):
             raise
-        print(f"rtbench: error: GPU failure ({type(e).__name__}): {str(e).strip().splitlines()[0][:300]}",
-              file=sys.stderr)
-        return 3
+        return _gpu_failure(e)
+
+
+def _gpu_failure(e: Exception) -> int:
+    print(f"rtbench: error: GPU failure ({type(e).__name__}): {(str(e).strip().splitlines() or [''])[0][:300]}",
+          file=sys.stderr)
+    return 3
+
+
+def _stdout_to_devnull() -> None:
+    """After a broken pipe: what is still buffered goes nowhere, so exit prints no second error."""
+    try:
+        fd = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(fd, sys.stdout.fileno())
+    except (OSError, ValueError, AttributeError):
+        pass
 
 
 def _device_error(e: Exception) -> bool:

@@ -44,8 +44,5 @@ def make(run) -> tuple[dict, dict]:
 
 
 def _read(run: Path, name: str, indexed: bool) -> pd.DataFrame:
-    try:
-        df = pd.read_csv(run / f"{name}.csv", dtype={"block": str})
-    except pd.errors.EmptyDataError:
-        return pd.DataFrame()
+    df = results.read_csv(run / f"{name}.csv", dtype={"block": str})
     return df.set_index(df.columns[0]) if indexed and not df.empty else df

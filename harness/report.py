@@ -13,7 +13,11 @@ import base64
 import html
 import io
 import json
+import os
+import shutil
+import tempfile
 import textwrap
+from contextlib import contextmanager
 from pathlib import Path
 from string import Template
 
@@ -39,6 +43,9 @@ def about(run: Path, meta: dict) -> Section:
     the commits its cells were measured under, what was skipped, noted and failed."""
     machine = meta.get("machine", {})
     s = Section("About this run", "about")
+    status = results.run_status(run, meta)
+    if status:  # a stopped, killed or partly failed run says so first (issue 14.11)
+        s.p(f"This run is {status}.")
     s.p(f"Machine: {machine.get('label', '?')}. "
         + ("These are CPU results: no GPU was in use, so the speed-ups over the thesis's GTX 1060 "
            "compare a CPU of today with a GPU of 2016." if not machine.get("gpu") else
@@ -83,7 +90,7 @@ def build_sections(run: Path, meta: dict, tables: dict | None = None, figures: d
     if more:  # tables no section shows (peers.csv, scaling.csv, refine.csv, ...)
         s = Section("More tables", "more")
         for p in more:
-            s.table(p.stem, pd.read_csv(p), f"{p.stem} ({p.name})")
+            s.table(p.stem, results.read_csv(p), f"{p.stem} ({p.name})")
         secs.append(s)
     secs += appendix
 
@@ -212,18 +219,54 @@ def write_report(run, out_dir="reports", html=True, pdf=True) -> list[Path]:
     meta = results.load_run(run)
     if not (run / "cells").is_dir() and not (run / "samples.csv").is_file():
         raise RtbenchError(f"{run}: no cells/ and no samples.csv: not a finished run folder")
-    tables, figures = outputs.make(run)  # from the cells, so a report always matches them
+    out_dir = _writable_folder(Path(out_dir))  # refused before the tables are made
     name = run.resolve().name
-    title = f"rtbench: {name}"
-    subtitle = (f"{meta.get('machine', {}).get('label', '?')} | {meta.get('start')} .. {meta.get('end')} | "
-                f"git {_commits(run, meta)} | {meta.get('command', '')}")
-    secs = build_sections(run, meta, tables, figures)
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    written = []
-    if html:
-        written.append(results.atomic_write(out_dir / f"{name}.html", render_html(title, subtitle, run, secs)))
-    if pdf:
-        render_pdf(out_dir / f"{name}.pdf", title, subtitle, secs)
-        written.append(out_dir / f"{name}.pdf")
+    with _work_folder(run) as work:
+        tables, figures = outputs.make(work)  # from the cells, so a report always matches them
+        title = f"rtbench: {name}"
+        status = results.run_status(work, meta)
+        subtitle = (f"{meta.get('machine', {}).get('label', '?')} | {meta.get('start')} .. {meta.get('end')} | "
+                    f"git {_commits(work, meta)} | {meta.get('command', '')}" + (f" | {status}" if status else ""))
+        secs = build_sections(work, meta, tables, figures)
+        written = []
+        if html:
+            written.append(results.atomic_write(out_dir / f"{name}.html", render_html(title, subtitle, work, secs)))
+        if pdf:
+            render_pdf(out_dir / f"{name}.pdf", title, subtitle, secs)
+            written.append(out_dir / f"{name}.pdf")
     return written
+
+
+def _writable_folder(d: Path) -> Path:
+    """--out-dir made if missing and checked writable: one line, not a traceback (issue 14.12)."""
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        raise RtbenchError(f"{d}: is a file, not a folder (--out-dir)") from None
+    except OSError as e:
+        raise RtbenchError(f"{d}: cannot create the report folder ({e.strerror})") from None
+    if not os.access(d, os.W_OK | os.X_OK):
+        raise RtbenchError(f"{d}: the report folder is not writable (--out-dir)")
+    return d
+
+
+@contextmanager
+def _work_folder(run: Path):
+    """The run folder itself, where its tables and figures can be (re)written; else (a read-only
+    folder, someone else's results) a temporary copy of it, so the report still goes to --out-dir."""
+    targets = [run, run / "figures"]
+    if all(os.access(t, os.W_OK | os.X_OK) for t in targets if t.exists()):
+        yield run
+        return
+    with tempfile.TemporaryDirectory(prefix="rtbench-report-") as tmp:
+        work = Path(tmp) / run.resolve().name
+        try:
+            shutil.copytree(run, work, ignore=shutil.ignore_patterns(".lock", "*.tmp"))
+        except (OSError, shutil.Error) as e:
+            raise RtbenchError(f"{run}: read-only, and cannot be copied to report from ({e})") from None
+        for p in [work, *work.rglob("*")]:  # the copy keeps the read-only modes: make it ours
+            try:
+                p.chmod(p.stat().st_mode | 0o700 if p.is_dir() else p.stat().st_mode | 0o600)
+            except OSError:
+                pass
+        yield work

@@ -96,6 +96,23 @@ def read_json(path) -> dict:
         raise RtbenchError(f"{path}: not valid JSON ({str(e)[:200]})") from None
 
 
+def read_csv(path, **kw) -> pd.DataFrame:
+    """A CSV of a run folder: an empty file is an empty table; a file that is not CSV text (binary,
+    not UTF-8, unreadable, ragged) is one line naming it, never a pandas traceback."""
+    try:
+        return pd.read_csv(path, **kw)
+    except pd.errors.EmptyDataError:
+        return pd.DataFrame()
+    except FileNotFoundError:
+        raise RtbenchError(f"{path}: no such file") from None
+    except OSError as e:
+        raise RtbenchError(f"{path}: cannot be read ({e.strerror or e})") from None
+    except UnicodeDecodeError:
+        raise RtbenchError(f"{path}: not a CSV file (not UTF-8 text)") from None
+    except (pd.errors.ParserError, ValueError) as e:
+        raise RtbenchError(f"{path}: not a readable CSV file ({str(e).splitlines()[0][:160]})") from None
+
+
 def read_metadata(path) -> dict:
     """A run's metadata.json: a JSON object (``[]`` or ``null`` is one line, not a traceback
     further on); a list it must hold ("invocations", "notes", "failures") defaults to empty."""
@@ -318,7 +335,11 @@ def load_samples(run) -> pd.DataFrame:
     p = Path(run) / "samples.csv"
     if not p.is_file():
         raise RtbenchError(f"{run}: no samples.csv (is it a run folder? 'rtbench run ... --out {run}')")
-    df = pd.read_csv(p, dtype={"block": str})
+    df = read_csv(p, dtype={"block": str})
+    if df.empty or "frame_ms" not in df.columns:
+        raise RtbenchError(f"{p}: holds no timed frames (empty, or not a samples.csv)")
+    if "block" not in df.columns:
+        df["block"] = ""
     df["block"] = df["block"].fillna("")
     if "round" not in df.columns:  # a run made before rounds: one round
         df["round"] = 0
@@ -351,7 +372,7 @@ class Run:
             if self.samples.empty:
                 self.samples = self.summary = pd.DataFrame()
         else:  # a folder of tables only (no cells/): its CSVs stand for the cells' tables
-            self.frames = {p.stem: pd.read_csv(p) for p in sorted(self.path.glob("*.csv"))
+            self.frames = {p.stem: read_csv(p) for p in sorted(self.path.glob("*.csv"))
                            if p.stem not in ("samples", "summary")}
             self.samples = self._read("samples", {"block": str}) if (self.path / "samples.csv").is_file() else pd.DataFrame()
             self.summary = self._read("summary", {"block": str}) if (self.path / "summary.csv").is_file() else pd.DataFrame()
@@ -362,13 +383,13 @@ class Run:
 
     def _read(self, name, dtype=None):
         try:
-            return pd.read_csv(self.path / f"{name}.csv", dtype=dtype, keep_default_na=False, na_values=[""])
+            return read_csv(self.path / f"{name}.csv", dtype=dtype, keep_default_na=False, na_values=[""])
         except pd.errors.EmptyDataError:  # a run of table-only experiments (regression, refine)
             return pd.DataFrame()
 
     def csv(self, name, **kw):
         p = self.path / f"{name}.csv"
-        return pd.read_csv(p, **kw) if p.is_file() else None
+        return read_csv(p, **kw) if p.is_file() else None
 
     @property
     def backends(self) -> list[str]:

@@ -42,13 +42,17 @@ def _parse_res(s: str) -> tuple[int, int]:
     return int(m.group(1)), int(m.group(2))
 
 
-def _scenes(spec: dict, models_dir) -> list[str]:
-    from .core.models import available_models
+def _scenes(spec: dict, models_dir, notes: list | None = None) -> list[str]:
+    from .core.models import available_models, search_dirs
 
     out = []
     for s in spec.get("scenes", []):
         if s == "models:*":  # every model found, those named elsewhere in the list excepted
-            out += [m for m in available_models(models_dir) if m not in spec["scenes"]]
+            found = available_models(models_dir)
+            if not found and notes is not None:  # once silent: 0 cells and exit 0
+                notes.append(f"{spec['name']}: scenes 'models:*': no model found in "
+                             f"{', '.join(str(d) for d in search_dirs(models_dir))} (rtbench fetch-models, or --models DIR)")
+            out += [m for m in found if m not in spec["scenes"]]
         else:
             out.append(s)
     return out
@@ -81,7 +85,7 @@ def plan(names, backends, quick=False, repeats=None, models_dir=None, rounds=1):
         for blk in blocks:
             if blk and not re.fullmatch(r"\d+x\d+", blk):
                 raise RtbenchError(f"experiment '{spec['name']}': block '{blk}' is not BXxBY")
-        for scene in _scenes(spec, models_dir):
+        for scene in _scenes(spec, models_dir, notes):
             for w, h in res:
                 for b in bs:
                     for blk in blocks:
@@ -113,7 +117,13 @@ def prepare_run(names, backends, quick=False, repeats=None, models_dir=None, bui
 def resolve_backends(requested: str | None):
     """(usable, skipped {name: why}); default: every backend available here."""
     from rtbench import tracers
-    names = [n.strip() for n in requested.split(",") if n.strip()] if requested else tracers.names()
+    if requested is None:
+        names = tracers.names()
+    else:  # "" is no backend (it once meant all), "numba,numba" one (it once measured each cell twice)
+        names = list(dict.fromkeys(n.strip() for n in requested.split(",") if n.strip()))
+        if not names:
+            raise RtbenchError(f"--backends names no backend (got '{requested}'); valid: {', '.join(tracers.names())}, "
+                               "or leave it out for every backend available here")
     usable, skipped = [], {}
     for n in names:
         if n not in tracers.names():
@@ -239,6 +249,8 @@ def run(names, out, backends=None, quick=False, repeats=None, models_dir=None, a
     from rtbench import tracers
     out = Path(out)
     usable, skipped, cells, notes = prepare_run(names, backends, quick, repeats, models_dir, builder, rounds)
+    if not cells:  # every experiment skipped: say why, and write no folder
+        raise RtbenchError("nothing to measure: " + ("; ".join(notes) or "the experiments have no cells"))
     if out.exists() and not out.is_dir():
         raise RtbenchError(f"{out}: exists and is not a folder")
     try:

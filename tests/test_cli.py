@@ -143,8 +143,8 @@ def test_no_traceback_in_a_real_process(tmp_path):
 # --- command-line values -------------------------------------------------------------------------
 
 @pytest.mark.parametrize("w,h,why", [("0", "480", "positive"), ("640", "0", "positive"), ("-3", "480", "positive"),
-                                     ("640", "-1", "positive"), ("abc", "480", "whole numbers"),
-                                     ("2.5", "480", "whole numbers"), ("1000000", "1000000", "larger than"),
+                                     ("640", "-1", "positive"), ("abc", "480", "width must be a whole number, got 'abc'"),
+                                     ("2.5", "480", "width must be a whole number, got '2.5'"), ("1000000", "1000000", "larger than"),
                                      ("16384", "16384", "memory")])
 def test_bad_resolution(tmp_path, capsys, monkeypatch, w, h, why):
     from rtbench.core import camera
@@ -299,7 +299,7 @@ def test_unknown_experiment_lists_valid(capsys, tmp_path):
     assert not (tmp_path / "r").exists() or not any((tmp_path / "r").iterdir())
 
 
-def test_gpu_failure_mid_run_is_one_line(capsys, monkeypatch):
+def test_gpu_failure_mid_run_is_one_line(capsys, monkeypatch, tmp_path):
     """A kernel launch that fails (cupy raises its driver error) ends in one line and exit 3."""
     from rtbench import tracers
     from rtbench.tracers.numba_cpu import NumbaBackend
@@ -316,8 +316,9 @@ def test_gpu_failure_mid_run_is_one_line(capsys, monkeypatch):
     monkeypatch.setitem(tracers.REGISTRY, "faulty", ("rtbench.tracers.numba_cpu", "NumbaBackend"))
     monkeypatch.setitem(tracers._cache, "faulty", (Faulty, None))
     rc, out, err = run_cli(["render", "--backend", "faulty", "--scene", "sphere", "--width", "32", "--height", "24",
-                            "--out", "/nonexistent-dir-never-written/x.png"], capsys)
+                            "--out", str(tmp_path / "x.png")], capsys)
     assert rc == 3
+    assert not (tmp_path / "x.png").exists()
     assert_one_line_error(rc, err, "GPU failure", "CUDA_ERROR_LAUNCH_FAILED")
 
 

@@ -91,6 +91,9 @@ def cmd_render(args):
     fx = effects_cli.settings_from(args)  # checked before anything loads
     if fx is not None and (getattr(args, "gpus", None) or getattr(args, "refine", None)):
         raise RtbenchError("--effects renders on one device, without --refine (--gpus and --refine are today's frame)")
+    from ..core.imageio import check_out
+
+    check_out(args.out)  # a bad --out is refused before the scene loads, not after the frames
     if getattr(args, "gpus", None):
         return _render_split(args)
     backend, scene, w, h = _setup(args)
@@ -101,10 +104,13 @@ def cmd_render(args):
     if getattr(args, "refine", None):
         return _render_refined(args, backend, prep, scene, cam, w, h)
     backend.render(prep, cam, w, h)  # warm-up (JIT, caches)
-    frames = [backend.render(prep, cam, w, h) for _ in range(args.frames)]
-    fr = frames[-1]
+    ms = []  # each frame's time; only the last frame's image is kept (--frames 1700 kept them all)
+    for _ in range(args.frames):
+        fr = None  # the previous frame's buffers go before the next is made
+        fr = backend.render(prep, cam, w, h)
+        ms.append(fr.timings.get("frame_ms", 0.0))
     save_png(args.out, fr.image)
-    ms = sorted(f.timings.get("frame_ms", 0.0) for f in frames)
+    ms.sort()
     med = statistics.median(ms)
     spread = f" (median of {len(ms)}: {ms[0]:.2f}-{ms[-1]:.2f})" if len(ms) > 1 else ""
     rate = f", {fr.rays / med / 1e3:.1f} M rays/s" if med else ""
@@ -142,13 +148,16 @@ def _render_split(args):
     with multigpu.SplitRenderer(args.backend, scene, n, builder=args.builder,
                                 bands_per_device=args.bands_per_gpu, balance=args.balance) as r:
         r.render(cam, w, h)  # warm-up (JIT, module load on every GPU)
-        frames = [r.render(cam, w, h) for _ in range(args.frames)]
-    fr = frames[-1]
+        times = []  # only the last frame's image is kept
+        for _ in range(args.frames):
+            fr = None
+            fr = r.render(cam, w, h)
+            times.append(fr.timings["frame_ms"])
     save_png(args.out, fr.image)
-    ms = statistics.median(f.timings["frame_ms"] for f in frames)
+    ms = statistics.median(times)
     per = ", ".join(f"GPU {d['device']} {d.get('frame_ms', 0.0):.2f} ms" for d in fr.devices)
     print(f"{args.out}: {scene.name} ({scene.n_triangles} triangles) {w}x{h} on {args.backend} x{n} GPUs: "
-          f"{ms:.2f} ms/frame (median of {len(frames)}), {1e3 / ms if ms else 0:.1f} FPS, {fr.rays} rays; "
+          f"{ms:.2f} ms/frame (median of {len(times)}), {1e3 / ms if ms else 0:.1f} FPS, {fr.rays} rays; "
           f"last frame: {per}")
     return 0
 

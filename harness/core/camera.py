@@ -35,10 +35,12 @@ MAX_PIXELS = 16384 * 16384
 
 
 def check_resolution(width, height) -> tuple[int, int]:
-    try:
-        w, h = int(width), int(height)
-    except (TypeError, ValueError):
-        raise RtbenchError(f"resolution must be whole numbers, got {width}x{height}") from None
+    for what, v in (("width", width), ("height", height)):
+        try:
+            int(v)
+        except (TypeError, ValueError):
+            raise RtbenchError(f"resolution: {what} must be a whole number, got '{v}'") from None
+    w, h = int(width), int(height)
     if w <= 0 or h <= 0:
         raise RtbenchError(f"resolution must be positive, got {w}x{h}")
     if w * h > MAX_PIXELS:

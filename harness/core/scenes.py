@@ -181,7 +181,12 @@ def _plane_side(n: int) -> int:
 
 def plane(n: int) -> Scene:
     """The thesis's square plane (Table A.1), subdivided into n = 2 m^2 triangles, lying in XZ."""
+    from .memory import BVH_BYTES_PER_TRIANGLE, PLANE_BYTES_PER_TRIANGLE, check_host
+
     m = _plane_side(n)
+    # the plane, its triangles and the BVH every use of it builds (Embree's or ours), before any of it
+    check_host(f"plane:{n}", (PLANE_BYTES_PER_TRIANGLE + BVH_BYTES_PER_TRIANGLE) * n,
+               f" for its arrays and a BVH (about {PLANE_BYTES_PER_TRIANGLE + BVH_BYTES_PER_TRIANGLE} bytes a triangle)")
     g = np.linspace(-1.0, 1.0, m + 1, dtype=np.float64)
     xx, zz = np.meshgrid(g, g, indexing="xy")
     verts = np.stack([xx.ravel(), np.zeros(xx.size), zz.ravel()], axis=1)

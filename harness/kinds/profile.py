@@ -6,8 +6,7 @@ Profile section shows RUN/profile/ (its CSVs and PNGs), whoever wrote it.
 
 from __future__ import annotations
 
-import pandas as pd
-
+from ..results import read_csv
 from ..section import Section
 from .base import Kind
 
@@ -39,7 +38,7 @@ class Profile(Kind):
             return []
         s = Section("Profile", "profile", appendix=True)
         for p in sorted(prof.glob("*.csv")):
-            s.table(f"profile_{p.stem}", pd.read_csv(p), f"Profile: {p.stem}")
+            s.table(f"profile_{p.stem}", read_csv(p), f"Profile: {p.stem}")
         for p in sorted(prof.glob("*.png")):
             s.figure(f"profile_{p.stem}", p, f"Profile: {p.stem}")
         return [s]

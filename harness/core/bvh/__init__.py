@@ -43,6 +43,13 @@ def build(scene, builder: str = "binned") -> BVH:
     from .binned import build_binned
     from .thesis import build_thesis
 
+    from ..memory import BVH_BYTES_PER_TRIANGLE, check_host
+
+    if builder not in BUILDERS:
+        raise RtbenchError(f"unknown BVH builder '{builder}'; valid: {', '.join(BUILDERS)}")
+    n = scene.n_triangles
+    check_host(f"{scene.name}: a BVH of {n} triangles", BVH_BYTES_PER_TRIANGLE * n + (0 if scene._tri is not None else 36 * n),
+               f" ({builder} builder, about {BVH_BYTES_PER_TRIANGLE} bytes a triangle)")
     tris = scene.triangles
     if builder == "binned":
         tree = build_binned(tris)

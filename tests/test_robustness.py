@@ -1,0 +1,327 @@
+"""Issue 14 round two (items 10, 12-14): what a hostile or unlucky user meets is one line on stderr
+and a non-zero exit, never a traceback, a hang, a half-written file or a silent wrong result."""
+
+from __future__ import annotations
+
+import errno
+import io
+import json
+import os
+import shutil
+import stat
+import subprocess
+import sys
+import weakref
+from pathlib import Path
+
+import pytest
+
+from rtbench import outputs, results, runner
+from rtbench.cli import main
+from rtbench.core import memory
+from rtbench.core.errors import RtbenchError
+
+TINY = """
+title = "tiny"
+kind = "fps"
+scenes = ["sphere", "plane:8"]
+resolutions = ["32x24"]
+warmup = 0
+repeats = 3
+"""
+TRI = "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n"
+
+
+def cli(args, capsys):
+    try:
+        rc = main([str(a) for a in args])
+    except SystemExit as e:
+        rc = e.code
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+def one_line(rc, err, *words):
+    assert rc not in (0, None), err
+    assert "Traceback" not in err, err
+    lines = [ln for ln in err.strip().splitlines() if ln.strip()]
+    assert len(lines) == 1, err
+    for w in words:
+        assert w.lower() in lines[0].lower(), (w, lines[0])
+    return lines[0]
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory):
+    """A small finished run folder (copied by the tests that damage it)."""
+    d = tmp_path_factory.mktemp("runs")
+    exp = d / "tiny.toml"
+    exp.write_text(TINY)
+    out = d / "run"
+    runner.run([str(exp)], out, backends="numba", stream=io.StringIO(), argv=["rtbench", "run", str(exp)])
+    outputs.make(out)
+    return out
+
+
+def copy_run(finished, tmp_path, name="run"):
+    dst = tmp_path / name
+    shutil.copytree(finished, dst)
+    return dst
+
+
+# ---------------------------------------------------------------- 12: environment and damaged folders
+
+def test_render_out_under_a_regular_file(tmp_path, capsys):
+    (tmp_path / "file").write_text("x")
+    rc, _, err = cli(["render", "--scene", "sphere", "--width", 8, "--height", 8, "--out", tmp_path / "file" / "x.png"], capsys)
+    one_line(rc, err, "is a file, not a folder")
+
+
+def test_a_full_disk_is_one_line(tmp_path, capsys, monkeypatch, finished):
+    from PIL import Image
+
+    def full(self, fp, *a, **k):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(Image.Image, "save", full)
+    rc, _, err = cli(["render", "--scene", "sphere", "--width", 8, "--height", 8, "--out", tmp_path / "x.png"], capsys)
+    one_line(rc, err, "x.png", "no space left")
+    assert not list(tmp_path.iterdir()), "no half-written file"
+    monkeypatch.undo()
+    # anywhere else a write fails for want of space (the tables, the report): one line too
+    run = copy_run(finished, tmp_path)
+
+    def no_space(path, data):
+        raise OSError(errno.ENOSPC, "No space left on device", str(path))
+
+    monkeypatch.setattr(results, "atomic_write", no_space)
+    rc, _, err = cli(["report", run, "--out-dir", tmp_path / "rep", "--html"], capsys)
+    one_line(rc, err, "no space left on device", "the disk is full")
+
+
+def test_report_out_dir_not_writable_and_read_only_run_folder(tmp_path, capsys, monkeypatch, finished):
+    run = copy_run(finished, tmp_path)
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o555)
+    (tmp_path / "afile").write_text("x")
+    real_access = os.access
+    if os.geteuid() == 0:  # root writes anywhere: the check is what is tested
+        monkeypatch.setattr(os, "access", lambda p, m: False if Path(p) in (ro, run, run / "figures") else real_access(p, m))
+    try:
+        rc, _, err = cli(["report", run, "--out-dir", ro, "--html"], capsys)
+        one_line(rc, err, str(ro), "not writable")
+        rc, _, err = cli(["report", run, "--out-dir", tmp_path / "afile", "--html"], capsys)
+        one_line(rc, err, "is a file")
+        # a read-only run folder still reports elsewhere, from a copy; the folder is untouched
+        for p in [run, *run.rglob("*")]:
+            p.chmod(p.stat().st_mode & ~0o222)
+        before = {p: p.stat().st_mtime_ns for p in run.rglob("*")}
+        rc, out, err = cli(["report", run, "--out-dir", tmp_path / "rep", "--html"], capsys)
+        assert rc == 0, err
+        assert (tmp_path / "rep" / "run.html").is_file()
+        assert {p: p.stat().st_mtime_ns for p in run.rglob("*")} == before
+    finally:
+        for p in [ro, run, *run.rglob("*")]:
+            p.chmod(p.stat().st_mode | 0o700)
+
+
+@pytest.mark.parametrize("content", [b"[]", b"null", b"\xff\xfe not utf-8", b"{\"schema_version\": 1, \"invocations\": 3}"])
+def test_bad_metadata_is_one_line(tmp_path, capsys, finished, content):
+    run = copy_run(finished, tmp_path)
+    (run / "metadata.json").write_bytes(content)
+    rc, _, err = cli(["report", run, "--out-dir", tmp_path / "rep", "--html"], capsys)
+    one_line(rc, err, "metadata.json")
+
+
+def test_metadata_without_invocations_still_resumes(tmp_path, finished):
+    run = copy_run(finished, tmp_path)
+    meta = json.loads((run / "metadata.json").read_text())
+    del meta["invocations"]
+    (run / "metadata.json").write_text(json.dumps(meta))
+    exp = Path(meta["experiment_defs"]["tiny"]["source"])
+    s = runner.run([str(exp)], run, backends="numba", stream=io.StringIO())
+    assert s["kept"] == 2 and s["ran"] == 0
+
+
+@pytest.mark.parametrize("content", [b"", b"\x00\x01\x02\xff\xfe" * 50, b"experiment,backend\n"])
+def test_compare_runs_on_an_empty_or_binary_samples_csv(tmp_path, capsys, finished, content):
+    a = copy_run(finished, tmp_path, "a")
+    b = copy_run(finished, tmp_path, "b")
+    shutil.rmtree(b / "cells")  # only its samples.csv speaks for it
+    (b / "samples.csv").write_bytes(content)
+    rc, _, err = cli(["compare-runs", a, b], capsys)
+    one_line(rc, err, "samples.csv")
+
+
+def test_compare_runs_rebuilds_a_truncated_samples_csv_from_the_cells(tmp_path, capsys, finished):
+    a = copy_run(finished, tmp_path, "a")
+    b = copy_run(finished, tmp_path, "b")
+    text = (b / "samples.csv").read_text().splitlines()
+    (b / "samples.csv").write_text("\n".join(text[:2]) + "\n")  # one frame of one cell left
+    rc, out, err = cli(["compare-runs", a, b, "--json"], capsys)
+    assert "Traceback" not in err
+    rows = json.loads(out)["cells"]
+    assert len(rows) == 2 and all(r["n_b"] == 3 for r in rows), rows
+
+
+def test_compare_runs_threshold_nan_is_refused(tmp_path, capsys, finished):
+    rc, _, err = cli(["compare-runs", finished, finished, "--threshold", "nan"], capsys)
+    one_line(rc, err, "threshold")
+
+
+def test_empty_csv_in_a_run_folder_reports(tmp_path, capsys, finished):
+    run = copy_run(finished, tmp_path)
+    (run / "extra.csv").write_bytes(b"")
+    (run / "profile").mkdir()
+    (run / "profile" / "p.csv").write_bytes(b"")
+    rc, _, err = cli(["report", run, "--out-dir", tmp_path / "rep", "--html"], capsys)
+    assert rc == 0 and "Traceback" not in err, err
+
+
+@pytest.mark.parametrize("what", ["not-utf8", "folder"])
+def test_unreadable_experiment_file_is_one_line(tmp_path, capsys, what):
+    p = tmp_path / "bad.toml"
+    if what == "folder":
+        p.mkdir()
+    else:
+        p.write_bytes(TINY.encode() + b"# caf\xe9\n")
+    rc, _, err = cli(["run", p, "--backends", "numba", "--out", tmp_path / "r"], capsys)
+    one_line(rc, err, str(p), "folder" if what == "folder" else "not utf-8")
+
+
+def test_experiment_file_with_a_bom_is_read(tmp_path):
+    from rtbench import experiments
+
+    p = tmp_path / "bom.toml"
+    p.write_bytes("\ufeff".encode() + TINY.encode())
+    assert experiments.load(str(p))["scenes"] == ["sphere", "plane:8"]
+
+
+def test_backends_json_into_a_closed_pipe(tmp_path):
+    """`rtbench backends --json | head -c1`: the reader goes away; no BrokenPipeError traceback."""
+    p = subprocess.Popen([sys.executable, "-m", "rtbench.cli", "backends", "--json"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    p.stdout.close()  # the reader is gone before rtbench writes
+    err = p.stderr.read().decode()
+    p.wait(timeout=120)
+    assert "Traceback" not in err and "BrokenPipe" not in err, err
+
+
+# ---------------------------------------------------------------- 13: host memory
+
+def test_a_plane_too_big_for_host_memory_is_refused_before_allocating(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(memory, "host_available", lambda: 1 << 30)  # 1 GiB
+    rc, _, err = cli(["render", "--scene", "plane:8000000", "--width", 8, "--height", 8, "--out", tmp_path / "x.png"], capsys)
+    one_line(rc, err, "plane:8000000", "GiB of host memory", "1.0 GiB are available")
+    assert not (tmp_path / "x.png").exists()
+    # the planes the thesis uses fit, and so does everything the suite builds
+    rc, _, err = cli(["render", "--scene", "plane:2048", "--width", 8, "--height", 8, "--frames", 1,
+                      "--out", tmp_path / "x.png"], capsys)
+    assert rc == 0, err
+
+
+def test_a_bvh_too_big_for_host_memory_is_refused(tmp_path, monkeypatch):
+    from rtbench.core import bvh, scenes
+
+    s = scenes.sphere()
+    monkeypatch.setattr(memory, "host_available", lambda: 1000)
+    with pytest.raises(RtbenchError, match=r"sphere: a BVH of 720 triangles: needs about .* bytes a triangle"):
+        bvh.build(s)
+
+
+def test_render_frames_keeps_only_the_last_image(tmp_path, capsys, monkeypatch):
+    """`render --frames 1700` at 1920x1080 once kept every frame's image (24 GB): only the
+    timings of all frames and the last frame's image are needed."""
+    from rtbench import tracers
+
+    real_get = tracers.get
+    refs = []
+    peak = {"n": 0}
+
+    def counting_get(name):
+        b = real_get(name)
+        real_render = b.render
+
+        def render(*a, **k):
+            fr = real_render(*a, **k)
+            refs.append(weakref.ref(fr))
+            peak["n"] = max(peak["n"], sum(r() is not None for r in refs))
+            return fr
+
+        b.render = render
+        return b
+
+    monkeypatch.setattr(tracers, "get", counting_get)
+    rc, out, err = cli(["render", "--scene", "sphere", "--width", 16, "--height", 12, "--frames", 20,
+                        "--out", tmp_path / "x.png"], capsys)
+    assert rc == 0, err
+    assert "median of 20" in out
+    assert peak["n"] <= 2, f"{peak['n']} frames alive at once"
+
+
+# ---------------------------------------------------------------- 14: smaller ones
+
+def test_render_file_mode_follows_the_umask(tmp_path, capsys):
+    old = os.umask(0o022)
+    try:
+        rc, _, err = cli(["render", "--scene", "sphere", "--width", 8, "--height", 8, "--frames", 1,
+                          "--out", tmp_path / "x.png"], capsys)
+    finally:
+        os.umask(old)
+    assert rc == 0, err
+    assert stat.S_IMODE((tmp_path / "x.png").stat().st_mode) == 0o644
+
+
+@pytest.mark.parametrize("name,magic", [("x.png", b"\x89PNG"), ("x.jpg", b"\xff\xd8"), ("x.jpeg", b"\xff\xd8"),
+                                        ("x.bmp", b"BM")])
+def test_render_writes_the_format_its_suffix_names(tmp_path, capsys, name, magic):
+    rc, _, err = cli(["render", "--scene", "sphere", "--width", 8, "--height", 8, "--frames", 1, "--out", tmp_path / name], capsys)
+    assert rc == 0, err
+    assert (tmp_path / name).read_bytes().startswith(magic)
+
+
+def test_render_unknown_image_suffix_is_refused_before_rendering(tmp_path, capsys):
+    rc, _, err = cli(["render", "--scene", "sphere", "--out", tmp_path / "x.xyz"], capsys)
+    one_line(rc, err, "'.xyz'", ".png")
+    assert not list(tmp_path.iterdir())
+
+
+def test_backends_empty_or_repeated(tmp_path, capsys):
+    exp = tmp_path / "tiny.toml"
+    exp.write_text(TINY)
+    rc, _, err = cli(["run", exp, "--backends", "", "--out", tmp_path / "r"], capsys)
+    one_line(rc, err, "--backends names no backend")
+    rc, _, err = cli(["run", exp, "--backends", " , ", "--out", tmp_path / "r"], capsys)
+    one_line(rc, err, "--backends names no backend")
+    usable, _ = runner.resolve_backends("numba,numba, numba")
+    assert usable == ["numba"]
+    rc, out, err = cli(["run", exp, "--backends", "numba,numba", "--dry-run"], capsys)
+    assert rc == 0 and "2 cells" in out, out
+
+
+@pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="no FIFOs here")
+def test_fifo_as_scene_is_one_line_and_does_not_block(tmp_path, capsys):
+    fifo = tmp_path / "pipe.obj"
+    os.mkfifo(fifo)
+    rc, _, err = cli(["render", "--scene", fifo, "--width", 8, "--height", 8, "--out", tmp_path / "x.png"], capsys)
+    one_line(rc, err, str(fifo), "FIFO")
+
+
+def test_empty_models_glob_says_so(tmp_path, capsys, monkeypatch):
+    empty = tmp_path / "models"
+    empty.mkdir()
+    monkeypatch.setenv("RTBENCH_MODELS", str(empty))
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    exp = tmp_path / "m.toml"
+    exp.write_text('kind = "fps"\nscenes = ["models:*"]\nresolutions = ["16x12"]\n')
+    rc, _, err = cli(["run", exp, "--backends", "numba", "--models", empty, "--out", tmp_path / "r"], capsys)
+    msg = one_line(rc, err, "nothing to measure", "models:*", "no model found")
+    assert "fetch-models" in msg
+    assert not (tmp_path / "r").exists()
+
+
+def test_width_not_a_number_names_it(tmp_path, capsys):
+    rc, _, err = cli(["render", "--scene", "sphere", "--width", "abc", "--out", tmp_path / "x.png"], capsys)
+    msg = one_line(rc, err, "width must be a whole number, got 'abc'")
+    assert "abcx" not in msg
