@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import os
 import time
 
 import numpy as np
@@ -36,6 +37,14 @@ WINDOW = 1
 USABLE_FPS = 10.0
 USABLE_P95_MS = 100.0
 TIMEOUT_S = 120.0  # no frame for this long: the cell fails
+
+
+def _load():
+    """The 1-minute load average (other work on the machine slows every stage), or None."""
+    try:
+        return round(os.getloadavg()[0], 2)
+    except OSError:
+        return None
 
 
 def _pct(xs, q):
@@ -147,8 +156,9 @@ def measure(renderer, backend: str, width: int, height: int, repeats: int = 1, s
     rows = []
     with Background(ViewServer(view, "127.0.0.1", 0)) as srv:
         for r in range(repeats):
+            load0 = _load()
             row = asyncio.run(orbit(srv.url, steps, window, warmup, start_yaw=0.0))
-            row["repeat"] = r
+            row.update({"repeat": r, "load_start": load0, "load_end": _load()})
             rows.append(row)
     choice = view.encoder.measured.get((width, height), {})
     for row in rows:
