@@ -78,7 +78,7 @@ class Backend:
 
     last_occluded_ms: float | None = None
     last_launches: list | None = None  # GPU ms per launch of the last timed work, where it sees them
-    CONTRACT = ("kind", "own_bvh", "requires", "error_modules", "counts", "counts_switch", "block_shape",
+    CONTRACT = ("kind", "own_bvh", "device_builders", "requires", "error_modules", "counts", "counts_switch", "block_shape",
                 "native_refine", "split_gpus", "split_rows", "timed_occlusion", "effects_device",
                 "effects_unsupported")
 
