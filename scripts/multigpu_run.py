@@ -254,6 +254,7 @@ def dask_sweep(args, backend, log) -> dict:
         s = runner.run([exp], one, backends=backend, quick=True, repeats=args.dask_repeats, models_dir=args.models,
                        argv=["multigpu_run.py"], stream=io.StringIO())
         one_s = time.perf_counter() - t0
+        results.write_tables(one)  # the runner only measures: samples.csv and summary.csv from its cells
         (many / "cells").mkdir(parents=True)
         t0 = time.perf_counter()
         prog = runner.Progress(cells, io.StringIO())
