@@ -14,7 +14,14 @@
     ws = new WebSocket(`ws://${location.host}/ws`);
     ws.binaryType = "arraybuffer";
     ws.onmessage = (ev) => (typeof ev.data === "string" ? onText(JSON.parse(ev.data)) : onFrame(ev.data));
-    ws.onclose = () => { $("notice").textContent = "disconnected: the server has stopped"; };
+    ws.onclose = () => { say("disconnected: the server stopped (or another page holds it)", 0); };
+  }
+
+  let noticeTimer = null;
+  function say(text, ms) {     // a notice, cleared after ms (0: kept)
+    $("notice").textContent = text;
+    clearTimeout(noticeTimer);
+    if (ms) noticeTimer = setTimeout(() => { $("notice").textContent = ""; }, ms);
   }
 
   function fill(sel, values, current) {
@@ -31,7 +38,7 @@
       if (seq === 0) { Object.assign(cam, { yaw: c.yaw, pitch: c.pitch, zoom: c.zoom, pan: c.pan }); }
       seq = Math.max(seq, c.seq);
     } else if (m.t === "notice") {
-      $("notice").textContent = m.message;
+      say(m.message, 4000);
     }
   }
 
@@ -82,7 +89,7 @@
         const bmp = await createImageBitmap(blob);
         ctx.drawImage(bmp, 0, 0);
         bmp.close();
-      } catch (e) { $("notice").textContent = "a frame could not be decoded"; }
+      } catch (e) { say("a frame could not be decoded", 4000); }
     }
     drawing = false;
     canvas.dataset.drawn = String(frames);
