@@ -404,3 +404,49 @@ def test_render_view_is_renders_image(backend):
                 img, ms = backend.render_view(prep, cam, w, h)
                 host, _ = to_host(img)
                 assert ms >= 0 and np.array_equal(host[:, :, :3], backend.render(prep, cam, w, h).image)
+
+
+def _start_view(*extra):
+    import re
+    import subprocess
+    import sys
+
+    p = subprocess.Popen([sys.executable, "-m", "rtbench.cli", "view", "--scene", "sphere", "--backend", "numba",
+                          "--width", "64", "--height", "48", "--port", "0", "--no-browser", *extra],
+                         stderr=subprocess.PIPE, text=True)
+    lines = []
+    for line in p.stderr:
+        lines.append(line)
+        m = re.search(r"(http://127\.0\.0\.1:\d+/)", line)
+        if m:
+            return p, m.group(1), lines
+    p.wait(30)
+    raise AssertionError("".join(lines))
+
+
+@pytest.mark.slow
+def test_view_command_stops_when_the_page_closes_and_on_ctrl_c():
+    import signal
+
+    p, url, _ = _start_view()
+    try:
+        async def page():
+            session, ws = await _ws(url)
+            await ws.receive()
+            await _until_frame(ws)
+            await ws.close()
+            await session.close()
+
+        asyncio.run(page())
+        assert p.wait(30) == 0
+        assert "stopped (1 frames sent" in p.stderr.read()
+    finally:
+        p.kill() if p.poll() is None else None
+    p, url, _ = _start_view("--keep")
+    try:
+        time.sleep(0.5)
+        p.send_signal(signal.SIGINT)
+        assert p.wait(30) == 0
+        assert "stopped" in p.stderr.read()
+    finally:
+        p.kill() if p.poll() is None else None
