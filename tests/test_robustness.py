@@ -305,7 +305,7 @@ def test_fifo_as_scene_is_one_line_and_does_not_block(tmp_path, capsys):
     fifo = tmp_path / "pipe.obj"
     os.mkfifo(fifo)
     rc, _, err = cli(["render", "--scene", fifo, "--width", 8, "--height", 8, "--out", tmp_path / "x.png"], capsys)
-    one_line(rc, err, str(fifo), "FIFO")
+    one_line(rc, err, str(fifo), "is a FIFO (named pipe), not a regular file")
 
 
 def test_empty_models_glob_says_so(tmp_path, capsys, monkeypatch):

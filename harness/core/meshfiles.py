@@ -38,15 +38,12 @@ def _format(path: Path) -> str:
 
 def load_mesh(path, name: str | None = None, color=None, cache: bool = True):
     """The validated Scene of a mesh file (any of SUFFIXES), through the scene cache."""
-    from .scenes import DEFAULT_COLOR, Scene, from_arrays
+    from .scenes import DEFAULT_COLOR, Scene, _check_path, from_arrays
 
     path = Path(path)
     label = str(path)
     color = tuple(color or DEFAULT_COLOR)
-    if path.is_dir():
-        raise RtbenchError(f"{label}: is a folder, not a mesh file")
-    if not path.is_file():
-        raise RtbenchError(f"{label}: no such file")
+    _check_path(path, label)  # a folder, a FIFO (it would block the read), a device: one line
     fmt = _format(path)
     try:
         size = path.stat().st_size

@@ -162,7 +162,7 @@ def _check_path(path: Path, label: str) -> None:
     except OSError as e:
         raise RtbenchError(f"{label}: cannot be read ({e.strerror})") from None
     if stat.S_ISDIR(mode):
-        raise RtbenchError(f"{label}: is a folder, not an OBJ file")
+        raise RtbenchError(f"{label}: is a folder, not a mesh file")
     if not stat.S_ISREG(mode):
         what = "a FIFO (named pipe)" if stat.S_ISFIFO(mode) else "a socket" if stat.S_ISSOCK(mode) else "a device"
         raise RtbenchError(f"{label}: is {what}, not a regular file")
