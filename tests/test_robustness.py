@@ -126,12 +126,18 @@ def test_report_out_dir_not_writable_and_read_only_run_folder(tmp_path, capsys, 
             p.chmod(p.stat().st_mode | 0o700)
 
 
-@pytest.mark.parametrize("content", [b"[]", b"null", b"\xff\xfe not utf-8", b"{\"schema_version\": 1, \"invocations\": 3}"])
-def test_bad_metadata_is_one_line(tmp_path, capsys, finished, content):
+@pytest.mark.parametrize("content,why", [(b"[]", "a JSON object expected"), (b"null", "a JSON object expected"),
+                                         (b"\xff\xfe not utf-8", "not UTF-8"),
+                                         (b"{\"schema_version\": 1, \"invocations\": 3}", "'invocations' is not a list")])
+def test_bad_metadata_is_one_line(tmp_path, capsys, finished, content, why):
     run = copy_run(finished, tmp_path)
     (run / "metadata.json").write_bytes(content)
     rc, _, err = cli(["report", run, "--out-dir", tmp_path / "rep", "--html"], capsys)
-    one_line(rc, err, "metadata.json")
+    one_line(rc, err, "metadata.json: ", why)
+    exp = tmp_path / "tiny.toml"
+    exp.write_text(TINY)
+    rc, _, err = cli(["run", exp, "--backends", "numba", "--out", run], capsys)  # resuming into it: the same line
+    one_line(rc, err, "metadata.json: ", why)
 
 
 def test_metadata_without_invocations_still_resumes(tmp_path, finished):
@@ -187,7 +193,7 @@ def test_unreadable_experiment_file_is_one_line(tmp_path, capsys, what):
     else:
         p.write_bytes(TINY.encode() + b"# caf\xe9\n")
     rc, _, err = cli(["run", p, "--backends", "numba", "--out", tmp_path / "r"], capsys)
-    one_line(rc, err, str(p), "folder" if what == "folder" else "not utf-8")
+    one_line(rc, err, str(p), "is a folder, not an experiment file" if what == "folder" else "not UTF-8 text (byte 0xe9 on line 8)")
 
 
 def test_experiment_file_with_a_bom_is_read(tmp_path):
