@@ -145,6 +145,8 @@ def test_a_stopped_run_says_incomplete_and_how_to_resume(tmp_path, monkeypatch, 
     assert meta["status"] == "stopped" and meta["cells_done"] == 2 and meta["cells_planned"] == 4
     status = results.run_status(out, meta)
     assert status.startswith("incomplete: 2 of 4 cells (stopped); resume with the same command: rtbench run")
+    assert main(["report", str(out), "--out-dir", str(tmp_path / "rep"), "--html"]) == 0
+    assert "This run is incomplete: 2 of 4 cells (stopped)" in (tmp_path / "rep" / "run.html").read_text()
     monkeypatch.setattr(kinds.get("fps"), "measure", real)
     assert main(["run", exp, "--backends", "numba", "--out", str(out)]) == 0
     meta = json.loads((out / "metadata.json").read_text())

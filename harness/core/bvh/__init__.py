@@ -48,7 +48,8 @@ def build(scene, builder: str = "binned") -> BVH:
     if builder not in BUILDERS:
         raise RtbenchError(f"unknown BVH builder '{builder}'; valid: {', '.join(BUILDERS)}")
     n = scene.n_triangles
-    check_host(f"{scene.name}: a BVH of {n} triangles", BVH_BYTES_PER_TRIANGLE * n + (0 if scene._tri is not None else 36 * n),
+    need = BVH_BYTES_PER_TRIANGLE * n + (0 if scene._tri is not None else 36 * n)  # + the triangles, once
+    check_host(f"{scene.name}: a BVH of {n} triangles", need,
                f" ({builder} builder, about {BVH_BYTES_PER_TRIANGLE} bytes a triangle)")
     tris = scene.triangles
     if builder == "binned":
