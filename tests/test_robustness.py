@@ -236,6 +236,16 @@ def test_a_bvh_too_big_for_host_memory_is_refused(tmp_path, monkeypatch):
         bvh.build(s)
 
 
+def test_an_obj_too_big_to_read_is_refused_before_reading(tmp_path, monkeypatch):
+    from rtbench.core.scenes import load_obj
+
+    p = tmp_path / "m.obj"
+    p.write_text(TRI * 1000)
+    monkeypatch.setattr(memory, "host_available", lambda: 10_000)
+    with pytest.raises(RtbenchError, match=r"m\.obj: needs about .* GiB of host memory to read"):
+        load_obj(p)
+
+
 def test_render_frames_keeps_only_the_last_image(tmp_path, capsys, monkeypatch):
     """`render --frames 1700` at 1920x1080 once kept every frame's image (24 GB): only the
     timings of all frames and the last frame's image are needed."""

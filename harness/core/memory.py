@@ -15,6 +15,9 @@ PLANE_BYTES_PER_TRIANGLE = 90 + 36
 # rtbench.core.bvh.build (binned or thesis): boxes and centroids, the build's node slots, the
 # flattened nodes, leaf triangles and temporaries (measured and rounded up in kinds/big_scenes.py)
 BVH_BYTES_PER_TRIANGLE = 350
+# rtbench.core.obj.parse: the bytes, the text, its lines and tokens (measured: 14.4 times the
+# stanford-bunny's 2.4 MB at the peak), rounded up
+OBJ_BYTES_PER_FILE_BYTE = 16
 
 
 def host_available() -> int | None:

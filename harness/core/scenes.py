@@ -143,7 +143,11 @@ def load_obj(path: str | os.PathLike, name: str | None = None, color=DEFAULT_COL
 
     path = Path(path)
     label = str(path)
+    from .memory import OBJ_BYTES_PER_FILE_BYTE, check_host
+
     _check_path(path, label)
+    check_host(label, OBJ_BYTES_PER_FILE_BYTE * path.stat().st_size,
+               f" to read (about {OBJ_BYTES_PER_FILE_BYTE} times the file's size)")
     verts, faces = obj.parse(_read_text(path, label), label)
     if faces.size == 0:
         raise RtbenchError(f"{label}: no triangles found (not a mesh, or faces missing)")
