@@ -126,6 +126,12 @@ def rates(n, samples):
             "rays_per_cpu_s": n / statistics.median(cpus) if statistics.median(cpus) > 0 else None}
 
 
+def numba_threads():
+    import numba
+
+    return numba.get_num_threads()
+
+
 def med(xs):
     xs = [x for x in xs if x is not None]
     return statistics.median(xs) if xs else None
@@ -216,6 +222,7 @@ def bench_case(spec, width, height, rounds, repeats, frames, widths, native_exe,
     if native_exe:
         inc_bin = dump_rays(Path(work) / "incoherent.bin", oi, di, 1e37, False)
 
+    cores = threads or numba_threads()
     per_round = []
     for r in range(rounds):
         log(spec, f"{width}x{height}: round {r + 1}/{rounds}")
@@ -258,11 +265,17 @@ def bench_case(spec, width, height, rounds, repeats, frames, widths, native_exe,
         for name, b, p in [("embree", emb, pe), ("embree-host-pipeline", host, ph), ("embree-embreex", ref, pr),
                            ("numba", nb_be, pn)] + others:
             b.render(p, cam, width, height)  # warm
-            fr = [b.render(p, cam, width, height) for _ in range(frames if name != "embree-embreex" else
-                                                                  max(2, frames // 3))]
+            fr, cpu = [], []
+            for _ in range(frames if name != "embree-embreex" else max(2, frames // 3)):
+                c0 = time.process_time()
+                fr.append(b.render(p, cam, width, height))
+                cpu.append(time.process_time() - c0)
             ms = [f.timings["frame_ms"] for f in fr]
+            # fps_cpu: the frame rate the process's CPU time allows on `cores` cores of its own (an
+            # estimate for a loaded machine: it takes perfect scaling, and its own threads' contention)
             row["frames"][name] = {"fps_median": 1e3 / statistics.median(ms), "fps_best": 1e3 / min(ms),
-                                   "frame_ms_median": statistics.median(ms)}
+                                   "frame_ms_median": statistics.median(ms), "cpu_ms_median": 1e3 * statistics.median(cpu),
+                                   "fps_cpu": cores / statistics.median(cpu) if statistics.median(cpu) > 0 else None}
             for k in ("primary_ms", "shadow_ms"):
                 if k in fr[0].timings:
                     row["frames"][name][k + "_median"] = statistics.median(f.timings[k] for f in fr)
@@ -316,6 +329,8 @@ def summarize(rows, widths, K, native: bool) -> dict:
         s[f"frame_fps_packets{k}"] = med([r["frames"][name]["fps_median"] for r in rows])
     s["frame_fused_x_host_pipeline"] = med([r["frames"]["embree"]["fps_median"] /
                                             r["frames"]["embree-host-pipeline"]["fps_median"] for r in rows])
+    for name in ("embree", "embree-embreex", "numba"):
+        s[f"frame_fps_cpu_{name}"] = med([r["frames"][name]["fps_cpu"] for r in rows])
     s["frame_embree_x_embreex"] = med([r["frames"]["embree"]["fps_median"] / r["frames"]["embree-embreex"]["fps_median"]
                                        for r in rows])
     s["frame_embree_x_numba"] = med([r["frames"]["embree"]["fps_median"] / r["frames"]["numba"]["fps_median"]
