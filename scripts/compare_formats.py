@@ -42,10 +42,10 @@ def main() -> int:
             t0 = time.perf_counter()
             r = compare(b, ref, s, a.width, a.height)
             is_file = os.path.isfile(spec)
-            rows.append({"scene": a.scene if not is_file else f"{a.scene} saved as {Path(spec).suffix[1:].upper()}",
+            rows.append({**r, "scene": a.scene if not is_file else f"{a.scene} saved as {Path(spec).suffix[1:].upper()}",
                          "file_sha256": hashlib.sha256(Path(spec).read_bytes()).hexdigest() if is_file else None,
                          "file_bytes": os.path.getsize(spec) if is_file else None, "triangles": s.n_triangles,
-                         "seconds": time.perf_counter() - t0, **r})
+                         "seconds": time.perf_counter() - t0})
             print(f"{rows[-1]['scene']}: {'passed' if r['passed'] else 'FAILED ' + '; '.join(r['failures'])}",
                   file=sys.stderr)
     out = {"command": " ".join(sys.argv), "when": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
