@@ -242,10 +242,10 @@ def read_cell(path) -> dict | None:
     if not isinstance(c, dict) or not isinstance(c.get("cell"), dict):
         return None
     tables = c.get("tables")
-    if not isinstance(tables, dict) or not tables:
-        return None
+    if not isinstance(tables, dict) or not any(isinstance(r, list) and r for r in tables.values()):
+        return None  # a kind's record holds rows; one without any lost them
     for rows in tables.values():
-        if not isinstance(rows, list) or not rows or not all(isinstance(r, dict) for r in rows):
+        if not isinstance(rows, list) or not all(isinstance(r, dict) for r in rows):
             return None
     return c
 
