@@ -126,3 +126,28 @@ def test_pinned_models_read_as_trimesh_reads_them(name):
     m = trimesh.load(io.StringIO(text), file_type="obj", force="mesh", process=False, maintain_order=True)
     np.testing.assert_array_equal(f, np.asarray(m.faces))
     np.testing.assert_array_equal(v, np.asarray(m.vertices))
+
+
+def test_the_fast_reader_of_big_plain_files_reads_as_this_one(tmp_path):
+    """rtbench.core.fast_obj (issue 18) reads big plain v/f files instead: where it reads a file
+    at all, it must read it exactly as this reader does (issue 14.3's class: two readers of one
+    file that disagree), relative indices and comments included."""
+    fast_obj = pytest.importorskip("rtbench.core.fast_obj")
+    rng = np.random.default_rng(14)
+    lines, nv = [], 0
+    for i in range(30000):
+        lines.append("v %.6g %.6g %.6e" % tuple(rng.uniform(-1, 1, 3)))
+        nv += 1
+        if nv >= 3 and i % 2 == 0:
+            lines.append("f -1 -2 -3" if i % 6 == 0 else "f %d %d %d" % tuple(rng.integers(1, nv + 1, 3)))
+        if i % 1000 == 0:
+            lines += ["# a comment", ""]
+    text = "\n".join(lines) + "\n"
+    p = tmp_path / "plain.obj"
+    p.write_text(text)
+    got = fast_obj.read_file(p)
+    if got is None:
+        pytest.skip("the fast reader declines this file (the general path reads it)")
+    v, f = obj.parse(text, str(p))
+    np.testing.assert_array_equal(np.asarray(got[1], np.int64), f)
+    np.testing.assert_array_equal(np.asarray(got[0], np.float64), v)
