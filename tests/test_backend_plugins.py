@@ -108,3 +108,37 @@ def test_a_backend_that_cannot_render_rows_is_not_split(monkeypatch):
     monkeypatch.setitem(tracers._cache, "norows", (NoRows, None))
     with pytest.raises(RtbenchError, match="split_rows"):
         multigpu.SplitRenderer("norows", sphere(), 2, fake=True)
+
+
+def test_no_backend_name_is_tested_outside_its_module():
+    """What a backend is comes from its declared attributes: no module of the application or core
+    compares a backend's name with a built-in's (``b.name == "embree"``, ``backend in ("cuda", ...)``,
+    ``name.startswith("cuda")``). The reference is a setting (tracers.REFERENCE), not a test."""
+    import ast
+
+    root = Path(__file__).resolve().parents[1] / "harness"
+    names = set(tracers.REGISTRY)
+    subjects = {"name", "backend", "backend_name", "b", "be"}
+
+    def subject(n):
+        return (isinstance(n, ast.Attribute) and n.attr in {"name", "backend"}) or (
+            isinstance(n, ast.Name) and n.id in subjects)
+
+    def literal(n):
+        if isinstance(n, ast.Constant):
+            return n.value in names
+        return isinstance(n, (ast.Tuple, ast.List, ast.Set)) and any(
+            isinstance(e, ast.Constant) and e.value in names for e in n.elts)
+
+    bad = []
+    for f in sorted(root.rglob("*.py")):
+        for node in ast.walk(ast.parse(f.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.Compare):
+                sides = [node.left, *node.comparators]
+                if any(subject(s) for s in sides) and any(literal(s) for s in sides):
+                    bad.append(f"{f.relative_to(root.parent)}:{node.lineno}: {ast.unparse(node)}")
+            elif (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)
+                  and node.func.attr in ("startswith", "endswith") and subject(node.func.value)
+                  and any(literal(a) for a in node.args)):
+                bad.append(f"{f.relative_to(root.parent)}:{node.lineno}: {ast.unparse(node)}")
+    assert not bad, "\n".join(bad)
