@@ -117,3 +117,51 @@ def test_a_builder_that_fails_is_its_row(tmp_path, monkeypatch):
     out, s, _, _ = run_tiny(tmp_path, backends="numba")
     df = pd.read_csv(out / "big_scenes.csv")
     assert (df.status == "failed").all() and df.error.eq("out of something").all()
+
+
+class _ToyGPU:
+    """A GPU backend as the kind sees one: a device builder, prepare() recording what it got."""
+
+    name, kind, own_bvh = "toy-gpu", "gpu", False
+    device_builders = ("lbvh",)
+
+    def __init__(self):
+        self.prepared = []
+
+    def prepare(self, scene, bvh=None, builder="binned"):
+        from rtbench.tracers.base import Prepared
+
+        self.prepared.append((builder, bvh is not None))
+        stats = {"bytes": 64 * scene.n_triangles, "sah_cost": 2.0 if builder == "lbvh" else 1.6, "nodes": 3}
+        return Prepared(scene, None, {"build_ms": 1.5, "upload_ms": 0.1}, stats)
+
+    def render(self, prep, cam, w, h):
+        import numpy as np
+
+        from rtbench.tracers.base import Frame
+
+        return Frame(np.zeros((h, w, 3), np.uint8), w * h, {"frame_ms": 0.5}, {})
+
+
+def _ctx(backend, spec="soup:200"):
+    from rtbench.cells import Cell, Context
+    from rtbench.core.scenes import load_scene
+
+    cell = Cell("big-scenes", "big-scenes", backend.name, spec, 32, 24, repeats=3, warmup=1)
+    return Context(cell, load_scene(spec), None, backend, None)
+
+
+def test_device_builder_rows_and_gpu_fit(monkeypatch):
+    monkeypatch.setattr(bs, "gpu_free", lambda: (80 << 30, 80 << 30))
+    monkeypatch.setattr(bs, "l2_bytes", lambda: 50 << 20)
+    b = _ToyGPU()
+    rows = kinds.get("big-scenes").measure(_ctx(b))[bs.TABLE]
+    assert [r["builder"] for r in rows] == ["binned", "lbvh"] and all(r["status"] == "ok" for r in rows)
+    assert b.prepared == [("binned", True), ("lbvh", False)]  # binned: rtbench's BVH handed over; lbvh: built there
+    assert rows[1]["build_where"] == "gpu" and rows[0]["build_where"] == "cpu"
+    assert rows[1]["fps"] == 2000 and rows[1]["l2_bytes"] == 50 << 20 and rows[1]["sah_cost"] == 2.0
+    monkeypatch.setattr(bs, "gpu_free", lambda: (1000, 80 << 30))  # 1000 bytes free on the device
+    b = _ToyGPU()
+    rows = kinds.get("big-scenes").measure(_ctx(b))[bs.TABLE]
+    assert all(r["status"] == "does not fit" and r["fit_where"] == "gpu" for r in rows) and not b.prepared
+    assert "80.00 GiB" in rows[0]["error"]
