@@ -234,6 +234,30 @@ def throttled(state: dict | None) -> list[str]:
     return sorted(out)
 
 
+# RT cores by architecture (compute capability): Turing (7.5), Ampere's graphics parts (8.6),
+# Ada (8.9) and Blackwell's graphics parts (12.x) have them; the data-centre parts of Volta (7.0),
+# Ampere (8.0), Hopper (9.0) and Blackwell (10.x) and Jetson Orin (8.7) have none.
+RT_CORES_BY_CC = {"7.0": False, "7.2": False, "7.5": True, "8.0": False, "8.6": True, "8.7": False, "8.9": True,
+                  "9.0": False, "10.0": False, "10.3": False, "12.0": True, "12.1": True}
+
+
+def rt_cores(gpu: dict | None) -> tuple[bool | None, str]:
+    """(whether the GPU has RT cores, why we say so) from the run's GPU facts (metadata's
+    machine.gpu): its compute capability; None where that is not known."""
+    if not gpu:
+        return None, "no GPU in this run"
+    cc = str(gpu.get("compute_capability") or "")
+    has = RT_CORES_BY_CC.get(cc)
+    if has is None:
+        major = cc.split(".")[0]
+        has = {"5": False, "6": False}.get(major)  # Maxwell and Pascal: none
+    if has and cc == "7.5" and re.search(r"GTX 16", str(gpu.get("gpu", ""))):
+        has = False  # Turing without RT cores (TU116/TU117)
+    if has is None:
+        return None, f"compute capability {cc or '?'}: not known here"
+    return has, f"compute capability {cc}"
+
+
 def state_table(run) -> "pd.DataFrame":
     """One row per measured cell of a run folder: its start and end state side by side
     (cells/KEY.json's "state"; cells from before this was recorded have none and are left out)."""

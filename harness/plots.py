@@ -46,3 +46,23 @@ def draw_each(makers: dict) -> dict[str, Path]:
         if p:
             out[name] = p
     return out
+
+
+def band(ax, x, summary_rows, color, alpha=0.18):
+    """The interquartile band of FPS around a line: FPS at the frame times' quartiles (summary's
+    frame_ms_q3 and frame_ms_q1), where the cells have more than one frame."""
+    d = summary_rows
+    if not {"frame_ms_q1", "frame_ms_q3", "n"} <= set(d.columns) or not (d["n"] > 1).any():
+        return None
+    return ax.fill_between(list(x), list(1e3 / d["frame_ms_q3"]), list(1e3 / d["frame_ms_q1"]),
+                           color=color, alpha=alpha, lw=0)
+
+
+def band_label(summary_rows) -> str:
+    """What the bands are, from the cells: frames and rounds per cell."""
+    d = summary_rows
+    n = int(d["n"].median()) if "n" in d.columns and len(d) else 0
+    r = int(d["rounds"].max()) if "rounds" in d.columns and len(d) and d["rounds"].notna().any() else 1
+    if n <= 1:
+        return "one frame a cell, no band"
+    return f"band: IQR of {n} frames" + (f" over {r} rounds" if r > 1 else "")

@@ -31,10 +31,13 @@ TEMPLATE = Path(__file__).with_name("report_template.html")
 
 
 def _fmt(x):
+    """Four significant figures, large numbers in full with separators (15,038, not 1.504e+04)."""
     if isinstance(x, float):
         if x != x:
             return ""
-        return f"{x:.4g}" if abs(x) < 1e6 else f"{x:.4e}"
+        if 1e4 <= abs(x) < 1e15:
+            return f"{x:,.0f}"
+        return f"{x:.4g}"
     return x
 
 
@@ -65,6 +68,8 @@ def about(run: Path, meta: dict) -> Section:
         mixed = results.mixed_commits_note(commits)
         notes = [n for n in notes if not n.startswith(results.MIXED_COMMITS)]
         s.p(f"Mixed code: {mixed}. Cells of different commits are compared in the same tables.")
+    for line in state_lines(run, bool(machine.get("gpu"))):
+        s.p(line)
     for n, why in meta.get("skipped_backends", {}).items():
         s.p(f"Skipped backend {n}: {why}.")
     for n in notes:
@@ -74,16 +79,74 @@ def about(run: Path, meta: dict) -> Section:
     return s
 
 
+def state_lines(run: Path, gpu_run: bool = True) -> list[str]:
+    """What the machine did while the cells ran (rtbench.machine, each cell's start and end):
+    the range of clocks, temperature and power, and every cell measured while throttled."""
+    from . import machine
+
+    st = machine.state_table(run)
+    if st.empty:
+        return []
+    out = []
+
+    def rng(cols, unit, fmt="{:.0f}"):
+        v = pd.concat([pd.to_numeric(st[c], errors="coerce") for c in cols if c in st.columns]).dropna()
+        return f"{fmt.format(v.min())}-{fmt.format(v.max())} {unit}" if len(v) else None
+
+    cpu = rng(["cpu_mhz_start", "cpu_mhz_end"], "MHz")
+    gov = ", ".join(sorted({g for g in st.governor.dropna() if g})) if "governor" in st.columns else ""
+    if cpu:
+        out.append(f"CPU while measuring: {cpu}" + (f", governor {gov}" if gov else "") + f" ({len(st)} cells, at each "
+                   "cell's start and end).")
+    sm = rng(["gpu_sm_mhz_start", "gpu_sm_mhz_end"], "MHz")
+    if sm:
+        mx = pd.to_numeric(st.get("gpu_sm_max_mhz"), errors="coerce").dropna()
+        parts = [f"SM clock {sm}" + (f" (maximum {mx.max():.0f} MHz)" if len(mx) else "")]
+        for cols, unit in ((["gpu_mem_mhz_start", "gpu_mem_mhz_end"], "MHz memory clock"),
+                           (["gpu_temp_c_start", "gpu_temp_c_end"], "C"), (["gpu_power_w_start", "gpu_power_w_end"], "W")):
+            r = rng(cols, unit)
+            if r:
+                parts.append(r)
+        out.append("GPU while measuring: " + ", ".join(parts) + ".")
+    elif gpu_run and "gpu" in st.columns and st.gpu.str.startswith("unavailable").all():
+        out.append(f"GPU state not recorded: {st.gpu.iloc[0].split(': ', 1)[-1]}.")
+    hot = st[st.throttled.fillna("") != ""]
+    if len(hot):
+        names = [f"{r.experiment}: {r.backend} {r.scene} {r.width}x{r.height}" + (f" (round {r.round + 1})" if r.round else "")
+                 + f" [{r.throttled}]" for r in hot.itertuples()]
+        out.append(f"Throttled: {len(hot)} of {len(st)} cells were measured while the GPU slowed itself down "
+                   f"(NVML's reasons at the cell's start or end): " + "; ".join(names[:12])
+                   + (f"; and {len(names) - 12} more (every cell's state: rtbench export RUN)" if len(names) > 12 else "") + ".")
+    return out
+
+
+def state_summary(st: pd.DataFrame) -> pd.DataFrame:
+    """Per backend: its cells, the range of each recorded measure, the cells throttled."""
+    rows = []
+    for b, g in st.groupby("backend", sort=False):
+        row = {"backend": b, "cells": len(g)}
+        for name, cols in (("CPU MHz", ["cpu_mhz_start", "cpu_mhz_end"]), ("GPU SM MHz", ["gpu_sm_mhz_start", "gpu_sm_mhz_end"]),
+                           ("GPU memory MHz", ["gpu_mem_mhz_start", "gpu_mem_mhz_end"]),
+                           ("GPU C", ["gpu_temp_c_start", "gpu_temp_c_end"]), ("GPU W", ["gpu_power_w_start", "gpu_power_w_end"])):
+            v = pd.concat([pd.to_numeric(g[c], errors="coerce") for c in cols if c in g.columns]).dropna()
+            if len(v):
+                row[name] = f"{v.min():.0f}-{v.max():.0f}"
+        row["throttled cells"] = int((g.throttled.fillna("") != "").sum())
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
 def build_sections(run: Path, meta: dict, tables: dict | None = None, figures: dict | None = None) -> list[Section]:
     """About, every kind's sections, More tables, Machine and software. ``tables`` and ``figures``
     as rtbench.outputs.make returns them (made here when not given)."""
     if tables is None or figures is None:
         tables, figures = outputs.make(run)
     data = results.Run(run)
-    secs, appendix = [about(run, meta)], []
+    secs, appendix, lead = [about(run, meta)], [], []
     for k in kinds.every():
         for sec in k.sections(data, tables, figures):
-            (appendix if sec.appendix else secs).append(sec)
+            (lead if sec.lead else appendix if sec.appendix else secs).append(sec)
+    secs = lead + secs
 
     shown = set().union(*(sec.tables() for sec in secs + appendix))
     more = [p for p in sorted(run.glob("*.csv")) if p.stem not in shown | {"samples", "summary"}]
@@ -98,9 +161,46 @@ def build_sections(run: Path, meta: dict, tables: dict | None = None, figures: d
     keep = {k: meta.get(k) for k in ("machine", "backend_info", "versions", "git", "commits", "command", "invocations",
                                      "start", "end", "schema_version", "quick", "repeats_override")
             if k != "commits" or meta.get(k)}
+    from . import machine
+
+    st = machine.state_table(run)
+    if not st.empty:
+        s.table("machine_state", state_summary(st), "The machine while each backend's cells ran (at each cell's start "
+                "and end; every cell's in cells/*.json and `rtbench export RUN`): ranges, and the cells throttled")
     s.pre(json.dumps(keep, indent=2, default=str))
     secs.append(s)
     return secs
+
+
+# ---------------------------------------------------------------- tables for a reader
+
+def shown(df: pd.DataFrame) -> pd.DataFrame:
+    """A table as a reader sees it: a meaningful index (triangles, resolution) becomes the first
+    column, a bare row number is dropped."""
+    if all(n is None for n in df.index.names):
+        return df.reset_index(drop=True)
+    return df.reset_index()
+
+
+def numeric(col: pd.Series) -> bool:
+    return pd.api.types.is_numeric_dtype(col) and not pd.api.types.is_bool_dtype(col)
+
+
+def cells_text(df: pd.DataFrame) -> list[list[str]]:
+    return [["" if (isinstance(v, float) and v != v) or v is None else str(_fmt(v)) for v in row]
+            for row in df.itertuples(index=False)]
+
+
+def html_table(name: str, df: pd.DataFrame, cap: str) -> str:
+    """A table in a box that scrolls sideways when wide; numbers right-aligned, text left, no
+    row-number column."""
+    df = shown(df)
+    cls = ["num" if numeric(df[c]) else "text" for c in df.columns]
+    head = "".join(f'<th class="{k}">{html.escape(str(c))}</th>' for c, k in zip(df.columns, cls))
+    rows = "".join("<tr>" + "".join(f'<td class="{k}">{html.escape(v)}</td>' for v, k in zip(r, cls)) + "</tr>"
+                   for r in cells_text(df))
+    return (f'<div class="table-wrap"><table id="table-{name}"><caption>{html.escape(cap)}</caption>'
+            f"<thead><tr>{head}</tr></thead><tbody>{rows}</tbody></table></div>")
 
 
 # ---------------------------------------------------------------- HTML
@@ -121,10 +221,7 @@ def render_html(title: str, subtitle: str, run: Path, secs: list[Section]) -> st
                 body.append(f"<pre>{html.escape(b[1])}</pre>")
             elif b[0] == "table":
                 _, name, df, cap = b
-                t = df.to_html(na_rep="", float_format=lambda x: str(_fmt(x)), border=0, escape=True)
-                t = t.replace("<table", f'<table id="table-{name}"', 1)
-                t = t.replace(">", f"><caption>{html.escape(cap)}</caption>", 1)
-                body.append(t)
+                body.append(html_table(name, df, cap))
             elif b[0] == "figure":
                 _, name, path, cap = b
                 body.append(f'<figure id="fig-{name}"><img alt="{html.escape(cap)}" '
@@ -138,24 +235,212 @@ def render_html(title: str, subtitle: str, run: Path, secs: list[Section]) -> st
 
 # ---------------------------------------------------------------- PDF
 
-A4_LANDSCAPE = (11.69, 8.27)
-LINES_PER_PAGE = 62
-LINE_WIDTH = 190  # monospace characters across a landscape page at 6.5 pt
+PORTRAIT, LANDSCAPE = (8.27, 11.69), (11.69, 8.27)  # A4, inches
+MARGIN = 0.55
+TEXT_PT, TABLE_PT, MIN_TABLE_PT, PRE_PT = 8.5, 7.0, 5.5, 6.5
+EM = {"sans": 0.60, "serif": 0.50, "mono": 0.61}  # a character's mean width, in em, for wrapping and columns
 
 
-def _text_lines(s: Section) -> list[tuple[str, str]]:
-    """(style, line) for every line of a section's text and tables; figures come separately."""
-    out = [("h", s.title), ("", "")]
-    for b in s.blocks:
-        if b[0] == "p":
-            out += [("", ln) for ln in textwrap.wrap(b[1], LINE_WIDTH - 10)] + [("", "")]
-        elif b[0] == "pre":
-            out += [("", ln[:LINE_WIDTH]) for ln in b[1].splitlines()] + [("", "")]
-        elif b[0] == "table":
-            _, name, df, cap = b
-            txt = df.to_string(na_rep="", float_format=lambda x: str(_fmt(x)), line_width=LINE_WIDTH)
-            out += [("b", cap)] + [("", ln[:LINE_WIDTH]) for ln in txt.splitlines()] + [("", "")]
-    return out
+class _Flow:
+    """A PDF laid out as a reader expects: text flows from page to page (a new page only when the
+    next block does not fit), tables are tables (a header row on every page they span, column
+    rules, numbers right-aligned, text left, a landscape page where a table is too wide for a
+    portrait one), figures at the page's width."""
+
+    def __init__(self, pdf, plt):
+        self.pdf, self.plt = pdf, plt
+        self.fig = None
+        self.size = PORTRAIT
+        self.y = 0.0
+        self.pending = None  # a heading not drawn yet
+
+    # pages
+    @property
+    def width(self):
+        return self.size[0] - 2 * MARGIN
+
+    def left(self):
+        return self.size[1] - MARGIN - self.y
+
+    def page(self, size=None):
+        self.close()
+        self.size = size or self.size
+        self.fig = self.plt.figure(figsize=self.size)
+        self.y = MARGIN
+
+    def need(self, h, size=None):
+        """Room for ``h`` inches on this page (and this orientation, when given), else a new page;
+        a heading waiting for its first block is drawn here, so that it never ends a page."""
+        head = 12 * 1.5 / 72 + 0.1 if self.pending else 0.0
+        if self.fig is None or (size and size != self.size) or self.left() < h + head:
+            self.page(size)
+        if self.pending:
+            title, self.pending = self.pending, None
+            self.y += 0.1
+            self.text(MARGIN, self.y, title, 12, weight="bold", family="sans-serif")
+            self.y += 12 * 1.5 / 72
+
+    def close(self):
+        if self.fig is not None:
+            self.pdf.savefig(self.fig)
+            self.plt.close(self.fig)
+            self.fig = None
+
+    # drawing, in inches from the top left
+    def text(self, x, y, s, pt, **kw):
+        self.fig.text(x / self.size[0], 1 - y / self.size[1], s, fontsize=pt, va="top", **kw)
+
+    def line(self, x0, y0, x1, y1, color="0.6", lw=0.5):
+        from matplotlib.lines import Line2D
+
+        W, H = self.size
+        self.fig.add_artist(Line2D([x0 / W, x1 / W], [1 - y0 / H, 1 - y1 / H], color=color, lw=lw))
+
+    def rect(self, x, y, w, h, color):
+        from matplotlib.patches import Rectangle
+
+        W, H = self.size
+        self.fig.add_artist(Rectangle((x / W, 1 - (y + h) / H), w / W, h / H, color=color, lw=0))
+
+    # blocks
+    def wrap(self, s, pt, family="serif"):
+        chars = max(20, int(self.width / (EM[family] * pt / 72)))
+        return textwrap.wrap(s, chars) or [""]
+
+    def paragraph(self, s, pt=TEXT_PT, family="serif", weight="normal", keep=0.0):
+        lines = self.wrap(s, pt, family)
+        lh = pt * 1.35 / 72
+        self.need(min(len(lines), 3) * lh + keep)
+        for ln in lines:
+            self.need(lh)
+            self.text(MARGIN, self.y, ln, pt, family=family, weight=weight)
+            self.y += lh
+        self.y += lh * 0.5
+
+    def pre(self, s):
+        lh = PRE_PT * 1.3 / 72
+        chars = max(20, int(self.width / (EM["mono"] * PRE_PT / 72)))
+        for raw in s.splitlines():
+            for ln in textwrap.wrap(raw, chars, subsequent_indent="    ", drop_whitespace=False) or [""]:
+                self.need(lh)
+                self.text(MARGIN, self.y, ln, PRE_PT, family="monospace")
+                self.y += lh
+        self.y += lh
+
+    def heading(self, s):
+        if self.pending:  # a section with no blocks: its heading alone
+            self.need(0.0)
+        self.pending = s
+
+    def table(self, df, cap):
+        df = shown(df)
+        head = [str(c) for c in df.columns]
+        body = cells_text(df)
+        num = [numeric(df[c]) for c in df.columns]
+        # the page it is on when it fits there (a landscape page holds a portrait table: no page
+        # break for the orientation's sake), else portrait, landscape, smaller type last
+        here = [(self.size, TABLE_PT), (self.size, 6.0)] if self.fig is not None else []
+        for size, pt in here + [(PORTRAIT, TABLE_PT), (PORTRAIT, 6.0), (LANDSCAPE, TABLE_PT), (LANDSCAPE, 6.0),
+                                (LANDSCAPE, MIN_TABLE_PT)]:
+            cw = EM["sans"] * pt / 72
+            widths = [self._col_chars(h, [r[i] for r in body]) for i, h in enumerate(head)]
+            total = sum(w * cw + 0.1 for w in widths)
+            if total <= size[0] - 2 * MARGIN:
+                break
+        groups = self._column_groups(widths, cw, size[0] - 2 * MARGIN)
+        for gi, cols in enumerate(groups):
+            part = f" (columns {gi + 1} of {len(groups)})" if len(groups) > 1 else ""
+            self._table_part(cap + part, [head[i] for i in cols], [[r[i] for i in cols] for r in body],
+                             [num[i] for i in cols], [widths[i] for i in cols], size, pt)
+
+    @staticmethod
+    def _col_chars(h, vals):
+        words = max((len(w) for w in h.split()), default=1)
+        return max([words, min(len(h), 14)] + [len(v) for v in vals])
+
+    @staticmethod
+    def _column_groups(widths, cw, room):
+        """Columns split into pages' widths where even landscape cannot hold them; the first
+        (the row's name) repeated in each."""
+        groups, cur, used = [], [0], widths[0] * cw + 0.1
+        for i in range(1, len(widths)):
+            w = widths[i] * cw + 0.1
+            if used + w > room and len(cur) > 1:
+                groups.append(cur)
+                cur, used = [0], widths[0] * cw + 0.1
+            cur.append(i)
+            used += w
+        groups.append(cur)
+        return groups
+
+    def _table_part(self, cap, head, body, num, widths, size, pt):
+        cw = EM["sans"] * pt / 72
+        colw = [w * cw + 0.1 for w in widths]
+        hl = [textwrap.wrap(h, max(1, w), break_on_hyphens=False) or [""] for h, w in zip(head, widths)]
+        rh = pt * 1.45 / 72
+        head_h = max(len(x) for x in hl) * rh + 0.04
+        first = True
+        rows = list(body)
+        while first or rows:
+            self.need(0.25 + head_h + rh * min(3, max(1, len(rows))), size)
+            self.text(MARGIN, self.y, cap + ("" if first else " (continued)"), 8, weight="bold", family="sans-serif")
+            self.y += 8 * 1.5 / 72
+            top = self.y
+            x = MARGIN
+            self.rect(MARGIN, top, sum(colw), head_h, "0.90")
+            for lines, w, isnum in zip(hl, colw, num):
+                for k, ln in enumerate(lines):
+                    self.text(x + (w - 0.05 if isnum else 0.05), top + 0.02 + k * rh, ln, pt, weight="bold",
+                              family="sans-serif", ha="right" if isnum else "left")
+                x += w
+            self.y = top + head_h
+            fit = max(1, int((self.left() - 0.05) // rh))
+            chunk, rows = rows[:fit], rows[fit:]
+            for r in chunk:
+                x = MARGIN
+                for v, w, isnum in zip(r, colw, num):
+                    self.text(x + (w - 0.05 if isnum else 0.05), self.y + 0.02, v, pt, family="sans-serif",
+                              ha="right" if isnum else "left")
+                    x += w
+                self.y += rh
+                self.line(MARGIN, self.y, MARGIN + sum(colw), self.y, color="0.85", lw=0.3)
+            bottom = self.y
+            self.line(MARGIN, top, MARGIN + sum(colw), top, color="0.3", lw=0.7)
+            self.line(MARGIN, top + head_h, MARGIN + sum(colw), top + head_h, color="0.3", lw=0.7)
+            self.line(MARGIN, bottom, MARGIN + sum(colw), bottom, color="0.3", lw=0.7)
+            x = MARGIN
+            for w in [0] + colw:  # column rules
+                x += w
+                self.line(x, top, x, bottom, color="0.6", lw=0.4)
+            self.y = bottom + 0.18
+            first = False
+
+    def figure(self, path, cap):
+        from PIL import Image
+
+        im = Image.open(path)
+        w = self.width
+        h = w * im.height / im.width
+        cap_lines = self.wrap(cap, 8, "serif")
+        ch = len(cap_lines) * 8 * 1.35 / 72 + 0.1
+        room = self.size[1] - 2 * MARGIN - ch
+        if h > room:  # a tall figure: scaled to the page's height
+            w, h = w * room / h, room
+        if self.left() < h + ch and self.left() > 0.45 * (self.size[1] - 2 * MARGIN):
+            # the rest of this page holds it smaller rather than leaving the page half empty
+            scale = (self.left() - ch) / h
+            if scale >= 0.7:
+                w, h = w * scale, h * scale
+        self.need(h + ch)
+        W, H = self.size
+        ax = self.fig.add_axes([MARGIN / W, 1 - (self.y + h) / H, w / W, h / H])
+        ax.imshow(im)
+        ax.axis("off")
+        self.y += h + 0.05
+        for ln in cap_lines:
+            self.text(MARGIN, self.y, ln, 8, family="serif", style="italic")
+            self.y += 8 * 1.35 / 72
+        self.y += 0.15
 
 
 def render_pdf(path: Path, title: str, subtitle: str, secs: list[Section]) -> None:
@@ -164,43 +449,29 @@ def render_pdf(path: Path, title: str, subtitle: str, secs: list[Section]) -> No
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from matplotlib.backends.backend_pdf import PdfPages
-    from PIL import Image
 
     buf = io.BytesIO()
     with matplotlib.rc_context({"pdf.fonttype": 42}):  # TrueType: text stays extractable
         with PdfPages(buf, metadata={"Title": title, "Creator": f"rtbench {__version__}"}) as pdf:
-            def page(lines, head=None):
-                fig = plt.figure(figsize=A4_LANDSCAPE)
-                y = 0.96
-                if head:
-                    fig.text(0.04, y, head[0], fontsize=14, weight="bold")
-                    fig.text(0.04, y - 0.03, head[1], fontsize=8)
-                    y -= 0.07
-                for style, ln in lines:
-                    if style == "h":
-                        fig.text(0.04, y, ln, fontsize=11, weight="bold")
-                    else:
-                        fig.text(0.04, y, ln, fontsize=6.5, family="monospace", weight="bold" if style == "b" else "normal")
-                    y -= 0.0145
-                pdf.savefig(fig)
-                plt.close(fig)
-
-            first = True
+            flow = _Flow(pdf, plt)
+            flow.page(PORTRAIT)
+            flow.text(MARGIN, flow.y, title, 16, weight="bold", family="sans-serif")
+            flow.y += 16 * 1.6 / 72
+            flow.paragraph(subtitle, pt=8, family="sans")
             for s in secs:
-                lines = _text_lines(s)
-                for i in range(0, len(lines), LINES_PER_PAGE):
-                    page(lines[i:i + LINES_PER_PAGE], (title, subtitle) if first else None)
-                    first = False
+                flow.heading(s.title)
                 for b in s.blocks:
-                    if b[0] == "figure":
-                        _, name, p, cap = b
-                        fig = plt.figure(figsize=A4_LANDSCAPE)
-                        ax = fig.add_axes([0.03, 0.06, 0.94, 0.88])
-                        ax.imshow(Image.open(p))
-                        ax.axis("off")
-                        fig.text(0.04, 0.02, cap, fontsize=9)
-                        pdf.savefig(fig)
-                        plt.close(fig)
+                    if b[0] == "p":
+                        flow.paragraph(b[1])
+                    elif b[0] == "pre":
+                        flow.pre(b[1])
+                    elif b[0] == "table":
+                        flow.table(b[2], b[3])
+                    elif b[0] == "figure":
+                        flow.figure(b[2], b[3])
+            if flow.pending:
+                flow.need(0.0)
+            flow.close()
     results.atomic_write(path, buf.getvalue())
 
 

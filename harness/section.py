@@ -13,6 +13,7 @@ class Section:
     anchor: str
     blocks: list = field(default_factory=list)  # ("p", text) | ("table", name, df, caption) | ("figure", name, path, caption) | ("pre", text)
     appendix: bool = False  # shown after the run's other tables (More tables), before the machine
+    lead: bool = False  # shown first, before "About this run" (the headline)
 
     def p(self, text):
         self.blocks.append(("p", text))

@@ -75,6 +75,9 @@ class Backend:
     effects_unsupported: dict = {}
     # What its BVH layout reads from memory per node visited (rtbench profile's summary); "" none
     memory_note = ""
+    # Traverses on the GPU's RT cores where the GPU has them (else in software on the SMs, as
+    # every other GPU backend does always): the report says which on the run's GPU
+    rt_cores = False
 
     last_occluded_ms: float | None = None
     last_launches: list | None = None  # GPU ms per launch of the last timed work, where it sees them

@@ -79,6 +79,7 @@ class OptixBackend(Backend):
     kind = "gpu"
     effects_device = True  # render_effects(): every bounce on the GPU (tracers/cuda/effects.py)
     own_bvh = True  # OptiX builds its own acceleration structure
+    rt_cores = True  # hardware traversal on RT cores where the GPU has them, else OptiX's software traversal
     requires = ("mitsuba", "drjit")
     split_rows = True
     split_rows = True

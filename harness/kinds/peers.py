@@ -155,66 +155,145 @@ class Peers(Kind):
 
     def figures(self, run, tables, out) -> dict:
         return plots.draw_each({
-            "fig_scaling": lambda: fig_scaling(tables.get("scaling"), out / "fig_scaling.png"),
-            "fig_peers": lambda: fig_peers(tables.get("peers"), out / "fig_peers.png"),
+            "fig_scaling": lambda: fig_scaling(tables.get("scaling"), out / "fig_scaling.png", run.samples),
+            "fig_peers": lambda: fig_peers(tables.get("peers"), out / "fig_peers.png", run.samples),
         })
 
     def sections(self, run, tables, figures) -> list:
         if not (figures.get("fig_peers") or figures.get("fig_scaling")):
             return []
         s = Section("Past the thesis: GPU peers and scaling", "peers")
-        s.p("Every GPU backend on the same frames and the same rays (peers.csv), and build time, frame "
-            "time and memory from 8 to 8,388,608 triangles (scaling.csv); the tables are under More tables.")
+        said = []
+        pe, sc = tables.get("peers"), tables.get("scaling")
+        if figures.get("fig_peers"):
+            said.append("every GPU backend on the same frames and the same rays (peers.csv)")
+        if figures.get("fig_scaling") and sc is not None and len(sc):
+            what = [t for c, t in (("build_ms", "build time"), ("frame_ms", "frame time"), ("mem_bytes", "memory"))
+                    if c in sc.columns and (pd.to_numeric(sc[c], errors="coerce") > 0).any()]
+            said.append(f"{', '.join(what)} from {int(sc.triangles.min()):,} to {int(sc.triangles.max()):,} triangles "
+                        f"at {', '.join(_resolutions(sc))} (scaling.csv)")
+        s.p(("This run: " + "; and ".join(said) + ". The tables are under More tables.") if said else
+            "The tables are under More tables.")
+        for line in gpu_features(run, tables):
+            s.p(line)
         s.figure("fig_peers", figures.get("fig_peers"), "Peers: full-frame FPS per frame and backend (log scale)")
-        s.figure("fig_scaling", figures.get("fig_scaling"), "Scaling: build, frame and memory against triangles (log-log)")
+        s.figure("fig_scaling", figures.get("fig_scaling"), "Scaling: each measure against triangles (log-log)")
         return [s]
+
+
+def gpu_features(run, tables) -> list[str]:
+    """Which of the GPU's ray-tracing features each GPU backend of the run uses on the run's GPU,
+    from what the backends declare (rt_cores, own_bvh) and the GPU's facts in the metadata."""
+    from rtbench import tracers
+
+    from .. import machine
+
+    gpu = (run.meta.get("machine") or {}).get("gpu")
+    kinds_of = run.samples.drop_duplicates("backend").set_index("backend")["kind"] \
+        if "kind" in run.samples.columns and len(run.samples) else pd.Series(dtype=str)
+    gpus = [b for b in kinds_of.index if kinds_of[b] == "gpu"]
+    if not gpus:
+        return []
+    has, why = machine.rt_cores(gpu)
+    name = (gpu or {}).get("gpu", "this GPU")
+    out = [f"On this run's GPU ({name}, {why}): " + ("RT cores are there." if has else
+           "no RT cores." if has is False else "whether it has RT cores is not known.")]
+    for b in gpus:
+        bvh = "its own acceleration structure" if tracers.declared(b, "own_bvh", False) else "rtbench's BVH"
+        if tracers.declared(b, "rt_cores", False):
+            how = ("hardware traversal on the RT cores" if has else
+                   "its software traversal on the SMs (no RT cores to use)" if has is False else
+                   "RT cores if the GPU has them, else its software traversal")
+        else:
+            how = "traversal in CUDA code on the SMs (no RT cores)"
+        out.append(f"{b}: {how}, {bvh}.")
+    return [out[0] + " " + " ".join(out[1:])]
+
+
+def _resolutions(df: pd.DataFrame) -> list[str]:
+    return [f"{w}x{h}" for w, h in sorted({(int(w), int(h)) for w, h in zip(df.width, df.height)}, key=lambda r: r[0] * r[1])]
+
+
+def _per_cell(df: pd.DataFrame, col: str) -> pd.DataFrame:
+    """A per-cell table with a row per round: the median over the rounds, and their range."""
+    keys = [k for k in ("backend", "scene", "triangles", "width", "height") if k in df.columns]
+    v = pd.to_numeric(df[col], errors="coerce")
+    g = df.assign(_v=v)[v > 0].groupby(keys, sort=False)["_v"]
+    return pd.DataFrame({"value": g.median(), "low": g.min(), "high": g.max(), "n": g.count()}).reset_index()
 
 
 # ---------------------------------------------------------------- figures
 
-def fig_scaling(sc: pd.DataFrame, path: Path) -> Path | None:
+def fig_scaling(sc: pd.DataFrame, path: Path, samples: pd.DataFrame | None = None) -> Path | None:
     """Figure 5.1 continued: planes of 8 to 8M triangles (lines) and the models (markers)."""
     if sc is None or sc.empty or not {"backend", "scene", "triangles"} <= set(sc.columns):
         return None
-    panels = [("build_ms", "BVH build ms"), ("frame_ms", "full frame ms (1024x768)"), ("mem_bytes", "memory bytes")]
+    res = ", ".join(_resolutions(sc))
+    panels = [("build_ms", "BVH build ms"), ("frame_ms", f"full frame ms ({res})"), ("mem_bytes", "memory bytes")]
     panels = [(c, t) for c, t in panels if c in sc.columns and (pd.to_numeric(sc[c], errors="coerce") > 0).any()]
     if not panels:
         return None
     fig, axes = plots.plt.subplots(1, len(panels), figsize=(5 * len(panels), 4.2), squeeze=False)
-    planes = sc.scene.str.startswith("plane:")
+    banded = False
     for ax, (col, title) in zip(axes[0], panels):
+        cells = _per_cell(sc, col)
+        if col == "frame_ms" and samples is not None and not samples.empty:  # frames' IQR, every round
+            q = samples[samples.experiment.isin(set(sc.experiment))] if "experiment" in sc.columns else samples
+            q = q.groupby(["backend", "scene"], sort=False)["frame_ms"].quantile([0.25, 0.75]).unstack()
+            if len(q):
+                q = q.rename(columns={0.25: "low_q", 0.75: "high_q"}).reset_index()
+                cells = cells.merge(q, on=["backend", "scene"], how="left")
+                cells["low"], cells["high"] = cells["low_q"].fillna(cells["low"]), cells["high_q"].fillna(cells["high"])
+        planes = cells.scene.str.startswith("plane:")
         for i, b in enumerate(sc.backend.unique()):
-            d = sc[(sc.backend == b) & planes & (sc[col] > 0)].sort_values("triangles")
-            m = sc[(sc.backend == b) & ~planes & (sc[col] > 0)]
-            ax.plot(d.triangles, d[col], "-o", color=f"C{i}", ms=3, label=b)
-            ax.plot(m.triangles, m[col], "s", color=f"C{i}", ms=5, mfc="none")
+            d = cells[(cells.backend == b) & planes].sort_values("triangles")
+            m = cells[(cells.backend == b) & ~planes]
+            ax.plot(d.triangles, d.value, "-o", color=f"C{i}", ms=3, label=b)
+            if ((d.high - d.low) > 0).any():
+                ax.fill_between(d.triangles, d.low, d.high, color=f"C{i}", alpha=0.18, lw=0)
+                banded = True
+            ax.errorbar(m.triangles, m.value, yerr=[(m.value - m.low).clip(lower=0), (m.high - m.value).clip(lower=0)],
+                        fmt="s", color=f"C{i}",
+                        ms=5, mfc="none", capsize=2)
         ax.set_xscale("log")
         ax.set_yscale("log")
         ax.set_xlabel("triangles (planes: lines; models: squares)")
         ax.set_title(title)
         ax.grid(True, which="both", alpha=0.3)
     axes[0][0].legend(fontsize=8)
-    fig.suptitle("Scaling: Figure 5.1 continued to 8,388,608 triangles", y=1.03)
+    band = " (bands: frame times' IQR; build and memory: range over the rounds)" if banded else ""
+    fig.suptitle(f"Scaling: Figure 5.1 continued to {int(sc.triangles.max()):,} triangles{band}", y=1.03)
     return plots.save(fig, path)
 
 
-def fig_peers(pe: pd.DataFrame, path: Path) -> Path | None:
+def fig_peers(pe: pd.DataFrame, path: Path, samples: pd.DataFrame | None = None) -> Path | None:
     """Full-frame FPS per frame (scene at resolution), a bar per GPU backend."""
     if pe is None or pe.empty or not {"backend", "scene", "width", "height", "fps"} <= set(pe.columns):
         return None
     pe = pe.assign(frame=pe.scene + "\n" + pe.width.astype(str) + "x" + pe.height.astype(str))
+    if samples is not None and not samples.empty and "experiment" in pe.columns:  # frames' IQR, every round
+        q = samples[samples.experiment.isin(set(pe.experiment))]
+        q = q.assign(frame=q.scene + "\n" + q.width.astype(str) + "x" + q.height.astype(str))
+        q = q.groupby(["backend", "frame"])["frame_ms"].quantile([0.25, 0.5, 0.75]).unstack()
+    else:
+        q = None
+    pe = pe.groupby(["backend", "frame", "scene", "width"], as_index=False, sort=False)["fps"].median()
     frames = list(dict.fromkeys(pe.sort_values(["scene", "width"]).frame))
     backends = list(pe.backend.unique())
     w = 0.8 / max(1, len(backends))
     fig, ax = plots.plt.subplots(figsize=(max(8, 1.3 * len(frames)), 4.5))
     for i, b in enumerate(backends):
         d = pe[pe.backend == b].set_index("frame").reindex(frames)
-        ax.bar([x + i * w for x in range(len(frames))], d.fps, w, color=f"C{i}", label=b)
+        err = None
+        if q is not None and b in q.index.get_level_values(0):
+            qb = q.loc[b].reindex(frames)
+            err = [(d.fps - 1e3 / qb[0.75]).clip(lower=0).fillna(0), (1e3 / qb[0.25] - d.fps).clip(lower=0).fillna(0)]
+        ax.bar([x + i * w for x in range(len(frames))], d.fps, w, color=f"C{i}", label=b, yerr=err, capsize=2)
     ax.set_xticks([x + 0.4 - w / 2 for x in range(len(frames))])
     ax.set_xticklabels(frames, fontsize=8)
     ax.set_yscale("log")
     ax.set_ylabel("full-frame FPS (median)")
-    ax.set_title("Peers: every GPU backend on the same frames and rays")
+    ax.set_title("Peers: every GPU backend on the same frames and rays" + (" (bars: frame times' IQR)" if q is not None else ""))
     ax.grid(True, axis="y", which="both", alpha=0.3)
     ax.legend(fontsize=8)
     return plots.save(fig, path)

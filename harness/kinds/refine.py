@@ -51,9 +51,9 @@ class Refine(Kind):
 
 def fig_refine(rf: pd.DataFrame, path: Path) -> Path | None:
     """Left: PSNR against the fraction of the full frame's rays, a line per frame (one backend's:
-    the pictures agree across backends). Right: the speed-up per step, a line per backend (median
-    over its frames, the band their range): GPU or kernel time for native coarse to fine, else
-    the host pipeline's wall time."""
+    the pictures agree across backends). Right: the speed-up per step, a line per backend and frame
+    (the median of its rounds, the band their range): GPU or kernel time for native coarse to fine,
+    else the host pipeline's wall time."""
     need = {"backend", "scene", "width", "height", "step", "ray_fraction", "psnr_db", "speedup"}
     if rf is None or rf.empty or not need <= set(rf.columns):
         return None
@@ -61,29 +61,37 @@ def fig_refine(rf: pd.DataFrame, path: Path) -> Path | None:
     from rtbench.tracers import REFERENCE
 
     shown = REFERENCE if REFERENCE in set(rf.backend) else sorted(rf.backend.unique())[0]
-    for i, ((sc, w, h), d) in enumerate(rf[rf.backend == shown].groupby(["scene", "width", "height"])):
-        d = d.sort_values("step")
+    keys = ["scene", "width", "height", "step"]
+    for i, ((sc, w, h), d) in enumerate(rf[rf.backend == shown].groupby(keys[:3])):
+        d = d.groupby("step", as_index=False)[["ray_fraction", "psnr_db"]].median().sort_values("step")  # rounds
         axes[0].plot(d.ray_fraction, d.psnr_db, color=f"C{i % 10}", marker="o", ms=4, label=f"{sc} {w}x{h}")
         for x, y, st in zip(d.ray_fraction, d.psnr_db, d.step):
             axes[0].annotate(str(st), (x, y), fontsize=6, xytext=(2, 2), textcoords="offset points")
     timing = rf["timing"] if "timing" in rf.columns else pd.Series("wall", index=rf.index)
+    # one line per backend and frame: frames differ (the cow gains, the sphere loses), a median
+    # over them would hide both; the band is the range over the rounds where there are rounds
+    styles = ["-", "--", ":", "-."]
+    frames = list(dict.fromkeys(f"{sc} {w}x{h}" for sc, w, h in zip(rf.scene, rf.width, rf.height)))
+    rounds = int(rf["round"].nunique()) if "round" in rf.columns else 1
     for i, (b, d) in enumerate(rf.assign(timing=timing).groupby("backend")):
-        g = d.groupby("step").speedup.agg(["median", "min", "max"]).reset_index()
-        style = dict(color=f"C{i % 10}")
         how = TIMING_NAMES.get(d.timing.iloc[0], TIMING_NAMES["wall"])
-        label = f"{b} ({how})"
-        axes[1].plot(g.step, g["median"], marker="o", ms=4, label=label, **style)
-        axes[1].fill_between(g.step, g["min"], g["max"], alpha=0.12, **style)
+        for (sc, w, h), e in d.groupby(keys[:3], sort=False):
+            g = e.groupby("step").speedup.agg(["median", "min", "max"]).reset_index()
+            style = dict(color=f"C{i % 10}", ls=styles[frames.index(f"{sc} {w}x{h}") % len(styles)])
+            axes[1].plot(g.step, g["median"], marker="o", ms=4, label=f"{b} {sc} {w}x{h} ({how})", **style)
+            if rounds > 1:
+                axes[1].fill_between(g.step, g["min"], g["max"], alpha=0.12, color=style["color"], lw=0)
         if "work_fraction" in d.columns and d.work_fraction.notna().any():  # 1 / work share bounds it
             bound = (1.0 / d.work_fraction).groupby(d.step).median()
-            axes[1].plot(bound.index, bound.values, ls="--", lw=1, label=f"{b}: bound, 1 / work traced", **style)
+            axes[1].plot(bound.index, bound.values, ls="--", lw=1, color="0.4", label=f"{b}: bound, 1 / work traced")
     axes[0].set_xlabel("rays traced / full frame's")
     axes[0].set_ylabel("PSNR against the full frame (dB)")
     axes[0].set_title(f"the picture ({shown}'s frames)", fontsize=9)
     axes[0].legend(fontsize=7)
     axes[1].set_xlabel("step (every STEP-th pixel first)")
     axes[1].set_ylabel("speed-up over the backend's full frame")
-    axes[1].set_title("the time: median over the frames, band = range", fontsize=9)
+    axes[1].set_title("the time, per frame" + (f": median of {rounds} rounds, band = their range" if rounds > 1 else
+                                                 " (one round: no band)"), fontsize=9)
     axes[1].axhline(1.0, color="0.5", lw=0.8)
     for ax in axes:
         ax.grid(True, alpha=0.3)

@@ -104,8 +104,10 @@ class Thesis(Kind):
             "fig_5_4": lambda: fig_5_4(summary, th.get("a2"), out / "fig_5_4.png") if not summary.empty else None,
             "fig_5_2": lambda: fig_renders(run.path, "sphere", "5.2", out / "fig_5_2.png"),
             "fig_5_3": lambda: fig_renders(run.path, "cow", "5.3", out / "fig_5_3.png"),
-            "fig_flop_budget": lambda: fig_flop_budget(tables.get("flop_budget"), out / "fig_flop_budget.png"),
-            "fig_block_size": lambda: fig_block_size(tables.get("table_block_size"), out / "fig_block_size.png"),
+            "fig_flop_budget": lambda: fig_flop_budget(tables.get("flop_budget"), out / "fig_flop_budget.png",
+                                                       _frames(summary, FLOP_BUDGET)),
+            "fig_block_size": lambda: fig_block_size(tables.get("table_block_size"), out / "fig_block_size.png",
+                                                     block_frame(summary)),
         })
         return plots.draw_each(figs)
 
@@ -115,7 +117,7 @@ class Thesis(Kind):
         from .. import flops
 
         backends, notes = run.backends, run.meta.get("notes", [])
-        secs = []
+        secs = [h for h in [headline(run)] if h is not None]
         s = Section("5.1 Planes: Table A.1 and Figure 5.1", "planes")
         for b in backends:
             s.table(f"table_a1_{b}", tables.get(f"table_a1_{b}"),
@@ -126,17 +128,20 @@ class Thesis(Kind):
         secs.append(s)
 
         s = Section("5.2 Objects: Table A.2, Table 5.1, Figures 5.2 to 5.4", "objects")
+        a2 = run.summary[run.summary.experiment == A2] if "experiment" in run.summary.columns else run.summary
+        objs = ", ".join(f"{sc} ({int(t):,} triangles)" for sc, t in
+                         a2.drop_duplicates("scene")[["scene", "triangles"]].itertuples(index=False)) if len(a2) else ""
         for b in backends:
             s.table(f"table_a2_{b}", tables.get(f"table_a2_{b}"),
-                    f"Table A.2 ({b}): median FPS of the sphere (720 triangles) and the cow (5804), beside the thesis")
+                    f"Table A.2 ({b}): median FPS of {objs}, beside the thesis")
         for b in backends:
             s.table(f"table_5_1_{b}", tables.get(f"table_5_1_{b}"),
                     f"Table 5.1 ({b}): FPS and whether the interactive camera is usable (FPS >= {USABLE_FPS:g})")
         s.table("table_rays_a2", tables.get("table_rays_a2"),
                 "Objects, every cell: median frame time, spread (IQR as % of the median), FPS and million rays/s")
         s.figure("fig_5_4", figures.get("fig_5_4"), "Figure 5.4: pixels against FPS for the sphere and the cow; thesis dashed")
-        s.figure("fig_5_2", figures.get("fig_5_2"), "Figure 5.2: the sphere at 320x240, 640x480 and 1024x768")
-        s.figure("fig_5_3", figures.get("fig_5_3"), "Figure 5.3: the cow at 320x240, 640x480 and 1024x768")
+        for fig, num, scene in (("fig_5_2", "5.2", "sphere"), ("fig_5_3", "5.3", "cow")):
+            s.figure(fig, figures.get(fig), f"Figure {num}: the {scene} at {_and(render_resolutions(run.path, scene))}")
         s.p("The thesis's own renders (its Figures 5.2 and 5.3) are images of its PDF that the text we have "
             "does not hold; its measured figures, which it does hold, are in the tables and plots above.")
         secs.append(s)
@@ -156,13 +161,131 @@ class Thesis(Kind):
 
         s = Section("3.3.2 Block size", "block")
         bs = tables.get("table_block_size")
-        s.table("table_block_size", bs, "Block shapes: cuda-thesis on the cow at 1024x768 (the thesis found 16x16x1 best)")
+        s.table("table_block_size", bs, f"Block shapes: {block_frame(run.summary)} (the thesis found 16x16x1 best)")
         s.figure("fig_block_size", figures.get("fig_block_size"), "Frame time per block shape")
         if bs is None:
             why = [n for n in notes if n.startswith(BLOCK_SIZE)]
             s.p("Not measured: " + "; ".join(why) if why else "Not measured in this run.")
         secs.append(s)
         return secs
+
+
+# ---------------------------------------------------------------- the headline
+
+HEADLINE_SCENE, HEADLINE_RES = "cow", "1024x768"  # the thesis's one number: Table A.2's cow at 1024x768
+
+
+def _n(x: float) -> str:
+    """A figure as a reader takes it in: 15,038 / 26.2 / 2.11."""
+    return f"{x:,.0f}" if abs(x) >= 100 else f"{x:.1f}" if abs(x) >= 10 else f"{x:.3g}"
+
+
+def _where(run, kind: str) -> str:
+    """The device a backend of this kind ran on, from the run's metadata."""
+    m = run.meta.get("machine") or {}
+    if kind == "gpu":
+        return (m.get("gpu") or {}).get("gpu") or "GPU"
+    cpu = (m.get("host") or {}).get("cpu_model") or m.get("cpu") or "CPU"
+    return f"{cpu}, {m.get('cores')} cores" if m.get("cores") else cpu
+
+
+def _cell_fps(summary: pd.DataFrame, scene: str, res: str) -> pd.DataFrame:
+    """Per backend: median FPS of (scene, res) and the FPS at the frame times' quartiles, over
+    every timed experiment that measured it (the thesis's a2-objects first)."""
+    w, h = (int(x) for x in res.split("x"))
+    s = summary[(summary.scene == scene) & (summary.width == w) & (summary.height == h)]
+    if s.empty:
+        return s
+    s = s.assign(_a2=s.experiment != A2).sort_values(["_a2"], kind="stable").drop_duplicates("backend")
+    return s.assign(fps_low=1e3 / s.frame_ms_q3, fps_high=1e3 / s.frame_ms_q1)
+
+
+def headline(run) -> Section | None:
+    """The numbers a reader came for, first: the thesis's FPS for the cow at 1024x768 and ours per
+    backend, the ratio, the same for the run's largest scene, and GPU against CPU. Every figure and
+    name is the run's (a run without the cow at 1024x768 says which frame stands in)."""
+    summary = run.summary
+    if summary.empty or "scene" not in summary.columns:
+        return None
+    kinds_of = run.samples.drop_duplicates("backend").set_index("backend")["kind"].to_dict() \
+        if "kind" in run.samples.columns else {}
+    th = thesis_tables()
+    thesis_cow = float(th["a2"].loc[HEADLINE_RES, f"{HEADLINE_SCENE}_fps"]) if "a2" in th else None
+    s = Section("Headline", "headline", lead=True)
+    rows, said = [], []
+
+    def frame_of(scene):
+        have = summary[summary.scene == scene]
+        if have.empty:
+            return None
+        res = sorted({f"{w}x{h}" for w, h in zip(have.width, have.height)}, key=_pixels)
+        return HEADLINE_RES if HEADLINE_RES in res else res[-1]
+
+    cow_res = frame_of(HEADLINE_SCENE)
+    biggest = summary.sort_values("triangles", kind="stable").iloc[-1]
+    big_scene, big_tris = str(biggest.scene), int(biggest.triangles)
+    big_res = frame_of(big_scene)
+    thesis_big = None
+    if "a1" in th and big_scene.startswith("plane:") and big_tris in th["a1"].index and big_res in th["a1"].columns:
+        thesis_big = float(th["a1"].loc[big_tris, big_res])
+    cow = _cell_fps(summary, HEADLINE_SCENE, cow_res) if cow_res else pd.DataFrame()
+    big = _cell_fps(summary, big_scene, big_res) if big_res else pd.DataFrame()
+    for b in dict.fromkeys(list(cow.backend if len(cow) else []) + list(big.backend if len(big) else [])):
+        kind = kinds_of.get(b, "?")
+        row = {"backend": b, "device": f"{kind.upper()}: {_where(run, kind)}"}
+        same = big_scene == HEADLINE_SCENE and big_res == cow_res  # the cow is the run's largest scene
+        for tag, d, res, ref in (("cow", cow, cow_res, thesis_cow if cow_res == HEADLINE_RES else None),
+                                 *([] if same else [("largest", big, big_res, thesis_big)])):
+            r = d[d.backend == b] if len(d) else d
+            if len(r):
+                r = r.iloc[0]
+                row[f"{tag} FPS"] = float(r.fps)
+                row[f"{tag} FPS IQR"] = f"{_n(r.fps_low)}-{_n(r.fps_high)}"
+                row[f"{tag} x thesis"] = float(r.fps) / ref if ref else None
+        rows.append(row)
+    if not rows:
+        return None
+    t = pd.DataFrame(rows)
+    if "cow FPS" in t.columns:
+        t = t.sort_values("cow FPS", ascending=False, kind="stable")
+    t = t.rename(columns={"cow FPS": f"{HEADLINE_SCENE} {cow_res} FPS", "cow FPS IQR": f"{HEADLINE_SCENE} {cow_res} IQR",
+                          "cow x thesis": "x thesis",
+                          "largest FPS": f"{big_scene} {big_res} FPS", "largest FPS IQR": f"{big_scene} {big_res} IQR",
+                          "largest x thesis": f"{big_scene} x thesis"})
+    t = t.dropna(axis=1, how="all")
+    if thesis_cow is not None and len(cow):
+        best = cow.sort_values("fps").iloc[-1]
+        if cow_res == HEADLINE_RES:
+            said.append(f"The thesis: {thesis_cow:g} FPS for the cow at {HEADLINE_RES} on its {THESIS_GPU} (Table A.2). "
+                        f"This run: {_n(best.fps)} FPS with {best.backend} ({_where(run, kinds_of.get(best.backend, '?'))}), "
+                        f"x{_n(best.fps / thesis_cow)} the thesis.")
+        else:
+            said.append(f"The thesis's number is the cow at {HEADLINE_RES} ({thesis_cow:g} FPS on its {THESIS_GPU}); "
+                        f"this run has the cow only up to {cow_res}, where {best.backend} reaches {_n(best.fps)} FPS.")
+    elif not len(cow):
+        said.append(f"This run has no cow frame (the thesis's headline frame, the cow at {HEADLINE_RES}).")
+    if len(big) and big_scene != HEADLINE_SCENE:
+        b = big.sort_values("fps").iloc[-1]
+        said.append(f"The run's largest scene, {big_scene} ({big_tris:,} triangles) at {big_res}: "
+                    f"{_n(b.fps)} FPS with {b.backend}"
+                    + (f", x{_n(b.fps / thesis_big)} the thesis's {thesis_big:g}." if thesis_big else "."))
+    for tag, d, scene, res in (("cow", cow, HEADLINE_SCENE, cow_res), ("largest", big, big_scene, big_res)):
+        if not len(d) or (tag == "largest" and scene == HEADLINE_SCENE):
+            continue
+        k = d.backend.map(lambda x: kinds_of.get(x))
+        g, c = d[k == "gpu"], d[k == "cpu"]
+        if len(g) and len(c):
+            bg, bc = g.sort_values("fps").iloc[-1], c.sort_values("fps").iloc[-1]
+            said.append(f"GPU against CPU on {scene} at {res}: {bg.backend} {_n(bg.fps)} FPS against "
+                        f"{bc.backend} {_n(bc.fps)} FPS, x{_n(bg.fps / bc.fps)}.")
+        elif tag == "cow":
+            said.append("GPU against CPU: " + ("no GPU backend ran in this run (CPU only)." if not len(g)
+                                               else "no CPU backend ran in this run."))
+    for x in said:
+        s.p(x)
+    s.table("headline", t, "Headline: median FPS per backend, the frame times' interquartile range as FPS, "
+                           "and the ratio to the thesis's GTX 1060")
+    return s
 
 
 # ---------------------------------------------------------------- the thesis's tables
@@ -282,6 +405,7 @@ def fig_5_1(summary: pd.DataFrame, backend: str, thesis: pd.DataFrame | None, pa
         d = s[s.resolution == res].sort_values("triangles")
         color = f"C{i}"
         ax.plot(d.triangles, d.fps, "o-", color=color, label=f"{res} ({backend})")
+        plots.band(ax, d.triangles, d, color)
         if thesis is not None and res in thesis.columns:
             t = thesis[res].dropna()
             ax.plot(t.index, t.values, "s--", color=color, alpha=0.6, label=f"{res} (thesis)")
@@ -289,7 +413,8 @@ def fig_5_1(summary: pd.DataFrame, backend: str, thesis: pd.DataFrame | None, pa
     ax.set_yscale("log")
     ax.set_xlabel("triangles (plane)")
     ax.set_ylabel("FPS (median)")
-    ax.set_title(f"Figure 5.1: FPS over triangles, {backend} (solid) and the thesis's GTX 1060 (dashed)")
+    ax.set_title(f"Figure 5.1: FPS over triangles, {backend} (solid, {plots.band_label(s)}) and the thesis's "
+                 f"GTX 1060 (dashed)", fontsize=10)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     return plots.save(fig, path)
@@ -300,12 +425,16 @@ def fig_5_4(summary: pd.DataFrame, thesis: pd.DataFrame | None, path: Path) -> P
     if s.empty:
         return None
     s["pixels"] = s.width * s.height
-    fig, axes = plots.plt.subplots(1, 2, figsize=(10, 4.2), sharey=True)
-    for ax, scene in zip(axes, ("sphere", "cow")):
+    scenes = [sc for sc in ("sphere", "cow") if (s.scene == sc).any()] + \
+        [sc for sc in dict.fromkeys(s.scene) if sc not in ("sphere", "cow")]  # the thesis's two first, as measured
+    fig, axes = plots.plt.subplots(1, len(scenes), figsize=(5 * len(scenes), 4.2), sharey=True, squeeze=False)
+    axes = axes[0]
+    for ax, scene in zip(axes, scenes):
         d = s[s.scene == scene]
         for i, b in enumerate(d.backend.unique()):
             e = d[d.backend == b].sort_values("pixels")
             ax.plot(e.pixels, e.fps, "o-", color=f"C{i}", label=b)
+            plots.band(ax, e.pixels, e, f"C{i}")
         if thesis is not None and f"{scene}_fps" in thesis.columns:
             ax.plot(thesis["pixels"], thesis[f"{scene}_fps"], "s--", color="k", alpha=0.6, label="thesis (GTX 1060)")
         ax.set_xscale("log")
@@ -315,8 +444,33 @@ def fig_5_4(summary: pd.DataFrame, thesis: pd.DataFrame | None, path: Path) -> P
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8)
     axes[0].set_ylabel("FPS (median)")
-    fig.suptitle("Figure 5.4: FPS over pixels, ours (solid) and the thesis (dashed)")
+    fig.suptitle(f"Figure 5.4: FPS over pixels, ours (solid, {plots.band_label(s)}) and the thesis (dashed)")
     return plots.save(fig, path)
+
+
+def _and(xs: list[str]) -> str:
+    xs = list(xs)
+    return "" if not xs else xs[0] if len(xs) == 1 else ", ".join(xs[:-1]) + " and " + xs[-1]
+
+
+def _frames(summary: pd.DataFrame, experiment: str) -> str:
+    """'the cow at 1024x768' for an experiment's cells (scenes and resolutions as measured)."""
+    s = summary[summary.experiment == experiment] if "experiment" in summary.columns else summary.iloc[0:0]
+    if s.empty:
+        return ""
+    scenes = list(dict.fromkeys(s.scene))
+    res = sorted({f"{w}x{h}" for w, h in zip(s.width, s.height)}, key=_pixels)
+    return f"the {_and(scenes)} at {_and(res)}"
+
+
+def block_frame(summary: pd.DataFrame) -> str:
+    s = summary[summary.experiment == BLOCK_SIZE] if "experiment" in summary.columns else summary.iloc[0:0]
+    return f"{_and(list(dict.fromkeys(s.backend)))} on {_frames(summary, BLOCK_SIZE)}" if len(s) else "not measured"
+
+
+def render_resolutions(run: Path, scene: str) -> list[str]:
+    b = render_backend(run)
+    return sorted({f.stem.split("__")[-1] for f in (run / "renders").glob(f"{b}__{scene}__*.png")}, key=_pixels)
 
 
 def render_backend(run: Path) -> str | None:
@@ -355,7 +509,7 @@ def fig_renders(run: Path, scene: str, number: str, path: Path) -> Path | None:
     return plots.save(fig, path)
 
 
-def fig_flop_budget(fb: pd.DataFrame, path: Path) -> Path | None:
+def fig_flop_budget(fb: pd.DataFrame, path: Path, measured: str = "") -> Path | None:
     if fb is None or fb.empty:
         return None
     labels = [f"{c}\n[{d}]" for c, d in zip(fb.case, fb.device)]
@@ -368,13 +522,14 @@ def fig_flop_budget(fb: pd.DataFrame, path: Path) -> Path | None:
     ax.set_yticks(list(y))
     ax.set_yticklabels(labels, fontsize=7)
     ax.set_xscale("log")
-    ax.set_xlabel("FPS at 1920x1080, the cow (bound from peak FP32, or measured)")
+    ax.set_xlabel("FPS: bounds from peak FP32 (the thesis's frame, the cow at 1920x1080), or measured"
+                  + (f" ({measured})" if measured else ""))
     ax.set_title("FLOP budget: brute force (grey), with the BVH (blue), measured (red)")
     ax.grid(True, axis="x", which="both", alpha=0.3)
     return plots.save(fig, path)
 
 
-def fig_block_size(bs: pd.DataFrame, path: Path) -> Path | None:
+def fig_block_size(bs: pd.DataFrame, path: Path, what: str = "") -> Path | None:
     if bs is None or bs.empty:
         return None
     fig, ax = plots.plt.subplots(figsize=(8, 4))
@@ -386,6 +541,6 @@ def fig_block_size(bs: pd.DataFrame, path: Path) -> Path | None:
         ax.set_xticks(list(x))
         ax.set_xticklabels(d.block, rotation=45)
     ax.set_ylabel("frame ms (median, IQR)")
-    ax.set_title("Block size: the cow at 1024x768 (the thesis found 16x16 best)")
+    ax.set_title(f"Block size: {what or 'the cells measured'} (the thesis found 16x16 best)")
     ax.legend()
     return plots.save(fig, path)
