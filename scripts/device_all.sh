@@ -8,7 +8,7 @@
 # Needs (carried): .wheels/*.tar.xz (pack-wheels.sh base [warp optix]), .models/*.obj, and
 # optionally .whl-dask/*.whl for the Dask sweep. With every wheel the tree is over the device's
 # 64 MiB: `bash scripts/device_tree.sh stash` first (KEEP= a run folder to resume), restore after.
-# Steps: smoke check pytest fast profile run run-quick multigpu interactive cpu effects; limits CHECK_S PYTEST_S FAST_S MULTI_S
+# Steps: smoke check pytest fast profile run run-quick rounds multigpu interactive cpu effects; limits CHECK_S PYTEST_S FAST_S MULTI_S
 # INTERACTIVE_S CPU_S DEVICE_S,
 # PYTEST_ARGS (default tests/test_cuda_fast.py) for `pytest`,
 # RUN_EXP (default all), RUN_ARGS (more `rtbench run` options, e.g. --backends numba,embree) and
@@ -47,6 +47,13 @@ for s in "$@"; do
              step "smoke-$b" 60 python3 -m rtbench.cli compare --backend $b --reference embree --scene cow --width 320 --height 240
            done ;;
     run-quick) step run-quick 160 python3 -m rtbench.cli run all --quick --out "${RUN}-quick" ;;
+    # issue 15: the same experiments three times with --rounds 3 (two plain, one with numba really
+    # slowed by 10%), then compare-runs: a against b must pass (exit 0), a against slow fail on numba only
+    rounds) for r in a b; do
+              step "rounds-$r" ${ROUNDS_S:-150} python3 -m rtbench.cli run ${ROUNDS_EXP:-a2-objects scaling peers} --quick --rounds 3 --out results/gpu-rounds-$r
+            done
+            step rounds-slow ${ROUNDS_S:-150} python3 scripts/slowed_run.py numba=1.10 -- run ${ROUNDS_EXP:-a2-objects scaling peers} --quick --rounds 3 --out results/gpu-rounds-slow
+            step rounds-compare 60 bash -c 'for r in b slow; do python3 -m rtbench.cli compare-runs results/gpu-rounds-a results/gpu-rounds-$r --json > results/gpu-rounds-$r/compare-runs-a.json; echo "a vs $r: exit $?"; done' ;;
     fast) step fast ${FAST_S:-70} python3 scripts/bench_fast.py --out results/fast-kernel/bench.json --repeats 30 ${FAST_ARGS:-} ;;
     profile) step profile 70 python3 -m rtbench.cli profile --scene cow --backend cuda-thesis,cuda --width 1024 --height 768 --out results/profile ;;
     run) step run 600 python3 -m rtbench.cli run ${RUN_EXP:-all} --out "$RUN" ${RUN_ARGS:-} ;;
