@@ -175,9 +175,9 @@ def bench_case(spec, width, height, rounds, repeats, frames, widths, native_exe,
     chk = compare(emb, ref, scene, width, height, repeats=1)
     out["check"] = {k: chk[k] for k in ("hit_agreement", "triangle_agreement", "t_rel_err_max", "shadow_agreement",
                                         "image_identical", "passed")}
-    by_k = {K: (emb if K == emb.K else EmbreeBackend(threads=t, packet_width=K)) for K in widths}
+    by_k = {K: EmbreeBackend(threads=t, packet_width=K) for K in widths}  # traces and frames K-wide
     prep = {K: b.prepare(scene) for K, b in by_k.items()}
-    pe = prep[emb.K]
+    pe = emb.prepare(scene)
     pr = ref.prepare(scene)
     host = HostPipeline(threads=t)  # the packet path's traces under the host pipeline's frame
     ph = host.prepare(scene)
@@ -261,7 +261,7 @@ def bench_case(spec, width, height, rounds, repeats, frames, widths, native_exe,
                 row["anatomy"][name] = {k_: nat[k_] for k_ in ("rays_per_s_best", "rays_per_s_median", "rays_per_cpu_s")}
         nb_be.trace(pn, o, d)
         row["primary"]["numba"] = rates(n, timed(lambda: nb_be.trace(pn, o, d), repeats))
-        others = [(f"embree{K}", by_k[K], prep[K]) for K in widths if K != emb.K]  # the frame at each width
+        others = [(f"embree-K{K}", by_k[K], prep[K]) for K in widths]  # the frame at each width
         for name, b, p in [("embree", emb, pe), ("embree-host-pipeline", host, ph), ("embree-embreex", ref, pr),
                            ("numba", nb_be, pn)] + others:
             b.render(p, cam, width, height)  # warm
@@ -283,6 +283,8 @@ def bench_case(spec, width, height, rounds, repeats, frames, widths, native_exe,
         per_round.append(row)
     out["rounds"] = per_round
     out["summary"] = summarize(per_round, widths, emb.K, bool(native_exe))
+    out["summary"]["frame_packet_width"] = emb.KF
+    out["embree_path"] = emb.path
     for b in (emb, ref, nb_be, host, *by_k.values()):
         b.close()
     return out
@@ -325,8 +327,8 @@ def summarize(rows, widths, K, native: bool) -> dict:
     for name in ("embree", "embree-host-pipeline", "embree-embreex", "numba"):
         s[f"frame_fps_{name}"] = med([r["frames"][name]["fps_median"] for r in rows])
     for k in widths:
-        name = "embree" if k == K else f"embree{k}"
-        s[f"frame_fps_packets{k}"] = med([r["frames"][name]["fps_median"] for r in rows])
+        s[f"frame_fps_packets{k}"] = med([r["frames"][f"embree-K{k}"]["fps_median"] for r in rows])
+        s[f"frame_fps_cpu_packets{k}"] = med([r["frames"][f"embree-K{k}"]["fps_cpu"] for r in rows])
     s["frame_fused_x_host_pipeline"] = med([r["frames"]["embree"]["fps_median"] /
                                             r["frames"]["embree-host-pipeline"]["fps_median"] for r in rows])
     for name in ("embree", "embree-embreex", "numba"):

@@ -114,6 +114,9 @@ def test_fused_frame_is_the_host_pipelines(embreex, spec, w, h):
     assert np.array_equal(fb.image, fh.image) and np.array_equal(fb.image, fr.image)
     assert fb.rays == fh.rays == fr.rays and fb.counters == fr.counters
     assert fb.timings["frame_ms"] > 0
+    for k in (4, 8, 16):  # every packet width's tiles make the same frame
+        bk = EmbreeBackend(frame_width=k)
+        assert np.array_equal(bk.render(bk.prepare(scene), cam, w, h).image, fb.image), k
     band = b.render(pb, cam, w, h, rows=(h // 3, h // 3 + 7))  # a split frame's band: not whole tiles
     assert np.array_equal(band.image, fb.image[h // 3:h // 3 + 7])
     host.close()

@@ -3,9 +3,9 @@
 Two paths to the same library (the one the embreex wheel ships), the same scene build and so the
 same hits:
 - packets (``embree``, where libembree4 loads through ctypes): rays packed into K-wide packets
-  (K = 8 by default, 16 and 4 on request) inside numba's parallel kernels and
+  (K = 8 for given rays, 16 for a frame's; either on request) inside numba's parallel kernels and
   traced with rtcIntersectK / rtcOccludedK, no Python per packet (rtbench.tracers.embree_packets);
-  a frame is one kernel whose packets are image tiles (4x2 for 8), so each packet is coherent;
+  a frame is one kernel whose packets are image tiles (4x4 for 16), so each packet is coherent;
 - embreex (``embree-embreex``, and ``embree``'s fallback where the library cannot be loaded):
   embreex's per-ray calls on batched float32 arrays, split across a thread pool (embreex releases
   the GIL while it traces).
@@ -76,9 +76,12 @@ class EmbreeBackend(Backend):
     # tile, rtbench.tracers.embree_packets.render); False: the host pipeline (trace, then
     # rtbench.core.shading's kernels, occluded, compose), the same image bit for bit.
     fused = True
-    # Rays a packet where the CPU has it natively: 8 traced the cow fastest on the 2-core AVX-512
-    # machine (robust mode; 16 was 20% slower, 4 10%; docs/cpu-notes.md); bench_cpu.py times all.
+    # Rays a packet (where the CPU has the width natively): trace()/occluded() on given rays, and
+    # the frame's kernel (whose rays are made in SIMD per packet). On the 2-core AVX-512 machine
+    # 8-wide traced given rays fastest and 16-wide made the fastest frames (docs/cpu-notes.md);
+    # scripts/bench_cpu.py times every width.
     packet_width = 8
+    frame_packet_width = 16
 
     @classmethod
     def unavailable(cls) -> str | None:
@@ -86,16 +89,20 @@ class EmbreeBackend(Backend):
             return None
         return _embreex_missing()
 
-    def __init__(self, threads: int | None = None, packet_width: int | None = None):
+    def __init__(self, threads: int | None = None, packet_width: int | None = None, frame_width: int | None = None):
         self.threads = threads or os.cpu_count() or 1
         self.lib = embree_lib.load() if self.packets else None
         if self.lib is not None:
             native = self.lib.native_widths
-            self.K = packet_width or (self.packet_width if self.packet_width in native else max(native))
-            if self.K not in (4, 8, 16):
+            pick = lambda k: k if k in native else max(native)  # noqa: E731
+            self.K = packet_width or pick(self.packet_width)
+            self.KF = frame_width or packet_width or pick(self.frame_packet_width)
+            if self.K not in (4, 8, 16) or self.KF not in (4, 8, 16):
                 raise ValueError("packet width must be 4, 8 or 16")
             self.tile = embree_packets.TILES[self.K]
-            self._fn = {q: self.lib.address(f"rtc{q}{self.K}") for q in ("Intersect", "Occluded")}
+            self.frame_tile = embree_packets.TILES[self.KF]
+            self._fn = {f"{q}{k}": self.lib.address(f"rtc{q}{k}") for q in ("Intersect", "Occluded")
+                        for k in {self.K, self.KF}}
             self.pool = None
         else:
             self.pool = ThreadPoolExecutor(self.threads)
@@ -104,8 +111,9 @@ class EmbreeBackend(Backend):
     def path(self) -> str:
         """Which path traces, and why: for ``rtbench backends`` and run metadata."""
         if self.lib is not None:
-            return (f"packets: rtcIntersect{self.K}/rtcOccluded{self.K} from numba, frames in "
-                    f"{self.tile[0]}x{self.tile[1]} tiles ({self.lib.path})")
+            return (f"packets: rtcIntersect{self.K}/rtcOccluded{self.K} from numba, frames by "
+                    f"rtcIntersect{self.KF}/rtcOccluded{self.KF} in {self.frame_tile[0]}x{self.frame_tile[1]} tiles "
+                    f"({self.lib.path})")
         if not self.packets:
             return "embreex: per-ray calls (the packet path's check)"
         return f"embreex: per-ray calls ({embree_lib.why_not()})"
@@ -152,7 +160,7 @@ class EmbreeBackend(Backend):
         with Timer() as tm:
             if self.lib is not None:
                 tw, th = self.tile
-                embree_packets.intersect(self._fn["Intersect"], prep.data.handle, 0, self.K, tw, th, width,
+                embree_packets.intersect(self._fn[f"Intersect{self.K}"], prep.data.handle, 0, self.K, tw, th, width,
                                            o, d, tm_, t, tri, u, v, self._workers())
             else:
                 self._embreex_trace(prep.data, o, d, None if tmax is None else tm_, t, tri, u, v)
@@ -165,7 +173,7 @@ class EmbreeBackend(Backend):
         tm_ = _tmax(tmax, n)
         out = np.empty(n, bool)
         if self.lib is not None:
-            embree_packets.occluded(self._fn["Occluded"], prep.data.handle, 0, self.K, o, d, tm_, out,
+            embree_packets.occluded(self._fn[f"Occluded{self.K}"], prep.data.handle, 0, self.K, o, d, tm_, out,
                                       self._workers())
             return out
         s = prep.data
@@ -224,9 +232,10 @@ class EmbreeBackend(Backend):
             workers = self._workers()
             stats = np.zeros((workers, 2), np.int64)
             args = _frame_args(scene, camera)
-            tw, th = self.tile
+            tw, th = self.frame_tile
             with Timer() as fr:  # the rays are made inside, so frame_ms spans them too
-                embree_packets.render(self._fn["Intersect"], self._fn["Occluded"], prep.data.handle, 0, self.K,
+                embree_packets.render(self._fn[f"Intersect{self.KF}"], self._fn[f"Occluded{self.KF}"],
+                                      prep.data.handle, 0, self.KF,
                                       tw, th, width, height, y0, y1, *args, img, stats, workers)
         hits, shadow = (int(x) for x in stats.sum(axis=0))
         return Frame(img, rays=img.shape[0] * width + shadow,
