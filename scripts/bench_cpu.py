@@ -371,6 +371,12 @@ def main(argv=None):
     rep = {"command": " ".join(["python", "scripts/bench_cpu.py", *(argv if argv is not None else sys.argv[1:])]),
            "start": now(), "git": git_commit(), "machine": machine_metadata(), "load_start": os.getloadavg()[0],
            "cases": []}
+    try:  # a shared checkout: which tracked files differed from the commit while this ran
+        st = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT, capture_output=True,
+                            text=True, timeout=10)
+        rep["git"]["modified_files"] = [ln[3:] for ln in st.stdout.splitlines()] if st.returncode == 0 else None
+    except (OSError, subprocess.SubprocessError):
+        pass
     try:
         flags = next(ln for ln in Path("/proc/cpuinfo").read_text().splitlines() if ln.startswith("flags"))
         rep["machine"]["isa"] = [f for f in ("avx2", "avx512f", "avx512vl") if f" {f}" in flags]
