@@ -249,3 +249,37 @@ def test_digest_is_remembered_until_the_file_changes(tmp_path, cache, monkeypatc
     p.write_bytes(b"abd")
     os.utime(p, ns=(1, 1))
     assert scene_cache.digest_of(p) != d1 and calls
+
+
+def test_binary_stl_reader_equals_trimesh_and_ascii_goes_to_trimesh(tmp_path, nocache):
+    import trimesh
+
+    s = load_scene("grid:cow:2x1")
+    p = meshfiles.save(s, tmp_path / "g.stl")
+    v, f = meshfiles.read_binary_stl(p, str(p))
+    t = trimesh.load(str(p), file_type="stl", process=False)
+    assert np.array_equal(v, np.asarray(t.vertices, np.float32)) and np.array_equal(f, t.faces)
+    asc = tmp_path / "a.stl"
+    asc.write_text("solid x\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 1 0 0\nvertex 0 1 0\n"
+                   "endloop\nendfacet\nendsolid x\n", encoding="utf-8")
+    assert meshfiles.read_binary_stl(asc, str(asc)) is None
+    assert load_scene(str(asc)).n_triangles == 1
+    cut = tmp_path / "cut.stl"
+    cut.write_bytes(p.read_bytes()[:-7])  # the count says more facets than the file holds
+    assert meshfiles.read_binary_stl(cut, str(cut)) is None
+
+
+def test_float32_vertices_are_validated_as_given():
+    from rtbench.core.scenes import from_arrays
+
+    v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], np.float32)
+    s = from_arrays("t", v, np.array([[0, 1, 2]], np.int32))
+    assert np.shares_memory(s.vertices, v)  # no copy of a float32 mesh
+    v2 = v.copy()
+    v2[1, 0] = np.nan
+    with pytest.raises(RtbenchError, match="vertex 2 has a non-finite"):
+        from_arrays("t", v2, np.array([[0, 1, 2]]))
+    v3 = v.copy()
+    v3[2, 1] = -3e38
+    with pytest.raises(RtbenchError, match="vertex 3 is beyond float32 range"):
+        from_arrays("t", v3, np.array([[0, 1, 2]]))

@@ -62,6 +62,11 @@ def load_mesh(path, name: str | None = None, color=None, cache: bool = True):
         if hit is not None:
             return Scene(name, hit[0], hit[1], color, label)
     scene = None
+    if fmt == "stl":  # binary STL read by numpy in chunks (trimesh holds the whole file and float64 copies)
+        got = read_binary_stl(path, label)
+        if got is not None:
+            scene = from_arrays(name, got[0], got[1], color, source=label)
+            del got
     if fmt == "obj" and size >= FAST_OBJ_BYTES:
         from . import fast_obj
 
@@ -99,16 +104,11 @@ def read_trimesh(path: Path, fmt: str, label: str):
         raise RtbenchError(f"{label}: could not be read as {what} ({type(e).__name__}: {_short(e)})") from None
     try:
         if isinstance(loaded, trimesh.Scene):
-            if not loaded.geometry:
-                raise RtbenchError(f"{label}: no triangles found (the {what} file holds no mesh)")
-            meshes = [g for g in loaded.dump() if isinstance(g, trimesh.Trimesh)]  # transforms applied
-            if not meshes:
-                raise RtbenchError(f"{label}: no triangles found (the {what} file holds no mesh)")
-            mesh = meshes[0] if len(meshes) == 1 else trimesh.util.concatenate(meshes)
+            verts, faces = _flatten(loaded, trimesh, label, what)
         else:
-            mesh = loaded
-        verts = np.asarray(getattr(mesh, "vertices", np.zeros((0, 3))))
-        faces = np.asarray(getattr(mesh, "faces", np.zeros((0, 3), np.int64)))
+            verts = np.asarray(getattr(loaded, "vertices", np.zeros((0, 3))))
+            faces = np.asarray(getattr(loaded, "faces", np.zeros((0, 3), np.int64)))
+        del loaded
     except RtbenchError:
         raise
     except Exception as e:  # noqa: BLE001
@@ -116,6 +116,69 @@ def read_trimesh(path: Path, fmt: str, label: str):
     if faces.size == 0:
         raise RtbenchError(f"{label}: no triangles found (not a mesh, or faces missing)")
     return verts, faces
+
+
+def _flatten(scene, trimesh, label: str, what: str):
+    """Every mesh instance of a trimesh Scene, its node's transform applied (as Scene.dump does),
+    into one float64 vertex and int32 face array, filled in place (dump and concatenate make two
+    more copies of a big mesh)."""
+    parts = []
+    for node in scene.graph.nodes_geometry:
+        m, name = scene.graph[node]
+        g = scene.geometry.get(name)
+        if isinstance(g, trimesh.Trimesh) and len(g.faces):
+            parts.append((np.asarray(m, np.float64), g))
+    if not parts:
+        raise RtbenchError(f"{label}: no triangles found (the {what} file holds no mesh)")
+    nv = sum(len(g.vertices) for _, g in parts)
+    nf = sum(len(g.faces) for _, g in parts)
+    if nv > 2**31 - 1:
+        raise RtbenchError(f"{label}: {nv} vertices: more than rtbench's int32 indices hold")
+    verts = np.empty((nv, 3), np.float64)
+    faces = np.empty((nf, 3), np.int32)
+    v0 = f0 = 0
+    for m, g in parts:
+        v, f = np.asarray(g.vertices, np.float64), np.asarray(g.faces)
+        if f.min() < 0 or f.max() >= len(v):  # offset into the next part's vertices it would pass the check
+            raise RtbenchError(f"{label}: face index out of range in mesh '{name}' (vertices: {len(v)}, "
+                               f"indices {int(f.min()) + 1}..{int(f.max()) + 1})")
+        out = verts[v0:v0 + len(v)]
+        if np.array_equal(m, np.eye(4)):
+            out[:] = v
+        else:
+            out[:] = trimesh.transformations.transform_points(v, m)
+        np.add(f, v0, out=faces[f0:f0 + len(f)], casting="unsafe")
+        v0, f0 = v0 + len(v), f0 + len(f)
+    return verts, faces
+
+
+STL_RECORD = np.dtype([("normal", "<f4", 3), ("v", "<f4", (3, 3)), ("attr", "<u2")])  # 50 bytes a triangle
+STL_CHUNK = 1 << 20  # triangles a read: bounded host memory beside the arrays
+
+
+def read_binary_stl(path: Path, label: str):
+    """(vertices float32 (3F, 3), faces int32 (F, 3)) of a binary STL, as trimesh reads it (three
+    unshared corners a facet, in order); None for anything else (ASCII STL, a size that disagrees
+    with the facet count): trimesh then reads it, and words the errors."""
+    try:
+        size = path.stat().st_size
+        with open(path, "rb") as f:
+            head = f.read(84)
+            if len(head) < 84:
+                return None
+            n = int.from_bytes(head[80:84], "little")
+            if n == 0 or 84 + 50 * n != size or 3 * n > 2**31 - 1:
+                return None
+            verts = np.empty((3 * n, 3), np.float32)
+            for s in range(0, n, STL_CHUNK):
+                k = min(STL_CHUNK, n - s)
+                rec = np.frombuffer(f.read(50 * k), STL_RECORD, count=k)
+                verts[3 * s:3 * (s + k)] = rec["v"].reshape(-1, 3)
+    except OSError as e:
+        raise RtbenchError(f"{label}: cannot be read ({e.strerror})") from None
+    except ValueError:  # a short read: the file changed under us; trimesh decides
+        return None
+    return verts, np.arange(3 * n, dtype=np.int32).reshape(n, 3)
 
 
 def _short(e: Exception) -> str:

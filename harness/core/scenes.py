@@ -91,7 +91,7 @@ def _check(name: str, vertices: np.ndarray, faces: np.ndarray) -> None:
             f"{name}: face index out of range (vertices: {vertices.shape[0]}, "
             f"indices {int(faces.min()) + 1}..{int(faces.max()) + 1})"
         )
-    if np.abs(vertices).max() > 1e30:
+    if max(float(vertices.max()), -float(vertices.min())) > 1e30:  # |x|, with no copy (all finite here)
         bad = int(np.flatnonzero((np.abs(vertices) > 1e30).any(axis=1))[0])
         raise RtbenchError(f"{name}: vertex {bad + 1} is beyond float32 range (|x| > 1e30)")
     v32 = vertices.astype(np.float32, copy=False)
@@ -106,7 +106,9 @@ def from_arrays(name, vertices, faces, color=DEFAULT_COLOR, source="") -> Scene:
     """A validated Scene from arrays; errors name ``source`` (the file) when given."""
     label = source or name
     try:
-        v = np.asarray(vertices, dtype=np.float64)
+        v = np.asarray(vertices)
+        if v.dtype != np.float32:  # float32 is checked as given: no float64 copy of a big mesh
+            v = np.asarray(v, dtype=np.float64)
     except (TypeError, ValueError):
         raise RtbenchError(f"{label}: vertices are not numbers") from None
     f = np.asarray(faces)
