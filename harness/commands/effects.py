@@ -53,10 +53,13 @@ def render(args, backend, prep, scene, cam, w, h, s):
     from ..core.imageio import save_png
 
     effects.render_frame(backend, prep, cam, w, h, s)  # warm-up (JIT, caches)
-    frames = [effects.render_frame(backend, prep, cam, w, h, s) for _ in range(args.frames)]
-    fr = frames[-1]
+    ms = []  # every frame's time, only the last frame kept (issue 14.13: --frames N kept N images)
+    for _ in range(args.frames):
+        fr = None
+        fr = effects.render_frame(backend, prep, cam, w, h, s)
+        ms.append(fr["frame_ms"])
     save_png(args.out, fr["image"])
-    ms = sorted(f["frame_ms"] for f in frames)
+    ms.sort()
     med = statistics.median(ms)
     rays = sum(fr["rays"].values())
     by = ", ".join(f"{k} {v}" for k, v in fr["rays"].items() if v)
