@@ -7,7 +7,7 @@ after the imports, over the resident set then), written as JSON with the machine
 Measured: grid:stanford-bunny:32x32 generated (71M triangles); soup:10000000; an OBJ of ~2M
 triangles (grid:stanford-bunny:6x5 saved by trimesh, ~87 MB) loaded cold (no cache entry: the
 fast OBJ path, validation, the cache written) and warm (from the cache, a memory map), and the
-same with the cache off; the same scene as PLY cold and warm.
+same with the cache off; the same scene as PLY cold and warm, as STL, GLB and OFF.
 """
 
 from __future__ import annotations
@@ -66,6 +66,7 @@ def main() -> int:
         cache = os.path.join(tmp, "cache")
         s = load_scene("grid:stanford-bunny:6x5")
         obj, ply = save(s, Path(tmp) / "bunny30.obj"), save(s, Path(tmp) / "bunny30.ply")
+        stl, glb, off = (save(s, Path(tmp) / f"bunny30.{e}") for e in ("stl", "glb", "off"))
         del s
         for label, spec, c in [
             ("generate grid:stanford-bunny:32x32", "grid:stanford-bunny:32x32", "off"),
@@ -75,6 +76,9 @@ def main() -> int:
             ("OBJ, second load (from the cache)", str(obj), cache),
             ("PLY, first load", str(ply), cache),
             ("PLY, second load (from the cache)", str(ply), cache),
+            ("STL, cache off", str(stl), "off"),
+            ("GLB, cache off", str(glb), "off"),
+            ("OFF, cache off (trimesh's text reader)", str(off), "off"),
         ]:
             r = child(spec, c)
             r["what"] = label
