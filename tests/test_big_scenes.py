@@ -165,3 +165,19 @@ def test_device_builder_rows_and_gpu_fit(monkeypatch):
     rows = kinds.get("big-scenes").measure(_ctx(b))[bs.TABLE]
     assert all(r["status"] == "does not fit" and r["fit_where"] == "gpu" for r in rows) and not b.prepared
     assert "80.00 GiB" in rows[0]["error"]
+
+
+def test_binned_rate_comes_from_the_run_folders_cells(tmp_path):
+    import json
+    import math
+
+    from rtbench.cells import Context
+
+    (tmp_path / "cells").mkdir()
+    rows = [{"builder": "binned", "build_ms": 2000.0, "triangles": 10**6}, {"builder": "own", "build_ms": 9e9, "triangles": 10**6}]
+    (tmp_path / "cells" / "a.json").write_text(json.dumps({"tables": {bs.TABLE: rows}}), encoding="utf-8")
+    (tmp_path / "cells" / "torn.json").write_text("{", encoding="utf-8")
+    ctx = Context(None, None, None, None, tmp_path)
+    assert bs.binned_rate(ctx) == pytest.approx(2.0 / (1e6 * math.log2(1e6)))
+    fresh = Context(None, None, None, None, None)
+    assert bs.binned_rate(fresh) == pytest.approx(bs.BINNED_S_PER_TRI / math.log2(1e6))

@@ -19,9 +19,9 @@ Memory is estimated before anything is allocated (``estimate``: bytes a triangle
 upper bounds of the arrays the code allocates; ``est_*`` columns). A builder whose estimate does
 not fit the memory free now (host: MemAvailable; GPU: cudaMemGetInfo) is a row with
 ``status = "does not fit"``, the bytes it needs and those free, and nothing is allocated: never a
-crash or a half-built scene. A CPU build predicted to take longer than BINNED_BUDGET_S (from the
-rate measured on this run's earlier scenes) is a row ``status = "skipped"`` saying so, so that a
-cell fits one device command. Failures of a builder (a GPU out-of-memory the estimate missed) are
+crash or a half-built scene. A CPU build predicted to take longer than BINNED_BUDGET_S (n log n
+from the slowest rate of this run's earlier builds, kept in its cells) is a row
+``status = "skipped"`` saying so, so that every cell fits one device command. Failures of a builder (a GPU out-of-memory the estimate missed) are
 its row's ``status`` and ``error``; the cell's other builders still run.
 
 The binned BVH is built once per scene and shared by the cell's backends (CellRunner runs a
@@ -30,6 +30,8 @@ scene's cells one after another); the cell loop builds none for this kind (``bui
 
 from __future__ import annotations
 
+import json
+import math
 import time
 from pathlib import Path
 
@@ -42,7 +44,7 @@ from .base import Kind
 
 TABLE = "big_scenes"  # RUN/big_scenes.csv, rows of every experiment of this kind (column experiment)
 BINNED_BUDGET_S = 300.0  # a CPU build predicted to take longer is skipped (one device command is 10 min)
-BINNED_S_PER_TRI = 4e-6  # the prediction before this run has measured one (2-core VM: 4.3 us)
+BINNED_S_PER_TRI = 4e-6  # at 10^6 triangles, before this run has measured one (2-core VM: 4.3 us)
 
 # Bytes a triangle (n) / vertex (v) / pixel (p) of what each step allocates: upper bounds of the
 # arrays in the code named, rounded up (the estimate refuses early; measured bytes stand beside).
@@ -122,6 +124,28 @@ def estimate(backend, builder: str, n: int, pixels: int, have_triangles: bool) -
     return {"host": int(host), "gpu": int(gpu)}
 
 
+def binned_rate(ctx) -> float:
+    """Seconds per n log2 n of the CPU binned build: the slowest of this run's builds so far (this
+    process's, else those in the run folder's cells, so a resumed run predicts as the first did),
+    else from BINNED_S_PER_TRI at 10^6 triangles."""
+    if "big-scenes-rate" not in ctx._memo:
+        rate = BINNED_S_PER_TRI / math.log2(1e6)
+        cells = Path(ctx.out) / "cells" if ctx.out is not None else None
+        if cells is not None and cells.is_dir():
+            seen = []
+            for f in cells.glob("*.json"):
+                try:
+                    rows = json.loads(f.read_text(encoding="utf-8")).get("tables", {}).get(TABLE, [])
+                except (OSError, ValueError, AttributeError):
+                    continue
+                seen += [r["build_ms"] / 1e3 / (r["triangles"] * math.log2(r["triangles"])) for r in rows
+                         if r.get("builder") == "binned" and r.get("build_ms") and r.get("triangles", 0) >= 1000]
+            if seen:
+                rate = max(seen)
+        ctx._memo["big-scenes-rate"] = rate
+    return ctx._memo["big-scenes-rate"]
+
+
 def builders_of(backend) -> list[str]:
     if backend.own_bvh:
         return ["own"]
@@ -185,14 +209,17 @@ class BigScenes(Kind):
             if builder == "binned":
                 bvh = memo.get("bvh")
                 if bvh is None:
-                    rate = memo.get("rate", ctx._memo.get("big-scenes-rate", BINNED_S_PER_TRI))
-                    if rate * n > BINNED_BUDGET_S:
-                        row.update(status="skipped", error=f"the CPU binned build is predicted to take "
-                                   f"{rate * n:.0f} s (> {BINNED_BUDGET_S:.0f} s at {rate * 1e6:.2f} us a triangle)")
+                    rate = binned_rate(ctx)
+                    secs = rate * n * math.log2(max(n, 2))
+                    if secs > BINNED_BUDGET_S:
+                        row.update(status="skipped", error=f"the CPU binned build is predicted to take {secs:.0f} s "
+                                   f"(> {BINNED_BUDGET_S:.0f} s, from this run's builds so far)")
                         return row
                     bvh = self._build_binned(s, row)
                     memo["bvh"] = bvh
-                    ctx._memo["big-scenes-rate"] = bvh.build_s / max(n, 1)
+                    if n >= 1000:
+                        ctx._memo["big-scenes-rate"] = max(ctx._memo.get("big-scenes-rate", 0.0),
+                                                           bvh.build_s / (n * math.log2(n)))
                 prep = b.prepare(s, bvh=bvh)
             elif builder == "own":
                 prep = b.prepare(s)
