@@ -197,10 +197,10 @@ def html_table(name: str, df: pd.DataFrame, cap: str) -> str:
     df = shown(df)
     cls = ["num" if numeric(df[c]) else "text" for c in df.columns]
     head = "".join(f'<th class="{k}">{html.escape(str(c))}</th>' for c, k in zip(df.columns, cls))
-    rows = "".join("<tr>" + "".join(f'<td class="{k}">{html.escape(v)}</td>' for v, k in zip(r, cls)) + "</tr>"
-                   for r in cells_text(df))
-    return (f'<div class="table-wrap"><table id="table-{name}"><caption>{html.escape(cap)}</caption>'
-            f"<thead><tr>{head}</tr></thead><tbody>{rows}</tbody></table></div>")
+    rows = "\n".join("<tr>" + "".join(f'<td class="{k}">{html.escape(v)}</td>' for v, k in zip(r, cls)) + "</tr>"
+                     for r in cells_text(df))
+    return (f'<div class="table-wrap"><table id="table-{name}"><caption>{html.escape(cap)}</caption>\n'
+            f"<thead><tr>{head}</tr></thead>\n<tbody>\n{rows}\n</tbody></table></div>")
 
 
 # ---------------------------------------------------------------- HTML
