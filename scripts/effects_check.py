@@ -72,7 +72,7 @@ def main(argv=None) -> int:
                 print(format_effects_report(res) if "error" not in res else f"{bname} {spec} {case}: {res['error']}",
                       flush=True)
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(a.out).write_text(json.dumps({"command": " ".join(sys.argv), "rows": rows}, indent=2))
+    Path(a.out).write_text(json.dumps({"command": " ".join(sys.argv), "rows": rows}, indent=2), encoding="utf-8")
     print("all passed" if ok else "FAILED", "->", a.out)
     return 0 if ok else 1
 

@@ -45,7 +45,7 @@ def test_every_shipped_experiment_loads_and_all_expands():
         assert n in names
     members = [s["name"] for s in exps.expand(["all"])]
     assert members == ["a1-planes", "a2-objects", "flop-budget", "block-size", "embree-regression", "peers", "scaling", "profile",
-                       "refine", "big-scenes", "interactive"]
+                       "refine", "big-scenes", "interactive", "effects"]
     full, quick = exps.load("a1-planes"), exps.load("a1-planes", quick=True)
     assert "plane:8388608" in full["scenes"] and "plane:8388608" not in quick["scenes"]
     assert quick["repeats"] < full["repeats"]
@@ -83,8 +83,10 @@ def test_plan_axes_backend_filters_and_notes(models_dir):
     assert len(big) == 12 * 2
     interactive = [c for c in cells if c.experiment == "interactive"]  # issue 19: 2 scenes x 5 resolutions x 2
     assert len(interactive) == 2 * 5 * 2
+    effects = [c for c in cells if c.experiment == "effects"]  # issue 17: 3 scenes x 3 resolutions x 2
+    assert len(effects) == 3 * 3 * 2
     assert len({c.key for c in cells}) == len(cells) == (11 * 5 * 2 + 2 * 5 * 2 + 2 + 8 * 2 + len(scaling) + len(refine)
-                                                         + len(big) + len(interactive))
+                                                         + len(big) + len(interactive) + len(effects))
     assert len(refine) == 3 * 2 * 2
 
 
