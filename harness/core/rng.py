@@ -16,6 +16,8 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from .parallel import serialised
+
 M1 = 0x7FEB352D
 M2 = 0x846CA68B
 GOLDEN = 0x9E3779B9
@@ -77,6 +79,7 @@ def rand_nb(pixel, sample, bounce, seed, dim):
     return np.float32(h >> np.uint64(8)) * np.float32(2.0**-24)
 
 
+@serialised
 @nb.njit(parallel=True, cache=True)
 def rand_many_nb(pixel, sample, bounce, seed, dim, out):
     for i in nb.prange(pixel.shape[0]):
