@@ -36,12 +36,12 @@ CELL_KEYS = ["experiment", "backend", "scene", "width", "height", "block"]
 SAMPLE_COLUMNS = [
     "experiment", "backend", "kind", "scene", "triangles", "width", "height", "block", "round", "repeat",
     "frame_ms", "gpu_ms", "build_ms", "upload_ms", "download_ms", "end_to_end_ms", "rays",
-    "nodes_visited", "tris_tested", "hits", "shadow_rays", "rays_per_s", "fps",
+    "nodes_visited", "tris_tested", "hits", "shadow_rays", "rays_per_s", "fps", "bvh_bytes", "sah_cost",
 ]
 SUMMARY_COLUMNS = CELL_KEYS + [
     "triangles", "n", "rounds", "round_spread_pct", "frame_ms_median", "frame_ms_q1", "frame_ms_q3", "frame_ms_min", "frame_ms_max",
     "spread_pct", "fps", "rays_per_s", "rays_median", "end_to_end_ms_median", "build_ms",
-    "nodes_visited_median", "tris_tested_median", "hits_median",
+    "nodes_visited_median", "tris_tested_median", "hits_median", "bvh_bytes", "sah_cost",
 ]
 
 
@@ -421,6 +421,8 @@ def summarize(samples: pd.DataFrame) -> pd.DataFrame:
         "end_to_end_ms_median": g["end_to_end_ms"].median(),
         "rays_median": g["rays"].median(),
         "build_ms": g["build_ms"].first(),
+        "bvh_bytes": g["bvh_bytes"].first() if "bvh_bytes" in samples.columns else np.nan,
+        "sah_cost": g["sah_cost"].first() if "sah_cost" in samples.columns else np.nan,
         "nodes_visited_median": g["nodes_visited"].median(),
         "tris_tested_median": g["tris_tested"].median(),
         "hits_median": g["hits"].median(),
