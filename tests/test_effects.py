@@ -295,3 +295,31 @@ def test_rows_reassemble_byte_for_byte(eff, embree):
     bands = np.concatenate([effects.render_host(embree, prep, cam, 80, 60, st, rows=(y, y + 15)).image
                             for y in range(0, 60, 15)])
     assert np.array_equal(full, bands)
+
+
+def test_a_device_style_ops_gives_the_host_image(embree):
+    # the hooks the GPU's DeviceOps uses (scene arrays kept by the ops, its own rand), on numpy
+    from rtbench.core import rng
+
+    class Ops(effects.HostOps):
+        def __init__(self, *a):
+            super().__init__(*a)
+            self.uploads = 0
+
+        def scene_arrays(self, scene, mat, alb, cn):
+            self.uploads += 1
+            return scene.triangles, mat, alb, cn
+
+        def rand(self, pixel, sample, bounce, seed, dim):
+            out = [np.empty(len(pixel), F32) for _ in range(2)]
+            for o, k in zip(out, (dim, dim + 1)):
+                rng.rand_many_nb(np.asarray(pixel, np.int64), np.asarray(sample, np.int64), bounce, seed, k, o)
+            return out
+
+    s = need_model("cow+floor")
+    cam = frame(s, 48, 36)
+    prep = embree.prepare(s)
+    st = effects.settings("reflection,refraction,soft-shadows,ao,diffuse", spp=2)
+    ops = Ops(embree, prep)
+    img = effects.render(ops, s, cam, 48, 36, st).image
+    assert ops.uploads == 1 and np.array_equal(img, effects.render_host(embree, prep, cam, 48, 36, st).image)
