@@ -72,7 +72,18 @@ def main(argv=None) -> int:
                 print(format_effects_report(res) if "error" not in res else f"{bname} {spec} {case}: {res['error']}",
                       flush=True)
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(a.out).write_text(json.dumps({"command": " ".join(sys.argv), "rows": rows}, indent=2), encoding="utf-8")
+    import datetime as dt
+    import platform
+    import subprocess
+
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10).stdout.strip()
+    except OSError:
+        commit = ""
+    meta = {"command": " ".join(sys.argv), "commit": commit, "date": dt.datetime.now(dt.timezone.utc).isoformat(),
+            "host": platform.node(), "cpu_count": __import__("os").cpu_count(),
+            "backends": {n: tracers.get(n).describe() for n in a.backends.split(",") if tracers.availability(n) is None}}
+    Path(a.out).write_text(json.dumps({**meta, "rows": rows}, indent=2), encoding="utf-8")
     print("all passed" if ok else "FAILED", "->", a.out)
     return 0 if ok else 1
 
