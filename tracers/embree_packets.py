@@ -3,9 +3,9 @@ parallel kernel and traced with rtcIntersectK / rtcOccludedK, K = 4, 8 or 16, no
 
 The library's functions are called by address (an LLVM indirect call built by ``_call4``), so the
 kernels carry no ctypes object and numba can cache them. Each worker thread owns one packet buffer,
-64-byte aligned as Embree requires, and takes groups of packets interleaved with the other
-workers' (numba's workqueue splits a prange statically: interleaving balances a frame whose cost
-sits in a few image rows).
+64-byte aligned as Embree requires, and takes groups of packets (an image's row of tiles) interleaved
+with the other workers' (numba's workqueue splits a prange statically: interleaving balances a
+frame whose cost sits in a few image rows).
 
 Layout of RTCRayHitK (Embree 4's rtcore_ray.h), in 4-byte words, K lanes each: ray = org_x org_y
 org_z tnear dir_x dir_y dir_z time tfar mask id flags (words 0..12K), then hit = Ng_x Ng_y Ng_z u v
@@ -32,7 +32,9 @@ NO_TMAX = np.float32(1e37)  # embreex's tfar when given no distances: both paths
 ORG_X, ORG_Y, ORG_Z, TNEAR, DIR_X, DIR_Y, DIR_Z, TIME, TFAR, MASK, ID, FLAGS = range(12)
 NG_X, NG_Y, NG_Z, U, V, PRIM_ID, GEOM_ID, INST_ID, INST_PRIM_ID = range(12, 21)
 WORDS = 21  # RTCRayHitK with room for instPrimID
-GROUP = 8  # packets per interleaved group: 8 4x4 tiles = a 32x4-pixel strip
+# Packets a worker takes at once: a whole row of tiles of an image (its rays' results and pixels
+# then share no cache line with another worker's but at the row's ends), else GROUP consecutive.
+GROUP = 64
 TILES = {16: (4, 4), 8: (4, 2), 4: (2, 2)}  # K -> packet tile (width, height) in pixels
 
 
@@ -154,14 +156,15 @@ def intersect(fn, scene, args, K, tw, th, width, o, d, tmax, t_out, tri_out, u_o
     width > 0: the rays are a row-major image of that width, packed in tw x th tiles."""
     n = o.shape[0]
     npk = _packets(n, K, tw, th, width)
-    ngroups = (npk + GROUP - 1) // GROUP
+    gsize = (width + tw - 1) // tw if width > 0 else GROUP
+    ngroups = (npk + gsize - 1) // gsize
     nw = min(workers, max(ngroups, 1))
     for w in nb.prange(nw):
         raw, f, ov, orh, pv, prh = _buffer()
         _constants(raw, f, orh, K)
         idx = np.empty(16, np.int64)
         for g in range(w, ngroups, nw):
-            for p in range(g * GROUP, min(npk, (g + 1) * GROUP)):
+            for p in range(g * gsize, min(npk, (g + 1) * gsize)):
                 _lanes(p, n, K, tw, th, width, idx)
                 for lane in range(K):
                     if idx[lane] < 0:
@@ -214,7 +217,7 @@ def render(fi, fo, scene, args, K, tw, th, width, height, y0, y1, pos, c, xd, yd
     band = y1 - y0
     tiles_x = (width + tw - 1) // tw
     npk = tiles_x * ((band + th - 1) // th)
-    ngroups = (npk + GROUP - 1) // GROUP
+    ngroups = (band + th - 1) // th  # a row of tiles each
     nw = min(workers, max(ngroups, 1))
     bg8 = np.empty(3, np.uint8)
     for ch in range(3):
@@ -235,7 +238,7 @@ def render(fi, fo, scene, args, K, tw, th, width, height, y0, y1, pos, c, xd, yd
         hits = 0
         shadows = 0
         for g in range(w, ngroups, nw):
-            for p in range(g * GROUP, min(npk, (g + 1) * GROUP)):
+            for p in range(g * tiles_x, (g + 1) * tiles_x):
                 ty = p // tiles_x
                 bx, by = (p - ty * tiles_x) * tw, y0 + ty * th
                 for lane in range(K):  # branch-free: SIMD
