@@ -93,11 +93,11 @@ def main():
     args = ap.parse_args()
     out = Path(args.out)
     if args.model:
-        out.write_text(json.dumps(noise_model(args.model, args.backends.split(",")), indent=1) + "\n")
+        out.write_text(json.dumps(noise_model(args.model, args.backends.split(",")), indent=1) + "\n", encoding="utf-8")
         return
     with tempfile.TemporaryDirectory() as tmp:
         exp = Path(tmp) / "noise.toml"
-        exp.write_text(EXPERIMENT)
+        exp.write_text(EXPERIMENT, encoding="utf-8")
         for name in [f"same-{i + 1}" for i in range(args.runs)] + [f"slow-{i + 1}" for i in range(0 if args.same_only else args.runs)]:
             undo = slow_numba() if name.startswith("slow") else None
             try:
