@@ -32,11 +32,11 @@ fast_obj.read_file(os.path.join(os.environ["RTBENCH_MODELS"], "cow.obj"))
 scenes.load_scene("cow")
 gc.collect()
 def status(key):
-    for line in open("/proc/self/status"):
+    for line in open("/proc/self/status", encoding="ascii"):
         if line.startswith(key + ":"):
             return int(line.split()[1]) * 1024
-with open("/proc/self/clear_refs", "w") as f:  # the peak (VmHWM) starts again from here
-    f.write("5")
+with open("/proc/self/clear_refs", "wb") as f:  # the peak (VmHWM) starts again from here
+    f.write(b"5")
 base = status("VmRSS")
 t = time.perf_counter()
 s = scenes.load_scene(spec)
