@@ -181,3 +181,25 @@ def test_binned_rate_comes_from_the_run_folders_cells(tmp_path):
     assert bs.binned_rate(ctx) == pytest.approx(2.0 / (1e6 * math.log2(1e6)))
     fresh = Context(None, None, None, None, None)
     assert bs.binned_rate(fresh) == pytest.approx(bs.BINNED_S_PER_TRI / math.log2(1e6))
+
+
+def test_cli_builder_on_the_device_or_one_line(capsys):
+    from rtbench import cli
+
+    rc = cli.main(["render", "--scene", "grid:cow:1x1", "--backend", "numba", "--builder", "lbvh",
+                   "--width", "32", "--height", "24", "--out", "/dev/null"])
+    err = capsys.readouterr().err
+    assert rc not in (0, None) and "unknown BVH builder 'lbvh'" in err and "Traceback" not in err
+
+
+@pytest.mark.gpu
+@pytest.mark.parametrize("builder", ["lbvh", "lbvh-treelet"])
+def test_compare_cuda_with_its_gpu_built_bvh_on_a_grid(capsys, builder):
+    from rtbench import cli, tracers
+
+    why = tracers.availability("cuda")
+    if why:
+        pytest.skip(f"cuda: {why}")
+    rc = cli.main(["compare", "--backend", "cuda", "--reference", "embree", "--builder", builder,
+                   "--scene", "grid:stanford-bunny:2x2", "--width", "320", "--height", "240"])
+    assert rc in (0, None), capsys.readouterr()

@@ -42,7 +42,8 @@ def add_scene_args(p, backend_default="numba"):
     p.add_argument("--height", default="480")
     p.add_argument("--models", type=models_folder, default=None,
                    help="folder holding the models (else $RTBENCH_MODELS, else the cache)")
-    p.add_argument("--builder", default="binned", help="BVH builder: binned or thesis")
+    p.add_argument("--builder", default="binned",
+                   help="BVH builder: binned or thesis (on the CPU), or one the backend builds on its GPU (cuda: lbvh, lbvh-treelet)")
 
 
 def cmd_backends(args):
@@ -97,7 +98,9 @@ def cmd_render(args):
     if getattr(args, "gpus", None):
         return _render_split(args)
     backend, scene, w, h = _setup(args)
-    prep = backend.prepare(scene, bvh=None if backend.own_bvh else build(scene, args.builder))
+    on_device = args.builder in backend.device_builders  # built by the backend on its GPU (issue 18)
+    prep = backend.prepare(scene, bvh=None if backend.own_bvh or on_device else build(scene, args.builder),
+                           builder=args.builder)
     cam = frame(scene, w, h)
     if fx is not None:
         return effects_cli.render(args, backend, prep, scene, cam, w, h, fx)
@@ -175,7 +178,9 @@ def cmd_compare(args):
     if fx is not None:
         return effects_cli.compare(args, backend, reference, scene, w, h, fx,
                                    None if backend.own_bvh else build(scene, args.builder))
-    res = compare(backend, reference, scene, w, h, bvh=None if backend.own_bvh else build(scene, args.builder))
+    on_device = args.builder in backend.device_builders
+    res = compare(backend, reference, scene, w, h, builder=args.builder,
+                  bvh=None if backend.own_bvh or on_device else build(scene, args.builder))
     if args.json:
         print(json.dumps(res, indent=2))
     else:

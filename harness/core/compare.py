@@ -36,13 +36,15 @@ def _rays_per_s(n, ms):
     return float(n / (ms / 1e3)) if ms > 0 else None
 
 
-def compare(backend, reference, scene, width: int, height: int, bvh=None, repeats: int = 3) -> dict:
+def compare(backend, reference, scene, width: int, height: int, bvh=None, repeats: int = 3,
+            builder: str = "binned") -> dict:
     """Trace the same primary and shadow rays with both; render with both; compare everything.
-    Shadow rays are made once, from the reference's hits, so both answer the same queries."""
+    Shadow rays are made once, from the reference's hits, so both answer the same queries.
+    ``builder``: what the backend builds when given no BVH (cuda's lbvh on its GPU)."""
     cam = frame(scene, width, height)
     o, d = cam.rays(width, height)
     pr = reference.prepare(scene)
-    pb = backend.prepare(scene, bvh=bvh)
+    pb = backend.prepare(scene, bvh=bvh, builder=builder)
     ref_h = reference.trace(pr, o, d)
     h = backend.trace(pb, o, d)
     out = {"backend": backend.name, "reference": reference.name, "scene": scene.name,
