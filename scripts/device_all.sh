@@ -8,7 +8,7 @@
 # Needs (carried): .wheels/*.tar.xz (pack-wheels.sh base [warp optix]), .models/*.obj, and
 # optionally .whl-dask/*.whl for the Dask sweep. With every wheel the tree is over the device's
 # 64 MiB: `bash scripts/device_tree.sh stash` first (KEEP= a run folder to resume), restore after.
-# Steps: smoke check pytest fast profile run run-quick rounds multigpu interactive cpu effects effects-run; limits CHECK_S PYTEST_S FAST_S MULTI_S
+# Steps: smoke check pytest fast profile run run-quick rounds multigpu interactive cpu effects effects-run big big-compare big-profile; limits CHECK_S PYTEST_S FAST_S MULTI_S
 # INTERACTIVE_S CPU_S DEVICE_S,
 # PYTEST_ARGS (default tests/test_cuda_fast.py) for `pytest`,
 # RUN_EXP (default all), RUN_ARGS (more `rtbench run` options, e.g. --backends numba,embree) and
@@ -65,7 +65,9 @@ for s in "$@"; do
     big) step big ${BIG_S:-570} python3 -m rtbench.cli run big-scenes --backends ${BIG_BACKENDS:-cuda,cuda-thesis,warp,optix,numba,embree} --out ${BIG_RUN:-results/gpu-big-scenes} ;;
     big-compare) for b in cuda-thesis cuda warp optix; do
              step "big-compare-$b" 120 python3 -m rtbench.cli compare --backend $b --reference embree --scene grid:stanford-bunny:4x4 --width 1920 --height 1080 --json
-           done ;;
+           done
+           # and at full size: cuda with its GPU-built BVH on the 71M-triangle grid
+           step big-compare-cuda-71M 240 python3 -m rtbench.cli compare --backend cuda --builder lbvh-treelet --reference embree --scene grid:stanford-bunny:32x32 --width 1920 --height 1080 --json ;;
     big-profile) for sc in grid:stanford-bunny:1x1 grid:stanford-bunny:32x32; do
              step "big-profile-${sc##*:}" ${BIGPROF_S:-270} python3 -m rtbench.cli profile --scene $sc --backend cuda --builder lbvh-treelet --width 1920 --height 1080 --out ${BIG_RUN:-results/gpu-big-scenes}/profile-${sc##*:}
            done ;;
@@ -73,15 +75,6 @@ for s in "$@"; do
     effects) step effects-pytest ${FXTEST_S:-300} python3 -m pytest -q -rfEs -p no:cacheprovider tests/test_cuda_effects.py tests/test_rng.py tests/test_effects.py
              step effects-check ${FXCHECK_S:-400} python3 scripts/effects_check.py --backends ${FX_BACKENDS:-cuda,cuda-thesis,warp,optix} --out results/gpu-effects/check.json ;;
     effects-run) step effects-run ${FXRUN_S:-570} python3 -m rtbench.cli run effects --backends ${FX_BACKENDS:-cuda,cuda-thesis,warp,optix} --out ${FX_RUN:-results/gpu-effects} ;;  # resumes: repeat
-    # issue 18: scenes of 10^3..10^8 triangles on every backend (resumes: repeat the call until it says 0 left),
-    # then each GPU backend against Embree on a 1.1M-triangle grid, and the profile of a big cell beside a small one
-    big) step big ${BIG_S:-570} python3 -m rtbench.cli run big-scenes --backends ${BIG_BACKENDS:-cuda,cuda-thesis,warp,optix,numba,embree} --out ${BIG_RUN:-results/gpu-big-scenes} ;;
-    big-compare) for b in cuda-thesis cuda warp optix; do
-             step "big-compare-$b" 120 python3 -m rtbench.cli compare --backend $b --reference embree --scene grid:stanford-bunny:4x4 --width 1920 --height 1080 --json
-           done ;;
-    big-profile) for sc in grid:stanford-bunny:1x1 grid:stanford-bunny:32x32; do
-             step "big-profile-${sc##*:}" ${BIGPROF_S:-270} python3 -m rtbench.cli profile --scene $sc --backend cuda --builder lbvh-treelet --width 1920 --height 1080 --out ${BIG_RUN:-results/gpu-big-scenes}/profile-${sc##*:}
-           done ;;
     *) echo "unknown step $s" ;;
   esac
 done
