@@ -54,6 +54,12 @@ DEFAULT_BLOCK = (8, 16)
 REFINE_COMPACT = False
 # The gate before an effects trace launch timed on its own: the launch's host work, no more.
 EFFECTS_GATE_CYCLES = 20_000
+# How render_effects runs a frame: "wavefront" (tracers/cuda/effects.py: every bounce's rays a
+# batch through trace_rays, cupy between) or "mega" (tracers/cuda/effects_mega.py: one thread per
+# pixel through its whole path tree, one launch). The wavefront stays the default until the
+# device run (scripts/device_all.sh effects-mega) has timed both.
+EFFECTS_MODES = ("wavefront", "mega")
+DEFAULT_EFFECTS_MODE = "wavefront"
 
 
 def unavailable() -> str | None:
@@ -69,6 +75,7 @@ class FastBackend(Backend):
     name = "cuda"
     kind = "gpu"
     effects_device = True  # render_effects(): every bounce on the GPU (tracers/cuda/effects.py)
+    effects_modes = EFFECTS_MODES  # FastBackend(effects_mode=...): the wavefront or the megakernel
     requires = ("cupy-cuda12x|cupy-cuda13x|cupy",)
     error_modules = ("cupy", "cupy_backends")
     counts = True
@@ -86,9 +93,13 @@ class FastBackend(Backend):
 
     unavailable = staticmethod(unavailable)
 
-    def __init__(self, builder: str | None = None, block=DEFAULT_BLOCK, count: bool = True):
+    def __init__(self, builder: str | None = None, block=DEFAULT_BLOCK, count: bool = True,
+                 effects_mode: str = DEFAULT_EFFECTS_MODE):
         if builder is not None and builder not in BUILDERS:
             raise RtbenchError(f"unknown BVH builder '{builder}'; valid: {', '.join(BUILDERS)}")
+        if effects_mode not in EFFECTS_MODES:
+            raise RtbenchError(f"unknown effects mode '{effects_mode}'; valid: {', '.join(EFFECTS_MODES)}")
+        self.effects_mode = effects_mode
         self.builder = builder
         self.block = tuple(block)
         self.count = count
@@ -115,6 +126,7 @@ class FastBackend(Backend):
         info["block"] = "x".join(str(b) for b in self.block)
         info["variant"] = DEFAULT
         info["builder"] = self.builder or "binned"
+        info["effects_mode"] = getattr(self, "effects_mode", DEFAULT_EFFECTS_MODE)
         return info
 
     def kernel_attributes(self) -> dict:
@@ -391,7 +403,13 @@ class FastBackend(Backend):
         return out[0], out[1], ms
 
     def render_effects(self, prep, camera, width, height, settings, record=False, rows=None, timed_: bool = False):
-        """rtbench.core.effects' frame with every bounce on the device (tracers/cuda/effects.py)."""
+        """rtbench.core.effects' frame with every bounce on the device: the megakernel
+        (tracers/cuda/effects_mega.py) in effects mode "mega", unless the rays are to be recorded
+        or timed by type (it has neither); else the wavefront (tracers/cuda/effects.py)."""
+        if getattr(self, "effects_mode", DEFAULT_EFFECTS_MODE) == "mega" and not record and not timed_:
+            from .effects_mega import render_mega
+
+            return render_mega(self, prep, camera, width, height, settings, rows)
         from .effects import render_on_device
 
         return render_on_device(self, prep, camera, width, height, settings, record, rows, timed_)
