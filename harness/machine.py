@@ -287,7 +287,8 @@ def state_table(run) -> "pd.DataFrame":
             row[f"gpu_temp_c_{when}"] = gpu.get("temperature_c")
         row["governor"] = ((st.get("start") or {}).get("cpu") or {}).get("governor")
         row["load1_start"] = ((st.get("start") or {}).get("cpu") or {}).get("load1")
-        row["gpu_sm_max_mhz"] = ((st.get("start") or {}).get("gpu") or {}).get("sm_max_mhz")
+        row["gpu_sm_max_mhz"] = (((st.get("start") or {}).get("gpu") or {}).get("sm_max_mhz")
+                                 or ((st.get("end") or {}).get("gpu") or {}).get("sm_max_mhz"))
         row["gpu"] = "unavailable: " + str(((st.get("start") or {}).get("gpu") or {}).get("unavailable")) \
             if "unavailable" in ((st.get("start") or {}).get("gpu") or {}) else "nvml"
         row["throttled"] = ",".join(throttled(st))

@@ -164,3 +164,25 @@ def test_pdf_tables_are_tables_and_pages_are_full(toy, tmp_path):
     assert sizes[0] == (595, 842) and (842, 595) in sizes  # portrait; landscape for the wide table
     groups = [t for t in texts if "Wide table (columns" in t]
     assert groups and all("name" in t for t in groups)
+
+
+def test_report_names_cells_measured_while_throttled(toy, tmp_path):
+    import json
+    import shutil
+
+    run = tmp_path / "run"
+    shutil.copytree(toy[0], run)
+    f = sorted((run / "cells").glob("a2-objects__numba__cow*.json"))[0]
+    rec = json.loads(f.read_text(encoding="utf-8"))
+    gpu = {"sm_mhz": 1410.0, "sm_max_mhz": 1980.0, "mem_mhz": 2619.0, "temperature_c": 84.0, "power_w": 699.0,
+           "throttle_reasons": ["sw_power_cap", "sw_thermal_slowdown"]}
+    rec["state"]["end"]["gpu"] = gpu
+    f.write_text(json.dumps(rec), encoding="utf-8")
+    lines = report.state_lines(run)
+    text = " ".join(lines)
+    c = rec["cell"]
+    assert f"Throttled: 1 of" in text and f"{c['backend']} {c['scene']} {c['width']}x{c['height']}" in text
+    assert "sw_power_cap,sw_thermal_slowdown" in text
+    assert "SM clock 1410-1410 MHz (maximum 1980 MHz)" in text and "84-84 C" in text
+    summary = report.state_summary(__import__("rtbench.machine", fromlist=["x"]).state_table(run))
+    assert int(summary.set_index("backend").loc["numba", "throttled cells"]) == 1
