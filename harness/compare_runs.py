@@ -32,7 +32,11 @@ The rule (printed with every comparison, `rule_text`):
   the typical noise of that backend on that machine), and at least what the spread of its own
   frames allows a median of that many frames to know.
 
-Exit codes of the verb (`EXIT_CODES`): 0 no cell slower; 1 at least one cell slower; 2 bad input
+* **Per backend.** A backend's cells together: the geometric mean of their ratios (drift removed)
+  and a one-sample t-test of their logs (the spread between its cells is the noise): a change to
+  one backend's code moves all its cells a little, each alone may stay below significance.
+
+Exit codes of the verb (`EXIT_CODES`): 0 nothing slower; 1 a cell or a backend slower; 2 bad input
 (one line); 3 no cell slower but a drift slower than the threshold between runs of different
 commits, which a change shared by every cell cannot be told from (rerun A beside B to tell).
 """
@@ -58,7 +62,7 @@ DRIFT_MIN_CELLS = 4
 
 EXIT_CODES = {
     0: "no cell of B is slower than A",
-    1: "at least one cell of B is slower than A (significant and beyond the threshold)",
+    1: "B is slower than A: at least one cell, or one backend's cells together, significant and beyond the threshold",
     2: "bad input (a missing run, no common cell, a bad option): one line on stderr",
     3: "no cell slower, but B's whole run shifted slower beyond the threshold and the commits differ: "
        "the machine or a change every cell shares (rerun A beside B to tell)",
