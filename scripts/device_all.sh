@@ -8,7 +8,7 @@
 # Needs (carried): .wheels/*.tar.xz (pack-wheels.sh base [warp optix]), .models/*.obj, and
 # optionally .whl-dask/*.whl for the Dask sweep. With every wheel the tree is over the device's
 # 64 MiB: `bash scripts/device_tree.sh stash` first (KEEP= a run folder to resume), restore after.
-# Steps: smoke check pytest fast profile run run-quick rounds multigpu interactive cpu effects effects-run big big-compare big-profile; limits CHECK_S PYTEST_S FAST_S MULTI_S
+# Steps: smoke check pytest fast profile run run-quick rounds multigpu interactive cpu effects effects-run effects-mega big big-compare big-profile; limits CHECK_S PYTEST_S FAST_S MULTI_S
 # INTERACTIVE_S CPU_S DEVICE_S,
 # PYTEST_ARGS (default tests/test_cuda_fast.py) for `pytest`,
 # RUN_EXP (default all), RUN_ARGS (more `rtbench run` options, e.g. --backends numba,embree) and
@@ -75,6 +75,9 @@ for s in "$@"; do
     effects) step effects-pytest ${FXTEST_S:-300} python3 -m pytest -q -rfEs -p no:cacheprovider tests/test_cuda_effects.py tests/test_rng.py tests/test_effects.py
              step effects-check ${FXCHECK_S:-400} python3 scripts/effects_check.py --backends ${FX_BACKENDS:-cuda,cuda-thesis,warp,optix} --out results/gpu-effects/check.json ;;
     effects-run) step effects-run ${FXRUN_S:-570} python3 -m rtbench.cli run effects --backends ${FX_BACKENDS:-cuda,cuda-thesis,warp,optix} --out ${FX_RUN:-results/gpu-effects} ;;  # resumes: repeat
+    # issue 17: cuda's effects megakernel (its GPU tests: against the wavefront and Embree), then it against the wavefront on the three speed targets
+    effects-mega) step effects-mega-pytest ${FXMEGA_TEST_S:-60} python3 -m pytest -q -rfEs -p no:cacheprovider tests/test_cuda_effects_mega.py
+                  step effects-mega-bench ${FXMEGA_S:-90} python3 scripts/effects_mega_bench.py --out results/gpu-effects/mega-vs-wavefront.json ;;
     *) echo "unknown step $s" ;;
   esac
 done
