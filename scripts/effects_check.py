@@ -2,6 +2,7 @@
 
     python scripts/effects_check.py --backends numba --out effects-check.json
     python scripts/effects_check.py --backends cuda,cuda-thesis,warp,optix --out effects-check-gpu.json
+    python scripts/effects_check.py --backends cuda --effects-mode mega --out effects-check-mega.json
 
 Each effect alone (with hard shadows where it lights), then all of them together, on cow+floor and
 stanford-bunny+floor at 640x480 (spp 4, depth 4; the glass cow on a mirror floor as its own case):
@@ -44,6 +45,9 @@ def main(argv=None) -> int:
     ap.add_argument("--height", type=int, default=480)
     ap.add_argument("--spp", type=int, default=4)
     ap.add_argument("--depth", type=int, default=4)
+    ap.add_argument("--effects-mode", default=None,
+                    help="run each backend's frames in this effects mode where its class declares it "
+                         "(effects_modes; cuda: wavefront, mega); others skipped")
     ap.add_argument("--out", default="effects-check.json")
     a = ap.parse_args(argv)
     ref = tracers.get(tracers.REFERENCE)
@@ -57,6 +61,13 @@ def main(argv=None) -> int:
                 print(f"{bname}: skipped ({why})")
                 continue
             b = tracers.get(bname)
+            if a.effects_mode is not None:
+                if a.effects_mode not in getattr(type(b), "effects_modes", ()):
+                    why = f"declares no effects mode '{a.effects_mode}'"
+                    rows.append({"backend": bname, "scene": spec, "skipped": why})
+                    print(f"{bname}: skipped ({why})")
+                    continue
+                b = type(b)(effects_mode=a.effects_mode)
             bvh = None if b.own_bvh else build(scene)
             for case in a.cases.split(","):
                 eff, mat = CASES[case]
@@ -80,7 +91,7 @@ def main(argv=None) -> int:
         commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10).stdout.strip()
     except OSError:
         commit = ""
-    meta = {"command": " ".join(sys.argv), "commit": commit, "date": dt.datetime.now(dt.timezone.utc).isoformat(),
+    meta = {"command": " ".join(sys.argv), "effects_mode": a.effects_mode, "commit": commit, "date": dt.datetime.now(dt.timezone.utc).isoformat(),
             "host": platform.node(), "cpu_count": __import__("os").cpu_count(),
             "backends": {n: tracers.get(n).describe() for n in a.backends.split(",") if tracers.availability(n) is None}}
     Path(a.out).write_text(json.dumps({**meta, "rows": rows}, indent=2), encoding="utf-8")

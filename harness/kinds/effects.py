@@ -81,6 +81,17 @@ class Effects(Kind):
             frames = [effects.render_frame(b, prep, cam, c.width, c.height, s) for _ in range(max(1, c.repeats))]
             ms = sorted(f["frame_ms"] for f in frames)
             fr = frames[-1]
+            # a backend with several declared effects modes (cuda: wavefront, megakernel): the
+            # others' frame times too, on the same prepared scene; the row's own is its default's
+            by_mode = {}
+            for mode in getattr(type(b), "effects_modes", ()):
+                if mode != getattr(b, "effects_mode", None):
+                    alt = type(b)(effects_mode=mode)
+                    for _ in range(max(1, c.warmup)):
+                        effects.render_frame(alt, prep, cam, c.width, c.height, s)
+                    by_mode[f"fps_{mode}"] = 1e3 / float(np.median(
+                        [effects.render_frame(alt, prep, cam, c.width, c.height, s)["frame_ms"]
+                         for _ in range(max(1, c.repeats))]))
             save_png(folder / f"{b.name}__{file_part(c.scene)}__{case}__{c.width}x{c.height}.png", fr["image"])
             ob, orf = effects.HostOps(b, prep), effects.HostOps(ref, rprep)
             per = {}
@@ -120,7 +131,8 @@ class Effects(Kind):
                          "fps": 1e3 / med if med > 0 else None, "rays": rays, "rays_per_s": per_s(rays, med),
                          "timing": "gpu" if b.effects_device and b.kind == "gpu" else "wall",
                          "image_psnr_db": check["image_psnr_db"], "passed": not fails,
-                         "failures": "; ".join(fails), "frames": len(ms), "own_frame_fps": native})
+                         "failures": "; ".join(fails), "frames": len(ms), "own_frame_fps": native,
+                         "effects_mode": getattr(b, "effects_mode", None), **by_mode})
             for kind in [k for k in effects.RAY_TYPES if k in per]:
                 ray_rows.append({**base, "ray_type": kind, **per[kind], "rays_per_frame": fr["rays"].get(kind, 0)})
         return {"effects": rows, "effects_rays": ray_rows}
