@@ -327,7 +327,10 @@ __device__ __forceinline__ float3 fx_pixel(const Scene& sc, const FxParams& fp, 
     r.w = make_float3(1.0f, 1.0f, 1.0f);
     r.bounce = 0; r.inside = 0; r.kind = -1;
     for (;;) {
-        ++cnt[r.kind < 0 ? RT_PRIMARY : (r.kind == 0 ? RT_REFLECTION : RT_REFRACTION)];
+        // (constant indices only: cnt stays in registers)
+        if (r.kind < 0) ++cnt[RT_PRIMARY];
+        else if (r.kind == 0) ++cnt[RT_REFLECTION];
+        else ++cnt[RT_REFRACTION];
         Hit h = closest(sc, r.o, r.d);
         if (h.k < 0) {
             rgb = v_add(rgb, v_mul(r.w, r.bounce == 0 ? v_load(fp.bg) : sky(fp, r.d)));
