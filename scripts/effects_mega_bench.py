@@ -48,6 +48,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", default=",".join(CASES))
     ap.add_argument("--repeats", type=int, default=10)
+    ap.add_argument("--blocks", default="8x16,16x8,32x4,8x8,16x16",
+                    help="the megakernel's block shapes to time too (the first is the default's)")
     ap.add_argument("--out", default="results/gpu-effects/mega-vs-wavefront.json")
     a = ap.parse_args(argv)
     rows, ok, preps = [], True, {}
@@ -86,6 +88,15 @@ def main(argv=None) -> int:
                 m["trace_grays_per_s"] = {k: res.rays[k] / res.trace_ms[k] / 1e6 for k in res.rays
                                           if res.rays[k] and res.trace_ms[k] > 0}
             row[mode] = m
+            if mode == "mega":  # other block shapes (FastBackend(block=...)), the same frame
+                m["by_block"] = {}
+                for shape in a.blocks.split(","):
+                    bb = FastBackend(effects_mode="mega", block=tuple(int(v) for v in shape.split("x")))
+                    effects.render_frame(bb, prep, cam, w, h, s)
+                    m["by_block"][shape] = float(np.median([effects.render_frame(bb, prep, cam, w, h, s)["frame_ms"]
+                                                            for _ in range(max(1, a.repeats))]))
+                print(f"{case} mega by block (ms): " + ", ".join(f"{k} {v:.3f}" for k, v in m["by_block"].items()),
+                      flush=True)
             print(f"{case} {mode}: {med:.3f} ms ({1e3 / med:.0f} FPS), {n / 1e6:.2f} Mrays, "
                   f"{n / med / 1e6:.2f} Grays/s over the frame"
                   + (f", {main_type} {m[f'{main_type}_rays_per_frame_s']:.2f} Grays/s of frame time" if main_type else ""),

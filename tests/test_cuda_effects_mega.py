@@ -180,6 +180,9 @@ def test_effects_mode_is_declared_and_checked():
     assert fast.FastBackend(effects_mode="mega").effects_mode == "mega"
     with pytest.raises(RtbenchError, match="unknown effects mode"):
         fast.FastBackend(effects_mode="nope")
+    with pytest.raises(RtbenchError, match="whole warps"):  # before anything touches a GPU
+        effects_mega.render_mega(fast.FastBackend(effects_mode="mega", block=(8, 3)), None, None, 64, 48,
+                                 effects.settings("ao"))
 
 
 @pytest.mark.parametrize("scene", ["sphere+floor", "cow+floor"])

@@ -22,13 +22,13 @@ import numpy as np
 
 from rtbench.core import effects
 from rtbench.core.camera import AMBIENT, BACKGROUND, check_resolution
+from rtbench.core.errors import RtbenchError
 
 from . import alloc, load_module, row_range, timed, to_device
 
 F32 = np.float32
 I32 = np.int32
 FLAGS = {"shadows": 1, "soft-shadows": 2, "reflection": 4, "refraction": 8, "ao": 16, "diffuse": 32}
-BLOCK = (8, 16)  # whole warps: the kernel's per-warp count needs every lane of a warp
 N_PARAMS = 57  # struct FxParams
 
 
@@ -75,6 +75,9 @@ def kernel(fx_flags: int | None = None):
 def render_mega(backend, prep, camera, width, height, s, rows=None) -> dict:
     """One megakernel frame: {'result': effects.Result (image, rays by type, trace_ms {'frame':
     ms}), 'frame_ms': GPU ms of the launch (behind the gate)}."""
+    bx, by = backend._block()  # the backend's 2D blocks (FastBackend(block=...)), of whole warps:
+    if (bx * by) % 32:  # the kernel's per-warp count needs every lane of a warp
+        raise RtbenchError(f"block {bx}x{by}: the effects megakernel needs whole warps (bx*by a multiple of 32)")
     import cupy
 
     width, height = check_resolution(width, height)
@@ -85,7 +88,6 @@ def render_mega(backend, prep, camera, width, height, s, rows=None) -> dict:
     img = alloc((y1 - y0, width, 3), np.uint8, f"a {width}x{y1 - y0} image")
     ctr = cupy.zeros(len(effects.RAY_TYPES), cupy.uint32)
     fn = kernel(flags(s))  # compiled (once per set of effects) before the timed launch
-    bx, by = BLOCK
     grid = (-(-width // bx), -(-(y1 - y0) // by), 1)
     args = (nodes, tris, p, mat, alb, cn, I32(flags(s)), I32(s.spp), I32(s.depth), np.uint32(s.seed), I32(width),
             I32(height), I32(y0), I32(y1 - y0), img, ctr)
