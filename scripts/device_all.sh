@@ -77,7 +77,7 @@ for s in "$@"; do
     effects-run) step effects-run ${FXRUN_S:-570} python3 -m rtbench.cli run effects --backends ${FX_BACKENDS:-cuda,cuda-thesis,warp,optix} --out ${FX_RUN:-results/gpu-effects} ;;  # resumes: repeat
     # issue 17: cuda's effects megakernel (its GPU tests: against the wavefront and Embree), then it against the wavefront on the three speed targets
     effects-mega) step effects-mega-pytest ${FXMEGA_TEST_S:-60} python3 -m pytest -q -rfEs -p no:cacheprovider tests/test_cuda_effects_mega.py
-                  step effects-mega-bench ${FXMEGA_S:-90} python3 scripts/effects_mega_bench.py --out results/gpu-effects/mega-vs-wavefront.json ;;
+                  step effects-mega-bench ${FXMEGA_S:-90} python3 scripts/effects_mega_bench.py --out results/gpu-effects-mega/bench.json ;;
     *) echo "unknown step $s" ;;
   esac
 done

@@ -1,6 +1,6 @@
 """The `cuda` effects megakernel against the wavefront on issue 17's three speed targets (GPU).
 
-    python scripts/effects_mega_bench.py --out results/gpu-effects/mega-vs-wavefront.json
+    python scripts/effects_mega_bench.py --out results/gpu-effects-mega/bench.json
 
 Cases: AO 16 spp and the diffuse bounce 16 spp on stanford-bunny+floor at 1920x1080, the glass
 cow on a mirror floor (reflection, refraction, hard shadows, depth 4) at 1024x768. Per case and
@@ -50,7 +50,9 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=10)
     ap.add_argument("--blocks", default="8x16,16x8,32x4,8x8,16x16",
                     help="the megakernel's block shapes to time too (the first is the default's)")
-    ap.add_argument("--out", default="results/gpu-effects/mega-vs-wavefront.json")
+    ap.add_argument("--maxregs", default="64,72",
+                    help="register caps to time the megakernel with too (NVRTC --maxrregcount)")
+    ap.add_argument("--out", default="results/gpu-effects-mega/bench.json")
     a = ap.parse_args(argv)
     rows, ok, preps = [], True, {}
     for case in a.cases.split(","):
@@ -97,6 +99,16 @@ def main(argv=None) -> int:
                                                             for _ in range(max(1, a.repeats))]))
                 print(f"{case} mega by block (ms): " + ", ".join(f"{k} {v:.3f}" for k, v in m["by_block"].items()),
                       flush=True)
+                m["by_maxreg"] = {}
+                for cap in filter(None, (int(v) for v in a.maxregs.split(",") if v)):
+                    em.render_mega(b, prep, cam, w, h, s, maxreg=cap)
+                    f = em.kernel(em.flags(s), cap)
+                    m["by_maxreg"][str(cap)] = {
+                        "frame_ms": float(np.median([em.render_mega(b, prep, cam, w, h, s, maxreg=cap)["frame_ms"]
+                                                     for _ in range(max(1, a.repeats))])),
+                        "registers": int(f.num_regs), "local_bytes": int(f.local_size_bytes)}
+                print(f"{case} mega by register cap: " + ", ".join(
+                    f"{k}: {v['frame_ms']:.3f} ms ({v['registers']} regs)" for k, v in m["by_maxreg"].items()), flush=True)
             print(f"{case} {mode}: {med:.3f} ms ({1e3 / med:.0f} FPS), {n / 1e6:.2f} Mrays, "
                   f"{n / med / 1e6:.2f} Grays/s over the frame"
                   + (f", {main_type} {m[f'{main_type}_rays_per_frame_s']:.2f} Grays/s of frame time" if main_type else ""),

@@ -66,13 +66,15 @@ def scene_arrays(prep, s):
     return cache["arrays"]
 
 
-def kernel(fx_flags: int | None = None):
-    """The megakernel, specialised to the effects ``fx_flags`` (FLAGS bits) when given."""
-    return load_module("effects_mega.cu", () if fx_flags is None else (f"-DFX_FLAGS={int(fx_flags)}",)
-                       ).get_function("effects_mega")
+def kernel(fx_flags: int | None = None, maxreg: int | None = None):
+    """The megakernel, specialised to the effects ``fx_flags`` (FLAGS bits) when given; ``maxreg``:
+    a register cap (NVRTC --maxrregcount), for scripts/effects_mega_bench.py's sweep."""
+    opts = (() if fx_flags is None else (f"-DFX_FLAGS={int(fx_flags)}",)) + (
+        () if not maxreg else (f"--maxrregcount={int(maxreg)}",))
+    return load_module("effects_mega.cu", opts).get_function("effects_mega")
 
 
-def render_mega(backend, prep, camera, width, height, s, rows=None) -> dict:
+def render_mega(backend, prep, camera, width, height, s, rows=None, maxreg: int | None = None) -> dict:
     """One megakernel frame: {'result': effects.Result (image, rays by type, trace_ms {'frame':
     ms}), 'frame_ms': GPU ms of the launch (behind the gate)}."""
     bx, by = backend._block()  # the backend's 2D blocks (FastBackend(block=...)), of whole warps:
@@ -87,7 +89,7 @@ def render_mega(backend, prep, camera, width, height, s, rows=None) -> dict:
     p = to_device(params(prep.scene, camera, s), "effects parameters")
     img = alloc((y1 - y0, width, 3), np.uint8, f"a {width}x{y1 - y0} image")
     ctr = cupy.zeros(len(effects.RAY_TYPES), cupy.uint32)
-    fn = kernel(flags(s))  # compiled (once per set of effects) before the timed launch
+    fn = kernel(flags(s), maxreg)  # compiled (once per set of effects) before the timed launch
     grid = (-(-width // bx), -(-(y1 - y0) // by), 1)
     args = (nodes, tris, p, mat, alb, cn, I32(flags(s)), I32(s.spp), I32(s.depth), np.uint32(s.seed), I32(width),
             I32(height), I32(y0), I32(y1 - y0), img, ctr)
