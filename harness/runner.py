@@ -122,8 +122,8 @@ def resolve_backends(requested: str | None):
     else:  # "" is no backend (it once meant all), "numba,numba" one (it once measured each cell twice)
         names = list(dict.fromkeys(n.strip() for n in requested.split(",") if n.strip()))
         if not names:
-            raise RtbenchError(f"--backends names no backend (got '{requested}'); valid: {', '.join(tracers.names())}, "
-                               "or leave it out for every backend available here")
+            raise RtbenchError(f"no backend named in --backends (got '{requested}'); valid: {', '.join(tracers.names())}, "
+                               "or leave --backends out for every backend available here")
     usable, skipped = [], {}
     for n in names:
         if n not in tracers.names():

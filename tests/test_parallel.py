@@ -9,7 +9,8 @@ import sys
 import textwrap
 
 SCRIPT = textwrap.dedent("""
-    import numba, numpy as np, tracers
+    import numba, numpy as np
+    from rtbench import tracers
     from concurrent.futures import ThreadPoolExecutor
     from rtbench.core.camera import frame
     from rtbench.core.scenes import sphere

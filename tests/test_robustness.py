@@ -307,9 +307,9 @@ def test_backends_empty_or_repeated(tmp_path, capsys):
     exp = tmp_path / "tiny.toml"
     exp.write_text(TINY)
     rc, _, err = cli(["run", exp, "--backends", "", "--out", tmp_path / "r"], capsys)
-    one_line(rc, err, "--backends names no backend")
+    one_line(rc, err, "no backend named in --backends")
     rc, _, err = cli(["run", exp, "--backends", " , ", "--out", tmp_path / "r"], capsys)
-    one_line(rc, err, "--backends names no backend")
+    one_line(rc, err, "no backend named in --backends")
     usable, _ = runner.resolve_backends("numba,numba, numba")
     assert usable == ["numba"]
     rc, out, err = cli(["run", exp, "--backends", "numba,numba", "--dry-run"], capsys)
