@@ -88,7 +88,7 @@ def test_hits_identical_to_embreex(embreex, K, spec, w, h):
     b = EmbreeBackend(packet_width=K)
     pb, pr = b.prepare(scene), embreex.prepare(scene)
     ref = embreex.trace(pr, o, d)
-    for width in (0, w):  # K consecutive rays a packet; the frame's tiles (partial ones at 333x217)
+    for width in (0, w, w + 1):  # K consecutive a packet; the frame's tiles (partial at 333x217); not rows
         got = b.trace(pb, o, d, width=width)
         assert np.array_equal(got.tri, ref.tri) and np.array_equal(got.t, ref.t), width
         hit = ref.tri >= 0  # a miss's u, v: embreex leaves its last hit's, the packet path 0

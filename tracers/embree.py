@@ -152,6 +152,8 @@ class EmbreeBackend(Backend):
         o = np.ascontiguousarray(origins, np.float32)
         d = np.ascontiguousarray(dirs, np.float32)
         n = len(o)
+        if width <= 0 or n % width:  # not whole rows of an image: K consecutive rays a packet
+            width = 0
         tm_ = np.full(1, NO_TMAX) if tmax is None else _tmax(tmax, n)
         t = np.empty(n, np.float32)
         tri = np.empty(n, np.int32)
