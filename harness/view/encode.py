@@ -2,9 +2,9 @@
 
 The choice is measured per resolution on its first frame (Encoder.choose), not assumed, and each
 `interactive` cell records every candidate's time (interactive.csv, encode_<name>_ms): on the 2-core
-CI machine PNG (zlib level 1) was 3.4-77x slower than the faster JPEG (quality 80) in every cell of
-results/cpu-interactive, and simplejpeg (libjpeg-turbo with no PIL image in between) beat Pillow's
-JPEG in 19 of its 20 cells, so it is a dependency.
+CI machine PNG (zlib level 1) was 5.6x slower or more than the faster JPEG (quality 80) in every
+cell of results/cpu-interactive, and simplejpeg (libjpeg-turbo with no PIL image in between) beat
+Pillow's JPEG in 18 of its 20 cells, so it is a dependency.
 """
 
 from __future__ import annotations
