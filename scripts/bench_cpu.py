@@ -378,7 +378,7 @@ def main(argv=None):
     except (OSError, subprocess.SubprocessError):
         pass
     try:
-        flags = next(ln for ln in Path("/proc/cpuinfo").read_text().splitlines() if ln.startswith("flags"))
+        flags = next(ln for ln in Path("/proc/cpuinfo").read_text(encoding="utf-8").splitlines() if ln.startswith("flags"))
         rep["machine"]["isa"] = [f for f in ("avx2", "avx512f", "avx512vl") if f" {f}" in flags]
     except (OSError, StopIteration):
         pass
