@@ -212,6 +212,7 @@ def test_server_camera_messages_and_options(server):
         await _until_frame(ws, lambda h: h["seq"] == 2)
         await ws.close()
         await session.close()
+        await asyncio.sleep(0.05)  # aiohttp closes the transport a loop turn later
 
     asyncio.run(main())
     c = server.view.counters

@@ -116,7 +116,7 @@ class LiveView:
                                               * protocol.parse_resolution(r)[1]),
                         "backends": list(renderer.backends), "effects": renderer.effects(backend)}
         self.state = State(width=width, height=height, backend=backend, version=1,
-                           effect=self.options["effects"][0])
+                           effect=self.options["effects"][0], received=time.perf_counter())
         self.counters = Counters()
         self._cv = threading.Condition()
         self._rendered = Slot()
@@ -187,7 +187,7 @@ class LiveView:
             self.on_notice(msg)
 
     def _render_loop(self):
-        done = 0
+        done = self.state.version  # nothing is rendered before a page asks (connecting bumps it)
         while not self._stop.is_set():
             with self._cv:
                 while self.state.version == done and not self._stop.is_set():
