@@ -13,10 +13,12 @@ struct BVHNode {
     int count;       // 0: inner node; > 0: leaf with this many triangles
 };
 static_assert(sizeof(BVHNode) == 32, "rtbench.core.bvh.layout.BVH_NODE");
+#ifndef __CUDACC_RTC__  // NVRTC has no offsetof; nvcc checks the offsets in CI (tests/test_cuda_compile.py)
 static_assert(__builtin_offsetof(BVHNode, bmin) == 0, "rtbench.core.bvh.layout.BVH_NODE");
 static_assert(__builtin_offsetof(BVHNode, left_first) == 12, "rtbench.core.bvh.layout.BVH_NODE");
 static_assert(__builtin_offsetof(BVHNode, bmax) == 16, "rtbench.core.bvh.layout.BVH_NODE");
 static_assert(__builtin_offsetof(BVHNode, count) == 28, "rtbench.core.bvh.layout.BVH_NODE");
+#endif
 
 // rtbench.core.camera.Camera.params(), 20 floats
 struct CameraParams {

@@ -19,9 +19,11 @@ struct ThesisNodeBounds {  // rtbench.core.bvh.layout.THESIS_BOUNDS, 48 bytes
     float4 center;
 };
 static_assert(sizeof(ThesisNodeBounds) == 48, "rtbench.core.bvh.layout.THESIS_BOUNDS");
+#ifndef __CUDACC_RTC__  // NVRTC has no offsetof; nvcc checks the offsets in CI (tests/test_cuda_compile.py)
 static_assert(__builtin_offsetof(ThesisNodeBounds, bmin) == 0, "rtbench.core.bvh.layout.THESIS_BOUNDS");
 static_assert(__builtin_offsetof(ThesisNodeBounds, bmax) == 16, "rtbench.core.bvh.layout.THESIS_BOUNDS");
 static_assert(__builtin_offsetof(ThesisNodeBounds, center) == 32, "rtbench.core.bvh.layout.THESIS_BOUNDS");
+#endif
 
 // int4 info (rtbench.core.bvh.layout.THESIS_INFO): x = is_leaf, y = left child | first index,
 // z = right child | triangle count.

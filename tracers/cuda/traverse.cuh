@@ -22,6 +22,7 @@ struct Node4 {
     int4 child;
 };
 static_assert(sizeof(Node4) == 112, "rtbench.core.bvh.layout.NODE4");
+#ifndef __CUDACC_RTC__  // NVRTC has no offsetof; nvcc checks the offsets in CI (tests/test_cuda_compile.py)
 static_assert(__builtin_offsetof(Node4, lox) == 0, "rtbench.core.bvh.layout.NODE4");
 static_assert(__builtin_offsetof(Node4, hix) == 16, "rtbench.core.bvh.layout.NODE4");
 static_assert(__builtin_offsetof(Node4, loy) == 32, "rtbench.core.bvh.layout.NODE4");
@@ -29,6 +30,7 @@ static_assert(__builtin_offsetof(Node4, hiy) == 48, "rtbench.core.bvh.layout.NOD
 static_assert(__builtin_offsetof(Node4, loz) == 64, "rtbench.core.bvh.layout.NODE4");
 static_assert(__builtin_offsetof(Node4, hiz) == 80, "rtbench.core.bvh.layout.NODE4");
 static_assert(__builtin_offsetof(Node4, child) == 96, "rtbench.core.bvh.layout.NODE4");
+#endif
 
 // rtbench.core.bvh.layout.TRI_VERTS, 48 bytes: a leaf-ordered triangle's corners, v0.w the
 // original id with LAST_BIT on the last triangle of its leaf. Read as three float4 (tris + 3 k).
@@ -36,9 +38,11 @@ struct TriVerts {
     float4 v0, v1, v2;
 };
 static_assert(sizeof(TriVerts) == 48, "rtbench.core.bvh.layout.TRI_VERTS");
+#ifndef __CUDACC_RTC__  // NVRTC has no offsetof; nvcc checks the offsets in CI (tests/test_cuda_compile.py)
 static_assert(__builtin_offsetof(TriVerts, v0) == 0, "rtbench.core.bvh.layout.TRI_VERTS");
 static_assert(__builtin_offsetof(TriVerts, v1) == 16, "rtbench.core.bvh.layout.TRI_VERTS");
 static_assert(__builtin_offsetof(TriVerts, v2) == 32, "rtbench.core.bvh.layout.TRI_VERTS");
+#endif
 
 // A ray with the watertight test's per-ray constants: the axis of the largest direction
 // component (kz) and the shear that makes it the ray's axis.
