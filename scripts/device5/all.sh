@@ -7,7 +7,7 @@ cd "$(dirname "$0")/../.."
 ln -sfn ../.wheels .wheels; ln -sfn ../.models .models
 : "${RTBENCH_COMMIT:?}"
 D=scripts/device5
-PYTEST_S=${PYTEST_S:-150} PYTEST_ARGS="tests/test_cuda_fast.py tests/test_cuda_effects.py tests/test_cuda_effects_mega.py tests/test_cuda_memory.py tests/test_tracers.py tests/test_cuda_thesis.py tests/test_view.py -k not_browser" \
+PYTEST_S=${PYTEST_S:-150} PYTEST_ARGS="tests/test_cuda_fast.py tests/test_cuda_effects.py tests/test_cuda_effects_mega.py tests/test_cuda_memory.py tests/test_tracers.py tests/test_cuda_thesis.py tests/test_view.py" \
 FXMEGA_TEST_S=1 FXMEGA_S=50 DEVICE_S=210 bash scripts/device_all.sh pytest effects-mega
 export PYTHONPATH=/tmp/rtbench-dev:/tmp/site RTBENCH_MODELS=$PWD/.models PYTHONUNBUFFERED=1
 bash ../.base/scripts/devlink.sh /tmp/base-dev
