@@ -82,7 +82,6 @@ class OptixBackend(Backend):
     rt_cores = True  # hardware traversal on RT cores where the GPU has them, else OptiX's software traversal
     requires = ("mitsuba", "drjit")
     split_rows = True
-    split_rows = True
     error_modules = ("drjit", "mitsuba")
     counts = False  # OptiX exposes no node/triangle counters
     timed_occlusion = True

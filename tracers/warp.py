@@ -151,7 +151,6 @@ class WarpBackend(Backend):
     own_bvh = True  # wp.Mesh builds its own BVH
     requires = ("warp-lang",)
     split_rows = True
-    split_rows = True
     error_modules = ("warp",)
     counts = False  # mesh_query_ray has no node/triangle counters
     timed_occlusion = True
