@@ -340,7 +340,7 @@ def test_kernel_logic_on_host_matches_numba(host_kernels, numba_backend, spec):
 
 
 @needs_gpu
-def test_a_failing_launch_on_the_gpu_is_one_line(capsys, monkeypatch):
+def test_a_failing_launch_on_the_gpu_is_one_line(capsys, monkeypatch, tmp_path):
     """issue 7 on the device: a real kernel launch error (a block of 64x64 threads is beyond any
     GPU's limit) raised inside a backend reaches the CLI as one line and exit 3, and the GPU
     works again afterwards (an invalid configuration is not a sticky error)."""
@@ -361,7 +361,8 @@ def test_a_failing_launch_on_the_gpu_is_one_line(capsys, monkeypatch):
     monkeypatch.setitem(tracers.REGISTRY, "faulty-gpu", ("rtbench.tracers.numba_cpu", "NumbaBackend"))
     monkeypatch.setitem(tracers._cache, "faulty-gpu", (Faulty, None))
     rc = cli.main(["render", "--backend", "faulty-gpu", "--scene", "sphere", "--width", "32", "--height", "24",
-                   "--out", "/nonexistent-dir-never-written/x.png"])
+                   "--out", str(tmp_path / "x.png")])  # writable: render checks --out before any work
     err = capsys.readouterr().err
+    assert not (tmp_path / "x.png").exists()  # the frame failed: nothing written
     assert rc == 3 and "Traceback" not in err and "GPU failure" in err.strip().splitlines()[-1]
     assert int(cupy.arange(3).sum()) == 3
