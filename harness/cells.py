@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import gc
 import hashlib
-import json
 import os
 import re
 import sys
@@ -26,6 +25,8 @@ from rtbench.tracers import REFERENCE  # the default reference: a setting, not a
 
 from . import kinds, results
 from .core.errors import RtbenchError
+# a cell file's identity is read by results (run_status) too, so it lives there (no import circle)
+from .results import identity_hash, identity_of  # noqa: F401  re-exported for callers
 
 
 MAX_KEY = 160  # characters (ASCII) of a cell's key: with ".json" well under a file name's 255 bytes
@@ -40,19 +41,6 @@ def file_part(spec: str) -> str:
         return plain
     stem = re.sub(r"[^A-Za-z0-9.+-]", "_", Path(spec).name or spec)[:60]
     return f"{stem}-{hashlib.sha256(spec.encode()).hexdigest()[:10]}"
-
-
-def identity_hash(identity: tuple) -> str:
-    return hashlib.sha256(json.dumps(list(identity)).encode()).hexdigest()[:16]
-
-
-def identity_of(cell: dict) -> tuple | None:
-    """Cell.identity of a cell file's "cell" record (a file from before rounds is round 0)."""
-    try:
-        return (str(cell["experiment"]), str(cell["kind"]), str(cell["backend"]), str(cell["scene"]),
-                int(cell["width"]), int(cell["height"]), str(cell.get("block") or ""), int(cell.get("round", 0) or 0))
-    except (KeyError, TypeError, ValueError):
-        return None
 
 
 @dataclass

@@ -14,6 +14,7 @@ Every file is written to a temporary name and renamed, so a killed run never lea
 from __future__ import annotations
 
 import datetime as _dt
+import hashlib
 import json
 import os
 import platform
@@ -286,11 +287,22 @@ def cell_commits(run, meta: dict | None = None) -> dict[str, int]:
     return dict(sorted(out.items(), key=lambda kv: (-kv[1], kv[0])))  # most cells first
 
 
+def identity_hash(identity: tuple) -> str:
+    return hashlib.sha256(json.dumps(list(identity)).encode()).hexdigest()[:16]
+
+
+def identity_of(cell: dict) -> tuple | None:
+    """Cell.identity of a cell file's "cell" record (a file from before rounds is round 0)."""
+    try:
+        return (str(cell["experiment"]), str(cell["kind"]), str(cell["backend"]), str(cell["scene"]),
+                int(cell["width"]), int(cell["height"]), str(cell.get("block") or ""), int(cell.get("round", 0) or 0))
+    except (KeyError, TypeError, ValueError):
+        return None
+
+
 def run_status(run, meta: dict) -> str | None:
     """None for a run that measured every cell it planned; else one line saying how far it got and
     how to resume: "incomplete: 31 of 140 cells (stopped); resume with: rtbench run ..." (issue 14.11)."""
-    from .cells import identity_hash, identity_of
-
     planned = meta.get("planned")
     command = meta.get("resume") or next((i.get("command") for i in reversed(meta.get("invocations") or [])
                                           if isinstance(i, dict) and i.get("command")), None) or meta.get("command")

@@ -87,9 +87,9 @@ def test_family_that_does_not_fit_says_so(monkeypatch):
 
 def test_sizes_without_generating():
     base = need_model("cow")
-    assert families.size("grid:cow:4x3") == (12 * base.vertices.shape[0], 12 * base.n_triangles)
-    assert families.size("soup:77") == (231, 77)
-    assert families.size("cow") is None
+    assert families.size("grid:cow:4x3", load_scene) == (12 * base.vertices.shape[0], 12 * base.n_triangles)
+    assert families.size("soup:77", load_scene) == (231, 77)
+    assert families.size("cow", load_scene) is None
 
 
 @pytest.mark.slow

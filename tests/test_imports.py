@@ -15,10 +15,8 @@ FOLDERS = {"rtbench": ROOT / "harness", "rtbench.tracers": ROOT / "tracers", "rt
 CLI = ("rtbench.cli", "rtbench.commands")
 # Circles that were in the tree when this test came (issue 13), each to be broken by the code's
 # owners; any other circle fails at once, and test_no_import_circles_at_all lists these as XFAIL.
-KNOWN_CIRCLES = {
-    ("rtbench.core.families", "rtbench.core.meshfiles", "rtbench.core.scenes"),  # issue 18: families and meshfiles build their Scenes through scenes, which imports them
-    ("rtbench.cells", "rtbench.results"),  # issue 14: results.run_status reads cells' identities
-}
+KNOWN_CIRCLES: set[tuple[str, ...]] = set()  # none left: scenes/families/meshfiles build on core.mesh,
+# results holds a cell file's identity (cells re-exports it)
 
 
 def modules() -> dict[str, Path]:

@@ -78,7 +78,7 @@ def _check_fits(spec: str, need: int) -> None:
 
 def grid(base, spec: str, n: int, m: int):
     """N x M seeded copies of ``base`` (a Scene) as one Scene named ``spec``."""
-    from .scenes import Scene
+    from .mesh import Scene
 
     k = n * m
     nv, nf = base.vertices.shape[0], base.faces.shape[0]
@@ -124,7 +124,7 @@ def grid(base, spec: str, n: int, m: int):
 
 def soup(spec: str, n: int):
     """N thin needles in [-1, 1]^3 (see the module's text) as one Scene named ``spec``."""
-    from .scenes import Scene
+    from .mesh import Scene
 
     _check_fits(spec, host_bytes(3 * n, n))
     length = min(1.0, 6.0 / math.cbrt(n))
@@ -150,25 +150,24 @@ def soup(spec: str, n: int):
     return Scene(spec, verts, faces, SOUP_COLOR, "procedural")
 
 
-def size(spec: str, models_dir=None) -> tuple[int, int] | None:
+def size(spec: str, load) -> tuple[int, int] | None:
     """(vertices, triangles) a family spec will have, without generating it (the base model is
-    read for a grid); None when ``spec`` is no family."""
+    read for a grid, by ``load``: see generate); None when ``spec`` is no family."""
     p = parse(spec)
     if p is None:
         return None
     if p[0] == "soup":
         return 3 * p[1], p[1]
-    base = base_scene(p[1], models_dir)
+    base = base_scene(p[1], load)
     return p[2] * p[3] * base.vertices.shape[0], p[2] * p[3] * base.n_triangles
 
 
-def base_scene(model: str, models_dir=None):
+def base_scene(model: str, load):
     from .models import MODEL_NAMES
-    from .scenes import load_scene
 
     if model != "sphere" and model not in MODEL_NAMES:
         raise RtbenchError(f"grid: unknown model '{model}'; valid: sphere, {', '.join(MODEL_NAMES)}")
-    return load_scene(model, models_dir)
+    return load(model)
 
 
 def check(spec: str) -> bool:
@@ -183,11 +182,12 @@ def check(spec: str) -> bool:
     return True
 
 
-def generate(spec: str, models_dir=None):
-    """The Scene a family spec names."""
+def generate(spec: str, load):
+    """The Scene a family spec names; ``load(name)`` gives a grid's base model as a Scene
+    (rtbench.core.scenes passes its load_scene: families sit below scenes, which dispatches here)."""
     p = parse(spec)
     if p is None:
         raise RtbenchError(f"'{spec}' is not a family spec")
     if p[0] == "soup":
         return soup(spec, p[1])
-    return grid(base_scene(p[1], models_dir), spec, p[2], p[3])
+    return grid(base_scene(p[1], load), spec, p[2], p[3])

@@ -38,7 +38,7 @@ def _format(path: Path) -> str:
 
 def load_mesh(path, name: str | None = None, color=None, cache: bool = True):
     """The validated Scene of a mesh file (any of SUFFIXES), through the scene cache."""
-    from .scenes import DEFAULT_COLOR, Scene, _check_path, from_arrays
+    from .mesh import DEFAULT_COLOR, Scene, _check_path, from_arrays
 
     path = Path(path)
     label = str(path)
@@ -85,7 +85,7 @@ def load_mesh(path, name: str | None = None, color=None, cache: bool = True):
 
 
 def _load_general(path: Path, fmt: str, name: str, color, label: str):
-    from .scenes import from_arrays, load_obj
+    from .mesh import from_arrays, load_obj
 
     if fmt == "obj":
         return load_obj(path, name=name, color=color)
