@@ -51,3 +51,34 @@ def test_numba_cache_stays_out_of_the_installed_package(installed, tmp_path, ord
     inside = sorted(p.relative_to(installed) for p in installed.rglob("*") if p.suffix in (".nbi", ".nbc"))
     assert inside == [], f"numba cache files in the installed package: {inside[:5]}"
     assert list((tmp_path / "cache" / "rtbench" / "numba").rglob("*.nbi")), "numba's cache is not in the user cache"
+
+
+def test_the_wheel_installs_one_import_package_with_its_data(installed):
+    """issue 13: installed, rtbench's only top-level import name is `rtbench` (plus its
+    dist-info), and the files it reads at run time (kernels, experiments, thesis tables, the live
+    view's page) are inside it."""
+    top = {p.name for p in installed.iterdir()}
+    assert {n for n in top if not n.endswith(".dist-info")} == {"rtbench"}, top
+    pkg = installed / "rtbench"
+    for rel in ("tracers/cuda/fast.cu", "tracers/cuda/common.cuh", "experiments/all.toml",
+                "thesis_data/table_a2_objects_fps.csv", "profile/target.py", "view/index.html", "view/view.js"):
+        assert (pkg / rel).is_file(), rel
+
+
+def test_rtbench_works_from_a_folder_with_its_own_harness_tracers_experiments(installed, tmp_path):
+    """issue 13: a research folder with its own `experiments/`, `harness/` and `tracers/` packages
+    (which fail loudly if imported) shadows nothing of rtbench: `rtbench profile --help`, the
+    experiment list and the Python API work from inside it."""
+    for name in ("harness", "tracers", "experiments"):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "__init__.py").write_text(f"raise ImportError('the user folder {name} was imported')\n",
+                                                     encoding="utf-8")
+    env = dict(os.environ, PYTHONPATH=str(installed))
+    r = subprocess.run([sys.executable, "-m", "rtbench.cli", "profile", "--help"], cwd=tmp_path, env=env,
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0 and "usage" in r.stdout, r.stderr[-1500:]
+    code = ("import rtbench; from rtbench import experiments, tracers; "
+            "assert 'a2-objects' in experiments.names(); assert 'numba' in tracers.names(); "
+            "assert callable(rtbench.load_run); print(rtbench.__file__)")
+    r = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0 and r.stdout.strip().startswith(str(installed)), r.stderr[-1500:]
