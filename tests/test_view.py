@@ -412,9 +412,20 @@ def _start_view(*extra):
     import subprocess
     import sys
 
-    p = subprocess.Popen([sys.executable, "-m", "rtbench.cli", "view", "--scene", "sphere", "--backend", "numba",
-                          "--width", "64", "--height", "48", "--port", "0", "--no-browser", *extra],
-                         stderr=subprocess.PIPE, text=True)
+    import signal
+
+    # The child takes Ctrl-C as in a terminal even where the suite runs with SIGINT ignored (a
+    # shell's background job, `.ci/run &`): an ignored signal is inherited across exec, a handler is not.
+    ignored = signal.getsignal(signal.SIGINT) == signal.SIG_IGN
+    if ignored:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        p = subprocess.Popen([sys.executable, "-m", "rtbench.cli", "view", "--scene", "sphere", "--backend", "numba",
+                              "--width", "64", "--height", "48", "--port", "0", "--no-browser", *extra],
+                             stderr=subprocess.PIPE, text=True)
+    finally:
+        if ignored:
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
     lines = []
     for line in p.stderr:
         lines.append(line)
