@@ -70,17 +70,27 @@ def compare(backend, reference, scene, width: int, height: int, bvh=None, repeat
     return out
 
 
-def failures(res: dict, psnr_min: float = PSNR_MIN_DB) -> list[str]:
+def _hit_failures(row: dict, prefix: str = "") -> list[str]:
+    """The closest-hit measures of ``row`` against THRESHOLDS (one rule for frames and ray types)."""
     bad = []
-    if res["hit_agreement"] < THRESHOLDS["hit_agreement"]:
-        bad.append(f"hit_agreement {res['hit_agreement']:.6f} < {THRESHOLDS['hit_agreement']}")
-    if res["t_rel_err_p99"] > THRESHOLDS["t_rel_err_p99"]:
-        bad.append(f"t_rel_err_p99 {res['t_rel_err_p99']:.3g} > {THRESHOLDS['t_rel_err_p99']}")
+    if row["hit_agreement"] < THRESHOLDS["hit_agreement"]:
+        bad.append(f"{prefix}hit_agreement {row['hit_agreement']:.6f} < {THRESHOLDS['hit_agreement']}")
+    if row["t_rel_err_p99"] > THRESHOLDS["t_rel_err_p99"]:
+        bad.append(f"{prefix}t_rel_err_p99 {row['t_rel_err_p99']:.3g} > {THRESHOLDS['t_rel_err_p99']}")
+    return bad
+
+
+def _psnr_failures(res: dict, psnr_min: float) -> list[str]:
+    if res.get("image_psnr_db") is not None and res["image_psnr_db"] < psnr_min:
+        return [f"image_psnr_db {res['image_psnr_db']:.2f} < {psnr_min}"]
+    return []
+
+
+def failures(res: dict, psnr_min: float = PSNR_MIN_DB) -> list[str]:
+    bad = _hit_failures(res)
     if res["shadow_agreement"] < THRESHOLDS["shadow_agreement"]:
         bad.append(f"shadow_agreement {res['shadow_agreement']:.6f} < {THRESHOLDS['shadow_agreement']}")
-    if res.get("image_psnr_db") is not None and res["image_psnr_db"] < psnr_min:
-        bad.append(f"image_psnr_db {res['image_psnr_db']:.2f} < {psnr_min}")
-    return bad
+    return bad + _psnr_failures(res, psnr_min)
 
 
 def format_report(res: dict, psnr_min: float = PSNR_MIN_DB) -> str:
@@ -188,13 +198,8 @@ def effects_failures(res: dict, psnr_min: float = EFFECTS_PSNR_MIN_DB) -> list[s
             if row["occlusion_agreement"] < OCCLUSION_MIN:
                 bad.append(f"{kind} occlusion_agreement {row['occlusion_agreement']:.6f} < {OCCLUSION_MIN}")
             continue
-        if row["hit_agreement"] < THRESHOLDS["hit_agreement"]:
-            bad.append(f"{kind} hit_agreement {row['hit_agreement']:.6f} < {THRESHOLDS['hit_agreement']}")
-        if row["t_rel_err_p99"] > THRESHOLDS["t_rel_err_p99"]:
-            bad.append(f"{kind} t_rel_err_p99 {row['t_rel_err_p99']:.3g} > {THRESHOLDS['t_rel_err_p99']}")
-    if res.get("image_psnr_db") is not None and res["image_psnr_db"] < psnr_min:
-        bad.append(f"image_psnr_db {res['image_psnr_db']:.2f} < {psnr_min}")
-    return bad
+        bad += _hit_failures(row, f"{kind} ")
+    return bad + _psnr_failures(res, psnr_min)
 
 
 def format_effects_report(res: dict, psnr_min: float = EFFECTS_PSNR_MIN_DB) -> str:
