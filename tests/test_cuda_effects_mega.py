@@ -176,7 +176,7 @@ def test_params_layout():
 
 def test_effects_mode_is_declared_and_checked():
     assert fast.FastBackend.effects_modes == ("wavefront", "mega")
-    assert fast.FastBackend().effects_mode == fast.DEFAULT_EFFECTS_MODE == "wavefront"
+    assert fast.FastBackend().effects_mode == fast.DEFAULT_EFFECTS_MODE == "mega"
     assert fast.FastBackend(effects_mode="mega").effects_mode == "mega"
     with pytest.raises(RtbenchError, match="unknown effects mode"):
         fast.FastBackend(effects_mode="nope")

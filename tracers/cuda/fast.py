@@ -56,10 +56,11 @@ REFINE_COMPACT = False
 EFFECTS_GATE_CYCLES = 20_000
 # How render_effects runs a frame: "wavefront" (tracers/cuda/effects.py: every bounce's rays a
 # batch through trace_rays, cupy between) or "mega" (tracers/cuda/effects_mega.py: one thread per
-# pixel through its whole path tree, one launch). The wavefront stays the default until the
-# device run (scripts/device_all.sh effects-mega) has timed both.
+# pixel through its whole path tree, one launch). The megakernel is the default: x9.7-68.5 the
+# wavefront on the same rays and images (results/gpu-effects-mega); the wavefront stays for the
+# recorded and per-type timed frames, which the megakernel cannot give.
 EFFECTS_MODES = ("wavefront", "mega")
-DEFAULT_EFFECTS_MODE = "wavefront"
+DEFAULT_EFFECTS_MODE = "mega"
 
 
 def unavailable() -> str | None:
