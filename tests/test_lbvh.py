@@ -24,12 +24,18 @@ def needs_gpu(f):
     return pytest.mark.gpu(pytest.mark.skipif(WHY is not None, reason=f"cuda unavailable: {WHY}")(f))
 
 
-def test_expand10_interleaves():
-    v = np.arange(1024, dtype=np.uint64)
-    e = lbvh.expand10(v)
-    for bit in range(10):
+def test_expand21_interleaves():
+    v = np.random.default_rng(0).integers(0, 2**21, 4096).astype(np.uint64)
+    e = lbvh.expand21(v)
+    for bit in range(21):
         assert np.array_equal((e >> np.uint64(3 * bit)) & np.uint64(1), (v >> np.uint64(bit)) & np.uint64(1))
-    assert int(e.max()) < 2**30
+    assert int(e.max()) < 2**63
+
+
+def test_key_bits_split_the_64_bits():
+    # the index takes what n needs, the code up to 21 bits an axis of the rest
+    assert [lbvh.index_bits(n) for n in (2, 3, 720, 5804, 2**24, 71_000_000)] == [1, 2, 10, 13, 24, 27]
+    assert [lbvh.code_bits(n) for n in (2, 720, 5804, 2**24, 71_000_000)] == [21, 18, 17, 13, 12]
 
 
 def test_clz64_matches_python():
@@ -44,7 +50,18 @@ def test_morton_keys_unique_and_ordered():
     tris = sphere().triangles
     keys = lbvh.morton_keys(lbvh.centroids(tris))
     assert len(np.unique(keys)) == len(keys)
-    assert np.array_equal(keys & np.uint64(0xFFFFFFFF), np.arange(len(keys), dtype=np.uint64))
+    ib = np.uint64(lbvh.index_bits(len(keys)))
+    assert np.array_equal(keys & ((np.uint64(1) << ib) - np.uint64(1)), np.arange(len(keys), dtype=np.uint64))
+
+
+def test_morton_cells_are_cubes():
+    # a flat scene: its thin axis gets the long axis's cell size, so the top of the tree cuts
+    # across the long axis (a scale per axis spread y's 0.001 over every bit and sorted
+    # (0, 0.001) after (1, 0): boxes as wide as the scene near the root)
+    c = np.array([[0, 0.001, 0], [1, 0, 0], [3, 0, 0]], np.float32)
+    code = lbvh.morton_keys(c) >> np.uint64(lbvh.index_bits(3))
+    assert code[0] < code[1] < code[2]
+    assert int(code[0]) < 2**30  # y's 0.001 of 3: low bits only
 
 
 def _brute_children(keys):
@@ -207,13 +224,15 @@ int main(int argc, char** argv) {
         bounds[3 + a] = *std::max_element(cent.begin() + (size_t)a * n, cent.begin() + (size_t)(a + 1) * n);
     }
     std::vector<unsigned long long> keys(n);
-    LAUNCH(n, morton_keys(cent.data(), n, bounds.data(), keys.data()));
+    int ib = 1;
+    while ((1ll << ib) < n) ++ib;
+    LAUNCH(n, morton_keys(cent.data(), n, bounds.data(), ib, keys.data()));
     std::sort(keys.begin(), keys.end());
     int total = 2 * n - 1;
     std::vector<int> child(2 * (n - 1)), parent(total), range(2 * (n - 1)), cnt(total), collapse(total), flags(n - 1);
     std::vector<float> box(6 * (size_t)total), cost(total);
     LAUNCH(n - 1, radix_tree(keys.data(), n, child.data(), parent.data(), range.data()));
-    LAUNCH(n, bottom_up(tri.data(), keys.data(), n, child.data(), parent.data(), max_leaf, box.data(), cnt.data(),
+    LAUNCH(n, bottom_up(tri.data(), keys.data(), ib, n, child.data(), parent.data(), max_leaf, box.data(), cnt.data(),
                         cost.data(), collapse.data(), flags.data()));
     if (treelet) {
         std::fill(flags.begin(), flags.end(), 0);
@@ -222,7 +241,7 @@ int main(int argc, char** argv) {
     }
     std::vector<BVHNode> nodes(total);
     std::vector<int> order(n), front{0}, slot{0};
-    for (int j = 0; j < n; ++j) order[j] = (int)(keys[j] & 0xffffffffu);
+    for (int j = 0; j < n; ++j) order[j] = key_tri(keys[j], ib);
     int base = 1, levels = 0, tri_base = 0;
     while (!front.empty()) {
         int m = (int)front.size();
@@ -233,7 +252,7 @@ int main(int argc, char** argv) {
         std::vector<int> nf(std::max(2 * k, 1)), ns(std::max(2 * k, 1));
         if (treelet)
             LAUNCH(m, level_emit2(front.data(), slot.data(), m, n, inner.data(), excl.data(), base, lexcl.data(),
-                                  tri_base, child.data(), cnt.data(), box.data(), keys.data(), nodes.data(),
+                                  tri_base, child.data(), cnt.data(), box.data(), keys.data(), ib, nodes.data(),
                                   nf.data(), ns.data(), order.data()))
         else
             LAUNCH(m, level_emit(front.data(), slot.data(), m, n, inner.data(), excl.data(), base, child.data(),

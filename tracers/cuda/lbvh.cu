@@ -1,5 +1,6 @@
 // LBVH on the GPU (Karras 2012, "Maximizing parallelism in the construction of BVHs, octrees
-// and k-d trees"): 30-bit Morton codes of the triangle centroids, sorted (cupy), a binary radix
+// and k-d trees"): Morton codes of the triangle centroids (as many bits as the 64-bit key leaves
+// beside the triangle index, up to 21 an axis, on cubic cells), sorted (cupy), a binary radix
 // tree over the sorted keys, boxes bottom-up, subtrees of <= max_leaf triangles collapsed into
 // leaves where the SAH says so, then emitted top-down level by level as BVH_NODE records with
 // adjacent children. tracers/cuda/lbvh.py holds a numpy mirror of every step (same float32
@@ -8,18 +9,21 @@
 
 // The radix tree: internal nodes 0 .. n-2, leaves n-1 .. 2n-2 (leaf j = sorted triangle j).
 
-__device__ __forceinline__ unsigned expand10(unsigned v) {
-    v = (v * 0x00010001u) & 0xFF0000FFu;
-    v = (v * 0x00000101u) & 0x0F00F00Fu;
-    v = (v * 0x00000011u) & 0xC30C30C3u;
-    v = (v * 0x00000005u) & 0x49249249u;
+// Spread the low 21 bits of v so that bit k lands on bit 3k.
+__device__ __forceinline__ unsigned long long expand21(unsigned long long v) {
+    v &= 0x1FFFFFull;
+    v = (v | v << 32) & 0x1F00000000FFFFull;
+    v = (v | v << 16) & 0x1F0000FF0000FFull;
+    v = (v | v << 8) & 0x100F00F00F00F00Full;
+    v = (v | v << 4) & 0x10C30C30C30C30C3ull;
+    v = (v | v << 2) & 0x1249249249249249ull;
     return v;
 }
 
-__device__ __forceinline__ unsigned quant(float c, float lo, float scale) {
+__device__ __forceinline__ unsigned quant(float c, float lo, float scale, int top) {
     float q = __fmul_rn(__fsub_rn(c, lo), scale);
     int i = (int)q;
-    return (unsigned)min(max(i, 0), 1023);
+    return (unsigned)min(max(i, 0), top);
 }
 
 // Centroids (float32 (lo + hi) / 2 of each triangle's box), one row per axis: (3, F), so the
@@ -35,21 +39,28 @@ extern "C" __global__ void centroids(const float* __restrict__ tri3, int n, floa
     }
 }
 
-// Keys: Morton code << 32 | triangle id (unique, so the radix tree is well defined).
+// Keys: Morton code << ib | triangle id (unique, so the radix tree is well defined), ib = the
+// bits the index needs; the code gets cb = min(21, (64 - ib) / 3) bits an axis. The cells are
+// cubes (one scale, from the longest axis of the centroid box): with a scale per axis, a flat
+// scene (a grid of models) is cut across its thin axis near the root, boxes as wide as the
+// scene; and 10 bits an axis leave thousands of triangles a cell at 10^7 (SAH 2.77x binned).
 // bounds: centroid box lo[3], hi[3].
 extern "C" __global__ void morton_keys(const float* __restrict__ cent, int n, const float* __restrict__ bounds,
-                                       unsigned long long* __restrict__ keys) {
+                                       int ib, unsigned long long* __restrict__ keys) {
     int i = blockIdx.x * blockDim.x + threadIdx.x;
     if (i >= n) return;
-    unsigned q[3];
-    for (int a = 0; a < 3; ++a) {
-        float ext = __fsub_rn(bounds[3 + a], bounds[a]);
-        float scale = ext > 0.0f ? __fdiv_rn(1024.0f, ext) : 0.0f;
-        q[a] = quant(cent[(long long)a * n + i], bounds[a], scale);
-    }
-    unsigned code = (expand10(q[0]) << 2) | (expand10(q[1]) << 1) | expand10(q[2]);
-    keys[i] = ((unsigned long long)code << 32) | (unsigned)i;
+    int cb = min(21, (64 - ib) / 3);
+    float ext = fmaxf(fmaxf(__fsub_rn(bounds[3], bounds[0]), __fsub_rn(bounds[4], bounds[1])),
+                      __fsub_rn(bounds[5], bounds[2]));
+    float scale = ext > 0.0f ? __fdiv_rn((float)(1 << cb), ext) : 0.0f;
+    unsigned long long q[3];
+    for (int a = 0; a < 3; ++a) q[a] = quant(cent[(long long)a * n + i], bounds[a], scale, (1 << cb) - 1);
+    unsigned long long code = (expand21(q[0]) << 2) | (expand21(q[1]) << 1) | expand21(q[2]);
+    keys[i] = (code << ib) | (unsigned long long)i;
 }
+
+// The triangle of key k.
+__device__ __forceinline__ int key_tri(unsigned long long k, int ib) { return (int)(k & ((1ull << ib) - 1)); }
 
 __device__ __forceinline__ int delta(const unsigned long long* __restrict__ k, int n, int i, int j) {
     if (j < 0 || j >= n) return -1;
@@ -120,13 +131,13 @@ __device__ __forceinline__ void refit(int p, const int* child, int max_leaf, flo
 // builder: C = A (traversal) + C_left + C_right, or A * count as a leaf; a node of <= max_leaf
 // triangles becomes a leaf when that is no dearer (collapse = 1).
 extern "C" __global__ void bottom_up(const float* __restrict__ tri3, const unsigned long long* __restrict__ keys,
-                                     int n, const int* __restrict__ child, const int* __restrict__ parent,
+                                     int ib, int n, const int* __restrict__ child, const int* __restrict__ parent,
                                      int max_leaf, float* __restrict__ box, int* __restrict__ cnt,
                                      float* __restrict__ cost, int* __restrict__ collapse, int* __restrict__ flags) {
     int j = blockIdx.x * blockDim.x + threadIdx.x;
     if (j >= n) return;
     int node = (n - 1) + j;
-    const float* t = tri3 + 9 * (long long)(unsigned)(keys[j] & 0xffffffffu);
+    const float* t = tri3 + 9 * (long long)key_tri(keys[j], ib);
     float b[6];
     for (int a = 0; a < 3; ++a) {
         b[a] = fminf(fminf(t[a], t[3 + a]), t[6 + a]);
@@ -327,7 +338,7 @@ extern "C" __global__ void level_emit2(const int* __restrict__ front, const int*
                                        const int* __restrict__ inner, const int* __restrict__ excl, int base,
                                        const int* __restrict__ leaf_excl, int tri_base, const int* __restrict__ child,
                                        const int* __restrict__ cnt, const float* __restrict__ box,
-                                       const unsigned long long* __restrict__ keys, BVHNode* __restrict__ nodes,
+                                       const unsigned long long* __restrict__ keys, int ib, BVHNode* __restrict__ nodes,
                                        int* __restrict__ next_front, int* __restrict__ next_slot,
                                        int* __restrict__ tri_order) {
     int k = blockIdx.x * blockDim.x + threadIdx.x;
@@ -346,7 +357,7 @@ extern "C" __global__ void level_emit2(const int* __restrict__ front, const int*
         while (sp > 0) {
             int y = stack[--sp];
             if (y >= n - 1) {
-                tri_order[w++] = (int)(keys[y - (n - 1)] & 0xffffffffu);
+                tri_order[w++] = key_tri(keys[y - (n - 1)], ib);
             } else {
                 stack[sp++] = child[2 * y + 1];
                 stack[sp++] = child[2 * y];

@@ -73,7 +73,8 @@ def _build_device(tri3, max_leaf, treelet):
     mod.get_function("centroids")(grid(n), (BLOCK,), (tri3, i32(n), cent))
     bounds = cp.concatenate([cent.min(axis=1), cent.max(axis=1)])
     keys = alloc(n, np.uint64, "LBVH Morton keys")
-    mod.get_function("morton_keys")(grid(n), (BLOCK,), (cent, i32(n), bounds, keys))
+    ib = index_bits(n)
+    mod.get_function("morton_keys")(grid(n), (BLOCK,), (cent, i32(n), bounds, i32(ib), keys))
     del cent
     ev[1].record()
     keys = cp.sort(keys)
@@ -89,7 +90,7 @@ def _build_device(tri3, max_leaf, treelet):
     cost = alloc(total, np.float32, "LBVH costs")
     collapse = alloc(total, np.int32, "LBVH collapse flags")
     flags = cp.zeros(n - 1, cp.int32)
-    mod.get_function("bottom_up")(grid(n), (BLOCK,), (tri3, keys, i32(n), child, parent, i32(max_leaf), box, cnt,
+    mod.get_function("bottom_up")(grid(n), (BLOCK,), (tri3, keys, i32(ib), i32(n), child, parent, i32(max_leaf), box, cnt,
                                                        cost, collapse, flags))
     ev[4].record()
     if treelet:
@@ -127,7 +128,7 @@ def _build_device(tri3, max_leaf, treelet):
             nf = alloc(max(2 * k, 1), np.int32, "LBVH level")
             ns = alloc(max(2 * k, 1), np.int32, "LBVH level")
             f_emit2(grid(m), (BLOCK,), (front, slot, i32(m), i32(n), inner, incl - inner, i32(base), lincl - leafcnt,
-                                        i32(tri_base), child, cnt, box, keys, nodes, nf, ns, order))
+                                        i32(tri_base), child, cnt, box, keys, i32(ib), nodes, nf, ns, order))
             tri_base += tris_here
         sizes.append(m)
         base += 2 * k
@@ -135,7 +136,7 @@ def _build_device(tri3, max_leaf, treelet):
         levels += 1
     ev[6].record()
     if not treelet:
-        order = (keys & np.uint64(0xFFFFFFFF)).astype(cp.int32)
+        order = (keys & np.uint64((1 << ib) - 1)).astype(cp.int32)
     cp.cuda.Device().synchronize()
     ms = (time.perf_counter() - t0) * 1e3
     depth = levels - 1
@@ -187,13 +188,22 @@ def build_lbvh(scene, max_leaf: int = MAX_LEAF, treelet: bool = False) -> BVH:
 
 # ---------------------------------------------------------------- numpy mirror
 
-def expand10(v: np.ndarray) -> np.ndarray:
-    """Spread the low 10 bits of v so that bit k lands on bit 3k."""
-    v = v.astype(np.uint64) & 0x3FF
-    v = (v * 0x00010001) & 0xFF0000FF
-    v = (v * 0x00000101) & 0x0F00F00F
-    v = (v * 0x00000011) & 0xC30C30C3
-    v = (v * 0x00000005) & 0x49249249
+def index_bits(n: int) -> int:
+    """Bits of the 64-bit key that hold the triangle index (the rest hold the Morton code)."""
+    return max(1, (int(n) - 1).bit_length())
+
+
+def code_bits(n: int) -> int:
+    """Morton code bits an axis: what the key leaves beside the index, at most 21."""
+    return min(21, (64 - index_bits(n)) // 3)
+
+
+def expand21(v: np.ndarray) -> np.ndarray:
+    """Spread the low 21 bits of v so that bit k lands on bit 3k."""
+    v = v.astype(np.uint64) & np.uint64(0x1FFFFF)
+    for shift, mask in ((32, 0x1F00000000FFFF), (16, 0x1F0000FF0000FF), (8, 0x100F00F00F00F00F),
+                        (4, 0x10C30C30C30C30C3), (2, 0x1249249249249249)):
+        v = (v | (v << np.uint64(shift))) & np.uint64(mask)
     return v
 
 
@@ -203,14 +213,15 @@ def centroids(tris: np.ndarray) -> np.ndarray:
 
 
 def morton_keys(cent: np.ndarray) -> np.ndarray:
-    """Morton code << 32 | index, as lbvh.cu's morton_keys (quantised to 1024 per axis)."""
+    """Morton code << ib | index, as lbvh.cu's morton_keys (code_bits(n) an axis, cubic cells)."""
+    n = len(cent)
+    ib, cb = index_bits(n), code_bits(n)
     lo, hi = cent.min(axis=0), cent.max(axis=0)
-    ext = hi - lo
-    with np.errstate(divide="ignore"):
-        scale = np.where(ext > 0, F32(1024.0) / np.where(ext > 0, ext, F32(1)), F32(0)).astype(F32)
-    q = np.clip(((cent - lo) * scale).astype(np.int64), 0, 1023)
-    code = (expand10(q[:, 0]) << np.uint64(2)) | (expand10(q[:, 1]) << np.uint64(1)) | expand10(q[:, 2])
-    return (code << np.uint64(32)) | np.arange(len(cent), dtype=np.uint64)
+    ext = (hi - lo).max()
+    scale = F32(F32(1 << cb) / ext) if ext > 0 else F32(0)
+    q = np.clip(((cent - lo) * scale).astype(np.int64), 0, (1 << cb) - 1)
+    code = (expand21(q[:, 0]) << np.uint64(2)) | (expand21(q[:, 1]) << np.uint64(1)) | expand21(q[:, 2])
+    return (code << np.uint64(ib)) | np.arange(n, dtype=np.uint64)
 
 
 def _bitlen(v: np.ndarray) -> np.ndarray:
@@ -281,7 +292,7 @@ def reference(tris: np.ndarray, max_leaf: int = MAX_LEAF):
         nodes["count"][0] = 1
         return nodes, np.zeros(1, np.int32), 0
     keys = np.sort(morton_keys(centroids(tris)))
-    order = (keys & np.uint64(0xFFFFFFFF)).astype(np.int64)
+    order = (keys & np.uint64((1 << index_bits(n)) - 1)).astype(np.int64)
     child, rng = radix_tree(keys)
     total = 2 * n - 1
     box = np.zeros((total, 6), F32)
