@@ -234,7 +234,7 @@ int main(int argc, char** argv) {
     LAUNCH(n - 1, radix_tree(keys.data(), n, child.data(), parent.data(), range.data()));
     LAUNCH(n, bottom_up(tri.data(), keys.data(), ib, n, child.data(), parent.data(), max_leaf, box.data(), cnt.data(),
                         cost.data(), collapse.data(), flags.data()));
-    if (treelet) {
+    for (int pass = 0; pass < treelet; ++pass) {  // treelet: the number of passes
         std::fill(flags.begin(), flags.end(), 0);
         LAUNCH(n, treelet_pass(n, child.data(), parent.data(), max_leaf, box.data(), cnt.data(), cost.data(),
                                collapse.data(), flags.data()));
@@ -294,7 +294,7 @@ def cpu_build(tris, tmp_path, treelet, max_leaf=lbvh.MAX_LEAF):
                            capture_output=True, text=True, timeout=300)
         assert r.returncode == 0, r.stderr[-3000:]
     (tmp_path / "tris.bin").write_bytes(np.ascontiguousarray(tris, np.float32).tobytes())
-    r = subprocess.run([str(exe), str(tmp_path / "tris.bin"), str(max_leaf), str(int(treelet)),
+    r = subprocess.run([str(exe), str(tmp_path / "tris.bin"), str(max_leaf), str(int(treelet) * lbvh.TREELET_PASSES),
                         str(tmp_path / "nodes.bin"), str(tmp_path / "order.bin")],
                        capture_output=True, text=True, check=True, timeout=600)
     from rtbench.core.bvh.layout import BVH_NODE

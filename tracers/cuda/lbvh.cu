@@ -210,7 +210,8 @@ extern "C" __global__ void level_emit(const int* __restrict__ front, const int* 
 }
 
 // ---- the quality pass: treelet restructuring (Karras & Aila 2013, "Fast parallel construction
-// of high-quality bounding volume hierarchies", section 3), one pass, treelets of 7 leaves ----
+// of high-quality bounding volume hierarchies", section 3), treelets of 7 leaves; one launch is
+// a pass, lbvh.py runs TREELET_PASSES of them ----
 
 #define TREELET 7
 #define LB_INF __int_as_float(0x7f800000)

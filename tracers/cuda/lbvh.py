@@ -20,6 +20,11 @@ from rtbench.core.errors import RtbenchError
 
 F32 = np.float32
 MAX_LEAF = 4  # as the binned builder
+# Treelet passes of builder "lbvh-treelet" (Karras & Aila run three): SAH / binned on the CPU
+# emulation of lbvh.cu, 1 -> 2 -> 3 passes: cow 1.072, 1.035, 1.024; bunny grid 4x4 (1.1M) 1.077,
+# 1.054, 1.046. Two: the 10M grid's single pass was 1.087, over issue 18's 1.08; each pass costs
+# as much GPU time as the first.
+TREELET_PASSES = 2
 BLOCK = 256
 
 
@@ -33,8 +38,8 @@ def _depth_error(depth):
 def build_device(tri3, max_leaf: int = MAX_LEAF, treelet: bool = False) -> dict:
     """tri3: cupy (F, 3, 3) float32 on the device. Returns nodes (cupy (M, 8) float32, the
     BVH_NODE bytes), tri_order (cupy int32), depth, level_sizes, build_ms (wall, synchronised)
-    and phase_ms. ``treelet``: one pass of treelet restructuring before the emission (the
-    quality pass). Running out of GPU memory anywhere in it is one RtbenchError."""
+    and phase_ms. ``treelet``: TREELET_PASSES passes of treelet restructuring before the
+    emission (the quality pass). Running out of GPU memory anywhere in it is one RtbenchError."""
     import cupy as cp
 
     try:
@@ -93,7 +98,7 @@ def _build_device(tri3, max_leaf, treelet):
     mod.get_function("bottom_up")(grid(n), (BLOCK,), (tri3, keys, i32(ib), i32(n), child, parent, i32(max_leaf), box, cnt,
                                                        cost, collapse, flags))
     ev[4].record()
-    if treelet:
+    for _ in range(TREELET_PASSES if treelet else 0):
         flags.fill(0)
         mod.get_function("treelet_pass")(grid(n), (BLOCK,), (i32(n), child, parent, i32(max_leaf), box, cnt, cost,
                                                               collapse, flags))
