@@ -1,0 +1,62 @@
+"""SAH cost of lbvh.cu's trees (plain and with the treelet passes) against the binned builder's,
+by running lbvh.cu itself on the CPU (g++ over tests/test_lbvh.py's shim of the CUDA built-ins;
+the build is deterministic, and tests/test_lbvh.py checks the GPU's trees equal these runs).
+
+    python scripts/lbvh_quality.py --scenes cow,grid:stanford-bunny:4x4 --out results/fast-kernel/lbvh-sah.json
+
+Build times printed are the single-threaded emulation's, not the GPU's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenes", default="sphere,cow,stanford-bunny,teapot,spot,homer,"
+                                        "grid:stanford-bunny:2x2,grid:stanford-bunny:4x4,grid:stanford-bunny:12x12")
+    ap.add_argument("--out", required=True)
+    a = ap.parse_args(argv)
+    sys.path.insert(0, str(ROOT / "tests"))
+    import test_lbvh as T  # cpu_build: lbvh.cu under g++
+
+    from rtbench.core.bvh import build
+    from rtbench.core.bvh.stats import sah_cost
+    from rtbench.core.scenes import load_scene
+    from rtbench.tracers.cuda import lbvh
+
+    commit = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True,
+                            text=True).stdout.strip()
+    res = {"what": __doc__.strip().splitlines()[0], "commit": commit, "command": " ".join(sys.argv),
+           "machine": platform.node(), "treelet_passes": lbvh.TREELET_PASSES, "scenes": {}}
+    with tempfile.TemporaryDirectory() as tmp:
+        for spec in a.scenes.split(","):
+            s = load_scene(spec)
+            t = time.perf_counter()
+            binned = sah_cost(build(s, "binned").nodes)
+            row = {"triangles": s.n_triangles, "binned_sah": binned, "binned_s": time.perf_counter() - t,
+                   "code_bits_per_axis": lbvh.code_bits(s.n_triangles)}
+            for name, tl in (("plain", False), ("treelet", True)):
+                t = time.perf_counter()
+                nodes, _, depth = T.cpu_build(s.triangles, pathlib.Path(tmp), treelet=tl)
+                sah = sah_cost(nodes)
+                row[name] = {"sah_cost": sah, "ratio_to_binned": sah / binned, "depth": depth,
+                             "nodes": int(len(nodes)), "cpu_emulation_s": time.perf_counter() - t}
+            res["scenes"][spec] = row
+            print(f"{spec:28s} {s.n_triangles:>10,} tris  LBVH {row['plain']['ratio_to_binned']:.3f}x  "
+                  f"+treelet {row['treelet']['ratio_to_binned']:.3f}x binned", flush=True)
+    pathlib.Path(a.out).write_text(json.dumps(res, indent=1))
+
+
+if __name__ == "__main__":
+    main()
