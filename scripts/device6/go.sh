@@ -2,8 +2,8 @@
 # Session 6's device calls, from a snapshot of the commit (.snap = git archive HEAD; .base = 0cb0bbf,
 # the kernel before the fast.cu tidy; carried with .wheels .models):
 #   RTBENCH_COMMIT=<sha> bash .snap/scripts/device6/go.sh pytest ab rounds     # call A
-#   RTBENCH_COMMIT=<sha> bash .snap/scripts/device6/go.sh big effects          # call B
-# Steps, each capped (and never past DEVICE_S for the call): pytest = every GPU test at HEAD; ab =
+#   RTBENCH_COMMIT=<sha> bash .snap/scripts/device6/go.sh pytest2 big effects  # call B
+# Steps, each capped (and never past DEVICE_S for the call): pytest, pytest2 = the GPU tests at HEAD; ab =
 # the fast.cu tidy's A/B against 0cb0bbf (issue 13); rounds = a2-objects three times with --rounds 3,
 # the third with numba slowed 10%, then compare-runs (issue 15; also issue 16's same-run GPU-vs-CPU
 # frame); big = big-scenes to the 71M-triangle grid on every GPU backend (issue 18); effects = the
@@ -31,10 +31,11 @@ step() {  # step NAME SECONDS CMD...: CMD with at most SECONDS, never past DEVIC
 RB=${ROUNDS_BACKENDS:-cuda,embree,numba}
 for s in "$@"; do
   case $s in
-    pytest) step pytest ${PYTEST_S:-250} python3 -m pytest -q -rfE -p no:cacheprovider --durations=5 \
+    pytest) step pytest ${PYTEST_S:-240} python3 -m pytest -q -rfE -p no:cacheprovider --durations=5 \
               tests/test_cuda_fast.py tests/test_cuda_effects.py tests/test_cuda_effects_mega.py tests/test_cuda_memory.py \
-              tests/test_tracers.py tests/test_cuda_thesis.py tests/test_numerics.py tests/test_peers.py tests/test_view.py \
-              tests/test_lbvh.py tests/test_multigpu.py ;;
+              tests/test_tracers.py tests/test_cuda_thesis.py tests/test_lbvh.py ;;
+    pytest2) step pytest2 ${PYTEST2_S:-150} python3 -m pytest -q -rfE -p no:cacheprovider --durations=5 \
+              tests/test_numerics.py tests/test_peers.py tests/test_view.py tests/test_multigpu.py ;;
     ab) bash ../.base/scripts/devlink.sh /tmp/base-dev
         AB_A_COMMIT=0cb0bbf step ab ${AB_S:-110} python3 scripts/ab_frames.py --a /tmp/base-dev --b /tmp/rtbench-dev \
           --backend cuda --scenes cow,stanford-bunny --res 1024x768,1920x1080 --rounds 4 --frames 15 \
