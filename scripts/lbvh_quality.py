@@ -55,7 +55,7 @@ def main(argv=None):
             res["scenes"][spec] = row
             print(f"{spec:28s} {s.n_triangles:>10,} tris  LBVH {row['plain']['ratio_to_binned']:.3f}x  "
                   f"+treelet {row['treelet']['ratio_to_binned']:.3f}x binned", flush=True)
-    pathlib.Path(a.out).write_text(json.dumps(res, indent=1))
+    pathlib.Path(a.out).write_text(json.dumps(res, indent=1), encoding="utf-8")
 
 
 if __name__ == "__main__":
