@@ -24,7 +24,8 @@ The rule (printed with every comparison, `rule_text`):
   warmer GPU, a busier host), not each cell's: with at least 4 cells, backends holding at least
   half of them agreeing on one shift (see `_drift`), and that shift at least half the threshold's margin, it is
   reported once ("every cell x1.27") and each cell is tested against it: B's values divided by the
-  shift. ``drift=False`` tests the raw ratios (a change that slows every cell equally reads as
+  shift. GPU and CPU cells drift apart (GPU time runs on the GPU's clocks, a CPU backend's wall
+  time on the host's), so each kind of cell has its own drift ("every cpu cell x0.91"). ``drift=False`` tests the raw ratios (a change that slows every cell equally reads as
   drift otherwise: between two commits that is exit code 3, not 0).
 * **The variance.** Three rounds estimate a cell's variance poorly (three values can agree by
   chance): a cell's round-to-round variance is taken as at least the median of the variances of
@@ -290,7 +291,7 @@ class Comparison:
     a: str
     b: str
     table: pd.DataFrame  # every cell in both runs, sorted
-    drift: list = field(default_factory=list)  # [the shift most cells share], or [] (see _drift)
+    drift: list = field(default_factory=list)  # the shift most cells of a kind share, per kind (see _drift)
     warnings: list = field(default_factory=list)
     threshold: float = THRESHOLD
     alpha: float = ALPHA
@@ -334,9 +335,10 @@ class Comparison:
         for d in self.drift:
             who = "the machine, not the code" if self.same_commit else \
                 "the machine, or a change every cell shares (the commits differ)"
-            every = "every cell" if d["cells"] == d["of"] else f"{d['cells']} of {d['of']} cells"
+            k = f" {d['kind']}" if d.get("kind") else ""
+            every = f"every{k} cell" if d["cells"] == d["of"] else f"{d['cells']} of {d['of']}{k} cells"
             out.append(f"drift: {every} x{d['factor']:.3g} (x{d['low']:.3g}-x{d['high']:.3g}): {who}; "
-                       "each cell is tested against it")
+                       f"each{k} cell is tested against it")
             if d.get("ambiguous"):
                 out.append(f"drift is ambiguous: {', '.join(d['ambiguous'])} moved otherwise with as many cells; "
                            f"read as the smaller factor ({', '.join(d['backends'])}), under which more cells are slower")
@@ -456,6 +458,44 @@ def _drift(rows: list[dict], threshold: float) -> dict | None:
     return out
 
 
+def _drifts(rows: list[dict], threshold: float) -> tuple[list[dict], dict]:
+    """The drifts of a comparison, one per kind of cell, and {kind: factor}.
+
+    A GPU backend's frame is GPU time (the GPU's clocks), a CPU backend's wall time on the host (its
+    frequency, its other processes): one moves without the other (the H200 host between two runs
+    of one commit: CPU cells x0.91, GPU cells x1.00; one drift for all read every cuda cell as
+    x1.10 slower). So a kind of cell that two backends or more witness has its own drift. A kind
+    of one backend cannot tell the machine from its code: it shares a witnessed kind's drift when
+    it moved with it (the machine moved everything), and is tested raw otherwise. Where no kind
+    has two backends, the cells cannot tell the kinds apart: one drift for all, as for one kind."""
+    kinds = sorted({r["kind"] for r in rows})
+    of = {k: [r for r in rows if r["kind"] == k] for k in kinds}
+    witnessed = [k for k in kinds if len({r["backend"] for r in of[k]}) >= 2]
+    if len(kinds) <= 1 or not witnessed:
+        d = _drift(rows, threshold)
+        if not d:
+            return [], {}
+        d["kind"] = None
+        return [d], {k: d["factor"] for k in kinds}
+    out, shift = [], {}
+    for k in witnessed:
+        d = _drift(of[k], threshold)
+        if d:
+            out.append({**d, "kind": k})
+            shift[k] = d["factor"]
+    for k in (k for k in kinds if k not in witnessed):
+        for w in [w for w in witnessed if w in shift]:
+            both = _drift(of[k] + of[w], threshold)  # did this kind's backend move with w's?
+            if both and {r["backend"] for r in of[k] + of[w]} <= set(both["backends"]):
+                lr = np.log([r["raw_ratio"] for r in of[k]])
+                out.append({"factor": shift[w], "low": float(math.exp(lr.min())), "high": float(math.exp(lr.max())),
+                            "cells": len(lr), "of": len(lr), "backends": sorted({r["backend"] for r in of[k]}),
+                            "kind": k, "shared_with": w})
+                shift[k] = shift[w]
+                break
+    return out, shift
+
+
 def compare_runs(a, b, threshold: float = THRESHOLD, alpha: float = ALPHA, drift: bool = True) -> Comparison:
     """Every cell in both runs: ratio, p, verdict; the drift most cells share; the warnings."""
     if not (threshold > 1) or math.isinf(threshold):
@@ -490,11 +530,9 @@ def compare_runs(a, b, threshold: float = THRESHOLD, alpha: float = ALPHA, drift
     for r in rows:
         r["raw_ratio"], _, _, r["_se"] = _test(r, 1.0, alpha)
         r["n_a"], r["n_b"] = (r["rounds_a"], r["rounds_b"]) if _rounds(r) else (len(r["_fa"]), len(r["_fb"]))
-    drifts, shift = [], {}
-    d = _drift(rows, threshold) if drift else None
-    drifts = [d] if d else []
+    drifts, shift = (_drifts(rows, threshold) if drift else ([], {}))
     for r in rows:
-        r["ratio"], r["p"], r["test"], _ = _test(r, d["factor"] if d else 1.0, alpha)
+        r["ratio"], r["p"], r["test"], _ = _test(r, shift.get(r["kind"], 1.0), alpha)
         sig = r["p"] == r["p"] and r["p"] < alpha
         r["verdict"] = ("not testable" if r["test"] == "not testable" else
                         "slower" if sig and r["ratio"] > threshold else

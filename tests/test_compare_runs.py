@@ -126,6 +126,28 @@ def test_ten_percent_slowdown_of_one_backend_is_flagged_in_every_pair(tmp_path):
             assert (f.backend == "cuda").sum() >= 1 and (f.backend != "cuda").sum() <= 1, c.format()  # 10 cells each
 
 
+def test_cpu_drift_is_not_applied_to_gpu_cells(tmp_path):
+    # The H200 device run (results/gpu-rounds-a, -b: one commit, back to back): the host's CPU
+    # cells x0.91, the GPU-timed cells x1.00. One drift for all made every cuda cell "x1.10 slower".
+    rng = np.random.default_rng(5)
+
+    def run(name, cpu):
+        rows = []
+        for b, kind, f in (("cuda", "gpu", 1.0), ("embree", "cpu", cpu), ("numba", "cpu", cpu)):
+            for s in ("cow", "sphere"):
+                for w in (320, 640, 800, 1024, 1680):
+                    rows += cell_rows(b, s, w, w * 3 // 4,
+                                      [list(f * w * 1e-3 * (1 + 0.01 * rng.standard_normal(5))) for _ in range(3)], kind)
+        return write_run(tmp_path / name, rows)
+
+    c = cr.compare_runs(run("a", 1.0), run("b", 0.91))
+    assert c.exit_code == 0 and len(flagged(c)) == 0 and not c.slower_backends, c.format()
+    assert [(d["kind"], round(d["factor"], 2)) for d in c.drift] == [("cpu", 0.91)], c.format()
+    assert "drift: every cpu cell x0.91" in c.format()
+    g = c.table[c.table.kind == "gpu"]
+    assert (g.ratio == g.raw_ratio).all() and g.ratio.between(0.97, 1.03).all()
+
+
 # ---------------------------------------------------------------- rules
 
 def test_uniform_shift_is_drift_not_ten_regressions(tmp_path):
