@@ -51,6 +51,8 @@ for s in "$@"; do
               python3 -m rtbench.cli compare-runs results/gpu-rounds-a results/gpu-rounds-$r 2>&1 | tail -12
             done ;;
     big) step big ${BIG_S:-420} python3 -m rtbench.cli run scripts/device6/big-scenes.toml --backends cuda,cuda-thesis,optix,warp --out results/gpu-big-scenes ;;
+    big71) mkdir -p results/gpu-big-scenes-71m  # the 71M cells alone, when the budget allows no full run
+           step big71 ${B71_S:-150} bash -c "python3 scripts/device6/big71.py | tee results/gpu-big-scenes-71m/big71.jsonl" ;;
     effects) step effects ${FX_S:-170} python3 -m rtbench.cli run scripts/device5/effects.toml --backends cuda,cuda-thesis,warp,optix --out results/gpu-effects ;;
     *) echo "unknown step $s" ;;
   esac
