@@ -26,7 +26,7 @@ from rtbench.tracers import REFERENCE  # the default reference: a setting, not a
 from . import kinds, results
 from .core.errors import RtbenchError
 # a cell file's identity is read by results (run_status) too, so it lives there (no import circle)
-from .results import identity_hash, identity_of  # noqa: F401  re-exported for callers
+from .results import identity_hash
 
 
 MAX_KEY = 160  # characters (ASCII) of a cell's key: with ".json" well under a file name's 255 bytes

@@ -29,9 +29,9 @@ from pathlib import Path
 
 from rtbench import experiments as exps
 from . import kinds, results
-from .cells import (Cell, CellRunner, Context, code_commit, identity_hash, identity_of,  # noqa: F401  Context: for callers
-                    write_record)
+from .cells import Cell, CellRunner, Context, code_commit, write_record  # noqa: F401  Context: for callers
 from .core.errors import AgreementError, RtbenchError
+from .results import identity_hash, identity_of
 
 # ---------------------------------------------------------------- expanding experiments
 

@@ -15,7 +15,7 @@ import numpy as np
 from . import families, meshfiles
 from .errors import RtbenchError
 # the Scene and the OBJ path live in .mesh, below families and meshfiles (no import circle); named here too
-from .mesh import DEFAULT_COLOR, Scene, _check, _check_path, _read_text, from_arrays, load_obj  # noqa: F401
+from .mesh import DEFAULT_COLOR, Scene, from_arrays, load_obj  # noqa: F401
 from .models import MODEL_NAMES, find_model
 
 # Albedos: the thesis renders a blue sphere and a purple ("lila") cow.
@@ -24,10 +24,6 @@ COLORS = {
     "cow": (0.62, 0.25, 0.78),
     "plane": (0.85, 0.85, 0.80),
 }
-
-
-def _short(e: Exception) -> str:
-    return str(e).splitlines()[0][:160] if str(e) else type(e).__name__
 
 
 def _plane_side(n: int) -> int:
