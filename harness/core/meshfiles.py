@@ -2,7 +2,7 @@
 
 A file of several meshes (a glTF scene graph, a PLY of parts) is flattened into one triangle list
 with each node's transform applied (trimesh's Scene.to_geometry). Every file passes the validation
-OBJ files pass (rtbench.core.scenes.from_arrays: triangles, finite and in-range vertices, face
+OBJ files pass (rtbench.core.mesh.from_arrays: triangles, finite and in-range vertices, face
 indices in range, not all degenerate), with the same one-line errors naming the file.
 
 Big files: an OBJ of plain ``v``/``f`` lines is read by rtbench.core.fast_obj; every validated
@@ -127,17 +127,17 @@ def _flatten(scene, trimesh, label: str, what: str):
         m, name = scene.graph[node]
         g = scene.geometry.get(name)
         if isinstance(g, trimesh.Trimesh) and len(g.faces):
-            parts.append((np.asarray(m, np.float64), g))
+            parts.append((np.asarray(m, np.float64), g, name))
     if not parts:
         raise RtbenchError(f"{label}: no triangles found (the {what} file holds no mesh)")
-    nv = sum(len(g.vertices) for _, g in parts)
-    nf = sum(len(g.faces) for _, g in parts)
+    nv = sum(len(g.vertices) for _, g, _ in parts)
+    nf = sum(len(g.faces) for _, g, _ in parts)
     if nv > 2**31 - 1:
         raise RtbenchError(f"{label}: {nv} vertices: more than rtbench's int32 indices hold")
     verts = np.empty((nv, 3), np.float64)
     faces = np.empty((nf, 3), np.int32)
     v0 = f0 = 0
-    for m, g in parts:
+    for m, g, name in parts:
         v, f = np.asarray(g.vertices, np.float64), np.asarray(g.faces)
         if f.min() < 0 or f.max() >= len(v):  # offset into the next part's vertices it would pass the check
             raise RtbenchError(f"{label}: face index out of range in mesh '{name}' (vertices: {len(v)}, "
