@@ -46,6 +46,14 @@ def add_scene_args(p, backend_default="numba"):
                    help="BVH builder: binned or thesis (on the CPU), or one the backend builds on its GPU (cuda: lbvh, lbvh-treelet)")
 
 
+def host_bvh(backend, scene, builder: str):
+    """rtbench's BVH for ``backend``, built on the host; None where the backend builds its own
+    (Embree, OptiX, Warp) or builds ``builder`` on its GPU (cuda's lbvh, issue 18)."""
+    from ..core.bvh import build
+
+    return None if backend.own_bvh or builder in backend.device_builders else build(scene, builder)
+
+
 def cmd_backends(args):
     from rtbench import tracers
     rows = []
@@ -83,7 +91,6 @@ def _setup(args):
 
 
 def cmd_render(args):
-    from ..core.bvh import build
     from ..core.camera import frame
     from ..core.imageio import save_png
 
@@ -98,9 +105,7 @@ def cmd_render(args):
     if getattr(args, "gpus", None):
         return _render_split(args)
     backend, scene, w, h = _setup(args)
-    on_device = args.builder in backend.device_builders  # built by the backend on its GPU (issue 18)
-    prep = backend.prepare(scene, bvh=None if backend.own_bvh or on_device else build(scene, args.builder),
-                           builder=args.builder)
+    prep = backend.prepare(scene, bvh=host_bvh(backend, scene, args.builder), builder=args.builder)
     cam = frame(scene, w, h)
     if fx is not None:
         return effects_cli.render(args, backend, prep, scene, cam, w, h, fx)
@@ -178,9 +183,7 @@ def cmd_compare(args):
     if fx is not None:
         return effects_cli.compare(args, backend, reference, scene, w, h, fx,
                                    None if backend.own_bvh else build(scene, args.builder))
-    on_device = args.builder in backend.device_builders
-    res = compare(backend, reference, scene, w, h, builder=args.builder,
-                  bvh=None if backend.own_bvh or on_device else build(scene, args.builder))
+    res = compare(backend, reference, scene, w, h, builder=args.builder, bvh=host_bvh(backend, scene, args.builder))
     if args.json:
         print(json.dumps(res, indent=2))
     else:

@@ -55,7 +55,7 @@ def render(args, backend, prep, scene, cam, w, h, s):
     effects.render_frame(backend, prep, cam, w, h, s)  # warm-up (JIT, caches)
     ms = []  # every frame's time, only the last frame kept (issue 14.13: --frames N kept N images)
     for _ in range(args.frames):
-        fr = None
+        fr = None  # the previous frame freed before the next is made: one image alive at a time
         fr = effects.render_frame(backend, prep, cam, w, h, s)
         ms.append(fr["frame_ms"])
     save_png(args.out, fr["image"])
