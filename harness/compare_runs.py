@@ -25,8 +25,9 @@ The rule (printed with every comparison, `rule_text`):
   half of them agreeing on one shift (see `_drift`), and that shift at least half the threshold's margin, it is
   reported once ("every cell x1.27") and each cell is tested against it: B's values divided by the
   shift. GPU and CPU cells drift apart (GPU time runs on the GPU's clocks, a CPU backend's wall
-  time on the host's), so each kind of cell has its own drift ("every cpu cell x0.91"). ``drift=False`` tests the raw ratios (a change that slows every cell equally reads as
-  drift otherwise: between two commits that is exit code 3, not 0).
+  time on the host's), so each kind of cell has its own drift ("every cpu cell x0.91"; see
+  `_drifts`). ``drift=False`` tests the raw ratios (a change that slows every cell equally reads
+  as drift otherwise: between two commits that is exit code 3, not 0).
 * **The variance.** Three rounds estimate a cell's variance poorly (three values can agree by
   chance): a cell's round-to-round variance is taken as at least the median of the variances of
   its backend's cells in its run (the simplest form of limma's moderated variances: a test borrows
@@ -530,7 +531,7 @@ def compare_runs(a, b, threshold: float = THRESHOLD, alpha: float = ALPHA, drift
     for r in rows:
         r["raw_ratio"], _, _, r["_se"] = _test(r, 1.0, alpha)
         r["n_a"], r["n_b"] = (r["rounds_a"], r["rounds_b"]) if _rounds(r) else (len(r["_fa"]), len(r["_fb"]))
-    drifts, shift = (_drifts(rows, threshold) if drift else ([], {}))
+    drifts, shift = _drifts(rows, threshold) if drift else ([], {})
     for r in rows:
         r["ratio"], r["p"], r["test"], _ = _test(r, shift.get(r["kind"], 1.0), alpha)
         sig = r["p"] == r["p"] and r["p"] < alpha

@@ -24,24 +24,13 @@ from rtbench.tracers.base import Hits
 from rtbench.tracers.cuda import effects_mega, fast
 
 from conftest import need_model
-from test_cuda_fast import GXX, SHIM, host_layouts
+from test_cuda_fast import GXX, SHIM, SLURP_FN, host_layouts
 
 CASES = [("ao", 4, 0, None), ("soft-shadows", 4, 0, None), ("diffuse,shadows", 4, 0, None),
          ("diffuse", 3, 0, None), ("reflection,refraction,shadows", 1, 4, "glass,mirror"),
          ("reflection,shadows", 1, 3, None), ("reflection,refraction,soft-shadows,ao,diffuse", 2, 4, None)]
 
-DRIVER = r"""
-#include "effects_mega.cu"
-static std::vector<char> slurp(const char* path) {
-    FILE* f = fopen(path, "rb");
-    fseek(f, 0, SEEK_END);
-    long n = ftell(f);
-    fseek(f, 0, SEEK_SET);
-    std::vector<char> b(n);
-    if (n && fread(b.data(), 1, n, f) != (size_t)n) exit(3);
-    fclose(f);
-    return b;
-}
+DRIVER = '#include "effects_mega.cu"\n' + SLURP_FN + r"""
 int main(int argc, char** argv) {
     std::vector<char> nodes = slurp(argv[2]), tris = slurp(argv[3]);
     const Node4* N = (const Node4*)nodes.data();

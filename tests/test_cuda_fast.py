@@ -222,19 +222,20 @@ static inline unsigned atomicAdd(unsigned* p, unsigned v) { unsigned o = *p; *p 
 static uint3 threadIdx, blockIdx, blockDim, gridDim;
 """
 
-SLURP = r"""
-#include "fast.cu"
+SLURP_FN = r"""
 static std::vector<char> slurp(const char* path) {
     FILE* f = fopen(path, "rb");
     fseek(f, 0, SEEK_END);
     long n = ftell(f);
     fseek(f, 0, SEEK_SET);
     std::vector<char> b(n);
-    if (fread(b.data(), 1, n, f) != (size_t)n) exit(3);
+    if (n && fread(b.data(), 1, n, f) != (size_t)n) exit(3);
     fclose(f);
     return b;
 }
-"""
+"""  # a driver's file reader (test_cuda_effects_mega's drivers too)
+
+SLURP = '#include "fast.cu"\n' + SLURP_FN
 
 DRIVER = SLURP + r"""
 int main(int argc, char** argv) {
