@@ -8,8 +8,8 @@
 # Needs (carried): .wheels/*.tar.xz (pack-wheels.sh base [warp optix]), .models/*.obj, and
 # optionally .whl-dask/*.whl for the Dask sweep. With every wheel the tree is over the device's
 # 64 MiB: `bash scripts/device_tree.sh stash` first (KEEP= a run folder to resume), restore after.
-# Steps: smoke check pytest fast profile run run-quick rounds multigpu interactive cpu effects effects-run effects-mega big big-compare big-profile; limits CHECK_S PYTEST_S FAST_S MULTI_S
-# INTERACTIVE_S CPU_S DEVICE_S,
+# Steps: smoke check pytest ab fast profile run run-quick rounds multigpu interactive cpu effects effects-run effects-mega big big71 big-compare big-profile; limits CHECK_S PYTEST_S AB_S FAST_S MULTI_S
+# INTERACTIVE_S CPU_S B71_S DEVICE_S,
 # PYTEST_ARGS (default tests/test_cuda_fast.py) for `pytest`,
 # RUN_EXP (default all), RUN_ARGS (more `rtbench run` options, e.g. --backends numba,embree) and
 # RTBENCH_RUN (default results/gpu-full) for `run`, FAST_ARGS for `fast`.
@@ -46,13 +46,19 @@ for s in "$@"; do
     smoke) for b in cuda-thesis cuda warp; do  # seconds: does each GPU backend still agree with Embree?
              step "smoke-$b" 60 python3 -m rtbench.cli compare --backend $b --reference embree --scene cow --width 320 --height 240
            done ;;
+    # issue 13: the fast.cu tidy's frames against the kernel before it (0cb0bbf, carried as .base: git archive)
+    ab) bash ../.base/scripts/devlink.sh /tmp/base-dev
+        AB_A_COMMIT=0cb0bbf step ab ${AB_S:-110} python3 scripts/ab_frames.py --a /tmp/base-dev --b /tmp/rtbench-dev \
+          --backend cuda --scenes cow,stanford-bunny --res 1024x768,1920x1080 --rounds 4 --frames 15 \
+          --out results/fast-kernel/ab-tidy.json ;;
     run-quick) step run-quick 160 python3 -m rtbench.cli run all --quick --out "${RUN}-quick" ;;
     # issue 15: the same experiments three times with --rounds 3 (two plain, one with numba really
     # slowed by 10%), then compare-runs: a against b must pass (exit 0), a against slow fail on numba only
-    rounds) for r in a b; do
-              step "rounds-$r" ${ROUNDS_S:-150} python3 -m rtbench.cli run ${ROUNDS_EXP:-a2-objects scaling peers} --quick --rounds 3 --out results/gpu-rounds-$r
+    rounds) RB=${ROUNDS_BACKENDS:+--backends $ROUNDS_BACKENDS}  # session 6: ROUNDS_BACKENDS=cuda,embree,numba
+            for r in a b; do
+              step "rounds-$r" ${ROUNDS_S:-150} python3 -m rtbench.cli run ${ROUNDS_EXP:-a2-objects scaling peers} --quick --rounds 3 $RB --out results/gpu-rounds-$r
             done
-            step rounds-slow ${ROUNDS_S:-150} python3 scripts/slowed_run.py numba=1.10 -- run ${ROUNDS_EXP:-a2-objects scaling peers} --quick --rounds 3 --out results/gpu-rounds-slow
+            step rounds-slow ${ROUNDS_S:-150} python3 scripts/slowed_run.py numba=1.10 -- run ${ROUNDS_EXP:-a2-objects scaling peers} --quick --rounds 3 $RB --out results/gpu-rounds-slow
             step rounds-compare 60 bash -c 'for r in b slow; do python3 -m rtbench.cli compare-runs results/gpu-rounds-a results/gpu-rounds-$r --json > results/gpu-rounds-$r/compare-runs-a.json; echo "a vs $r: exit $?"; done' ;;
     fast) step fast ${FAST_S:-70} python3 scripts/bench_fast.py --out results/fast-kernel/bench.json --repeats 30 ${FAST_ARGS:-} ;;
     profile) step profile 70 python3 -m rtbench.cli profile --scene cow --backend cuda-thesis,cuda --width 1024 --height 768 --out results/profile ;;
@@ -62,7 +68,10 @@ for s in "$@"; do
     multigpu) step multigpu ${MULTI_S:-150} python3 scripts/multigpu_run.py --gpus 1 --models .models --dask-sweep a2-objects --out results/multigpu/one-gpu.json ;;
     # issue 18: scenes of 10^3..10^8 triangles on every backend (resumes: repeat the call until it says 0 left),
     # then each GPU backend against Embree on a 1.1M-triangle grid, and the profile of a big cell beside a small one
-    big) step big ${BIG_S:-570} python3 -m rtbench.cli run big-scenes --backends ${BIG_BACKENDS:-cuda,cuda-thesis,warp,optix,numba,embree} --out ${BIG_RUN:-results/gpu-big-scenes} ;;
+    big) step big ${BIG_S:-570} python3 -m rtbench.cli run ${BIG_EXP:-big-scenes} --backends ${BIG_BACKENDS:-cuda,cuda-thesis,warp,optix,numba,embree} --out ${BIG_RUN:-results/gpu-big-scenes} ;;
+    # the 71M-triangle grid's GPU LBVH builds and frames alone (cuda, optix), ~2 minutes
+    big71) mkdir -p results/gpu-big-scenes-71m
+           step big71 ${B71_S:-150} bash -c "python3 scripts/device6/big71.py | tee results/gpu-big-scenes-71m/big71.jsonl" ;;
     big-compare) for b in cuda-thesis cuda warp optix; do
              step "big-compare-$b" 120 python3 -m rtbench.cli compare --backend $b --reference embree --scene grid:stanford-bunny:4x4 --width 1920 --height 1080 --json
            done
@@ -74,7 +83,7 @@ for s in "$@"; do
     # issue 17: the effects' GPU tests, each GPU backend against Embree per ray type and effect, then the run
     effects) step effects-pytest ${FXTEST_S:-300} python3 -m pytest -q -rfEs -p no:cacheprovider tests/test_cuda_effects.py tests/test_rng.py tests/test_effects.py
              step effects-check ${FXCHECK_S:-400} python3 scripts/effects_check.py --backends ${FX_BACKENDS:-cuda,cuda-thesis,warp,optix} --out results/gpu-effects/check.json ;;
-    effects-run) step effects-run ${FXRUN_S:-570} python3 -m rtbench.cli run effects --backends ${FX_BACKENDS:-cuda,cuda-thesis,warp,optix} --out ${FX_RUN:-results/gpu-effects} ;;  # resumes: repeat
+    effects-run) step effects-run ${FXRUN_S:-570} python3 -m rtbench.cli run ${FX_EXP:-effects} --backends ${FX_BACKENDS:-cuda,cuda-thesis,warp,optix} --out ${FX_RUN:-results/gpu-effects} ;;  # resumes: repeat
     # issue 17: cuda's effects megakernel (its GPU tests: against the wavefront and Embree), then it against the wavefront on the three speed targets
     effects-mega) step effects-mega-pytest ${FXMEGA_TEST_S:-60} python3 -m pytest -q -rfEs -p no:cacheprovider tests/test_cuda_effects_mega.py
                   step effects-mega-bench ${FXMEGA_S:-90} python3 scripts/effects_mega_bench.py --out results/gpu-effects-mega/bench.json ;;

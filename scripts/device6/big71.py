@@ -1,5 +1,5 @@
 """Issue 18's 71M-triangle cells in under two minutes of device time (session 6's last device
-seconds; the full `go.sh big` run needs ~330 s): grid:stanford-bunny:32x32 made, then cuda with
+seconds; the full `scripts/device_all.sh big` run needs ~330 s): grid:stanford-bunny:32x32 made, then cuda with
 the GPU LBVH and LBVH + treelet (build GPU time by phase, SAH, bytes, the full frame at 1920x1080)
 and optix's own BVH and frame. No binned build (minutes on the CPU): the SAH ratio at 71M is not
 measured here. One JSON line a result, flushed, so a cut run keeps what it measured.
