@@ -79,6 +79,11 @@ def about(run: Path, meta: dict) -> Section:
     return s
 
 
+def _measured(st: pd.DataFrame, cols: list[str]) -> pd.Series:
+    """Every recorded value of a machine-state measure (its start and end columns), as numbers."""
+    return pd.concat([pd.to_numeric(st[c], errors="coerce") for c in cols if c in st.columns]).dropna()
+
+
 def state_lines(run: Path, gpu_run: bool = True) -> list[str]:
     """What the machine did while the cells ran (rtbench.machine, each cell's start and end):
     the range of clocks, temperature and power, and every cell measured while throttled."""
@@ -90,7 +95,7 @@ def state_lines(run: Path, gpu_run: bool = True) -> list[str]:
     out = []
 
     def rng(cols, unit, fmt="{:.0f}"):
-        v = pd.concat([pd.to_numeric(st[c], errors="coerce") for c in cols if c in st.columns]).dropna()
+        v = _measured(st, cols)
         return f"{fmt.format(v.min())}-{fmt.format(v.max())} {unit}" if len(v) else None
 
     cpu = rng(["cpu_mhz_start", "cpu_mhz_end"], "MHz")
@@ -128,7 +133,7 @@ def state_summary(st: pd.DataFrame) -> pd.DataFrame:
         for name, cols in (("CPU MHz", ["cpu_mhz_start", "cpu_mhz_end"]), ("GPU SM MHz", ["gpu_sm_mhz_start", "gpu_sm_mhz_end"]),
                            ("GPU memory MHz", ["gpu_mem_mhz_start", "gpu_mem_mhz_end"]),
                            ("GPU C", ["gpu_temp_c_start", "gpu_temp_c_end"]), ("GPU W", ["gpu_power_w_start", "gpu_power_w_end"])):
-            v = pd.concat([pd.to_numeric(g[c], errors="coerce") for c in cols if c in g.columns]).dropna()
+            v = _measured(g, cols)
             if len(v):
                 row[name] = f"{v.min():.0f}-{v.max():.0f}"
         row["throttled cells"] = int((g.throttled.fillna("") != "").sum())
