@@ -394,7 +394,7 @@ def test_view_command_errors(capsys):
 
 def test_render_view_is_renders_image(backend):
     """Every backend's render_view (numba: its own kernel, rays made in place, no counters; cuda,
-    cuda-thesis: the device image) gives render()'s image (GPU backends: on the device run)."""
+    cuda-thesis, warp, optix: the device image) gives render()'s image (GPU backends: on the device run)."""
     from rtbench.core.scenes import plane
     from rtbench.view.encode import to_host
 

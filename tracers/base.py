@@ -164,6 +164,17 @@ class Backend:
         pass
 
 
+class OnDevice:
+    """An image left where a backend made it, fetched on .get() (the view's encoder calls it
+    once, timing the download): ``fetch`` returns the host array."""
+
+    def __init__(self, fetch):
+        self.fetch = fetch
+
+    def get(self) -> np.ndarray:
+        return self.fetch()
+
+
 class Timer:
     def __enter__(self):
         self.t0 = time.perf_counter()

@@ -24,7 +24,7 @@ import numpy as np
 from rtbench.core.camera import AMBIENT, BACKGROUND, check_resolution
 from rtbench.core.errors import RtbenchError
 
-from .base import Backend, Frame, Hits, Prepared, Timer
+from .base import Backend, Frame, Hits, OnDevice, Prepared, Timer
 
 try:
     import drjit as dr
@@ -271,22 +271,38 @@ class OptixBackend(Backend):
             out |= UInt32(c * 255.0 + 0.5) << (8 * ch)
         return out
 
+    def _frame_gpu(self, prep, camera, width, height, rows):
+        """One timed frame left on the GPU: (packed RGB + flags, one uint32 a pixel; GPU ms)."""
+        y0, y1 = rows or (0, height)
+        data, scene = prep.data, prep.scene
+        key = (camera, width, height, y0, y1)
+        if key not in data.rays:
+            _, d = camera.rays(width, height)  # every primary ray starts at the camera
+            d = d[y0 * width:y1 * width]
+            data.rays = {key: mi.Vector3f(*(self._float(d[:, c], "rays") for c in range(3)))}
+        d = data.rays[key]
+        albedo = [dr.opaque(mi.Float, float(c)) for c in scene.color]
+        out = self._frame(data, camera, d, dr.opaque(mi.Float, float(F32(scene.ray_epsilon))), albedo)
+        return out, self._eval_timed(out)
+
+    @staticmethod
+    def _pixels(out, rows, width):
+        return out.numpy().astype(np.uint32).view(np.uint8).reshape(rows, width, 4)
+
+    def render_view(self, prep, camera, width, height):
+        """The frame left on the GPU for the live view: (its RGBA image, fetched once by the
+        encoder, the 4th byte the flags; GPU ms)."""
+        width, height = check_resolution(width, height)
+        out, ms = self._frame_gpu(prep, camera, width, height, None)
+        return OnDevice(lambda: self._pixels(out, height, width)), ms
+
     def render(self, prep, camera, width, height, rows=None):
         width, height = check_resolution(width, height)
         y0, y1 = rows or (0, height)
-        data, scene = prep.data, prep.scene
         with Timer() as total:
-            key = (camera, width, height, y0, y1)
-            if key not in data.rays:
-                _, d = camera.rays(width, height)  # every primary ray starts at the camera
-                d = d[y0 * width:y1 * width]
-                data.rays = {key: mi.Vector3f(*(self._float(d[:, c], "rays") for c in range(3)))}
-            d = data.rays[key]
-            albedo = [dr.opaque(mi.Float, float(c)) for c in scene.color]
-            out = self._frame(data, camera, d, dr.opaque(mi.Float, float(F32(scene.ray_epsilon))), albedo)
-            ms = self._eval_timed(out)
+            out, ms = self._frame_gpu(prep, camera, width, height, rows)
             with Timer() as dl:
-                px = out.numpy().astype(np.uint32).view(np.uint8).reshape(y1 - y0, width, 4)
+                px = self._pixels(out, y1 - y0, width)
         image = np.ascontiguousarray(px[:, :, :3])
         fl = px[:, :, 3]
         hits = int(np.count_nonzero(fl & 1))

@@ -22,7 +22,7 @@ import numpy as np
 from rtbench.core.camera import AMBIENT, BACKGROUND, check_resolution
 from rtbench.core.errors import RtbenchError
 
-from .base import Backend, Frame, Hits, Prepared, Timer
+from .base import Backend, Frame, Hits, OnDevice, Prepared, Timer
 
 try:
     import warp as wp
@@ -298,29 +298,41 @@ class WarpBackend(Backend):
 
         return render_on_device(self, prep, camera, width, height, settings, record, rows, timed_)
 
-    def render(self, prep, camera, width, height, rows=None):
-        width, height = check_resolution(width, height)
+    def _frame_gpu(self, prep, camera, width, height, rows):
+        """One timed frame left on the GPU: (RGB (n, 3) and flag arrays, GPU ms)."""
         y0, y1 = rows or (0, height)
         render_k = _kernels()[2]
         data, scene = prep.data, prep.scene
+        key = (camera, width, height, y0, y1)
+        if key not in data.rays:
+            _, d = camera.rays(width, height)  # every primary ray starts at the camera
+            data.rays = {key: self._array(np.ascontiguousarray(d[y0 * width:y1 * width]), wp.vec3, "rays")}
+        d = data.rays[key]
+        n = d.shape[0]
+        img = wp.empty((n, 3), dtype=wp.uint8, device=self.device)
+        flags = wp.empty(n, dtype=wp.uint8, device=self.device)
+        args = [data.mesh.id, data.points, data.indices, wp.vec3(*camera.position), d,
+                wp.vec3(*camera.light), float(F32(scene.ray_epsilon)), wp.vec3(*scene.color),
+                float(F32(AMBIENT)), wp.vec3(*BACKGROUND), float(np.finfo(F32).max), img, flags]
+        ms = self._timed(lambda: wp.launch(render_k, dim=n, inputs=args, device=self.device))
+        return img, flags, ms
+
+    def render_view(self, prep, camera, width, height):
+        """The frame left on the GPU for the live view: (its image, fetched once by the encoder; GPU ms)."""
+        width, height = check_resolution(width, height)
+        img, _, ms = self._frame_gpu(prep, camera, width, height, None)
+        return OnDevice(lambda: img.numpy().reshape(height, width, 3)), ms
+
+    def render(self, prep, camera, width, height, rows=None):
+        width, height = check_resolution(width, height)
+        y0, y1 = rows or (0, height)
         with Timer() as total:
-            key = (camera, width, height, y0, y1)
-            if key not in data.rays:
-                _, d = camera.rays(width, height)  # every primary ray starts at the camera
-                data.rays = {key: self._array(np.ascontiguousarray(d[y0 * width:y1 * width]), wp.vec3, "rays")}
-            d = data.rays[key]
-            n = d.shape[0]
-            img = wp.empty((n, 3), dtype=wp.uint8, device=self.device)
-            flags = wp.empty(n, dtype=wp.uint8, device=self.device)
-            args = [data.mesh.id, data.points, data.indices, wp.vec3(*camera.position), d,
-                    wp.vec3(*camera.light), float(F32(scene.ray_epsilon)), wp.vec3(*scene.color),
-                    float(F32(AMBIENT)), wp.vec3(*BACKGROUND), float(np.finfo(F32).max), img, flags]
-            ms = self._timed(lambda: wp.launch(render_k, dim=n, inputs=args, device=self.device))
+            img, flags, ms = self._frame_gpu(prep, camera, width, height, rows)
             with Timer() as dl:
                 image = img.numpy().reshape(y1 - y0, width, 3)
                 fl = flags.numpy()
         hits = int(np.count_nonzero(fl & 1))
         shadow = int(np.count_nonzero(fl & 2))
-        return Frame(image, rays=n + shadow,
+        return Frame(image, rays=image.shape[0] * width + shadow,
                      timings={"frame_ms": ms, "download_ms": dl.ms, "end_to_end_ms": total.ms},
                      counters={"hits": hits, "shadow_rays": shadow})
