@@ -1,7 +1,7 @@
 """Issue 18's 71M-triangle cells in under two minutes of device time (session 6's last device
 seconds; the full `scripts/device_all.sh big` run needs ~330 s): grid:stanford-bunny:32x32 made, then cuda with
 the GPU LBVH and LBVH + treelet (build GPU time by phase, SAH, bytes, the full frame at 1920x1080)
-and optix's own BVH and frame. No binned build (minutes on the CPU): the SAH ratio at 71M is not
+and optix's and warp's own BVHs and frames. No binned build (minutes on the CPU): the SAH ratio at 71M is not
 measured here. One JSON line a result, flushed, so a cut run keeps what it measured.
 
     python scripts/device6/big71.py > results/gpu-big-scenes-71m/big71.jsonl
@@ -51,7 +51,7 @@ def main():
                 sah_cost=st.get("sah_cost"), bvh_bytes=st.get("bytes"), nodes=st.get("nodes"))
             del out
     del tri3
-    for name, builder in (("cuda", "lbvh-treelet"), ("cuda", "lbvh"), ("optix", "own")):
+    for name, builder in (("cuda", "lbvh-treelet"), ("cuda", "lbvh"), ("optix", "own"), ("warp", "own")):
         try:
             b = tracers.get(name)
             prep = b.prepare(scene) if builder == "own" else b.prepare(scene, builder=builder)
