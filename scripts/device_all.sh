@@ -90,6 +90,6 @@ for s in "$@"; do
     *) echo "unknown step $s" ;;
   esac
 done
-rm -f "$RUN"/.lock "${BIG_RUN:-results/gpu-big-scenes}"/.lock "${RUN}-quick"/.lock "${INTERACTIVE_RUN:-results/gpu-interactive}"/.lock
+rm -f "$RUN"/.lock "${BIG_RUN:-results/gpu-big-scenes}"/.lock "${RUN}-quick"/.lock "${INTERACTIVE_RUN:-results/gpu-interactive}"/.lock "${FX_RUN:-results/gpu-effects}"/.lock
 tar -czf "$OUT/bundle.tar.gz" results tests/data 2>/dev/null || tar -czf "$OUT/bundle.tar.gz" results
 ls -la "$OUT"

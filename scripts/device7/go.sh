@@ -1,17 +1,21 @@
 #!/bin/bash
-# Session 7's one device call (run from the snapshot's root): on an H100, the committed
-# gpu-effects run (H100, c91d908; staged as fx-old/) resumes its 3 missing cells, then big-scenes;
-# on another card, big-scenes first, then the effects of the issue's target scene on every backend
-# in a fresh run (a resumed run must not mix cards). H100_STEPS / OTHER_STEPS: other step lists
-# (a short call: big71 for big).
+# The next device call for issues 17 and 18, run from the snapshot's root:
+#   RTBENCH_COMMIT=<sha> DEVICE_S=540 bash scripts/device7/go.sh effects-run big71 big big-profile pytest
+# The steps are scripts/device_all.sh's; only `effects-run` depends on the card. On an H100 the
+# committed gpu-effects run (H100, c91d908; staged as fx-old/ beside this tree) resumes its 3 missing
+# cells; on another card a fresh run of the issue's target scene on every backend
+# (results/gpu-effects-bunny), since a resumed run must not mix cards.
 set -u
+cd "$(dirname "$0")/../.."
 mkdir -p results
 if nvidia-smi --query-gpu=name --format=csv,noheader | grep -q H100; then
-  echo "H100: resume results/gpu-effects"
-  cp -r fx-old results/gpu-effects
-  FXRUN_S=${FXRUN_S:-120} FX_EXP=scripts/device5/effects.toml bash scripts/device_all.sh ${H100_STEPS:-effects-run big}
+  echo "H100: effects-run resumes results/gpu-effects"
+  [ -d results/gpu-effects ] || cp -r fx-old results/gpu-effects
+  export FX_RUN=results/gpu-effects FX_EXP=scripts/device5/effects.toml FXRUN_S=${FXRUN_S:-120}
 else
-  echo "not an H100: big-scenes, then a fresh results/gpu-effects-bunny"
-  BIG_S=${BIG_FIRST_S:-250} FX_RUN=results/gpu-effects-bunny FX_EXP=scripts/device7/effects-bunny.toml \
-    bash scripts/device_all.sh ${OTHER_STEPS:-big effects-run}
+  echo "not an H100: effects-run is a fresh results/gpu-effects-bunny"
+  export FX_RUN=results/gpu-effects-bunny FX_EXP=scripts/device7/effects-bunny.toml FXRUN_S=${FXRUN_S:-200}
 fi
+# warp's and optix's render_view (15414d8) and the suites last run at 9b9d796
+export PYTEST_ARGS=${PYTEST_ARGS:-"tests/test_view.py tests/test_numerics.py tests/test_peers.py tests/test_multigpu.py"}
+exec bash scripts/device_all.sh "$@"
