@@ -274,6 +274,7 @@ def run(names, out, backends=None, quick=False, repeats=None, models_dir=None, a
                 raise RtbenchError(f"{out} was run with {say(*was)}; resume it with the same, "
                                    f"or choose another --out for {say(bool(quick), repeats)}")
             _check_same_conditions(out, meta, builder, defs)
+            _check_same_machine(out, meta)
         else:
             meta = results.new_metadata(argv, list(names), usable, skipped, quick, repeats)
         meta["invocations"].append({"command": " ".join(argv), "start": results.now(), "load_start": _load(),
@@ -398,6 +399,23 @@ def _check_same_conditions(out: Path, meta: dict, builder: str, defs: dict) -> N
                      else f"{d['source']} was edited since")
             raise RtbenchError(f"{out}: experiment '{name}' is not the one this folder measured ({where}); "
                                "resume with the same definition, or choose another --out")
+
+
+def machine_identity(m: dict) -> tuple:
+    """What must not change under a run's timings: the GPU's model, the CPU's model and cores."""
+    return ((m.get("gpu") or {}).get("gpu"), m.get("cpu"), m.get("cores"))
+
+
+def _check_same_machine(out: Path, meta: dict) -> None:
+    """Resume on the machine the folder was measured on or not at all: a card or CPU of another
+    kind would put two machines' timings in one table (the device lends H100s and H200s alike)."""
+    was = meta.get("machine")
+    if not isinstance(was, dict):
+        return
+    here = results.machine_metadata()
+    if machine_identity(was) != machine_identity(here):
+        raise RtbenchError(f"{out} was measured on {was.get('label')}; this machine is {here['label']}: "
+                           "resume it on that machine, or choose another --out")
 
 
 def _done_cells(out: Path, stream) -> set:

@@ -103,6 +103,21 @@ def test_resume_refuses_another_builder(tmp_path):
         run([exp], tmp_path / "run", builder="thesis")
 
 
+def test_resume_refuses_another_machine(tmp_path):
+    """A run measured on one card resumed on another would mix two machines' timings in a table."""
+    exp = tiny(tmp_path)
+    out = tmp_path / "run"
+    run([exp], out)
+    meta = json.loads((out / "metadata.json").read_text())
+    assert run([exp], out)["kept"] == 2, "the same machine resumes"
+    meta["machine"]["gpu"] = {"gpu": "NVIDIA H100 80GB HBM3"}
+    meta["machine"]["label"] = "GPU: NVIDIA H100 80GB HBM3 (CPU: elsewhere, 16 cores)"
+    (out / "metadata.json").write_text(json.dumps(meta))
+    with pytest.raises(RtbenchError, match=r"was measured on GPU: NVIDIA H100 80GB HBM3 .*this machine is .*"
+                                           r"resume it on that machine, or choose another --out"):
+        run([exp], out)
+
+
 def test_resume_refuses_an_edited_experiment_file(tmp_path):
     exp = tiny(tmp_path)
     out = tmp_path / "run"
