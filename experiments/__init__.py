@@ -72,7 +72,7 @@ def load(name: str, quick: bool = False) -> dict:
     return spec
 
 
-_STR_LISTS = ("scenes", "resolutions", "renders", "backends", "blocks", "include")
+_STR_LISTS = ("scenes", "resolutions", "renders", "backends", "blocks", "include", "builders")
 KEYS = ("title", "section", "kind", "repeats", "warmup", "quick") + _STR_LISTS
 
 
@@ -123,6 +123,9 @@ def validate(spec: dict, label: str, table: str = "") -> None:
                         raise RtbenchError(f"{where}'scenes': {e}") from None
                 elif key == "backends" and v not in tracers.names():
                     raise RtbenchError(f"{where}'backends': unknown backend '{v}'; valid: {', '.join(tracers.names())}")
+    if not table:  # a key only some kinds read (Kind.options), with the values that kind takes
+        for key in [k for k in ("builders",) if k in spec or k in spec.get("quick", {})]:
+            _check_kind_option(spec, key, where)
     if not table and "include" not in spec:
         for key in ("kind", "scenes", "resolutions"):
             if key not in spec:
@@ -150,3 +153,21 @@ def expand(names_: list[str], quick: bool = False) -> list[dict]:
     for n in names_:
         add(n)
     return out
+
+
+def _check_kind_option(spec: dict, key: str, where: str) -> None:
+    from rtbench import kinds
+
+    kind = spec.get("kind")
+    try:
+        known = key in kinds.get(kind).options
+    except RtbenchError:
+        return  # an unknown kind is said where the experiment is planned
+    if not known:
+        readers = [k.name for k in kinds.every() if key in k.options]
+        raise RtbenchError(f"{where}'{key}' is read by the {' and '.join(readers)} kind only, not by '{kind}'")
+    valid = kinds.get(kind).option_values(key)
+    for v in spec.get(key, []) + spec.get("quick", {}).get(key, []):
+        if v not in valid:
+            raise RtbenchError(f"{where}'{key}': unknown '{v}'; valid: {', '.join(valid)}")
+

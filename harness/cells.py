@@ -56,6 +56,9 @@ class Cell:
     warmup: int = 1
     render: bool = False  # keep the frame as a PNG (Figures 5.2/5.3)
     round: int = 0  # --rounds K: the cell's K measurements are rounds 0 .. K-1, one cells/ file each
+    # the experiment's keys its kind reads (Kind.options), as ((key, (values...)), ...); not part of
+    # the identity: a resume already refuses an experiment whose definition changed
+    options: tuple = ()
 
     @property
     def identity(self) -> tuple:

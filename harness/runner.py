@@ -79,6 +79,7 @@ def plan(names, backends, quick=False, repeats=None, models_dir=None, rounds=1):
             notes.append(f"{spec['name']}: skipped, needs {' or '.join(allowed or ['another backend'])} "
                          f"(available here: {', '.join(backends) or 'none'})")
             continue
+        opts = tuple((o, tuple(spec[o])) for o in k.options if o in spec)
         res = [_parse_res(r) for r in spec.get("resolutions", [])]
         renders = {_parse_res(r) for r in spec.get("renders", [])}
         blocks = spec.get("blocks", [""])
@@ -91,7 +92,7 @@ def plan(names, backends, quick=False, repeats=None, models_dir=None, rounds=1):
                     for blk in blocks:
                         cells.append(Cell(spec["name"], kind, b, scene, w, h, blk,
                                           int(repeats or spec.get("repeats", 5)), int(spec.get("warmup", 1)),
-                                          (w, h) in renders))
+                                          (w, h) in renders, options=opts))
     cells = [replace(c, round=r) for r in range(rounds) for c in cells
              if r == 0 or not kinds.get(c.kind).once]  # a check or a profile: the first round only
     return cells, notes

@@ -55,6 +55,52 @@ def test_tiny_run_rows_tables_figures_section(tmp_path):
     assert secs and secs[0].anchor == "big-scenes"
 
 
+def test_an_experiment_names_its_builders(tmp_path):
+    """builders = [...] measures those alone; a backend with none of them is not planned."""
+    p = tmp_path / "own.toml"
+    p.write_text(TINY + 'builders = ["own"]\n')
+    out = tmp_path / "run"
+    s = runner.run([str(p)], out, backends="numba,embree", stream=io.StringIO())
+    outputs.make(out)
+    df = pd.read_csv(out / "big_scenes.csv")
+    assert not s["failures"] and s["cells"] == 2
+    assert set(df.backend) == {"embree"} and set(df.builder) == {"own"}
+    p.write_text(TINY + 'builders = ["lbvh"]\n')
+    from rtbench.core.errors import RtbenchError
+
+    with pytest.raises(RtbenchError, match="nothing to measure: .*none of numba, embree has a builder of lbvh"):
+        runner.run([str(p)], tmp_path / "run2", backends="numba,embree", stream=io.StringIO())
+
+    class B:
+        own_bvh = False
+        device_builders = ("lbvh", "lbvh-treelet")
+
+    assert bs.builders_of(B, ["lbvh-treelet", "own"]) == ["lbvh-treelet"]
+    assert bs.builders_of(B) == ["binned", "lbvh", "lbvh-treelet"]
+
+
+@pytest.mark.parametrize("extra, message", [
+    ('builders = ["lbvh", "fast"]', r"'builders': unknown 'fast'; valid: binned, lbvh, lbvh-treelet, own"),
+    ('builders = []', r"'builders' must be a non-empty list of strings"),
+])
+def test_builders_are_checked_when_the_file_loads(tmp_path, extra, message):
+    from rtbench.core.errors import RtbenchError
+
+    p = tmp_path / "bad.toml"
+    p.write_text(TINY + extra + "\n")
+    with pytest.raises(RtbenchError, match=message):
+        exps.load(str(p))
+
+
+def test_builders_belong_to_the_big_scenes_kind(tmp_path):
+    from rtbench.core.errors import RtbenchError
+
+    p = tmp_path / "fps.toml"
+    p.write_text(TINY.replace('kind = "big-scenes"', 'kind = "fps"') + 'builders = ["own"]\n')
+    with pytest.raises(RtbenchError, match="'builders' is read by the big-scenes kind only, not by 'fps'"):
+        exps.load(str(p))
+
+
 def test_derived_tables(tmp_path):
     out, _, tables, _ = run_tiny(tmp_path)
     df = pd.read_csv(out / "big_scenes.csv")

@@ -21,7 +21,9 @@ does nothing, so a new kind starts as one method.
 Planning hooks, with defaults: ``plan_backends(spec, backends)`` picks the backends an
 experiment runs on (and may say why it is skipped); ``cost`` weighs a cell for the time-left
 estimate; ``once`` keeps it out of rounds after the first (`run --rounds`); ``builds_bvh``
-says measure() builds its own BVHs (the cell loop builds none); ``failed(frames)`` lists, one
+says measure() builds its own BVHs (the cell loop builds none); ``options`` names the experiment
+keys beyond the axes that the kind reads (each cell carries their values, ``Cell.options``);
+``failed(frames)`` lists, one
 line each naming its experiment, what in the measured tables fails a check (`rtbench run`
 then exits non-zero).
 
@@ -39,9 +41,14 @@ class Kind:
     cost: float = 1.0  # relative cost of a cell (x pixels x frames), for the time-left estimate
     once: bool = False  # a check or a profile, not a timing: measured in the first round only
     builds_bvh: bool = False  # measure() builds (and times) its BVHs itself: the cell loop builds none
+    options: tuple[str, ...] = ()  # experiment keys this kind reads, handed to each cell (Cell.options)
 
     def measure(self, ctx) -> dict[str, list[dict]]:
         raise NotImplementedError
+
+    def option_values(self, key: str) -> tuple[str, ...]:
+        """The values an experiment may list under ``key`` (one of ``options``)."""
+        return ()
 
     def plan_backends(self, spec: dict, backends: list[str]) -> tuple[list[str], str | None]:
         """(the backends of ``backends`` this experiment runs on, a note why it is skipped or None)."""

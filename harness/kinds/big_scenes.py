@@ -24,6 +24,10 @@ from the slowest rate of this run's earlier builds, kept in its cells) is a row
 ``status = "skipped"`` saying so, so that every cell fits one device command. Failures of a builder (a GPU out-of-memory the estimate missed) are
 its row's ``status`` and ``error``; the cell's other builders still run.
 
+An experiment may name the builders it measures (``builders = ["lbvh", "lbvh-treelet", "own"]``:
+the GPU builds of a scene too big for the CPU's binned build in one device command); a backend
+with none of them is not planned.
+
 The binned BVH is built once per scene and shared by the cell's backends (CellRunner runs a
 scene's cells one after another); the cell loop builds none for this kind (``builds_bvh``).
 """
@@ -146,10 +150,14 @@ def binned_rate(ctx) -> float:
     return ctx._memo["big-scenes-rate"]
 
 
-def builders_of(backend) -> list[str]:
-    if backend.own_bvh:
-        return ["own"]
-    return ["binned", *getattr(backend, "device_builders", ())]
+BUILDERS = ("binned", "lbvh", "lbvh-treelet", "own")  # the table above
+
+
+def builders_of(backend, wanted=None) -> list[str]:
+    """The builders ``backend`` (an instance or its class) measures: all it can use, or those of
+    them in ``wanted`` (an experiment's ``builders``)."""
+    can = ["own"] if backend.own_bvh else ["binned", *getattr(backend, "device_builders", ())]
+    return [b for b in can if wanted is None or b in wanted]
 
 
 def _fmt_bytes(b) -> str:
@@ -164,12 +172,26 @@ class BigScenes(Kind):
     name = "big-scenes"
     builds_bvh = True  # measure() builds and times the BVHs; the cell loop builds none
     cost = 4.0  # builds, several builders a cell
+    options = ("builders",)
+
+    def option_values(self, key):
+        return BUILDERS if key == "builders" else ()
+
+    def plan_backends(self, spec, backends):
+        from rtbench import tracers
+
+        bs, why = super().plan_backends(spec, backends)
+        wanted = spec.get("builders")
+        keep = [b for b in bs if builders_of(tracers.backend_class(b), wanted)]
+        if bs and not keep:
+            return [], f"none of {', '.join(bs)} has a builder of {', '.join(wanted)}"
+        return keep, why
 
     # ---------------------------------------------------------------- measuring
 
     def measure(self, ctx) -> dict:
         c, b, scene = ctx.cell, ctx.backend, ctx.scene
-        rows = [self._measure_builder(ctx, builder) for builder in builders_of(b)]
+        rows = [self._measure_builder(ctx, builder) for builder in builders_of(b, dict(c.options).get("builders"))]
         ctx._prep.clear()
         return {TABLE: rows}
 
