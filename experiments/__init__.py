@@ -72,7 +72,8 @@ def load(name: str, quick: bool = False) -> dict:
     return spec
 
 
-_STR_LISTS = ("scenes", "resolutions", "renders", "backends", "blocks", "include", "builders")
+KIND_OPTIONS = ("builders",)  # keys only some kinds read (their Kind.options; tests check the two agree)
+_STR_LISTS = ("scenes", "resolutions", "renders", "backends", "blocks", "include") + KIND_OPTIONS
 KEYS = ("title", "section", "kind", "repeats", "warmup", "quick") + _STR_LISTS
 
 
@@ -124,7 +125,7 @@ def validate(spec: dict, label: str, table: str = "") -> None:
                 elif key == "backends" and v not in tracers.names():
                     raise RtbenchError(f"{where}'backends': unknown backend '{v}'; valid: {', '.join(tracers.names())}")
     if not table:  # a key only some kinds read (Kind.options), with the values that kind takes
-        for key in [k for k in ("builders",) if k in spec or k in spec.get("quick", {})]:
+        for key in [k for k in KIND_OPTIONS if k in spec or k in spec.get("quick", {})]:
             _check_kind_option(spec, key, where)
     if not table and "include" not in spec:
         for key in ("kind", "scenes", "resolutions"):

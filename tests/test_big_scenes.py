@@ -95,6 +95,8 @@ def test_builders_are_checked_when_the_file_loads(tmp_path, extra, message):
 def test_builders_belong_to_the_big_scenes_kind(tmp_path):
     from rtbench.core.errors import RtbenchError
 
+    assert set(exps.KIND_OPTIONS) == {o for k in kinds.every() for o in k.options}
+
     p = tmp_path / "fps.toml"
     p.write_text(TINY.replace('kind = "big-scenes"', 'kind = "fps"') + 'builders = ["own"]\n')
     with pytest.raises(RtbenchError, match="'builders' is read by the big-scenes kind only, not by 'fps'"):
