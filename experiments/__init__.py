@@ -72,7 +72,10 @@ def load(name: str, quick: bool = False) -> dict:
     return spec
 
 
-KIND_OPTIONS = ("builders",)  # keys only some kinds read (their Kind.options; tests check the two agree)
+# keys only some kinds read (their Kind.options): named here, not gathered from every kind, since
+# that would import each kind's module (matplotlib among them) on every experiment load; a test
+# checks the two agree
+KIND_OPTIONS = ("builders",)
 _STR_LISTS = ("scenes", "resolutions", "renders", "backends", "blocks", "include") + KIND_OPTIONS
 KEYS = ("title", "section", "kind", "repeats", "warmup", "quick") + _STR_LISTS
 
@@ -159,16 +162,15 @@ def expand(names_: list[str], quick: bool = False) -> list[dict]:
 def _check_kind_option(spec: dict, key: str, where: str) -> None:
     from rtbench import kinds
 
-    kind = spec.get("kind")
+    name = spec.get("kind")
     try:
-        known = key in kinds.get(kind).options
+        kind = kinds.get(name)
     except RtbenchError:
         return  # an unknown kind is said where the experiment is planned
-    if not known:
+    if key not in kind.options:
         readers = [k.name for k in kinds.every() if key in k.options]
-        raise RtbenchError(f"{where}'{key}' is read by the {' and '.join(readers)} kind only, not by '{kind}'")
-    valid = kinds.get(kind).option_values(key)
+        raise RtbenchError(f"{where}'{key}' is read by the {' and '.join(readers)} kind only, not by '{name}'")
+    valid = kind.option_values(key)
     for v in spec.get(key, []) + spec.get("quick", {}).get(key, []):
         if v not in valid:
             raise RtbenchError(f"{where}'{key}': unknown '{v}'; valid: {', '.join(valid)}")
-

@@ -22,10 +22,9 @@ Planning hooks, with defaults: ``plan_backends(spec, backends)`` picks the backe
 experiment runs on (and may say why it is skipped); ``cost`` weighs a cell for the time-left
 estimate; ``once`` keeps it out of rounds after the first (`run --rounds`); ``builds_bvh``
 says measure() builds its own BVHs (the cell loop builds none); ``options`` names the experiment
-keys beyond the axes that the kind reads (each cell carries their values, ``Cell.options``);
-``failed(frames)`` lists, one
-line each naming its experiment, what in the measured tables fails a check (`rtbench run`
-then exits non-zero).
+keys beyond the axes that the kind reads (each cell carries their values, ``Cell.options``;
+``option_values`` the values each may take); ``failed(frames)`` lists, one line each naming its
+experiment, what in the measured tables fails a check (`rtbench run` then exits non-zero).
 
 The runner only measures; `rtbench run` and `rtbench report` make the tables, figures and
 sections afterwards (rtbench.outputs), from the cells, so a report always matches them.
