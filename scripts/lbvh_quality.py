@@ -45,7 +45,7 @@ def main(argv=None):
             t = time.perf_counter()
             binned = sah_cost(build(s, "binned").nodes)
             row = {"triangles": s.n_triangles, "binned_sah": binned, "binned_s": time.perf_counter() - t,
-                   "code_bits_per_axis": lbvh.code_bits(s.n_triangles)}
+                   "code_bits_per_axis": lbvh.CODE_BITS}
             for name, tl in (("plain", False), ("treelet", True)):
                 t = time.perf_counter()
                 nodes, _, depth = T.cpu_build(s.triangles, pathlib.Path(tmp), treelet=tl)

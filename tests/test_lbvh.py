@@ -32,12 +32,6 @@ def test_expand21_interleaves():
     assert int(e.max()) < 2**63
 
 
-def test_key_bits_split_the_64_bits():
-    # the index takes what n needs, the code up to 21 bits an axis of the rest
-    assert [lbvh.index_bits(n) for n in (2, 3, 720, 5804, 2**24, 71_000_000)] == [1, 2, 10, 13, 24, 27]
-    assert [lbvh.code_bits(n) for n in (2, 720, 5804, 2**24, 71_000_000)] == [21, 18, 17, 13, 12]
-
-
 def test_clz64_matches_python():
     rng = np.random.default_rng(1)
     x = rng.integers(1, 2**63, 2000, dtype=np.uint64) >> rng.integers(0, 63, 2000).astype(np.uint64)
@@ -46,12 +40,12 @@ def test_clz64_matches_python():
     assert lbvh.clz64(x).tolist() == want
 
 
-def test_morton_keys_unique_and_ordered():
-    tris = sphere().triangles
-    keys = lbvh.morton_keys(lbvh.centroids(tris))
-    assert len(np.unique(keys)) == len(keys)
-    ib = np.uint64(lbvh.index_bits(len(keys)))
-    assert np.array_equal(keys & ((np.uint64(1) << ib) - np.uint64(1)), np.arange(len(keys), dtype=np.uint64))
+def test_morton_keys_use_21_bits_an_axis():
+    # the corners of the centroid box: every axis's 21 bits set at the far one (the 63-bit code)
+    c = np.array([[0, 0, 0], [2, 2, 2], [1, 0.5, 2]], np.float32)
+    keys = lbvh.morton_keys(c)
+    assert int(keys[0]) == 0 and int(keys[1]) == 2**63 - 1
+    assert len(np.unique(lbvh.morton_keys(lbvh.centroids(sphere().triangles)))) == 720
 
 
 def test_morton_cells_are_cubes():
@@ -59,23 +53,28 @@ def test_morton_cells_are_cubes():
     # across the long axis (a scale per axis spread y's 0.001 over every bit and sorted
     # (0, 0.001) after (1, 0): boxes as wide as the scene near the root)
     c = np.array([[0, 0.001, 0], [1, 0, 0], [3, 0, 0]], np.float32)
-    code = lbvh.morton_keys(c) >> np.uint64(lbvh.index_bits(3))
+    code = lbvh.morton_keys(c)
     assert code[0] < code[1] < code[2]
     assert int(code[0]) < 2**30  # y's 0.001 of 3: low bits only
 
 
 def _brute_children(keys):
-    """Karras's tree by definition: node covering [lo, hi] splits where the common prefix ends."""
+    """Karras's tree by definition: node covering [lo, hi] splits where the common prefix of the
+    96-bit (key, position) ends."""
     n = len(keys)
     out = {}
+
+    def prefix(a, b):
+        x = int(keys[a]) ^ int(keys[b])
+        return 64 - x.bit_length() if x else 64 + 32 - (a ^ b).bit_length()
 
     def rec(lo, hi, node):
         if lo == hi:
             return
-        common = 64 - int(keys[lo] ^ keys[hi]).bit_length()
+        common = prefix(lo, hi)
         g = lo
         for k in range(lo, hi):
-            if 64 - int(keys[lo] ^ keys[k + 1]).bit_length() > common:
+            if prefix(lo, k + 1) > common:
                 g = k + 1
         left = (n - 1) + g if lo == g else g
         right = (n - 1) + g + 1 if hi == g + 1 else g + 1
@@ -87,10 +86,12 @@ def _brute_children(keys):
     return out
 
 
-@pytest.mark.parametrize("n", [2, 3, 7, 64, 257])
-def test_radix_tree_matches_definition(n):
+@pytest.mark.parametrize("n, distinct", [(2, 2), (3, 3), (7, 7), (64, 64), (257, 257), (2, 1), (9, 1), (64, 5),
+                                         (257, 40)])
+def test_radix_tree_matches_definition(n, distinct):
     rng = np.random.default_rng(n)
-    keys = np.sort(rng.choice(2**40, n, replace=False).astype(np.uint64))
+    keys = np.sort(rng.choice(rng.choice(2**40, distinct, replace=False), n).astype(np.uint64))
+    assert len(np.unique(keys)) <= distinct  # equal keys: the tree splits them by position
     child, rng_ = lbvh.radix_tree(keys)
     want = _brute_children(keys)
     assert len(want) == n - 1
@@ -197,6 +198,7 @@ static inline float __fmul_rn(float a, float b) { return a * b; }
 static inline float __fdiv_rn(float a, float b) { return a / b; }
 static inline float __fsqrt_rn(float a) { return sqrtf(a); }
 static inline int __clzll(unsigned long long v) { return v ? __builtin_clzll(v) : 64; }
+static inline int __clz(int v) { return v ? __builtin_clz((unsigned)v) : 32; }
 static inline int __ffs(int v) { return __builtin_ffs(v); }
 static inline void __threadfence() {}
 static inline int atomicAdd(int* p, int v) { int o = *p; *p += v; return o; }
@@ -223,16 +225,17 @@ int main(int argc, char** argv) {
         bounds[a] = *std::min_element(cent.begin() + (size_t)a * n, cent.begin() + (size_t)(a + 1) * n);
         bounds[3 + a] = *std::max_element(cent.begin() + (size_t)a * n, cent.begin() + (size_t)(a + 1) * n);
     }
-    std::vector<unsigned long long> keys(n);
-    int ib = 1;
-    while ((1ll << ib) < n) ++ib;
-    LAUNCH(n, morton_keys(cent.data(), n, bounds.data(), ib, keys.data()));
-    std::sort(keys.begin(), keys.end());
+    std::vector<unsigned long long> codes(n), keys(n);
+    LAUNCH(n, morton_keys(cent.data(), n, bounds.data(), codes.data()));
+    std::vector<int> ids(n);  // cupy's argsort: stable
+    for (int j = 0; j < n; ++j) ids[j] = j;
+    std::stable_sort(ids.begin(), ids.end(), [&](int a, int b) { return codes[a] < codes[b]; });
+    for (int j = 0; j < n; ++j) keys[j] = codes[ids[j]];
     int total = 2 * n - 1;
     std::vector<int> child(2 * (n - 1)), parent(total), range(2 * (n - 1)), cnt(total), collapse(total), flags(n - 1);
     std::vector<float> box(6 * (size_t)total), cost(total);
     LAUNCH(n - 1, radix_tree(keys.data(), n, child.data(), parent.data(), range.data()));
-    LAUNCH(n, bottom_up(tri.data(), keys.data(), ib, n, child.data(), parent.data(), max_leaf, box.data(), cnt.data(),
+    LAUNCH(n, bottom_up(tri.data(), ids.data(), n, child.data(), parent.data(), max_leaf, box.data(), cnt.data(),
                         cost.data(), collapse.data(), flags.data()));
     for (int pass = 0; pass < treelet; ++pass) {  // treelet: the number of passes
         std::fill(flags.begin(), flags.end(), 0);
@@ -241,7 +244,7 @@ int main(int argc, char** argv) {
     }
     std::vector<BVHNode> nodes(total);
     std::vector<int> order(n), front{0}, slot{0};
-    for (int j = 0; j < n; ++j) order[j] = key_tri(keys[j], ib);
+    for (int j = 0; j < n; ++j) order[j] = ids[j];
     int base = 1, levels = 0, tri_base = 0;
     while (!front.empty()) {
         int m = (int)front.size();
@@ -252,7 +255,7 @@ int main(int argc, char** argv) {
         std::vector<int> nf(std::max(2 * k, 1)), ns(std::max(2 * k, 1));
         if (treelet)
             LAUNCH(m, level_emit2(front.data(), slot.data(), m, n, inner.data(), excl.data(), base, lexcl.data(),
-                                  tri_base, child.data(), cnt.data(), box.data(), keys.data(), ib, nodes.data(),
+                                  tri_base, child.data(), cnt.data(), box.data(), ids.data(), nodes.data(),
                                   nf.data(), ns.data(), order.data()))
         else
             LAUNCH(m, level_emit(front.data(), slot.data(), m, n, inner.data(), excl.data(), base, child.data(),

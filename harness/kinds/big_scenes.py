@@ -62,7 +62,7 @@ EST = {
     # device, a host BVH uploaded (tracers/cuda): triangles 36, BVH_NODE 64, NODE64 64, leaf
     # triangles 48, order 4, frame buffers per pixel
     "upload_gpu": 220,
-    # device, LBVH (tracers/cuda/lbvh.py): triangles 36, centroids 12, keys and the sort 24,
+    # device, LBVH (tracers/cuda/lbvh.py): triangles 36, centroids 12, keys, ids and the sort 28,
     # children/parents/ranges 24, boxes 48, counts/costs/flags 28, nodes 64, then NODE64 and the
     # leaf triangles beside the build's leftovers
     "lbvh_gpu": 340,

@@ -1,7 +1,7 @@
 // LBVH on the GPU (Karras 2012, "Maximizing parallelism in the construction of BVHs, octrees
-// and k-d trees"): Morton codes of the triangle centroids (as many bits as the 64-bit key leaves
-// beside the triangle index, up to 21 an axis, on cubic cells), sorted (cupy), a binary radix
-// tree over the sorted keys, boxes bottom-up, subtrees of <= max_leaf triangles collapsed into
+// and k-d trees"): 63-bit Morton codes of the triangle centroids (21 bits an axis, cubic cells),
+// sorted with the triangle ids beside them (cupy), a binary radix tree over the sorted codes (equal
+// codes split by their sorted positions, Karras's section 4), boxes bottom-up, subtrees of <= max_leaf triangles collapsed into
 // leaves where the SAH says so, then emitted top-down level by level as BVH_NODE records with
 // adjacent children. tracers/cuda/lbvh.py holds a numpy mirror of every step (same float32
 // arithmetic, no FMA), so the GPU tree can be checked node for node.
@@ -39,32 +39,32 @@ extern "C" __global__ void centroids(const float* __restrict__ tri3, int n, floa
     }
 }
 
-// Keys: Morton code << ib | triangle id (unique, so the radix tree is well defined), ib = the
-// bits the index needs; the code gets cb = min(21, (64 - ib) / 3) bits an axis. The cells are
-// cubes (one scale, from the longest axis of the centroid box): with a scale per axis, a flat
-// scene (a grid of models) is cut across its thin axis near the root, boxes as wide as the
-// scene; and 10 bits an axis leave thousands of triangles a cell at 10^7 (SAH 2.77x binned).
-// bounds: centroid box lo[3], hi[3].
+// Keys: the 63-bit Morton code alone, 21 bits an axis; the sort carries each key's triangle id
+// beside it. (Packing the id into the key's low bits left 12 bits an axis at 71M triangles, ~100
+// cells across each bunny of the 32x32 grid: SAH 1.232x binned against 1.206x with every bit, on
+// the 4x4 grid at the same cells a bunny.) The cells are cubes (one scale, from the longest axis
+// of the centroid box): with a scale per axis, a flat scene (a grid of models) is cut across its
+// thin axis near the root, boxes as wide as the scene. bounds: centroid box lo[3], hi[3].
 extern "C" __global__ void morton_keys(const float* __restrict__ cent, int n, const float* __restrict__ bounds,
-                                       int ib, unsigned long long* __restrict__ keys) {
+                                       unsigned long long* __restrict__ keys) {
     int i = blockIdx.x * blockDim.x + threadIdx.x;
     if (i >= n) return;
-    int cb = min(21, (64 - ib) / 3);
+    const int cb = 21;
     float ext = fmaxf(fmaxf(__fsub_rn(bounds[3], bounds[0]), __fsub_rn(bounds[4], bounds[1])),
                       __fsub_rn(bounds[5], bounds[2]));
     float scale = ext > 0.0f ? __fdiv_rn((float)(1 << cb), ext) : 0.0f;
     unsigned long long q[3];
     for (int a = 0; a < 3; ++a) q[a] = quant(cent[(long long)a * n + i], bounds[a], scale, (1 << cb) - 1);
     unsigned long long code = (expand21(q[0]) << 2) | (expand21(q[1]) << 1) | expand21(q[2]);
-    keys[i] = (code << ib) | (unsigned long long)i;
+    keys[i] = code;
 }
 
-// The triangle of key k.
-__device__ __forceinline__ int key_tri(unsigned long long k, int ib) { return (int)(k & ((1ull << ib) - 1)); }
-
+// The common prefix of sorted keys i and j; equal keys count as (key, position), so the radix tree
+// is well defined over duplicates (Karras, section 4): 64 + the positions' common prefix.
 __device__ __forceinline__ int delta(const unsigned long long* __restrict__ k, int n, int i, int j) {
     if (j < 0 || j >= n) return -1;
-    return __clzll(k[i] ^ k[j]);
+    unsigned long long x = k[i] ^ k[j];
+    return x ? __clzll(x) : 64 + __clz(i ^ j);
 }
 
 // One thread per internal node i: its key range [first, last] and split (Karras, section 4).
@@ -130,14 +130,14 @@ __device__ __forceinline__ void refit(int p, const int* child, int max_leaf, flo
 // node the second child to arrive goes on (an atomic per node). Cost model as the binned
 // builder: C = A (traversal) + C_left + C_right, or A * count as a leaf; a node of <= max_leaf
 // triangles becomes a leaf when that is no dearer (collapse = 1).
-extern "C" __global__ void bottom_up(const float* __restrict__ tri3, const unsigned long long* __restrict__ keys,
-                                     int ib, int n, const int* __restrict__ child, const int* __restrict__ parent,
+extern "C" __global__ void bottom_up(const float* __restrict__ tri3, const int* __restrict__ ids, int n,
+                                     const int* __restrict__ child, const int* __restrict__ parent,
                                      int max_leaf, float* __restrict__ box, int* __restrict__ cnt,
                                      float* __restrict__ cost, int* __restrict__ collapse, int* __restrict__ flags) {
     int j = blockIdx.x * blockDim.x + threadIdx.x;
     if (j >= n) return;
     int node = (n - 1) + j;
-    const float* t = tri3 + 9 * (long long)key_tri(keys[j], ib);
+    const float* t = tri3 + 9 * (long long)ids[j];
     float b[6];
     for (int a = 0; a < 3; ++a) {
         b[a] = fminf(fminf(t[a], t[3 + a]), t[6 + a]);
@@ -339,7 +339,7 @@ extern "C" __global__ void level_emit2(const int* __restrict__ front, const int*
                                        const int* __restrict__ inner, const int* __restrict__ excl, int base,
                                        const int* __restrict__ leaf_excl, int tri_base, const int* __restrict__ child,
                                        const int* __restrict__ cnt, const float* __restrict__ box,
-                                       const unsigned long long* __restrict__ keys, int ib, BVHNode* __restrict__ nodes,
+                                       const int* __restrict__ ids, BVHNode* __restrict__ nodes,
                                        int* __restrict__ next_front, int* __restrict__ next_slot,
                                        int* __restrict__ tri_order) {
     int k = blockIdx.x * blockDim.x + threadIdx.x;
@@ -358,7 +358,7 @@ extern "C" __global__ void level_emit2(const int* __restrict__ front, const int*
         while (sp > 0) {
             int y = stack[--sp];
             if (y >= n - 1) {
-                tri_order[w++] = key_tri(keys[y - (n - 1)], ib);
+                tri_order[w++] = ids[y - (n - 1)];
             } else {
                 stack[sp++] = child[2 * y + 1];
                 stack[sp++] = child[2 * y];

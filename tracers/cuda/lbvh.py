@@ -78,11 +78,12 @@ def _build_device(tri3, max_leaf, treelet):
     mod.get_function("centroids")(grid(n), (BLOCK,), (tri3, i32(n), cent))
     bounds = cp.concatenate([cent.min(axis=1), cent.max(axis=1)])
     keys = alloc(n, np.uint64, "LBVH Morton keys")
-    ib = index_bits(n)
-    mod.get_function("morton_keys")(grid(n), (BLOCK,), (cent, i32(n), bounds, i32(ib), keys))
+    mod.get_function("morton_keys")(grid(n), (BLOCK,), (cent, i32(n), bounds, keys))
     del cent
     ev[1].record()
-    keys = cp.sort(keys)
+    # stable, as the mirror's: equal codes keep the triangles' order
+    ids = cp.argsort(keys).astype(cp.int32)
+    keys = keys[ids]
     ev[2].record()
     total = 2 * n - 1
     child = alloc(2 * (n - 1), np.int32, "LBVH children")
@@ -95,8 +96,9 @@ def _build_device(tri3, max_leaf, treelet):
     cost = alloc(total, np.float32, "LBVH costs")
     collapse = alloc(total, np.int32, "LBVH collapse flags")
     flags = cp.zeros(n - 1, cp.int32)
-    mod.get_function("bottom_up")(grid(n), (BLOCK,), (tri3, keys, i32(ib), i32(n), child, parent, i32(max_leaf), box, cnt,
-                                                       cost, collapse, flags))
+    del keys  # the tree has what it needed of them
+    mod.get_function("bottom_up")(grid(n), (BLOCK,), (tri3, ids, i32(n), child, parent, i32(max_leaf), box, cnt, cost,
+                                                       collapse, flags))
     ev[4].record()
     for _ in range(TREELET_PASSES if treelet else 0):
         flags.fill(0)
@@ -133,7 +135,7 @@ def _build_device(tri3, max_leaf, treelet):
             nf = alloc(max(2 * k, 1), np.int32, "LBVH level")
             ns = alloc(max(2 * k, 1), np.int32, "LBVH level")
             f_emit2(grid(m), (BLOCK,), (front, slot, i32(m), i32(n), inner, incl - inner, i32(base), lincl - leafcnt,
-                                        i32(tri_base), child, cnt, box, keys, i32(ib), nodes, nf, ns, order))
+                                        i32(tri_base), child, cnt, box, ids, nodes, nf, ns, order))
             tri_base += tris_here
         sizes.append(m)
         base += 2 * k
@@ -141,7 +143,7 @@ def _build_device(tri3, max_leaf, treelet):
         levels += 1
     ev[6].record()
     if not treelet:
-        order = (keys & np.uint64((1 << ib) - 1)).astype(cp.int32)
+        order = ids
     cp.cuda.Device().synchronize()
     ms = (time.perf_counter() - t0) * 1e3
     depth = levels - 1
@@ -193,14 +195,7 @@ def build_lbvh(scene, max_leaf: int = MAX_LEAF, treelet: bool = False) -> BVH:
 
 # ---------------------------------------------------------------- numpy mirror
 
-def index_bits(n: int) -> int:
-    """Bits of the 64-bit key that hold the triangle index (the rest hold the Morton code)."""
-    return max(1, (int(n) - 1).bit_length())
-
-
-def code_bits(n: int) -> int:
-    """Morton code bits an axis: what the key leaves beside the index, at most 21."""
-    return min(21, (64 - index_bits(n)) // 3)
+CODE_BITS = 21  # Morton code bits an axis: the 63-bit key
 
 
 def expand21(v: np.ndarray) -> np.ndarray:
@@ -218,15 +213,14 @@ def centroids(tris: np.ndarray) -> np.ndarray:
 
 
 def morton_keys(cent: np.ndarray) -> np.ndarray:
-    """Morton code << ib | index, as lbvh.cu's morton_keys (code_bits(n) an axis, cubic cells)."""
-    n = len(cent)
-    ib, cb = index_bits(n), code_bits(n)
+    """The 63-bit Morton codes of lbvh.cu's morton_keys (CODE_BITS an axis, cubic cells)."""
+    cb = CODE_BITS
     lo, hi = cent.min(axis=0), cent.max(axis=0)
     ext = (hi - lo).max()
     scale = F32(F32(1 << cb) / ext) if ext > 0 else F32(0)
     q = np.clip(((cent - lo) * scale).astype(np.int64), 0, (1 << cb) - 1)
     code = (expand21(q[:, 0]) << np.uint64(2)) | (expand21(q[:, 1]) << np.uint64(1)) | expand21(q[:, 2])
-    return (code << np.uint64(ib)) | np.arange(n, dtype=np.uint64)
+    return code
 
 
 def _bitlen(v: np.ndarray) -> np.ndarray:
@@ -241,10 +235,13 @@ def clz64(x: np.ndarray) -> np.ndarray:
 
 
 def _delta(keys, i, j):
+    """lbvh.cu's delta: equal keys count as (key, position)."""
     n = len(keys)
     ok = (j >= 0) & (j < n)
     jj = np.clip(j, 0, n - 1)
-    return np.where(ok, clz64(keys[i] ^ keys[jj]), -1)
+    x = keys[i] ^ keys[jj]
+    tie = 32 + clz64((np.asarray(i) ^ jj).astype(np.uint64))  # 64 + the 32-bit positions' common prefix
+    return np.where(ok, np.where(x == 0, tie, clz64(x)), -1)
 
 
 def radix_tree(keys: np.ndarray):
@@ -296,8 +293,9 @@ def reference(tris: np.ndarray, max_leaf: int = MAX_LEAF):
         nodes["bmin"][0], nodes["bmax"][0] = tris[0].min(axis=0), tris[0].max(axis=0)
         nodes["count"][0] = 1
         return nodes, np.zeros(1, np.int32), 0
-    keys = np.sort(morton_keys(centroids(tris)))
-    order = (keys & np.uint64((1 << index_bits(n)) - 1)).astype(np.int64)
+    codes = morton_keys(centroids(tris))
+    order = np.argsort(codes, kind="stable")
+    keys = codes[order]
     child, rng = radix_tree(keys)
     total = 2 * n - 1
     box = np.zeros((total, 6), F32)
