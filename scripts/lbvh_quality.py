@@ -10,6 +10,7 @@ Build times printed are the single-threaded emulation's, not the GPU's.
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import pathlib
 import platform
@@ -17,6 +18,8 @@ import subprocess
 import sys
 import tempfile
 import time
+
+import numpy as np
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -30,7 +33,8 @@ def main(argv=None):
     sys.path.insert(0, str(ROOT / "tests"))
     import test_lbvh as T  # cpu_build: lbvh.cu under g++
 
-    from rtbench.core.bvh import build
+    from rtbench.core.bvh.binned import build_binned
+    from rtbench.core.bvh.flatten import flatten
     from rtbench.core.bvh.stats import sah_cost
     from rtbench.core.scenes import load_scene
     from rtbench.tracers.cuda import lbvh
@@ -43,17 +47,22 @@ def main(argv=None):
         for spec in a.scenes.split(","):
             s = load_scene(spec)
             t = time.perf_counter()
-            binned = sah_cost(build(s, "binned").nodes)
+            # the tree alone (build() adds the leaf triangles, and refuses 71M on a 23 GB machine:
+            # its estimate is 350 bytes a triangle, the build's peak is ~160)
+            binned = sah_cost(flatten(build_binned(s.triangles)))
             row = {"triangles": s.n_triangles, "binned_sah": binned, "binned_s": time.perf_counter() - t,
                    "code_bits_per_axis": lbvh.CODE_BITS}
+            (pathlib.Path(tmp) / "tris.bin").write_bytes(np.ascontiguousarray(s.triangles, np.float32).tobytes())
+            del s  # the driver's own arrays are what matter at 10^8
+            gc.collect()
             for name, tl in (("plain", False), ("treelet", True)):
                 t = time.perf_counter()
-                nodes, _, depth = T.cpu_build(s.triangles, pathlib.Path(tmp), treelet=tl)
+                nodes, _, depth = T.cpu_build_file(pathlib.Path(tmp), treelet=tl)
                 sah = sah_cost(nodes)
                 row[name] = {"sah_cost": sah, "ratio_to_binned": sah / binned, "depth": depth,
                              "nodes": int(len(nodes)), "cpu_emulation_s": time.perf_counter() - t}
             res["scenes"][spec] = row
-            print(f"{spec:28s} {s.n_triangles:>10,} tris  LBVH {row['plain']['ratio_to_binned']:.3f}x  "
+            print(f"{spec:28s} {row['triangles']:>10,} tris  LBVH {row['plain']['ratio_to_binned']:.3f}x  "
                   f"+treelet {row['treelet']['ratio_to_binned']:.3f}x binned", flush=True)
     pathlib.Path(a.out).write_text(json.dumps(res, indent=1), encoding="utf-8")
 

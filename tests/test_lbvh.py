@@ -284,6 +284,13 @@ GXX = __import__("shutil").which("g++")
 
 def cpu_build(tris, tmp_path, treelet, max_leaf=lbvh.MAX_LEAF):
     """lbvh.cu's build, run on the CPU: (BVH_NODE array, tri_order, depth)."""
+    (tmp_path / "tris.bin").write_bytes(np.ascontiguousarray(tris, np.float32).tobytes())
+    return cpu_build_file(tmp_path, treelet, max_leaf)
+
+
+def cpu_build_file(tmp_path, treelet, max_leaf=lbvh.MAX_LEAF):
+    """cpu_build of the triangles in tmp_path/tris.bin (a caller can free its scene first: at 71M
+    triangles the driver alone peaks at 17 GB)."""
     import subprocess
     from pathlib import Path
 
@@ -296,7 +303,6 @@ def cpu_build(tris, tmp_path, treelet, max_leaf=lbvh.MAX_LEAF):
                             str(tmp_path / "shim.h"), "-o", str(exe), str(tmp_path / "drv.cpp")],
                            capture_output=True, text=True, timeout=300)
         assert r.returncode == 0, r.stderr[-3000:]
-    (tmp_path / "tris.bin").write_bytes(np.ascontiguousarray(tris, np.float32).tobytes())
     r = subprocess.run([str(exe), str(tmp_path / "tris.bin"), str(max_leaf), str(int(treelet) * lbvh.TREELET_PASSES),
                         str(tmp_path / "nodes.bin"), str(tmp_path / "order.bin")],
                        capture_output=True, text=True, check=True, timeout=600)
