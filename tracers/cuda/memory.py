@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from rtbench.core.errors import RtbenchError
 
-# tracers/cuda/lbvh.py at its peak: triangles 36, centroids 12, Morton keys and the sort 24,
+# tracers/cuda/lbvh.py at its peak: triangles 36, centroids 12, Morton keys, ids and the argsort 28,
 # children/parents/ranges 24, boxes 48, counts/costs/collapse/flags 28, nodes 64, plus NODE64 and
 # the leaf triangles next to what the build leaves: 340 bytes a triangle, rounded up
 LBVH_BYTES_PER_TRIANGLE = 340
