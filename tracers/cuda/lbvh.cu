@@ -1,9 +1,9 @@
 // LBVH on the GPU (Karras 2012, "Maximizing parallelism in the construction of BVHs, octrees
 // and k-d trees"): 63-bit Morton codes of the triangle centroids (21 bits an axis, cubic cells),
-// sorted with the triangle ids beside them (cupy), a binary radix tree over the sorted codes (equal
-// codes split by their sorted positions, Karras's section 4), boxes bottom-up, subtrees of <= max_leaf triangles collapsed into
-// leaves where the SAH says so, then emitted top-down level by level as BVH_NODE records with
-// adjacent children. tracers/cuda/lbvh.py holds a numpy mirror of every step (same float32
+// sorted with the triangle ids beside them (cupy), a binary radix tree over the sorted codes
+// (equal codes split by their sorted positions, Karras's section 4), boxes bottom-up, subtrees of
+// <= max_leaf triangles collapsed into leaves where the SAH says so, then emitted top-down level
+// by level as BVH_NODE records with adjacent children. tracers/cuda/lbvh.py holds a numpy mirror of every step (same float32
 // arithmetic, no FMA), so the GPU tree can be checked node for node.
 #include "common.cuh"
 
@@ -40,11 +40,12 @@ extern "C" __global__ void centroids(const float* __restrict__ tri3, int n, floa
 }
 
 // Keys: the 63-bit Morton code alone, 21 bits an axis; the sort carries each key's triangle id
-// beside it. (Packing the id into the key's low bits left 12 bits an axis at 71M triangles, ~100
-// cells across each bunny of the 32x32 grid: SAH 1.232x binned against 1.206x with every bit, on
-// the 4x4 grid at the same cells a bunny.) The cells are cubes (one scale, from the longest axis
-// of the centroid box): with a scale per axis, a flat scene (a grid of models) is cut across its
-// thin axis near the root, boxes as wide as the scene. bounds: centroid box lo[3], hi[3].
+// beside it. (Packing the id into the key's low bits left 12 bits an axis at 71M triangles, 128
+// cells across each bunny's place in the 32x32 grid: SAH 1.206x binned there, against 1.176x
+// with every bit; this file run on the CPU, results/fast-kernel/lbvh-71m-cpu-emulation.json.)
+// The cells are cubes (one scale, from the longest axis of the centroid box): with a scale per
+// axis, a flat scene (a grid of models) is cut across its thin axis near the root, boxes as wide
+// as the scene. bounds: centroid box lo[3], hi[3].
 extern "C" __global__ void morton_keys(const float* __restrict__ cent, int n, const float* __restrict__ bounds,
                                        unsigned long long* __restrict__ keys) {
     int i = blockIdx.x * blockDim.x + threadIdx.x;
