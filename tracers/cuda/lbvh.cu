@@ -3,8 +3,8 @@
 // sorted with the triangle ids beside them (cupy), a binary radix tree over the sorted codes
 // (equal codes split by their sorted positions, Karras's section 4), boxes bottom-up, subtrees of
 // <= max_leaf triangles collapsed into leaves where the SAH says so, then emitted top-down level
-// by level as BVH_NODE records with adjacent children. tracers/cuda/lbvh.py holds a numpy mirror of every step (same float32
-// arithmetic, no FMA), so the GPU tree can be checked node for node.
+// by level as BVH_NODE records with adjacent children. tracers/cuda/lbvh.py holds a numpy mirror
+// of every step (same float32 arithmetic, no FMA), so the GPU tree can be checked node for node.
 #include "common.cuh"
 
 // The radix tree: internal nodes 0 .. n-2, leaves n-1 .. 2n-2 (leaf j = sorted triangle j).
