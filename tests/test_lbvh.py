@@ -320,6 +320,8 @@ needs_gxx = pytest.mark.skipif(GXX is None, reason="g++ not on PATH")
 @pytest.mark.parametrize("spec", ["sphere", "cow", "plane:2048"])
 def test_cuda_source_equals_mirror_on_cpu(spec, tmp_path):
     s = need_model(spec) if spec == "cow" else load_scene(spec)
+    if spec.startswith("plane"):  # a quad's two triangles share a centroid: equal keys, split by position
+        assert len(np.unique(lbvh.morton_keys(lbvh.centroids(s.triangles)))) == s.n_triangles // 2
     nodes, order, depth = cpu_build(s.triangles, tmp_path, treelet=False)
     ref_nodes, ref_order, ref_depth = lbvh.reference(s.triangles)
     assert nodes.tobytes() == ref_nodes.tobytes()
