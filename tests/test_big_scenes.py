@@ -179,7 +179,7 @@ class _ToyGPU:
     def prepare(self, scene, bvh=None, builder="binned"):
         from rtbench.tracers.base import Prepared
 
-        self.prepared.append((builder, bvh is not None, scene.n_triangles))
+        self.prepared.append((builder, bvh is not None))
         stats = {"bytes": 64 * scene.n_triangles, "sah_cost": 2.0 if builder == "lbvh" else 1.6, "nodes": 3}
         return Prepared(scene, None, {"build_ms": 1.5, "upload_ms": 0.1}, stats)
 
@@ -205,8 +205,7 @@ def test_device_builder_rows_and_gpu_fit(monkeypatch):
     b = _ToyGPU()
     rows = kinds.get("big-scenes").measure(_ctx(b))[bs.TABLE]
     assert [r["builder"] for r in rows] == ["binned", "lbvh"] and all(r["status"] == "ok" for r in rows)
-    # binned: rtbench's BVH handed over; lbvh: built there, after one warm-up build of the sphere
-    assert b.prepared == [("binned", True, 200), ("lbvh", False, 720), ("lbvh", False, 200)]
+    assert b.prepared == [("binned", True), ("lbvh", False)]  # binned: rtbench's BVH handed over; lbvh: built there
     assert rows[1]["build_where"] == "gpu" and rows[0]["build_where"] == "cpu"
     assert rows[1]["fps"] == 2000 and rows[1]["l2_bytes"] == 50 << 20 and rows[1]["sah_cost"] == 2.0
     monkeypatch.setattr(bs, "gpu_free", lambda: (1000, 80 << 30))  # 1000 bytes free on the device
@@ -214,19 +213,6 @@ def test_device_builder_rows_and_gpu_fit(monkeypatch):
     rows = kinds.get("big-scenes").measure(_ctx(b))[bs.TABLE]
     assert all(r["status"] == "does not fit" and r["fit_where"] == "gpu" for r in rows) and not b.prepared
     assert "80.00 GiB" in rows[0]["error"]
-
-
-def test_a_device_builder_is_warmed_once_a_run(monkeypatch):
-    """The first build of a builder pays NVRTC's compile; only that one is preceded by a small build."""
-    monkeypatch.setattr(bs, "gpu_free", lambda: (80 << 30, 80 << 30))
-    monkeypatch.setattr(bs, "l2_bytes", lambda: 50 << 20)
-    b = _ToyGPU()
-    first = _ctx(b)
-    kinds.get("big-scenes").measure(first)
-    second = _ctx(b, "soup:300")
-    second._memo = first._memo  # one run's cells share its memo
-    kinds.get("big-scenes").measure(second)
-    assert [p for p in b.prepared if p[0] == "lbvh"] == [("lbvh", False, 720), ("lbvh", False, 200), ("lbvh", False, 300)]
 
 
 def test_binned_rate_comes_from_the_run_folders_cells(tmp_path):

@@ -243,9 +243,10 @@ class BigScenes(Kind):
                         ctx._memo["big-scenes-rate"] = max(ctx._memo.get("big-scenes-rate", 0.0),
                                                            bvh.build_s / (n * math.log2(n)))
                 prep = b.prepare(s, bvh=bvh)
+            elif builder == "own":
+                prep = b.prepare(s)
             else:
-                self._warm_builder(ctx, builder)
-                prep = b.prepare(s) if builder == "own" else b.prepare(s, bvh=None, builder=builder)
+                prep = b.prepare(s, bvh=None, builder=builder)
             self._bvh_row(row, prep, n, builder)
             if b.kind == "gpu":
                 row["gpu_used_bytes"] = peers._gpu_used()
@@ -257,21 +258,6 @@ class BigScenes(Kind):
         finally:
             ctx._prep.clear()
         return row
-
-    @staticmethod
-    def _warm_builder(ctx, builder):
-        """The first build of a device builder in a process pays its first-use costs (NVRTC's
-        compile, the memory pool's first growth: 98 ms against 12 ms at 69k triangles in
-        gpu-big-scenes), which are not the build's: one build of the small sphere takes them first."""
-        from ..core.scenes import sphere
-
-        warm = ctx._memo.setdefault("big-scenes-warm", set())
-        key = (ctx.backend.name, builder)
-        if key in warm:
-            return
-        b = ctx.backend
-        b.prepare(sphere()) if builder == "own" else b.prepare(sphere(), bvh=None, builder=builder)
-        warm.add(key)
 
     @staticmethod
     def _no_fit(row, where, need, have, total=None) -> dict:

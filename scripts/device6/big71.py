@@ -43,7 +43,7 @@ def main():
         l2_bytes=int(cupy.cuda.runtime.getDeviceProperties(0)["l2CacheSize"]))
     tri3 = to_device(scene.triangles, "triangles")
     for treelet in (False, True):
-        for rep in range(2):  # the first includes NVRTC's compile and cupy's first-use costs
+        for rep in range(2):  # twice: build_device warms itself first, so the two should agree
             out = lbvh.build_device(tri3, treelet=treelet)
             st = lbvh.stats(out) if rep else {}
             say(step="lbvh", treelet=treelet, passes=lbvh.TREELET_PASSES if treelet else 0, rep=rep,

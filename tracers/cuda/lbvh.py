@@ -35,6 +35,11 @@ def _depth_error(depth):
 
 # ---------------------------------------------------------------- GPU
 
+# builds of this process that have run once (treelet or not): the first paid 98 ms against 12 ms
+# at 69k triangles in gpu-big-scenes, as rtbench.core.bvh.binned warms its numba build
+_WARM: set = set()
+
+
 def build_device(tri3, max_leaf: int = MAX_LEAF, treelet: bool = False) -> dict:
     """tri3: cupy (F, 3, 3) float32 on the device. Returns nodes (cupy (M, 8) float32, the
     BVH_NODE bytes), tri_order (cupy int32), depth, level_sizes, build_ms (wall, synchronised)
@@ -43,6 +48,11 @@ def build_device(tri3, max_leaf: int = MAX_LEAF, treelet: bool = False) -> dict:
     import cupy as cp
 
     try:
+        if treelet not in _WARM:  # NVRTC's compile and cupy's first kernels outside the timed build
+            from rtbench.core.scenes import plane
+
+            _build_device(cp.asarray(plane(8).triangles), max_leaf, treelet)
+            _WARM.add(treelet)
         return _build_device(tri3, max_leaf, treelet)
     except cp.cuda.memory.OutOfMemoryError:
         free, total = cp.cuda.runtime.memGetInfo()
