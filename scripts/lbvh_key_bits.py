@@ -12,10 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 import pathlib
-import subprocess
 import sys
-
-ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
 def main(argv=None):
@@ -24,6 +21,7 @@ def main(argv=None):
     ap.add_argument("--bits", default="9,21", help="bits an axis, comma-separated (at most 21)")
     ap.add_argument("--out", required=True)
     a = ap.parse_args(argv)
+    from rtbench import results
     from rtbench.core.bvh import build
     from rtbench.core.bvh.stats import sah_cost
     from rtbench.core.scenes import load_scene
@@ -31,9 +29,7 @@ def main(argv=None):
 
     s = load_scene(a.scene)
     binned = sah_cost(build(s, "binned").nodes)
-    commit = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True,
-                            text=True).stdout.strip()
-    res = {"what": __doc__.splitlines()[0], "commit": commit, "command": " ".join(sys.argv), "scene": a.scene,
+    res = {"what": __doc__.splitlines()[0], "git": results.git_commit(), "command": " ".join(sys.argv), "scene": a.scene,
            "triangles": s.n_triangles, "binned_sah": binned, "bits": {}}
     for cb in (int(b) for b in a.bits.split(",")):
         lbvh.CODE_BITS = cb

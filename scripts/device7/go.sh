@@ -8,21 +8,23 @@
 set -u
 cd "$(dirname "$0")/../.."
 mkdir -p results
-# the runner refuses a resume on another GPU model, CPU model or core count: check the host first
-same_host() {
-  python3 - <<'PY'
-import json, os, sys
-m = json.load(open("fx-old/metadata.json"))["machine"]
-cpu = next((l.split(":", 1)[1].strip() for l in open("/proc/cpuinfo") if l.startswith("model name")), None)
-sys.exit(0 if (m.get("cpu"), m.get("cores")) == (cpu, os.cpu_count()) else 1)
+# the runner refuses a resume on another machine (runner.machine_identity: GPU model, CPU model,
+# cores): ask it first, and make the one-card run where it would refuse
+bash scripts/devlink.sh /tmp/rtbench-dev
+same_machine() {
+  PYTHONPATH=/tmp/rtbench-dev python3 - <<'PY'
+import json, sys
+from rtbench import results, runner
+was = json.load(open("fx-old/metadata.json"))["machine"]
+sys.exit(runner.machine_identity(was) != runner.machine_identity(results.machine_metadata()))
 PY
 }
-if nvidia-smi --query-gpu=name --format=csv,noheader | grep -q H100 && [ -d fx-old ] && same_host; then
-  echo "H100 on the run's host kind: effects-run resumes results/gpu-effects"
+if [ -d fx-old ] && same_machine; then
+  echo "the committed run's machine: effects-run resumes results/gpu-effects"
   [ -d results/gpu-effects ] || cp -r fx-old results/gpu-effects
   export FX_RUN=results/gpu-effects FX_EXP=scripts/device5/effects.toml FXRUN_S=${FXRUN_S:-120}
 else
-  echo "not an H100 on the run's host kind: effects-run is a fresh results/gpu-effects-bunny"
+  echo "not the committed run's machine: effects-run is a fresh results/gpu-effects-bunny"
   export FX_RUN=results/gpu-effects-bunny FX_EXP=scripts/device7/effects-bunny.toml FXRUN_S=${FXRUN_S:-200}
 fi
 # warp's and optix's render_view (15414d8) and the suites last run at 9b9d796
