@@ -12,7 +12,9 @@ non-zero. tests/test_fuzz_obj.py runs a short bout of it in CI where atheris is 
 
 from __future__ import annotations
 
+import atexit
 import os
+import signal
 import sys
 import tempfile
 from pathlib import Path
@@ -49,6 +51,10 @@ def main() -> None:
         if cow is not None and cow.is_file():
             (corpus / "cow-head.obj").write_bytes(b"".join(cow.read_bytes().splitlines(True)[:400]))
         args.append(str(corpus))
+    # atheris's -timeout is an interval timer that stays armed after "Done"; Python's shutdown then
+    # puts SIGALRM back to its default action, so a tick in that window killed a finished bout
+    # (exit -14 in CI, where the bout took as long as the timer's period). Stop the timer first.
+    atexit.register(signal.setitimer, signal.ITIMER_REAL, 0)
     atheris.Setup(args, one_input)
     atheris.Fuzz()
 
