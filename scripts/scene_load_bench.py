@@ -7,7 +7,8 @@ after the imports, over the resident set then), written as JSON with the machine
 Measured: grid:stanford-bunny:32x32 generated (71M triangles); soup:10000000; an OBJ of ~2M
 triangles (grid:stanford-bunny:6x5 saved by trimesh, ~87 MB) loaded cold (no cache entry: the
 fast OBJ path, validation, the cache written) and warm (from the cache, a memory map), and the
-same with the cache off; the same scene as PLY cold and warm, as STL, GLB and OFF.
+same with the cache off; the same scene as PLY cold and warm, as STL and GLB, and as OFF cold,
+warm and through trimesh's own reader (the general path, as before rtbench.core.fast_off).
 """
 
 from __future__ import annotations
@@ -23,12 +24,19 @@ from pathlib import Path
 
 CHILD = r"""
 import gc, json, os, sys, time
-spec, cache = sys.argv[1], sys.argv[2]
+spec, cache, path = sys.argv[1], sys.argv[2], sys.argv[3]
 os.environ["RTBENCH_SCENE_CACHE"] = cache
+import tempfile
 import numpy as np
-from rtbench.core import fast_obj, meshfiles, scenes
+from rtbench.core import fast_obj, fast_off, meshfiles, scenes
 from rtbench.core.bvh import stats  # noqa: F401  (numba and the readers loaded before the baseline)
 fast_obj.read_file(os.path.join(os.environ["RTBENCH_MODELS"], "cow.obj"))
+with tempfile.NamedTemporaryFile(suffix=".off") as tiny:
+    tiny.write(b"OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n")
+    tiny.flush()
+    fast_off.read_file(tiny.name)
+if path == "general":  # the general readers alone (trimesh's, rtbench's OBJ parser): the before
+    meshfiles.FAST_TEXT_BYTES = 1 << 62
 scenes.load_scene("cow")
 gc.collect()
 def status(key):
@@ -48,8 +56,8 @@ print(json.dumps({"spec": spec, "seconds": dt, "triangles": int(s.n_triangles), 
 """
 
 
-def child(spec: str, cache: str) -> dict:
-    r = subprocess.run([sys.executable, "-c", CHILD, spec, cache], capture_output=True, text=True, check=True)
+def child(spec: str, cache: str, path: str = "fast") -> dict:
+    r = subprocess.run([sys.executable, "-c", CHILD, spec, cache, path], capture_output=True, text=True, check=True)
     return json.loads(r.stdout.strip().splitlines()[-1])
 
 
@@ -68,7 +76,7 @@ def main() -> int:
         obj, ply = save(s, Path(tmp) / "bunny30.obj"), save(s, Path(tmp) / "bunny30.ply")
         stl, glb, off = (save(s, Path(tmp) / f"bunny30.{e}") for e in ("stl", "glb", "off"))
         del s
-        for label, spec, c in [
+        for label, spec, c, *how in [
             ("generate grid:stanford-bunny:32x32", "grid:stanford-bunny:32x32", "off"),
             ("generate soup:10000000", "soup:10000000", "off"),
             ("OBJ, cache off (parse + validate)", str(obj), "off"),
@@ -78,9 +86,12 @@ def main() -> int:
             ("PLY, second load (from the cache)", str(ply), cache),
             ("STL, cache off", str(stl), "off"),
             ("GLB, cache off", str(glb), "off"),
-            ("OFF, cache off (trimesh's text reader)", str(off), "off"),
+            ("OFF, cache off (parse + validate)", str(off), "off"),
+            ("OFF, first load (parse + validate + cache entry written)", str(off), cache),
+            ("OFF, second load (from the cache)", str(off), cache),
+            ("OFF, cache off, trimesh's text reader (the general path)", str(off), "off", "general"),
         ]:
-            r = child(spec, c)
+            r = child(spec, c, *how)
             r["what"] = label
             r["file_bytes"] = os.path.getsize(spec) if os.path.isfile(spec) else None
             rows.append(r)

@@ -1,13 +1,15 @@
-"""Mesh files of any format trimesh reads, the fast OBJ path and the scene cache (issue 18)."""
+"""Mesh files of any format trimesh reads, the fast OBJ and OFF paths and the scene cache (issue 18)."""
 
 import json
 import os
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from conftest import need_model
-from rtbench.core import fast_obj, meshfiles, scene_cache
+from rtbench.core import fast_obj, fast_off, meshfiles, scene_cache
 from rtbench.core.errors import RtbenchError
 from rtbench.core.scenes import load_obj, load_scene
 
@@ -148,13 +150,140 @@ def test_fast_obj_leaves_anything_else_to_the_general_reader(tmp_path, text):
 def test_big_obj_goes_the_fast_path_and_matches(tmp_path, nocache, monkeypatch):
     s = load_scene("grid:cow:2x2")
     p = meshfiles.save(s, tmp_path / "g.obj")
-    monkeypatch.setattr(meshfiles, "FAST_OBJ_BYTES", 0)
+    monkeypatch.setattr(meshfiles, "FAST_TEXT_BYTES", 0)
     calls = []
     real = fast_obj.read_file
     monkeypatch.setattr(fast_obj, "read_file", lambda q: calls.append(q) or real(q))
     fast = meshfiles.load_mesh(p)
     assert calls
     slow = load_obj(p)
+    assert np.array_equal(fast.vertices, slow.vertices) and np.array_equal(fast.faces, slow.faces)
+
+
+# ---------------------------------------------------------------- the fast OFF path
+
+def trimesh_off(p):
+    """(vertices, faces) as trimesh's own OFF reader makes them, or None where it refuses the file."""
+    import trimesh
+
+    try:
+        m = trimesh.load(str(p), file_type="off", process=False)
+    except Exception:  # noqa: BLE001  (its readers raise many types)
+        return None
+    return np.asarray(m.vertices), np.asarray(m.faces)
+
+
+def test_fast_off_equals_trimesh_on_a_saved_grid(tmp_path):
+    p = meshfiles.save(load_scene("grid:cow:2x1"), tmp_path / "g.off")
+    got, ref = fast_off.read_file(p), trimesh_off(p)
+    assert got is not None
+    assert np.array_equal(got[0], ref[0]) and np.array_equal(got[1], ref[1])
+    assert got[0].dtype == np.float64 and got[1].dtype == np.int32
+
+
+def test_fast_off_reads_spaces_counts_and_decimals_as_trimesh_does(tmp_path):
+    p = tmp_path / "x.off"
+    p.write_bytes(b"OFF\n 3  1 \n  -1.5e+2 .25 7\n1. 0 -0\n+2 1E-3 0.1\n 3  0 2   1 \n\n")
+    got, ref = fast_off.read_file(p), trimesh_off(p)
+    assert got is not None and ref is not None
+    assert np.array_equal(got[0], ref[0]) and got[1].tolist() == ref[1].tolist() == [[0, 2, 1]]
+
+
+@pytest.mark.parametrize("text", [
+    b"OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2",  # no final newline: still plain
+])
+def test_fast_off_takes_a_file_without_its_last_newline(tmp_path, text):
+    p = tmp_path / "x.off"
+    p.write_bytes(text)
+    assert fast_off.read_file(p)[1].tolist() == [[0, 1, 2]]
+
+
+@pytest.mark.parametrize("text", [
+    b"OFF\r\n3 1 0\r\n0 0 0\r\n1 0 0\r\n0 1 0\r\n3 0 1 2\r\n",  # CR
+    b"OFF\n3 1 0\n0\t0 0\n1 0 0\n0 1 0\n3 0 1 2\n",  # a tab
+    b"OFF\n# made by hand\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n",  # a comment
+    b"COFF\n3 1 0\n0 0 0 1 1 1 1\n1 0 0 1 1 1 1\n0 1 0 1 1 1 1\n3 0 1 2\n",  # colours
+    b"OFF 3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n",  # counts on the header line
+    b"OFF\n4 1 0\n0 0 0\n1 0 0\n1 1 0\n0 1 0\n4 0 1 2 3\n",  # a quad
+    b"OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2 255 0 0\n",  # a face colour
+    b"OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 3\n",  # out of range
+    b"OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 -1\n",  # negative
+    b"OFF\n3 1 0\n0 0 0\nnan 0 0\n0 1 0\n3 0 1 2\n",  # not a plain number
+    b"OFF\n3 1 0\n0 0 0\n1.2.3 0 0\n0 1 0\n3 0 1 2\n",
+    b"OFF\n3 1 0\n0 0 0\n1-2 0 0\n0 1 0\n3 0 1 2\n",
+    b"OFF\n3 1 0\n0 0 0\n1e 0 0\n0 1 0\n3 0 1 2\n",
+    b"OFF\n3 1 0\n0 0 0\n1 0\n0 1 0\n3 0 1 2\n",  # two numbers
+    b"OFF\n3 1 0\n0 0 0\n\n1 0 0\n0 1 0\n3 0 1 2\n",  # a blank line between
+    b"OFF\n3 2 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n",  # a face short
+    b"OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n3 0 2 1\n",  # a face more
+    b"OFF\n0 0 0\n",
+    b"OFF\n3 x 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n",
+])
+def test_fast_off_leaves_anything_else_to_trimesh(tmp_path, text):
+    p = tmp_path / "x.off"
+    p.write_bytes(text)
+    assert fast_off.read_file(p) is None
+
+
+OFF_NUMBER = st.sampled_from(["0", "1", "-1", "1.5", ".5", "1.", "1e3", "-2E-2", "+4", "007", "0.1", "-0",
+                              "123456.789e-12", "3.4028235e38", "5e-324"])
+OFF_BAD = st.sampled_from(["1e", "e1", "1-2", "nan", "inf", ".", "x", "1_0", "1.0", "-1", "+1", "99", "1,5", "0x1"])
+OFF_GAP = st.sampled_from([" ", "  ", " \t", "\r", ""])
+
+
+@st.composite
+def off_file(draw):
+    """Well-formed OFF text with at most a few faults drawn in: counts off by one, a bad token
+    (a vertex's or a face's), an odd gap, an extra column, a blank line, something after the faces."""
+    nv, nf = draw(st.integers(3, 5)), draw(st.integers(1, 4))
+    rows = [draw(st.lists(OFF_NUMBER, min_size=3, max_size=3)) for _ in range(nv)]
+    rows += [["3"] + [str(draw(st.integers(0, nv - 1))) for _ in range(3)] for _ in range(nf)]
+    hv, hf = nv, nf
+    if draw(st.booleans()):
+        fault = draw(st.sampled_from(["count", "token", "gap", "column", "blank", "indent"]))
+        i = draw(st.integers(0, len(rows) - 1))
+        j = draw(st.integers(0, len(rows[i]) - 1))
+        if fault == "count":
+            hv, hf = (hv + draw(st.sampled_from([1, -1])), hf) if draw(st.booleans()) else (hv, hf + 1)
+        elif fault == "token":
+            rows[i][j] = draw(OFF_BAD)
+        elif fault == "gap":
+            rows[i][j] = rows[i][j] + draw(OFF_GAP)
+        elif fault == "column":
+            rows[i].append(draw(st.sampled_from(["1", "0.5", "255"])))
+        elif fault == "blank":
+            rows.insert(i, [])
+        else:
+            rows[i][0] = "  " + rows[i][0]
+    tail = draw(st.sampled_from(["", "\n", "\n\n", " \n", "\n3 0 1 2\n"]))
+    return (f"OFF\n{hv} {hf} 0\n" + "\n".join(" ".join(r) for r in rows) + tail).encode()
+
+
+@given(off_file())
+@settings(max_examples=400, deadline=None, derandomize=True, suppress_health_check=list(HealthCheck))
+def test_fast_off_whenever_it_reads_a_file_trimesh_reads_the_same(tmp_path_factory, data):
+    """The reader's promise: it returns None or exactly what trimesh makes of the file."""
+    p = tmp_path_factory.mktemp("off") / "x.off"
+    p.write_bytes(data)
+    got = fast_off.read_file(p)
+    if got is None:
+        return
+    ref = trimesh_off(p)
+    assert ref is not None, data
+    assert np.array_equal(got[0], ref[0]) and got[1].tolist() == ref[1].tolist(), data
+
+
+def test_big_off_goes_the_fast_path_and_loads_as_trimesh_does(tmp_path, nocache, monkeypatch):
+    s = load_scene("grid:cow:2x2")
+    p = meshfiles.save(s, tmp_path / "g.off")
+    calls = []
+    real = fast_off.read_file
+    monkeypatch.setattr(fast_off, "read_file", lambda q: calls.append(q) or real(q))
+    monkeypatch.setattr(meshfiles, "FAST_TEXT_BYTES", 0)
+    fast = meshfiles.load_mesh(p)
+    assert calls
+    monkeypatch.setattr(meshfiles, "FAST_TEXT_BYTES", 1 << 62)
+    slow = meshfiles.load_mesh(p)
     assert np.array_equal(fast.vertices, slow.vertices) and np.array_equal(fast.faces, slow.faces)
 
 
