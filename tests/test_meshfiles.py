@@ -142,9 +142,12 @@ def test_fast_obj_relative_indices_count_back_from_the_line(tmp_path):
     b"g part\nv 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n",
 ])
 def test_fast_obj_leaves_anything_else_to_the_general_reader(tmp_path, text):
-    p = tmp_path / "x.obj"
+    assert_not_plain(fast_obj, tmp_path / "x.obj", text)
+
+
+def assert_not_plain(reader, p, text):
     p.write_bytes(text)
-    assert fast_obj.read_file(p) is None
+    assert reader.read_file(p) is None
 
 
 def test_big_obj_goes_the_fast_path_and_matches(tmp_path, nocache, monkeypatch):
@@ -220,9 +223,7 @@ def test_fast_off_takes_a_file_without_its_last_newline(tmp_path, text):
     b"OFF\n3 x 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n",
 ])
 def test_fast_off_leaves_anything_else_to_trimesh(tmp_path, text):
-    p = tmp_path / "x.off"
-    p.write_bytes(text)
-    assert fast_off.read_file(p) is None
+    assert_not_plain(fast_off, tmp_path / "x.off", text)
 
 
 OFF_NUMBER = st.sampled_from(["0", "1", "-1", "1.5", ".5", "1.", "1e3", "-2E-2", "+4", "007", "0.1", "-0",

@@ -32,36 +32,39 @@ def _digit(c):
     return 48 <= c <= 57
 
 
+@nb.njit(cache=True, inline="always")
+def _skip_digits(buf, i, n):
+    while i < n and _digit(buf[i]):
+        i += 1
+    return i
+
+
+@nb.njit(cache=True, inline="always")
+def _skip_sign(buf, i, n):
+    return i + 1 if i < n and (buf[i] == 43 or buf[i] == 45) else i
+
+
 @nb.njit(cache=True)
 def _float_token(buf, i, n):
     """The end of a plain decimal starting at i ([+-] digits [. digits] [e [+-] digits], at least
     one digit before the exponent), or -1."""
-    if i < n and (buf[i] == 43 or buf[i] == 45):
-        i += 1
-    digits = 0
-    while i < n and _digit(buf[i]):
-        i += 1
-        digits += 1
-    if i < n and buf[i] == 46:
-        i += 1
-        while i < n and _digit(buf[i]):
-            i += 1
-            digits += 1
+    i = _skip_sign(buf, i, n)
+    j = _skip_digits(buf, i, n)
+    digits = j - i
+    if j < n and buf[j] == 46:
+        k = _skip_digits(buf, j + 1, n)
+        digits += k - j - 1
+        j = k
     if digits == 0:
         return -1
-    if i < n and (buf[i] == 101 or buf[i] == 69):
-        i += 1
-        if i < n and (buf[i] == 43 or buf[i] == 45):
-            i += 1
-        e = 0
-        while i < n and _digit(buf[i]):
-            i += 1
-            e += 1
-        if e == 0:
+    if j < n and (buf[j] == 101 or buf[j] == 69):
+        e = _skip_sign(buf, j + 1, n)
+        j = _skip_digits(buf, e, n)
+        if j == e:
             return -1
-    if i < n and buf[i] != SP and buf[i] != NL:
+    if j < n and buf[j] != SP and buf[j] != NL:
         return -1
-    return i
+    return j
 
 
 @nb.njit(cache=True)
