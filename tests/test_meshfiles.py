@@ -288,6 +288,19 @@ def test_big_off_goes_the_fast_path_and_loads_as_trimesh_does(tmp_path, nocache,
     assert np.array_equal(fast.vertices, slow.vertices) and np.array_equal(fast.faces, slow.faces)
 
 
+@pytest.mark.parametrize("cut, says", [
+    (lambda d: d[:len(d) * 2 // 3], "faces, "),  # the last third of the faces gone
+    (lambda d: d.rstrip()[:d.rstrip().rfind(b" ")], "of its 3 indices"),  # the last index gone
+])
+def test_truncated_off_is_one_line_not_part_of_the_mesh(tmp_path, nocache, cut, says):
+    """The header's counts say a truncated OFF is short; trimesh's reader would take what is there."""
+    d = meshfiles.save(load_scene("grid:cow:1x1"), tmp_path / "g.off").read_bytes()
+    p = tmp_path / "cut.off"
+    p.write_bytes(cut(d))
+    msg = _err(p)
+    assert msg.startswith(f"{p}: truncated OFF file") and says in msg, msg
+
+
 # ---------------------------------------------------------------- the cache
 
 def test_cache_second_load_is_a_map_of_the_same_arrays(tmp_path, cache):
@@ -314,8 +327,9 @@ def test_cache_key_follows_content_and_version(tmp_path, cache, monkeypatch):
     p.write_bytes(meshfiles.save(load_scene("grid:cow:2x1"), tmp_path / "h.ply").read_bytes())
     t = load_scene(str(p))
     assert t.n_triangles == 2 * s.n_triangles  # a changed file is never served the old entry
-    names = sorted(e.name for e in cache.iterdir() if e.name.endswith("-f1"))
-    assert sum(n.endswith("-9.9.9-f1") for n in names) >= 2 and sum(not n.endswith("-9.9.9-f1") for n in names) >= 1
+    f = f"-f{scene_cache.FORMAT}"
+    names = sorted(e.name for e in cache.iterdir() if e.name.endswith(f))
+    assert sum(n.endswith("-9.9.9" + f) for n in names) >= 2 and sum(not n.endswith("-9.9.9" + f) for n in names) >= 1
 
 
 @pytest.mark.parametrize("damage", ["flip", "truncate", "meta", "missing", "shape"])

@@ -116,7 +116,30 @@ def read_trimesh(path: Path, fmt: str, label: str):
         raise RtbenchError(f"{label}: could not be read as {what} ({type(e).__name__}: {_short(e)})") from None
     if faces.size == 0:
         raise RtbenchError(f"{label}: no triangles found (not a mesh, or faces missing)")
+    if fmt == "off":
+        _check_off_complete(path, label)
     return verts, faces
+
+
+def _check_off_complete(path: Path, label: str) -> None:
+    """An OFF file's header gives its counts, and trimesh's reader takes what lines there are: a
+    truncated file would load as part of its mesh. The lines it read, seen as it saw them (comments
+    stripped, blank lines dropped), must hold every face the header promises, each whole."""
+    import re
+
+    from trimesh.util import comment_strip, decode_text
+
+    text = comment_strip(decode_text(path.read_bytes())).strip()
+    lines = [ln for ln in (x.strip() for x in re.split("(?:COFF|OFF)", text, maxsplit=1)[-1].splitlines()) if ln]
+    nv, nf = (int(x) for x in lines[0].split()[:2])  # trimesh read these already
+    faces = lines[1 + nv:1 + nv + nf]
+    if len(faces) < nf:
+        raise RtbenchError(f"{label}: truncated OFF file: its header promises {nf} faces, {len(faces)} found")
+    for i, ln in enumerate(faces):
+        tok = ln.split()
+        if len(tok) < 1 + int(tok[0]):
+            raise RtbenchError(f"{label}: truncated OFF file: face {i + 1} of {nf} has {len(tok) - 1} of its "
+                               f"{int(tok[0])} indices")
 
 
 def _flatten(scene, trimesh, label: str, what: str):
