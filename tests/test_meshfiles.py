@@ -288,6 +288,22 @@ def test_big_off_goes_the_fast_path_and_loads_as_trimesh_does(tmp_path, nocache,
     assert np.array_equal(fast.vertices, slow.vertices) and np.array_equal(fast.faces, slow.faces)
 
 
+def test_truncated_ascii_ply_and_binary_stl_are_one_line(tmp_path, nocache):
+    """trimesh's ASCII PLY reader drops the rows a cut file lacks; a cut binary STL it tries as text."""
+    import trimesh
+
+    s = load_scene("grid:cow:1x1")
+    m = trimesh.Trimesh(s.vertices.astype(np.float64), s.faces, process=False)
+    for name, data, says in [("a.ply", m.export(file_type="ply", encoding="ascii"), "truncated PLY file: its header "
+                              f"promises {s.n_triangles} face rows"),
+                             ("b.stl", m.export(file_type="stl"), f"truncated binary STL: its header promises "
+                              f"{s.n_triangles} facets")]:
+        p = tmp_path / name
+        p.write_bytes(data[:len(data) - 100])
+        msg = _err(p)
+        assert msg.startswith(f"{p}: {says}"), msg
+
+
 @pytest.mark.parametrize("cut, says", [
     (lambda d: d[:len(d) * 2 // 3], "faces, "),  # the last third of the faces gone
     (lambda d: d.rstrip()[:d.rstrip().rfind(b" ")], "of its 3 indices"),  # the last index gone
@@ -410,7 +426,8 @@ def test_binary_stl_reader_equals_trimesh_and_ascii_goes_to_trimesh(tmp_path, no
     assert load_scene(str(asc)).n_triangles == 1
     cut = tmp_path / "cut.stl"
     cut.write_bytes(p.read_bytes()[:-7])  # the count says more facets than the file holds
-    assert meshfiles.read_binary_stl(cut, str(cut)) is None
+    with pytest.raises(RtbenchError, match="truncated binary STL"):
+        meshfiles.read_binary_stl(cut, str(cut))
 
 
 def test_float32_vertices_are_validated_as_given():

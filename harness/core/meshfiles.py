@@ -118,7 +118,27 @@ def read_trimesh(path: Path, fmt: str, label: str):
         raise RtbenchError(f"{label}: no triangles found (not a mesh, or faces missing)")
     if fmt == "off":
         _check_off_complete(path, label)
+    elif fmt == "ply":
+        _check_ply_counts(path, label, len(verts), len(faces))
     return verts, faces
+
+
+def _check_ply_counts(path: Path, label: str, nv: int, nf: int) -> None:
+    """An ASCII PLY's reader in trimesh drops the rows a truncated file lacks (its binary reader
+    refuses the file): the loaded counts must reach the header's ``element`` counts (a polygon
+    becomes two or more triangles, so the faces may exceed theirs, never fall short)."""
+    with open(path, "rb") as f:
+        head = f.read(1 << 16)
+    end = head.find(b"end_header")
+    counts = {}
+    for ln in head[:max(end, 0)].splitlines():
+        tok = ln.split()
+        if len(tok) == 3 and tok[0] == b"element" and tok[2].isdigit():
+            counts[tok[1].decode("ascii", "replace")] = int(tok[2])
+    for what, got in (("vertex", nv), ("face", nf)):
+        want = counts.get(what)
+        if want is not None and got < want:
+            raise RtbenchError(f"{label}: truncated PLY file: its header promises {want} {what} rows, {got} read")
 
 
 def _check_off_complete(path: Path, label: str) -> None:
@@ -182,8 +202,9 @@ STL_CHUNK = 1 << 20  # triangles a read: bounded host memory beside the arrays
 
 def read_binary_stl(path: Path, label: str):
     """(vertices float32 (3F, 3), faces int32 (F, 3)) of a binary STL, as trimesh reads it (three
-    unshared corners a facet, in order); None for anything else (ASCII STL, a size that disagrees
-    with the facet count): trimesh then reads it, and words the errors."""
+    unshared corners a facet, in order); a one-line error for a binary file shorter than its facet
+    count; None for anything else (ASCII STL, trailing bytes): trimesh then reads it, and words the
+    errors."""
     try:
         size = path.stat().st_size
         with open(path, "rb") as f:
@@ -191,6 +212,11 @@ def read_binary_stl(path: Path, label: str):
             if len(head) < 84:
                 return None
             n = int.from_bytes(head[80:84], "little")
+            if n and 84 + 50 * n > size and b"\0" in head + f.read(4096):
+                # binary (an ASCII STL holds no NUL) and short of its facet count: trimesh would try
+                # it as text and say something about text encodings
+                raise RtbenchError(f"{label}: truncated binary STL: its header promises {n} facets "
+                                   f"({84 + 50 * n} bytes), the file has {size} bytes")
             if n == 0 or 84 + 50 * n != size or 3 * n > 2**31 - 1:
                 return None
             verts = np.empty((3 * n, 3), np.float32)
