@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 FORMAT = 2  # bump when an entry's layout, the meaning of its arrays or what a loader accepts changes
-# (2: a truncated OFF file, once loaded as part of its mesh, is refused)
+# (2: a truncated OFF or ASCII PLY file, once loaded as part of its mesh, is refused)
 MIN_BYTES = 1 << 20
 
 
