@@ -1,4 +1,4 @@
-"""Issue 18's check: a scene, and the same scene saved as PLY, STL, GLB (and OBJ), each pass
+"""Issue 18's check: a scene, and the same scene saved as PLY, STL, GLB (and OBJ, OFF), each pass
 `rtbench compare` against Embree on a backend; one JSON with every result and the machine.
 
     python scripts/compare_formats.py --scene grid:stanford-bunny:4x4 --backend numba \
@@ -20,7 +20,7 @@ def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--scene", default="grid:stanford-bunny:4x4")
     ap.add_argument("--backend", default="numba")
-    ap.add_argument("--formats", default="ply,stl,glb,obj")
+    ap.add_argument("--formats", default="ply,stl,glb,obj,off")
     ap.add_argument("--width", type=int, default=1920)
     ap.add_argument("--height", type=int, default=1080)
     ap.add_argument("--out", required=True)
