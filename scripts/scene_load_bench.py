@@ -7,8 +7,9 @@ after the imports, over the resident set then), written as JSON with the machine
 Measured: grid:stanford-bunny:32x32 generated (71M triangles); soup:10000000; an OBJ of ~2M
 triangles (grid:stanford-bunny:6x5 saved by trimesh, ~87 MB) loaded cold (no cache entry: the
 fast OBJ path, validation, the cache written) and warm (from the cache, a memory map), and the
-same with the cache off; the same scene as PLY cold and warm, as STL and GLB, and as OFF cold,
-warm and through trimesh's own reader (the general path, as before rtbench.core.fast_off).
+same with the cache off; the same scene as PLY cold and warm, as STL and GLB, as OFF cold, warm and
+through trimesh's own reader (the general path, as before rtbench.core.fast_off), and as ASCII PLY
+through rtbench.core.fast_ply and through trimesh's reader.
 """
 
 from __future__ import annotations
@@ -65,6 +66,8 @@ def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", required=True)
     a = ap.parse_args()
+    import trimesh
+
     from rtbench import results
     from rtbench.core.meshfiles import save
     from rtbench.core.scenes import load_scene
@@ -75,6 +78,9 @@ def main() -> int:
         s = load_scene("grid:stanford-bunny:6x5")
         obj, ply = save(s, Path(tmp) / "bunny30.obj"), save(s, Path(tmp) / "bunny30.ply")
         stl, glb, off = (save(s, Path(tmp) / f"bunny30.{e}") for e in ("stl", "glb", "off"))
+        ascii_ply = Path(tmp) / "bunny30-ascii.ply"
+        ascii_ply.write_bytes(trimesh.Trimesh(s.vertices.astype("f8"), s.faces, process=False)
+                              .export(file_type="ply", encoding="ascii"))
         del s
         for label, spec, c, *how in [
             ("generate grid:stanford-bunny:32x32", "grid:stanford-bunny:32x32", "off"),
@@ -84,6 +90,8 @@ def main() -> int:
             ("OBJ, second load (from the cache)", str(obj), cache),
             ("PLY, first load", str(ply), cache),
             ("PLY, second load (from the cache)", str(ply), cache),
+            ("ASCII PLY, cache off (parse + validate)", str(ascii_ply), "off"),
+            ("ASCII PLY, cache off, trimesh's reader (the general path)", str(ascii_ply), "off", "general"),
             ("STL, cache off", str(stl), "off"),
             ("GLB, cache off", str(glb), "off"),
             ("OFF, cache off (parse + validate)", str(off), "off"),

@@ -3,19 +3,14 @@ fuzzes OBJ: whatever the bytes, a valid Scene or a one-line RtbenchError naming 
 another exception, a hang or a partial mesh passed off as the file's. Small valid files of each
 format are cut short, overwritten and spliced."""
 
-import tempfile
-import time
-from pathlib import Path
-
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from rtbench.core.errors import RtbenchError
+from test_fuzz_obj import check as fuzz_obj_check
 
 FUZZ = settings(max_examples=120, deadline=None, derandomize=True, suppress_health_check=list(HealthCheck))
-_DIR = Path(tempfile.mkdtemp(prefix="rtbench-fuzz-mesh-"))
 
 
 def _seeds() -> dict:
@@ -35,24 +30,7 @@ SEEDS = _seeds()
 def check(suffix: str, data: bytes) -> str:
     from rtbench.core.scenes import load_scene
 
-    p = _DIR / f"fuzz.{suffix}"
-    p.write_bytes(data)
-    t0 = time.perf_counter()
-    try:
-        s = load_scene(str(p))
-    except RtbenchError as e:
-        msg = str(e)
-        assert msg.startswith(str(p) + ": "), msg
-        assert "\n" not in msg and len(msg) < 400, msg
-        outcome = "error"
-    else:
-        assert s.vertices.dtype == np.float32 and s.faces.dtype == np.int32
-        assert s.faces.ndim == 2 and s.faces.shape[1] == 3 and len(s.faces) > 0
-        assert np.isfinite(s.vertices).all()
-        assert s.faces.min() >= 0 and s.faces.max() < len(s.vertices)
-        outcome = "scene"
-    assert time.perf_counter() - t0 < 10, "the loader must not hang"
-    return outcome
+    return fuzz_obj_check(data, suffix, lambda p: load_scene(str(p)))
 
 
 @pytest.fixture(autouse=True)

@@ -18,12 +18,13 @@ _DIR = Path(tempfile.mkdtemp(prefix="rtbench-fuzz-"))
 SMALL = b"v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nv 0 0 1\nf 1 2 3\nf 1 3 4\nf 1 2 5\nf 2 3 5 4\n"
 
 
-def check(data: bytes):
-    p = _DIR / "fuzz.obj"
+def check(data: bytes, suffix: str = "obj", load=load_obj):
+    """The oracle (also of tests/test_fuzz_meshfiles.py, with another suffix and loader)."""
+    p = _DIR / f"fuzz.{suffix}"
     p.write_bytes(data)
     t0 = time.perf_counter()
     try:
-        s = load_obj(p)
+        s = load(p)
     except RtbenchError as e:
         msg = str(e)
         assert msg.startswith(str(p) + ": "), msg

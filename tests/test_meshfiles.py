@@ -1,4 +1,4 @@
-"""Mesh files of any format trimesh reads, the fast OBJ and OFF paths and the scene cache (issue 18)."""
+"""Mesh files of any format trimesh reads, the fast OBJ, OFF and ASCII PLY paths and the scene cache (issue 18)."""
 
 import json
 import os
@@ -9,7 +9,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from conftest import need_model
-from rtbench.core import fast_obj, fast_off, meshfiles, scene_cache
+from rtbench.core import fast_obj, fast_off, fast_ply, meshfiles, scene_cache
 from rtbench.core.errors import RtbenchError
 from rtbench.core.scenes import load_obj, load_scene
 
@@ -165,12 +165,12 @@ def test_big_obj_goes_the_fast_path_and_matches(tmp_path, nocache, monkeypatch):
 
 # ---------------------------------------------------------------- the fast OFF path
 
-def trimesh_off(p):
-    """(vertices, faces) as trimesh's own OFF reader makes them, or None where it refuses the file."""
+def trimesh_read(p, fmt="off"):
+    """(vertices, faces) as trimesh's own reader makes them, or None where it refuses the file."""
     import trimesh
 
     try:
-        m = trimesh.load(str(p), file_type="off", process=False)
+        m = trimesh.load(str(p), file_type=fmt, process=False)
     except Exception:  # noqa: BLE001  (its readers raise many types)
         return None
     return np.asarray(m.vertices), np.asarray(m.faces)
@@ -178,7 +178,7 @@ def trimesh_off(p):
 
 def test_fast_off_equals_trimesh_on_a_saved_grid(tmp_path):
     p = meshfiles.save(load_scene("grid:cow:2x1"), tmp_path / "g.off")
-    got, ref = fast_off.read_file(p), trimesh_off(p)
+    got, ref = fast_off.read_file(p), trimesh_read(p)
     assert got is not None
     assert np.array_equal(got[0], ref[0]) and np.array_equal(got[1], ref[1])
     assert got[0].dtype == np.float64 and got[1].dtype == np.int32
@@ -187,7 +187,7 @@ def test_fast_off_equals_trimesh_on_a_saved_grid(tmp_path):
 def test_fast_off_reads_spaces_counts_and_decimals_as_trimesh_does(tmp_path):
     p = tmp_path / "x.off"
     p.write_bytes(b"OFF\n 3  1 \n  -1.5e+2 .25 7\n1. 0 -0\n+2 1E-3 0.1\n 3  0 2   1 \n\n")
-    got, ref = fast_off.read_file(p), trimesh_off(p)
+    got, ref = fast_off.read_file(p), trimesh_read(p)
     assert got is not None and ref is not None
     assert np.array_equal(got[0], ref[0]) and got[1].tolist() == ref[1].tolist() == [[0, 2, 1]]
 
@@ -226,16 +226,52 @@ def test_fast_off_leaves_anything_else_to_trimesh(tmp_path, text):
     assert_not_plain(fast_off, tmp_path / "x.off", text)
 
 
+PLY_HEAD = ("ply\nformat ascii 1.0\ncomment drawn\nelement vertex {nv}\nproperty {t} x\nproperty {t} y\n"
+            "property {t} z\nelement face {nf}\nproperty list uchar int vertex_indices\nend_header\n")
+
+
+PLY_OK = PLY_HEAD.format(nv=3, nf=1, t="float") + "0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n"
+
+
+def test_fast_ply_reads_a_plain_file(tmp_path):
+    p = tmp_path / "x.ply"
+    p.write_text(PLY_OK)
+    assert fast_ply.read_file(p)[1].tolist() == [[0, 1, 2]]
+
+
+@pytest.mark.parametrize("change", [
+    ("format ascii 1.0", "format binary_little_endian 1.0"),
+    ("property float z\n", "property float z\nproperty float nx\n"),  # normals
+    ("vertex_indices\n", "vertex_indices\nproperty uchar red\n"),  # a face colour
+    ("element face 1\n", "element edge 0\nelement face 1\n"),  # another element
+    ("property float y\nproperty float z", "property float z\nproperty float y"),  # order
+    ("uchar int", "uchar float"),
+    ("3 0 1 2", "4 0 1 2 0"),  # a polygon
+    ("\n", "\r\n"),  # CRLF
+    ("end_header\n", "end_header \n"),
+    ("element vertex 3", "element vertex 4"),
+])
+def test_fast_ply_leaves_anything_else_to_trimesh(tmp_path, change):
+    assert_not_plain(fast_ply, tmp_path / "x.ply", PLY_OK.replace(*change).encode())
+
+
 OFF_NUMBER = st.sampled_from(["0", "1", "-1", "1.5", ".5", "1.", "1e3", "-2E-2", "+4", "007", "0.1", "-0",
                               "123456.789e-12", "3.4028235e38", "5e-324"])
 OFF_BAD = st.sampled_from(["1e", "e1", "1-2", "nan", "inf", ".", "x", "1_0", "1.0", "-1", "+1", "99", "1,5", "0x1"])
 OFF_GAP = st.sampled_from([" ", "  ", " \t", "\r", ""])
 
 
+def counted_head(fmt, nv, nf, draw):
+    if fmt == "off":
+        return f"OFF\n{nv} {nf} 0\n"
+    return PLY_HEAD.format(nv=nv, nf=nf, t=draw(st.sampled_from(["float", "double"])))
+
+
 @st.composite
-def off_file(draw):
-    """Well-formed OFF text with at most a few faults drawn in: counts off by one, a bad token
-    (a vertex's or a face's), an odd gap, an extra column, a blank line, something after the faces."""
+def counted_file(draw, fmt):
+    """Well-formed OFF or ASCII PLY text with at most a few faults drawn in: counts off by one, a
+    bad token (a vertex's or a face's), an odd gap, an extra column, a blank line, something after
+    the faces."""
     nv, nf = draw(st.integers(3, 5)), draw(st.integers(1, 4))
     rows = [draw(st.lists(OFF_NUMBER, min_size=3, max_size=3)) for _ in range(nv)]
     rows += [["3"] + [str(draw(st.integers(0, nv - 1))) for _ in range(3)] for _ in range(nf)]
@@ -257,29 +293,49 @@ def off_file(draw):
         else:
             rows[i][0] = "  " + rows[i][0]
     tail = draw(st.sampled_from(["", "\n", "\n\n", " \n", "\n3 0 1 2\n"]))
-    return (f"OFF\n{hv} {hf} 0\n" + "\n".join(" ".join(r) for r in rows) + tail).encode()
+    return (counted_head(fmt, hv, hf, draw) + "\n".join(" ".join(r) for r in rows) + tail).encode()
 
 
-@given(off_file())
-@settings(max_examples=400, deadline=None, derandomize=True, suppress_health_check=list(HealthCheck))
-def test_fast_off_whenever_it_reads_a_file_trimesh_reads_the_same(tmp_path_factory, data):
-    """The reader's promise: it returns None or exactly what trimesh makes of the file."""
-    p = tmp_path_factory.mktemp("off") / "x.off"
-    p.write_bytes(data)
-    got = fast_off.read_file(p)
-    if got is None:
-        return
-    ref = trimesh_off(p)
-    assert ref is not None, data
-    assert np.array_equal(got[0], ref[0]) and got[1].tolist() == ref[1].tolist(), data
+FAST = {"off": fast_off, "ply": fast_ply}
 
 
-def test_big_off_goes_the_fast_path_and_loads_as_trimesh_does(tmp_path, nocache, monkeypatch):
+@pytest.mark.parametrize("fmt", ["off", "ply"])
+def test_fast_off_and_ply_whenever_they_read_a_file_trimesh_reads_the_same(tmp_path_factory, fmt):
+    """The readers' promise: None, or exactly what trimesh makes of the file (vertices as rtbench
+    keeps them, float32: trimesh rounds a PLY's float properties on reading)."""
+    accepted = []
+
+    @given(counted_file(fmt))
+    @settings(max_examples=400, deadline=None, derandomize=True, suppress_health_check=list(HealthCheck))
+    def run(data):
+        p = tmp_path_factory.mktemp(fmt) / f"x.{fmt}"
+        p.write_bytes(data)
+        got = FAST[fmt].read_file(p)
+        if got is None:
+            return
+        accepted.append(1)
+        ref = trimesh_read(p, fmt)
+        assert ref is not None, data
+        assert np.array_equal(got[0].astype(np.float32), ref[0].astype(np.float32)), data
+        assert got[1].tolist() == ref[1].tolist(), data
+
+    run()
+    assert len(accepted) > 100  # the drawn files are mostly plain: the promise is tested, not skipped
+
+
+@pytest.mark.parametrize("fmt", ["off", "ply"])
+def test_big_off_and_ply_go_the_fast_path_and_load_as_trimesh_does(tmp_path, nocache, monkeypatch, fmt):
+    import trimesh
+
     s = load_scene("grid:cow:2x2")
-    p = meshfiles.save(s, tmp_path / "g.off")
+    p = tmp_path / f"g.{fmt}"
+    m = trimesh.Trimesh(s.vertices.astype(np.float64), s.faces, process=False)
+    data = m.export(file_type="off") if fmt == "off" else m.export(file_type="ply", encoding="ascii")
+    p.write_bytes(data.encode() if isinstance(data, str) else data)
     calls = []
-    real = fast_off.read_file
-    monkeypatch.setattr(fast_off, "read_file", lambda q: calls.append(q) or real(q))
+    reader = FAST[fmt]
+    real = reader.read_file
+    monkeypatch.setattr(reader, "read_file", lambda q: calls.append(q) or real(q))
     monkeypatch.setattr(meshfiles, "FAST_TEXT_BYTES", 0)
     fast = meshfiles.load_mesh(p)
     assert calls

@@ -143,12 +143,22 @@ def _counts(data: bytes):
 
 def read_file(path) -> tuple[np.ndarray, np.ndarray] | None:
     """(vertices float64 (V, 3), faces int32 (F, 3)) of a plain OFF file, or None (not plain)."""
+    return read_with(path, _counts)
+
+
+def read_with(path, header) -> tuple[np.ndarray, np.ndarray] | None:
+    """A file whose ``header(bytes)`` gives (V, F, offset of the body) or None, then OFF's body."""
     with open(path, "rb") as f:
         data = f.read()
-    head = _counts(data)
-    if head is None or b"\r" in data or b"\t" in data or b"#" in data:
+    head = header(data)
+    return None if head is None else read_body(data, *head)
+
+
+def read_body(data: bytes, nv: int, nf: int, start: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """The vertex and triangle lines from ``start`` on, as in an OFF file (also an ASCII PLY's
+    body: rtbench.core.fast_ply), or None (not plain)."""
+    if b"\r" in data or b"\t" in data or b"#" in data:
         return None
-    nv, nf, start = head
     buf = np.frombuffer(data, np.uint8)
     faces = np.empty((nf, 3), np.int32)
     vend = _scan(buf, start, nv, nf, faces)

@@ -1,0 +1,60 @@
+"""A fast reader for big ASCII PLY files of the plainest kind (trimesh's ASCII reader makes an
+array a line: 6 s and ~700 host bytes a triangle for a 2M-triangle file):
+
+    ply
+    format ascii 1.0
+    comment ...                                  (any number)
+    element vertex V
+    property float|double x / y / z              (exactly these three, in this order)
+    element face F
+    property list uchar|uint8 int|uint|int32|uint32 vertex_indices|vertex_index
+    end_header
+
+followed by OFF's body (rtbench.core.fast_off.read_body: V lines of three numbers, F lines
+``3 a b c``). Anything else (binary, other elements or properties, normals, colours, polygons, CR,
+blank lines) returns None and trimesh reads the file. A file it takes loads as trimesh loads it:
+numbers parsed as float64 and, for ``float`` properties, rounded to float32 (rtbench's loader
+rounds every vertex to float32), indices the same (tests/test_meshfiles.py).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .fast_off import MAX_COUNT, read_with
+
+FLOAT = (b"float", b"float32", b"double", b"float64")
+COUNT = (b"uchar", b"uint8", b"char", b"int8")
+INDEX = (b"int", b"int32", b"uint", b"uint32")
+HEADER_MAX = 1 << 16
+
+
+def _header(data: bytes):
+    """(V, F, offset of the body) of a plain ASCII PLY header, or None."""
+    end = data.find(b"\nend_header\n", 0, HEADER_MAX)
+    if not data.startswith(b"ply\nformat ascii 1.0\n") or end < 0:
+        return None
+    lines = [ln.split() for ln in data[:end].split(b"\n")[2:] if ln.split()[:1] != [b"comment"]]
+    want = [(b"element", b"vertex", None), (b"property", FLOAT, b"x"), (b"property", FLOAT, b"y"),
+            (b"property", FLOAT, b"z"), (b"element", b"face", None),
+            (b"property", b"list", COUNT, INDEX, (b"vertex_indices", b"vertex_index"))]
+    if len(lines) != len(want):
+        return None
+    for got, w in zip(lines, want):
+        if len(got) != len(w):
+            return None
+        for g, x in zip(got, w):
+            if x is None:
+                if not g.isdigit() or len(g) > 10:
+                    return None
+            elif g not in (x if isinstance(x, tuple) else (x,)):
+                return None
+    nv, nf = int(lines[0][2]), int(lines[4][2])
+    if nv == 0 or nf == 0 or nv > MAX_COUNT or nf > MAX_COUNT:
+        return None
+    return nv, nf, end + len(b"\nend_header\n")
+
+
+def read_file(path) -> tuple[np.ndarray, np.ndarray] | None:
+    """(vertices float64 (V, 3), faces int32 (F, 3)) of a plain ASCII PLY file, or None."""
+    return read_with(path, _header)
