@@ -147,25 +147,21 @@ def read_file(path) -> tuple[np.ndarray, np.ndarray] | None:
 
 
 def read_with(path, header) -> tuple[np.ndarray, np.ndarray] | None:
-    """A file whose ``header(bytes)`` gives (V, F, offset of the body) or None, then OFF's body."""
+    """A file whose ``header(bytes)`` gives (V, F, offset of the first vertex line) or None, then
+    OFF's body (also an ASCII PLY's: rtbench.core.fast_ply): V vertex lines, F triangle lines."""
     with open(path, "rb") as f:
         data = f.read()
     head = header(data)
-    return None if head is None else read_body(data, *head)
-
-
-def read_body(data: bytes, nv: int, nf: int, start: int) -> tuple[np.ndarray, np.ndarray] | None:
-    """The vertex and triangle lines from ``start`` on, as in an OFF file (also an ASCII PLY's
-    body: rtbench.core.fast_ply), or None (not plain)."""
-    if b"\r" in data or b"\t" in data or b"#" in data:
+    if head is None or b"\r" in data or b"\t" in data or b"#" in data:
         return None
+    nv, nf, start = head
     buf = np.frombuffer(data, np.uint8)
     faces = np.empty((nf, 3), np.int32)
     vend = _scan(buf, start, nv, nf, faces)
     if vend < 0:
         return None
     text = data[start:vend]  # the vertex lines alone; the file's bytes go before they are read
-    del buf, data
+    del buf, data  # (the only reference: this frame read the file)
     try:
         v = np.fromstring(text, dtype=np.float64, sep=" ")
     except ValueError:
