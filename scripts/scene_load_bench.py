@@ -9,7 +9,7 @@ triangles (grid:stanford-bunny:6x5 saved by trimesh, ~87 MB) loaded cold (no cac
 fast OBJ path, validation, the cache written) and warm (from the cache, a memory map), and the
 same with the cache off; the same scene as PLY cold and warm, as STL and GLB, as OFF cold, warm and
 through trimesh's own reader (the general path, as before rtbench.core.fast_off), and as ASCII PLY
-through rtbench.core.fast_ply and through trimesh's reader.
+and ASCII STL through rtbench.core.fast_ply / fast_stl and through trimesh's readers.
 """
 
 from __future__ import annotations
@@ -29,13 +29,16 @@ spec, cache, path = sys.argv[1], sys.argv[2], sys.argv[3]
 os.environ["RTBENCH_SCENE_CACHE"] = cache
 import tempfile
 import numpy as np
-from rtbench.core import fast_obj, fast_off, meshfiles, scenes
+from rtbench.core import fast_obj, fast_off, fast_stl, meshfiles, scenes
 from rtbench.core.bvh import stats  # noqa: F401  (numba and the readers loaded before the baseline)
 fast_obj.read_file(os.path.join(os.environ["RTBENCH_MODELS"], "cow.obj"))
-with tempfile.NamedTemporaryFile(suffix=".off") as tiny:
-    tiny.write(b"OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n")
-    tiny.flush()
-    fast_off.read_file(tiny.name)
+for reader, text in ((fast_off, b"OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n"),
+                     (fast_stl, b"solid\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 1 0 0\n"
+                                b"vertex 0 1 0\nendloop\nendfacet\nendsolid\n")):
+    with tempfile.NamedTemporaryFile() as tiny:  # numba's cached code loaded before the baseline
+        tiny.write(text)
+        tiny.flush()
+        reader.read_file(tiny.name)
 if path == "general":  # the general readers alone (trimesh's, rtbench's OBJ parser): the before
     meshfiles.FAST_TEXT_BYTES = 1 << 62
 scenes.load_scene("cow")
@@ -78,9 +81,11 @@ def main() -> int:
         s = load_scene("grid:stanford-bunny:6x5")
         obj, ply = save(s, Path(tmp) / "bunny30.obj"), save(s, Path(tmp) / "bunny30.ply")
         stl, glb, off = (save(s, Path(tmp) / f"bunny30.{e}") for e in ("stl", "glb", "off"))
-        ascii_ply = Path(tmp) / "bunny30-ascii.ply"
-        ascii_ply.write_bytes(trimesh.Trimesh(s.vertices.astype("f8"), s.faces, process=False)
-                              .export(file_type="ply", encoding="ascii"))
+        m = trimesh.Trimesh(s.vertices.astype("f8"), s.faces, process=False)
+        ascii_ply, ascii_stl = Path(tmp) / "bunny30-ascii.ply", Path(tmp) / "bunny30-ascii.stl"
+        ascii_ply.write_bytes(m.export(file_type="ply", encoding="ascii"))
+        ascii_stl.write_text(m.export(file_type="stl_ascii"))
+        del m
         del s
         for label, spec, c, *how in [
             ("generate grid:stanford-bunny:32x32", "grid:stanford-bunny:32x32", "off"),
@@ -93,6 +98,8 @@ def main() -> int:
             ("ASCII PLY, cache off (parse + validate)", str(ascii_ply), "off"),
             ("ASCII PLY, cache off, trimesh's reader (the general path)", str(ascii_ply), "off", "general"),
             ("STL, cache off", str(stl), "off"),
+            ("ASCII STL, cache off (parse + validate)", str(ascii_stl), "off"),
+            ("ASCII STL, cache off, trimesh's reader (the general path)", str(ascii_stl), "off", "general"),
             ("GLB, cache off", str(glb), "off"),
             ("OFF, cache off (parse + validate)", str(off), "off"),
             ("OFF, first load (parse + validate + cache entry written)", str(off), cache),

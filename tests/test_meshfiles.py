@@ -1,4 +1,4 @@
-"""Mesh files of any format trimesh reads, the fast OBJ, OFF and ASCII PLY paths and the scene cache (issue 18)."""
+"""Mesh files of any format trimesh reads, the fast OBJ, OFF, ASCII PLY and STL paths and the scene cache (issue 18)."""
 
 import json
 import os
@@ -9,7 +9,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from conftest import need_model
-from rtbench.core import fast_obj, fast_off, fast_ply, meshfiles, scene_cache
+from rtbench.core import fast_obj, fast_off, fast_ply, fast_stl, meshfiles, scene_cache
 from rtbench.core.errors import RtbenchError
 from rtbench.core.scenes import load_obj, load_scene
 
@@ -296,7 +296,7 @@ def counted_file(draw, fmt):
     return (counted_head(fmt, hv, hf, draw) + "\n".join(" ".join(r) for r in rows) + tail).encode()
 
 
-FAST = {"off": fast_off, "ply": fast_ply}
+FAST = {"off": fast_off, "ply": fast_ply, "stl": fast_stl}
 
 
 @pytest.mark.parametrize("fmt", ["off", "ply"])
@@ -323,14 +323,15 @@ def test_fast_off_and_ply_whenever_they_read_a_file_trimesh_reads_the_same(tmp_p
     assert len(accepted) > 100  # the drawn files are mostly plain: the promise is tested, not skipped
 
 
-@pytest.mark.parametrize("fmt", ["off", "ply"])
-def test_big_off_and_ply_go_the_fast_path_and_load_as_trimesh_does(tmp_path, nocache, monkeypatch, fmt):
+@pytest.mark.parametrize("fmt", ["off", "ply", "stl"])
+def test_big_text_files_go_the_fast_path_and_load_as_trimesh_does(tmp_path, nocache, monkeypatch, fmt):
     import trimesh
 
     s = load_scene("grid:cow:2x2")
     p = tmp_path / f"g.{fmt}"
     m = trimesh.Trimesh(s.vertices.astype(np.float64), s.faces, process=False)
-    data = m.export(file_type="off") if fmt == "off" else m.export(file_type="ply", encoding="ascii")
+    data = {"off": lambda: m.export(file_type="off"), "ply": lambda: m.export(file_type="ply", encoding="ascii"),
+            "stl": lambda: m.export(file_type="stl_ascii")}[fmt]()
     p.write_bytes(data.encode() if isinstance(data, str) else data)
     calls = []
     reader = FAST[fmt]
@@ -372,6 +373,113 @@ def test_truncated_off_is_one_line_not_part_of_the_mesh(tmp_path, nocache, cut, 
     msg = _err(p)
     assert msg.startswith(f"{p}: truncated OFF file") and says in msg, msg
 
+
+
+# ---------------------------------------------------------------- the fast ASCII STL path
+
+def stl_text(facets, name="part", indent="  ", end="endsolid part\n"):
+    """ASCII STL of facets ((normal, (v0, v1, v2)) with number strings), as CAD exporters write it."""
+    out = [f"solid {name}".rstrip() + "\n"]
+    for nrm, vs in facets:
+        out.append(f"{indent}facet normal {' '.join(nrm)}\n{indent * 2}outer loop\n")
+        out += [f"{indent * 3}vertex {' '.join(v)}\n" for v in vs]
+        out.append(f"{indent * 2}endloop\n{indent}endfacet\n")
+    return "".join(out) + end
+
+
+TRI = (("0", "0", "1"), (("0", "0", "0"), ("1", "0", "0"), ("0", "1", "0")))
+
+
+def test_fast_stl_equals_trimesh_on_a_saved_grid_across_chunks(tmp_path, monkeypatch):
+    import trimesh
+
+    s = load_scene("grid:cow:2x1")
+    p = tmp_path / "g.stl"
+    p.write_text(trimesh.Trimesh(s.vertices.astype(np.float64), s.faces, process=False).export(file_type="stl_ascii"))
+    monkeypatch.setattr(fast_stl, "CHUNK", 4099)  # many chunks, each cut inside a line
+    got, ref = fast_stl.read_file(p), trimesh_read(p, "stl")
+    assert got is not None and got[0].dtype == np.float32
+    assert np.array_equal(got[0], ref[0].astype(np.float32)) and np.array_equal(got[1], ref[1])
+
+
+@pytest.mark.parametrize("text", [
+    stl_text([TRI]),
+    stl_text([TRI, TRI], name="", indent="", end="endsolid"),  # no name, no indent, no last newline
+    stl_text([TRI], end="endsolid part\n\n  \n"),
+])
+def test_fast_stl_reads_plain_files(tmp_path, text):
+    p = tmp_path / "x.stl"
+    p.write_text(text)
+    got, ref = fast_stl.read_file(p), trimesh_read(p, "stl")
+    assert got is not None and np.array_equal(got[0], ref[0].astype(np.float32)) and np.array_equal(got[1], ref[1])
+
+
+@pytest.mark.parametrize("text", [
+    stl_text([TRI]).upper(),  # upper case
+    stl_text([TRI]).replace("\n", "\r\n"),
+    stl_text([TRI], indent="\t"),
+    stl_text([TRI], name="vertex"),  # trimesh splits on the keyword, names too
+    stl_text([TRI], name="a b"),
+    stl_text([TRI]) + stl_text([TRI]),  # two solids
+    stl_text([TRI], end=""),  # truncated
+    stl_text([TRI]).replace("endloop\n", ""),
+    stl_text([TRI]).replace("vertex 1 0 0", "vertex 1 0"),
+    stl_text([TRI]).replace("vertex 1 0 0", "vertex 1 0 0 0"),
+    stl_text([TRI]).replace("vertex 1 0 0", "vertex nan 0 0"),
+    stl_text([TRI]).replace("facet normal 0 0 1", "facet normal"),
+    stl_text([]),  # no facet
+    " " + stl_text([TRI]),
+])
+def test_fast_stl_leaves_anything_else_to_trimesh(tmp_path, text):
+    assert_not_plain(fast_stl, tmp_path / "x.stl", text.encode())
+
+
+@st.composite
+def stl_file(draw):
+    """A plain ASCII STL with at most one fault drawn in (a bad number, a missing or doubled line,
+    an odd gap, a keyword's case, a cut)."""
+    num = st.lists(OFF_NUMBER, min_size=3, max_size=3)
+    facets = [(draw(num), [draw(num) for _ in range(3)]) for _ in range(draw(st.integers(1, 3)))]
+    text = stl_text(facets, name=draw(st.sampled_from(["part", "", "Body_1.2"])),
+                    indent=draw(st.sampled_from(["", " ", "  "])))
+    lines = text.split("\n")
+    fault = draw(st.sampled_from(["none", "none", "token", "drop", "double", "gap", "case", "cut"]))
+    i = draw(st.integers(0, len(lines) - 1))
+    if fault == "token":
+        lines[i] = lines[i].rstrip() + " " + draw(OFF_BAD)
+    elif fault == "drop":
+        del lines[i]
+    elif fault == "double":
+        lines.insert(i, lines[i])
+    elif fault == "gap":
+        lines[i] = lines[i].replace(" ", draw(OFF_GAP), 1)
+    elif fault == "case":
+        lines[i] = lines[i].title()
+    text = "\n".join(lines)
+    if fault == "cut":
+        text = text[:draw(st.integers(0, len(text)))]
+    return text.encode()
+
+
+def test_fast_stl_whenever_it_reads_a_file_trimesh_reads_the_same(tmp_path_factory, monkeypatch):
+    monkeypatch.setattr(fast_stl, "CHUNK", 37)  # chunks cut everywhere
+    accepted = []
+
+    @given(stl_file())
+    @settings(max_examples=400, deadline=None, derandomize=True, suppress_health_check=list(HealthCheck))
+    def run(data):
+        p = tmp_path_factory.mktemp("stl") / "x.stl"
+        p.write_bytes(data)
+        got = fast_stl.read_file(p)
+        if got is None:
+            return
+        accepted.append(1)
+        ref = trimesh_read(p, "stl")
+        assert ref is not None, data
+        assert np.array_equal(got[0], ref[0].astype(np.float32)) and np.array_equal(got[1], ref[1]), data
+
+    run()
+    assert len(accepted) > 100
 
 # ---------------------------------------------------------------- the cache
 

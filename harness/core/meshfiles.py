@@ -7,7 +7,8 @@ indices in range, not all degenerate), with the same one-line errors naming the 
 
 Big files: an OBJ of plain ``v``/``f`` lines is read by rtbench.core.fast_obj, a plain OFF file by
 rtbench.core.fast_off, a plain ASCII PLY by rtbench.core.fast_ply (a binary PLY's header makes it
-None at once: trimesh reads those quickly), a binary STL by numpy in chunks; every validated
+None at once: trimesh reads those quickly), a binary STL by numpy in chunks and an ASCII one by
+rtbench.core.fast_stl; every validated
 file of MIN_BYTES or more is kept in the scene cache (rtbench.core.scene_cache) and read back from
 there as a memory map the next time, keyed by the file's SHA-256 and rtbench's version.
 """
@@ -23,7 +24,7 @@ from . import scene_cache
 from .errors import RtbenchError
 
 SUFFIXES = (".obj", ".ply", ".stl", ".glb", ".gltf", ".off")
-FAST_TEXT_BYTES = 1 << 20  # smaller OBJ, OFF and ASCII PLY files take the general path (quick there)
+FAST_TEXT_BYTES = 1 << 20  # smaller text files (OBJ, OFF, ASCII PLY and STL) take the general path
 
 
 def is_mesh_path(spec: str) -> bool:
@@ -69,11 +70,11 @@ def load_mesh(path, name: str | None = None, color=None, cache: bool = True):
         if got is not None:
             scene = from_arrays(name, got[0], got[1], color, source=label)
             del got
-    if fmt in ("obj", "off", "ply") and size >= FAST_TEXT_BYTES:
-        from . import fast_obj, fast_off, fast_ply
+    if scene is None and fmt in ("obj", "off", "ply", "stl") and size >= FAST_TEXT_BYTES:
+        from . import fast_obj, fast_off, fast_ply, fast_stl
 
         try:
-            got = {"obj": fast_obj, "off": fast_off, "ply": fast_ply}[fmt].read_file(path)
+            got = {"obj": fast_obj, "off": fast_off, "ply": fast_ply, "stl": fast_stl}[fmt].read_file(path)
         except OSError as e:
             raise RtbenchError(f"{label}: cannot be read ({e.strerror})") from None
         if got is not None:

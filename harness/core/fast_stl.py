@@ -1,0 +1,203 @@
+"""A fast reader for big ASCII STL files of the plainest kind (trimesh's ASCII reader lowers and
+splits the whole text: 17 s and ~2,000 host bytes a triangle for a 2M-triangle, 612 MB file):
+
+    solid [name]
+      facet normal a b c
+        outer loop
+          vertex x y z            (three of them)
+        endloop
+      endfacet                    (any number of facets)
+    endsolid [name]
+
+in lower case, indented by spaces or not, blank lines anywhere, one solid. The file is read in
+chunks, so host memory is the result (three unshared float32 corners a facet, as trimesh makes
+them) and a few chunks, whatever the file's size. A numba pass a chunk checks each line and copies
+the vertex numbers; numpy's float parser (np.fromstring, as trimesh uses) reads them. Anything else
+(upper case, tabs, CR, several solids, a name holding a keyword, a token that is not a plain
+decimal, a truncated file) returns None and trimesh reads the file and words the errors; a file
+this reader takes loads as trimesh loads it (tests/test_meshfiles.py).
+"""
+
+from __future__ import annotations
+
+import re
+
+import numba as nb
+import numpy as np
+
+from .fast_off import NL, SP, _float_token
+
+CHUNK = 1 << 24
+MIN_FACET_BYTES = 86  # "facet normal 0 0 0\nouter loop\n" + 3 x "vertex 0 0 0\n" + "endloop\nendfacet\n"
+NAME = re.compile(rb"[A-Za-z0-9_.\-]*")
+KEYWORDS = (b"solid", b"facet", b"normal", b"outer", b"loop", b"vertex")
+
+FACET_NORMAL = np.frombuffer(b"facet normal", np.uint8).copy()
+OUTER_LOOP = np.frombuffer(b"outer loop", np.uint8).copy()
+VERTEX = np.frombuffer(b"vertex", np.uint8).copy()
+ENDLOOP = np.frombuffer(b"endloop", np.uint8).copy()
+ENDFACET = np.frombuffer(b"endfacet", np.uint8).copy()
+ENDSOLID = np.frombuffer(b"endsolid", np.uint8).copy()
+
+AFTER_END = 7  # the state after "endsolid": blank lines only
+
+
+@nb.njit(cache=True, inline="always")
+def _word(buf, i, n, kw):
+    """i past ``kw`` where buf[i:] starts with it and a space or the line's end follows, else -1."""
+    m = kw.shape[0]
+    if i + m > n:
+        return -1
+    for k in range(m):
+        if buf[i + k] != kw[k]:
+            return -1
+    j = i + m
+    if j < n and buf[j] != SP and buf[j] != NL:
+        return -1
+    return j
+
+
+@nb.njit(cache=True)
+def _numbers(buf, i, n, text, t, copy):
+    """Three plain decimals from i to the line's end; copied into text (space after each) when
+    ``copy``. Returns (i at the newline, t) or (-1, t)."""
+    for _ in range(3):
+        while i < n and buf[i] == SP:
+            i += 1
+        if i >= n or buf[i] == NL:
+            return -1, t
+        j = _float_token(buf, i, n)
+        if j < 0:
+            return -1, t
+        if copy:
+            for k in range(i, j):
+                text[t] = buf[k]
+                t += 1
+            text[t] = SP
+            t += 1
+        i = j
+    while i < n and buf[i] == SP:
+        i += 1
+    if i < n and buf[i] != NL:
+        return -1, t
+    return i, t
+
+
+@nb.njit(cache=True)
+def _scan(buf, n, state, text, names):
+    """Complete lines of buf[:n] from ``state`` (0 a facet or endsolid next, 1 outer loop, 2-4 a
+    vertex, 5 endloop, 6 endfacet, 7 after endsolid). Returns (state, text bytes, vertex lines),
+    state -1: not plain."""
+    i = 0
+    t = 0
+    nvert = 0
+    while i < n:
+        while i < n and buf[i] == SP:
+            i += 1
+        if i >= n:
+            break
+        if buf[i] == NL:  # a blank line
+            i += 1
+            continue
+        if state == 0:
+            j = _word(buf, i, n, FACET_NORMAL)
+            if j >= 0:
+                i, t = _numbers(buf, j, n, text, t, False)
+                state = 1
+            else:
+                j = _word(buf, i, n, ENDSOLID)
+                if j < 0:
+                    return -1, t, nvert
+                while j < n and buf[j] == SP:
+                    j += 1
+                while j < n and buf[j] != NL:  # the name: checked against the header's by the caller
+                    if not names[buf[j]]:
+                        return -1, t, nvert
+                    j += 1
+                i = j
+                state = AFTER_END
+        elif state == 1:
+            i = _word(buf, i, n, OUTER_LOOP)
+            state = 2
+        elif state <= 4:
+            j = _word(buf, i, n, VERTEX)
+            if j < 0:
+                return -1, t, nvert
+            i, t = _numbers(buf, j, n, text, t, True)
+            state += 1
+            nvert += 1
+        elif state == 5:
+            i = _word(buf, i, n, ENDLOOP)
+            state = 6
+        elif state == 6:
+            i = _word(buf, i, n, ENDFACET)
+            state = 0
+        else:
+            return -1, t, nvert
+        if i < 0:
+            return -1, t, nvert
+        while i < n and buf[i] == SP:
+            i += 1
+        if i < n and buf[i] != NL:
+            return -1, t, nvert
+        i += 1
+    return state, t, nvert
+
+
+def _name_ok(name: bytes) -> bool:
+    low = name.lower()
+    return NAME.fullmatch(name) is not None and not any(k in low for k in KEYWORDS)
+
+
+def read_file(path) -> tuple[np.ndarray, np.ndarray] | None:
+    """(vertices float32 (3F, 3), faces int32 (F, 3): three unshared corners a facet, in order) of
+    a plain ASCII STL file, or None (not plain)."""
+    import os
+
+    size = os.path.getsize(path)
+    names = np.zeros(256, np.bool_)
+    for c in b"abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789_.-":
+        names[c] = True
+    cap = 3 * (size // MIN_FACET_BYTES + 1)
+    verts = np.empty((cap, 3), np.float32)  # untouched rows cost no memory; shrunk at the end
+    rows = 0
+    state = 0
+    with open(path, "rb") as f:
+        first = f.readline(4096)
+        if not first.startswith(b"solid") or not first.endswith(b"\n") or b"\r" in first:
+            return None
+        name = first[5:-1].strip(b" ")
+        if first[5:6] not in (b" ", b"\n") or not _name_ok(name):
+            return None
+        rest = b""
+        while True:
+            chunk = f.read(CHUNK)
+            data = rest + chunk
+            if not chunk:
+                if data and not data.endswith(b"\n"):
+                    data += b"\n"  # the last line without its newline
+                end = len(data)
+            else:
+                end = data.rfind(b"\n") + 1
+            if end:
+                if b"\t" in data or b"\r" in data:
+                    return None
+                buf = np.frombuffer(data, np.uint8)
+                text = np.empty(end, np.uint8)
+                state, t, k = _scan(buf, end, state, text, names)
+                if state < 0:
+                    return None
+                if k:
+                    v = np.fromstring(text[:t].tobytes(), dtype=np.float64, sep=" ")
+                    if v.shape[0] != 3 * k or rows + k > cap:  # each token was checked: a guard
+                        return None
+                    verts[rows:rows + k] = v.reshape(k, 3)
+                    rows += k
+                del buf, text
+            rest = data[end:]
+            if not chunk:
+                break
+    if state != AFTER_END or rows == 0 or rows % 3:
+        return None
+    verts.resize((rows, 3), refcheck=False)
+    return verts, np.arange(rows, dtype=np.int32).reshape(-1, 3)
