@@ -1,4 +1,4 @@
-"""Fuzzing the other mesh formats' loading (OFF, PLY, STL, GLB; issue 18) as test_fuzz_obj.py
+"""Fuzzing the other mesh formats' loading (OFF, PLY, STL, GLB, glTF; issue 18) as test_fuzz_obj.py
 fuzzes OBJ: whatever the bytes, a valid Scene or a one-line RtbenchError naming the file, never
 another exception, a hang or a partial mesh passed off as the file's. Small valid files of each
 format are cut short, overwritten and spliced."""
@@ -14,13 +14,14 @@ FUZZ = settings(max_examples=120, deadline=None, derandomize=True, suppress_heal
 
 
 def _seeds() -> dict:
-    """name -> (suffix, bytes): a small mesh (a quad of two triangles, a tetrahedron) in each form."""
+    """name -> (suffix, bytes): one small mesh in each form (glTF with its buffer embedded)."""
     trimesh = pytest.importorskip("trimesh")
     m = trimesh.Trimesh(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 0.5]], np.float64),
                         np.array([[0, 1, 2], [0, 1, 3], [0, 2, 3], [1, 2, 4]]), process=False)
     out = {"off": ("off", m.export(file_type="off")), "ply-ascii": ("ply", m.export(file_type="ply", encoding="ascii")),
            "ply": ("ply", m.export(file_type="ply")), "stl": ("stl", m.export(file_type="stl")),
-           "stl-ascii": ("stl", m.export(file_type="stl_ascii")), "glb": ("glb", m.export(file_type="glb"))}
+           "stl-ascii": ("stl", m.export(file_type="stl_ascii")), "glb": ("glb", m.export(file_type="glb")),
+           "gltf": ("gltf", trimesh.exchange.gltf.export_gltf(trimesh.Scene(m), embed_buffers=True)["model.gltf"])}
     return {k: (s, d.encode() if isinstance(d, str) else bytes(d)) for k, (s, d) in out.items()}
 
 

@@ -361,6 +361,20 @@ def test_truncated_ascii_ply_and_binary_stl_are_one_line(tmp_path, nocache):
         assert msg.startswith(f"{p}: {says}"), msg
 
 
+def test_a_broken_gltf_is_one_line_not_the_folders_model_gltf(tmp_path, nocache):
+    """trimesh reads the folder's model.gltf in place of a .gltf that is not JSON."""
+    import trimesh
+
+    for name, data in trimesh.creation.icosphere(subdivisions=1).export(file_type="gltf").items():
+        (tmp_path / name).write_bytes(data)
+    assert load_scene(str(tmp_path / "model.gltf")).n_triangles == 80
+    for text, says in [("{broken", "not JSON"), ("[1, 2]", "not an object"), ("\ufeff{broken", "not JSON")]:
+        p = tmp_path / "broken.gltf"
+        p.write_text(text, encoding="utf-8")
+        msg = _err(p)
+        assert msg.startswith(f"{p}: could not be read as GLTF") and says in msg, msg
+
+
 @pytest.mark.parametrize("cut, says", [
     (lambda d: d[:len(d) * 2 // 3], "faces, "),  # the last third of the faces gone
     (lambda d: d.rstrip()[:d.rstrip().rfind(b" ")], "of its 3 indices"),  # the last index gone

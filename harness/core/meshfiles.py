@@ -101,6 +101,8 @@ def read_trimesh(path: Path, fmt: str, label: str):
     import trimesh
 
     what = fmt.upper()
+    if fmt == "gltf":
+        _check_gltf_json(path, label)
     try:
         loaded = trimesh.load(str(path), file_type=fmt, process=False)
     except Exception as e:  # trimesh's readers raise many types on a broken file
@@ -141,6 +143,19 @@ def _check_ply_counts(path: Path, label: str, nv: int, nf: int) -> None:
         want = counts.get(what)
         if want is not None and got < want:
             raise RtbenchError(f"{label}: truncated PLY file: its header promises {want} {what} rows, {got} read")
+
+
+def _check_gltf_json(path: Path, label: str) -> None:
+    """trimesh's glTF reader, given a file that is not JSON, reads the folder's ``model.gltf``
+    instead: a broken file would render another one. The file must be a JSON object first."""
+    import json
+
+    try:
+        tree = json.loads(path.read_bytes())
+    except (ValueError, UnicodeDecodeError) as e:
+        raise RtbenchError(f"{label}: could not be read as GLTF (not JSON: {_short(e)})") from None
+    if not isinstance(tree, dict):
+        raise RtbenchError(f"{label}: could not be read as GLTF (its JSON is not an object)")
 
 
 def _check_off_complete(path: Path, label: str) -> None:
