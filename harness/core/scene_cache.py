@@ -28,7 +28,8 @@ from pathlib import Path
 import numpy as np
 
 FORMAT = 2  # bump when an entry's layout, the meaning of its arrays or what a loader accepts changes
-# (2: a truncated OFF or ASCII PLY file, once loaded as part of its mesh, is refused)
+# (2: a truncated OFF or ASCII PLY file, once loaded as part of its mesh, and a .gltf that is not
+# JSON, once loaded as its folder's model.gltf, are refused)
 MIN_BYTES = 1 << 20
 
 
