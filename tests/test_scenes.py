@@ -5,7 +5,7 @@ import pytest
 
 from conftest import need_model
 from rtbench.core.errors import RtbenchError
-from rtbench.core.scenes import from_arrays, load_scene, plane, sphere
+from rtbench.core.scenes import from_arrays, load_scene, plane, scene_kind, sphere
 
 
 def edge_use(faces):
@@ -40,6 +40,15 @@ def test_plane_millions():
 def test_plane_bad_counts(spec):
     with pytest.raises(RtbenchError, match=r"plane|unknown scene"):
         load_scene(spec)
+
+
+def test_floor_once_only():
+    """Two floors would lie in one plane (z-fighting): the spec is refused, by scene_kind too
+    (an experiment file is checked with it before anything runs)."""
+    assert load_scene("sphere+floor").n_triangles == 722
+    for f in (load_scene, scene_kind):
+        with pytest.raises(RtbenchError, match=r"'\+floor' given twice"):
+            f("sphere+floor+floor")
 
 
 def test_sphere_closed_720():

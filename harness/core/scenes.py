@@ -110,6 +110,8 @@ def scene_kind(spec: str) -> str:
     before anything runs). ``spec+floor`` is the kind of ``spec``."""
     spec = spec.strip()
     if spec.endswith(FLOOR_SUFFIX) and spec != FLOOR_SUFFIX:
+        if spec[:-len(FLOOR_SUFFIX)].endswith(FLOOR_SUFFIX):  # two floors in one plane: z-fighting
+            raise RtbenchError(f"scene '{spec}': '{FLOOR_SUFFIX}' given twice")
         return scene_kind(spec[:-len(FLOOR_SUFFIX)])
     m = re.fullmatch(r"plane:(\d+)", spec)
     if m:
