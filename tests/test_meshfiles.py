@@ -495,6 +495,71 @@ def test_fast_stl_whenever_it_reads_a_file_trimesh_reads_the_same(tmp_path_facto
     run()
     assert len(accepted) > 100
 
+
+def float_tokens(seed=0, n=3000):
+    """Decimal tokens that test a float parser: repr of float64s of every magnitude, float32s at
+    9, 17 and 25 digits, float32 rounding midpoints written exactly and a hair either side of them,
+    and the odd forms (signs, leading zeros, 19+ digits, exponents at the fast path's edge)."""
+    rng = np.random.default_rng(seed)
+    toks = [repr(float(x)) for x in rng.standard_normal(n) * 10.0 ** rng.integers(-30, 30, n)]
+    f32 = (rng.standard_normal(n) * 10.0 ** rng.integers(-6, 6, n)).astype(np.float32)
+    toks += [f"{float(x):.{d}g}" for x in f32 for d in (9, 17, 25)]
+    nxt = np.nextafter(f32, np.float32(np.inf))
+    mid = (f32.astype(np.float64) + nxt.astype(np.float64)) / 2  # exact in float64
+    toks += [f"{m:.40g}" for m in mid] + [f"{m * (1 + 1e-16):.25g}" for m in mid] + [f"{m * (1 - 1e-16):.25g}" for m in mid]
+    toks += ["0", "-0", "+0", "0.0", "-0.000", "000123.4500", ".5e-3", "5.", "1e22", "1e23", "1e-22", "1e-23",
+             "9007199254740993", "9007199254740992.5", "12345678901234567890123", "0.12345678901234567890123",
+             "3.4028235e38", "3.4028236e38", "1e39", "-1e39", "1.17549435e-38", "1e-45", "1e-46", "+7", "1E+2"]
+    return [t.replace("inf", "1e999") for t in toks if "nan" not in t]
+
+
+def test_fast_stl_float32_is_trimeshs_float32_of_strtod_bit_for_bit():
+    """The quick conversion, where it answers, gives float32(Python's float(token)), the value
+    trimesh's parser and rtbench's rounding to float32 make; elsewhere it hands the token on."""
+    def quick(toks):
+        n = 0
+        for tok in toks:
+            b = np.frombuffer(tok.encode(), np.uint8)
+            assert fast_off._float_token(b, 0, len(b)) == len(b), tok
+            v, ok = fast_stl._float32(b, 0, len(b))
+            if ok:
+                n += 1
+                with np.errstate(over="ignore"):
+                    want = np.float32(float(tok))
+                assert np.float32(v).view(np.uint32) == want.view(np.uint32), tok
+        return n
+
+    assert quick(float_tokens()) > 0
+    # what exporters write (9 or 17 digits of values of everyday size) takes the quick path
+    rng = np.random.default_rng(2)
+    everyday = [f"{float(x):.{d}g}" for x in rng.uniform(-1e3, 1e3, 2000).astype(np.float32) for d in (9, 17)]
+    assert quick(everyday) >= 0.999 * len(everyday)
+
+
+@given(st.floats(allow_nan=False, allow_infinity=False), st.integers(1, 30))
+@settings(max_examples=2000, deadline=None, derandomize=True)
+def test_fast_stl_float32_agrees_on_drawn_floats(x, digits):
+    tok = f"{x:.{digits}g}".replace("inf", "1e999")
+    b = np.frombuffer(tok.encode(), np.uint8)
+    if fast_off._float_token(b, 0, len(b)) != len(b):  # not a plain decimal (never handed to it)
+        return
+    v, ok = fast_stl._float32(b, 0, len(b))
+    if ok:
+        with np.errstate(over="ignore"):
+            assert np.float32(v).view(np.uint32) == np.float32(float(tok)).view(np.uint32), tok
+
+
+def test_fast_stl_reads_midpoints_and_odd_numbers_as_trimesh_does(tmp_path, monkeypatch):
+    toks = [t for t in float_tokens(seed=1, n=300) if abs(float(t)) < 1e30]
+    tris = [(("0", "0", "1"), tuple(tuple(toks[(9 * k + 3 * c + i) % len(toks)] for i in range(3)) for c in range(3)))
+            for k in range(len(toks) // 9 + 1)]
+    p = tmp_path / "odd.stl"
+    p.write_text(stl_text(tris))
+    monkeypatch.setattr(fast_stl, "CHUNK", 1000)
+    got, ref = fast_stl.read_file(p), trimesh_read(p, "stl")
+    assert got is not None
+    assert np.array_equal(got[0].view(np.uint32), ref[0].astype(np.float32).view(np.uint32))
+
 # ---------------------------------------------------------------- the cache
 
 def test_cache_second_load_is_a_map_of_the_same_arrays(tmp_path, cache):

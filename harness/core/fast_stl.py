@@ -11,8 +11,9 @@ splits the whole text: 17 s and ~2,000 host bytes a triangle for a 2M-triangle, 
 
 in lower case, indented by spaces or not, blank lines anywhere, one solid. The file is read in
 chunks, so host memory is the result (three unshared float32 corners a facet, as trimesh makes
-them) and a few chunks, whatever the file's size. A numba pass a chunk checks each line and copies
-the vertex numbers; numpy's float parser (np.fromstring, as trimesh uses) reads them. Anything else
+them) and a few chunks, whatever the file's size. A numba pass a chunk checks each line and reads
+the vertex numbers straight to float32 (_float32: exactly trimesh's float32(strtod), where a quick
+conversion cannot be shown to give it the token goes to Python's float). Anything else
 (upper case, tabs, CR, several solids, a name holding a keyword, a token that is not a plain
 decimal, a truncated file) returns None and trimesh reads the file and words the errors; a file
 this reader takes loads as trimesh loads it (tests/test_meshfiles.py).
@@ -57,40 +58,113 @@ def _word(buf, i, n, kw):
     return j
 
 
+POW10 = np.array([10.0 ** k for k in range(23)])  # exact in float64
+TWO53 = 1 << 53
+FALLBACK_MAX = 1 << 12  # tokens a chunk may send to Python's float; more: not plain
+
+
 @nb.njit(cache=True)
-def _numbers(buf, i, n, text, t, copy):
-    """Three plain decimals from i to the line's end; copied into text (space after each) when
-    ``copy``. Returns (i at the newline, t) or (-1, t)."""
-    for _ in range(3):
+def _float32(buf, i, j):
+    """(float32 value, ok) of the plain decimal buf[i:j]: ok False where the quick path cannot
+    show that its value is float32(the correctly rounded float64), as trimesh computes it (more
+    than 19 significant digits, a decimal exponent past +-22, a float64 within a few ulps of a
+    float32 rounding boundary). Clinger's fast path: a mantissa below 2^53 times an exact power of
+    ten is one correctly rounded operation."""
+    neg = buf[i] == 45
+    if buf[i] == 45 or buf[i] == 43:
+        i += 1
+    m = np.uint64(0)
+    nd = 0  # significant digits in m
+    e10 = 0
+    inexact = False
+    frac = False
+    while i < j and buf[i] != 101 and buf[i] != 69:
+        c = buf[i]
+        i += 1
+        if c == 46:
+            frac = True
+            continue
+        d = c - 48
+        if nd < 19:
+            m = m * np.uint64(10) + np.uint64(d)
+            if m > 0:
+                nd += 1
+            if frac:
+                e10 -= 1
+        else:  # a digit past 19 significant ones: dropped
+            if d != 0:
+                inexact = True
+            if not frac:
+                e10 += 1
+    if i < j:  # the exponent
+        i += 1
+        eneg = buf[i] == 45
+        if buf[i] == 45 or buf[i] == 43:
+            i += 1
+        e = 0
+        while i < j:
+            if e < 100000:
+                e = e * 10 + (buf[i] - 48)
+            i += 1
+        e10 += -e if eneg else e
+    if m == 0:
+        return np.float32(-0.0 if neg else 0.0), True
+    if inexact or e10 < -22 or e10 > 22:
+        return np.float32(0.0), False
+    x = np.float64(m)
+    if e10 >= 0:
+        x = x * POW10[e10]
+    else:
+        x = x / POW10[-e10]
+    if neg:
+        x = -x
+    if m < TWO53:
+        return np.float32(x), True
+    lo = np.float32(x * (1.0 - 2.0 ** -50))
+    hi = np.float32(x * (1.0 + 2.0 ** -50))
+    if lo != hi:
+        return np.float32(0.0), False
+    return np.float32(x), True
+
+
+@nb.njit(cache=True)
+def _numbers(buf, i, n, out, o, fb):
+    """Three plain decimals from i to the line's end, into out[o:o+3] when out is not empty; a
+    token the quick conversion leaves is noted in fb (count in fb[0, 0]; rows: out index, start,
+    end). Returns i at the newline, or -1."""
+    for k in range(3):
         while i < n and buf[i] == SP:
             i += 1
         if i >= n or buf[i] == NL:
-            return -1, t
+            return -1
         j = _float_token(buf, i, n)
         if j < 0:
-            return -1, t
-        if copy:
-            for k in range(i, j):
-                text[t] = buf[k]
-                t += 1
-            text[t] = SP
-            t += 1
+            return -1
+        if out.shape[0]:
+            v, ok = _float32(buf, i, j)
+            out[o + k] = v
+            if not ok:
+                c = fb[0, 0] + 1
+                if c >= fb.shape[0]:
+                    return -1
+                fb[0, 0] = c
+                fb[c, 0] = o + k
+                fb[c, 1] = i
+                fb[c, 2] = j
         i = j
     while i < n and buf[i] == SP:
         i += 1
     if i < n and buf[i] != NL:
-        return -1, t
-    return i, t
+        return -1
+    return i
 
 
 @nb.njit(cache=True)
-def _scan(buf, n, state, text, names):
+def _scan(buf, n, state, out, o, fb, names):
     """Complete lines of buf[:n] from ``state`` (0 a facet or endsolid next, 1 outer loop, 2-4 a
-    vertex, 5 endloop, 6 endfacet, 7 after endsolid). Returns (state, text bytes, vertex lines),
-    state -1: not plain."""
+    vertex, 5 endloop, 6 endfacet, 7 after endsolid), the vertex numbers into out from o on.
+    Returns (state, o), state -1: not plain."""
     i = 0
-    t = 0
-    nvert = 0
     while i < n:
         while i < n and buf[i] == SP:
             i += 1
@@ -102,17 +176,17 @@ def _scan(buf, n, state, text, names):
         if state == 0:
             j = _word(buf, i, n, FACET_NORMAL)
             if j >= 0:
-                i, t = _numbers(buf, j, n, text, t, False)
+                i = _numbers(buf, j, n, out[:0], 0, fb)  # checked, not kept (trimesh's too)
                 state = 1
             else:
                 j = _word(buf, i, n, ENDSOLID)
                 if j < 0:
-                    return -1, t, nvert
+                    return -1, o
                 while j < n and buf[j] == SP:
                     j += 1
-                while j < n and buf[j] != NL:  # the name: checked against the header's by the caller
+                while j < n and buf[j] != NL:  # its name
                     if not names[buf[j]]:
-                        return -1, t, nvert
+                        return -1, o
                     j += 1
                 i = j
                 state = AFTER_END
@@ -121,11 +195,11 @@ def _scan(buf, n, state, text, names):
             state = 2
         elif state <= 4:
             j = _word(buf, i, n, VERTEX)
-            if j < 0:
-                return -1, t, nvert
-            i, t = _numbers(buf, j, n, text, t, True)
+            if j < 0 or o + 3 > out.shape[0]:
+                return -1, o
+            i = _numbers(buf, j, n, out, o, fb)
+            o += 3
             state += 1
-            nvert += 1
         elif state == 5:
             i = _word(buf, i, n, ENDLOOP)
             state = 6
@@ -133,15 +207,15 @@ def _scan(buf, n, state, text, names):
             i = _word(buf, i, n, ENDFACET)
             state = 0
         else:
-            return -1, t, nvert
+            return -1, o
         if i < 0:
-            return -1, t, nvert
+            return -1, o
         while i < n and buf[i] == SP:
             i += 1
         if i < n and buf[i] != NL:
-            return -1, t, nvert
+            return -1, o
         i += 1
-    return state, t, nvert
+    return state, o
 
 
 def _name_ok(name: bytes) -> bool:
@@ -160,7 +234,9 @@ def read_file(path) -> tuple[np.ndarray, np.ndarray] | None:
         names[c] = True
     cap = 3 * (size // MIN_FACET_BYTES + 1)
     verts = np.empty((cap, 3), np.float32)  # untouched rows cost no memory; shrunk at the end
-    rows = 0
+    flat = verts.reshape(-1)
+    fb = np.zeros((FALLBACK_MAX, 3), np.int64)
+    o = 0
     state = 0
     with open(path, "rb") as f:
         first = f.readline(4096)
@@ -182,21 +258,17 @@ def read_file(path) -> tuple[np.ndarray, np.ndarray] | None:
             if end:
                 if b"\t" in data or b"\r" in data:
                     return None
-                buf = np.frombuffer(data, np.uint8)
-                text = np.empty(end, np.uint8)
-                state, t, k = _scan(buf, end, state, text, names)
+                fb[0, 0] = 0
+                state, o = _scan(np.frombuffer(data, np.uint8), end, state, flat, o, fb, names)
                 if state < 0:
                     return None
-                if k:
-                    v = np.fromstring(text[:t].tobytes(), dtype=np.float64, sep=" ")
-                    if v.shape[0] != 3 * k or rows + k > cap:  # each token was checked: a guard
-                        return None
-                    verts[rows:rows + k] = v.reshape(k, 3)
-                    rows += k
-                del buf, text
+                for k, i, j in fb[1:fb[0, 0] + 1]:  # what the quick conversion left: Python's float
+                    flat[k] = np.float32(float(data[i:j]))
             rest = data[end:]
             if not chunk:
                 break
+    rows = o // 3
+    del flat  # no view of the buffer may outlive its shrinking
     if state != AFTER_END or rows == 0 or rows % 3:
         return None
     verts.resize((rows, 3), refcheck=False)
