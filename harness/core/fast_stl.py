@@ -1,5 +1,5 @@
 """A fast reader for big ASCII STL files of the plainest kind (trimesh's ASCII reader lowers and
-splits the whole text: 17 s and ~2,000 host bytes a triangle for a 2M-triangle, 612 MB file):
+splits the whole text: ~2,000 host bytes a triangle; results/cpu-big-scenes/loading.json):
 
     solid [name]
       facet normal a b c
@@ -262,8 +262,9 @@ def read_file(path) -> tuple[np.ndarray, np.ndarray] | None:
                 state, o = _scan(np.frombuffer(data, np.uint8), end, state, flat, o, fb, names)
                 if state < 0:
                     return None
-                for k, i, j in fb[1:fb[0, 0] + 1]:  # what the quick conversion left: Python's float
-                    flat[k] = np.float32(float(data[i:j]))
+                with np.errstate(over="ignore"):  # past float32: inf, as trimesh's cast (then refused)
+                    for k, i, j in fb[1:fb[0, 0] + 1]:  # what the quick conversion left: Python's float
+                        flat[k] = np.float32(float(data[i:j]))
             rest = data[end:]
             if not chunk:
                 break
