@@ -362,6 +362,8 @@ def load_run(run) -> dict:
     run = Path(run)
     if not run.is_dir():
         raise RtbenchError(f"{run}: no such run folder")
+    if not (run / "metadata.json").is_file():  # as rtbench.api.load_run says it
+        raise RtbenchError(f"{run}: not a run folder (no metadata.json; 'rtbench run ... --out {run}' makes one)")
     meta = read_metadata(run / "metadata.json")
     if meta.get("schema_version") != SCHEMA_VERSION:
         raise RtbenchError(f"{run}: results schema {meta.get('schema_version')}, this rtbench reads {SCHEMA_VERSION}")

@@ -78,3 +78,6 @@ def test_csv_and_json_exports(tmp_path, run2, capsys):
         api.export(run2, "xml")
     assert main(["export", str(tmp_path / "nope")]) == 2
     assert "no such run folder" in capsys.readouterr().err
+    (tmp_path / "empty").mkdir()
+    assert main(["report", str(tmp_path / "empty")]) == 2  # a folder, not a run: said so, not a file name
+    assert "not a run folder (no metadata.json" in capsys.readouterr().err
