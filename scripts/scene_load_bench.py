@@ -84,7 +84,7 @@ def main() -> int:
         m = trimesh.Trimesh(s.vertices.astype("f8"), s.faces, process=False)
         ascii_ply, ascii_stl = Path(tmp) / "bunny30-ascii.ply", Path(tmp) / "bunny30-ascii.stl"
         ascii_ply.write_bytes(m.export(file_type="ply", encoding="ascii"))
-        ascii_stl.write_text(m.export(file_type="stl_ascii"))
+        ascii_stl.write_text(m.export(file_type="stl_ascii"), encoding="ascii")
         del m
         del s
         for label, spec, c, *how in [

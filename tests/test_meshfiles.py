@@ -235,7 +235,7 @@ PLY_OK = PLY_HEAD.format(nv=3, nf=1, t="float") + "0 0 0\n1 0 0\n0 1 0\n3 0 1 2\
 
 def test_fast_ply_reads_a_plain_file(tmp_path):
     p = tmp_path / "x.ply"
-    p.write_text(PLY_OK)
+    p.write_text(PLY_OK, encoding="ascii")
     assert fast_ply.read_file(p)[1].tolist() == [[0, 1, 2]]
 
 
@@ -409,7 +409,8 @@ def test_fast_stl_equals_trimesh_on_a_saved_grid_across_chunks(tmp_path, monkeyp
 
     s = load_scene("grid:cow:2x1")
     p = tmp_path / "g.stl"
-    p.write_text(trimesh.Trimesh(s.vertices.astype(np.float64), s.faces, process=False).export(file_type="stl_ascii"))
+    p.write_text(trimesh.Trimesh(s.vertices.astype(np.float64), s.faces, process=False).export(file_type="stl_ascii"),
+                 encoding="ascii")
     monkeypatch.setattr(fast_stl, "CHUNK", 4099)  # many chunks, each cut inside a line
     got, ref = fast_stl.read_file(p), trimesh_read(p, "stl")
     assert got is not None and got[0].dtype == np.float32
@@ -423,7 +424,7 @@ def test_fast_stl_equals_trimesh_on_a_saved_grid_across_chunks(tmp_path, monkeyp
 ])
 def test_fast_stl_reads_plain_files(tmp_path, text):
     p = tmp_path / "x.stl"
-    p.write_text(text)
+    p.write_text(text, encoding="ascii")
     got, ref = fast_stl.read_file(p), trimesh_read(p, "stl")
     assert got is not None and np.array_equal(got[0], ref[0].astype(np.float32)) and np.array_equal(got[1], ref[1])
 
@@ -554,7 +555,7 @@ def test_fast_stl_reads_midpoints_and_odd_numbers_as_trimesh_does(tmp_path, monk
     tris = [(("0", "0", "1"), tuple(tuple(toks[(9 * k + 3 * c + i) % len(toks)] for i in range(3)) for c in range(3)))
             for k in range(len(toks) // 9 + 1)]
     p = tmp_path / "odd.stl"
-    p.write_text(stl_text(tris))
+    p.write_text(stl_text(tris), encoding="ascii")
     monkeypatch.setattr(fast_stl, "CHUNK", 1000)
     got, ref = fast_stl.read_file(p), trimesh_read(p, "stl")
     assert got is not None
