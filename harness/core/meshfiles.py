@@ -168,15 +168,17 @@ def _check_off_complete(path: Path, label: str) -> None:
 
     text = comment_strip(decode_text(path.read_bytes())).strip()
     lines = [ln for ln in (x.strip() for x in re.split("(?:COFF|OFF)", text, maxsplit=1)[-1].splitlines()) if ln]
-    nv, nf = (int(x) for x in lines[0].split()[:2])  # trimesh read these already
-    faces = lines[1 + nv:1 + nv + nf]
+    try:
+        nv, nf = (int(x) for x in lines[0].split()[:2])  # trimesh read these already
+        faces = lines[1 + nv:1 + nv + nf]
+        short = [(i, len(t) - 1, int(t[0])) for i, t in enumerate(ln.split() for ln in faces) if len(t) < 1 + int(t[0])]
+    except (ValueError, IndexError) as e:  # what trimesh took and int() does not: say so, no traceback
+        raise RtbenchError(f"{label}: could not be read as OFF ({type(e).__name__}: {_short(e)})") from None
     if len(faces) < nf:
         raise RtbenchError(f"{label}: truncated OFF file: its header promises {nf} faces, {len(faces)} found")
-    for i, ln in enumerate(faces):
-        tok = ln.split()
-        if len(tok) < 1 + int(tok[0]):
-            raise RtbenchError(f"{label}: truncated OFF file: face {i + 1} of {nf} has {len(tok) - 1} of its "
-                               f"{int(tok[0])} indices")
+    if short:
+        i, got, want = short[0]
+        raise RtbenchError(f"{label}: truncated OFF file: face {i + 1} of {nf} has {got} of its {want} indices")
 
 
 def _flatten(scene, trimesh, label: str, what: str):
