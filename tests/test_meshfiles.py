@@ -220,6 +220,7 @@ def test_fast_off_takes_a_file_without_its_last_newline(tmp_path, text):
     b"OFF\n3 2 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n",  # a face short
     b"OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n3 0 2 1\n",  # a face more
     b"OFF\n0 0 0\n",
+    b"OFF\n3 2000000000 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n",  # a count the file cannot hold: nothing sized by it
     b"OFF\n3 x 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n",
 ])
 def test_fast_off_leaves_anything_else_to_trimesh(tmp_path, text):

@@ -155,6 +155,10 @@ def read_with(path, header) -> tuple[np.ndarray, np.ndarray] | None:
     if head is None or b"\r" in data or b"\t" in data or b"#" in data:
         return None
     nv, nf, start = head
+    # shorter than its counts' lines ("0 0 0", "3 0 0 0", the last newline may be missing): not
+    # plain, and no array is sized by a count the file cannot hold
+    if 6 * nv + 8 * nf - 1 > len(data) - start:
+        return None
     buf = np.frombuffer(data, np.uint8)
     faces = np.empty((nf, 3), np.int32)
     vend = _scan(buf, start, nv, nf, faces)

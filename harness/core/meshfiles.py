@@ -118,12 +118,12 @@ def read_trimesh(path: Path, fmt: str, label: str):
         raise
     except Exception as e:  # noqa: BLE001
         raise RtbenchError(f"{label}: could not be read as {what} ({type(e).__name__}: {_short(e)})") from None
+    if fmt == "ply":  # before "no triangles": a cut file is said to be cut
+        _check_ply_counts(path, label, len(verts), len(faces))
     if faces.size == 0:
         raise RtbenchError(f"{label}: no triangles found (not a mesh, or faces missing)")
     if fmt == "off":
         _check_off_complete(path, label)
-    elif fmt == "ply":
-        _check_ply_counts(path, label, len(verts), len(faces))
     return verts, faces
 
 
