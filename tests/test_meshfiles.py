@@ -180,8 +180,9 @@ def test_fast_off_equals_trimesh_on_a_saved_grid(tmp_path):
     p = meshfiles.save(load_scene("grid:cow:2x1"), tmp_path / "g.off")
     got, ref = fast_off.read_file(p), trimesh_read(p)
     assert got is not None
-    assert np.array_equal(got[0], ref[0]) and np.array_equal(got[1], ref[1])
-    assert got[0].dtype == np.float64 and got[1].dtype == np.int32
+    assert np.array_equal(got[0].view(np.uint32), ref[0].astype(np.float32).view(np.uint32))
+    assert np.array_equal(got[1], ref[1])
+    assert got[0].dtype == np.float32 and got[1].dtype == np.int32
 
 
 def test_fast_off_reads_spaces_counts_and_decimals_as_trimesh_does(tmp_path):
@@ -189,7 +190,8 @@ def test_fast_off_reads_spaces_counts_and_decimals_as_trimesh_does(tmp_path):
     p.write_bytes(b"OFF\n 3  1 \n  -1.5e+2 .25 7\n1. 0 -0\n+2 1E-3 0.1\n 3  0 2   1 \n\n")
     got, ref = fast_off.read_file(p), trimesh_read(p)
     assert got is not None and ref is not None
-    assert np.array_equal(got[0], ref[0]) and got[1].tolist() == ref[1].tolist() == [[0, 2, 1]]
+    assert np.array_equal(got[0].view(np.uint32), ref[0].astype(np.float32).view(np.uint32))
+    assert got[1].tolist() == ref[1].tolist() == [[0, 2, 1]]
 
 
 @pytest.mark.parametrize("text", [
@@ -317,7 +319,7 @@ def test_fast_off_and_ply_whenever_they_read_a_file_trimesh_reads_the_same(tmp_p
         accepted.append(1)
         ref = trimesh_read(p, fmt)
         assert ref is not None, data
-        assert np.array_equal(got[0].astype(np.float32), ref[0].astype(np.float32)), data
+        assert np.array_equal(got[0].view(np.uint32), ref[0].astype(np.float32).view(np.uint32)), data
         assert got[1].tolist() == ref[1].tolist(), data
 
     run()
@@ -515,7 +517,7 @@ def float_tokens(seed=0, n=3000):
     return [t.replace("inf", "1e999") for t in toks if "nan" not in t]
 
 
-def test_fast_stl_float32_is_trimeshs_float32_of_strtod_bit_for_bit():
+def test_float32_is_trimeshs_float32_of_strtod_bit_for_bit():
     """The quick conversion, where it answers, gives float32(Python's float(token)), the value
     trimesh's parser and rtbench's rounding to float32 make; elsewhere it hands the token on."""
     def quick(toks):
@@ -523,7 +525,7 @@ def test_fast_stl_float32_is_trimeshs_float32_of_strtod_bit_for_bit():
         for tok in toks:
             b = np.frombuffer(tok.encode(), np.uint8)
             assert fast_off._float_token(b, 0, len(b)) == len(b), tok
-            v, ok = fast_stl._float32(b, 0, len(b))
+            v, ok = fast_off._float32(b, 0, len(b))
             if ok:
                 n += 1
                 with np.errstate(over="ignore"):
@@ -540,15 +542,28 @@ def test_fast_stl_float32_is_trimeshs_float32_of_strtod_bit_for_bit():
 
 @given(st.floats(allow_nan=False, allow_infinity=False), st.integers(1, 30))
 @settings(max_examples=2000, deadline=None, derandomize=True)
-def test_fast_stl_float32_agrees_on_drawn_floats(x, digits):
+def test_float32_agrees_on_drawn_floats(x, digits):
     tok = f"{x:.{digits}g}".replace("inf", "1e999")
     b = np.frombuffer(tok.encode(), np.uint8)
     if fast_off._float_token(b, 0, len(b)) != len(b):  # not a plain decimal (never handed to it)
         return
-    v, ok = fast_stl._float32(b, 0, len(b))
+    v, ok = fast_off._float32(b, 0, len(b))
     if ok:
         with np.errstate(over="ignore"):
             assert np.float32(v).view(np.uint32) == np.float32(float(tok)).view(np.uint32), tok
+
+
+@pytest.mark.parametrize("fmt", ["off", "ply"])
+def test_fast_off_and_ply_read_midpoints_and_odd_numbers_as_trimesh_does(tmp_path, fmt):
+    toks = [t for t in float_tokens(seed=3, n=300) if abs(float(t)) < 1e30]
+    nv = len(toks) // 3
+    body = "\n".join(" ".join(toks[3 * i:3 * i + 3]) for i in range(nv)) + "\n3 0 1 2\n"
+    head = f"OFF\n{nv} 1 0\n" if fmt == "off" else PLY_HEAD.format(nv=nv, nf=1, t="double")
+    p = tmp_path / f"odd.{fmt}"
+    p.write_text(head + body, encoding="ascii")
+    got, ref = FAST[fmt].read_file(p), trimesh_read(p, fmt)
+    assert got is not None
+    assert np.array_equal(got[0].view(np.uint32), ref[0].astype(np.float32).view(np.uint32))
 
 
 def test_fast_stl_reads_midpoints_and_odd_numbers_as_trimesh_does(tmp_path, monkeypatch):

@@ -7,15 +7,15 @@ line into Python strings, 33 s and ~770 host bytes a triangle for a 2M-triangle 
     3 a b c          F lines, triangles of 0-based indices below V
 
 with spaces between tokens, nothing after the last face but blank lines. One numba pass checks the
-file is of that kind and reads the faces; numpy's own float parser (np.fromstring, correctly
-rounded, as rtbench.core.fast_obj uses) reads the vertex lines' numbers. Anything else (comments,
+file is of that kind, reads the faces and reads the vertex numbers straight to float32 as
+trimesh's parser and rtbench's rounding make them (_float32: Clinger's fast path, a guard near
+float32 rounding boundaries, Python's float for what it leaves; bit for bit, tests/test_meshfiles.py). Anything else (comments,
 COFF or colours, polygons, tabs, CR, blank lines between, a token that is not a plain decimal, an
 index out of range, counts that disagree with the lines) returns None: trimesh then reads the file
 and words the errors, so this reader never rejects a file by itself and a file it takes loads as
 trimesh loads it (tests/test_meshfiles.py).
 
-Host memory while reading: the file's bytes, the vertex lines' text, float64 vertices and int32
-faces: about 75 bytes a triangle for a mesh of shared vertices.
+Host memory while reading: the file's bytes, float32 vertices and int32 faces.
 """
 
 from __future__ import annotations
@@ -67,16 +67,83 @@ def _float_token(buf, i, n):
     return j
 
 
+POW10 = np.array([10.0 ** k for k in range(23)])  # exact in float64
+TWO53 = 1 << 53
+
+
 @nb.njit(cache=True)
-def _scan(buf, start, nv, nf, faces):
+def _float32(buf, i, j):
+    """(float32 value, ok) of the plain decimal buf[i:j]: ok False where the quick path cannot
+    show that its value is float32(the correctly rounded float64), as trimesh computes it (more
+    than 19 significant digits, a decimal exponent past +-22, a float64 within a few ulps of a
+    float32 rounding boundary). Clinger's fast path: a mantissa below 2^53 times an exact power of
+    ten is one correctly rounded operation."""
+    neg = buf[i] == 45
+    if buf[i] == 45 or buf[i] == 43:
+        i += 1
+    m = np.uint64(0)
+    nd = 0  # significant digits in m
+    e10 = 0
+    inexact = False
+    frac = False
+    while i < j and buf[i] != 101 and buf[i] != 69:
+        c = buf[i]
+        i += 1
+        if c == 46:
+            frac = True
+            continue
+        d = c - 48
+        if nd < 19:
+            m = m * np.uint64(10) + np.uint64(d)
+            if m > 0:
+                nd += 1
+            if frac:
+                e10 -= 1
+        else:  # a digit past 19 significant ones: dropped
+            if d != 0:
+                inexact = True
+            if not frac:
+                e10 += 1
+    if i < j:  # the exponent
+        i += 1
+        eneg = buf[i] == 45
+        if buf[i] == 45 or buf[i] == 43:
+            i += 1
+        e = 0
+        while i < j:
+            if e < 100000:
+                e = e * 10 + (buf[i] - 48)
+            i += 1
+        e10 += -e if eneg else e
+    if m == 0:
+        return np.float32(-0.0 if neg else 0.0), True
+    if inexact or e10 < -22 or e10 > 22:
+        return np.float32(0.0), False
+    x = np.float64(m)
+    if e10 >= 0:
+        x = x * POW10[e10]
+    else:
+        x = x / POW10[-e10]
+    if neg:
+        x = -x
+    if m < TWO53:
+        return np.float32(x), True
+    lo = np.float32(x * (1.0 - 2.0 ** -50))
+    hi = np.float32(x * (1.0 + 2.0 ** -50))
+    if lo != hi:
+        return np.float32(0.0), False
+    return np.float32(x), True
+
+
+@nb.njit(cache=True)
+def _scan(buf, start, nv, nf, verts, faces, fb):
     """From ``start`` (the first vertex line): check nv vertex lines and nf triangle lines, fill
-    ``faces``; returns the end of the vertex lines, or -1 (not a plain file)."""
+    ``verts`` (float32, as _float32 reads them; a token it leaves is noted in fb: count in
+    fb[0, 0], rows of (index into verts' numbers, start, end)) and ``faces``; returns 0, or -1
+    (not a plain file)."""
     n = buf.shape[0]
     i = start
-    vend = -1
     for line in range(nv + nf):
-        if line == nv:
-            vend = i
         k = 0  # tokens on this line
         while True:
             while i < n and buf[i] == SP:
@@ -86,9 +153,18 @@ def _scan(buf, start, nv, nf, faces):
             if line < nv:
                 if k == 3:
                     return -1
-                i = _float_token(buf, i, n)
-                if i < 0:
+                j = _float_token(buf, i, n)
+                if j < 0:
                     return -1
+                x, ok = _float32(buf, i, j)
+                verts[line, k] = x
+                if not ok:
+                    c = fb[0, 0] + 1
+                    fb[0, 0] = c
+                    fb[c, 0] = 3 * line + k
+                    fb[c, 1] = i
+                    fb[c, 2] = j
+                i = j
             else:
                 if k == 4:
                     return -1
@@ -121,7 +197,7 @@ def _scan(buf, start, nv, nf, faces):
         if buf[i] != SP and buf[i] != NL:
             return -1
         i += 1
-    return vend
+    return 0
 
 
 def _counts(data: bytes):
@@ -142,7 +218,7 @@ def _counts(data: bytes):
 
 
 def read_file(path) -> tuple[np.ndarray, np.ndarray] | None:
-    """(vertices float64 (V, 3), faces int32 (F, 3)) of a plain OFF file, or None (not plain)."""
+    """(vertices float32 (V, 3), faces int32 (F, 3)) of a plain OFF file, or None (not plain)."""
     return read_with(path, _counts)
 
 
@@ -160,16 +236,15 @@ def read_with(path, header) -> tuple[np.ndarray, np.ndarray] | None:
     if 6 * nv + 8 * nf - 1 > len(data) - start:
         return None
     buf = np.frombuffer(data, np.uint8)
+    verts = np.empty((nv, 3), np.float32)
     faces = np.empty((nf, 3), np.int32)
-    vend = _scan(buf, start, nv, nf, faces)
-    if vend < 0:
+    # a row a number at most; calloc'd, so only the rows used (a token in a hundred million, or
+    # none) are memory
+    fb = np.zeros((3 * nv + 1, 3), np.int64)
+    if _scan(buf, start, nv, nf, verts, faces, fb) < 0:
         return None
-    text = data[start:vend]  # the vertex lines alone; the file's bytes go before they are read
-    del buf, data  # (the only reference: this frame read the file)
-    try:
-        v = np.fromstring(text, dtype=np.float64, sep=" ")
-    except ValueError:
-        return None
-    if v.shape[0] != 3 * nv:  # every token was checked to be one number: a guard, not a path
-        return None
-    return v.reshape(nv, 3), faces
+    flat = verts.reshape(-1)
+    with np.errstate(over="ignore"):  # past float32: inf, as trimesh's cast (then refused)
+        for k, i, j in fb[1:fb[0, 0] + 1]:  # what the quick conversion left: Python's float
+            flat[k] = np.float32(float(data[i:j]))
+    return verts, faces

@@ -10,11 +10,11 @@ array a line: 6 s and ~700 host bytes a triangle for a 2M-triangle file):
     property list uchar|uint8 int|uint|int32|uint32 vertex_indices|vertex_index
     end_header
 
-followed by OFF's body (rtbench.core.fast_off.read_body: V lines of three numbers, F lines
+followed by OFF's body (rtbench.core.fast_off.read_with: V lines of three numbers, F lines
 ``3 a b c``). Anything else (binary, other elements or properties, normals, colours, polygons, CR,
 blank lines) returns None and trimesh reads the file. A file it takes loads as trimesh loads it:
-numbers parsed as float64 and, for ``float`` properties, rounded to float32 (rtbench's loader
-rounds every vertex to float32), indices the same (tests/test_meshfiles.py).
+numbers parsed as float64 and rounded to float32 (by trimesh for ``float`` properties, by
+rtbench's loader for every vertex), indices the same (tests/test_meshfiles.py).
 """
 
 from __future__ import annotations
@@ -56,5 +56,5 @@ def _header(data: bytes):
 
 
 def read_file(path) -> tuple[np.ndarray, np.ndarray] | None:
-    """(vertices float64 (V, 3), faces int32 (F, 3)) of a plain ASCII PLY file, or None."""
+    """(vertices float32 (V, 3), faces int32 (F, 3)) of a plain ASCII PLY file, or None."""
     return read_with(path, _header)

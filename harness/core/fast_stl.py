@@ -12,10 +12,10 @@ splits the whole text: ~2,000 host bytes a triangle; results/cpu-big-scenes/load
 in lower case, indented by spaces or not, blank lines anywhere, one solid. The file is read in
 chunks, so host memory is the result (three unshared float32 corners a facet, as trimesh makes
 them) and a few chunks, whatever the file's size. A numba pass a chunk checks each line and reads
-the vertex numbers straight to float32 (_float32: exactly trimesh's float32(strtod), where a quick
-conversion cannot be shown to give it the token goes to Python's float). Anything else
-(upper case, tabs, CR, several solids, a name holding a keyword, a token that is not a plain
-decimal, a truncated file) returns None and trimesh reads the file and words the errors; a file
+the vertex numbers straight to float32 (rtbench.core.fast_off._float32: exactly trimesh's
+float32(strtod); where its quick conversion cannot be shown to give that, Python's float).
+Anything else (upper case, tabs, CR, several solids, a name holding a keyword, a token that is not
+a plain decimal, a truncated file) returns None and trimesh reads the file and words the errors; a file
 this reader takes loads as trimesh loads it (tests/test_meshfiles.py).
 """
 
@@ -26,7 +26,7 @@ import re
 import numba as nb
 import numpy as np
 
-from .fast_off import NL, SP, _float_token
+from .fast_off import NL, SP, _float32, _float_token
 
 CHUNK = 1 << 24
 MIN_FACET_BYTES = 86  # "facet normal 0 0 0\nouter loop\n" + 3 x "vertex 0 0 0\n" + "endloop\nendfacet\n"
@@ -58,73 +58,7 @@ def _word(buf, i, n, kw):
     return j
 
 
-POW10 = np.array([10.0 ** k for k in range(23)])  # exact in float64
-TWO53 = 1 << 53
 FALLBACK_MAX = 1 << 12  # tokens a chunk may send to Python's float; more: not plain
-
-
-@nb.njit(cache=True)
-def _float32(buf, i, j):
-    """(float32 value, ok) of the plain decimal buf[i:j]: ok False where the quick path cannot
-    show that its value is float32(the correctly rounded float64), as trimesh computes it (more
-    than 19 significant digits, a decimal exponent past +-22, a float64 within a few ulps of a
-    float32 rounding boundary). Clinger's fast path: a mantissa below 2^53 times an exact power of
-    ten is one correctly rounded operation."""
-    neg = buf[i] == 45
-    if buf[i] == 45 or buf[i] == 43:
-        i += 1
-    m = np.uint64(0)
-    nd = 0  # significant digits in m
-    e10 = 0
-    inexact = False
-    frac = False
-    while i < j and buf[i] != 101 and buf[i] != 69:
-        c = buf[i]
-        i += 1
-        if c == 46:
-            frac = True
-            continue
-        d = c - 48
-        if nd < 19:
-            m = m * np.uint64(10) + np.uint64(d)
-            if m > 0:
-                nd += 1
-            if frac:
-                e10 -= 1
-        else:  # a digit past 19 significant ones: dropped
-            if d != 0:
-                inexact = True
-            if not frac:
-                e10 += 1
-    if i < j:  # the exponent
-        i += 1
-        eneg = buf[i] == 45
-        if buf[i] == 45 or buf[i] == 43:
-            i += 1
-        e = 0
-        while i < j:
-            if e < 100000:
-                e = e * 10 + (buf[i] - 48)
-            i += 1
-        e10 += -e if eneg else e
-    if m == 0:
-        return np.float32(-0.0 if neg else 0.0), True
-    if inexact or e10 < -22 or e10 > 22:
-        return np.float32(0.0), False
-    x = np.float64(m)
-    if e10 >= 0:
-        x = x * POW10[e10]
-    else:
-        x = x / POW10[-e10]
-    if neg:
-        x = -x
-    if m < TWO53:
-        return np.float32(x), True
-    lo = np.float32(x * (1.0 - 2.0 ** -50))
-    hi = np.float32(x * (1.0 + 2.0 ** -50))
-    if lo != hi:
-        return np.float32(0.0), False
-    return np.float32(x), True
 
 
 @nb.njit(cache=True)
