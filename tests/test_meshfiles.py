@@ -576,6 +576,8 @@ def test_fast_stl_reads_midpoints_and_odd_numbers_as_trimesh_does(tmp_path, monk
     got, ref = fast_stl.read_file(p), trimesh_read(p, "stl")
     assert got is not None
     assert np.array_equal(got[0].view(np.uint32), ref[0].astype(np.float32).view(np.uint32))
+    monkeypatch.setattr(fast_stl, "FALLBACK_MAX", 2)  # more left for Python than a chunk may note: trimesh's
+    assert fast_stl.read_file(p) is None
 
 # ---------------------------------------------------------------- the cache
 

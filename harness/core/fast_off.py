@@ -135,6 +135,19 @@ def _float32(buf, i, j):
     return np.float32(x), True
 
 
+@nb.njit(cache=True, inline="always")
+def note(fb, k, i, j):
+    """Note number k, the token buf[i:j] that _float32 left, for settle(); False where fb is full."""
+    c = fb[0, 0] + 1
+    if c >= fb.shape[0]:
+        return False
+    fb[0, 0] = c
+    fb[c, 0] = k
+    fb[c, 1] = i
+    fb[c, 2] = j
+    return True
+
+
 @nb.njit(cache=True)
 def _scan(buf, start, nv, nf, verts, faces, fb):
     """From ``start`` (the first vertex line): check nv vertex lines and nf triangle lines, fill
@@ -158,12 +171,8 @@ def _scan(buf, start, nv, nf, verts, faces, fb):
                     return -1
                 x, ok = _float32(buf, i, j)
                 verts[line, k] = x
-                if not ok:
-                    c = fb[0, 0] + 1
-                    fb[0, 0] = c
-                    fb[c, 0] = 3 * line + k
-                    fb[c, 1] = i
-                    fb[c, 2] = j
+                if not ok and not note(fb, 3 * line + k, i, j):
+                    return -1
                 i = j
             else:
                 if k == 4:
@@ -243,8 +252,13 @@ def read_with(path, header) -> tuple[np.ndarray, np.ndarray] | None:
     fb = np.zeros((3 * nv + 1, 3), np.int64)
     if _scan(buf, start, nv, nf, verts, faces, fb) < 0:
         return None
-    flat = verts.reshape(-1)
-    with np.errstate(over="ignore"):  # past float32: inf, as trimesh's cast (then refused)
-        for k, i, j in fb[1:fb[0, 0] + 1]:  # what the quick conversion left: Python's float
-            flat[k] = np.float32(float(data[i:j]))
+    settle(verts.reshape(-1), fb, data)
     return verts, faces
+
+
+def settle(flat, fb, data: bytes) -> None:
+    """The numbers _float32 left (fb: count in fb[0, 0], rows of (index into flat, start, end) in
+    data) read by Python's float, correctly rounded, then to float32."""
+    with np.errstate(over="ignore"):  # past float32: inf, as trimesh's cast (then refused)
+        for k, i, j in fb[1:fb[0, 0] + 1]:
+            flat[k] = np.float32(float(data[i:j]))

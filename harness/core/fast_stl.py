@@ -26,7 +26,7 @@ import re
 import numba as nb
 import numpy as np
 
-from .fast_off import NL, SP, _float32, _float_token
+from .fast_off import NL, SP, _float32, _float_token, note, settle
 
 CHUNK = 1 << 24
 MIN_FACET_BYTES = 86  # "facet normal 0 0 0\nouter loop\n" + 3 x "vertex 0 0 0\n" + "endloop\nendfacet\n"
@@ -77,14 +77,8 @@ def _numbers(buf, i, n, out, o, fb):
         if out.shape[0]:
             v, ok = _float32(buf, i, j)
             out[o + k] = v
-            if not ok:
-                c = fb[0, 0] + 1
-                if c >= fb.shape[0]:
-                    return -1
-                fb[0, 0] = c
-                fb[c, 0] = o + k
-                fb[c, 1] = i
-                fb[c, 2] = j
+            if not ok and not note(fb, o + k, i, j):
+                return -1
         i = j
     while i < n and buf[i] == SP:
         i += 1
@@ -196,9 +190,7 @@ def read_file(path) -> tuple[np.ndarray, np.ndarray] | None:
                 state, o = _scan(np.frombuffer(data, np.uint8), end, state, flat, o, fb, names)
                 if state < 0:
                     return None
-                with np.errstate(over="ignore"):  # past float32: inf, as trimesh's cast (then refused)
-                    for k, i, j in fb[1:fb[0, 0] + 1]:  # what the quick conversion left: Python's float
-                        flat[k] = np.float32(float(data[i:j]))
+                settle(flat, fb, data)
             rest = data[end:]
             if not chunk:
                 break
