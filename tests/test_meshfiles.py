@@ -524,8 +524,8 @@ def test_float32_is_trimeshs_float32_of_strtod_bit_for_bit():
         n = 0
         for tok in toks:
             b = np.frombuffer(tok.encode(), np.uint8)
-            assert fast_off._float_token(b, 0, len(b)) == len(b), tok
-            v, ok = fast_off._float32(b, 0, len(b))
+            assert fast_off.float_token(b, 0, len(b)) == len(b), tok
+            v, ok = fast_off.parse_float32(b, 0, len(b))
             if ok:
                 n += 1
                 with np.errstate(over="ignore"):
@@ -545,9 +545,9 @@ def test_float32_is_trimeshs_float32_of_strtod_bit_for_bit():
 def test_float32_agrees_on_drawn_floats(x, digits):
     tok = f"{x:.{digits}g}".replace("inf", "1e999")
     b = np.frombuffer(tok.encode(), np.uint8)
-    if fast_off._float_token(b, 0, len(b)) != len(b):  # not a plain decimal (never handed to it)
+    if fast_off.float_token(b, 0, len(b)) != len(b):  # not a plain decimal (never handed to it)
         return
-    v, ok = fast_off._float32(b, 0, len(b))
+    v, ok = fast_off.parse_float32(b, 0, len(b))
     if ok:
         with np.errstate(over="ignore"):
             assert np.float32(v).view(np.uint32) == np.float32(float(tok)).view(np.uint32), tok

@@ -1,5 +1,5 @@
 """A fast reader for big OFF files of the plainest kind (issue 18: trimesh's OFF reader splits every
-line into Python strings, 33 s and ~770 host bytes a triangle for a 2M-triangle file):
+line into Python strings, ~770 host bytes a triangle; results/cpu-big-scenes/loading.json):
 
     OFF
     V F [E]
@@ -8,10 +8,12 @@ line into Python strings, 33 s and ~770 host bytes a triangle for a 2M-triangle 
 
 with spaces between tokens, nothing after the last face but blank lines. One numba pass checks the
 file is of that kind, reads the faces and reads the vertex numbers straight to float32 as
-trimesh's parser and rtbench's rounding make them (_float32: Clinger's fast path, a guard near
-float32 rounding boundaries, Python's float for what it leaves; bit for bit, tests/test_meshfiles.py). Anything else (comments,
-COFF or colours, polygons, tabs, CR, blank lines between, a token that is not a plain decimal, an
-index out of range, counts that disagree with the lines) returns None: trimesh then reads the file
+trimesh's parser and rtbench's rounding make them (parse_float32: Clinger's fast path, a guard
+near float32 rounding boundaries, Python's float for what it leaves; bit for bit,
+tests/test_meshfiles.py). Anything else (comments, COFF or colours, polygons, tabs, CR, blank
+lines between, a token that is not a plain decimal, an index out of range, counts that disagree
+with the lines: the scan takes spaces, newlines and plain numbers, nothing else) returns None:
+trimesh then reads the file
 and words the errors, so this reader never rejects a file by itself and a file it takes loads as
 trimesh loads it (tests/test_meshfiles.py).
 
@@ -45,7 +47,7 @@ def _skip_sign(buf, i, n):
 
 
 @nb.njit(cache=True)
-def _float_token(buf, i, n):
+def float_token(buf, i, n):
     """The end of a plain decimal starting at i ([+-] digits [. digits] [e [+-] digits], at least
     one digit before the exponent), or -1."""
     i = _skip_sign(buf, i, n)
@@ -72,15 +74,14 @@ TWO53 = 1 << 53
 
 
 @nb.njit(cache=True)
-def _float32(buf, i, j):
+def parse_float32(buf, i, j):
     """(float32 value, ok) of the plain decimal buf[i:j]: ok False where the quick path cannot
     show that its value is float32(the correctly rounded float64), as trimesh computes it (more
     than 19 significant digits, a decimal exponent past +-22, a float64 within a few ulps of a
     float32 rounding boundary). Clinger's fast path: a mantissa below 2^53 times an exact power of
     ten is one correctly rounded operation."""
     neg = buf[i] == 45
-    if buf[i] == 45 or buf[i] == 43:
-        i += 1
+    i = _skip_sign(buf, i, j)
     m = np.uint64(0)
     nd = 0  # significant digits in m
     e10 = 0
@@ -107,8 +108,7 @@ def _float32(buf, i, j):
     if i < j:  # the exponent
         i += 1
         eneg = buf[i] == 45
-        if buf[i] == 45 or buf[i] == 43:
-            i += 1
+        i = _skip_sign(buf, i, j)
         e = 0
         while i < j:
             if e < 100000:
@@ -137,7 +137,7 @@ def _float32(buf, i, j):
 
 @nb.njit(cache=True, inline="always")
 def note(fb, k, i, j):
-    """Note number k, the token buf[i:j] that _float32 left, for settle(); False where fb is full."""
+    """Note number k, the token buf[i:j] that parse_float32 left, for settle(); False where fb is full."""
     c = fb[0, 0] + 1
     if c >= fb.shape[0]:
         return False
@@ -151,7 +151,7 @@ def note(fb, k, i, j):
 @nb.njit(cache=True)
 def _scan(buf, start, nv, nf, verts, faces, fb):
     """From ``start`` (the first vertex line): check nv vertex lines and nf triangle lines, fill
-    ``verts`` (float32, as _float32 reads them; a token it leaves is noted in fb: count in
+    ``verts`` (float32, as parse_float32 reads them; a token it leaves is noted in fb: count in
     fb[0, 0], rows of (index into verts' numbers, start, end)) and ``faces``; returns 0, or -1
     (not a plain file)."""
     n = buf.shape[0]
@@ -166,10 +166,10 @@ def _scan(buf, start, nv, nf, verts, faces, fb):
             if line < nv:
                 if k == 3:
                     return -1
-                j = _float_token(buf, i, n)
+                j = float_token(buf, i, n)
                 if j < 0:
                     return -1
-                x, ok = _float32(buf, i, j)
+                x, ok = parse_float32(buf, i, j)
                 verts[line, k] = x
                 if not ok and not note(fb, 3 * line + k, i, j):
                     return -1
@@ -220,10 +220,7 @@ def _counts(data: bytes):
     parts = [p for p in parts if p]
     if len(parts) not in (2, 3) or not all(p.isdigit() and len(p) <= 10 for p in parts):
         return None
-    nv, nf = int(parts[0]), int(parts[1])
-    if nv == 0 or nf == 0 or nv > MAX_COUNT or nf > MAX_COUNT:
-        return None
-    return nv, nf, end + 1
+    return int(parts[0]), int(parts[1]), end + 1
 
 
 def read_file(path) -> tuple[np.ndarray, np.ndarray] | None:
@@ -237,12 +234,13 @@ def read_with(path, header) -> tuple[np.ndarray, np.ndarray] | None:
     with open(path, "rb") as f:
         data = f.read()
     head = header(data)
-    if head is None or b"\r" in data or b"\t" in data or b"#" in data:
+    if head is None:
         return None
     nv, nf, start = head
-    # shorter than its counts' lines ("0 0 0", "3 0 0 0", the last newline may be missing): not
-    # plain, and no array is sized by a count the file cannot hold
-    if 6 * nv + 8 * nf - 1 > len(data) - start:
+    # no vertex or face, more than int32 counts, or shorter than its counts' lines ("0 0 0",
+    # "3 0 0 0", the last newline may be missing): not plain, and no array is sized by a count
+    # the file cannot hold
+    if not (0 < nv <= MAX_COUNT and 0 < nf <= MAX_COUNT) or 6 * nv + 8 * nf - 1 > len(data) - start:
         return None
     buf = np.frombuffer(data, np.uint8)
     verts = np.empty((nv, 3), np.float32)
@@ -257,7 +255,7 @@ def read_with(path, header) -> tuple[np.ndarray, np.ndarray] | None:
 
 
 def settle(flat, fb, data: bytes) -> None:
-    """The numbers _float32 left (fb: count in fb[0, 0], rows of (index into flat, start, end) in
+    """The numbers parse_float32 left (fb: count in fb[0, 0], rows of (index into flat, start, end) in
     data) read by Python's float, correctly rounded, then to float32."""
     with np.errstate(over="ignore"):  # past float32: inf, as trimesh's cast (then refused)
         for k, i, j in fb[1:fb[0, 0] + 1]:

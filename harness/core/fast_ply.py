@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .fast_off import MAX_COUNT, read_with
+from .fast_off import read_with
 
 FLOAT = (b"float", b"float32", b"double", b"float64")
 COUNT = (b"uchar", b"uint8", b"char", b"int8")
@@ -30,9 +30,11 @@ HEADER_MAX = 1 << 16
 
 
 def _header(data: bytes):
-    """(V, F, offset of the body) of a plain ASCII PLY header, or None."""
+    """(V, F, offset of the body) of a plain ASCII PLY header, or None (read_with bounds the counts)."""
     end = data.find(b"\nend_header\n", 0, HEADER_MAX)
     if not data.startswith(b"ply\nformat ascii 1.0\n") or end < 0:
+        return None
+    if any(c in data[:end] for c in (b"\t", b"\r", b"#")):  # the header's words split by spaces only
         return None
     lines = [ln.split() for ln in data[:end].split(b"\n")[2:] if ln.split()[:1] != [b"comment"]]
     want = [(b"element", b"vertex", None), (b"property", FLOAT, b"x"), (b"property", FLOAT, b"y"),
@@ -49,10 +51,7 @@ def _header(data: bytes):
                     return None
             elif g not in (x if isinstance(x, tuple) else (x,)):
                 return None
-    nv, nf = int(lines[0][2]), int(lines[4][2])
-    if nv == 0 or nf == 0 or nv > MAX_COUNT or nf > MAX_COUNT:
-        return None
-    return nv, nf, end + len(b"\nend_header\n")
+    return int(lines[0][2]), int(lines[4][2]), end + len(b"\nend_header\n")
 
 
 def read_file(path) -> tuple[np.ndarray, np.ndarray] | None:

@@ -12,7 +12,7 @@ splits the whole text: ~2,000 host bytes a triangle; results/cpu-big-scenes/load
 in lower case, indented by spaces or not, blank lines anywhere, one solid. The file is read in
 chunks, so host memory is the result (three unshared float32 corners a facet, as trimesh makes
 them) and a few chunks, whatever the file's size. A numba pass a chunk checks each line and reads
-the vertex numbers straight to float32 (rtbench.core.fast_off._float32: exactly trimesh's
+the vertex numbers straight to float32 (rtbench.core.fast_off.parse_float32: exactly trimesh's
 float32(strtod); where its quick conversion cannot be shown to give that, Python's float).
 Anything else (upper case, tabs, CR, several solids, a name holding a keyword, a token that is not
 a plain decimal, a truncated file) returns None and trimesh reads the file and words the errors; a file
@@ -21,16 +21,17 @@ this reader takes loads as trimesh loads it (tests/test_meshfiles.py).
 
 from __future__ import annotations
 
-import re
+import os
 
 import numba as nb
 import numpy as np
 
-from .fast_off import NL, SP, _float32, _float_token, note, settle
+from .fast_off import NL, SP, float_token, note, parse_float32, settle
 
 CHUNK = 1 << 24
 MIN_FACET_BYTES = 86  # "facet normal 0 0 0\nouter loop\n" + 3 x "vertex 0 0 0\n" + "endloop\nendfacet\n"
-NAME = re.compile(rb"[A-Za-z0-9_.\-]*")
+NAME_CHARS = np.zeros(256, np.bool_)  # what a solid's name may hold (others: trimesh reads the file)
+NAME_CHARS[list(b"abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789_.-")] = True
 KEYWORDS = (b"solid", b"facet", b"normal", b"outer", b"loop", b"vertex")
 
 FACET_NORMAL = np.frombuffer(b"facet normal", np.uint8).copy()
@@ -71,11 +72,11 @@ def _numbers(buf, i, n, out, o, fb):
             i += 1
         if i >= n or buf[i] == NL:
             return -1
-        j = _float_token(buf, i, n)
+        j = float_token(buf, i, n)
         if j < 0:
             return -1
         if out.shape[0]:
-            v, ok = _float32(buf, i, j)
+            v, ok = parse_float32(buf, i, j)
             out[o + k] = v
             if not ok and not note(fb, o + k, i, j):
                 return -1
@@ -88,7 +89,7 @@ def _numbers(buf, i, n, out, o, fb):
 
 
 @nb.njit(cache=True)
-def _scan(buf, n, state, out, o, fb, names):
+def _scan(buf, n, state, out, o, fb):
     """Complete lines of buf[:n] from ``state`` (0 a facet or endsolid next, 1 outer loop, 2-4 a
     vertex, 5 endloop, 6 endfacet, 7 after endsolid), the vertex numbers into out from o on.
     Returns (state, o), state -1: not plain."""
@@ -113,7 +114,7 @@ def _scan(buf, n, state, out, o, fb, names):
                 while j < n and buf[j] == SP:
                     j += 1
                 while j < n and buf[j] != NL:  # its name
-                    if not names[buf[j]]:
+                    if not NAME_CHARS[buf[j]]:
                         return -1, o
                     j += 1
                 i = j
@@ -148,18 +149,13 @@ def _scan(buf, n, state, out, o, fb, names):
 
 def _name_ok(name: bytes) -> bool:
     low = name.lower()
-    return NAME.fullmatch(name) is not None and not any(k in low for k in KEYWORDS)
+    return bool(NAME_CHARS[list(name)].all()) and not any(k in low for k in KEYWORDS)
 
 
 def read_file(path) -> tuple[np.ndarray, np.ndarray] | None:
     """(vertices float32 (3F, 3), faces int32 (F, 3): three unshared corners a facet, in order) of
     a plain ASCII STL file, or None (not plain)."""
-    import os
-
     size = os.path.getsize(path)
-    names = np.zeros(256, np.bool_)
-    for c in b"abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789_.-":
-        names[c] = True
     cap = 3 * (size // MIN_FACET_BYTES + 1)
     verts = np.empty((cap, 3), np.float32)  # untouched rows cost no memory; shrunk at the end
     flat = verts.reshape(-1)
@@ -183,11 +179,9 @@ def read_file(path) -> tuple[np.ndarray, np.ndarray] | None:
                 end = len(data)
             else:
                 end = data.rfind(b"\n") + 1
-            if end:
-                if b"\t" in data or b"\r" in data:
-                    return None
+            if end:  # (a tab or a CR anywhere fails the line scan: it takes spaces and newlines)
                 fb[0, 0] = 0
-                state, o = _scan(np.frombuffer(data, np.uint8), end, state, flat, o, fb, names)
+                state, o = _scan(np.frombuffer(data, np.uint8), end, state, flat, o, fb)
                 if state < 0:
                     return None
                 settle(flat, fb, data)
@@ -196,7 +190,7 @@ def read_file(path) -> tuple[np.ndarray, np.ndarray] | None:
                 break
     rows = o // 3
     del flat  # no view of the buffer may outlive its shrinking
-    if state != AFTER_END or rows == 0 or rows % 3:
+    if state != AFTER_END or rows == 0:  # (after endsolid, every facet is whole: rows % 3 == 0)
         return None
     verts.resize((rows, 3), refcheck=False)
     return verts, np.arange(rows, dtype=np.int32).reshape(-1, 3)
