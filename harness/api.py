@@ -48,11 +48,7 @@ def load_run(path) -> RunData:
     RtbenchError (one line) for a folder that is not a run."""
     from . import machine
 
-    path = Path(path)
-    if not path.is_dir():
-        raise RtbenchError(f"{path}: no such run folder")
-    if not (path / "metadata.json").is_file():
-        raise RtbenchError(f"{path}: not a run folder (no metadata.json)")
+    path = results.run_folder(path)
     run = results.Run(path)
     samples = run.samples.copy()
     if not samples.empty and "round" not in samples.columns:

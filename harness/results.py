@@ -358,12 +358,18 @@ def load_samples(run) -> pd.DataFrame:
     return df
 
 
-def load_run(run) -> dict:
+def run_folder(run) -> Path:
+    """``run`` as a Path, or a one-line RtbenchError where it is no folder or no run's."""
     run = Path(run)
     if not run.is_dir():
         raise RtbenchError(f"{run}: no such run folder")
-    if not (run / "metadata.json").is_file():  # as rtbench.api.load_run says it
+    if not (run / "metadata.json").is_file():
         raise RtbenchError(f"{run}: not a run folder (no metadata.json; 'rtbench run ... --out {run}' makes one)")
+    return run
+
+
+def load_run(run) -> dict:
+    run = run_folder(run)
     meta = read_metadata(run / "metadata.json")
     if meta.get("schema_version") != SCHEMA_VERSION:
         raise RtbenchError(f"{run}: results schema {meta.get('schema_version')}, this rtbench reads {SCHEMA_VERSION}")
