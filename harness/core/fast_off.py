@@ -149,53 +149,75 @@ def note(fb, k, i, j):
 
 
 @nb.njit(cache=True)
+def numbers3(buf, i, n, out, o, fb):
+    """Three plain decimals from i to the line's end (spaces between and after), into out[o:o+3]
+    as parse_float32 reads them unless out is empty; a token it leaves is noted in fb for
+    settle(). Returns i at the newline (or n), or -1."""
+    for k in range(3):
+        while i < n and buf[i] == SP:
+            i += 1
+        if i >= n or buf[i] == NL:
+            return -1
+        j = float_token(buf, i, n)
+        if j < 0:
+            return -1
+        if out.shape[0]:
+            v, ok = parse_float32(buf, i, j)
+            out[o + k] = v
+            if not ok and not note(fb, o + k, i, j):
+                return -1
+        i = j
+    while i < n and buf[i] == SP:
+        i += 1
+    if i < n and buf[i] != NL:
+        return -1
+    return i
+
+
+@nb.njit(cache=True)
+def _triangle(buf, i, n, nv, faces, f):
+    """``3 a b c`` from i to the line's end, indices below nv, into faces[f]. Returns i at the
+    newline (or n), or -1."""
+    for k in range(4):
+        while i < n and buf[i] == SP:
+            i += 1
+        v = 0
+        digits = 0
+        while i < n and _digit(buf[i]):
+            if digits == 10:
+                return -1
+            v = v * 10 + (buf[i] - 48)
+            digits += 1
+            i += 1
+        if digits == 0 or (i < n and buf[i] != SP and buf[i] != NL):
+            return -1
+        if k == 0:
+            if v != 3:
+                return -1
+        elif v >= nv:
+            return -1
+        else:
+            faces[f, k - 1] = v
+    while i < n and buf[i] == SP:
+        i += 1
+    if i < n and buf[i] != NL:
+        return -1
+    return i
+
+
+@nb.njit(cache=True)
 def _scan(buf, start, nv, nf, verts, faces, fb):
     """From ``start`` (the first vertex line): check nv vertex lines and nf triangle lines, fill
-    ``verts`` (float32, as parse_float32 reads them; a token it leaves is noted in fb: count in
-    fb[0, 0], rows of (index into verts' numbers, start, end)) and ``faces``; returns 0, or -1
-    (not a plain file)."""
+    ``verts`` (flat float32, as numbers3 reads them) and ``faces``; returns 0, or -1 (not a plain
+    file)."""
     n = buf.shape[0]
     i = start
     for line in range(nv + nf):
-        k = 0  # tokens on this line
-        while True:
-            while i < n and buf[i] == SP:
-                i += 1
-            if i >= n or buf[i] == NL:
-                break
-            if line < nv:
-                if k == 3:
-                    return -1
-                j = float_token(buf, i, n)
-                if j < 0:
-                    return -1
-                x, ok = parse_float32(buf, i, j)
-                verts[line, k] = x
-                if not ok and not note(fb, 3 * line + k, i, j):
-                    return -1
-                i = j
-            else:
-                if k == 4:
-                    return -1
-                v = 0
-                digits = 0
-                while i < n and _digit(buf[i]):
-                    if digits == 10:
-                        return -1
-                    v = v * 10 + (buf[i] - 48)
-                    digits += 1
-                    i += 1
-                if digits == 0 or (i < n and buf[i] != SP and buf[i] != NL):
-                    return -1
-                if k == 0:
-                    if v != 3:
-                        return -1
-                else:
-                    if v >= nv:
-                        return -1
-                    faces[line - nv, k - 1] = v
-            k += 1
-        if k != (3 if line < nv else 4):
+        if line < nv:
+            i = numbers3(buf, i, n, verts, 3 * line, fb)
+        else:
+            i = _triangle(buf, i, n, nv, faces, line - nv)
+        if i < 0:
             return -1
         if i >= n:  # the last line without its newline
             if line != nv + nf - 1:
@@ -248,7 +270,7 @@ def read_with(path, header) -> tuple[np.ndarray, np.ndarray] | None:
     # a row a number at most; calloc'd, so only the rows used (a token in a hundred million, or
     # none) are memory
     fb = np.zeros((3 * nv + 1, 3), np.int64)
-    if _scan(buf, start, nv, nf, verts, faces, fb) < 0:
+    if _scan(buf, start, nv, nf, verts.reshape(-1), faces, fb) < 0:
         return None
     settle(verts.reshape(-1), fb, data)
     return verts, faces

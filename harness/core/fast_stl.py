@@ -26,7 +26,7 @@ import os
 import numba as nb
 import numpy as np
 
-from .fast_off import NL, SP, float_token, note, parse_float32, settle
+from .fast_off import NL, SP, numbers3, settle
 
 CHUNK = 1 << 24
 MIN_FACET_BYTES = 86  # "facet normal 0 0 0\nouter loop\n" + 3 x "vertex 0 0 0\n" + "endloop\nendfacet\n"
@@ -63,32 +63,6 @@ FALLBACK_MAX = 1 << 12  # tokens a chunk may send to Python's float; more: not p
 
 
 @nb.njit(cache=True)
-def _numbers(buf, i, n, out, o, fb):
-    """Three plain decimals from i to the line's end, into out[o:o+3] when out is not empty; a
-    token the quick conversion leaves is noted in fb (count in fb[0, 0]; rows: out index, start,
-    end). Returns i at the newline, or -1."""
-    for k in range(3):
-        while i < n and buf[i] == SP:
-            i += 1
-        if i >= n or buf[i] == NL:
-            return -1
-        j = float_token(buf, i, n)
-        if j < 0:
-            return -1
-        if out.shape[0]:
-            v, ok = parse_float32(buf, i, j)
-            out[o + k] = v
-            if not ok and not note(fb, o + k, i, j):
-                return -1
-        i = j
-    while i < n and buf[i] == SP:
-        i += 1
-    if i < n and buf[i] != NL:
-        return -1
-    return i
-
-
-@nb.njit(cache=True)
 def _scan(buf, n, state, out, o, fb):
     """Complete lines of buf[:n] from ``state`` (0 a facet or endsolid next, 1 outer loop, 2-4 a
     vertex, 5 endloop, 6 endfacet, 7 after endsolid), the vertex numbers into out from o on.
@@ -105,7 +79,7 @@ def _scan(buf, n, state, out, o, fb):
         if state == 0:
             j = _word(buf, i, n, FACET_NORMAL)
             if j >= 0:
-                i = _numbers(buf, j, n, out[:0], 0, fb)  # checked, not kept (trimesh's too)
+                i = numbers3(buf, j, n, out[:0], 0, fb)  # checked, not kept (trimesh's too)
                 state = 1
             else:
                 j = _word(buf, i, n, ENDSOLID)
@@ -126,7 +100,7 @@ def _scan(buf, n, state, out, o, fb):
             j = _word(buf, i, n, VERTEX)
             if j < 0 or o + 3 > out.shape[0]:
                 return -1, o
-            i = _numbers(buf, j, n, out, o, fb)
+            i = numbers3(buf, j, n, out, o, fb)
             o += 3
             state += 1
         elif state == 5:
@@ -164,7 +138,7 @@ def read_file(path) -> tuple[np.ndarray, np.ndarray] | None:
     state = 0
     with open(path, "rb") as f:
         first = f.readline(4096)
-        if not first.startswith(b"solid") or not first.endswith(b"\n") or b"\r" in first:
+        if not first.startswith(b"solid") or not first.endswith(b"\n"):  # (a CR: not a name character)
             return None
         name = first[5:-1].strip(b" ")
         if first[5:6] not in (b" ", b"\n") or not _name_ok(name):
