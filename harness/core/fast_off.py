@@ -148,6 +148,16 @@ def note(fb, k, i, j):
     return True
 
 
+@nb.njit(cache=True, inline="always")
+def line_end(buf, i, n):
+    """i at the line's end (n, or its newline) past spaces only, or -1."""
+    while i < n and buf[i] == SP:
+        i += 1
+    if i < n and buf[i] != NL:
+        return -1
+    return i
+
+
 @nb.njit(cache=True)
 def numbers3(buf, i, n, out, o, fb):
     """Three plain decimals from i to the line's end (spaces between and after), into out[o:o+3]
@@ -167,11 +177,7 @@ def numbers3(buf, i, n, out, o, fb):
             if not ok and not note(fb, o + k, i, j):
                 return -1
         i = j
-    while i < n and buf[i] == SP:
-        i += 1
-    if i < n and buf[i] != NL:
-        return -1
-    return i
+    return line_end(buf, i, n)
 
 
 @nb.njit(cache=True)
@@ -198,11 +204,7 @@ def _triangle(buf, i, n, nv, faces, f):
             return -1
         else:
             faces[f, k - 1] = v
-    while i < n and buf[i] == SP:
-        i += 1
-    if i < n and buf[i] != NL:
-        return -1
-    return i
+    return line_end(buf, i, n)
 
 
 @nb.njit(cache=True)

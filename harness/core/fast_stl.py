@@ -26,7 +26,7 @@ import os
 import numba as nb
 import numpy as np
 
-from .fast_off import NL, SP, numbers3, settle
+from .fast_off import NL, SP, line_end, numbers3, settle
 
 CHUNK = 1 << 24
 MIN_FACET_BYTES = 86  # "facet normal 0 0 0\nouter loop\n" + 3 x "vertex 0 0 0\n" + "endloop\nendfacet\n"
@@ -111,11 +111,9 @@ def _scan(buf, n, state, out, o, fb):
             state = 0
         else:
             return -1, o
+        if i >= 0:
+            i = line_end(buf, i, n)
         if i < 0:
-            return -1, o
-        while i < n and buf[i] == SP:
-            i += 1
-        if i < n and buf[i] != NL:
             return -1, o
         i += 1
     return state, o
