@@ -73,6 +73,20 @@ def _gpu_cluster(n_gpus: int):
     return SpecCluster(workers=workers, scheduler=scheduler, silence_logs=logging.WARNING), "spec"
 
 
+def start_local(make, tries: int = 3):
+    """``make()``, a local cluster started. distributed waits 10 s for the thread of its IO loop
+    and then fails with a bare AssertionError (seen in CI on a loaded machine, the cluster itself
+    healthy): that one is tried ``tries`` times, then one line."""
+    for i in range(tries):
+        try:
+            return make()
+        except AssertionError:
+            if i + 1 < tries:
+                time.sleep(1.0)
+    raise RtbenchError(f"could not start a local Dask cluster: its event loop did not start within "
+                       f"distributed's 10 s, {tries} tries (is the machine overloaded?)")
+
+
 def _connect(client_cls, scheduler: str, timeout: float):
     """A client of the scheduler at ``scheduler``, or one line why not. distributed's handshake now
     and then fails with a bare AssertionError against a healthy scheduler (seen in CI): that one
@@ -124,12 +138,12 @@ def cluster(scheduler: str | None = None, workers: int | None = None, gpus: bool
     with dask.config.set({"distributed.scheduler.worker-saturation": 1.0}):
         if n_gpu:
             n = min(workers or n_gpu, n_gpu)
-            cl, how = _gpu_cluster(n)
+            cl, how = start_local(lambda: _gpu_cluster(n))
             info = {"cluster": how, "workers": n, "gpus": n}
         else:
             n = workers or max(1, (os.cpu_count() or 1))
-            cl = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
-                              host="127.0.0.1")
+            cl = start_local(lambda: LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                                                  dashboard_address=":0", host="127.0.0.1"))
             info = {"cluster": "local", "workers": n}
     try:
         with Client(cl) as client:

@@ -74,10 +74,29 @@ def test_unreachable_scheduler_is_one_line(addr):
 def test_a_scheduler_without_workers_is_refused():
     from distributed import LocalCluster
 
-    with LocalCluster(n_workers=0, processes=False, dashboard_address=":0") as empty:
+    with dist.start_local(lambda: LocalCluster(n_workers=0, processes=False, dashboard_address=":0")) as empty:
         with pytest.raises(RtbenchError, match="has no workers"):
             with dist.cluster(scheduler=empty.scheduler_address, connect_timeout=1):
                 pass
+
+
+def test_a_local_cluster_whose_loop_is_slow_to_start_is_tried_again(monkeypatch):
+    monkeypatch.setattr(dist.time, "sleep", lambda s: None)
+    calls = []
+
+    def flaky():
+        calls.append(1)
+        if len(calls) < 3:
+            raise AssertionError  # what distributed's LoopRunner raises after its 10 s
+        return "cluster"
+
+    assert dist.start_local(flaky) == "cluster" and len(calls) == 3
+
+    def never():
+        raise AssertionError
+
+    with pytest.raises(RtbenchError, match="could not start a local Dask cluster.*3 tries"):
+        dist.start_local(never)
 
 
 def test_quick_experiment_same_table_as_one_process(client, models_dir, tmp_path, monkeypatch):
