@@ -153,7 +153,7 @@ def test_one_worker_per_gpu_without_dask_cuda(monkeypatch):
     from distributed import Client
 
     monkeypatch.setitem(sys.modules, "dask_cuda", None)  # as if dask-cuda were not installed
-    cl, how = dist._gpu_cluster(2)
+    cl, how = dist.start_local(lambda: dist._gpu_cluster(2))
     try:
         assert how == "spec"
         with Client(cl) as c:
