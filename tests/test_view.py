@@ -173,7 +173,8 @@ async def _ws(url, **kw):
     return session, ws
 
 
-async def _until_frame(ws, pred=lambda h: True, timeout=10):
+# Generous: a wait only ends early on a failure, and a loaded CI machine once stalled 10 s.
+async def _until_frame(ws, pred=lambda h: True, timeout=60):
     end = time.monotonic() + timeout
     while True:
         msg = await ws.receive(timeout=max(0.01, end - time.monotonic()))
@@ -242,9 +243,9 @@ def test_server_drops_and_counts_bad_messages(server):
         session2, ws2 = await _ws(server.url)
         await ws2.receive()
         await ws2.send_str("y" * 100_000)
-        msg = await ws2.receive(timeout=10)
+        msg = await ws2.receive(timeout=60)
         while msg.type in (aiohttp.WSMsgType.BINARY, aiohttp.WSMsgType.TEXT):
-            msg = await ws2.receive(timeout=10)
+            msg = await ws2.receive(timeout=60)
         assert msg.type in (aiohttp.WSMsgType.CLOSE, aiohttp.WSMsgType.CLOSED, aiohttp.WSMsgType.CLOSING)
         await session2.close()
         await asyncio.sleep(0.2)
