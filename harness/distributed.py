@@ -73,35 +73,36 @@ def _gpu_cluster(n_gpus: int):
     return SpecCluster(workers=workers, scheduler=scheduler, silence_logs=logging.WARNING), "spec"
 
 
-def start_local(make, tries: int = 3):
-    """``make()``, a local cluster started. distributed waits 10 s for the thread of its IO loop
-    and then fails with a bare AssertionError (seen in CI on a loaded machine, the cluster itself
-    healthy): that one is tried ``tries`` times, then one line."""
+def _retry_bare_assert(make, tries: int, pause: float):
+    """``make()``, tried again (after ``pause`` s) when distributed fails with a bare
+    AssertionError, at most ``tries`` times; the last one's error is raised. distributed does so
+    now and then on a loaded machine, nothing wrong (both places, seen in CI): its handshake with a
+    healthy scheduler, and the 10 s it waits for the thread of a local cluster's event loop."""
     for i in range(tries):
         try:
             return make()
         except AssertionError:
-            if i + 1 < tries:
-                time.sleep(1.0)
-    raise RtbenchError(f"could not start a local Dask cluster: its event loop did not start within "
-                       f"distributed's 10 s, {tries} tries (is the machine overloaded?)")
+            if i + 1 == tries:
+                raise
+            time.sleep(pause)
+
+
+def start_local(make, tries: int = 3):
+    """``make()``, a local cluster started (its bare AssertionError retried), or one line why not."""
+    try:
+        return _retry_bare_assert(make, tries, 1.0)
+    except AssertionError:
+        raise RtbenchError(f"could not start a local Dask cluster: its event loop did not start within "
+                           f"distributed's 10 s, {tries} tries (is the machine overloaded?)") from None
 
 
 def _connect(client_cls, scheduler: str, timeout: float):
-    """A client of the scheduler at ``scheduler``, or one line why not. distributed's handshake now
-    and then fails with a bare AssertionError against a healthy scheduler (seen in CI): that one
-    is tried three times."""
-    err = None
-    for _ in range(3):
-        try:
-            return client_cls(scheduler, timeout=timeout)
-        except AssertionError as e:
-            err = e
-            time.sleep(0.5)
-        except (OSError, TimeoutError, ValueError) as e:  # no answer; a malformed address
-            err = e
-            break
-    why = (str(err).splitlines() or [type(err).__name__])[0]
+    """A client of the scheduler at ``scheduler`` (the handshake's bare AssertionError tried three
+    times; no answer or a malformed address once), or one line why not."""
+    try:
+        return _retry_bare_assert(lambda: client_cls(scheduler, timeout=timeout), 3, 0.5)
+    except (AssertionError, OSError, TimeoutError, ValueError) as err:
+        why = (str(err).splitlines() or [type(err).__name__])[0]
     raise RtbenchError(f"cannot reach the Dask scheduler at {scheduler}: {why} "
                        "(expected tcp://HOST:PORT of a running 'dask scheduler')") from None
 
