@@ -391,7 +391,6 @@ def test_truncated_off_is_one_line_not_part_of_the_mesh(tmp_path, nocache, cut, 
     assert msg.startswith(f"{p}: truncated OFF file") and says in msg, msg
 
 
-
 # ---------------------------------------------------------------- the fast ASCII STL path
 
 def stl_text(facets, name="part", indent="  ", end="endsolid part\n"):

@@ -13,9 +13,8 @@ near float32 rounding boundaries, Python's float for what it leaves; bit for bit
 tests/test_meshfiles.py). Anything else (comments, COFF or colours, polygons, tabs, CR, blank
 lines between, a token that is not a plain decimal, an index out of range, counts that disagree
 with the lines: the scan takes spaces, newlines and plain numbers, nothing else) returns None:
-trimesh then reads the file
-and words the errors, so this reader never rejects a file by itself and a file it takes loads as
-trimesh loads it (tests/test_meshfiles.py).
+trimesh then reads the file and words the errors, so this reader never rejects a file by itself
+and a file it takes loads as trimesh loads it (tests/test_meshfiles.py).
 
 Host memory while reading: the file's bytes, float32 vertices and int32 faces.
 """
