@@ -406,6 +406,24 @@ def stl_text(facets, name="part", indent="  ", end="endsolid part\n"):
 TRI = (("0", "0", "1"), (("0", "0", "0"), ("1", "0", "0"), ("0", "1", "0")))
 
 
+@pytest.mark.parametrize("name, text", [
+    ("x.off", b"OFF\n3 1 0\n0 0 0\n1e39 0 0\n0 1 0\n3 0 1 2\n"),
+    ("y.off", b"OFF\n3 1 0\n0 0 0\n9999999999999999999e22 0 0\n0 1 0\n3 0 1 2\n"),  # the quick path's own inf
+    ("x.ply", (PLY_HEAD.format(nv=3, nf=1, t="double") + "0 0 0\n1e39 0 0\n0 1 0\n3 0 1 2\n").encode()),
+    ("x.stl", stl_text([(TRI[0], (TRI[1][0], ("1e39", "0", "0"), TRI[1][2]))]).encode()),
+])
+def test_a_number_past_float32_is_the_same_error_on_both_paths(tmp_path, nocache, monkeypatch, name, text):
+    """The fast readers leave such a file to the general path, which words it (as float64)."""
+    p = tmp_path / name
+    p.write_bytes(text)
+    assert FAST[name[-3:]].read_file(p) is None
+    msgs = []
+    for threshold in (0, 1 << 62):
+        monkeypatch.setattr(meshfiles, "FAST_TEXT_BYTES", threshold)
+        msgs.append(_err(p))
+    assert msgs[0] == msgs[1] == f"{p}: vertex 2 is beyond float32 range (|x| > 1e30)"
+
+
 def test_fast_stl_equals_trimesh_on_a_saved_grid_across_chunks(tmp_path, monkeypatch):
     import trimesh
 

@@ -11,7 +11,8 @@ file is of that kind, reads the faces and reads the vertex numbers straight to f
 trimesh's parser and rtbench's rounding make them (parse_float32: Clinger's fast path, a guard
 near float32 rounding boundaries, Python's float for what it leaves; bit for bit,
 tests/test_meshfiles.py). Anything else (comments, COFF or colours, polygons, tabs, CR, blank
-lines between, a token that is not a plain decimal, an index out of range, counts that disagree
+lines between, a token that is not a plain decimal, a number past float32's range, an index out
+of range, counts that disagree
 with the lines: the scan takes spaces, newlines and plain numbers, nothing else) returns None:
 trimesh then reads the file and words the errors, so this reader never rejects a file by itself
 and a file it takes loads as trimesh loads it (tests/test_meshfiles.py).
@@ -274,12 +275,18 @@ def read_with(path, header) -> tuple[np.ndarray, np.ndarray] | None:
     if _scan(buf, start, nv, nf, verts.reshape(-1), faces, fb) < 0:
         return None
     settle(verts.reshape(-1), fb, data)
-    return verts, faces
+    return (verts, faces) if in_float32_range(verts) else None
+
+
+def in_float32_range(verts) -> bool:
+    """False where a number came out inf (past float32's range): the general path reads the file
+    as float64 and words it ("beyond float32 range"), as it does for the same file when small."""
+    return bool(np.isfinite(verts.max()) and np.isfinite(verts.min()))  # no temporary array
 
 
 def settle(flat, fb, data: bytes) -> None:
     """The numbers parse_float32 left (fb: count in fb[0, 0], rows of (index into flat, start, end) in
     data) read by Python's float, correctly rounded, then to float32."""
-    with np.errstate(over="ignore"):  # past float32: inf, as trimesh's cast (then refused)
+    with np.errstate(over="ignore"):  # past float32: inf (in_float32_range then says no)
         for k, i, j in fb[1:fb[0, 0] + 1]:
             flat[k] = np.float32(float(data[i:j]))

@@ -15,7 +15,7 @@ them) and a few chunks, whatever the file's size. A numba pass a chunk checks ea
 the vertex numbers straight to float32 (rtbench.core.fast_off.parse_float32: exactly trimesh's
 float32(strtod); where its quick conversion cannot be shown to give that, Python's float).
 Anything else (upper case, tabs, CR, several solids, a name holding a keyword, a token that is not
-a plain decimal, a truncated file) returns None and trimesh reads the file and words the errors; a file
+a plain decimal, a number past float32's range, a truncated file) returns None and trimesh reads the file and words the errors; a file
 this reader takes loads as trimesh loads it (tests/test_meshfiles.py).
 """
 
@@ -26,7 +26,7 @@ import os
 import numba as nb
 import numpy as np
 
-from .fast_off import NL, SP, line_end, numbers3, settle
+from .fast_off import NL, SP, in_float32_range, line_end, numbers3, settle
 
 CHUNK = 1 << 24
 MIN_FACET_BYTES = 86  # "facet normal 0 0 0\nouter loop\n" + 3 x "vertex 0 0 0\n" + "endloop\nendfacet\n"
@@ -165,4 +165,6 @@ def read_file(path) -> tuple[np.ndarray, np.ndarray] | None:
     if state != AFTER_END or rows == 0:  # (after endsolid, every facet is whole: rows % 3 == 0)
         return None
     verts.resize((rows, 3), refcheck=False)
+    if not in_float32_range(verts):
+        return None
     return verts, np.arange(rows, dtype=np.int32).reshape(-1, 3)
