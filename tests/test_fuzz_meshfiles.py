@@ -9,6 +9,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from test_fuzz_obj import check as fuzz_obj_check
+from test_fuzz_obj import flipped
 
 FUZZ = settings(max_examples=120, deadline=None, derandomize=True, suppress_health_check=list(HealthCheck))
 
@@ -63,10 +64,7 @@ def test_fuzz_overwritten_bytes(name):
     @FUZZ
     @given(st.lists(st.tuples(st.integers(0, len(data) - 1), st.integers(0, 255)), min_size=1, max_size=6))
     def run(flips):
-        b = bytearray(data)
-        for pos, byte in flips:
-            b[pos] = byte
-        check(suffix, bytes(b))
+        check(suffix, flipped(data, flips))
 
     run()
 

@@ -81,10 +81,15 @@ def test_fuzz_random_bytes(data):
 @FUZZ
 @given(st.lists(st.tuples(st.integers(0, len(SMALL) - 1), st.integers(0, 255)), min_size=1, max_size=6))
 def test_fuzz_mutated_small_mesh(flips):
-    data = bytearray(SMALL)
+    check(flipped(SMALL, flips))
+
+
+def flipped(data: bytes, flips) -> bytes:
+    """``data`` with each (position, byte) of ``flips`` written over it (also test_fuzz_meshfiles')."""
+    b = bytearray(data)
     for pos, byte in flips:
-        data[pos] = byte
-    check(bytes(data))
+        b[pos] = byte
+    return bytes(b)
 
 
 @pytest.fixture(scope="module")
