@@ -22,7 +22,7 @@ for a in ${WHEELS:-.wheels}/*.tar.xz; do tar -xJf "$a" -C /tmp/site; done
 if ls .whl-dask/*.whl >/dev/null 2>&1; then
   python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --target /tmp/site-dask .whl-dask/*.whl
 fi
-# The import package rtbench from this tree without building it: harness/ is rtbench, tracers/ and
+# The import package rtbench from this tree without building it: rtbench/ is rtbench, tracers/ and
 # experiments/ its subpackages (pyproject's package-dir), mirrored by links (scripts/devlink.sh).
 bash scripts/devlink.sh /tmp/rtbench-dev
 export PYTHONPATH=/tmp/rtbench-dev:/tmp/site:/tmp/site-dask RTBENCH_MODELS=$PWD/.models PYTHONUNBUFFERED=1

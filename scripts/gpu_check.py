@@ -37,7 +37,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:  # run as a plain script from a checkout
     sys.path.insert(0, str(ROOT))
 
-CU_DIR = ROOT / "tracers" / "cuda"
+CU_DIR = ROOT / "src" / "rtbench" / "tracers" / "cuda"
 
 
 def own_gpu_backends() -> list[str]:

@@ -5,7 +5,7 @@ with Embree, and timings, written as one JSON file.
     python scripts/peers_smoke.py --summarize DIR     # DIR/summary.md from DIR/smoke.json
 
 Agreement: rtbench.core.compare.compare against Embree on the cow at 640x480 (and a few more scenes).
-Timings: the `peers` kind (harness/kinds/peers.py: frame, primary rays alone, shadow rays alone,
+Timings: the `peers` kind (rtbench/kinds/peers.py: frame, primary rays alone, shadow rays alone,
 build, memory) on the cow at 1024x768 and the stanford bunny at 1920x1080, for the peers and,
 beside them on the same GPU, every other GPU backend that runs here. Each part is independent:
 one that fails is recorded with its error and the rest still runs.

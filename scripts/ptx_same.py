@@ -25,7 +25,7 @@ import tempfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-CU = ROOT / "tracers" / "cuda"
+CU = ROOT / "src" / "rtbench" / "tracers" / "cuda"
 
 
 def find_nvrtc() -> str:
@@ -94,7 +94,7 @@ def main(argv=None) -> int:
     lib = ctypes.CDLL(find_nvrtc())
     common = [f"-arch={a.arch}"] + shlex.split(a.options)
     with tempfile.TemporaryDirectory() as tmp:
-        names = subprocess.run(["git", "ls-tree", "--name-only", a.rev, "tracers/cuda/"], cwd=ROOT, check=True,
+        names = subprocess.run(["git", "ls-tree", "--name-only", a.rev, "src/rtbench/tracers/cuda/"], cwd=ROOT, check=True,
                                capture_output=True, text=True).stdout.split()
         for p in names:
             if p.endswith((".cu", ".cuh")):

@@ -116,7 +116,7 @@ def test_no_backend_name_is_tested_outside_its_module():
     ``name.startswith("cuda")``). The reference is a setting (tracers.REFERENCE), not a test."""
     import ast
 
-    root = Path(__file__).resolve().parents[1] / "harness"
+    root = Path(__file__).resolve().parents[1] / "src" / "rtbench"
     names = set(tracers.REGISTRY)
     subjects = {"name", "backend", "backend_name", "b", "be"}
 

@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-CU_DIR = ROOT / "tracers" / "cuda"
+CU_DIR = ROOT / "src" / "rtbench" / "tracers" / "cuda"
 FILES = sorted(CU_DIR.glob("*.cu"))
 VARIANTS = {"plain": (), "counters": ("-DCOUNTERS",)}
 ARCHS = ("sm_80", "sm_90")

@@ -1,5 +1,5 @@
 """The package's imports, walked from the source (ast): no import circles, and no module below
-the command line (rtbench.cli, rtbench.commands.*) imports it (docs/package-map.md). Every
+the command line (rtbench.cli, rtbench.commands.*) imports it (docs/architecture.md). Every
 import counts, a function's late one too: a late import hides a circle, it does not break it."""
 
 from __future__ import annotations
@@ -10,8 +10,8 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-# the repository's folders behind the one import package (pyproject's package-dir)
-FOLDERS = {"rtbench": ROOT / "harness", "rtbench.tracers": ROOT / "tracers", "rtbench.experiments": ROOT / "experiments"}
+# the folder is the import name: src/rtbench is the package rtbench
+FOLDERS = {"rtbench": ROOT / "src" / "rtbench"}
 CLI = ("rtbench.cli", "rtbench.commands")
 # Circles that were in the tree when this test came (issue 13), each to be broken by the code's
 # owners; any other circle fails at once, and test_no_import_circles_at_all lists these as XFAIL.
@@ -30,8 +30,6 @@ def modules() -> dict[str, Path]:
             if rel[-1] == "__init__":
                 rel = rel[:-1]
             name = ".".join((pkg, *rel))
-            if name.startswith("rtbench.") and name.split(".")[1] in ("tracers", "experiments") and pkg == "rtbench":
-                continue  # harness/ holds no tracers/ or experiments/: those are the other folders
             out[name] = f
     return out
 
@@ -157,7 +155,7 @@ def test_no_module_below_the_command_line_imports_it():
 
 
 def test_core_imports_nothing_else_of_rtbench():
-    """rtbench.core is what backends build on: it imports only itself (docs/package-map.md)."""
+    """rtbench.core is what backends build on: it imports only itself (docs/architecture.md)."""
     bad = [f"{n} imports {m}" for n, deps in graph().items() if n.startswith("rtbench.core")
            for m in sorted(deps) if not m.startswith("rtbench.core")]
     assert not bad, "\n".join(bad)

@@ -66,7 +66,7 @@ def test_the_wheel_installs_one_import_package_with_its_data(installed):
 
 
 def test_rtbench_works_from_a_folder_with_its_own_harness_tracers_experiments(installed, tmp_path):
-    """issue 13: a research folder with its own `experiments/`, `harness/` and `tracers/` packages
+    """issue 13: a research folder with its own `experiments/`, `rtbench/` and `tracers/` packages
     (which fail loudly if imported) shadows nothing of rtbench: `rtbench profile --help`, the
     experiment list and the Python API work from inside it."""
     for name in ("harness", "tracers", "experiments"):

@@ -79,7 +79,7 @@ def test_table_a2_and_5_1_camera_usable():
 
 
 def test_thesis_tables_found_and_typed():
-    th = thesis.thesis_tables()  # shipped in harness/thesis_data: always there
+    th = thesis.thesis_tables()  # shipped in rtbench/thesis_data: always there
     assert th, "the thesis's tables ship with the package"
     assert th["a1"].loc[8, "320x240"] == pytest.approx(162.99)
     assert np.isnan(th["a1"].loc[32768, "640x480"])

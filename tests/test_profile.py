@@ -396,7 +396,7 @@ def test_every_text_file_names_its_encoding():
 
     root = Path(__file__).resolve().parents[1]
     bad = []
-    for d in ("harness", "tracers", "experiments", "scripts"):
+    for d in ("src", "scripts", "benchmarks"):
         for p in (root / d).rglob("*.py"):
             for n, line in enumerate(p.read_text(encoding="utf-8").splitlines(), 1):
                 if re.search(r"\.(read|write)_text\(|\bopen\(.*[\"'](w|a\+|r)[\"']", line) and "encoding" not in line:

@@ -1,4 +1,4 @@
-"""Coarse to fine (harness/refine.py): step 1 is the full frame, larger steps trace fewer rays and
+"""Coarse to fine (rtbench/refine.py): step 1 is the full frame, larger steps trace fewer rays and
 stay close to it, flat regions are interpolated, edges are traced."""
 
 import numpy as np

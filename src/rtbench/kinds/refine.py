@@ -38,7 +38,7 @@ class Refine(Kind):
             return []
         s = Section("6 Outlook: coarse to fine", "refine")
         s.p("The thesis's last idea: render every STEP-th pixel first, then trace only the cells whose "
-            "corners disagree (harness/refine.py). Rays, time and PSNR against the same backend's full "
+            "corners disagree (rtbench/refine.py). Rays, time and PSNR against the same backend's full "
             "frame: a backend with its own coarse to fine (cuda's kernels, numba's parallel loop) on its "
             "frame time (GPU time, kernel time), any other through the host pipeline on wall time. "
             "work_fraction, where the backend counts its traversal, is the traced pixels' share of the "

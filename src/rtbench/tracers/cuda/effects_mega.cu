@@ -5,7 +5,7 @@
 // by fast.cu's own traversal (traverse.cuh), with no trip to the host between bounces.
 //
 // The rays are the reference's: every ray's origin, direction and tmax is set up with the same
-// float32 operations in the same order as harness/core/effects.py (round-to-nearest intrinsics:
+// float32 operations in the same order as rtbench/core/effects.py (round-to-nearest intrinsics:
 // no FMA contraction), the random numbers are rng.cuh's (rtbench.core.rng bit for bit), the
 // traversal is trace_rays'. What differs is only the order in which a pixel's contributions
 // are summed (a depth-first walk of the path tree here, level by level there): the image agrees

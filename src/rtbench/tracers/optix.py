@@ -3,7 +3,7 @@
 The mesh is our vertices/faces as one ``mi.Mesh`` in a ``mi.load_dict`` scene (Mitsuba builds
 the OptiX acceleration structure). Closest hits: ``scene.ray_intersect_preliminary`` (t,
 prim_index, prim_uv: Moeller-Trumbore's u, v, the same convention as ours); shadows:
-``scene.ray_test`` with maxt = distance to the light. The frame is harness/shading.py written
+``scene.ray_test`` with maxt = distance to the light. The frame is rtbench/shading.py written
 in Dr.Jit, so primary trace, shading, shadow trace and the packed RGB+flags output become one
 OptiX launch. Times are the GPU time of the launches from Dr.Jit's kernel history (CUDA events),
 inputs made resident before the timed region. One-time costs (OptiX context and pipeline, first
@@ -231,7 +231,7 @@ class OptixBackend(Backend):
         return render_on_device(self, prep, camera, width, height, settings, record, rows, timed_)
 
     def _frame(self, data, camera, d, eps, albedo):
-        """harness/shading.py in Dr.Jit; returns one UInt32 per pixel: R | G<<8 | B<<16 | flags<<24."""
+        """rtbench/shading.py in Dr.Jit; returns one UInt32 per pixel: R | G<<8 | B<<16 | flags<<24."""
         UInt32, Float = mi.UInt32, mi.Float
         op = lambda v: dr.opaque(Float, float(v))  # noqa: E731  (no recompiles for new values)
         ox, oy, oz = (op(c) for c in camera.position)

@@ -3,7 +3,7 @@
 Warp traces exactly our rays (the camera's arrays, uploaded once per camera and resolution and
 kept on the GPU). Warp 1.2.0 has no any-hit query, so shadow rays are closest-hit queries cut
 at the light (max_t = distance), which answers the same visibility question. The frame kernel
-mirrors harness/shading.py step by step. Times are CUDA events around the launches, so
+mirrors rtbench/shading.py step by step. Times are CUDA events around the launches, so
 ``frame_ms``/``trace_ms`` are GPU time; the kernels are compiled and loaded when the backend
 is made (Backend.warm_up), not in a measured build or frame.
 
@@ -88,7 +88,7 @@ def _kernels():
                  origin: wp.vec3, d: wp.array(dtype=wp.vec3), light: wp.vec3, eps: float,
                  albedo: wp.vec3, ambient: float, bg: wp.vec3, far: float,
                  img: wp.array2d(dtype=wp.uint8), flags: wp.array(dtype=wp.uint8)):
-        # harness/shading.py, step for step (the same order of float operations as numba's _render)
+        # rtbench/shading.py, step for step (the same order of float operations as numba's _render)
         i = wp.tid()
         dd = d[i]
         q = wp.mesh_query_ray(mesh, origin, dd, far)

@@ -3,7 +3,7 @@
 numba's `workqueue` threading layer (the one every install has; `omp` and `tbb` need their
 runtimes) aborts the process when two threads launch parallel kernels at once, and rtbench does
 launch from threads: a frame split across devices renders each device's bands in a thread
-(harness/multigpu.py), and the host pipeline's shading runs numba kernels. ``serialised`` makes one
+(rtbench/multigpu.py), and the host pipeline's shading runs numba kernels. ``serialised`` makes one
 kernel launch at a time, process-wide; each launch still uses every core.
 """
 

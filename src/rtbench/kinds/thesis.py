@@ -8,7 +8,7 @@ one samples.csv row each) and everything the thesis makes of it, together:
   block size                   section 3.3.2's block shapes (block-size)
   rays per second              every planes and objects cell, beside its spread
 
-The thesis's own figures (its Appendix A and chapter 6: harness/thesis_data, or $RTBENCH_THESIS)
+The thesis's own figures (its Appendix A and chapter 6: rtbench/thesis_data, or $RTBENCH_THESIS)
 stand beside ours in every table (columns 'thesis', 'speed-up') and as dashed lines in every plot.
 Any other experiment of kind fps gets samples.csv and summary.csv rows, and its cells' tables
 under the report's More tables.
@@ -291,7 +291,7 @@ def headline(run) -> Section | None:
 # ---------------------------------------------------------------- the thesis's tables
 
 def thesis_dir() -> Path | None:
-    """The thesis's CSVs: $RTBENCH_THESIS, else the copy shipped in harness/thesis_data."""
+    """The thesis's CSVs: $RTBENCH_THESIS, else the copy shipped in rtbench/thesis_data."""
     env = os.environ.get(THESIS_DIR_ENV)
     for d in ([Path(env)] if env else []) + [Path(__file__).resolve().parents[1] / "thesis_data"]:
         if (d / "table_a1_planes_fps.csv").is_file():

@@ -66,7 +66,7 @@ class Regression(Kind):
             if "edge_leaks" in reg.columns:
                 lk = (reg.dropna(subset=["edge_leaks"]).drop_duplicates(["backend", "scene"])
                       [["backend", "scene", "edge_rays", "edge_leaks", "ref_edge_leaks"]])
-                s.p("Watertightness: rays aimed exactly at shared edges and vertices (harness/numerics.py) that "
+                s.p("Watertightness: rays aimed exactly at shared edges and vertices (rtbench/numerics.py) that "
                     "got through the surface, per backend, beside Embree's own (ref_edge_leaks). rtbench's "
                     "own tracers (numba, cuda) must show 0; the peers' counts are measured, not fixed.")
                 s.table("leaks", lk, "Edge and vertex rays that leaked, per backend and scene")
