@@ -1,0 +1,202 @@
+"""Write README.md's figure tables from the committed run folders named below.
+
+    python benchmarks/readme_figures.py          # rewrite the tables between the marker comments
+    python benchmarks/readme_figures.py --check  # exit 1 when README.md and the runs disagree
+
+Each table sits between `<!-- figures:NAME -->` and `<!-- /figures -->` in README.md and is made
+only from the runs' summary CSVs and metadata.json, never typed. To quote new runs, point RUNS at
+their folders and run the script; tests/test_readme.py fails while README.md is stale.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import re
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# The runs the README quotes: name -> folder (relative to the repository root).
+RUNS = {
+    "full": "results/gpu-full",  # `rtbench run all`, every backend on one machine
+    "peers": "results/gpu-peers",  # `rtbench run peers`: the GPU backends on the same rays
+}
+
+# The headline: the thesis's cow frame, from the `full` run, in this row order.
+HEADLINE = {"experiment": "a2-objects", "scene": "cow", "width": 1024, "height": 768}
+HEADLINE_BACKENDS = ["cuda", "cuda-thesis", "warp", "optix", "numba", "embree"]
+GPU_BACKENDS = {"cuda", "cuda-thesis", "warp", "optix"}
+# The frames of the peers table, from the `peers` run.
+PEER_FRAMES = [("cow", 1024, 768), ("stanford-bunny", 1920, 1080), ("plane:2097152", 1920, 1080)]
+THESIS_TABLE = "src/rtbench/thesis_data/table_a2_objects_fps.csv"  # Table A.2, the GTX 1060
+
+OPTIX_NOTE = ("† H100 and H200 have no RT cores: OptiX runs its software traversal there, so a "
+              "ratio against `optix` on these cards is not one against RT-core hardware.")
+
+MARK = re.compile(r"(<!-- figures:(?P<name>[\w-]+) -->\n)(?P<body>.*?)(<!-- /figures -->)", re.S)
+
+
+class FiguresError(Exception):
+    """A named run lacks what a table needs (one line, no traceback)."""
+
+
+def _rows(path: Path) -> list[dict]:
+    if not path.is_file():
+        raise FiguresError(f"{path.relative_to(ROOT)}: missing (see RUNS in benchmarks/readme_figures.py)")
+    with path.open(newline="", encoding="utf-8") as f:
+        return list(csv.DictReader(f))
+
+
+def _meta(run: str) -> dict:
+    p = ROOT / RUNS[run] / "metadata.json"
+    if not p.is_file():
+        raise FiguresError(f"{RUNS[run]}/metadata.json: missing")
+    return json.loads(p.read_text(encoding="utf-8"))
+
+
+def _pick(rows: list[dict], **want) -> dict:
+    hit = [r for r in rows if all(str(r.get(k)) == str(v) for k, v in want.items())]
+    if not hit:
+        raise FiguresError(f"no row with {want}")
+    return hit[0]
+
+
+def _fps(x: float) -> str:
+    return f"{x:,.0f}" if x >= 100 else f"{x:.1f}"
+
+
+def _rate(x: float) -> str:
+    return f"{x / 1e9:.2f} G" if x >= 1e9 else f"{x / 1e6:.1f} M"
+
+
+def _ratio(x: float) -> str:
+    return f"{x:,.0f}×" if x >= 100 else f"{x:.1f}×" if x >= 10 else f"{x:.2f}×"
+
+
+def _short(name: str) -> str:
+    """'NVIDIA H200' -> 'H200', 'Intel(R) Xeon(R) Processor' -> 'Xeon'."""
+    for w in ("NVIDIA", "Intel(R)", "(R)", "(TM)", "Processor", "CPU"):
+        name = name.replace(w, " ")
+    return " ".join(name.split()) or "?"
+
+
+def _gpu(meta: dict) -> str:
+    return _short((meta.get("machine", {}).get("gpu") or {}).get("gpu", "no GPU"))
+
+
+def _cpu(meta: dict) -> str:
+    m = meta.get("machine", {})
+    return f"{m.get('cores', '?')}-core {_short(m.get('cpu', 'CPU'))}"
+
+
+def versions(meta: dict) -> dict:
+    """The peers' versions as the run recorded them: {'warp': '1.2.0', 'optix': 'Mitsuba 3.9.1'}."""
+    info = meta.get("backend_info", {})
+    ver = meta.get("versions", {})
+    warp = (info.get("warp") or {}).get("warp") or ver.get("warp-lang")
+    mitsuba = (info.get("optix") or {}).get("mitsuba") or ver.get("mitsuba")
+    return {"warp": f"`warp` {warp}" if warp else "`warp`",
+            "optix": f"`optix` (Mitsuba {mitsuba})" if mitsuba else "`optix`"}
+
+
+def _embree_path(meta: dict) -> str:
+    path = ((meta.get("backend_info") or {}).get("embree") or {}).get("path", "")
+    return "packets" if path.startswith("packets") else "embreex per-ray calls"
+
+
+def thesis_fps() -> float:
+    r = _pick(_rows(ROOT / THESIS_TABLE), resolution=f"{HEADLINE['width']}x{HEADLINE['height']}")
+    return float(r[f"{HEADLINE['scene']}_fps"])
+
+
+def headline() -> str:
+    meta = _meta("full")
+    rows = _rows(ROOT / RUNS["full"] / "summary.csv")
+    ver = versions(meta)
+    thesis = thesis_fps()
+    gpu, cpu = _gpu(meta), _cpu(meta)
+    out = [f"| backend | on | cow {HEADLINE['width']}x{HEADLINE['height']} FPS | × thesis ({thesis} FPS) "
+           "| rays/s | spread (IQR/median) |",
+           "|---|---|---:|---:|---:|---:|"]
+    n = set()
+    for b in HEADLINE_BACKENDS:
+        r = _pick(rows, backend=b, **HEADLINE)
+        n.add(r["n"])
+        name = ver.get(b, f"`{b}`") + ("†" if b == "optix" else "")
+        if b == "embree":
+            name += f" ({_embree_path(meta)})"
+        fps = float(r["fps"])
+        out.append(f"| {name} | {gpu if b in GPU_BACKENDS else cpu} | {_fps(fps)} | {_ratio(fps / thesis)} "
+                   f"| {_rate(float(r['rays_per_s']))} | {float(r['spread_pct']):.1f}% |")
+    out += ["", f"From `{RUNS['full']}/summary.csv` (median of {'/'.join(sorted(n))} timed frames a cell; "
+            f"the machine: `{RUNS['full']}/metadata.json`). The thesis: Table A.2, a GTX 1060. {OPTIX_NOTE}"]
+    return "\n".join(out) + "\n"
+
+
+def peers() -> str:
+    meta = _meta("peers")
+    rows = _rows(ROOT / RUNS["peers"] / "peers.csv")
+    ver = versions(meta)
+    out = [f"| frame | `cuda` FPS | × {ver['optix']}† | × {ver['warp']} | `cuda` primary rays/s "
+           "| × `optix`† primary |",
+           "|---|---:|---:|---:|---:|---:|"]
+    for scene, w, h in PEER_FRAMES:
+        at = {"scene": scene, "width": w, "height": h}
+        c, o, wp = (_pick(rows, backend=b, **at) for b in ("cuda", "optix", "warp"))
+        f = float(c["fps"])
+        pr = float(c["primary_rays_per_s"])
+        out.append(f"| {scene} {w}x{h} | {_fps(f)} | {_ratio(f / float(o['fps']))} | {_ratio(f / float(wp['fps']))} "
+                   f"| {_rate(pr)} | {_ratio(pr / float(o['primary_rays_per_s']))} |")
+    out += ["", f"From `{RUNS['peers']}/peers.csv`, one run on an {_gpu(meta)}; full frames (primary rays, "
+            f"Lambert shading, one shadow ray per lit hit), every backend GPU-timed. {OPTIX_NOTE}"]
+    return "\n".join(out) + "\n"
+
+
+TABLES = {"headline": headline, "peers": peers}
+
+
+def render(text: str) -> str:
+    """`text` with every marked table rewritten from the runs; an unknown marker is an error."""
+    seen = set()
+
+    def sub(m):
+        name = m.group("name")
+        if name not in TABLES:
+            raise FiguresError(f"README.md: unknown figures block {name!r} (known: {', '.join(TABLES)})")
+        seen.add(name)
+        return m.group(1) + TABLES[name]() + m.group(4)
+
+    new = MARK.sub(sub, text)
+    missing = set(TABLES) - seen
+    if missing:
+        raise FiguresError(f"README.md: no <!-- figures:{sorted(missing)[0]} --> block")
+    return new
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--check", action="store_true", help="only check: exit 1 when README.md is stale")
+    ap.add_argument("--readme", type=Path, default=ROOT / "README.md")
+    a = ap.parse_args(argv)
+    try:
+        text = a.readme.read_text(encoding="utf-8")
+        new = render(text)
+    except (FiguresError, OSError, ValueError, KeyError) as e:
+        print(f"readme_figures: {e}", file=sys.stderr)
+        return 2
+    if new == text:
+        return 0
+    if a.check:
+        print(f"{a.readme}: its figures differ from the runs; run python benchmarks/readme_figures.py",
+              file=sys.stderr)
+        return 1
+    a.readme.write_text(new, encoding="utf-8")
+    print(f"wrote {a.readme}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
