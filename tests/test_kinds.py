@@ -178,7 +178,7 @@ class Toy(Kind):
 
 
 def test_a_kind_is_one_module_one_registry_line_and_one_toml(tmp_path, monkeypatch):
-    """README's "Extending rtbench": a kind of its own, run and reported through the CLI."""
+    """docs/extending.md: a kind of its own, run and reported through the CLI."""
     import sys
 
     from rtbench.cli import main

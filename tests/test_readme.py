@@ -90,7 +90,7 @@ def test_linked_files_exist(path):
     for target in re.findall(r"\]\(([^)#\s]+)", text):
         if "://" not in target and not (path.parent / target).exists():
             missing.append(target)
-    for target in re.findall(r"`((?:src/rtbench|tests|benchmarks|docs)/[\w./-]+\.\w+)", text):
+    for target in re.findall(r"`((?:src/rtbench|tests|benchmarks|docs|scripts|results)/[\w./-]*)", text):
         if not (ROOT / target).exists():
             missing.append(target)
     assert not missing, f"{path.relative_to(ROOT)} links files that do not exist: {sorted(set(missing))}"

@@ -1,6 +1,6 @@
 """rtbench: how much does a GPU speed up ray tracing? The application (runner, results, reports,
 CLI) lives here; rtbench.core is what the backends build on, rtbench.tracers the backends,
-rtbench.experiments the experiment files (docs/package-map.md)."""
+rtbench.experiments the experiment files (docs/architecture.md)."""
 
 import os as _os
 

@@ -7,7 +7,7 @@ by scene so that each scene is loaded and its BVH built once, prepared once per 
 before the next. A finished cell is one atomically written file under cells/; re-running into the
 same folder skips those, so a run killed at any moment resumes where it stopped.
 
-Adding an experiment: a .toml file; a new way of measuring: a kind (docs/package-map.md).
+Adding an experiment: a .toml file; a new way of measuring: a kind (docs/extending.md).
 The cell loop's body is rtbench.cells.CellRunner, the same here and on a Dask worker.
 """
 

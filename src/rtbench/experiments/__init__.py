@@ -4,7 +4,7 @@ Keys of an experiment file:
   title, section     what it reproduces (for the report)
   kind               the experiment kind that measures its cells and makes its tables, figures and
                      report section: "fps" (timed frames), "regression" (agreement with Embree),
-                     ...; the list is rtbench.kinds.REGISTRY (docs/package-map.md)
+                     ...; the list is rtbench.kinds.REGISTRY (docs/extending.md)
   scenes             scene specs as rtbench.core.scenes.load_scene reads them ("models:*" = every
                      model found)
   resolutions        "WxH" strings

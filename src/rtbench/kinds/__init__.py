@@ -1,5 +1,5 @@
 """Experiment kinds, one module each (protocol: rtbench.kinds.base.Kind; how to add one:
-docs/package-map.md). The registry is this explicit list, in report order; a kind's module is
+docs/extending.md). The registry is this explicit list, in report order; a kind's module is
 imported only when the kind is asked for."""
 
 from __future__ import annotations
