@@ -146,8 +146,34 @@ def _versions() -> dict:
         try:
             out[pkg] = version(pkg)
         except PackageNotFoundError:
-            pass
+            v = _module_version(pkg)  # a package put on the path without its dist-info
+            if v:
+                out[pkg] = v
     return out
+
+
+# distribution -> (module, attribute path) of the version it reports about itself
+MODULE_VERSION = {"warp-lang": ("warp", "config.version"), "mitsuba": ("mitsuba", "__version__"),
+                  "drjit": ("drjit", "__version__"), "cupy": ("cupy", "__version__"),
+                  "embreex": ("embreex", "__version__"), "numba": ("numba", "__version__")}
+
+
+def _module_version(dist: str) -> str | None:
+    """The version a distribution's module reports (MODULE_VERSION), where it is importable;
+    None where not (a broken or missing package is no reason to fail the run's metadata)."""
+    import importlib
+    import importlib.util
+
+    mod, attr = MODULE_VERSION.get(dist, (dist.replace("-", "_"), "__version__"))
+    try:
+        if importlib.util.find_spec(mod) is None:
+            return None
+        v = importlib.import_module(mod)
+        for part in attr.split("."):
+            v = getattr(v, part)
+        return str(v)
+    except Exception:  # noqa: BLE001  an import that fails here fails its backend later, with its reason
+        return None
 
 
 def _cpu_model() -> str:

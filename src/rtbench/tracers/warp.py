@@ -1,11 +1,19 @@
-"""NVIDIA Warp as a measured peer: ``wp.Mesh`` (Warp's own GPU-built BVH) and ``wp.mesh_query_ray``.
+"""NVIDIA Warp as a measured peer: ``wp.Mesh`` (Warp's own BVH) and its ray queries.
 
 Warp traces exactly our rays (the camera's arrays, uploaded once per camera and resolution and
-kept on the GPU). Warp 1.2.0 has no any-hit query, so shadow rays are closest-hit queries cut
-at the light (max_t = distance), which answers the same visibility question. The frame kernel
-mirrors rtbench/shading.py step by step. Times are CUDA events around the launches, so
-``frame_ms``/``trace_ms`` are GPU time; the kernels are compiled and loaded when the backend
-is made (Backend.warm_up), not in a measured build or frame.
+kept on the GPU). Closest hits are ``wp.mesh_query_ray``; occlusion (shadow, soft-shadow and AO
+rays) is ``wp.mesh_query_ray_anyhit`` (it stops at the first face found within max_t).
+The BVH is built by one of Warp's constructors (BUILDERS: "sah", "median", "lbvh", "cubql"),
+chosen by ``WarpBackend(builder=...)``, ``prepare(scene, builder=NAME)`` or the environment's
+RTBENCH_WARP_BVH; left unset, Warp's own default for the device ("lbvh" on a GPU, "sah" on the
+CPU). describe() names the one in use, so every run's metadata carries it with Warp's version.
+The frame kernel mirrors rtbench/shading.py step by step. Times are CUDA events around the
+launches, so ``frame_ms``/``trace_ms`` are GPU time; the kernels are compiled and loaded when the
+backend is made (Backend.warm_up), not in a measured build or frame.
+
+``trace_device`` / ``occluded_device`` trace rays that are already device arrays (cupy, or numpy
+on the CPU device), in place: Warp views of the same memory through DLPack, results written
+into arrays of the caller's array module.
 
 Warp's barycentrics weight the corners (a, b, c); ours are Moeller-Trumbore's (u on corner 1,
 v on corner 2), so u = warp.v and v = 1 - warp.u - warp.v.
@@ -15,6 +23,7 @@ v on corner 2), so u = warp.v and v = 1 - warp.u - warp.v.
 
 import ctypes
 import functools
+import os
 import time
 
 import numpy as np
@@ -30,7 +39,9 @@ except ImportError:  # the registry then says why, via unavailable()
     wp = None
 
 F32 = np.float32
-WARP_VERSION = "1.2.0"
+WARP_VERSION = "1.19.0"  # pyproject's warp extra pins it; describe() reports the one imported
+BUILDERS = ("sah", "median", "lbvh", "cubql")  # wp.Mesh(bvh_constructor=...)
+BUILDER_ENV = "RTBENCH_WARP_BVH"
 
 
 def _init():
@@ -77,9 +88,8 @@ def _kernels():
     def occluded_k(mesh: wp.uint64, o: wp.array(dtype=wp.vec3), d: wp.array(dtype=wp.vec3),
                    tmax: wp.array(dtype=float), out: wp.array(dtype=wp.int32)):
         i = wp.tid()
-        q = wp.mesh_query_ray(mesh, o[i], d[i], tmax[i])
         hit = int(0)
-        if q.result:
+        if wp.mesh_query_ray_anyhit(mesh, o[i], d[i], tmax[i]):
             hit = 1
         out[i] = hit
 
@@ -125,9 +135,8 @@ def _kernels():
             lit = float(0.0)
             if ndl > 0.0:
                 flag = 3
-                s = wp.mesh_query_ray(mesh, wp.vec3(px + eps * nx, py + eps * ny, pz + eps * nz),
-                                      wp.vec3(lx, ly, lz), dist)
-                if not s.result:
+                if not wp.mesh_query_ray_anyhit(mesh, wp.vec3(px + eps * nx, py + eps * ny, pz + eps * nz),
+                                                wp.vec3(lx, ly, lz), dist):
                     lit = ndl
             c = albedo * (ambient + (1.0 - ambient) * lit)
         img[i, 0] = wp.uint8(int(wp.clamp(c[0], 0.0, 1.0) * 255.0 + 0.5))
@@ -136,6 +145,27 @@ def _kernels():
         flags[i] = wp.uint8(flag)
 
     return trace_k, occluded_k, render_k
+
+
+def _xp(a):
+    """The array module of ``a``: cupy for device arrays, numpy for host ones."""
+    if hasattr(a, "__cuda_array_interface__"):
+        import cupy
+
+        return cupy
+    return np
+
+
+def _plain(xp, a, shape):
+    """``a`` as a contiguous, writable float32 array of ``shape`` (DLPack exports no read-only
+    or broadcast numpy array): itself where it already is one, else a copy."""
+    a = xp.asarray(a, dtype=F32)
+    if a.ndim == 0:
+        return xp.full(shape, a, F32)
+    a = a.reshape(shape)
+    if not a.flags.c_contiguous or (xp is np and not a.flags.writeable) or 0 in a.strides:
+        a = xp.array(a, dtype=F32, copy=True)
+    return a
 
 
 class _Data:
@@ -149,6 +179,8 @@ class WarpBackend(Backend):
     kind = "gpu"
     effects_device = True  # render_effects(): every bounce on the GPU (tracers/cuda/effects.py)
     own_bvh = True  # wp.Mesh builds its own BVH
+    device_builders = BUILDERS  # prepare(scene, builder=NAME): Warp's BVH constructors
+    device_trace = True  # trace_device / occluded_device on device arrays, in place
     requires = ("warp-lang",)
     split_rows = True
     error_modules = ("warp",)
@@ -157,17 +189,31 @@ class WarpBackend(Backend):
 
     unavailable = staticmethod(unavailable)
 
-    def __init__(self, device: str | None = None):
+    def __init__(self, device: str | None = None, builder: str | None = None):
         if wp is None:
             raise RtbenchError(unavailable())
+        builder = builder or os.environ.get(BUILDER_ENV) or None
+        if builder is not None and builder not in BUILDERS:
+            raise RtbenchError(f"unknown warp BVH builder '{builder}'; valid: {', '.join(BUILDERS)}")
+        self.builder = builder
         _init()
         # "cpu" runs the same kernels through Warp's LLVM backend (tests without a GPU).
         self.device = wp.get_device(device or ("cuda:0" if wp.get_cuda_device_count() else "cpu"))
         self.gpu = self.device.is_cuda
         self.warm_up()
 
+    def builder_in_use(self, builder: str | None = None) -> str:
+        """The wp.Mesh constructor prepare() uses: ``builder`` when it is one of Warp's, else the
+        backend's, else Warp's default for the device (what wp.Mesh picks for None)."""
+        if builder in BUILDERS:
+            return builder
+        if self.builder:
+            return self.builder
+        return "lbvh" if self.gpu else "sah"
+
     def describe(self):
-        return {"warp": wp.config.version, "device": self.device.name, "alias": self.device.alias}
+        return {"warp": wp.config.version, "device": self.device.name, "alias": self.device.alias,
+                "bvh_constructor": self.builder_in_use()}
 
     # -- timing: CUDA events around the launches on the GPU, wall time on the CPU
     def _timed(self, fn) -> float:
@@ -209,17 +255,25 @@ class WarpBackend(Backend):
                                f"({a.nbytes / 2**20:.1f} MiB): {str(e).splitlines()[0][:100]}") from None
 
     def prepare(self, scene, bvh=None, builder="binned"):
-        # Warp builds its own BVH from the mesh; ``bvh``/``builder`` do not apply.
+        # Warp builds its own BVH from the mesh (``bvh`` does not apply); ``builder``: one of
+        # Warp's constructors (BUILDERS), any other name (rtbench's "binned") leaves the backend's.
+        name = self.builder_in_use(builder)
+        if self.device.is_cpu and name == "lbvh":
+            name = "sah"  # Warp has no CPU LBVH (it would warn and build SAH)
         t0 = time.perf_counter()
         pts = self._array(np.ascontiguousarray(scene.vertices, F32), wp.vec3, "vertices")
         idx = self._array(np.ascontiguousarray(scene.faces, np.int32).reshape(-1), wp.int32, "faces")
         wp.synchronize_device(self.device)
         t1 = time.perf_counter()
-        mesh = wp.Mesh(points=pts, indices=idx)
-        wp.synchronize_device(self.device)
+        try:
+            mesh = wp.Mesh(points=pts, indices=idx, bvh_constructor=name)
+            wp.synchronize_device(self.device)
+        except Exception as e:  # e.g. "cubql" where this Warp was built without cuBQL
+            raise RtbenchError(f"warp: BVH build '{name}' failed: {str(e).splitlines()[0][:160]}") from None
         t2 = time.perf_counter()
         data = _Data(mesh, pts, idx, self.device)
-        return Prepared(scene, data, {"upload_ms": (t1 - t0) * 1e3, "build_ms": (t2 - t1) * 1e3})
+        return Prepared(scene, data, {"upload_ms": (t1 - t0) * 1e3, "build_ms": (t2 - t1) * 1e3},
+                        {"bvh_constructor": name})
 
     def _rays(self, origins, dirs, tmax):
         o = np.ascontiguousarray(origins, F32)
@@ -252,36 +306,55 @@ class WarpBackend(Backend):
             lambda: wp.launch(occluded_k, dim=n, inputs=[prep.data.mesh.id, o, d, tm, out], device=self.device))
         return out.numpy() != 0
 
-    # -- effects (issue 17): every bounce's rays on the device, cupy arrays in and out
+    # -- device rays: arrays already on the device, traced in place (the effects' wavefront, the race)
 
-    def trace_device(self, prep, o, d, tmax, any_hit: bool, timed_: bool = True):
-        """Rays in cupy arrays ((N, 3) origins and directions, (N,) tmax): (t, tri, ms), cupy
-        arrays, traced by trace_k / occluded_k on views of the same device memory."""
-        import cupy
-
-        from .cuda.effects import cupy_copy
-
-        trace_k, occluded_k = _kernels()[:2]
+    def _views(self, o, d, tmax):
+        """Warp views of the caller's (N, 3) origins and directions and (N,) tmax (cupy on a GPU
+        device, numpy on the CPU one), over the same memory (DLPack: cupy orders its stream's
+        writes before Warp's stream reads them); the array module of the caller."""
+        xp = _xp(o)
+        o, d = _plain(xp, o, (-1, 3)), _plain(xp, d, (-1, 3))
         n = len(o)
-        cupy.cuda.get_current_stream().synchronize()  # cupy's writes land before Warp's stream reads
-        view = lambda a, dt: wp.array(ptr=a.data.ptr, dtype=dt, shape=(n,), device=self.device)  # noqa: E731
-        wo, wd, wt = view(o, wp.vec3), view(d, wp.vec3), view(tmax, float)
-        mesh = prep.data.mesh.id
-        if any_hit:
-            out = wp.empty(n, dtype=wp.int32, device=self.device)
-            fn = lambda: wp.launch(occluded_k, dim=n, inputs=[mesh, wo, wd, wt, out], device=self.device)  # noqa: E731
-        else:
-            t = wp.empty(n, dtype=float, device=self.device)
-            k = wp.empty(n, dtype=wp.int32, device=self.device)
-            u = wp.zeros(n, dtype=float, device=self.device)
-            v = wp.zeros(n, dtype=float, device=self.device)
-            fn = lambda: wp.launch(trace_k, dim=n, inputs=[mesh, wo, wd, wt, t, k, u, v], device=self.device)  # noqa: E731
+        tm = xp.full(n, np.inf, F32) if tmax is None else _plain(xp, tmax, (n,))
+        keep = (o, d, tm)  # the views borrow these
+        return xp, n, keep, (wp.from_dlpack(o, dtype=wp.vec3), wp.from_dlpack(d, dtype=wp.vec3),
+                             wp.from_dlpack(tm, dtype=wp.float32))
+
+    def _device_launch(self, fn, timed_):
         ms = self._timed(fn) if timed_ else (fn() or 0.0)
-        wp.synchronize_device(self.device)
+        wp.synchronize_device(self.device)  # the outputs are read on the caller's stream next
+        return ms
+
+    def trace_device(self, prep, o, d, tmax=None, any_hit: bool = False, timed_: bool = True):
+        """Rays in device arrays: (t, tri, GPU ms of the launch, or 0 untimed), t and tri arrays
+        of the caller's module (misses t = inf, tri = -1; any_hit: t None, tri 0 occluded / -1)."""
         if any_hit:
-            return None, cupy.where(cupy_copy(out.ptr, n, np.int32, out) != 0, 0, -1).astype(cupy.int32), ms
-        tri = cupy_copy(k.ptr, n, np.int32, k)
-        return cupy.where(tri >= 0, cupy_copy(t.ptr, n, np.float32, t), cupy.float32(np.inf)), tri, ms
+            occ, ms = self.occluded_device(prep, o, d, tmax, timed_)
+            xp = _xp(occ)
+            return None, xp.where(occ, 0, -1).astype(xp.int32), ms
+        trace_k = _kernels()[0]
+        xp, n, keep, (wo, wd, wt) = self._views(o, d, tmax)
+        t, tri = xp.empty(n, F32), xp.empty(n, np.int32)
+        u, v = xp.zeros(n, F32), xp.zeros(n, F32)
+        if n == 0:
+            return t, tri, 0.0
+        args = [prep.data.mesh.id, wo, wd, wt, *(wp.from_dlpack(a) for a in (t, tri, u, v))]
+        ms = self._device_launch(lambda: wp.launch(trace_k, dim=n, inputs=args, device=self.device), timed_)
+        del keep
+        return xp.where(tri >= 0, t, F32(np.inf)).astype(F32), tri, ms
+
+    def occluded_device(self, prep, o, d, tmax, timed_: bool = True):
+        """Occlusion of rays in device arrays (``mesh_query_ray_anyhit``): (bool array of the
+        caller's module, GPU ms of the launch, or 0 untimed)."""
+        occluded_k = _kernels()[1]
+        xp, n, keep, (wo, wd, wt) = self._views(o, d, tmax)
+        out = xp.zeros(n, np.int32)
+        if n == 0:
+            return out != 0, 0.0
+        args = [prep.data.mesh.id, wo, wd, wt, wp.from_dlpack(out)]
+        ms = self._device_launch(lambda: wp.launch(occluded_k, dim=n, inputs=args, device=self.device), timed_)
+        del keep
+        return out != 0, ms
 
     def render_effects(self, prep, camera, width, height, settings, record=False, rows=None, timed_: bool = False):
         """rtbench.core.effects' frame on the device (tracers/cuda/effects.py), where cupy is
