@@ -73,6 +73,9 @@ class Backend:
     # trace/occluded. effects_unsupported: effect -> why not, one line each ({}: it does them all).
     effects_device = False
     effects_unsupported: dict = {}
+    # trace_device / occluded_device: rays already in device arrays (cupy), traced in place and
+    # answered in device arrays (the effects' device wavefront; rtbench.race's race by ray type)
+    device_trace = False
     # What its BVH layout reads from memory per node visited (rtbench profile's summary); "" none
     memory_note = ""
     # Traverses on the GPU's RT cores where the GPU has them (else in software on the SMs, as
@@ -83,7 +86,7 @@ class Backend:
     last_launches: list | None = None  # GPU ms per launch of the last timed work, where it sees them
     CONTRACT = ("kind", "own_bvh", "device_builders", "requires", "error_modules", "counts", "counts_switch", "block_shape",
                 "native_refine", "split_gpus", "split_rows", "timed_occlusion", "effects_device",
-                "effects_unsupported")
+                "effects_unsupported", "device_trace")
 
     @classmethod
     def unavailable(cls) -> str | None:
@@ -108,6 +111,18 @@ class Backend:
 
     def occluded(self, prep: Prepared, origins, dirs, tmax) -> np.ndarray:
         raise NotImplementedError
+
+    def trace_device(self, prep: Prepared, origins, dirs, tmax=None, any_hit: bool = False, timed_: bool = True):
+        """Closest hits (or, with ``any_hit``, occlusion) of rays in device arrays ((N, 3)
+        origins and directions, (N,) tmax; only where ``device_trace``): (t, tri, ms), t and tri
+        device arrays (misses: t = inf, tri = -1; any_hit: t None, tri 0 where occluded), ms the
+        GPU time of its launch by CUDA events when ``timed_`` (else 0, nothing waited for)."""
+        raise NotImplementedError(f"backend '{self.name}' traces host arrays only")
+
+    def occluded_device(self, prep: Prepared, origins, dirs, tmax, timed_: bool = True):
+        """Occlusion of rays in device arrays: (bool device array, ms as trace_device's)."""
+        _, tri, ms = self.trace_device(prep, origins, dirs, tmax, True, timed_)
+        return tri >= 0, ms
 
     def render(self, prep: Prepared, camera, width: int, height: int, rows=None) -> Frame:
         """The frame of ``camera`` at width x height; with ``rows=(y0, y1)`` only those image rows

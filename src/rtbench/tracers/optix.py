@@ -79,6 +79,7 @@ class OptixBackend(Backend):
     kind = "gpu"
     effects_device = True  # render_effects(): every bounce on the GPU (tracers/cuda/effects.py)
     own_bvh = True  # OptiX builds its own acceleration structure
+    device_trace = True  # trace_device / occluded_device on cupy arrays (DLPack)
     rt_cores = True  # hardware traversal on RT cores where the GPU has them, else OptiX's software traversal
     requires = ("mitsuba", "drjit")
     split_rows = True
@@ -168,16 +169,18 @@ class OptixBackend(Backend):
         self.last_occluded_ms = self._eval_timed(occ)
         return occ.numpy().astype(bool)
 
-    # -- effects (issue 17): every bounce's rays on the device, cupy arrays in and out
+    # -- device rays: cupy arrays in and out, through Dr.Jit arrays over the same memory
 
     interop = "dlpack"  # how trace_device's arrays crossed: "dlpack" (device memory) or "host" (copied)
 
     def _from_cupy(self, a):
+        """A Dr.Jit Float over cupy array ``a``'s memory (the constructor takes DLPack producers,
+        zero-copy where it can); through the host where this Dr.Jit cannot (interop says so)."""
         import cupy
 
-        a = cupy.ascontiguousarray(a)
+        a = cupy.ascontiguousarray(a, dtype=cupy.float32).reshape(-1)
         try:
-            return mi.Float(a)  # Dr.Jit takes DLPack producers
+            return mi.Float(a)
         except Exception:  # noqa: BLE001  an older Dr.Jit: through the host, and say so
             self.interop = "host"
             return mi.Float(cupy.asnumpy(a))
@@ -186,34 +189,60 @@ class OptixBackend(Backend):
         import cupy
 
         try:
-            return cupy.from_dlpack(x).astype(dtype, copy=True)
+            return cupy.from_dlpack(x).astype(dtype, copy=True)  # Dr.Jit arrays export DLPack
         except Exception:  # noqa: BLE001
             self.interop = "host"
             return cupy.asarray(np.asarray(x.numpy(), dtype))
 
-    def trace_device(self, prep, o, d, tmax, any_hit: bool, timed_: bool = True):
-        """Rays in cupy arrays: (t, tri, ms) as cupy arrays, through ray_intersect_preliminary /
-        ray_test on Dr.Jit arrays over the same device memory (DLPack)."""
+    def _device_ray(self, o, d, tmax):
+        """mi.Ray3f of (N, 3) cupy origins and directions: each a flat Float over the cupy
+        memory, read as 3-vectors by a gather (Dr.Jit fuses it into the trace's launch)."""
         import cupy
 
         cupy.cuda.get_current_stream().synchronize()  # cupy's writes land before Dr.Jit reads them
-        oo = [self._from_cupy(o[:, c]) for c in range(3)]
-        dd = [self._from_cupy(d[:, c]) for c in range(3)]
-        ray = mi.Ray3f(mi.Point3f(*oo), mi.Vector3f(*dd))
-        ray.maxt = self._from_cupy(tmax)
+        n = len(o)
+        idx = dr.arange(mi.UInt32, n)
+        po = dr.gather(mi.Point3f, self._from_cupy(o), idx)
+        vd = dr.gather(mi.Vector3f, self._from_cupy(d), idx)
+        ray = mi.Ray3f(po, vd)
+        if tmax is not None:
+            ray.maxt = self._from_cupy(cupy.broadcast_to(cupy.asarray(tmax, cupy.float32), (n,)))
+        return ray
+
+    def _eval_device(self, timed_, *values) -> float:
+        ms = self._eval_timed(*values) if timed_ else (dr.eval(*values) or 0.0)
+        dr.sync_thread()
+        return ms
+
+    def trace_device(self, prep, o, d, tmax=None, any_hit: bool = False, timed_: bool = True):
+        """Rays in cupy arrays: (t, tri, ms) as cupy arrays, through ray_intersect_preliminary
+        (or, any_hit, ray_test) on Dr.Jit arrays over the same device memory (DLPack); ms the
+        GPU time of Dr.Jit's launches (its kernel history: CUDA events)."""
         if any_hit:
-            occ = prep.data.scene.ray_test(ray)
-            ms = self._eval_timed(occ) if timed_ else (dr.eval(occ) or 0.0)
-            dr.sync_thread()
-            hit = self._to_cupy(dr.select(occ, mi.Int32(0), mi.Int32(-1)), np.int32)
-            return None, hit, ms
-        pi = prep.data.scene.ray_intersect_preliminary(ray, coherent=False)
+            import cupy
+
+            occ, ms = self.occluded_device(prep, o, d, tmax, timed_)
+            return None, cupy.where(occ, 0, -1).astype(cupy.int32), ms
+        if len(o) == 0:
+            import cupy
+
+            return cupy.empty(0, cupy.float32), cupy.empty(0, cupy.int32), 0.0
+        pi = prep.data.scene.ray_intersect_preliminary(self._device_ray(o, d, tmax), coherent=False)
         hit = pi.is_valid()
         tri = dr.select(hit, mi.Int32(pi.prim_index), -1)
         t = dr.select(hit, pi.t, dr.inf)
-        ms = self._eval_timed(t, tri) if timed_ else (dr.eval(t, tri) or 0.0)
-        dr.sync_thread()
+        ms = self._eval_device(timed_, t, tri)
         return self._to_cupy(t, np.float32), self._to_cupy(tri, np.int32), ms
+
+    def occluded_device(self, prep, o, d, tmax, timed_: bool = True):
+        """Occlusion of rays in cupy arrays (scene.ray_test): (cupy bool array, GPU ms)."""
+        import cupy
+
+        if len(o) == 0:
+            return cupy.zeros(0, bool), 0.0
+        occ = prep.data.scene.ray_test(self._device_ray(o, d, tmax))
+        ms = self._eval_device(timed_, occ)
+        return self._to_cupy(dr.select(occ, mi.Int32(1), mi.Int32(0)), np.int32) != 0, ms
 
     def render_effects(self, prep, camera, width, height, settings, record=False, rows=None, timed_: bool = False):
         """rtbench.core.effects' frame on the device (tracers/cuda/effects.py), where cupy is

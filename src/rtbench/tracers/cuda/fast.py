@@ -76,6 +76,7 @@ class FastBackend(Backend):
     name = "cuda"
     kind = "gpu"
     effects_device = True  # render_effects(): every bounce on the GPU (tracers/cuda/effects.py)
+    device_trace = True  # trace_device: its trace kernel on cupy arrays
     effects_modes = EFFECTS_MODES  # FastBackend(effects_mode=...): the wavefront or the megakernel
     requires = ("cupy-cuda12x|cupy-cuda13x|cupy",)
     error_modules = ("cupy", "cupy_backends")

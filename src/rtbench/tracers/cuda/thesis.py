@@ -68,6 +68,7 @@ class ThesisBackend(Backend):
     name = "cuda-thesis"
     kind = "gpu"
     effects_device = True  # render_effects(): every bounce on the GPU (tracers/cuda/effects.py)
+    device_trace = True  # trace_device: its trace kernel on cupy arrays
     requires = ("cupy-cuda12x|cupy-cuda13x|cupy",)
     error_modules = ("cupy", "cupy_backends")
     counts = True
