@@ -189,3 +189,25 @@ def test_device_trace_agrees_with_embree(reference, name):
                 h = reference.trace(pr, o, d, None)
                 t, tri = (race.host(x) for x in ans)
                 assert ((tri >= 0) == (h.tri >= 0)).mean() >= 0.999, (name, k)
+
+
+def test_race_table_and_caveat():
+    import pandas as pd
+
+    from rtbench import machine
+    from rtbench.kinds.effects import race_table
+
+    base = {"scene": "cow+floor", "width": 64, "height": 48, "case": "ao"}
+    rows = [{**base, "backend": "cuda", "ray_type": "ao", "rays": 100, "grays_per_s": 8.0, "gpu_ms": 1.0, "version": "cupy 13"},
+            {**base, "backend": "optix", "ray_type": "ao", "rays": 100, "grays_per_s": 2.0, "gpu_ms": 4.0,
+             "version": "mitsuba 3.9.1, drjit 1.5.0"},
+            {**base, "backend": "warp", "ray_type": "ao", "rays": 100, "grays_per_s": 1.0, "gpu_ms": 8.0,
+             "version": "warp 1.19.0 (sah)"},
+            {**base, "backend": "cuda", "ray_type": "frame (megakernel)", "rays": 120, "grays_per_s": 20.0, "gpu_ms": 0.5}]
+    t = race_table(pd.DataFrame(rows))
+    assert list(t.ray_type) == ["ao", "frame (megakernel)"]
+    assert "warp 1.19.0 (sah) Grays/s" in t.columns and "optix (mitsuba 3.9.1, drjit 1.5.0) Grays/s" in t.columns
+    assert t["cuda/optix"][0] == 4.0 and t["cuda/warp"][0] == 8.0 and np.isnan(t["cuda/optix"][1])
+    assert machine.optix_caveat({"gpu": "NVIDIA H100 80GB HBM3", "compute_capability": "9.0"}) == \
+        "H100 has no RT cores: OptiX runs its software traversal there"
+    assert machine.optix_caveat({"gpu": "NVIDIA GeForce RTX 4090", "compute_capability": "8.9"}) is None

@@ -258,6 +258,23 @@ def rt_cores(gpu: dict | None) -> tuple[bool | None, str]:
     return has, f"compute capability {cc}"
 
 
+# Data-centre GPUs without RT cores, by name (where a run's GPU facts lack the compute capability)
+NO_RT_CORES_NAMES = re.compile(r"\b(H100|H200|GH200|H800|H20|A100|A800|A30|V100|P100|B100|B200|GB200)\b")
+
+
+def optix_caveat(gpu: dict | None) -> str | None:
+    """The line every OptiX figure carries on a GPU without RT cores, named from the run's GPU
+    (metadata's machine.gpu); None where it has them or is not known to lack them."""
+    has, _ = rt_cores(gpu)
+    name = str((gpu or {}).get("gpu") or "")
+    if has is None and NO_RT_CORES_NAMES.search(name):
+        has = False
+    if has is not False:
+        return None
+    short = NO_RT_CORES_NAMES.search(name)
+    return f"{short.group(1) if short else name or 'this GPU'} has no RT cores: OptiX runs its software traversal there"
+
+
 def state_table(run) -> "pd.DataFrame":
     """One row per measured cell of a run folder: its start and end state side by side
     (cells/KEY.json's "state"; cells from before this was recorded have none and are left out)."""

@@ -180,9 +180,7 @@ def timing_of(backend) -> str:
     """What gpu_ms is for this backend, in words (the table's ``timing`` column)."""
     if getattr(backend, "kind", "cpu") != "gpu" or not getattr(backend, "gpu", True):
         return "wall"
-    if backend.name == "optix":
-        return "cuda events (dr.jit kernel history)"
-    return "cuda events (gated launch)"
+    return getattr(backend, "device_timing", "cuda events (gated launch)")
 
 
 def agreement(rs: RaySet, answer) -> dict:

@@ -9,6 +9,14 @@
                     Embree on that type's rays as Embree's frame made them (one trace of them all:
                     GPU time of the trace kernel on the GPU), the agreement with Embree's answers
 
+  effects_race.csv  the race (rtbench.race), GPU backends that trace device arrays
+                    (``device_trace``): one row per case, ray type and backend: that type's rays of
+                    Embree's frame, uploaded once and traced in place (trace_device /
+                    occluded_device), GPU ms (median of the repeats after warm-up, min, max) by
+                    the backend's own CUDA events, the whole call's ms, Grays/s, the agreement,
+                    the traversal engine's version; `cuda`'s megakernel frame beside it (ray type
+                    "frame (megakernel)": rtbench's own best frame, never a peer ratio)
+
 and each case's image as RUN/effects/BACKEND__SCENE__CASE__WxH.png.
 """
 
@@ -60,7 +68,7 @@ class Effects(Kind):
         prep = ctx.prepared()
         cam = frame(ctx.scene, c.width, c.height)
         ref = ctx.reference()
-        rows, ray_rows = [], []
+        rows, ray_rows, race_rows = [], [], []
         folder = ctx.out / "effects"
         folder.mkdir(exist_ok=True)
         for case in CASES:
@@ -135,7 +143,11 @@ class Effects(Kind):
                          "effects_mode": getattr(b, "effects_mode", None), **by_mode})
             for kind in [k for k in effects.RAY_TYPES if k in per]:
                 ray_rows.append({**base, "ray_type": kind, **per[kind], "rays_per_frame": fr["rays"].get(kind, 0)})
-        return {"effects": rows, "effects_rays": ray_rows}
+            race_rows += race_cell(ctx, prep, groups, base, ms, fr)
+        out = {"effects": rows, "effects_rays": ray_rows}
+        if race_rows:
+            out["effects_race"] = race_rows
+        return out
 
     def failed(self, frames) -> list[str]:
         t = frames.get("effects")
@@ -153,7 +165,12 @@ class Effects(Kind):
                              values="grays_per_s", aggfunc="median").reset_index()
         keep = fx[["backend", "scene", "width", "height", "case", "fps", "rays", "image_psnr_db", "passed"]]
         table = keep.merge(wide, on=["backend", "scene", "width", "height", "case"], how="left")
-        return {"table_effects": table}
+        table.insert(1, "version", [peer_version(run, b) for b in table.backend])
+        out = {"table_effects": table}
+        rt = race_table(run.frames.get("effects_race"))
+        if rt is not None:
+            out["table_race"] = rt
+        return out
 
     def figures(self, run, tables, out) -> dict:
         return plots.draw_each({
@@ -184,11 +201,114 @@ class Effects(Kind):
         for col in show.columns:
             if show[col].dtype.kind == "f":
                 show[col] = show[col].round(3)
-        s.table("table_effects", show, "FPS, rays per frame, image PSNR against Embree and Grays/s by ray type")
-        s.figure("fig_effects_rays", figures.get("fig_effects_rays"), "Grays/s by ray type, per backend")
+        caveat = optix_caveat(run, fx)
+        s.table("table_effects", show, "FPS, rays per frame, image PSNR against Embree and Grays/s by ray type"
+                + (f" ({caveat})" if caveat else ""))
+        rt = tables.get("table_race")
+        if rt is not None and not rt.empty:
+            s.p("The race: traversal engines on identical rays. Each ray type's rays of Embree's frame are "
+                "uploaded once and traced in place by each GPU backend (trace_device / occluded_device: device "
+                "arrays in and out, no host copy; cuda and warp time their gated launch with CUDA events, OptiX "
+                "through Dr.Jit's kernel history, which uses CUDA events too). Grays/s is the median of the "
+                "repeats; cuda/PEER is cuda's rate over the peer's on the same set. `cuda`'s megakernel frame "
+                "(every ray type in one launch, ray type 'frame (megakernel)') is rtbench's own best frame, "
+                "beside the race, never a peer ratio." + (f" {caveat}." if caveat else ""))
+            rs = rt.copy()
+            for col in rs.columns:
+                if rs[col].dtype.kind == "f":
+                    rs[col] = rs[col].round(3)
+            s.table("table_race", rs, "Grays/s by ray type: every GPU backend on the same rays, in place on the "
+                    "device (GPU ms median; cuda's megakernel frame beside)" + (f" ({caveat})" if caveat else ""))
+        s.figure("fig_effects_rays", figures.get("fig_effects_rays"), "Grays/s by ray type, per backend"
+                 + (f" ({caveat})" if caveat else ""))
         s.figure("fig_effects_images", figures.get("fig_effects_images"),
                  "The rendered frames side by side: one row per effect, one column per backend")
         return [s]
+
+
+# ---------------------------------------------------------------- the race
+
+def race_cell(ctx, prep, groups, base, frame_ms, fr) -> list[dict]:
+    """effects_race.csv's rows of one case on the cell's backend: Embree's sets of the case by
+    ray type on the device, traced in place (rtbench.race), and, for a backend whose frame is
+    its megakernel, that frame beside. [] where the backend traces no device arrays (a CPU
+    backend) or cupy/the GPU is not here."""
+    b, c = ctx.backend, ctx.cell
+    if b.kind != "gpu" or not getattr(type(b), "device_trace", False) or not getattr(b, "gpu", True):
+        return []
+    from ..tracers.cuda import unavailable
+
+    if unavailable() is not None:
+        return []
+    from .. import race
+
+    version = race.versions(b)
+    sets = race.to_device(race.from_groups(groups))
+    rows = [{**base, **r, "version": version}
+            for r in race.measure(b, prep, sets, warmup=max(1, c.warmup), repeats=max(1, c.repeats))]
+    del sets
+    if getattr(b, "effects_mode", None) == "mega" and frame_ms:  # the row's frames were the megakernel's
+        med = float(np.median(frame_ms))
+        n = int(sum(fr["rays"].values()))
+        rows.append({**base, "backend": b.name, "ray_type": "frame (megakernel)", "rays": n, "gpu_ms": med,
+                     "gpu_ms_min": float(min(frame_ms)), "gpu_ms_max": float(max(frame_ms)), "call_ms": None,
+                     "grays_per_s": n / med / 1e6 if med > 0 else None, "repeats": len(frame_ms),
+                     "timing": "cuda events (gated launch)", "interop": "in place", "version": version})
+    return rows
+
+
+RACE_KEYS = ["scene", "width", "height", "case", "ray_type"]
+
+
+def race_table(race: pd.DataFrame | None) -> pd.DataFrame | None:
+    """ray type x backend: Grays/s, GPU ms and rays per backend, and cuda/PEER ratios on the same
+    sets; the megakernel frame's row carries cuda's alone."""
+    if race is None or race.empty:
+        return None
+    from ..core.effects import RAY_TYPES
+
+    order = {k: i for i, k in enumerate([*RAY_TYPES, "frame (megakernel)"])}
+    d = race.copy()
+    d["backend"] = [_label(b, v) for b, v in zip(d.backend, d.get("version", [""] * len(d)))]
+    wide = d.pivot_table(index=RACE_KEYS, columns="backend", values=["grays_per_s", "gpu_ms"], aggfunc="median")
+    wide.columns = [f"{b} {'Grays/s' if v == 'grays_per_s' else 'GPU ms'}" for v, b in wide.columns]
+    rays = d.groupby(RACE_KEYS)["rays"].max().rename("rays")
+    t = wide.join(rays).reset_index()
+    ours = [c for c in t.columns if c == "cuda Grays/s"]
+    if ours:
+        for col in [c for c in t.columns if c.endswith(" Grays/s") and c != "cuda Grays/s"]:
+            peer = col[: -len(" Grays/s")]
+            t[f"cuda/{peer.split()[0]}"] = np.where(t.ray_type == "frame (megakernel)", np.nan,
+                                                    t["cuda Grays/s"] / t[col])
+    t["_o"] = t.ray_type.map(lambda k: order.get(k, 99))
+    t = t.sort_values(["scene", "width", "case", "_o"]).drop(columns="_o").reset_index(drop=True)
+    first = ["scene", "width", "height", "case", "ray_type", "rays"]
+    return t[first + [c for c in t.columns if c not in first]]
+
+
+def _label(backend: str, version) -> str:
+    """'warp 1.19.0 (lbvh)', 'optix (mitsuba 3.9.1, drjit 1.5.0)'; rtbench's own backends by name."""
+    from rtbench import tracers
+
+    if not isinstance(version, str) or not version or not tracers.declared(backend, "own_bvh", False):
+        return backend  # rtbench's own traversal: its name says it
+    return version if version.startswith(backend) else f"{backend} ({version})"
+
+
+def peer_version(run, backend: str) -> str:
+    """The backend's traversal engine and version as the run's metadata recorded it."""
+    from ..race import version_label
+
+    return version_label((run.meta.get("backend_info") or {}).get(backend) or {})
+
+
+def optix_caveat(run, df) -> str | None:
+    """The no-RT-cores line, where the run has OptiX figures and its GPU has no RT cores."""
+    from .. import machine
+
+    if df is None or "backend" not in df.columns or "optix" not in set(df.backend):
+        return None
+    return machine.optix_caveat((run.meta.get("machine") or {}).get("gpu"))
 
 
 # ---------------------------------------------------------------- figures

@@ -129,7 +129,7 @@ def kind_peers(ctx) -> dict:
         rows.append(row)
     med = lambda key: float(np.median([x[key] for x in rows])) if rows else None  # noqa: E731
     summary = {
-        "experiment": c.experiment, "backend": b.name, "kind": b.kind, "scene": c.scene,
+        "experiment": c.experiment, "backend": b.name, "version": _version(b), "kind": b.kind, "scene": c.scene,
         "triangles": ctx.scene.n_triangles, "width": c.width, "height": c.height, "repeats": len(rows),
         "fps": 1e3 / med("frame_ms") if rows and med("frame_ms") > 0 else None, "frame_ms": med("frame_ms"),
         "primary_rays_per_s": per_s(len(o), med("primary_ms")) if rows else None,
@@ -142,6 +142,13 @@ def kind_peers(ctx) -> dict:
     # "samples" feeds samples.csv/summary.csv like the fps kind; the per-cell medians become
     # <experiment>.csv (peers.csv, scaling.csv), written as the cells' own tables.
     return {"samples": rows, c.experiment: [summary]}
+
+
+def _version(b) -> str:
+    """The traversal engine's version for peers.csv (warp 1.19.0 (lbvh), mitsuba/drjit, cupy)."""
+    from ..race import versions
+
+    return versions(b)
 
 
 class Peers(Kind):
@@ -176,7 +183,16 @@ class Peers(Kind):
             "The tables are under More tables.")
         for line in gpu_features(run, tables):
             s.p(line)
-        s.figure("fig_peers", figures.get("fig_peers"), "Peers: full-frame FPS per frame and backend (log scale)")
+        from .effects import optix_caveat, peer_version
+
+        shown = pe if pe is not None else sc
+        if shown is not None and "backend" in shown.columns:
+            vs = [f"{b}: {peer_version(run, b)}" for b in dict.fromkeys(shown.backend) if peer_version(run, b)]
+            if vs:
+                s.p("Versions: " + "; ".join(vs) + ".")
+        caveat = optix_caveat(run, shown)
+        s.figure("fig_peers", figures.get("fig_peers"), "Peers: full-frame FPS per frame and backend (log scale)"
+                 + (f" ({caveat})" if caveat else ""))
         s.figure("fig_scaling", figures.get("fig_scaling"), "Scaling: each measure against triangles (log-log)")
         return [s]
 

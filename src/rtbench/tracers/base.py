@@ -76,6 +76,7 @@ class Backend:
     # trace_device / occluded_device: rays already in device arrays (cupy), traced in place and
     # answered in device arrays (the effects' device wavefront; rtbench.race's race by ray type)
     device_trace = False
+    device_timing = "cuda events (gated launch)"  # how trace_device's ms is measured, in words
     # What its BVH layout reads from memory per node visited (rtbench profile's summary); "" none
     memory_note = ""
     # Traverses on the GPU's RT cores where the GPU has them (else in software on the SMs, as

@@ -80,6 +80,7 @@ class OptixBackend(Backend):
     effects_device = True  # render_effects(): every bounce on the GPU (tracers/cuda/effects.py)
     own_bvh = True  # OptiX builds its own acceleration structure
     device_trace = True  # trace_device / occluded_device on cupy arrays (DLPack)
+    device_timing = "cuda events (dr.jit kernel history)"
     rt_cores = True  # hardware traversal on RT cores where the GPU has them, else OptiX's software traversal
     requires = ("mitsuba", "drjit")
     split_rows = True
