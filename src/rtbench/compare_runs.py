@@ -202,7 +202,7 @@ def _samples(run) -> pd.DataFrame:
     if not run.is_dir():
         raise RtbenchError(f"{run}: no such run folder")
     df = None
-    if (run / "cells").is_dir():
+    if results.has_cells(run):
         df = results.cell_frames(run).get("samples")
     if df is None or df.empty:
         df = results.load_samples(run)
@@ -232,13 +232,8 @@ def _meta(run) -> dict:
 def _commits(run, meta) -> set:
     """The commits a run's cells were measured at (per cell where recorded, else the folder's)."""
     out = set()
-    cells = Path(run) / "cells"
-    for f in cells.glob("*.json") if cells.is_dir() else []:
-        try:
-            c = results.read_json(f)
-        except RtbenchError:
-            continue
-        git = c.get("git") if isinstance(c, dict) else None
+    for _, c in results.read_cells(run)[0]:  # cells/*.json or a compacted cells.npz
+        git = c.get("git")
         if isinstance(git, dict) and git.get("commit"):
             out.add(git["commit"])
     if not out and isinstance(meta.get("git"), dict) and meta["git"].get("commit"):

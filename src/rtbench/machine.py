@@ -278,17 +278,12 @@ def optix_caveat(gpu: dict | None) -> str | None:
 def state_table(run) -> "pd.DataFrame":
     """One row per measured cell of a run folder: its start and end state side by side
     (cells/KEY.json's "state"; cells from before this was recorded have none and are left out)."""
-    import json
-
     import pandas as pd
 
+    from . import results
+
     rows = []
-    cells = Path(run) / "cells"
-    for f in sorted(cells.glob("*.json")) if cells.is_dir() else []:
-        try:
-            rec = json.loads(f.read_text(encoding="utf-8"))
-        except (OSError, ValueError):
-            continue
+    for _, rec in results.read_cells(run)[0]:  # cells/*.json or a compacted cells.npz
         st, c = rec.get("state"), rec.get("cell") or {}
         if not isinstance(st, dict) or not c:
             continue

@@ -22,7 +22,7 @@ def make(run) -> tuple[dict, dict]:
     tables are handed on as read back from their CSVs, so figures and report show exactly what
     the folder holds (the CSVs keep 6 significant digits)."""
     run = Path(run)
-    if (run / "cells").is_dir():
+    if results.has_cells(run):
         results.write_tables(run)
     data = results.Run(run)
     tables = {name: _read(run, name, False) if (run / f"{name}.csv").is_file() else df

@@ -1,5 +1,5 @@
-"""`rtbench report results/NAME`: reports/NAME.html (one self-contained file, images inlined) and
-reports/NAME.pdf (matplotlib PdfPages, tables as real text so pdftotext/pypdf read them).
+"""`rtbench report RUN`: runs/NAME.html (one self-contained file, images inlined) and
+runs/NAME.pdf (matplotlib PdfPages, tables as real text so pdftotext/pypdf read them).
 
 Assembly only: both are drawn from one list of sections (rtbench.section): what the run is,
 then every experiment kind's own sections in registry order (rtbench.kinds: the thesis's
@@ -490,10 +490,10 @@ def _commits(run: Path, meta: dict) -> str:
     return f"{', '.join(c[:10] for c in commits)} (mixed: a run resumed under other code)"
 
 
-def write_report(run, out_dir="reports", html=True, pdf=True) -> list[Path]:
+def write_report(run, out_dir="runs", html=True, pdf=True) -> list[Path]:
     run = Path(run)
     meta = results.load_run(run)
-    if not (run / "cells").is_dir() and not (run / "samples.csv").is_file():
+    if not results.has_cells(run) and not (run / "samples.csv").is_file():
         raise RtbenchError(f"{run}: no cells/ and no samples.csv: not a finished run folder")
     out_dir = _writable_folder(Path(out_dir))  # refused before the tables are made
     name = run.resolve().name

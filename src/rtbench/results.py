@@ -4,6 +4,7 @@ Layout of results/NAME/:
   metadata.json          schema version, machine, versions, git commit(s), command lines, start/end
   cells/*.json           one file per finished cell (the unit of resume), written atomically, each
                          with the commit of the code that measured it
+  cells.npz              or all of them in one file (`rtbench compact`, rtbench.compact)
   samples.csv            one row per timed repeat (rebuilt from cells/)
   summary.csv            one row per cell: median and spread
   <table>.csv            every other table the cells wrote (regression.csv, peers.csv, ...)
@@ -26,6 +27,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from . import compact
 from .core.errors import RtbenchError
 
 SCHEMA_VERSION = 1
@@ -278,13 +280,19 @@ def read_cell(path) -> dict | None:
 
 
 def read_cells(run) -> tuple[list[tuple[Path, dict]], list[Path]]:
-    """([(file, record)] of every whole cell file, [files that are not whole records])."""
-    good, bad = [], []
+    """([(file, record)] of every whole cell file, [files that are not whole records]); a
+    compacted run's records (RUN/cells.npz, rtbench.compact) come first, as if files."""
+    good, bad = list(compact.read(run)), []
     cells = Path(run) / "cells"
     for f in sorted(cells.glob("*.json")) if cells.is_dir() else []:
         rec = read_cell(f)
         (bad.append(f) if rec is None else good.append((f, rec)))
     return good, bad
+
+
+def has_cells(run) -> bool:
+    """Whether the run keeps its cells: cells/ or a compacted cells.npz."""
+    return (Path(run) / "cells").is_dir() or compact.path(run).is_file()
 
 
 def cell_frames(run) -> dict[str, pd.DataFrame]:
@@ -411,7 +419,7 @@ class Run:
     def __init__(self, path):
         self.path = Path(path)
         self.meta = read_metadata(self.path / "metadata.json") if (self.path / "metadata.json").is_file() else {}
-        if (self.path / "cells").is_dir():  # from the cells, at full precision
+        if has_cells(self.path):  # from the cells, at full precision
             self.frames = cell_frames(self.path)
             self.samples = tidy_samples(self.frames)
             self.summary = summarize(self.samples)

@@ -1,4 +1,4 @@
-"""run, report, compare-runs."""
+"""run, report, compare-runs, export, compact."""
 
 from __future__ import annotations
 
@@ -7,13 +7,16 @@ from pathlib import Path
 
 from .core import models_folder, positive_int
 
+# where a user's runs and reports go by default: a folder git ignores (.gitignore)
+RUNS = "runs"
+
 
 def cmd_run(args):
     from .. import outputs, runner
 
     if args.dry_run:
         return _dry_run(args)
-    out = args.out or str(Path("results") / "-".join(Path(e).stem for e in args.experiments))
+    out = args.out or str(Path(RUNS) / "-".join(Path(e).stem for e in args.experiments))
     s = runner.run(args.experiments, out, backends=args.backends, quick=args.quick, repeats=args.repeats,
                    models_dir=args.models, argv=["rtbench", *getattr(args, "argv", sys.argv[1:])], builder=args.builder,
                    scheduler=args.scheduler, workers=args.workers, rounds=args.rounds)
@@ -95,6 +98,16 @@ def cmd_export(args):
     return 0
 
 
+def cmd_compact(args):
+    from .. import compact
+
+    for run in args.runs:
+        d = compact.compact(run, drop_images=args.drop_images)
+        print(f"{run}: {d['cells']} cells into {d['file']}; {d['bytes_before'] / 1e6:.2f} MB -> "
+              f"{d['bytes_after'] / 1e6:.2f} MB")
+    return 0
+
+
 def _ratio(s):
     try:
         v = float(s)
@@ -109,7 +122,7 @@ def register(sub):
     p = sub.add_parser("run", help="run experiments (experiments/*.toml) into a results folder")
     p.add_argument("experiments", nargs="+", help="a1-planes, a2-objects, flop-budget, block-size, embree-regression, all, ...")
     p.add_argument("--backends", default=None, help="comma-separated (default: every backend available here)")
-    p.add_argument("--out", default=None, help="results folder (default results/EXPERIMENTS); re-running resumes")
+    p.add_argument("--out", default=None, help="results folder (default runs/EXPERIMENTS); re-running resumes")
     p.add_argument("--quick", action="store_true", help="the small variant of each experiment (CI, CPU-only machines)")
     p.add_argument("--repeats", type=positive_int, default=None, help="timed frames per cell (overrides the experiment's)")
     p.add_argument("--rounds", type=positive_int, default=1,
@@ -128,7 +141,7 @@ def register(sub):
     p.add_argument("run", help="results/NAME")
     p.add_argument("--html", action="store_true", help="only the HTML (default: both)")
     p.add_argument("--pdf", action="store_true", help="only the PDF (default: both)")
-    p.add_argument("--out-dir", default="reports", help="where NAME.html and NAME.pdf go (default reports/)")
+    p.add_argument("--out-dir", default=RUNS, help="where NAME.html and NAME.pdf go (default runs/)")
     p.set_defaults(func=cmd_report)
 
     from ..compare_runs import ALPHA, EXIT_CODES, THRESHOLD
@@ -154,3 +167,10 @@ def register(sub):
                         "json: metadata, samples, summary, machine state, tables (default)")
     p.add_argument("--out", default=None, help="write to this file (default: standard output)")
     p.set_defaults(func=cmd_export)
+
+    p = sub.add_parser("compact", help="pack a finished run's cells/*.json into one compressed RUN/cells.npz "
+                                       "(reports, compare-runs, export and load_run read it as before)")
+    p.add_argument("runs", nargs="+", metavar="run", help="results/NAME")
+    p.add_argument("--drop-images", action="store_true",
+                   help="also remove the measured images (renders/, effects/), which no table needs")
+    p.set_defaults(func=cmd_compact)

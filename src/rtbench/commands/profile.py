@@ -98,7 +98,7 @@ def register(sub):
     p.add_argument("--models", type=models_folder, default=None)
     p.add_argument("--builder", default="binned",
                    help="BVH builder: binned or thesis (on the CPU), or one the backend builds on its GPU (cuda: lbvh, lbvh-treelet)")
-    p.add_argument("--out", default="results/profile", help="profile folder (default results/profile)")
+    p.add_argument("--out", default="runs/profile", help="profile folder (default runs/profile)")
     p.add_argument("--frames", type=_count, default=1, help="frames profiled (default 1)")
     p.add_argument("--warmup", type=_count, default=2, help="frames rendered before (default 2)")
     p.add_argument("--kernel", default=None, help="regex of kernel names to profile (default: all in the frame)")
