@@ -1,4 +1,4 @@
-"""scripts/bench_fast.py without a GPU: it says why in its JSON and exits 1; a bad section is refused."""
+"""benchmarks/bench_fast.py without a GPU: it says why in its JSON and exits 1; a bad section is refused."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from rtbench import tracers
-SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "bench_fast.py"
+SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_fast.py"
 
 
 def _bench():

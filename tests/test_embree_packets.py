@@ -1,7 +1,7 @@
 """embree's packet path (tracers/embree_lib.py, tracers/embree_packets.py): the library found (also
 in a --target install), hits identical to embreex's for every packet width and packing, the fused
 frame identical to the host pipeline's and to embreex's, the fallback, and the native reference
-(scripts/embree_native.c) built, run and tracing the same hits."""
+(benchmarks/embree_native.c) built, run and tracing the same hits."""
 
 from __future__ import annotations
 
@@ -135,7 +135,7 @@ def test_compare_cli_agrees_exactly():
 # --- the native reference ------------------------------------------------------------------------
 
 def _bench():
-    spec = importlib.util.spec_from_file_location("bench_cpu", ROOT / "scripts" / "bench_cpu.py")
+    spec = importlib.util.spec_from_file_location("bench_cpu", ROOT / "benchmarks" / "bench_cpu.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod

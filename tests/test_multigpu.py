@@ -132,7 +132,7 @@ def test_multigpu_run_script_fake_devices(tmp_path, models_dir):
     import json
     from pathlib import Path
 
-    path = Path(__file__).resolve().parents[1] / "scripts" / "multigpu_run.py"
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "multigpu_run.py"
     spec = importlib.util.spec_from_file_location("multigpu_run", path)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)

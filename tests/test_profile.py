@@ -396,7 +396,7 @@ def test_every_text_file_names_its_encoding():
 
     root = Path(__file__).resolve().parents[1]
     bad = []
-    for d in ("src", "scripts", "benchmarks"):
+    for d in ("src", "benchmarks"):
         for p in (root / d).rglob("*.py"):
             for n, line in enumerate(p.read_text(encoding="utf-8").splitlines(), 1):
                 if re.search(r"\.(read|write)_text\(|\bopen\(.*[\"'](w|a\+|r)[\"']", line) and "encoding" not in line:
@@ -406,7 +406,7 @@ def test_every_text_file_names_its_encoding():
 
 def test_the_profiled_target_ships_in_the_package(tmp_path):
     """ncu runs ``python -m rtbench.profile.target``: a module of the installed package, so
-    `rtbench profile` needs no checkout (scripts/ is not installed); it runs from any folder."""
+    `rtbench profile` needs no checkout (benchmarks/ is not installed); it runs from any folder."""
     import importlib.util
     import subprocess
     import sys

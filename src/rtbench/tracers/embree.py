@@ -79,7 +79,7 @@ class EmbreeBackend(Backend):
     # Rays a packet (where the CPU has the width natively): trace()/occluded() on given rays, and
     # the frame's kernel (whose rays are made in SIMD per packet). On the 2-core AVX-512 machine
     # 8-wide traced given rays fastest and 16-wide made the fastest frames (docs/cpu-notes.md);
-    # scripts/bench_cpu.py times every width.
+    # benchmarks/bench_cpu.py times every width.
     packet_width = 8
     frame_packet_width = 16
 

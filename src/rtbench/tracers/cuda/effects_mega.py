@@ -68,7 +68,7 @@ def scene_arrays(prep, s):
 
 def kernel(fx_flags: int | None = None, maxreg: int | None = None):
     """The megakernel, specialised to the effects ``fx_flags`` (FLAGS bits) when given; ``maxreg``:
-    a register cap (NVRTC --maxrregcount), for scripts/effects_mega_bench.py's sweep."""
+    a register cap (NVRTC --maxrregcount), for benchmarks/effects_mega_bench.py's sweep."""
     opts = (() if fx_flags is None else (f"-DFX_FLAGS={int(fx_flags)}",)) + (
         () if not maxreg else (f"--maxrregcount={int(maxreg)}",))
     return load_module("effects_mega.cu", opts).get_function("effects_mega")

@@ -5,7 +5,7 @@ what differs is how: a 4-wide BVH (rtbench.core.bvh.layout.NODE4, 112 bytes) rea
 through __ldg, children visited nearest first, leaf-ordered triangles (TRI_VERTS) with a
 last-in-leaf flag, the watertight triangle test, any-hit shadow rays walked from the light, one
 megakernel per frame in 8x16 blocks. That is the one kernel left of the variants measured
-(``DEFAULT`` names it, as scripts/bench_fast.py's results do); the others and their numbers are
+(``DEFAULT`` names it, as benchmarks/bench_fast.py's results do); the others and their numbers are
 in docs/fast-kernel-notes.md and git history.
 
 Builders: "binned" / "thesis" (CPU, rtbench.core.bvh) or "lbvh" / "lbvh-treelet" (on the GPU,

@@ -1,7 +1,7 @@
 """Save any rtbench scene (a family, a model, a file) as a mesh file of any format trimesh
 writes: .obj .ply .stl .glb .off (issue 18: the same scene in every format, for compare).
 
-    python scripts/save_scene.py grid:stanford-bunny:4x4 /tmp/bunny16.ply [more.stl ...]
+    python benchmarks/save_scene.py grid:stanford-bunny:4x4 /tmp/bunny16.ply [more.stl ...]
 """
 
 from __future__ import annotations

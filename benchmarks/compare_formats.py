@@ -1,7 +1,7 @@
 """Issue 18's check: a scene, and the same scene saved as PLY, STL, GLB (and OBJ, OFF), each pass
 `rtbench compare` against Embree on a backend; one JSON with every result and the machine.
 
-    python scripts/compare_formats.py --scene grid:stanford-bunny:4x4 --backend numba \
+    python benchmarks/compare_formats.py --scene grid:stanford-bunny:4x4 --backend numba \
         --out results/cpu-big-scenes/compare-formats.json
 """
 

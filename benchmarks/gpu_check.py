@@ -1,6 +1,6 @@
 """Every GPU test and check in one run, for the device machine; writes one JSON report.
 
-    RTBENCH_COMMIT=$(git rev-parse HEAD) python scripts/gpu_check.py --out gpu-check.json
+    RTBENCH_COMMIT=$(git rev-parse HEAD) python benchmarks/gpu_check.py --out gpu-check.json
 
 1. pytest on tests/test_cuda*.py, then on the rest of the suite's tests marked ``gpu``;
 2. ``rtbench compare`` against Embree for each available CUDA backend (cuda-thesis, cuda) on
@@ -34,8 +34,8 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:  # run as a plain script from a checkout
-    sys.path.insert(0, str(ROOT))
+if str(ROOT / "src") not in sys.path:  # run as a plain script from a checkout
+    sys.path.insert(0, str(ROOT / "src"))
 
 CU_DIR = ROOT / "src" / "rtbench" / "tracers" / "cuda"
 

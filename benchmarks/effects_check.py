@@ -1,8 +1,8 @@
 """rtbench compare with effects for backends x scenes x effects, one JSON report (issue 17).
 
-    python scripts/effects_check.py --backends numba --out effects-check.json
-    python scripts/effects_check.py --backends cuda,cuda-thesis,warp,optix --out effects-check-gpu.json
-    python scripts/effects_check.py --backends cuda --effects-mode mega --out effects-check-mega.json
+    python benchmarks/effects_check.py --backends numba --out effects-check.json
+    python benchmarks/effects_check.py --backends cuda,cuda-thesis,warp,optix --out effects-check-gpu.json
+    python benchmarks/effects_check.py --backends cuda --effects-mode mega --out effects-check-mega.json
 
 Each effect alone (with hard shadows where it lights), then all of them together, on cow+floor and
 stanford-bunny+floor at 640x480 (spp 4, depth 4; the glass cow on a mirror floor as its own case):

@@ -2,7 +2,7 @@
 by running lbvh.cu itself on the CPU (g++ over tests/test_lbvh.py's shim of the CUDA built-ins;
 the build is deterministic, and tests/test_lbvh.py checks the GPU's trees equal these runs).
 
-    python scripts/lbvh_quality.py --scenes cow,grid:stanford-bunny:4x4 --out results/fast-kernel/lbvh-sah.json
+    python benchmarks/lbvh_quality.py --scenes cow,grid:stanford-bunny:4x4 --out results/fast-kernel/lbvh-sah.json
 
 Build times printed are the single-threaded emulation's, not the GPU's.
 """

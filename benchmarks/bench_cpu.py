@@ -1,14 +1,14 @@
 """The CPU at its real speed (issue 16): the `embree` backend's packet path against native Embree
 on the same rays, the embreex path it replaces, numba's own tracer, and full frames.
 
-    python scripts/bench_cpu.py --out results/cpu-embree-packets/bench.json
-    python scripts/bench_cpu.py --cases cow:1024x768,stanford-bunny:1920x1080 --rounds 5 --out bench.json
+    python benchmarks/bench_cpu.py --out results/cpu-embree-packets/bench.json
+    python benchmarks/bench_cpu.py --cases cow:1024x768,stanford-bunny:1920x1080 --rounds 5 --out bench.json
 
 Per case (scene at a resolution), in ROUNDS rounds, everything once a round (so a shared machine's
 load falls on all of it alike; ratios are taken within a round, then their median):
 1. check: ``compare`` of embree against embree-embreex (the same library: identical hits, t, image);
 2. primary rays, in the order the backend's frame packs them (KxK-ish tiles): the native reference
-   (scripts/embree_native.c, built here with the C compiler, run on a dump of those rays) and the
+   (benchmarks/embree_native.c, built here with the C compiler, run on a dump of those rays) and the
    backend's kernel, for each packet width K; embreex's path; numba's tracer;
 3. shadow rays of that frame (from its hits, as the frame makes them): native and backend, per K;
    incoherent rays (from the hits, random directions: the effects' secondary rays), also natively
@@ -33,7 +33,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-NATIVE_SRC = ROOT / "scripts" / "embree_native.c"
+NATIVE_SRC = ROOT / "benchmarks" / "embree_native.c"
 
 import numpy as np  # noqa: E402
 
@@ -52,7 +52,7 @@ def compiler() -> str | None:
 
 
 def build_native(out_dir) -> Path:
-    """Compile scripts/embree_native.c into out_dir; RuntimeError (with the compiler's words) if it fails."""
+    """Compile benchmarks/embree_native.c into out_dir; RuntimeError (with the compiler's words) if it fails."""
     cc = compiler()
     if cc is None:
         raise RuntimeError("no C compiler (cc, gcc, clang or $CC)")
@@ -361,14 +361,14 @@ def main(argv=None):
     ap.add_argument("--models", default=None)
     ap.add_argument("--threads", type=int, default=0, help="threads of every tracer (default: numba's, all cores)")
     ap.add_argument("--native-exe", default=None,
-                    help="a built scripts/embree_native.c to use instead of compiling one (a host without a compiler)")
+                    help="a built benchmarks/embree_native.c to use instead of compiling one (a host without a compiler)")
     ap.add_argument("--out", required=True)
     a = ap.parse_args(argv)
     from rtbench.results import git_commit, machine_metadata, now
 
     widths = [int(k) for k in a.widths.split(",")]
     cases = parse_cases(a.cases)
-    rep = {"command": " ".join(["python", "scripts/bench_cpu.py", *(argv if argv is not None else sys.argv[1:])]),
+    rep = {"command": " ".join(["python", "benchmarks/bench_cpu.py", *(argv if argv is not None else sys.argv[1:])]),
            "start": now(), "git": git_commit(), "machine": machine_metadata(), "load_start": os.getloadavg()[0],
            "cases": []}
     try:  # a shared checkout: which tracked files differed from the commit while this ran

@@ -4,7 +4,7 @@
 The 71M-triangle bunny grid (32x32) is too big for a binned build here; the 4x4 grid at 9 bits an
 axis has the cells a bunny that 32x32 had at 12, when the triangle id was packed into the key.
 
-    python scripts/lbvh_key_bits.py --scene grid:stanford-bunny:4x4 --bits 9,21 --out results/fast-kernel/lbvh-key-bits.json
+    python benchmarks/lbvh_key_bits.py --scene grid:stanford-bunny:4x4 --bits 9,21 --out results/fast-kernel/lbvh-key-bits.json
 """
 
 from __future__ import annotations

@@ -1,9 +1,9 @@
 #!/bin/bash
 # The live view's packages (aiohttp and its dependencies, simplejpeg) for the GPU machine, which
-# has no network: one archive DEST/view.tar.xz that scripts/device_all.sh unpacks with the others
+# has no network: one archive DEST/view.tar.xz that benchmarks/device.sh unpacks with the others
 # (it unpacks every .wheels/*.tar.xz). Python 3.12, x86_64, as ../shared/device/pack-wheels.sh.
 #
-#   bash scripts/pack_view_wheels.sh .wheels
+#   bash benchmarks/pack_view_wheels.sh .wheels
 set -euo pipefail
 dest=${1:?usage: pack_view_wheels.sh DEST}
 mkdir -p "$dest"

@@ -9,11 +9,11 @@ The device machines have no Dask: carry its wheels (git-ignored folder .whl-dask
         --platform manylinux_2_28_x86_64 --platform manylinux2014_x86_64 -d .whl-dask \
         dask distributed partd locket tblib tornado zict cloudpickle
 and installed there with `pip install --no-index --no-deps --target /tmp/site-dask .whl-dask/*.whl`
-(scripts/device_all.sh does this when the folder is carried).
+(benchmarks/device.sh does this when the folder is carried).
 
-    python3 scripts/multigpu_run.py --gpus all --out multigpu.json
-    python3 scripts/multigpu_run.py --gpus 1 --dask-sweep a2-objects --out multigpu-1gpu.json
-    python3 scripts/multigpu_run.py --fake 2 --resolutions 64x48 --out /tmp/t.json   # CPU, no GPU
+    python3 benchmarks/multigpu_run.py --gpus all --out multigpu.json
+    python3 benchmarks/multigpu_run.py --gpus 1 --dask-sweep a2-objects --out multigpu-1gpu.json
+    python3 benchmarks/multigpu_run.py --fake 2 --resolutions 64x48 --out /tmp/t.json   # CPU, no GPU
 
 Times: ``frame_ms`` is the whole frame, wall clock (dispatch to every GPU, kernels, downloads,
 assembly); ``device_frame_ms_max`` the slowest GPU's own kernel time. Speed-ups divide the one-GPU
@@ -35,8 +35,8 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:  # run as a plain script from a checkout
-    sys.path.insert(0, str(ROOT))
+if str(ROOT / "src") not in sys.path:  # run as a plain script from a checkout
+    sys.path.insert(0, str(ROOT / "src"))
 
 from rtbench.core.errors import RtbenchError  # noqa: E402
 
@@ -105,7 +105,7 @@ def counts_up_to(n: int) -> list[int]:
 def metadata(argv, n_devices, fake) -> dict:
     from rtbench import results
 
-    meta = {"script": "scripts/multigpu_run.py", "command": " ".join(["multigpu_run.py", *argv]),
+    meta = {"script": "benchmarks/multigpu_run.py", "command": " ".join(["multigpu_run.py", *argv]),
             "start": results.now(), "machine": results.machine_metadata(), "versions": results._versions(),
             "git": results.git_commit(), "fake_devices": bool(fake), "gpus": []}
     from importlib.metadata import PackageNotFoundError, version

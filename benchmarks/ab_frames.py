@@ -1,10 +1,10 @@
 """A/B frame times of one backend from two source trees, interleaved in one process tree on one
 GPU: is a refactor's kernel within noise of the kernel before it?
 
-    python scripts/ab_frames.py --a /tmp/base-dev --b /tmp/rtbench-dev --backend cuda \
+    python benchmarks/ab_frames.py --a /tmp/base-dev --b /tmp/rtbench-dev --backend cuda \
         --scenes cow,stanford-bunny,plane:2097152 --res 1024x768,1920x1080 --rounds 5 --out ab.json
 
---a/--b are folders holding an importable `rtbench` (scripts/devlink.sh makes one from a tree).
+--a/--b are folders holding an importable `rtbench` (a checkout's src/, e.g. of `git worktree add`).
 Each round runs A then B (then B then A in the next, so drift is not one-sided) as child
 processes; each child times --frames frames per cell after --warmup untimed ones (the backend's
 frame_ms: CUDA events behind the GPU gate). Reported: per cell and tree the median of all frames,

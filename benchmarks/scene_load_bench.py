@@ -2,7 +2,7 @@
 each measured in a fresh process (the peak resident set VmHWM, reset by /proc/self/clear_refs
 after the imports, over the resident set then), written as JSON with the machine's metadata.
 
-    python scripts/scene_load_bench.py --out results/cpu-big-scenes/loading.json
+    python benchmarks/scene_load_bench.py --out results/cpu-big-scenes/loading.json
 
 Measured: grid:stanford-bunny:32x32 generated (71M triangles); soup:10000000; an OBJ of ~2M
 triangles (grid:stanford-bunny:6x5 saved by trimesh, ~87 MB) loaded cold (no cache entry: the

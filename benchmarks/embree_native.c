@@ -7,7 +7,7 @@
  * laid out by hand from Embree 4's rtcore_ray.h (RTCRayHitK: 12 ray words, then Ng_x Ng_y Ng_z u v
  * primID geomID instID[1] and room for instPrimID[1], K lanes each, 64-byte aligned).
  *
- *   cc -O2 -pthread -o embree_native scripts/embree_native.c -ldl
+ *   cc -O2 -pthread -o embree_native benchmarks/embree_native.c -ldl
  *   embree_native LIB SCENE RAYS [K=16] [REPEATS=10] [THREADS=cores] [HITS_OUT]
  *
  * K = 1: rtcIntersect1 / rtcOccluded1, a ray a call (what embreex does per ray; RTCRayHit is

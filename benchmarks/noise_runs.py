@@ -5,14 +5,14 @@ Runs one tiny experiment (20 cells: 2 CPU backends x 5 scenes x 2 resolutions) w
 10% slowdown in numba (OUT/slow-N): each numba frame busy-waits for a tenth of its own frame time,
 and that wait is part of the frame's time. Only samples.csv and metadata.json are kept.
 
-    python scripts/noise_runs.py tests/data/noise --runs 3
+    python benchmarks/noise_runs.py tests/data/noise --runs 3
 
 ``--model RUN`` instead writes a noise model (JSON) of RUN's a2-objects cells of two backends:
 per cell its median frame time and its frames' log residuals, and the spread of its rounds'
 medians when RUN has rounds (else the frames' robust spread stands in for it, a conservative
 guess: rounds are then taken to move as much as single frames do):
 
-    python scripts/noise_runs.py tests/data/noise_model.json --model results/gpu-full --backends cuda,numba
+    python benchmarks/noise_runs.py tests/data/noise_model.json --model results/gpu-full --backends cuda,numba
 """
 
 from __future__ import annotations
@@ -103,7 +103,7 @@ def main():
             try:
                 run = Path(tmp) / name
                 runner.run([str(exp)], run, backends="numba,embree", rounds=args.rounds, stream=io.StringIO(),
-                           argv=["scripts/noise_runs.py", name])
+                           argv=["benchmarks/noise_runs.py", name])
                 from rtbench import results
 
                 results.write_tables(run)

@@ -2,7 +2,7 @@
 each frame of BACKEND busy-waits for FACTOR-1 of its own frame time, and the wait is part of the
 frame's time (a CPU backend's frame_ms is wall time: numba, embree). Everything else is the plain CLI.
 
-    python scripts/slowed_run.py numba=1.10 -- run a2-objects --quick --rounds 3 --out results/gpu-rounds-slow
+    python benchmarks/slowed_run.py numba=1.10 -- run a2-objects --quick --rounds 3 --out results/gpu-rounds-slow
 """
 
 from __future__ import annotations

@@ -1,8 +1,8 @@
 """Device smoke test of the peer backends (Warp, OptiX through Mitsuba): availability, agreement
 with Embree, and timings, written as one JSON file.
 
-    python scripts/peers_smoke.py OUT_DIR [--repeats 20] [--warmup 3]
-    python scripts/peers_smoke.py --summarize DIR     # DIR/summary.md from DIR/smoke.json
+    python benchmarks/peers_smoke.py OUT_DIR [--repeats 20] [--warmup 3]
+    python benchmarks/peers_smoke.py --summarize DIR     # DIR/summary.md from DIR/smoke.json
 
 Agreement: rtbench.core.compare.compare against Embree on the cow at 640x480 (and a few more scenes).
 Timings: the `peers` kind (rtbench/kinds/peers.py: frame, primary rays alone, shadow rays alone,
@@ -20,7 +20,7 @@ import time
 import traceback
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 
 from rtbench import tracers  # noqa: E402
 from rtbench import cells  # noqa: E402
@@ -48,7 +48,7 @@ def summarize(d: Path) -> Path:
     ver = {n: ", ".join(f"{k} {v}" for k, v in (r.get("describe", {}).get(n) or {}).items()
                         if k in ("warp", "mitsuba", "drjit", "variant", "cupy")) for n in PEERS}
     lines = [f"# Peers smoke on {dev.get('gpu', '?')} (CUDA driver {dev.get('driver', '?')})", "",
-             "Written by `scripts/peers_smoke.py --summarize` from smoke.json. "
+             "Written by `benchmarks/peers_smoke.py --summarize` from smoke.json. "
              + "; ".join(f"{n}: {v}" for n, v in ver.items() if v) + ".", "",
              "## Against Embree (rtbench.core.compare.compare)", "",
              "| backend | scene | WxH | passed | hit agr. | tri agr. | t rel err p99 | shadow agr. | PSNR dB |",

@@ -1,6 +1,6 @@
 """The `cuda` backend's device benchmark: correctness first, then its kernel timed.
 
-    RTBENCH_COMMIT=$(git rev-parse HEAD) python scripts/bench_fast.py --out bench.json
+    RTBENCH_COMMIT=$(git rev-parse HEAD) python benchmarks/bench_fast.py --out bench.json
 
 1. correctness: rtbench.core.compare against Embree (binned, lbvh and lbvh-treelet BVHs) on
    sphere, cow, stanford-bunny, plane:32768 at 640x480 and 1920x1080; the frame against
@@ -29,8 +29,8 @@ import traceback
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
+if str(ROOT / "src") not in sys.path:
+    sys.path.insert(0, str(ROOT / "src"))
 
 import numpy as np  # noqa: E402
 

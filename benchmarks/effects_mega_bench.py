@@ -1,6 +1,6 @@
 """The `cuda` effects megakernel against the wavefront on issue 17's three speed targets (GPU).
 
-    python scripts/effects_mega_bench.py --out results/gpu-effects-mega/bench.json
+    python benchmarks/effects_mega_bench.py --out results/gpu-effects-mega/bench.json
 
 Cases: AO 16 spp and the diffuse bounce 16 spp on stanford-bunny+floor at 1920x1080, the glass
 cow on a mirror floor (reflection, refraction, hard shadows, depth 4) at 1024x768. Per case and
@@ -52,7 +52,7 @@ def main(argv=None) -> int:
                     help="the megakernel's block shapes to time too (the first is the default's)")
     ap.add_argument("--maxregs", default="64,72",
                     help="register caps to time the megakernel with too (NVRTC --maxrregcount)")
-    ap.add_argument("--out", default="results/gpu-effects-mega/bench.json")
+    ap.add_argument("--out", default="runs/effects-mega-bench.json")
     a = ap.parse_args(argv)
     rows, ok, preps = [], True, {}
     for case in a.cases.split(","):

@@ -3,7 +3,7 @@ of a .cu file in this tree with the same file at a git revision, compiled as loa
 it (rtbench.tracers.cuda.source and NVRTC_OPTIONS), kernel by kernel, label numbers aside. No GPU
 needed, only libnvrtc (cupy's, the nvidia-cuda-nvrtc wheel's, or $RTBENCH_NVRTC).
 
-    python scripts/ptx_same.py --rev 0cb0bbf --skip make_tris --old-options="-DNODE32=0 -DWIDE=1 \
+    python benchmarks/ptx_same.py --rev 0cb0bbf --skip make_tris --old-options="-DNODE32=0 -DWIDE=1 \
         -DWHILE_WHILE=0 -DWATERTIGHT=1 -DDEFER_DIV=0 -DSTACK_T=0 -DSHADOW_ANY=1 -DFMA_SLAB=0 -DSHADOW_FROM_LIGHT=1"
 
 (the fast.cu tidy of issue 13: 0cb0bbf's default variant against the one kernel left; make_tris
