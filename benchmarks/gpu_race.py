@@ -66,7 +66,7 @@ class Log:
 
     def write(self):
         tmp = self.path.with_suffix(".tmp")
-        tmp.write_text(json.dumps(self.data, indent=1, default=_json))
+        tmp.write_text(json.dumps(self.data, indent=1, default=_json), encoding="utf-8")
         tmp.replace(self.path)
 
 
