@@ -39,7 +39,9 @@ class Profile(Kind):
         s = Section("Profile", "profile", appendix=True)
         for p in sorted(prof.glob("*.csv")):
             s.table(f"profile_{p.stem}", read_csv(p), f"Profile: {p.stem}")
-        for p in sorted(prof.glob("*.png")):
-            s.figure(f"profile_{p.stem}", p, f"Profile: {p.stem}")
+        captions = {"roofline": "Where each profiled frame stands against the GPU: achieved FP32 FLOP/s against "
+                                "FLOP per byte moved at DRAM and L2, under the roofs ncu measured in the same run"}
+        for p in sorted(prof.glob("*.png"), key=lambda p: (p.stem != "roofline", p.stem)):
+            s.figure(f"profile_{p.stem}", p, captions.get(p.stem, f"Profile: {p.stem}"))
         return [s]
 

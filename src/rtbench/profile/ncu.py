@@ -47,6 +47,16 @@ EXTRA_METRICS = [
     "smsp__inst_executed.sum",
     "smsp__thread_inst_executed.sum",
     "sm__inst_executed.avg.per_cycle_active",
+    # warp execution efficiency: threads active per warp instruction (of 32)
+    "smsp__thread_inst_executed_per_inst_executed.ratio",
+    "smsp__thread_inst_executed_pred_on_per_inst_executed.ratio",
+    # the roofline: bytes moved at DRAM and L2, and the peaks of the same run (per cycle x clock)
+    "dram__bytes.sum",
+    "dram__bytes.sum.peak_sustained",
+    "dram__cycles_elapsed.avg.per_second",
+    "lts__t_bytes.sum.peak_sustained",
+    "lts__cycles_elapsed.avg.per_second",
+    "sm__sass_thread_inst_executed_op_ffma_pred_on.sum.peak_sustained",
 ] + [f"smsp__sass_thread_inst_executed_op_{p}{k}_pred_on.sum" for p in "fdh" for k in ("add", "mul", "fma")] + [
     f"smsp__sass_thread_inst_executed_op_{c}_pred_on.sum"
     for c in ("fp32", "fp64", "fp16", "integer", "bit", "conversion", "control", "memory", "misc",
@@ -141,10 +151,17 @@ def _ncu_error(r) -> str:
 def profile_backend(backend: str, scene: str, width: int, height: int, raw_dir, *, builder="binned",
                     models=None, warmup=2, frames=1, kernel_regex=None, clock_control="none",
                     section_set="full", launch_skip=None, launch_count=None, timeout=540,
-                    keep_report=False) -> Path:
+                    keep_report=False, effects=None, from_start=None, label=None) -> Path:
     """Runs ncu on the frames of ``python -m rtbench.profile.target`` and stores raw/<backend>/; returns it.
     The binary report (for the Nsight Compute GUI) is kept as raw/<backend>/profile.ncu-rep only
-    with ``keep_report``: it is large, and every table comes from the CSV exports."""
+    with ``keep_report``: it is large, and every table comes from the CSV exports.
+
+    ``effects``: an effects frame instead of today's, as a dict of rtbench.core.effects.settings'
+    arguments ({'effects': 'ao', 'spp': 16, 'depth': 0, 'material': None}); the backend renders
+    it as ``render_effects`` does (cuda: its megakernel). ``from_start``: watch the whole run
+    (True) or only the profiled frames' range (False) whatever launch_skip/launch_count say;
+    None: the whole run exactly when either is given. ``label``: a name for the frame in the
+    tables (target.json 'frame'; default the folder's name)."""
     import tempfile
 
     with tempfile.TemporaryDirectory(prefix="rtbench-ncu-") as tmp:
@@ -152,11 +169,27 @@ def profile_backend(backend: str, scene: str, width: int, height: int, raw_dir, 
                                 builder=builder, models=models, warmup=warmup, frames=frames,
                                 kernel_regex=kernel_regex, clock_control=clock_control,
                                 section_set=section_set, launch_skip=launch_skip, launch_count=launch_count,
-                                timeout=timeout, keep_report=keep_report)
+                                timeout=timeout, keep_report=keep_report, effects=effects, from_start=from_start,
+                                label=label)
+
+
+def target_effects_args(effects) -> list:
+    """The target's command-line arguments of an effects frame (profile_backend's ``effects``)."""
+    if not effects:
+        return []
+    unknown = set(effects) - {"effects", "spp", "depth", "material"}
+    if unknown or not effects.get("effects"):
+        raise RtbenchError(f"bad effects frame {effects!r}: give 'effects' and optionally spp, depth, material")
+    out = ["--effects", effects["effects"]]
+    for k in ("spp", "depth", "material"):
+        if effects.get(k) is not None:
+            out += [f"--{k}", effects[k]]
+    return out
 
 
 def _profile_backend(backend, scene, width, height, raw_dir, rep, *, builder, models, warmup, frames,
-                     kernel_regex, clock_control, section_set, launch_skip, launch_count, timeout, keep_report):
+                     kernel_regex, clock_control, section_set, launch_skip, launch_count, timeout, keep_report,
+                     effects=None, from_start=None, label=None):
     ncu = find_ncu()
     check_profilable(backend)
     raw = Path(raw_dir)
@@ -169,11 +202,16 @@ def _profile_backend(backend, scene, width, height, raw_dir, rep, *, builder, mo
               "--meta", raw / "target.json", "--heat", raw / "heat.npz"]
     if models:
         target += ["--models", models]
+    target += target_effects_args(effects)
+    if label:
+        target += ["--label", label]
     with open(raw / "ncu_log.txt", "w", encoding="utf-8") as log:
         extras = usable_metrics(EXTRA_METRICS, query_metrics(ncu))
         # Default: every kernel between cudaProfilerStart/Stop. With launch_skip/launch_count the
         # whole run is watched and ncu counts launches itself (for a target that can't mark a range).
         by_count = launch_skip is not None or launch_count is not None
+        if from_start is not None:
+            by_count = bool(from_start)
         base = [ncu, "--set", section_set, "--profile-from-start", "on" if by_count else "off",
                 "--target-processes", "all", "--clock-control", clock_control,
                 "--export", rep.with_suffix(""), "--force-overwrite"]

@@ -1,6 +1,6 @@
 """Plots of a profile, mirroring the thesis's Figures 5.5 (FLOP kinds, GFLOP/s), 5.6 (why warps
-stall) and 5.7 (the arithmetic instruction mix), plus bytes fetched per ray and the per-pixel BVH
-cost heat map (nodes visited + triangles tested), one bar group or image per backend."""
+stall) and 5.7 (the arithmetic instruction mix), plus bytes fetched per ray, the roofline of the
+profiled frames and the per-pixel BVH cost heat map (nodes visited + triangles tested), one bar group or image per backend."""
 
 from __future__ import annotations
 
@@ -147,6 +147,62 @@ def plot_bytes(totals: dict, path):
     return _save(fig, path)
 
 
+def plot_roofline(totals: dict, path):
+    """The roofline (log-log): achieved FP32 FLOP/s against arithmetic intensity (FP32 FLOP per
+    byte moved), one point per profiled frame and memory level (DRAM, L2), under the GPU's flat
+    FP32 roof and its DRAM and L2 bandwidth slopes (the highest each frame's ncu run measured)."""
+    plt = _plt()
+    rows = [r for t in totals.values() for r in t.get("roofline", [])]
+    fig, ax = plt.subplots(figsize=(9, 5.6))
+
+    def best(key):
+        v = [r[key] for r in rows if r[key] and not math.isnan(r[key])]
+        return max(v) if v else float("nan")
+
+    ai = [r["intensity_flop_per_byte"] for r in rows if r["intensity_flop_per_byte"] > 0]
+    pf = best("peak_fp32_flop_per_s")
+    lo = min(ai + [0.1]) / 10
+    hi = max(ai + [100.0]) * 10
+    xs = np.logspace(math.log10(lo), math.log10(hi), 200)
+    styles = {"DRAM": ("o", "-"), "L2": ("s", "--")}
+    for level, (_, ls) in styles.items():
+        pb = max([r["peak_bytes_per_s"] for r in rows if r["level"] == level and not math.isnan(r["peak_bytes_per_s"])],
+                 default=float("nan"))
+        if math.isnan(pb):
+            continue
+        ys = xs * pb if math.isnan(pf) else np.minimum(xs * pb, pf)
+        ax.plot(xs, ys, ls, color="#555555", lw=1.2, label=f"{level} roof {pb / 1e12:.2f} TB/s")
+    if not math.isnan(pf):
+        ax.axhline(pf, color="#222222", lw=1.5, alpha=0.4)
+        ax.text(hi, pf, f"FP32 {pf / 1e12:.1f} TFLOP/s ", ha="right", va="bottom", fontsize=8)
+    for i, (name, t) in enumerate(totals.items()):
+        for r in t.get("roofline", []):
+            x, y = r["intensity_flop_per_byte"], r["flop_per_s"]
+            if not (x > 0 and y > 0):
+                continue
+            mk = styles.get(r["level"], ("^", ":"))[0]
+            lab = f"{t.get('frame') or name}" if r["level"] == "DRAM" else None
+            ax.plot([x], [y], mk, color=COLORS[i % len(COLORS)], ms=8, mfc="none" if r["level"] == "L2" else None,
+                    label=lab)
+            pct = r["pct_of_attainable"]
+            ax.annotate(r["level"] + ("" if math.isnan(pct) else f" {pct:.1f}%"), (x, y), textcoords="offset points",
+                        xytext=(6, -10), fontsize=7, color=COLORS[i % len(COLORS)])
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ys = [r["flop_per_s"] for r in rows if r["flop_per_s"] > 0]
+    if ys:
+        ax.set_ylim(min(ys) / 10, (pf if not math.isnan(pf) else max(ys)) * 3)
+    ax.set_xlim(lo, hi)
+    ax.set_xlabel("arithmetic intensity [FP32 FLOP per byte moved] (filled: DRAM bytes, open: L2 bytes)")
+    ax.set_ylabel("achieved FP32 [FLOP/s] (add + mul + 2 fma)")
+    gpus = sorted({r["gpu"] for r in rows})
+    ax.set_title(f"Roofline of the profiled frames on {', '.join(gpus)}\n(labels: % of the roof above the point)",
+                 fontsize=10)
+    ax.grid(True, which="both", alpha=0.2)
+    ax.legend(fontsize=7, loc="lower right")
+    return _save(fig, path)
+
+
 def plot_heatmap(heat: np.ndarray, path, title: str):
     """The classic BVH cost picture: per pixel, nodes visited + triangles tested (primary and
     shadow ray together)."""
@@ -175,4 +231,6 @@ def plot_all(totals: dict, out_dir) -> list[Path]:
         paths.append(plot_instructions(totals, out / "fig5_7_instructions.png"))
     if any(t["bytes_per_ray"] for t in totals.values()):
         paths.append(plot_bytes(totals, out / "bytes_per_ray.png"))
+    if any(t.get("roofline") for t in totals.values()):
+        paths.append(plot_roofline(totals, out / "roofline.png"))
     return paths

@@ -93,6 +93,21 @@ def summary_markdown(totals: dict, heat: dict | None = None, meta: dict | None =
                        + (f" {_fmt(spr, '.1f')} 32-B sectors per warp-wide global load request." if not math.isnan(spr) else "")
                        # what the backend declared its layout reads (Backend.memory_note), as recorded
                        + (f" Layout: {m['memory_note']}." if m.get("memory_note") else ""))
+        lim = next((r for r in t.get("limits", []) if r.get("backend") == backend), None)
+        if lim:
+            st = ", ".join(f"{lim[f'stall_{i}']} {_pct(lim[f'stall_{i}_share'])}" for i in (1, 2, 3) if lim.get(f"stall_{i}"))
+            out.append(f"- **Limits (ncu).** {_fmt(lim['registers_per_thread'], '.0f')} registers per thread; occupancy "
+                       f"{_fmt(lim['achieved_occupancy_pct'])}% achieved of {_fmt(lim['theoretical_occupancy_pct'])}% "
+                       f"theoretical, capped by {lim['occupancy_limiter']}; {_fmt(lim['threads_per_warp_inst'])} of 32 "
+                       f"threads active per warp instruction (warp execution efficiency "
+                       f"{_fmt(lim['warp_execution_efficiency_pct'])}%)" + (f"; stalls: {st}." if st else "."))
+        for r in t.get("roofline", []):
+            out.append(f"- **Roofline, {r['level']}.** {_fmt(r['flop_per_s'] / 1e9, '.0f')} GFLOP/s at "
+                       f"{_fmt(r['intensity_flop_per_byte'], '.2f')} FLOP/byte ({r['bytes']:.3g} B moved, "
+                       f"{_fmt(r['bytes_per_s'] / 1e9, '.1f')} GB/s = {_fmt(r['pct_of_peak_bandwidth'], '.2f')}% of "
+                       f"{_fmt(r['peak_bytes_per_s'] / 1e12, '.2f')} TB/s); {_fmt(r['pct_of_attainable'], '.2f')}% of the "
+                       f"{r['roof']} roof above it ({_fmt(r['attainable_flop_per_s'] / 1e12, '.2f')} TFLOP/s). "
+                       f"Roofs: {r['peak_fp32_source']}; {r['peak_bytes_source']}.")
         out.append(f"- **Occupancy and memory.** achieved occupancy {_fmt(t['achieved_occupancy_pct'])}% "
                    f"(theoretical {_fmt(t['theoretical_occupancy_pct'])}%), {_fmt(t['registers_per_thread'], '.0f')} "
                    f"registers per thread, memory throughput {_fmt(t['memory_throughput_pct'])}% of peak "

@@ -1,5 +1,7 @@
 """The tidy tables of a profile folder, one row per (backend, kernel, item): kernels, flops,
-stalls, instructions, bytes_per_ray; and the per-backend frame totals the plots and the summary show.
+stalls, instructions, bytes_per_ray; per profiled frame its roofline and limits (rtbench.profile.roofline);
+and the per-backend frame totals the plots and the summary show. "backend" is the raw/ folder's
+name: a backend's, or a frame's where one backend profiles several (target.json 'frame' names it).
 A pure function of raw/ (build_tables), so a profile captured on a GPU machine is re-parsed anywhere."""
 
 from __future__ import annotations
@@ -10,6 +12,7 @@ import re
 from pathlib import Path
 
 from .parse import _OP_GROUPS, NAN, classify_opcode, is_frame_kernel, load_raw, metric, parse_instances, short_name
+from .roofline import kernel_extras, limits_rows, roofline_rows
 
 # Warp stall reasons, and the names the thesis's Nsight (Pascal era) gave them.
 THESIS_STALL = {
@@ -108,6 +111,7 @@ def kernel_row(rec: dict, meta: dict) -> dict:
         "l1_texture_bytes": 32 * metric(rec, "l1tex__t_sectors_pipe_tex_mem_texture.sum"),
         "global_sectors_per_request": _div(metric(rec, "l1tex__t_sectors_pipe_lsu_mem_global_op_ld.sum"),
                                            metric(rec, "l1tex__t_requests_pipe_lsu_mem_global_op_ld.sum")),
+        **kernel_extras(rec, meta),
     }
 
 
@@ -205,10 +209,10 @@ def bytes_rows(krows: list[dict], meta: dict) -> list[dict]:
 
 def build_tables(profile_dir) -> dict:
     """Tidy DataFrames from every ``raw/<backend>/`` holding an ncu CSV:
-    {'kernels', 'flops', 'stalls', 'instructions', 'bytes_per_ray'}."""
+    {'kernels', 'flops', 'stalls', 'instructions', 'bytes_per_ray', 'roofline', 'limits'}."""
     import pandas as pd
 
-    tables = {k: [] for k in ("kernels", "flops", "stalls", "instructions", "bytes_per_ray")}
+    tables = {k: [] for k in ("kernels", "flops", "stalls", "instructions", "bytes_per_ray", "roofline")}
     for raw in sorted(Path(profile_dir, "raw").glob("*/ncu_raw.csv")):
         backend = raw.parent.name
         recs, meta, src = load_raw(raw.parent)
@@ -221,11 +225,14 @@ def build_tables(profile_dir) -> dict:
             "stalls": [r for rec in recs for r in stall_rows(rec)],
             "instructions": [r for rec in recs for r in instruction_rows(rec, src)],
             "bytes_per_ray": bytes_rows(krows, meta),
+            "roofline": roofline_rows(krows, {**meta, "frame": meta.get("frame") or backend}),
         }
         for k, rows in tagged.items():
             tables[k] += [{"backend": backend, "scene": meta.get("scene"), "width": meta.get("width"),
-                           "height": meta.get("height"), **r} for r in rows]
-    return {k: pd.DataFrame(v) for k, v in tables.items()}
+                           "height": meta.get("height"), "frame": meta.get("frame") or backend, **r} for r in rows]
+    out = {k: pd.DataFrame(v) for k, v in tables.items()}
+    out["limits"] = pd.DataFrame(limits_rows(out, frame_totals(out)))
+    return out
 
 
 def frame_totals(tables: dict) -> dict:
@@ -275,6 +282,11 @@ def frame_totals(tables: dict) -> dict:
             b = b[b["backend"] == backend]
             b = b[b["kernel"] == "(frame)"] if (b["kernel"] == "(frame)").any() else b
         t["bytes_per_ray"] = b.to_dict("records") if not b.empty else []
+        r = tables.get("roofline")
+        t["roofline"] = r[r["backend"] == backend].to_dict("records") if r is not None and not r.empty else []
+        t["frame"] = str(fk["frame"].iloc[0]) if "frame" in fk else backend
+        lim = tables.get("limits")
+        t["limits"] = lim[lim["backend"] == backend].to_dict("records") if lim is not None and not lim.empty else []
         out[backend] = t
     return out
 

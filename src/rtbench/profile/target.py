@@ -46,9 +46,25 @@ def _profiler(on: bool) -> bool:
         return False
 
 
+def _effects_frame(backend, settings):
+    """render(prep, cam, w, h) of an effects frame (rtbench.core.effects.render_frame: the
+    backend's device pipeline where it has one, cuda's megakernel by default), as a Frame: its
+    rays by type are its counters, no heat map."""
+    from rtbench.core import effects
+    from rtbench.tracers.base import Frame
+
+    def render(prep, cam, w, h):
+        out = effects.render_frame(backend, prep, cam, w, h, settings)
+        rays = {f"{k}_rays": int(v) for k, v in out["rays"].items()}
+        return Frame(out["image"], rays=sum(rays.values()), timings={"frame_ms": out["frame_ms"]}, counters=rays)
+
+    return render
+
+
 def render_frames(scene_name, backend_name, width, height, builder="binned", models=None,
-                  warmup=2, frames=1, profile=True):
-    """Renders warm-up then profiled frames; returns (info dict, heat array or None)."""
+                  warmup=2, frames=1, profile=True, effects=None, label=None):
+    """Renders warm-up then profiled frames; returns (info dict, heat array or None).
+    ``effects``: an rtbench.core.effects.Settings, or None for today's frame (backend.render)."""
     import numpy as np
 
     from rtbench import tracers
@@ -63,10 +79,11 @@ def render_frames(scene_name, backend_name, width, height, builder="binned", mod
     bvh = None if backend.own_bvh or builder in backend.device_builders else build(scene, builder)
     prep = backend.prepare(scene, bvh=bvh, builder=builder)
     cam = frame(scene, w, h)
+    render = backend.render if effects is None else _effects_frame(backend, effects)
     warm_ms = []
     counted = None
     for _ in range(max(1, warmup)):  # the last warm-up frame counts nodes and triangles
-        counted = backend.render(prep, cam, w, h)
+        counted = render(prep, cam, w, h)
         warm_ms.append(counted.timings.get("frame_ms"))
     # Profile the timed kernel alone: a backend that counts in a second launch (``counts_switch``)
     # skips it in the profiled frames; the counts of this same frame come from the warm-up above.
@@ -76,7 +93,7 @@ def render_frames(scene_name, backend_name, width, height, builder="binned", mod
     fr = None
     rays = 0
     for _ in range(frames):
-        fr = backend.render(prep, cam, w, h)
+        fr = render(prep, cam, w, h)
         rays += fr.rays
     wall_ms = (time.perf_counter() - t0) * 1e3
     if profiled:
@@ -86,6 +103,8 @@ def render_frames(scene_name, backend_name, width, height, builder="binned", mod
     info = {
         "scene": scene.name, "triangles": int(scene.n_triangles), "backend": backend.name,
         "backend_kind": backend.kind, "width": w, "height": h, "builder": builder,
+        "frame": label or f"{backend.name} {scene.name} {w}x{h}" + ("" if effects is None else f" {effects.label()}"),
+        "effects": None if effects is None else effects.label(),
         "warmup_frames": warmup, "profiled_frames": frames, "rays": int(rays), "counters": counters,
         "warmup_frame_ms": warm_ms, "profiled_wall_ms": wall_ms, "profiler_range": profiled,
         "counting_launch_skipped": bool(had_count),
@@ -107,7 +126,7 @@ def render_frames(scene_name, backend_name, width, height, builder="binned", mod
                 info["kernel_attributes"] = attrs
         except Exception as e:
             info["kernel_attributes_error"] = str(e).splitlines()[0]
-    heat = None if counted.heat is None else np.asarray(counted.heat)
+    heat = None if getattr(counted, "heat", None) is None else np.asarray(counted.heat)
     backend.close()
     return info, heat
 
@@ -124,10 +143,21 @@ def main(argv=None) -> int:
     p.add_argument("--frames", type=int, default=1)
     p.add_argument("--meta", default=None, help="JSON file for what was rendered")
     p.add_argument("--heat", default=None, help=".npz file for the per-pixel heat map")
+    p.add_argument("--effects", default=None, help="an effects frame (rtbench.core.effects: e.g. ao or "
+                   "reflection,refraction,shadows) instead of today's")
+    p.add_argument("--spp", type=int, default=4)
+    p.add_argument("--depth", type=int, default=4)
+    p.add_argument("--material", default=None, help="MODEL or MODEL,FLOOR (default: chosen by the effects)")
+    p.add_argument("--label", default=None, help="the frame's name in the tables")
     a = p.parse_args(argv)
     try:
+        fx = None
+        if a.effects:
+            from rtbench.core import effects
+
+            fx = effects.settings(a.effects, spp=a.spp, depth=a.depth, material=a.material)
         info, heat = render_frames(a.scene, a.backend, a.width, a.height, a.builder, a.models,
-                                   max(0, a.warmup), max(1, a.frames))
+                                   max(0, a.warmup), max(1, a.frames), effects=fx, label=a.label)
     except RtbenchError as e:
         print(f"{ERROR_PREFIX}{e}", file=sys.stderr)
         return e.exit_code
