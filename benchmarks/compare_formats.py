@@ -27,7 +27,7 @@ def main() -> int:
     a = ap.parse_args()
     from rtbench import results, tracers
     from rtbench.core.compare import compare
-    from rtbench.core.meshfiles import save
+    from rtbench.core.scenes.formats import save
     from rtbench.core.scenes import load_scene
 
     os.environ.setdefault("RTBENCH_SCENE_CACHE", "off")  # each file parsed, not served from a cache

@@ -10,7 +10,7 @@ import hashlib
 import sys
 
 from rtbench.core.errors import RtbenchError
-from rtbench.core.meshfiles import save
+from rtbench.core.scenes.formats import save
 from rtbench.core.scenes import load_scene
 
 

@@ -8,8 +8,8 @@ Measured: grid:stanford-bunny:32x32 generated (71M triangles); soup:10000000; an
 triangles (grid:stanford-bunny:6x5 saved by trimesh, ~87 MB) loaded cold (no cache entry: the
 fast OBJ path, validation, the cache written) and warm (from the cache, a memory map), and the
 same with the cache off; the same scene as PLY cold and warm, as STL and GLB, as OFF cold, warm and
-through trimesh's own reader (the general path, as before rtbench.core.fast_off), and as ASCII PLY
-and ASCII STL through rtbench.core.fast_ply / fast_stl and through trimesh's readers.
+through trimesh's own reader (the general path, as before OFF's fast reader), and as ASCII PLY
+and ASCII STL through the fast readers of rtbench.core.scenes.formats and through trimesh's readers.
 """
 
 from __future__ import annotations
@@ -29,18 +29,20 @@ spec, cache, path = sys.argv[1], sys.argv[2], sys.argv[3]
 os.environ["RTBENCH_SCENE_CACHE"] = cache
 import tempfile
 import numpy as np
-from rtbench.core import fast_obj, fast_off, fast_stl, meshfiles, scenes
+from rtbench.core import scenes
+from rtbench.core.scenes import formats
+from rtbench.core.scenes.formats import obj, off, stl
 from rtbench.core.bvh import stats  # noqa: F401  (numba and the readers loaded before the baseline)
-fast_obj.read_file(os.path.join(os.environ["RTBENCH_MODELS"], "cow.obj"))
-for reader, text in ((fast_off, b"OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n"),
-                     (fast_stl, b"solid\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 1 0 0\n"
+obj.read_file(os.path.join(os.environ["RTBENCH_MODELS"], "cow.obj"))
+for reader, text in ((off, b"OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n"),
+                     (stl, b"solid\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 1 0 0\n"
                                 b"vertex 0 1 0\nendloop\nendfacet\nendsolid\n")):
     with tempfile.NamedTemporaryFile() as tiny:  # numba's cached code loaded before the baseline
         tiny.write(text)
         tiny.flush()
         reader.read_file(tiny.name)
 if path == "general":  # the general readers alone (trimesh's, rtbench's OBJ parser): the before
-    meshfiles.FAST_TEXT_BYTES = 1 << 62
+    formats.FAST_TEXT_BYTES = 1 << 62
 scenes.load_scene("cow")
 gc.collect()
 def status(key):
@@ -72,7 +74,7 @@ def main() -> int:
     import trimesh
 
     from rtbench import results
-    from rtbench.core.meshfiles import save
+    from rtbench.core.scenes.formats import save
     from rtbench.core.scenes import load_scene
 
     rows = []

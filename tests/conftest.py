@@ -69,7 +69,7 @@ def need_model(name: str):
 @pytest.fixture(scope="session")
 def models_dir():
     """The folder holding the pinned models (skips when none is found)."""
-    from rtbench.core.models import find_model
+    from rtbench.core.scenes.models import find_model
 
     try:
         return find_model("cow").parent

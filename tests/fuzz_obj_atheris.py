@@ -1,7 +1,7 @@
 """Coverage-guided fuzzing of the OBJ loader with atheris (libFuzzer over Python bytecode): the
 same oracle as test_fuzz_obj.py's hypothesis tests (a valid Scene or a one-line RtbenchError
 naming the file; no other exception, no hang), steered by the coverage of the loader
-(rtbench.core.scenes and its OBJ reader, rtbench.core.obj).
+(rtbench.core.scenes and its OBJ reader, rtbench.core.scenes.formats.obj).
 
     python tests/fuzz_obj_atheris.py -atheris_runs=200000 -max_len=4096 [CORPUS_DIR]
 
@@ -27,7 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 with atheris.instrument_imports():
-    import rtbench.core.obj  # noqa: F401  (imported lazily by load_obj: instrument it too)
+    import rtbench.core.scenes.formats.obj  # noqa: F401  (imported lazily by load_obj: instrument it too)
     import rtbench.core.scenes  # noqa: F401
 
 from test_fuzz_obj import SMALL, check  # noqa: E402  (the oracle, shared)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from conftest import need_model
-from rtbench.core import families
+from rtbench.core.scenes import families
 from rtbench.core.errors import RtbenchError
 from rtbench.core.scenes import load_scene, scene_kind
 

@@ -11,7 +11,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from rtbench.core.errors import RtbenchError
-from rtbench.core.scenes import load_obj
+from rtbench.core.scenes.formats.obj import load_obj
 
 FUZZ = settings(max_examples=150, deadline=None, derandomize=True, suppress_health_check=list(HealthCheck))
 _DIR = Path(tempfile.mkdtemp(prefix="rtbench-fuzz-"))
@@ -94,7 +94,7 @@ def flipped(data: bytes, flips) -> bytes:
 
 @pytest.fixture(scope="module")
 def cow_bytes():
-    from rtbench.core.models import find_model
+    from rtbench.core.scenes.models import find_model
 
     try:
         return find_model("cow").read_bytes()

@@ -15,7 +15,7 @@ FOLDERS = {"rtbench": ROOT / "src" / "rtbench"}
 CLI = ("rtbench.cli", "rtbench.commands")
 # Circles that were in the tree when this test came (issue 13), each to be broken by the code's
 # owners; any other circle fails at once, and test_no_import_circles_at_all lists these as XFAIL.
-KNOWN_CIRCLES: set[tuple[str, ...]] = set()  # none left: scenes/families/meshfiles build on core.mesh,
+KNOWN_CIRCLES: set[tuple[str, ...]] = set()  # none left: the parts of core.scenes build on core.scenes.scene,
 # results holds a cell file's identity (cells re-exports it)
 
 

@@ -9,9 +9,12 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from conftest import need_model
-from rtbench.core import fast_obj, fast_off, fast_ply, fast_stl, meshfiles, scene_cache
+from rtbench.core.scenes import cache as scene_cache
+from rtbench.core.scenes import formats
+from rtbench.core.scenes.formats import obj, off, ply, scan, stl
 from rtbench.core.errors import RtbenchError
-from rtbench.core.scenes import load_obj, load_scene
+from rtbench.core.scenes import load_scene
+from rtbench.core.scenes.formats.obj import load_obj
 
 
 @pytest.fixture
@@ -38,7 +41,7 @@ def numba_image(scene, w=96, h=72):
 @pytest.mark.parametrize("ext", ["ply", "stl", "glb", "off", "obj"])
 def test_formats_load_the_same_triangles(tmp_path, nocache, ext):
     s = load_scene("grid:cow:2x1")
-    t = load_scene(str(meshfiles.save(s, tmp_path / f"g.{ext}")))
+    t = load_scene(str(formats.save(s, tmp_path / f"g.{ext}")))
     assert t.n_triangles == s.n_triangles and t.vertices.dtype == np.float32 and t.faces.dtype == np.int32
     if ext in ("ply", "stl", "glb"):  # binary float32: bit for bit
         assert np.array_equal(t.triangles, s.triangles)
@@ -48,9 +51,9 @@ def test_formats_load_the_same_triangles(tmp_path, nocache, ext):
 
 def test_a_file_renders_as_the_same_mesh_saved_as_obj(tmp_path, nocache):
     s = load_scene("grid:cow:2x1")
-    ref = numba_image(load_scene(str(meshfiles.save(s, tmp_path / "g.obj"))))
+    ref = numba_image(load_scene(str(formats.save(s, tmp_path / "g.obj"))))
     for ext in ("ply", "stl", "glb"):
-        img = numba_image(load_scene(str(meshfiles.save(s, tmp_path / f"g.{ext}"))))
+        img = numba_image(load_scene(str(formats.save(s, tmp_path / f"g.{ext}"))))
         same = (img == ref).all(axis=-1).mean()
         assert same >= 0.999, (ext, same)
 
@@ -96,11 +99,11 @@ def test_bad_files_are_one_line(tmp_path, nocache):
     assert "non-finite" in _err(tmp_path / "nan.off")
     assert "degenerate" in _err(tmp_path / "flat.off")
     with pytest.raises(RtbenchError, match="unsupported mesh format"):
-        meshfiles.load_mesh(tmp_path / "nan.off.xyz") if (tmp_path / "nan.off.xyz").write_bytes(b"1") else None
+        formats.load_mesh(tmp_path / "nan.off.xyz") if (tmp_path / "nan.off.xyz").write_bytes(b"1") else None
     with pytest.raises(RtbenchError, match="no such file"):
         load_scene(str(tmp_path / "none.ply"))
     with pytest.raises(RtbenchError, match="folder"):
-        meshfiles.load_mesh(tmp_path)
+        formats.load_mesh(tmp_path)
 
 
 def _err(p):
@@ -114,7 +117,7 @@ def _err(p):
 def test_fast_obj_equals_the_general_reader_on_the_models():
     for m in ("cow", "stanford-bunny", "homer", "teapot"):
         s = need_model(m)
-        got = fast_obj.read_file(s.source)
+        got = obj.read_file(s.source)
         assert got is not None, m
         assert np.array_equal(got[0].astype(np.float32), s.vertices) and np.array_equal(got[1], s.faces), m
 
@@ -122,7 +125,7 @@ def test_fast_obj_equals_the_general_reader_on_the_models():
 def test_fast_obj_relative_indices_count_back_from_the_line(tmp_path):
     p = tmp_path / "rel.obj"
     p.write_bytes(b"v -2 0 0\nv -1 0 0\nv -1.5 1 0\nf -3 -2 -1\nv 1 0 0\nv 2 0 0\nv 1.5 1 0\nf -3 -2 -1\n")
-    v, f = fast_obj.read_file(p)
+    v, f = obj.read_file(p)
     assert f.tolist() == [[0, 1, 2], [3, 4, 5]]
     assert v[3].tolist() == [1, 0, 0]
 
@@ -142,7 +145,7 @@ def test_fast_obj_relative_indices_count_back_from_the_line(tmp_path):
     b"g part\nv 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n",
 ])
 def test_fast_obj_leaves_anything_else_to_the_general_reader(tmp_path, text):
-    assert_not_plain(fast_obj, tmp_path / "x.obj", text)
+    assert_not_plain(obj, tmp_path / "x.obj", text)
 
 
 def assert_not_plain(reader, p, text):
@@ -152,12 +155,12 @@ def assert_not_plain(reader, p, text):
 
 def test_big_obj_goes_the_fast_path_and_matches(tmp_path, nocache, monkeypatch):
     s = load_scene("grid:cow:2x2")
-    p = meshfiles.save(s, tmp_path / "g.obj")
-    monkeypatch.setattr(meshfiles, "FAST_TEXT_BYTES", 0)
+    p = formats.save(s, tmp_path / "g.obj")
+    monkeypatch.setattr(formats, "FAST_TEXT_BYTES", 0)
     calls = []
-    real = fast_obj.read_file
-    monkeypatch.setattr(fast_obj, "read_file", lambda q: calls.append(q) or real(q))
-    fast = meshfiles.load_mesh(p)
+    real = obj.read_file
+    monkeypatch.setattr(obj, "read_file", lambda q: calls.append(q) or real(q))
+    fast = formats.load_mesh(p)
     assert calls
     slow = load_obj(p)
     assert np.array_equal(fast.vertices, slow.vertices) and np.array_equal(fast.faces, slow.faces)
@@ -177,8 +180,8 @@ def trimesh_read(p, fmt="off"):
 
 
 def test_fast_off_equals_trimesh_on_a_saved_grid(tmp_path):
-    p = meshfiles.save(load_scene("grid:cow:2x1"), tmp_path / "g.off")
-    got, ref = fast_off.read_file(p), trimesh_read(p)
+    p = formats.save(load_scene("grid:cow:2x1"), tmp_path / "g.off")
+    got, ref = off.read_file(p), trimesh_read(p)
     assert got is not None
     assert np.array_equal(got[0].view(np.uint32), ref[0].astype(np.float32).view(np.uint32))
     assert np.array_equal(got[1], ref[1])
@@ -188,7 +191,7 @@ def test_fast_off_equals_trimesh_on_a_saved_grid(tmp_path):
 def test_fast_off_reads_spaces_counts_and_decimals_as_trimesh_does(tmp_path):
     p = tmp_path / "x.off"
     p.write_bytes(b"OFF\n 3  1 \n  -1.5e+2 .25 7\n1. 0 -0\n+2 1E-3 0.1\n 3  0 2   1 \n\n")
-    got, ref = fast_off.read_file(p), trimesh_read(p)
+    got, ref = off.read_file(p), trimesh_read(p)
     assert got is not None and ref is not None
     assert np.array_equal(got[0].view(np.uint32), ref[0].astype(np.float32).view(np.uint32))
     assert got[1].tolist() == ref[1].tolist() == [[0, 2, 1]]
@@ -200,7 +203,7 @@ def test_fast_off_reads_spaces_counts_and_decimals_as_trimesh_does(tmp_path):
 def test_fast_off_takes_a_file_without_its_last_newline(tmp_path, text):
     p = tmp_path / "x.off"
     p.write_bytes(text)
-    assert fast_off.read_file(p)[1].tolist() == [[0, 1, 2]]
+    assert off.read_file(p)[1].tolist() == [[0, 1, 2]]
 
 
 @pytest.mark.parametrize("text", [
@@ -226,7 +229,7 @@ def test_fast_off_takes_a_file_without_its_last_newline(tmp_path, text):
     b"OFF\n3 x 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n",
 ])
 def test_fast_off_leaves_anything_else_to_trimesh(tmp_path, text):
-    assert_not_plain(fast_off, tmp_path / "x.off", text)
+    assert_not_plain(off, tmp_path / "x.off", text)
 
 
 PLY_HEAD = ("ply\nformat ascii 1.0\ncomment drawn\nelement vertex {nv}\nproperty {t} x\nproperty {t} y\n"
@@ -239,7 +242,7 @@ PLY_OK = PLY_HEAD.format(nv=3, nf=1, t="float") + "0 0 0\n1 0 0\n0 1 0\n3 0 1 2\
 def test_fast_ply_reads_a_plain_file(tmp_path):
     p = tmp_path / "x.ply"
     p.write_text(PLY_OK, encoding="ascii")
-    assert fast_ply.read_file(p)[1].tolist() == [[0, 1, 2]]
+    assert ply.read_file(p)[1].tolist() == [[0, 1, 2]]
 
 
 @pytest.mark.parametrize("change", [
@@ -255,7 +258,7 @@ def test_fast_ply_reads_a_plain_file(tmp_path):
     ("element vertex 3", "element vertex 4"),
 ])
 def test_fast_ply_leaves_anything_else_to_trimesh(tmp_path, change):
-    assert_not_plain(fast_ply, tmp_path / "x.ply", PLY_OK.replace(*change).encode())
+    assert_not_plain(ply, tmp_path / "x.ply", PLY_OK.replace(*change).encode())
 
 
 OFF_NUMBER = st.sampled_from(["0", "1", "-1", "1.5", ".5", "1.", "1e3", "-2E-2", "+4", "007", "0.1", "-0",
@@ -299,7 +302,7 @@ def counted_file(draw, fmt):
     return (counted_head(fmt, hv, hf, draw) + "\n".join(" ".join(r) for r in rows) + tail).encode()
 
 
-FAST = {"off": fast_off, "ply": fast_ply, "stl": fast_stl}
+FAST = {"off": off, "ply": ply, "stl": stl}
 
 
 @pytest.mark.parametrize("fmt", ["off", "ply"])
@@ -340,11 +343,11 @@ def test_big_text_files_go_the_fast_path_and_load_as_trimesh_does(tmp_path, noca
     reader = FAST[fmt]
     real = reader.read_file
     monkeypatch.setattr(reader, "read_file", lambda q: calls.append(q) or real(q))
-    monkeypatch.setattr(meshfiles, "FAST_TEXT_BYTES", 0)
-    fast = meshfiles.load_mesh(p)
+    monkeypatch.setattr(formats, "FAST_TEXT_BYTES", 0)
+    fast = formats.load_mesh(p)
     assert calls
-    monkeypatch.setattr(meshfiles, "FAST_TEXT_BYTES", 1 << 62)
-    slow = meshfiles.load_mesh(p)
+    monkeypatch.setattr(formats, "FAST_TEXT_BYTES", 1 << 62)
+    slow = formats.load_mesh(p)
     assert np.array_equal(fast.vertices, slow.vertices) and np.array_equal(fast.faces, slow.faces)
 
 
@@ -384,7 +387,7 @@ def test_a_broken_gltf_is_one_line_not_the_folders_model_gltf(tmp_path, nocache)
 ])
 def test_truncated_off_is_one_line_not_part_of_the_mesh(tmp_path, nocache, cut, says):
     """The header's counts say a truncated OFF is short; trimesh's reader would take what is there."""
-    d = meshfiles.save(load_scene("grid:cow:1x1"), tmp_path / "g.off").read_bytes()
+    d = formats.save(load_scene("grid:cow:1x1"), tmp_path / "g.off").read_bytes()
     p = tmp_path / "cut.off"
     p.write_bytes(cut(d))
     msg = _err(p)
@@ -419,7 +422,7 @@ def test_a_number_past_float32_is_the_same_error_on_both_paths(tmp_path, nocache
     assert FAST[name[-3:]].read_file(p) is None
     msgs = []
     for threshold in (0, 1 << 62):
-        monkeypatch.setattr(meshfiles, "FAST_TEXT_BYTES", threshold)
+        monkeypatch.setattr(formats, "FAST_TEXT_BYTES", threshold)
         msgs.append(_err(p))
     assert msgs[0] == msgs[1] == f"{p}: vertex 2 is beyond float32 range (|x| > 1e30)"
 
@@ -431,8 +434,8 @@ def test_fast_stl_equals_trimesh_on_a_saved_grid_across_chunks(tmp_path, monkeyp
     p = tmp_path / "g.stl"
     p.write_text(trimesh.Trimesh(s.vertices.astype(np.float64), s.faces, process=False).export(file_type="stl_ascii"),
                  encoding="ascii")
-    monkeypatch.setattr(fast_stl, "CHUNK", 4099)  # many chunks, each cut inside a line
-    got, ref = fast_stl.read_file(p), trimesh_read(p, "stl")
+    monkeypatch.setattr(stl, "CHUNK", 4099)  # many chunks, each cut inside a line
+    got, ref = stl.read_file(p), trimesh_read(p, "stl")
     assert got is not None and got[0].dtype == np.float32
     assert np.array_equal(got[0], ref[0].astype(np.float32)) and np.array_equal(got[1], ref[1])
 
@@ -445,7 +448,7 @@ def test_fast_stl_equals_trimesh_on_a_saved_grid_across_chunks(tmp_path, monkeyp
 def test_fast_stl_reads_plain_files(tmp_path, text):
     p = tmp_path / "x.stl"
     p.write_text(text, encoding="ascii")
-    got, ref = fast_stl.read_file(p), trimesh_read(p, "stl")
+    got, ref = stl.read_file(p), trimesh_read(p, "stl")
     assert got is not None and np.array_equal(got[0], ref[0].astype(np.float32)) and np.array_equal(got[1], ref[1])
 
 
@@ -466,7 +469,7 @@ def test_fast_stl_reads_plain_files(tmp_path, text):
     " " + stl_text([TRI]),
 ])
 def test_fast_stl_leaves_anything_else_to_trimesh(tmp_path, text):
-    assert_not_plain(fast_stl, tmp_path / "x.stl", text.encode())
+    assert_not_plain(stl, tmp_path / "x.stl", text.encode())
 
 
 @st.composite
@@ -497,7 +500,7 @@ def stl_file(draw):
 
 
 def test_fast_stl_whenever_it_reads_a_file_trimesh_reads_the_same(tmp_path_factory, monkeypatch):
-    monkeypatch.setattr(fast_stl, "CHUNK", 37)  # chunks cut everywhere
+    monkeypatch.setattr(stl, "CHUNK", 37)  # chunks cut everywhere
     accepted = []
 
     @given(stl_file())
@@ -505,7 +508,7 @@ def test_fast_stl_whenever_it_reads_a_file_trimesh_reads_the_same(tmp_path_facto
     def run(data):
         p = tmp_path_factory.mktemp("stl") / "x.stl"
         p.write_bytes(data)
-        got = fast_stl.read_file(p)
+        got = stl.read_file(p)
         if got is None:
             return
         accepted.append(1)
@@ -541,8 +544,8 @@ def test_float32_is_trimeshs_float32_of_strtod_bit_for_bit():
         n = 0
         for tok in toks:
             b = np.frombuffer(tok.encode(), np.uint8)
-            assert fast_off.float_token(b, 0, len(b)) == len(b), tok
-            v, ok = fast_off.parse_float32(b, 0, len(b))
+            assert scan.float_token(b, 0, len(b)) == len(b), tok
+            v, ok = scan.parse_float32(b, 0, len(b))
             if ok:
                 n += 1
                 with np.errstate(over="ignore"):
@@ -562,9 +565,9 @@ def test_float32_is_trimeshs_float32_of_strtod_bit_for_bit():
 def test_float32_agrees_on_drawn_floats(x, digits):
     tok = f"{x:.{digits}g}".replace("inf", "1e999")
     b = np.frombuffer(tok.encode(), np.uint8)
-    if fast_off.float_token(b, 0, len(b)) != len(b):  # not a plain decimal (never handed to it)
+    if scan.float_token(b, 0, len(b)) != len(b):  # not a plain decimal (never handed to it)
         return
-    v, ok = fast_off.parse_float32(b, 0, len(b))
+    v, ok = scan.parse_float32(b, 0, len(b))
     if ok:
         with np.errstate(over="ignore"):
             assert np.float32(v).view(np.uint32) == np.float32(float(tok)).view(np.uint32), tok
@@ -589,18 +592,18 @@ def test_fast_stl_reads_midpoints_and_odd_numbers_as_trimesh_does(tmp_path, monk
             for k in range(len(toks) // 9 + 1)]
     p = tmp_path / "odd.stl"
     p.write_text(stl_text(tris), encoding="ascii")
-    monkeypatch.setattr(fast_stl, "CHUNK", 1000)
-    got, ref = fast_stl.read_file(p), trimesh_read(p, "stl")
+    monkeypatch.setattr(stl, "CHUNK", 1000)
+    got, ref = stl.read_file(p), trimesh_read(p, "stl")
     assert got is not None
     assert np.array_equal(got[0].view(np.uint32), ref[0].astype(np.float32).view(np.uint32))
-    monkeypatch.setattr(fast_stl, "FALLBACK_MAX", 2)  # more left for Python than a chunk may note: trimesh's
-    assert fast_stl.read_file(p) is None
+    monkeypatch.setattr(stl, "FALLBACK_MAX", 2)  # more left for Python than a chunk may note: trimesh's
+    assert stl.read_file(p) is None
 
 # ---------------------------------------------------------------- the cache
 
 def test_cache_second_load_is_a_map_of_the_same_arrays(tmp_path, cache):
     s = load_scene("grid:cow:2x2")
-    p = meshfiles.save(s, tmp_path / "g.ply")
+    p = formats.save(s, tmp_path / "g.ply")
     a = load_scene(str(p))
     e = scene_cache.entry_path(scene_cache.digest_of(p))
     assert {f.name for f in e.iterdir()} == {"vertices.npy", "faces.npy", "meta.json"}
@@ -615,11 +618,11 @@ def test_cache_second_load_is_a_map_of_the_same_arrays(tmp_path, cache):
 
 def test_cache_key_follows_content_and_version(tmp_path, cache, monkeypatch):
     s = load_scene("grid:cow:1x1")
-    p = meshfiles.save(s, tmp_path / "g.ply")
+    p = formats.save(s, tmp_path / "g.ply")
     load_scene(str(p))
     monkeypatch.setattr(scene_cache, "version", lambda: "9.9.9")
     load_scene(str(p))
-    p.write_bytes(meshfiles.save(load_scene("grid:cow:2x1"), tmp_path / "h.ply").read_bytes())
+    p.write_bytes(formats.save(load_scene("grid:cow:2x1"), tmp_path / "h.ply").read_bytes())
     t = load_scene(str(p))
     assert t.n_triangles == 2 * s.n_triangles  # a changed file is never served the old entry
     f = f"-f{scene_cache.FORMAT}"
@@ -630,7 +633,7 @@ def test_cache_key_follows_content_and_version(tmp_path, cache, monkeypatch):
 @pytest.mark.parametrize("damage", ["flip", "truncate", "meta", "missing", "shape"])
 def test_a_corrupt_entry_is_rebuilt_not_trusted(tmp_path, cache, damage):
     s = load_scene("grid:cow:1x1")
-    p = meshfiles.save(s, tmp_path / "g.ply")
+    p = formats.save(s, tmp_path / "g.ply")
     good = load_scene(str(p))
     e = scene_cache.entry_path(scene_cache.digest_of(p))
     f = e / "faces.npy"
@@ -660,13 +663,13 @@ def test_an_unwritable_cache_leaves_loading_as_it_was(tmp_path, monkeypatch):
     monkeypatch.setenv("RTBENCH_SCENE_CACHE", str(ro / "cache"))
     monkeypatch.setattr(scene_cache, "MIN_BYTES", 0)
     s = load_scene("grid:cow:1x1")
-    p = meshfiles.save(s, tmp_path / "g.ply")
+    p = formats.save(s, tmp_path / "g.ply")
     assert load_scene(str(p)).n_triangles == s.n_triangles
 
 
 def test_no_temporary_left_and_entry_atomic(tmp_path, cache, monkeypatch):
     s = load_scene("grid:cow:1x1")
-    p = meshfiles.save(s, tmp_path / "g.ply")
+    p = formats.save(s, tmp_path / "g.ply")
 
     def boom(*a, **k):
         raise OSError(28, "No space left on device")
@@ -694,19 +697,19 @@ def test_binary_stl_reader_equals_trimesh_and_ascii_goes_to_trimesh(tmp_path, no
     import trimesh
 
     s = load_scene("grid:cow:2x1")
-    p = meshfiles.save(s, tmp_path / "g.stl")
-    v, f = meshfiles.read_binary_stl(p, str(p))
+    p = formats.save(s, tmp_path / "g.stl")
+    v, f = stl.read_binary(p, str(p))
     t = trimesh.load(str(p), file_type="stl", process=False)
     assert np.array_equal(v, np.asarray(t.vertices, np.float32)) and np.array_equal(f, t.faces)
     asc = tmp_path / "a.stl"
     asc.write_text("solid x\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 1 0 0\nvertex 0 1 0\n"
                    "endloop\nendfacet\nendsolid x\n", encoding="utf-8")
-    assert meshfiles.read_binary_stl(asc, str(asc)) is None
+    assert stl.read_binary(asc, str(asc)) is None
     assert load_scene(str(asc)).n_triangles == 1
     cut = tmp_path / "cut.stl"
     cut.write_bytes(p.read_bytes()[:-7])  # the count says more facets than the file holds
     with pytest.raises(RtbenchError, match="truncated binary STL"):
-        meshfiles.read_binary_stl(cut, str(cut))
+        stl.read_binary(cut, str(cut))
 
 
 def test_float32_vertices_are_validated_as_given():

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from rtbench.core import models
+from rtbench.core.scenes import models
 from rtbench.core.errors import RtbenchError
 
 

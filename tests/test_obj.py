@@ -1,4 +1,4 @@
-"""rtbench's OBJ reader (rtbench.core.obj) against hand-made expected triangles (issue 14.3-14.5):
+"""rtbench's OBJ reader (rtbench.core.scenes.formats.obj) against hand-made expected triangles (issue 14.3-14.5):
 a mesh both backends get wrong the same way passes `compare`, so the geometry itself is checked."""
 
 from __future__ import annotations
@@ -8,9 +8,9 @@ import time
 import numpy as np
 import pytest
 
-from rtbench.core import obj
+from rtbench.core.scenes.formats import obj
 from rtbench.core.errors import RtbenchError
-from rtbench.core.scenes import load_obj
+from rtbench.core.scenes.formats.obj import load_obj
 
 A = [(-2, 0, 0), (-1, 0, 0), (-1.5, 1, 0)]
 B = [(1, 0, 0), (2, 0, 0), (1.5, 1, 0)]
@@ -115,7 +115,7 @@ def test_pinned_models_read_as_trimesh_reads_them(name):
     import io
 
     trimesh = pytest.importorskip("trimesh")
-    from rtbench.core.models import find_model
+    from rtbench.core.scenes.models import find_model
 
     try:
         path = find_model(name)
@@ -129,10 +129,9 @@ def test_pinned_models_read_as_trimesh_reads_them(name):
 
 
 def test_the_fast_reader_of_big_plain_files_reads_as_this_one(tmp_path):
-    """rtbench.core.fast_obj (issue 18) reads big plain v/f files instead: where it reads a file
-    at all, it must read it exactly as this reader does (issue 14.3's class: two readers of one
+    """obj.read_file, the fast reader (issue 18), reads big plain v/f files instead: where it reads
+    a file at all, it must read it exactly as this reader does (issue 14.3's class: two readers of one
     file that disagree), relative indices and comments included."""
-    fast_obj = pytest.importorskip("rtbench.core.fast_obj")
     rng = np.random.default_rng(14)
     lines, nv = [], 0
     for i in range(30000):
@@ -145,7 +144,7 @@ def test_the_fast_reader_of_big_plain_files_reads_as_this_one(tmp_path):
     text = "\n".join(lines) + "\n"
     p = tmp_path / "plain.obj"
     p.write_text(text)
-    got = fast_obj.read_file(p)
+    got = obj.read_file(p)
     if got is None:
         pytest.skip("the fast reader declines this file (the general path reads it)")
     v, f = obj.parse(text, str(p))

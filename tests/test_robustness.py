@@ -237,7 +237,7 @@ def test_a_bvh_too_big_for_host_memory_is_refused(tmp_path, monkeypatch):
 
 
 def test_an_obj_too_big_to_read_is_refused_before_reading(tmp_path, monkeypatch):
-    from rtbench.core.scenes import load_obj
+    from rtbench.core.scenes.formats.obj import load_obj
 
     p = tmp_path / "m.obj"
     p.write_text(TRI * 1000)

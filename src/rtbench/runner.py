@@ -43,7 +43,7 @@ def _parse_res(s: str) -> tuple[int, int]:
 
 
 def _scenes(spec: dict, models_dir, notes: list | None = None) -> list[str]:
-    from .core.models import available_models, search_dirs
+    from .core.scenes.models import available_models, search_dirs
 
     out = []
     for s in spec.get("scenes", []):

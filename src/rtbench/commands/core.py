@@ -6,7 +6,6 @@ import argparse
 import json
 import statistics
 
-from ..core import models
 from ..core.errors import AgreementError, RtbenchError
 from ..tracers import REFERENCE
 
@@ -196,6 +195,8 @@ def cmd_compare(args):
 
 
 def cmd_fetch(args):
+    from ..core.scenes import models
+
     paths = models.fetch_models(args.dest, args.names or None)
     for p in paths:
         print(p)

@@ -9,13 +9,13 @@ import os
 
 from .errors import RtbenchError
 
-# rtbench.core.scenes.plane: float64 grid and vertices, int64 corner indices and faces, then the
+# rtbench.core.scenes.shapes.plane: float64 grid and vertices, int64 corner indices and faces, then the
 # float32/int32 copies (peak, ~86 bytes a triangle), the scene's triangles (36) and a BVH (below)
 PLANE_BYTES_PER_TRIANGLE = 90 + 36
 # rtbench.core.bvh.build (binned or thesis): boxes and centroids, the build's node slots, the
 # flattened nodes, leaf triangles and temporaries (measured and rounded up in kinds/big_scenes.py)
 BVH_BYTES_PER_TRIANGLE = 350
-# rtbench.core.obj.parse: the bytes, the text, its lines and tokens (measured: 14.4 times the
+# rtbench.core.scenes.formats.obj.parse: the bytes, the text, its lines and tokens (measured: 14.4 times the
 # stanford-bunny's 2.4 MB at the peak), rounded up
 OBJ_BYTES_PER_FILE_BYTE = 16
 

@@ -25,7 +25,9 @@ import zlib
 
 import numpy as np
 
-from .errors import RtbenchError
+from ..errors import RtbenchError
+from .models import MODEL_NAMES
+from .scene import Scene
 
 GRID_RE = re.compile(r"grid:([A-Za-z0-9_.-]+):(\d+)x(\d+)")
 SOUP_RE = re.compile(r"soup:(\d+)")
@@ -68,7 +70,7 @@ def host_bytes(n_vertices: int, n_triangles: int) -> int:
 
 
 def _check_fits(spec: str, need: int) -> None:
-    from .camera import host_memory
+    from ..camera import host_memory
 
     have = host_memory()
     if have and need > have:
@@ -78,8 +80,6 @@ def _check_fits(spec: str, need: int) -> None:
 
 def grid(base, spec: str, n: int, m: int):
     """N x M seeded copies of ``base`` (a Scene) as one Scene named ``spec``."""
-    from .mesh import Scene
-
     k = n * m
     nv, nf = base.vertices.shape[0], base.faces.shape[0]
     if k * nv > INT32_MAX or k * nf > INT32_MAX:
@@ -124,8 +124,6 @@ def grid(base, spec: str, n: int, m: int):
 
 def soup(spec: str, n: int):
     """N thin needles in [-1, 1]^3 (see the module's text) as one Scene named ``spec``."""
-    from .mesh import Scene
-
     _check_fits(spec, host_bytes(3 * n, n))
     length = min(1.0, 6.0 / math.cbrt(n))
     width = length / 50.0
@@ -163,8 +161,6 @@ def size(spec: str, load) -> tuple[int, int] | None:
 
 
 def base_scene(model: str, load):
-    from .models import MODEL_NAMES
-
     if model != "sphere" and model not in MODEL_NAMES:
         raise RtbenchError(f"grid: unknown model '{model}'; valid: sphere, {', '.join(MODEL_NAMES)}")
     return load(model)
@@ -172,8 +168,6 @@ def base_scene(model: str, load):
 
 def check(spec: str) -> bool:
     """True when ``spec`` is a valid family spec (its model a known name), without loading."""
-    from .models import MODEL_NAMES
-
     p = parse(spec)
     if p is None:
         return False
@@ -184,7 +178,7 @@ def check(spec: str) -> bool:
 
 def generate(spec: str, load):
     """The Scene a family spec names; ``load(name)`` gives a grid's base model as a Scene
-    (rtbench.core.scenes passes its load_scene: families sit below scenes, which dispatches here)."""
+    (the loader passes its load_scene: families sit below it, and it dispatches here)."""
     p = parse(spec)
     if p is None:
         raise RtbenchError(f"'{spec}' is not a family spec")

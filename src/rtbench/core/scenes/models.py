@@ -12,7 +12,7 @@ import tempfile
 import urllib.request
 from pathlib import Path
 
-from .errors import RtbenchError
+from ..errors import RtbenchError
 
 BASE_URL = (
     "https://raw.githubusercontent.com/alecjacobson/common-3d-test-models/"

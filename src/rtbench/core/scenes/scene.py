@@ -1,17 +1,16 @@
-"""A scene's arrays: the validated Scene (float32 triangle soup with an albedo), from_arrays, and
-rtbench's own OBJ path. The layer below scenes, families and meshfiles: each builds its Scenes
-from here, and rtbench.core.scenes names all of it too (where callers import it from).
+"""The Scene type (a validated float32 triangle soup with an albedo), from_arrays (the validation
+every scene passes) and check_path (what a mesh file's path must be before it is read). The layer
+below the rest of rtbench.core.scenes: each part builds its Scenes from here.
 """
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from .errors import RtbenchError
+from ..errors import RtbenchError
 
 DEFAULT_COLOR = (0.80, 0.80, 0.80)
 
@@ -108,44 +107,7 @@ def from_arrays(name, vertices, faces, color=DEFAULT_COLOR, source="") -> Scene:
     return Scene(name, np.ascontiguousarray(v, dtype=np.float32), f.astype(np.int32, copy=False), tuple(color), source)
 
 
-def _read_text(path: Path, label: str) -> str:
-    """The file as text: UTF-8 (a BOM allowed), no NUL bytes; else a one-line error."""
-    try:
-        data = path.read_bytes()
-    except OSError as e:
-        raise RtbenchError(f"{label}: cannot be read ({e.strerror})") from None
-    if not data.strip():
-        raise RtbenchError(f"{label}: empty file")
-    nul = data.find(b"\0")
-    if nul >= 0:
-        raise RtbenchError(f"{label}: binary data (NUL byte at offset {nul}), not a text OBJ file")
-    try:
-        return data.decode("utf-8-sig")
-    except UnicodeDecodeError as e:
-        line = data.count(b"\n", 0, e.start) + 1
-        raise RtbenchError(
-            f"{label}: not UTF-8 text (byte 0x{data[e.start]:02x} on line {line}), not a text OBJ file"
-        ) from None
-
-
-def load_obj(path: str | os.PathLike, name: str | None = None, color=DEFAULT_COLOR) -> Scene:
-    """Load an OBJ with rtbench's own reader (rtbench.core.obj: polygons as fans), then validate it."""
-    from . import obj
-
-    path = Path(path)
-    label = str(path)
-    from .memory import OBJ_BYTES_PER_FILE_BYTE, check_host
-
-    _check_path(path, label)
-    check_host(label, OBJ_BYTES_PER_FILE_BYTE * path.stat().st_size,
-               f" to read (about {OBJ_BYTES_PER_FILE_BYTE} times the file's size)")
-    verts, faces = obj.parse(_read_text(path, label), label)
-    if faces.size == 0:
-        raise RtbenchError(f"{label}: no triangles found (not a mesh, or faces missing)")
-    return from_arrays(name or path.stem, verts, faces, color, source=label)
-
-
-def _check_path(path: Path, label: str) -> None:
+def check_path(path: Path, label: str) -> None:
     """A regular file (or a link to one); a folder, a FIFO, a device or a missing path is one line
     naming what it is (a FIFO would block the read forever)."""
     import stat

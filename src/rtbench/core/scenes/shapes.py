@@ -1,22 +1,13 @@
-"""Scenes of the thesis: ``plane:N``, ``sphere``, ``cow``, any pinned model, any OBJ path.
-
-A scene is a validated float32 triangle soup with an albedo. Everything downstream (camera,
-BVH, every backend) sees exactly these arrays.
-"""
+"""The thesis's procedural scenes, ``plane:N`` and ``sphere``, and the floor ``spec+floor`` adds."""
 
 from __future__ import annotations
 
 import math
-import os
-import re
 
 import numpy as np
 
-from . import families, meshfiles
-from .errors import RtbenchError
-# the Scene and the OBJ path live in .mesh, below families and meshfiles (no import circle); named here too
-from .mesh import DEFAULT_COLOR, Scene, from_arrays, load_obj  # noqa: F401
-from .models import MODEL_NAMES, find_model
+from ..errors import RtbenchError
+from .scene import Scene
 
 # Albedos: the thesis renders a blue sphere and a purple ("lila") cow.
 COLORS = {
@@ -26,7 +17,7 @@ COLORS = {
 }
 
 
-def _plane_side(n: int) -> int:
+def plane_side(n: int) -> int:
     m = math.isqrt(n // 2) if n > 0 else 0
     if n <= 0 or 2 * m * m != n:
         raise RtbenchError(f"plane:{n}: triangle count must be 2*m^2 (8, 32, 128, ... or e.g. 2000000)")
@@ -35,9 +26,9 @@ def _plane_side(n: int) -> int:
 
 def plane(n: int) -> Scene:
     """The thesis's square plane (Table A.1), subdivided into n = 2 m^2 triangles, lying in XZ."""
-    from .memory import BVH_BYTES_PER_TRIANGLE, PLANE_BYTES_PER_TRIANGLE, check_host
+    from ..memory import BVH_BYTES_PER_TRIANGLE, PLANE_BYTES_PER_TRIANGLE, check_host
 
-    m = _plane_side(n)
+    m = plane_side(n)
     # the plane, its triangles and the BVH every use of it builds (Embree's or ours), before any of it
     check_host(f"plane:{n}", (PLANE_BYTES_PER_TRIANGLE + BVH_BYTES_PER_TRIANGLE) * n,
                f" for its arrays and a BVH (about {PLANE_BYTES_PER_TRIANGLE + BVH_BYTES_PER_TRIANGLE} bytes a triangle)")
@@ -79,10 +70,6 @@ def sphere(slices: int = 24, stacks: int = 16) -> Scene:
     return Scene("sphere", np.array(verts, np.float32), np.array(faces, np.int32), COLORS["sphere"], "procedural")
 
 
-SCENE_HELP = ("plane:N (N = 2*m^2), sphere, " + ", ".join(MODEL_NAMES) + ", grid:MODEL:NxM, soup:N, "
-              "or a path to a mesh file (.obj .ply .stl .glb .gltf .off) (any + '+floor')")
-
-
 FLOOR_SUFFIX = "+floor"
 FLOOR_COLOR = (0.55, 0.55, 0.52)
 
@@ -102,44 +89,3 @@ def with_floor(scene: Scene) -> Scene:
     faces = np.array([[n, n + 3, n + 1], [n + 1, n + 3, n + 2]], np.int32)  # normals +y
     return Scene(scene.name + FLOOR_SUFFIX, np.concatenate([scene.vertices, quad]),
                  np.concatenate([scene.faces, faces]), scene.color, scene.source, floor_start=scene.n_triangles)
-
-
-def scene_kind(spec: str) -> str:
-    """What a scene spec names, without loading it: 'plane', 'sphere', 'model' or 'file'; an
-    unknown spec or a bad plane size is a one-line error (an experiment file is checked with it
-    before anything runs). ``spec+floor`` is the kind of ``spec``."""
-    spec = spec.strip()
-    if spec.endswith(FLOOR_SUFFIX) and spec != FLOOR_SUFFIX:
-        if spec[:-len(FLOOR_SUFFIX)].endswith(FLOOR_SUFFIX):  # two floors in one plane: z-fighting
-            raise RtbenchError(f"scene '{spec}': '{FLOOR_SUFFIX}' given twice")
-        return scene_kind(spec[:-len(FLOOR_SUFFIX)])
-    m = re.fullmatch(r"plane:(\d+)", spec)
-    if m:
-        _plane_side(int(m.group(1)))
-        return "plane"
-    if spec == "sphere":
-        return "sphere"
-    if spec in MODEL_NAMES:
-        return "model"
-    if families.check(spec):  # grid:MODEL:NxM, soup:N (a bad one is its own error)
-        return "family"
-    if meshfiles.is_mesh_path(spec) or os.sep in spec:
-        return "file"
-    raise RtbenchError(f"unknown scene '{spec}'; valid: {SCENE_HELP}")
-
-
-def load_scene(spec: str, models_dir=None) -> Scene:
-    """Resolve a scene name (as the CLI and experiment files write it) to a Scene."""
-    spec = spec.strip()
-    kind = scene_kind(spec)
-    if spec.endswith(FLOOR_SUFFIX):
-        return with_floor(load_scene(spec[:-len(FLOOR_SUFFIX)], models_dir))
-    if kind == "plane":
-        return plane(int(spec.split(":", 1)[1]))
-    if kind == "sphere":
-        return sphere()
-    if kind == "family":
-        return families.generate(spec, lambda model: load_scene(model, models_dir))
-    if kind == "model":
-        return meshfiles.load_mesh(find_model(spec, models_dir), name=spec, color=COLORS.get(spec, DEFAULT_COLOR))
-    return meshfiles.load_mesh(spec)

@@ -1,23 +1,8 @@
-"""A fast reader for big OFF files of the plainest kind (issue 18: trimesh's OFF reader splits every
-line into Python strings, ~770 host bytes a triangle; results/cpu-big-scenes/loading.json):
-
-    OFF
-    V F [E]
-    x y z            V lines, three numbers each
-    3 a b c          F lines, triangles of 0-based indices below V
-
-with spaces between tokens, nothing after the last face but blank lines. One numba pass checks the
-file is of that kind, reads the faces and reads the vertex numbers straight to float32 as
-trimesh's parser and rtbench's rounding make them (parse_float32: Clinger's fast path, a guard
-near float32 rounding boundaries, Python's float for what it leaves; bit for bit,
-tests/test_meshfiles.py). Anything else (comments, COFF or colours, polygons, tabs, CR, blank
-lines between, a token that is not a plain decimal, a number past float32's range, an index out
-of range, counts that disagree
-with the lines: the scan takes spaces, newlines and plain numbers, nothing else) returns None:
-trimesh then reads the file and words the errors, so this reader never rejects a file by itself
-and a file it takes loads as trimesh loads it (tests/test_meshfiles.py).
-
-Host memory while reading: the file's bytes, float32 vertices and int32 faces.
+"""What the fast text readers share (OFF, ASCII PLY, ASCII STL): plain decimals read straight to
+float32 exactly as trimesh's parser and rtbench's rounding make them (parse_float32: Clinger's fast
+path, a guard near float32 rounding boundaries, Python's float for what it leaves: settle), line
+ends, and the body OFF and ASCII PLY have in common (read_body: V lines of three numbers, F lines
+``3 a b c``). Each returns -1 or None for what it does not take: the general path reads the file.
 """
 
 from __future__ import annotations
@@ -208,7 +193,7 @@ def _triangle(buf, i, n, nv, faces, f):
 
 
 @nb.njit(cache=True)
-def _scan(buf, start, nv, nf, verts, faces, fb):
+def _body(buf, start, nv, nf, verts, faces, fb):
     """From ``start`` (the first vertex line): check nv vertex lines and nf triangle lines, fill
     ``verts`` (flat float32, as numbers3 reads them) and ``faces``; returns 0, or -1 (not a plain
     file)."""
@@ -233,28 +218,10 @@ def _scan(buf, start, nv, nf, verts, faces, fb):
     return 0
 
 
-def _counts(data: bytes):
-    """(V, F, offset of the first vertex line) of an 'OFF' header line and a count line, or None."""
-    if not data.startswith(b"OFF\n"):
-        return None
-    end = data.find(b"\n", 4, 4 + 64)
-    if end < 0:
-        return None
-    parts = data[4:end].split(b" ")
-    parts = [p for p in parts if p]
-    if len(parts) not in (2, 3) or not all(p.isdigit() and len(p) <= 10 for p in parts):
-        return None
-    return int(parts[0]), int(parts[1]), end + 1
 
-
-def read_file(path) -> tuple[np.ndarray, np.ndarray] | None:
-    """(vertices float32 (V, 3), faces int32 (F, 3)) of a plain OFF file, or None (not plain)."""
-    return read_with(path, _counts)
-
-
-def read_with(path, header) -> tuple[np.ndarray, np.ndarray] | None:
+def read_body(path, header) -> tuple[np.ndarray, np.ndarray] | None:
     """A file whose ``header(bytes)`` gives (V, F, offset of the first vertex line) or None, then
-    OFF's body (also an ASCII PLY's: rtbench.core.fast_ply): V vertex lines, F triangle lines."""
+    OFF's body (also an ASCII PLY's): V vertex lines, F triangle lines."""
     with open(path, "rb") as f:
         data = f.read()
     head = header(data)
@@ -272,10 +239,11 @@ def read_with(path, header) -> tuple[np.ndarray, np.ndarray] | None:
     # a row a number at most; calloc'd, so only the rows used (a token in a hundred million, or
     # none) are memory
     fb = np.zeros((3 * nv + 1, 3), np.int64)
-    if _scan(buf, start, nv, nf, verts.reshape(-1), faces, fb) < 0:
+    if _body(buf, start, nv, nf, verts.reshape(-1), faces, fb) < 0:
         return None
     settle(verts.reshape(-1), fb, data)
     return (verts, faces) if in_float32_range(verts) else None
+
 
 
 def in_float32_range(verts) -> bool:

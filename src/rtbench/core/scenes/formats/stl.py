@@ -1,5 +1,7 @@
-"""A fast reader for big ASCII STL files of the plainest kind (trimesh's ASCII reader lowers and
-splits the whole text: ~2,000 host bytes a triangle; results/cpu-big-scenes/loading.json):
+"""STL files: a binary one read by numpy in chunks (read_binary, any size), trimesh's reader for
+small ASCII ones, and for big ASCII files of the plainest kind a fast reader (trimesh's ASCII
+reader lowers and splits the whole text: ~2,000 host bytes a triangle;
+results/cpu-big-scenes/loading.json):
 
     solid [name]
       facet normal a b c
@@ -12,7 +14,7 @@ splits the whole text: ~2,000 host bytes a triangle; results/cpu-big-scenes/load
 in lower case, indented by spaces or not, blank lines anywhere, one solid. The file is read in
 chunks, so host memory is the result (three unshared float32 corners a facet, as trimesh makes
 them) and a few chunks, whatever the file's size. A numba pass a chunk checks each line and reads
-the vertex numbers straight to float32 (rtbench.core.fast_off.parse_float32: exactly trimesh's
+the vertex numbers straight to float32 (scan.parse_float32: exactly trimesh's
 float32(strtod); where its quick conversion cannot be shown to give that, Python's float).
 Anything else (upper case, tabs, CR, several solids, a name holding a keyword, a token that is not
 a plain decimal, a number past float32's range, a truncated file) returns None and trimesh reads the file and words the errors; a file
@@ -22,13 +24,18 @@ this reader takes loads as trimesh loads it (tests/test_meshfiles.py).
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 import numba as nb
 import numpy as np
 
-from .fast_off import NL, SP, in_float32_range, line_end, numbers3, settle
+from ...errors import RtbenchError
+from . import general
+from .scan import NL, SP, in_float32_range, line_end, numbers3, settle
 
-CHUNK = 1 << 24
+CHUNK = 1 << 24  # bytes an ASCII read
+RECORD = np.dtype([("normal", "<f4", 3), ("v", "<f4", (3, 3)), ("attr", "<u2")])  # 50 bytes a triangle
+BINARY_CHUNK = 1 << 20  # triangles a read: bounded host memory beside the arrays
 MIN_FACET_BYTES = 86  # "facet normal 0 0 0\nouter loop\n" + 3 x "vertex 0 0 0\n" + "endloop\nendfacet\n"
 NAME_CHARS = np.zeros(256, np.bool_)  # what a solid's name may hold (others: trimesh reads the file)
 NAME_CHARS[list(b"abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789_.-")] = True
@@ -42,6 +49,15 @@ ENDFACET = np.frombuffer(b"endfacet", np.uint8).copy()
 ENDSOLID = np.frombuffer(b"endsolid", np.uint8).copy()
 
 AFTER_END = 7  # the state after "endsolid": blank lines only
+
+
+def read(path: Path, fmt: str, label: str, big: bool):
+    """A binary STL by numpy in chunks (trimesh holds the whole file and float64 copies), a big
+    plain ASCII one by read_file, the rest by trimesh."""
+    got = read_binary(path, label)
+    if got is None and big:
+        got = read_file(path)
+    return got if got is not None else general.read(path, fmt, label)
 
 
 @nb.njit(cache=True, inline="always")
@@ -168,3 +184,34 @@ def read_file(path) -> tuple[np.ndarray, np.ndarray] | None:
     if not in_float32_range(verts):
         return None
     return verts, np.arange(rows, dtype=np.int32).reshape(-1, 3)
+
+
+def read_binary(path: Path, label: str):
+    """(vertices float32 (3F, 3), faces int32 (F, 3)) of a binary STL, as trimesh reads it (three
+    unshared corners a facet, in order); a one-line error for a binary file shorter than its facet
+    count; None for anything else (ASCII STL, trailing bytes): trimesh then reads it, and words the
+    errors."""
+    try:
+        size = path.stat().st_size
+        with open(path, "rb") as f:
+            head = f.read(84)
+            if len(head) < 84:
+                return None
+            n = int.from_bytes(head[80:84], "little")
+            if n and 84 + 50 * n > size and b"\0" in head + f.read(4096):
+                # binary (an ASCII STL holds no NUL) and short of its facet count: trimesh would try
+                # it as text and say something about text encodings
+                raise RtbenchError(f"{label}: truncated binary STL: its header promises {n} facets "
+                                   f"({84 + 50 * n} bytes), the file has {size} bytes")
+            if n == 0 or 84 + 50 * n != size or 3 * n > 2**31 - 1:
+                return None
+            verts = np.empty((3 * n, 3), np.float32)
+            for s in range(0, n, BINARY_CHUNK):
+                k = min(BINARY_CHUNK, n - s)
+                rec = np.frombuffer(f.read(50 * k), RECORD, count=k)
+                verts[3 * s:3 * (s + k)] = rec["v"].reshape(-1, 3)
+    except OSError as e:
+        raise RtbenchError(f"{label}: cannot be read ({e.strerror})") from None
+    except ValueError:  # a short read: the file changed under us; trimesh decides
+        return None
+    return verts, np.arange(3 * n, dtype=np.int32).reshape(n, 3)

@@ -1,5 +1,6 @@
-"""A fast reader for big ASCII PLY files of the plainest kind (trimesh's ASCII reader makes an
-array a line: 6 s and ~700 host bytes a triangle for a 2M-triangle file):
+"""PLY files: trimesh's reader, checked for a truncated file (check_counts), and for big ASCII
+files of the plainest kind a fast reader (trimesh's ASCII reader makes an array a line: 6 s and
+~700 host bytes a triangle for a 2M-triangle file):
 
     ply
     format ascii 1.0
@@ -10,7 +11,7 @@ array a line: 6 s and ~700 host bytes a triangle for a 2M-triangle file):
     property list uchar|uint8 int|uint|int32|uint32 vertex_indices|vertex_index
     end_header
 
-followed by OFF's body (rtbench.core.fast_off.read_with: V lines of three numbers, F lines
+followed by OFF's body (scan.read_body: V lines of three numbers, F lines
 ``3 a b c``). Anything else (binary, other elements or properties, normals, colours, polygons, CR,
 blank lines) returns None and trimesh reads the file. A file it takes loads as trimesh loads it:
 numbers parsed as float64 and rounded to float32 (by trimesh for ``float`` properties, by
@@ -19,14 +20,28 @@ rtbench's loader for every vertex), indices the same (tests/test_meshfiles.py).
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
-from .fast_off import read_with
+from ...errors import RtbenchError
+from . import general
+from .scan import read_body
 
 FLOAT = (b"float", b"float32", b"double", b"float64")
 COUNT = (b"uchar", b"uint8", b"char", b"int8")
 INDEX = (b"int", b"int32", b"uint", b"uint32")
 HEADER_MAX = 1 << 16
+
+
+def read(path: Path, fmt: str, label: str, big: bool):
+    got = read_file(path) if big else None  # (a binary PLY's header makes it None at once)
+    if got is not None:
+        return got
+    verts, faces = general.load(path, fmt, label)
+    check_counts(path, label, len(verts), len(faces))  # before "no triangles": a cut file is said to be cut
+    general.need_triangles(label, faces)
+    return verts, faces
 
 
 def _header(data: bytes):
@@ -56,4 +71,22 @@ def _header(data: bytes):
 
 def read_file(path) -> tuple[np.ndarray, np.ndarray] | None:
     """(vertices float32 (V, 3), faces int32 (F, 3)) of a plain ASCII PLY file, or None."""
-    return read_with(path, _header)
+    return read_body(path, _header)
+
+
+def check_counts(path: Path, label: str, nv: int, nf: int) -> None:
+    """An ASCII PLY's reader in trimesh drops the rows a truncated file lacks (its binary reader
+    refuses the file): the loaded counts must reach the header's ``element`` counts (a polygon
+    becomes two or more triangles, so the faces may exceed theirs, never fall short)."""
+    with open(path, "rb") as f:
+        head = f.read(1 << 16)
+    end = head.find(b"end_header")
+    counts = {}
+    for ln in head[:max(end, 0)].splitlines():
+        tok = ln.split()
+        if len(tok) == 3 and tok[0] == b"element" and tok[2].isdigit():
+            counts[tok[1].decode("ascii", "replace")] = int(tok[2])
+    for what, got in (("vertex", nv), ("face", nf)):
+        want = counts.get(what)
+        if want is not None and got < want:
+            raise RtbenchError(f"{label}: truncated PLY file: its header promises {want} {what} rows, {got} read")
