@@ -712,6 +712,61 @@ def test_binary_stl_reader_equals_trimesh_and_ascii_goes_to_trimesh(tmp_path, no
         stl.read_binary(cut, str(cut))
 
 
+
+def _binary_stl(count: int, facets: int, tail: bytes = b"", head: bytes = b"") -> bytes:
+    rec = np.zeros(facets, stl.RECORD)
+    rec["v"] = [[0, 0, 0], [1, 0, 0], [0, 1, 0]]
+    return head.ljust(80, b"\0") + count.to_bytes(4, "little") + rec.tobytes() + tail
+
+
+@pytest.mark.parametrize("name, data, says", [
+    ("zero", _binary_stl(0, 2), "its header promises 0 facets (84 bytes), the file has 184 bytes"),
+    ("small", _binary_stl(1, 2), "its header promises 1 facets (134 bytes), the file has 184 bytes"),
+    ("trailing", _binary_stl(2, 2, b"xyz"), "its header promises 2 facets (184 bytes), the file has 187 bytes"),
+    ("named", _binary_stl(1, 3, head=b"solid exported by a tool"), "promises 1 facets (134 bytes), the file has 234"),
+    ("cut", _binary_stl(5, 2), "truncated binary STL: its header promises 5 facets (334 bytes), the file has 184"),
+])
+def test_a_binary_stl_of_the_wrong_size_says_so(tmp_path, nocache, name, data, says):
+    """A binary STL whose facet count disagrees with its size, either way: one line saying so (trimesh
+    tries such a file as text, and without charset_normalizer says that module is missing)."""
+    p = tmp_path / f"{name}.stl"
+    p.write_bytes(data)
+    msg = _err(p)
+    assert msg.startswith(f"{p}: ") and says in msg and "\n" not in msg, msg
+    assert "binary STL" in msg and "charset" not in msg and "Module" not in msg, msg
+
+
+@pytest.mark.parametrize("name, data, says", [
+    ("latin1", "solid caf\xe9\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 1 0 0\nvertex 0 1 0\n"
+               "endloop\nendfacet\nendsolid\n".encode("latin-1"), "not UTF-8 text (byte 0xe9 on line 1)"),
+    ("junk", bytes(range(128, 256)) * 2, "not UTF-8 text (byte 0x80 on line 1)"),
+])
+def test_an_stl_neither_binary_nor_utf8_text_says_so(tmp_path, nocache, name, data, says):
+    """No NUL byte and a size its count does not give: not binary; then the text must be UTF-8 (as an
+    OBJ file's must), else one line naming the byte (not trimesh's missing charset_normalizer)."""
+    p = tmp_path / f"{name}.stl"
+    p.write_bytes(data)
+    msg = _err(p)
+    assert msg.startswith(f"{p}: ") and says in msg and "\n" not in msg and "charset" not in msg, msg
+
+
+def test_an_empty_binary_stl_and_odd_ascii_ones_stay_one_line(tmp_path, nocache):
+    """The same class, read well already: a header with no facets, ASCII files cut or odd."""
+    cases = {
+        "header-only.stl": (_binary_stl(0, 0), "no triangles"),
+        "short.stl": (b"\0" * 50, "no triangles"),
+        "ascii-cut.stl": (b"solid x\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 1 0 0\n", ""),
+        "ascii-word.stl": (b"solid x\nfacet normal 0 0 1\nouter loop\nvertex 0 0 zero\nvertex 1 0 0\n"
+                           b"vertex 0 1 0\nendloop\nendfacet\nendsolid x\n", ""),
+        "ascii-nan.stl": (b"solid x\nfacet normal 0 0 1\nouter loop\nvertex 0 0 nan\nvertex 1 0 0\n"
+                          b"vertex 0 1 0\nendloop\nendfacet\nendsolid x\n", "non-finite"),
+    }
+    for name, (data, says) in cases.items():
+        p = tmp_path / name
+        p.write_bytes(data)
+        msg = _err(p)
+        assert msg.startswith(f"{p}: ") and says in msg and "\n" not in msg and "charset" not in msg, (name, msg)
+
 def test_float32_vertices_are_validated_as_given():
     from rtbench.core.scenes import from_arrays
 

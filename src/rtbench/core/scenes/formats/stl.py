@@ -23,6 +23,7 @@ this reader takes loads as trimesh loads it (tests/test_meshfiles.py).
 
 from __future__ import annotations
 
+import codecs
 import os
 from pathlib import Path
 
@@ -57,7 +58,10 @@ def read(path: Path, fmt: str, label: str, big: bool):
     got = read_binary(path, label)
     if got is None and big:
         got = read_file(path)
-    return got if got is not None else general.read(path, fmt, label)
+    if got is None:
+        check_text(path, label)
+        got = general.read(path, fmt, label)
+    return got
 
 
 @nb.njit(cache=True, inline="always")
@@ -188,9 +192,9 @@ def read_file(path) -> tuple[np.ndarray, np.ndarray] | None:
 
 def read_binary(path: Path, label: str):
     """(vertices float32 (3F, 3), faces int32 (F, 3)) of a binary STL, as trimesh reads it (three
-    unshared corners a facet, in order); a one-line error for a binary file shorter than its facet
-    count; None for anything else (ASCII STL, trailing bytes): trimesh then reads it, and words the
-    errors."""
+    unshared corners a facet, in order); a one-line error for a binary file whose size is not its
+    facet count's (short of it, or longer); None for anything else (ASCII STL, no facets): trimesh
+    then reads it, and words the errors."""
     try:
         size = path.stat().st_size
         with open(path, "rb") as f:
@@ -198,12 +202,14 @@ def read_binary(path: Path, label: str):
             if len(head) < 84:
                 return None
             n = int.from_bytes(head[80:84], "little")
-            if n and 84 + 50 * n > size and b"\0" in head + f.read(4096):
-                # binary (an ASCII STL holds no NUL) and short of its facet count: trimesh would try
-                # it as text and say something about text encodings
-                raise RtbenchError(f"{label}: truncated binary STL: its header promises {n} facets "
-                                   f"({84 + 50 * n} bytes), the file has {size} bytes")
-            if n == 0 or 84 + 50 * n != size or 3 * n > 2**31 - 1:
+            want = 84 + 50 * n
+            if want != size and b"\0" in head + f.read(4096):
+                # binary (an ASCII STL holds no NUL), its size not its facet count's: trimesh would
+                # try it as text and say something about text encodings
+                what = "truncated binary STL" if size < want else "binary STL of the wrong size"
+                raise RtbenchError(f"{label}: {what}: its header promises {n} facets ({want} bytes), "
+                                   f"the file has {size} bytes")
+            if n == 0 or want != size or 3 * n > 2**31 - 1:
                 return None
             verts = np.empty((3 * n, 3), np.float32)
             for s in range(0, n, BINARY_CHUNK):
@@ -215,3 +221,30 @@ def read_binary(path: Path, label: str):
     except ValueError:  # a short read: the file changed under us; trimesh decides
         return None
     return verts, np.arange(3 * n, dtype=np.int32).reshape(n, 3)
+
+
+def check_text(path: Path, label: str) -> None:
+    """A file read_binary left to trimesh: a binary STL of the right size (no facets), or text,
+    which must be UTF-8 (trimesh guesses another encoding only with charset_normalizer, an optional
+    package, and without it says that package is missing); one line naming the first other byte."""
+    size = path.stat().st_size
+    with open(path, "rb") as f:
+        head = f.read(84)
+        if len(head) == 84 and 84 + 50 * int.from_bytes(head[80:84], "little") == size:
+            return
+        f.seek(0)
+        dec = codecs.getincrementaldecoder("utf-8")()
+        lines = 1
+        while True:
+            chunk = f.read(CHUNK)
+            try:
+                dec.decode(chunk, final=not chunk)
+            except UnicodeDecodeError as e:  # e.object: the bytes held over from the last chunk, then this one
+                at = e.start - (len(e.object) - len(chunk))
+                lines += chunk.count(b"\n", 0, max(at, 0))
+                bad = e.object[e.start]
+                raise RtbenchError(f"{label}: not UTF-8 text (byte 0x{bad:02x} on line {lines}), "
+                                   "not an ASCII STL; nor a binary one (its size is not its facet count's)") from None
+            if not chunk:
+                return
+            lines += chunk.count(b"\n")
