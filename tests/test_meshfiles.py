@@ -750,6 +750,15 @@ def test_an_stl_neither_binary_nor_utf8_text_says_so(tmp_path, nocache, name, da
     assert msg.startswith(f"{p}: ") and says in msg and "\n" not in msg and "charset" not in msg, msg
 
 
+
+def test_an_off_file_not_utf8_says_so(tmp_path, nocache):
+    """The same class in OFF: trimesh's reader decodes the text, and without charset_normalizer says
+    that package is missing."""
+    p = tmp_path / "latin1.off"
+    p.write_bytes("OFF\n# caf\xe9\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n".encode("latin-1"))
+    msg = _err(p)
+    assert msg == f"{p}: not UTF-8 text (byte 0xe9 on line 2), not an OFF file", msg
+
 def test_an_empty_binary_stl_and_odd_ascii_ones_stay_one_line(tmp_path, nocache):
     """The same class, read well already: a header with no facets, ASCII files cut or odd."""
     cases = {
@@ -766,6 +775,43 @@ def test_an_empty_binary_stl_and_odd_ascii_ones_stay_one_line(tmp_path, nocache)
         p.write_bytes(data)
         msg = _err(p)
         assert msg.startswith(f"{p}: ") and says in msg and "\n" not in msg and "charset" not in msg, (name, msg)
+
+
+PLY_TRI = ("ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n"
+           "element face 1\nproperty list uchar {index} vertex_indices\nend_header\n0 0 0\n1 0 0\n0 1 0\n")
+OFF_TRI = "OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n"
+
+
+@pytest.mark.parametrize("name, text, index", [
+    ("past-int32.ply", PLY_TRI.format(index="int") + "3 9999999999 1 2\n", "9999999999"),
+    ("just-past.ply", PLY_TRI.format(index="int") + "3 0 2147483648 2\n", "2147483648"),
+    ("past-int64.ply", PLY_TRI.format(index="int") + "3 0 1 99999999999999999999999\n", "99999999999999999999999"),
+    ("three.ply", PLY_TRI.format(index="int") + "3 0 1 3\n", "3"),
+    ("negative.ply", PLY_TRI.format(index="int") + "3 -1 1 2\n", "-1"),
+    ("uint.ply", PLY_TRI.format(index="uint") + "3 4294967295 1 2\n", "4294967295"),
+    ("past-int32.off", OFF_TRI + "3 9999999999 1 2\n", "9999999999"),
+    ("past-int64.off", OFF_TRI + "3 0 1 99999999999999999999999\n", "99999999999999999999999"),
+    ("three.off", OFF_TRI + "3 0 1 3\n", "3"),
+    ("negative.off", OFF_TRI + "3 0 -1 2\n", "-1"),
+])
+def test_a_face_index_out_of_range_is_named_as_written(tmp_path, nocache, recwarn, caplog, name, text, index):
+    """PLY and OFF count vertices from 0: the message names the index the file holds (trimesh's
+    ASCII PLY reader casts 9999999999 to int32's -2147483648, and warns), and nothing else is printed."""
+    p = tmp_path / name
+    p.write_text(text)
+    msg = _err(p)
+    assert msg.startswith(f"{p}: face index out of range") and "\n" not in msg, msg
+    assert f"names vertex {index};" in msg and "3 vertices" in msg, msg
+    assert not recwarn.list and not caplog.records, ([str(w.message) for w in recwarn], caplog.text)
+
+
+def test_from_arrays_names_the_index_it_was_given():
+    from rtbench.core.scenes import from_arrays
+
+    v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], np.float32)
+    for bad in (3, -1, 2**40):
+        with pytest.raises(RtbenchError, match=rf"out of range \(a face names vertex {bad}; 3 vertices"):
+            from_arrays("t", v, np.array([[0, 1, 2], [0, bad, 2]], np.int64))
 
 def test_float32_vertices_are_validated_as_given():
     from rtbench.core.scenes import from_arrays

@@ -75,10 +75,7 @@ def _check(name: str, vertices: np.ndarray, faces: np.ndarray) -> None:
         bad = int(np.flatnonzero(~np.isfinite(vertices).all(axis=1))[0])
         raise RtbenchError(f"{name}: vertex {bad + 1} has a non-finite coordinate (NaN or inf)")
     if faces.min() < 0 or faces.max() >= vertices.shape[0]:
-        raise RtbenchError(
-            f"{name}: face index out of range (vertices: {vertices.shape[0]}, "
-            f"indices {int(faces.min()) + 1}..{int(faces.max()) + 1})"
-        )
+        raise out_of_range(name, "a face", faces, vertices.shape[0])
     if max(float(vertices.max()), -float(vertices.min())) > 1e30:  # |x|, with no copy (all finite here)
         bad = int(np.flatnonzero((np.abs(vertices) > 1e30).any(axis=1))[0])
         raise RtbenchError(f"{name}: vertex {bad + 1} is beyond float32 range (|x| > 1e30)")
@@ -89,6 +86,13 @@ def _check(name: str, vertices: np.ndarray, faces: np.ndarray) -> None:
             return
     raise RtbenchError(f"{name}: every triangle is degenerate (zero area)")
 
+
+def out_of_range(name: str, who: str, faces: np.ndarray, nv: int) -> RtbenchError:
+    """The error for faces holding an index outside 0..nv-1: the first such index, as held (0-based,
+    as every format but OBJ writes it; OBJ's reader names its own, with the line)."""
+    bad = faces.flat[int(np.flatnonzero(((faces < 0) | (faces >= nv)).ravel())[0])]
+    return RtbenchError(f"{name}: face index out of range ({who} names vertex {int(bad)}; "
+                        f"{nv} {'vertex' if nv == 1 else 'vertices'}, counted from 0)")
 
 def from_arrays(name, vertices, faces, color=DEFAULT_COLOR, source="") -> Scene:
     """A validated Scene from arrays; errors name ``source`` (the file) when given."""

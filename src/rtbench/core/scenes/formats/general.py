@@ -5,11 +5,14 @@ triangle list with each node's transform applied."""
 
 from __future__ import annotations
 
+import codecs
+import warnings
 from pathlib import Path
 
 import numpy as np
 
 from ...errors import RtbenchError
+from ..scene import out_of_range
 
 
 def read(path: Path, fmt: str, label: str, big: bool = False):
@@ -24,11 +27,38 @@ def need_triangles(label: str, faces) -> None:
         raise RtbenchError(f"{label}: no triangles found (not a mesh, or faces missing)")
 
 
+
+def check_utf8(path: Path, label: str, what: str, chunk: int = 1 << 24) -> None:
+    """A text file trimesh decodes must be UTF-8: it guesses another encoding only with
+    charset_normalizer, an optional package, and without it says that package is missing. One line
+    naming the first other byte and its line, then ``what`` the file is not."""
+    dec = codecs.getincrementaldecoder("utf-8")()
+    lines = 1
+    with open(path, "rb") as f:
+        while True:
+            data = f.read(chunk)
+            try:
+                dec.decode(data, final=not data)
+            except UnicodeDecodeError as e:  # e.object: the bytes held over from the last chunk, then these
+                at = e.start - (len(e.object) - len(data))
+                lines += data.count(b"\n", 0, max(at, 0))
+                raise RtbenchError(f"{label}: not UTF-8 text (byte 0x{e.object[e.start]:02x} on line {lines}), "
+                                   f"{what}") from None
+            if not data:
+                return
+            lines += data.count(b"\n")
+
 def load(path: Path, fmt: str, label: str):
     """(vertices, faces) as trimesh reads the file, none at all allowed (the format's own checks
     come first: a cut file is said to be cut, not empty)."""
     import trimesh
 
+    with warnings.catch_warnings():  # (numpy's, on a broken file's casts): the arrays are checked, one line says why
+        warnings.simplefilter("ignore")
+        return _load(trimesh, path, fmt, label)
+
+
+def _load(trimesh, path: Path, fmt: str, label: str):
     what = fmt.upper()
     try:
         loaded = trimesh.load(str(path), file_type=fmt, process=False)
@@ -70,8 +100,7 @@ def _flatten(scene, trimesh, label: str, what: str):
     for m, g, name in parts:
         v, f = np.asarray(g.vertices, np.float64), np.asarray(g.faces)
         if f.min() < 0 or f.max() >= len(v):  # offset into the next part's vertices it would pass the check
-            raise RtbenchError(f"{label}: face index out of range in mesh '{name}' (vertices: {len(v)}, "
-                               f"indices {int(f.min()) + 1}..{int(f.max()) + 1})")
+            raise out_of_range(label, f"a face of mesh '{name}'", f, len(v))
         out = verts[v0:v0 + len(v)]
         if np.array_equal(m, np.eye(4)):
             out[:] = v

@@ -35,7 +35,12 @@ def read(path: Path, fmt: str, label: str, big: bool):
     got = read_file(path) if big else None
     if got is not None:
         return got
-    verts, faces = general.load(path, fmt, label)
+    try:
+        verts, faces = general.load(path, fmt, label)
+    except RtbenchError:
+        check_indices(path, label)  # trimesh refuses an index out of range without naming it
+        general.check_utf8(path, label, "not an OFF file")
+        raise
     general.need_triangles(label, faces)
     check_complete(path, label)
     return verts, faces
@@ -60,20 +65,26 @@ def read_file(path) -> tuple[np.ndarray, np.ndarray] | None:
     return read_body(path, _counts)
 
 
-def check_complete(path: Path, label: str) -> None:
-    """An OFF file's header gives its counts, and trimesh's reader takes what lines there are: a
-    truncated file would load as part of its mesh. The lines it read, seen as it saw them (comments
-    stripped, blank lines dropped), must hold every face the header promises, each whole."""
+def _face_lines(path: Path):
+    """(V, F, the face lines' tokens) as trimesh's reader sees the file: comments stripped, blank
+    lines dropped (raises ValueError or IndexError for what it cannot follow)."""
     import re
 
     from trimesh.util import comment_strip, decode_text
 
     text = comment_strip(decode_text(path.read_bytes())).strip()
     lines = [ln for ln in (x.strip() for x in re.split("(?:COFF|OFF)", text, maxsplit=1)[-1].splitlines()) if ln]
+    nv, nf = (int(x) for x in lines[0].split()[:2])  # trimesh read these already
+    return nv, nf, [ln.split() for ln in lines[1 + nv:1 + nv + nf]]
+
+
+def check_complete(path: Path, label: str) -> None:
+    """An OFF file's header gives its counts, and trimesh's reader takes what lines there are: a
+    truncated file would load as part of its mesh. The lines it read, seen as it saw them (comments
+    stripped, blank lines dropped), must hold every face the header promises, each whole."""
     try:
-        nv, nf = (int(x) for x in lines[0].split()[:2])  # trimesh read these already
-        faces = lines[1 + nv:1 + nv + nf]
-        short = [(i, len(t) - 1, int(t[0])) for i, t in enumerate(ln.split() for ln in faces) if len(t) < 1 + int(t[0])]
+        nv, nf, faces = _face_lines(path)
+        short = [(i, len(t) - 1, int(t[0])) for i, t in enumerate(faces) if len(t) < 1 + int(t[0])]
     except (ValueError, IndexError) as e:  # what trimesh took and int() does not: say so, no traceback
         raise RtbenchError(f"{label}: could not be read as OFF ({type(e).__name__}: {general.short(e)})") from None
     if len(faces) < nf:
@@ -81,3 +92,19 @@ def check_complete(path: Path, label: str) -> None:
     if short:
         i, got, want = short[0]
         raise RtbenchError(f"{label}: truncated OFF file: face {i + 1} of {nf} has {got} of its {want} indices")
+
+
+def check_indices(path: Path, label: str) -> None:
+    """The first face index outside 0..V-1, as written, is one line; silent where the file is
+    broken some other way (the caller's error says how)."""
+    try:
+        nv, nf, faces = _face_lines(path)
+        for i, t in enumerate(faces):
+            for tok in t[1:1 + int(t[0])]:
+                if tok.lstrip("+-").isdigit() and not 0 <= int(tok) < nv:
+                    raise RtbenchError(f"{label}: face index out of range (face {i + 1} names vertex {tok}; "
+                                       f"the file has {nv} {'vertex' if nv == 1 else 'vertices'}, counted from 0)")
+    except RtbenchError:
+        raise
+    except Exception:  # noqa: BLE001  (decode_text's optional charset_normalizer, a count that is no number...)
+        return

@@ -41,6 +41,8 @@ def read(path: Path, fmt: str, label: str, big: bool):
     verts, faces = general.load(path, fmt, label)
     check_counts(path, label, len(verts), len(faces))  # before "no triangles": a cut file is said to be cut
     general.need_triangles(label, faces)
+    if faces.min() < 0 or faces.max() >= len(verts):
+        check_ascii_indices(path, label, len(verts))  # the index as written, not trimesh's int32 of it
     return verts, faces
 
 
@@ -90,3 +92,51 @@ def check_counts(path: Path, label: str, nv: int, nf: int) -> None:
         want = counts.get(what)
         if want is not None and got < want:
             raise RtbenchError(f"{label}: truncated PLY file: its header promises {want} {what} rows, {got} read")
+
+
+def check_ascii_indices(path: Path, label: str, nv: int) -> None:
+    """An ASCII PLY's face indices as written, rows as trimesh reads them (a line a row, the
+    elements in the header's order): the first that is not a whole number in 0..nv-1 is one line
+    (trimesh reads them as float64 and casts to int32: 9999999999 becomes -2147483648). Silent for
+    a binary file, or one this cannot follow: the caller's check then words it."""
+    data = path.read_bytes()
+    end = data.find(b"end_header")
+    nl = data.find(b"\n", end)
+    if end < 0 or nl < 0:
+        return
+    elements = []  # (name, rows, [(list?, name)])
+    is_ascii = False
+    for ln in data[:end].decode("ascii", "replace").splitlines():
+        tok = ln.split()
+        if tok[:2] == ["format", "ascii"]:
+            is_ascii = True
+        elif tok[:1] == ["element"] and len(tok) == 3 and tok[2].isdigit():
+            elements.append((tok[1], int(tok[2]), []))
+        elif tok[:1] == ["property"] and len(tok) >= 3 and elements:
+            elements[-1][2].append((tok[1] == "list", tok[-1]))
+    if not is_ascii:
+        return
+    lines = data[nl + 1:].splitlines()
+    row = 0
+    for name, rows, props in elements:
+        if name == "face":
+            for k, ln in enumerate(lines[row:row + rows]):
+                tok, at = ln.split(), 0
+                for is_list, pname in props:
+                    if not is_list:
+                        at += 1
+                        continue
+                    if at >= len(tok) or not tok[at].isdigit():
+                        return
+                    n = int(tok[at])
+                    for t in tok[at + 1:at + 1 + n] if pname in ("vertex_indices", "vertex_index") else ():
+                        written = t.decode("ascii", "replace")
+                        if not t.lstrip(b"+-").isdigit():
+                            raise RtbenchError(f"{label}: face {k + 1} names vertex '{written}', not a whole number")
+                        if not 0 <= int(t) < nv:
+                            raise RtbenchError(f"{label}: face index out of range (face {k + 1} names vertex "
+                                               f"{written}; the file has {nv} {'vertex' if nv == 1 else 'vertices'}, "
+                                               "counted from 0)")
+                    at += 1 + n
+            return
+        row += rows

@@ -23,7 +23,6 @@ this reader takes loads as trimesh loads it (tests/test_meshfiles.py).
 
 from __future__ import annotations
 
-import codecs
 import os
 from pathlib import Path
 
@@ -225,26 +224,9 @@ def read_binary(path: Path, label: str):
 
 def check_text(path: Path, label: str) -> None:
     """A file read_binary left to trimesh: a binary STL of the right size (no facets), or text,
-    which must be UTF-8 (trimesh guesses another encoding only with charset_normalizer, an optional
-    package, and without it says that package is missing); one line naming the first other byte."""
-    size = path.stat().st_size
+    which must be UTF-8 (general.check_utf8)."""
     with open(path, "rb") as f:
         head = f.read(84)
-        if len(head) == 84 and 84 + 50 * int.from_bytes(head[80:84], "little") == size:
-            return
-        f.seek(0)
-        dec = codecs.getincrementaldecoder("utf-8")()
-        lines = 1
-        while True:
-            chunk = f.read(CHUNK)
-            try:
-                dec.decode(chunk, final=not chunk)
-            except UnicodeDecodeError as e:  # e.object: the bytes held over from the last chunk, then this one
-                at = e.start - (len(e.object) - len(chunk))
-                lines += chunk.count(b"\n", 0, max(at, 0))
-                bad = e.object[e.start]
-                raise RtbenchError(f"{label}: not UTF-8 text (byte 0x{bad:02x} on line {lines}), "
-                                   "not an ASCII STL; nor a binary one (its size is not its facet count's)") from None
-            if not chunk:
-                return
-            lines += chunk.count(b"\n")
+    if len(head) == 84 and 84 + 50 * int.from_bytes(head[80:84], "little") == path.stat().st_size:
+        return
+    general.check_utf8(path, label, "not an ASCII STL; nor a binary one (its size is not its facet count's)")
