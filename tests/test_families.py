@@ -1,4 +1,4 @@
-"""Generated families (rtbench.core.families): grid:MODEL:NxM and soup:N."""
+"""Generated families (rtbench.core.scenes.families): grid:MODEL:NxM and soup:N."""
 
 import hashlib
 import time
