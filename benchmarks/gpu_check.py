@@ -90,11 +90,13 @@ def nvcc_usage(arch: str) -> dict:
     if nvcc is None:
         return {"error": "nvcc not on PATH"}
     res = {"nvcc": subprocess.run([nvcc, "--version"], capture_output=True, text=True, encoding="utf-8", errors="replace").stdout.strip().splitlines()[-1:]}
+    from rtbench.tracers.cuda import defines as file_defines
+
     with tempfile.TemporaryDirectory() as tmp:
         for cu in sorted(CU_DIR.glob("*.cu")):
             for variant, defines in VARIANTS.items():
                 cmd = [nvcc, "--std=c++17", "-I", str(CU_DIR), f"-arch={arch}", "--resource-usage",
-                       "-Werror", "all-warnings", *defines, "-cubin", "-o", str(Path(tmp) / "k.cubin"), str(cu)]
+                       "-Werror", "all-warnings", *defines, *file_defines(cu.name), "-cubin", "-o", str(Path(tmp) / "k.cubin"), str(cu)]
                 r = subprocess.run(cmd, capture_output=True, text=True, encoding="utf-8", errors="replace")
                 log = r.stdout + r.stderr
                 res[f"{cu.name} ({variant})"] = {

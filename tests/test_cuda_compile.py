@@ -1,5 +1,7 @@
 """Every .cu file under tracers/cuda compiles with nvcc for sm_80 and sm_90 without a warning,
-plain and with -DCOUNTERS (the counting build). Needs nvcc, not a GPU."""
+plain and with -DCOUNTERS=1 (the counting build), each with the -D options its Python table
+generates (rtbench.tracers.cuda.defines); the effects megakernel also specialised to sets of
+effects (-DFX_FLAGS, as effects_mega.kernel compiles it). Needs nvcc, not a GPU."""
 
 from __future__ import annotations
 
@@ -13,7 +15,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 CU_DIR = ROOT / "src" / "rtbench" / "tracers" / "cuda"
 FILES = sorted(CU_DIR.glob("*.cu"))
-VARIANTS = {"plain": (), "counters": ("-DCOUNTERS",)}
+VARIANTS = {"plain": (), "counters": ("-DCOUNTERS=1",)}
 ARCHS = ("sm_80", "sm_90")
 NVCC = shutil.which("nvcc")
 
@@ -28,9 +30,12 @@ def _gpu_check():
 
 
 def nvcc_cmd(cu: Path, out: Path, defines=()):
+    """nvcc as load_module compiles the file: its generated defines first, then the variant's."""
+    from rtbench.tracers.cuda import defines as file_defines
+
     gencode = [a for arch in ARCHS for a in ("-gencode", f"arch=compute_{arch[3:]},code={arch}")]
     return [NVCC, "--std=c++17", "-I", str(CU_DIR), *gencode, "-Werror", "all-warnings",
-            "--ptxas-options=-v", *defines, "-c", str(cu), "-o", str(out)]
+            "--ptxas-options=-v", *file_defines(cu.name), *defines, "-c", str(cu), "-o", str(out)]
 
 
 @needs_nvcc
@@ -48,6 +53,32 @@ def test_compiles_without_warnings(cu, variant, tmp_path):
     assert {u["arch"] for u in usage} == set(ARCHS)
     for u in usage:
         assert u["registers"] > 0 and u["spill_stores"] >= 0, u
+
+
+def _effect_sets():
+    from rtbench.core import effects
+
+    return {"shadows": effects.bits({"shadows"}), "all": effects.bits(effects.EFFECTS)}
+
+
+@needs_nvcc
+@pytest.mark.parametrize("fx", list(_effect_sets()))
+def test_effects_megakernel_specialised_compiles(fx, tmp_path):
+    """effects_mega.cu as effects_mega.kernel(flags) builds it: the table's defines and FX_FLAGS."""
+    cu = CU_DIR / "effects_mega.cu"
+    r = subprocess.run(nvcc_cmd(cu, tmp_path / "k.o", (f"-DFX_FLAGS={_effect_sets()[fx]}",)), capture_output=True,
+                       text=True, timeout=900)
+    log = r.stdout + r.stderr
+    assert r.returncode == 0 and "warning" not in log.lower(), f"effects_mega.cu (FX_FLAGS {fx}):\n{log[-4000:]}"
+
+
+def test_effects_megakernel_needs_the_table(tmp_path):
+    """Without the generated defines effects_mega.cu stops with one line naming them."""
+    if NVCC is None:
+        pytest.skip("nvcc not on PATH")
+    r = subprocess.run([NVCC, "--std=c++17", "-I", str(CU_DIR), "-arch=sm_80", "-c", str(CU_DIR / "effects_mega.cu"),
+                        "-o", str(tmp_path / "k.o")], capture_output=True, text=True, timeout=900)
+    assert r.returncode != 0 and "kernel_defines" in r.stdout + r.stderr
 
 
 def test_every_cu_is_listed():

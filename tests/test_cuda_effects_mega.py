@@ -99,7 +99,10 @@ class HostMega:
         (tmp / "shim.h").write_text(SHIM + EXTRA_SHIM, encoding="utf-8")
         (tmp / "drv.cpp").write_text(DRIVER, encoding="utf-8")
         self.exe = tmp / "drv"
-        r = subprocess.run([GXX, "-std=c++17", "-O1", "-ffp-contract=off", "-w", "-I", str(Path(fast.__file__).parent),
+        from rtbench.tracers.cuda import defines
+
+        r = subprocess.run([GXX, "-std=c++17", "-O1", "-ffp-contract=off", "-w", *defines("effects_mega.cu"),
+                            "-I", str(Path(fast.__file__).parent),
                             "-include", str(tmp / "shim.h"), "-o", str(self.exe), str(tmp / "drv.cpp")],
                            capture_output=True, text=True, timeout=300)
         assert r.returncode == 0, r.stderr[-3000:]

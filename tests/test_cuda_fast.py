@@ -34,13 +34,20 @@ def _scene(spec):
 
 
 def test_one_kernel_one_set_of_defaults():
-    """fast.cu has one switch left, the counting twin; its other defaults are fast.py's."""
+    """fast.cu has one switch left, the counting twin (COUNTERS, defaulted in common.cuh and
+    spelled `#if COUNTERS` everywhere); its other defaults are fast.py's."""
     import re
     from pathlib import Path
 
     assert fast.kernel_options() == () and fast.kernel_options(counters=True) == ("-DCOUNTERS=1",)
-    src = (Path(fast.__file__).parent / "fast.cu").read_text(encoding="utf-8")
-    assert re.findall(r"^#ifndef (\w+)", src, re.M) == ["COUNTERS"]
+    here = Path(fast.__file__).parent
+    for f in ("fast.cu", "refine.cu", "upload.cu", "frame.cuh", "traverse.cuh"):  # header guards aside
+        switches = re.findall(r"^#if(?:n?def)? (?!RTBENCH_)(\w+)", (here / f).read_text(encoding="utf-8"), re.M)
+        assert set(switches) <= {"COUNTERS", "__CUDACC_RTC__"}, (f, switches)
+    assert re.findall(r"^#ifndef (\w+)", (here / "common.cuh").read_text(encoding="utf-8"), re.M)[:2] == [
+        "RTBENCH_COMMON_CUH", "COUNTERS"]
+    for f in sorted(here.glob("*.cu*")):  # one spelling of the switch
+        assert not re.search(r"^#ifdef COUNTERS", f.read_text(encoding="utf-8"), re.M), f.name
     assert fast.FastBackend().block == fast.DEFAULT_BLOCK == (8, 16)
 
 
@@ -297,7 +304,8 @@ def host_program(tmp_path, s, driver, w, h):
 
 
 def compile_host(tmp_path, driver):
-    """fast.cu around DRIVER, built for the CPU with g++ over SHIM: the executable."""
+    """fast.cu (or the .cu DRIVER includes) around DRIVER, built for the CPU with g++ over SHIM:
+    the executable."""
     import subprocess
     from pathlib import Path
 
@@ -409,7 +417,7 @@ def test_default_kernel_is_watertight_on_the_cpu(tmp_path):
     tn.test_axis_aligned_rays_from_box_faces(k)
 
 
-REFINE_DRIVER = SLURP + r"""
+REFINE_DRIVER = '#include "refine.cu"\n' + SLURP_FN + r"""
 int main(int argc, char** argv) {  // nodes tris params w h step tol compact out: the refine kernels
     std::vector<char> nodes = slurp(argv[1]), tris = slurp(argv[2]), params = slurp(argv[3]);
     int w = atoi(argv[4]), h = atoi(argv[5]), step = atoi(argv[6]), tol = atoi(argv[7]), compact = atoi(argv[8]);
@@ -452,7 +460,7 @@ int main(int argc, char** argv) {  // nodes tris params w h step tol compact out
 
 @pytest.mark.skipif(GXX is None, reason="g++ not on PATH")
 def test_refine_kernels_on_the_cpu(tmp_path, reference):
-    """fast.cu's coarse-to-fine passes, run on the CPU: step 1 traces every pixel once (a frame that
+    """refine.cu's coarse-to-fine passes, run on the CPU: step 1 traces every pixel once (a frame that
     passes the Embree check), step 4 a fraction of them and stays close to it, as rtbench.core.refine;
     the compacted form (queue, then refine_trace) gives the same image and counts."""
     import subprocess

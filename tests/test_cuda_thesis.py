@@ -248,7 +248,7 @@ extern "C" int launch(const char* name, int gx, int gy, int blx, int bly, void**
     render(A(0, const ThesisNodeBounds*), A(1, const int4*), A(2, const int*), A(3, const float4*), A(4, const int4*),
            A(5, const CameraParams*), A(6, int), A(7, int), A(8, int), A(9, int), A(10, float), A(11, float), A(12, float),
            A(13, float), A(14, float), A(15, float), A(16, float), A(17, float), A(18, uchar4*)
-#ifdef COUNTERS
+#if COUNTERS
            , A(19, int2*)
 #endif
     ); } return 0; }
@@ -256,7 +256,7 @@ extern "C" int launch(const char* name, int gx, int gy, int blx, int bly, void**
     trace(A(0, const ThesisNodeBounds*), A(1, const int4*), A(2, const int*), A(3, const float4*), A(4, const int4*),
           A(5, const float*), A(6, const float*), A(7, const float*), A(8, int), A(9, int), A(10, float*), A(11, int*),
           A(12, float*), A(13, float*)
-#ifdef COUNTERS
+#if COUNTERS
           , A(14, int*), A(15, int*)
 #endif
     ); } return 0; }
@@ -281,7 +281,7 @@ def host_kernels(tmp_path_factory):
     (d / "kernel.cu").write_text(source("thesis.cu"))
     (d / "shim.h").write_text(HOST_SHIM)
     (d / "driver.cpp").write_text(HOST_DRIVER)
-    r = subprocess.run([gxx, "-O2", "-std=c++17", "-ffp-contract=off", "-shared", "-fPIC", "-DCOUNTERS",
+    r = subprocess.run([gxx, "-O2", "-std=c++17", "-ffp-contract=off", "-shared", "-fPIC", "-DCOUNTERS=1",
                         "-include", str(d / "shim.h"), "-I", str(d), "-o", str(d / "k.so"), str(d / "driver.cpp")],
                        capture_output=True, text=True)
     assert r.returncode == 0, r.stderr[-3000:]

@@ -32,8 +32,8 @@ same queries and each ray type can be checked against Embree on its own:
   Children lighter than MIN_WEIGHT (every channel) are not traced (adaptive depth, Hall and
   Greenberg): they could not move a pixel by a level.
 
-Random numbers: rtbench.core.rng, keyed by (pixel, sample, bounce b, seed) with a dimension per
-use (soft shadows 0-1, AO 2-3, diffuse 4-5). Directions use no library sin/cos: a fixed
+Random numbers: rtbench.core.rng, keyed by (pixel, sample, bounce b, seed) with two dimensions per
+effect that draws (TABLE's dim). Directions use no library sin/cos: a fixed
 polynomial in float32 (_sincos_2pi), so that numpy, numba and CUDA make the same rays.
 
 Arithmetic is float32 in a fixed order, written over an array module ``xp`` (numpy here; cupy
@@ -53,11 +53,41 @@ from .camera import AMBIENT, BACKGROUND
 from .errors import RtbenchError
 
 F32 = np.float32
-EFFECTS = ("shadows", "soft-shadows", "reflection", "refraction", "ao", "diffuse")
+
+
+@dataclass(frozen=True)
+class Effect:
+    """One effect's identity. Its bit is 1 << its place in TABLE; ``ray_type`` the rays it traces
+    (RAY_TYPES: 'primary', then each effect's in TABLE order); ``dim`` the first of the two random
+    dimensions it draws (None: it draws none); ``any_hit``: its rays are occlusion queries."""
+
+    name: str
+    ray_type: str
+    dim: int | None = None
+    any_hit: bool = False
+
+    @property
+    def macro(self) -> str:
+        """Its name in the kernels' defines (kernel_defines): FX_<macro>, RT_<macro>, DIM_<macro>."""
+        return self.name.upper().replace("-", "_")
+
+
+# The one definition of every effect: the names, bits, ray types and random dimensions of the
+# host pipeline, the GPU wavefront and the megakernel (whose -D values kernel_defines makes).
+TABLE = (
+    Effect("shadows", "shadow", any_hit=True),
+    Effect("soft-shadows", "soft-shadow", dim=0, any_hit=True),
+    Effect("reflection", "reflection"),
+    Effect("refraction", "refraction"),
+    Effect("ao", "ao", dim=2, any_hit=True),
+    Effect("diffuse", "diffuse", dim=4),
+)
+EFFECTS = tuple(e.name for e in TABLE)
+BITS = {e.name: 1 << i for i, e in enumerate(TABLE)}
 MATERIALS = ("diffuse", "mirror", "glass")
 MAT_ID = {m: i for i, m in enumerate(MATERIALS)}
-RAY_TYPES = ("primary", "shadow", "soft-shadow", "reflection", "refraction", "ao", "diffuse")
-ANY_HIT_TYPES = ("shadow", "soft-shadow", "ao")  # occlusion queries; the others are closest-hit
+RAY_TYPES = ("primary",) + tuple(e.ray_type for e in TABLE)
+ANY_HIT_TYPES = tuple(e.ray_type for e in TABLE if e.any_hit)  # occlusion queries; the others closest-hit
 DEFAULT_EFFECTS = frozenset({"shadows"})
 IOR = 1.5
 R0 = ((1.0 - IOR) / (1.0 + IOR)) ** 2  # Schlick's reflectance at normal incidence: 0.04
@@ -67,7 +97,8 @@ MIN_WEIGHT = 1.0 / 512
 HORIZON = (0.34, 0.36, 0.40)
 ZENITH = (0.12, 0.20, 0.40)
 GROUND = (0.06, 0.055, 0.05)
-DIM_SOFT, DIM_AO, DIM_DIFFUSE = 0, 2, 4
+_DIMS = {e.name: e.dim for e in TABLE}
+DIM_SOFT, DIM_AO, DIM_DIFFUSE = _DIMS["soft-shadows"], _DIMS["ao"], _DIMS["diffuse"]
 MAX_SPP = 1024
 MAX_DEPTH = 16
 
@@ -102,6 +133,25 @@ def parse_effects(text) -> frozenset:
     if bad:
         raise RtbenchError(f"unknown effect '{bad[0]}'; valid: {', '.join(EFFECTS)}")
     return frozenset(items)
+
+
+def bits(effects_) -> int:
+    """The effects' bits ORed (the megakernel's flags)."""
+    return sum(BITS[e] for e in effects_)
+
+
+def kernel_defines() -> dict:
+    """The C preprocessor values a kernel needs for the effects, from TABLE (and MAT_ID): FX_<E> its
+    bit, RT_<E> its ray type's index in RAY_TYPES (RT_PRIMARY 0, N_RAY_TYPES), DIM_<E> its first
+    random dimension, MAT_<M> a material's id. Compiled in as -D options (tracers/cuda/effects_mega.py)."""
+    out = {"RT_PRIMARY": 0, "N_RAY_TYPES": len(RAY_TYPES)}
+    for e in TABLE:
+        out[f"FX_{e.macro}"] = BITS[e.name]
+        out[f"RT_{e.macro}"] = RAY_TYPES.index(e.ray_type)
+        if e.dim is not None:
+            out[f"DIM_{e.macro}"] = e.dim
+    out.update({f"MAT_{m.upper()}": i for m, i in MAT_ID.items()})
+    return out
 
 
 def settings(effects="shadows", spp: int = 4, depth: int = 4, material: str | None = None, seed: int = 0,

@@ -61,14 +61,25 @@ def source(name: str) -> str:
     return "\n".join(out)
 
 
+def defines(name: str) -> tuple:
+    """The -D options a .cu file always needs, made from the Python tables that define them
+    (effects_mega.cu: rtbench.core.effects.TABLE). Every compiler of these files passes them:
+    load_module, tests/test_cuda_compile.py, scripts/gpu_check.py."""
+    if name == "effects_mega.cu":
+        from rtbench.core.effects import kernel_defines
+
+        return tuple(f"-D{k}={v}" for k, v in kernel_defines().items())
+    return ()
+
+
 @functools.lru_cache(maxsize=None)
 def load_module(name: str, options: tuple = ()):
-    """A cupy.RawModule of a .cu file beside this one, compiled once per process (cupy also
-    caches the binary on disk)."""
+    """A cupy.RawModule of a .cu file beside this one (with its defines()), compiled once per
+    process (cupy also caches the binary on disk)."""
     import cupy
 
     try:
-        return cupy.RawModule(code=source(name), options=NVRTC_OPTIONS + tuple(options))
+        return cupy.RawModule(code=source(name), options=NVRTC_OPTIONS + defines(name) + tuple(options))
     except cupy.cuda.compiler.CompileException as e:
         raise RtbenchError(f"{name}: CUDA compile failed: {str(e).splitlines()[0]}") from None
 
@@ -138,6 +149,17 @@ def alloc(shape, dtype, what: str):
             f"GPU out of memory allocating {what}: needs {need / 2**20:.1f} MiB, "
             f"{free / 2**20:.1f} MiB free of {total / 2**20:.1f} MiB"
         ) from None
+
+
+def block_shape(block) -> tuple[int, int]:
+    """A backend's 2D thread block (bx, by), checked: whole positive sides, bx * by <= 1024."""
+    try:
+        bx, by = (int(v) for v in block)
+    except (TypeError, ValueError):
+        raise RtbenchError(f"block must be two whole numbers (bx, by), got {block!r}") from None
+    if bx <= 0 or by <= 0 or bx * by > 1024:
+        raise RtbenchError(f"block {bx}x{by}: each side must be positive and bx*by <= 1024")
+    return bx, by
 
 
 def row_range(rows, height: int) -> tuple[int, int]:

@@ -1,7 +1,15 @@
 // Structs shared by the CUDA kernels. Each mirrors a numpy dtype of rtbench.core.bvh.layout (or
 // rtbench.core.camera) byte for byte, checked by the static_asserts beside it (tests/test_bvh.py
 // checks their numbers against the dtypes); change both together.
-#pragma once
+// Guarded by hand: tracers.cuda.source inlines includes as text (#pragma once cannot dedupe).
+#ifndef RTBENCH_COMMON_CUH
+#define RTBENCH_COMMON_CUH
+
+// The counting twin's switch, one spelling for every kernel: -DCOUNTERS=1 counts (nodes visited,
+// triangles tested), tested as `#if COUNTERS`; left out, 0.
+#ifndef COUNTERS
+#define COUNTERS 0
+#endif
 
 #define STACK_SIZE 64  // rtbench.core.bvh.layout.STACK_SIZE (builders cap depth at MAX_DEPTH = 60)
 
@@ -47,3 +55,5 @@ __device__ __forceinline__ void make_ray(const CameraParams& c, int x, int y, in
     d = make_float3(__fdiv_rn(dx, n), __fdiv_rn(dy, n), __fdiv_rn(dz, n));
     o = make_float3(c.pos[0], c.pos[1], c.pos[2]);
 }
+
+#endif  // RTBENCH_COMMON_CUH

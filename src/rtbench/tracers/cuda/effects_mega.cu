@@ -16,10 +16,6 @@
 // (rtbench.core.effects.MAX_DEPTH = 16) never overflows.
 #include "common.cuh"
 
-#ifndef COUNTERS
-#define COUNTERS 0
-#endif
-
 #include "rng.cuh"
 #include "traverse.cuh"
 
@@ -32,29 +28,11 @@
 #else
 #define EFFECT_FLAGS(runtime) (runtime)
 #endif
-// rtbench.core.effects.MAT_ID
-#define MAT_MIRROR 1
-#define MAT_GLASS 2
-// the effects' bits (tracers/cuda/effects_mega.py FLAGS)
-#define FX_SHADOWS 1
-#define FX_SOFT 2
-#define FX_REFLECTION 4
-#define FX_REFRACTION 8
-#define FX_AO 16
-#define FX_DIFFUSE 32
-// rtbench.core.effects.RAY_TYPES, in order
-#define RT_PRIMARY 0
-#define RT_SHADOW 1
-#define RT_SOFT 2
-#define RT_REFLECTION 3
-#define RT_REFRACTION 4
-#define RT_AO 5
-#define RT_DIFFUSE 6
-#define N_RAY_TYPES 7
-// rtbench.core.effects.DIM_SOFT, DIM_AO, DIM_DIFFUSE
-#define DIM_SOFT 0
-#define DIM_AO 2
-#define DIM_DIFFUSE 4
+// The effects' bits (FX_*), ray types (RT_*, N_RAY_TYPES), random dimensions (DIM_*) and material
+// ids (MAT_*) come as -D options made from rtbench.core.effects.TABLE (tracers.cuda.defines).
+#ifndef N_RAY_TYPES
+#error "compile with rtbench.tracers.cuda.defines(\"effects_mega.cu\") (rtbench.core.effects.kernel_defines)"
+#endif
 
 // tracers.cuda.effects_mega.params: every constant as the float32 the reference uses (made on the
 // host from rtbench.core.effects' own values, so no literal here can round differently).
@@ -220,11 +198,11 @@ __device__ __forceinline__ float3 shade_diffuse(const Scene& sc, const FxParams&
     float3 light = v_load(fp.cam.light);
     float fspp = (float)spp;
     float direct = 0.0f;
-    if (flags & FX_SOFT) {
+    if (flags & FX_SOFT_SHADOWS) {
         float sum = 0.0f;
         for (int j = 0; j < spp; ++j) {
             unsigned key = rng_key(pixel, (unsigned)j, bounce, seed);
-            float u1 = rng_uniform(key, DIM_SOFT), u2 = rng_uniform(key, DIM_SOFT + 1);
+            float u1 = rng_uniform(key, DIM_SOFT_SHADOWS), u2 = rng_uniform(key, DIM_SOFT_SHADOWS + 1);
             float3 q = make_float3(__fadd_rn(light.x, __fmul_rn(__fsub_rn(u1, 0.5f), fp.side)), light.y,
                                    __fadd_rn(light.z, __fmul_rn(__fsub_rn(u2, 0.5f), fp.side)));
             float3 L = v_sub(q, p);
@@ -233,7 +211,7 @@ __device__ __forceinline__ float3 shade_diffuse(const Scene& sc, const FxParams&
             float ndl = v_dot(n, L);
             float contrib = 0.0f;
             if (ndl > 0.0f) {
-                ++cnt[RT_SOFT];
+                ++cnt[RT_SOFT_SHADOWS];
                 contrib = occluded(sc, so, L, dist) ? 0.0f : ndl;
             }
             sum = __fadd_rn(sum, contrib);
@@ -246,7 +224,7 @@ __device__ __forceinline__ float3 shade_diffuse(const Scene& sc, const FxParams&
         float ndl = v_dot(n, L);
         if (ndl > 0.0f) {
             if (flags & FX_SHADOWS) {
-                ++cnt[RT_SHADOW];
+                ++cnt[RT_SHADOWS];
                 direct = occluded(sc, so, L, dist) ? 0.0f : ndl;
             } else {
                 direct = ndl;
@@ -267,7 +245,7 @@ __device__ __forceinline__ float3 shade_diffuse(const Scene& sc, const FxParams&
     float shade = __fadd_rn(ambient, __fmul_rn(fp.one_m_ambient, direct));
     float3 rgb = v_scale(shade, a);
     if (flags & FX_DIFFUSE) {
-        bool shadowed = (flags & (FX_SHADOWS | FX_SOFT)) != 0;
+        bool shadowed = (flags & (FX_SHADOWS | FX_SOFT_SHADOWS)) != 0;
         float3 sum = make_float3(0.0f, 0.0f, 0.0f);
         for (int j = 0; j < spp; ++j) {
             unsigned key = rng_key(pixel, (unsigned)j, bounce, seed);
@@ -286,7 +264,7 @@ __device__ __forceinline__ float3 shade_diffuse(const Scene& sc, const FxParams&
                 float inten = 0.0f;
                 if (ndlq > 0.0f) {
                     if (shadowed) {
-                        ++cnt[RT_SHADOW];
+                        ++cnt[RT_SHADOWS];
                         inten = occluded(sc, v_add(q, v_scale(fp.eps, nq)), Lq, dq) ? 0.0f : ndlq;
                     } else {
                         inten = ndlq;
@@ -402,7 +380,7 @@ extern "C" __global__ void effects_mega(const Node4* __restrict__ nodes, const f
     sc.nodes = nodes; sc.tris = tris; sc.mat = mat; sc.alb = alb; sc.cn = cn;
     int x = blockIdx.x * blockDim.x + threadIdx.x;
     int y = y0 + blockIdx.y * blockDim.y + threadIdx.y;
-    unsigned cnt[N_RAY_TYPES] = {0, 0, 0, 0, 0, 0, 0};
+    unsigned cnt[N_RAY_TYPES] = {};
     if (x < width && y < y0 + rows) {
         float3 c = fx_pixel(sc, fp, flags, spp, depth, seed, x, y, width, height, cnt);
         unsigned char* q = img + 3 * ((y - y0) * width + x);

@@ -28,12 +28,12 @@ from . import alloc, load_module, row_range, timed, to_device
 
 F32 = np.float32
 I32 = np.int32
-FLAGS = {"shadows": 1, "soft-shadows": 2, "reflection": 4, "refraction": 8, "ao": 16, "diffuse": 32}
+FLAGS = effects.BITS  # effects_mega.cu's FX_* (its defines: tracers.cuda.defines)
 N_PARAMS = 57  # struct FxParams
 
 
 def flags(s) -> int:
-    return sum(FLAGS[e] for e in s.effects)
+    return effects.bits(s.effects)
 
 
 def params(scene, camera, s) -> np.ndarray:

@@ -32,7 +32,7 @@ from rtbench.core.errors import RtbenchError
 from rtbench.core.refine import check_step
 
 from ..base import Backend, Frame, Hits, Prepared
-from . import GATE_CYCLES, alloc, device_info, load_module, row_range, timed, to_device, upload_rays
+from . import GATE_CYCLES, alloc, block_shape, device_info, load_module, row_range, timed, to_device, upload_rays
 from . import gate as _gate
 from . import unavailable as _unavailable
 
@@ -63,12 +63,17 @@ EFFECTS_MODES = ("wavefront", "mega")
 DEFAULT_EFFECTS_MODE = "mega"
 
 
+# The kernels by the file of their job: fast.cu frames and rays, refine.cu coarse to fine,
+# upload.cu prepare's layout work (the traversal of all of them: traverse.cuh).
+KERNEL_FILES = {k: "refine.cu" for k in ("refine_coarse", "refine_fine", "refine_mark", "refine_trace")}
+
+
 def unavailable() -> str | None:
     return _unavailable()
 
 
 def kernel_options(counters: bool = False) -> tuple:
-    """NVRTC options of fast.cu: the counting twin is its only switch."""
+    """NVRTC options of fast.cu (and refine.cu): the counting twin is its only switch."""
     return ("-DCOUNTERS=1",) if counters else ()
 
 
@@ -109,19 +114,13 @@ class FastBackend(Backend):
     # ---------------------------------------------------------------- kernels
 
     def _fn(self, name: str, counters: bool = False):
-        return load_module("fast.cu", kernel_options(counters)).get_function(name)
+        return load_module(KERNEL_FILES.get(name, "fast.cu"), kernel_options(counters)).get_function(name)
 
     def _util(self, name: str):
-        return load_module("fast.cu").get_function(name)
+        return load_module("upload.cu").get_function(name)
 
     def _block(self):
-        try:
-            bx, by = (int(v) for v in self.block)
-        except (TypeError, ValueError):
-            raise RtbenchError(f"block must be two whole numbers (bx, by), got {self.block!r}") from None
-        if bx <= 0 or by <= 0 or bx * by > 1024:
-            raise RtbenchError(f"block {bx}x{by}: each side must be positive and bx*by <= 1024")
-        return bx, by
+        return block_shape(self.block)
 
     def describe(self):
         info = device_info()
@@ -272,7 +271,7 @@ class FastBackend(Backend):
 
     def render_refined(self, prep, camera, width, height, step: int = 4, tol: int = 12,
                        compact: bool | None = None) -> dict:
-        """Coarse to fine on the GPU (fast.cu refine_coarse, then refine_fine; compact: the pixels
+        """Coarse to fine on the GPU (refine.cu: refine_coarse, then refine_fine; compact: the pixels
         left to trace queued by refine_mark and traced densely by refine_trace), as
         rtbench.core.refine.render_refined does on the host: {'image', 'primary_rays', 'shadow_rays',
         'frame_ms' (every pass, CUDA events behind the gate), 'wall_ms'}."""

@@ -1,5 +1,7 @@
 // rtbench.core.rng on the GPU: the same uint32 hash chain (lowbias32), bit for bit.
-#pragma once
+// Guarded by hand: tracers.cuda.source inlines includes as text (#pragma once cannot dedupe).
+#ifndef RTBENCH_RNG_CUH
+#define RTBENCH_RNG_CUH
 
 __device__ __forceinline__ unsigned lowbias32(unsigned x) {
     x ^= x >> 16;
@@ -21,3 +23,5 @@ __device__ __forceinline__ unsigned rng_key(unsigned pixel, unsigned sample, uns
 __device__ __forceinline__ float rng_uniform(unsigned key, unsigned dim) {
     return (float)(lowbias32(key ^ (dim * 0x9e3779b9u)) >> 8) * 5.9604644775390625e-8f;
 }
+
+#endif  // RTBENCH_RNG_CUH

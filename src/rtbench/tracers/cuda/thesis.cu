@@ -9,7 +9,7 @@
 // int4-padded faces, triangle edges computed per test as Listing 4.2 does.
 //
 // Traversal and shading mirror tracers/numba_cpu.py operation for operation. Built with
-// -DCOUNTERS, every kernel also counts nodes visited and triangles tested per ray; the timed
+// -DCOUNTERS=1, every kernel also counts nodes visited and triangles tested per ray; the timed
 // build has no counters at all.
 #include "common.cuh"
 
@@ -45,7 +45,7 @@ struct Scene {
 struct Hit {
     float t, u, v;
     int slot;  // leaf slot of the closest hit, -1 on a miss
-#ifdef COUNTERS
+#if COUNTERS
     int nodes, tris;
 #endif
 };
@@ -123,7 +123,7 @@ __device__ Hit traverse(const Scene& s, float3 o, float3 d, float tmax, bool any
     h.u = 0.0f;
     h.v = 0.0f;
     h.slot = -1;
-#ifdef COUNTERS
+#if COUNTERS
     h.nodes = 1;
     h.tris = 0;
 #endif
@@ -131,7 +131,7 @@ __device__ Hit traverse(const Scene& s, float3 o, float3 d, float tmax, bool any
         h.t = RT_INF;
         return h;
     }
-#ifdef COUNTERS
+#if COUNTERS
     h.nodes = 0;
 #endif
     int stack[STACK_SIZE];
@@ -139,13 +139,13 @@ __device__ Hit traverse(const Scene& s, float3 o, float3 d, float tmax, bool any
     int sp = 0;
     int node = 0;
     while (true) {
-#ifdef COUNTERS
+#if COUNTERS
         h.nodes++;
 #endif
         int4 inf = __ldg(&s.info[node]);
         if (inf.x) {  // leaf: test every triangle in it
             for (int k = inf.y; k < inf.y + inf.z; ++k) {
-#ifdef COUNTERS
+#if COUNTERS
                 h.tris++;
 #endif
                 float u = 0.0f, v = 0.0f;
@@ -202,7 +202,7 @@ extern "C" __global__ void render(const ThesisNodeBounds* bounds, const int4* in
                                   int width, int height, int y0, int rows, float eps,
                                   float ar, float ag, float ab, float ambient, float bgr, float bgg, float bgb,
                                   uchar4* out
-#ifdef COUNTERS
+#if COUNTERS
                                   , int2* heat
 #endif
 ) {
@@ -215,7 +215,7 @@ extern "C" __global__ void render(const ThesisNodeBounds* bounds, const int4* in
     make_ray(c, x, y0 + yr, width, height, o, d);
     long long i = (long long)yr * width + x;
     Hit h = traverse(s, o, d, RT_INF, false);
-#ifdef COUNTERS
+#if COUNTERS
     int nodes = h.nodes, tris = h.tris;
 #endif
     uchar4 px;
@@ -253,7 +253,7 @@ extern "C" __global__ void render(const ThesisNodeBounds* bounds, const int4* in
             flags = 3;
             Hit sh = traverse(s, make_float3(px_ + eps * nx, py + eps * ny, pz + eps * nz),
                               make_float3(lx, ly, lz), dist, true);
-#ifdef COUNTERS
+#if COUNTERS
             nodes += sh.nodes;
             tris += sh.tris;
 #endif
@@ -263,7 +263,7 @@ extern "C" __global__ void render(const ThesisNodeBounds* bounds, const int4* in
         px = make_uchar4(to_u8(sh_ * ar), to_u8(sh_ * ag), to_u8(sh_ * ab), flags);
     }
     out[i] = px;
-#ifdef COUNTERS
+#if COUNTERS
     heat[i] = make_int2(nodes, tris);
 #endif
 }
@@ -274,7 +274,7 @@ extern "C" __global__ void trace(const ThesisNodeBounds* bounds, const int4* inf
                                  const float4* verts, const int4* faces, const float* org, const float* dir,
                                  const float* tmax, int n, int any_hit,
                                  float* t_out, int* tri_out, float* u_out, float* v_out
-#ifdef COUNTERS
+#if COUNTERS
                                  , int* nodes_out, int* tris_out
 #endif
 ) {
@@ -288,7 +288,7 @@ extern "C" __global__ void trace(const ThesisNodeBounds* bounds, const int4* inf
     tri_out[i] = h.slot < 0 ? -1 : __ldg(&index[h.slot]);
     u_out[i] = h.u;
     v_out[i] = h.v;
-#ifdef COUNTERS
+#if COUNTERS
     nodes_out[i] = h.nodes;
     tris_out[i] = h.tris;
 #endif

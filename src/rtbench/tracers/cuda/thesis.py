@@ -10,7 +10,7 @@ frame kernel, CUDA events, queued behind a GPU-side gate so the host's launch wo
 timed), download_ms, end_to_end_ms (camera upload + kernel + download, wall
 clock), count_ms (the counting launch, outside the others). Counters: hits and shadow rays come
 from the timed frame itself (flag bits in the image's alpha byte); nodes visited and triangles
-tested from a second launch of a build with -DCOUNTERS, so the timed kernel carries no counters.
+tested from a second launch of a build with -DCOUNTERS=1, so the timed kernel carries no counters.
 With ``count`` on (the default) every render and trace makes that second launch, and Frame.heat
 (per-pixel nodes + triangles) comes from it; ``count = False`` skips it (no heat, and counters
 only hits and shadow_rays).
@@ -25,10 +25,9 @@ import numpy as np
 from rtbench.core import bvh as bvhmod
 from rtbench.core.bvh.flatten import to_thesis
 from rtbench.core.camera import AMBIENT, BACKGROUND, check_resolution
-from rtbench.core.errors import RtbenchError
 
 from ..base import Backend, Frame, Hits, Prepared
-from . import alloc, device_info, gate, load_module, row_range, timed, to_device, upload_rays
+from . import alloc, block_shape, device_info, gate, load_module, row_range, timed, to_device, upload_rays
 from . import unavailable as _unavailable
 
 F32 = np.float32
@@ -90,16 +89,10 @@ class ThesisBackend(Backend):
         self.count = count
 
     def _kernel(self, name: str, counters: bool = False):
-        return load_module("thesis.cu", ("-DCOUNTERS",) if counters else ()).get_function(name)
+        return load_module("thesis.cu", ("-DCOUNTERS=1",) if counters else ()).get_function(name)
 
     def _block(self) -> tuple[int, int, int]:
-        try:
-            bx, by = (int(v) for v in self.block)
-        except (TypeError, ValueError):
-            raise RtbenchError(f"block must be two whole numbers (bx, by), got {self.block!r}") from None
-        if bx <= 0 or by <= 0 or bx * by > 1024:
-            raise RtbenchError(f"block {bx}x{by}: each side must be positive and bx*by <= 1024")
-        return bx, by, 1
+        return block_shape(self.block) + (1,)
 
     def describe(self):
         info = device_info()
@@ -173,7 +166,7 @@ class ThesisBackend(Backend):
         return Frame(img, rays=img.shape[0] * img.shape[1] + shadow, timings=timings, counters=counters, heat=heat)
 
     def _count_frame(self, prep, camera, width, height, rows):
-        """The -DCOUNTERS build of the same frame: per-pixel (nodes, tris), summed on the GPU."""
+        """The -DCOUNTERS=1 build of the same frame: per-pixel (nodes, tris), summed on the GPU."""
         width, height = check_resolution(width, height)
         y0, y1 = row_range(rows, height)
         bx, by, _ = self._block()

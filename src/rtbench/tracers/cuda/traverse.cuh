@@ -1,11 +1,12 @@
 // fast.cu's traversal, shared by every kernel that traces rays through the `cuda` backend's
-// layout (fast.cu's frame, trace and refine kernels; effects_mega.cu's megakernel): the
+// layout (fast.cu's frame and trace kernels, refine.cu's, effects_mega.cu's megakernel): the
 // 4-wide BVH (struct Node4), leaf-ordered triangles (struct TriVerts), the watertight test,
-// closest and any hit (traverse<ANY>). Include common.cuh first and define COUNTERS (0, or 1
-// for the counting twin) before it. Guarded by hand: tracers.cuda.source inlines includes
-// as text, where #pragma once cannot dedupe.
+// closest and any hit (traverse<ANY>); COUNTERS (common.cuh) adds the counting. Guarded by
+// hand: tracers.cuda.source inlines includes as text, where #pragma once cannot dedupe.
 #ifndef RTBENCH_TRAVERSE_CUH
 #define RTBENCH_TRAVERSE_CUH
+
+#include "common.cuh"
 
 #define INF __int_as_float(0x7f800000)
 #define SENTINEL 0x76543210  // above any inner-node index; leaf references are negative
