@@ -28,7 +28,8 @@ from test_cuda_fast import GXX, SHIM, SLURP_FN, host_layouts
 
 CASES = [("ao", 4, 0, None), ("soft-shadows", 4, 0, None), ("diffuse,shadows", 4, 0, None),
          ("diffuse", 3, 0, None), ("reflection,refraction,shadows", 1, 4, "glass,mirror"),
-         ("reflection,shadows", 1, 3, None), ("reflection,refraction,soft-shadows,ao,diffuse", 2, 4, None)]
+         ("reflection,shadows", 1, 3, None),
+         (",".join(e for e in effects.EFFECTS if e != "shadows"), 2, 4, None)]  # every effect (a new one too)
 
 DRIVER = '#include "effects_mega.cu"\n' + SLURP_FN + r"""
 int main(int argc, char** argv) {
