@@ -504,3 +504,91 @@ def test_refine_on_the_gpu(prepped):
         b["primary_rays"], b["shadow_rays"])
     rows = refine.compare_refined(be, prep, cam, 320, 240, steps=(4,), repeats=2)
     assert rows[0]["timing"] == "gpu" and rows[0]["ray_fraction"] < 0.6 and rows[0]["psnr_db"] > 35
+
+
+# ---- the 4-wide collapse on the device (upload.cu: node4_mark, node4_emit; fast.node4_device):
+# the kernels' own source run on the CPU over level-ordered trees must give to_node4's bytes.
+
+COLLAPSE_DRIVER = '#include "upload.cu"\n' + SLURP_FN + r"""
+int main(int argc, char** argv) {  // nodes.bin starts.bin out.bin: node4_mark, the exclusive scan, node4_emit
+    std::vector<char> nb = slurp(argv[1]), sb = slurp(argv[2]);
+    const BVHNode* nodes = (const BVHNode*)nb.data();
+    int m = (int)(nb.size() / sizeof(BVHNode)), levels = (int)(sb.size() / 4);
+    std::vector<int> wide(m), widx(m);
+    blockDim = {1, 1, 1};
+    threadIdx = {0, 0, 0};
+    for (int i = 0; i < m; ++i) { blockIdx = {(unsigned)i, 0, 0}; node4_mark(nodes, m, (const int*)sb.data(), levels, wide.data()); }
+    int w = 0;
+    for (int i = 0; i < m; ++i) { widx[i] = w; w += wide[i]; }
+    std::vector<Node4> out(w);
+    for (int i = 0; i < m; ++i) { blockIdx = {(unsigned)i, 0, 0}; node4_emit(nodes, m, wide.data(), widx.data(), out.data()); }
+    FILE* f = fopen(argv[3], "wb");
+    fwrite(out.data(), sizeof(Node4), w, f);
+    fclose(f);
+    return 0;
+}
+"""
+
+
+def level_starts(nodes) -> np.ndarray:
+    """The first slot of each depth of a level-ordered BVH (the LBVH's emission order)."""
+    from rtbench.core.bvh.stats import depths
+
+    d = depths(nodes)
+    assert (np.diff(d) >= 0).all(), "not in level order"
+    return np.concatenate([[0], np.cumsum(np.bincount(d))[:-1]]).astype(np.int32)
+
+
+def _level_ordered_trees():
+    """LBVH trees (lbvh.reference: level order) of several scenes, and a one-leaf tree."""
+    from rtbench.tracers.cuda import lbvh
+
+    out = {}
+    for spec in ("sphere", "cow", "plane:2048", "stanford-bunny"):
+        s = _scene(spec)
+        out[spec] = lbvh.reference(s.triangles)[0]
+    out["one-leaf"] = lbvh.reference(load_scene("plane:2").triangles[:2])[0]
+    return out
+
+
+@pytest.mark.skipif(GXX is None, reason="g++ not on PATH")
+def test_collapse_kernels_equal_to_node4_on_the_cpu(tmp_path):
+    import subprocess
+
+    exe = compile_host(tmp_path, COLLAPSE_DRIVER)
+    for name, nodes in _level_ordered_trees().items():
+        (tmp_path / "nodes.bin").write_bytes(nodes.tobytes())
+        (tmp_path / "starts.bin").write_bytes(level_starts(nodes).tobytes())
+        subprocess.run([str(exe), str(tmp_path / "nodes.bin"), str(tmp_path / "starts.bin"), str(tmp_path / "out.bin")],
+                       check=True, timeout=300)
+        assert (tmp_path / "out.bin").read_bytes() == to_node4(nodes).tobytes(), name
+
+
+@needs_gpu
+@pytest.mark.parametrize("builder", ["lbvh", "lbvh-treelet"])
+@pytest.mark.parametrize("spec", ["sphere", "cow", "plane:32768", "stanford-bunny"])
+def test_gpu_collapse_equals_host_collapse(spec, builder):
+    """prepare()'s 4-wide BVH of a GPU-built tree, collapsed on the device, is to_node4's of the same
+    binary tree byte for byte; its traversal gives the host collapse's hits (same triangles, same
+    t); the device's SAH statistics are the host's."""
+    import cupy
+
+    from rtbench.core.bvh.layout import BVH_NODE
+    from rtbench.core.bvh.stats import bvh_stats
+
+    s = _scene(spec)
+    be = fast.FastBackend(builder=builder, count=False)
+    prep = be.prepare(s)
+    binary = prep.data["nodes32"].get().view(BVH_NODE).reshape(-1)
+    host4 = to_node4(binary)
+    assert prep.data["nodes4"].get().tobytes() == host4.tobytes()
+    st = bvh_stats(binary)
+    assert prep.bvh_stats == pytest.approx(st, rel=1e-6)
+    assert set(prep.timings) >= {"build_ms", "upload_ms", "collapse_ms", "prepare_ms"}
+    cam = frame(s, 320, 240)
+    o, d = cam.rays(320, 240)
+    gpu = be.trace(prep, o, d)
+    host_prep = type(prep)(s, dict(prep.data, nodes4=cupy.asarray(host4.view(np.float32).reshape(-1, 28))),
+                           prep.timings, prep.bvh_stats)
+    ref = be.trace(host_prep, o, d)
+    assert np.array_equal(gpu.tri, ref.tri) and np.array_equal(gpu.t, ref.t)

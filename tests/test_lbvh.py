@@ -201,6 +201,15 @@ static inline int __clzll(unsigned long long v) { return v ? __builtin_clzll(v) 
 static inline int __clz(int v) { return v ? __builtin_clz((unsigned)v) : 32; }
 static inline int __ffs(int v) { return __builtin_ffs(v); }
 static inline void __threadfence() {}
+// one lane a warp (LBVH_WARP 1): the treelet pass's warp-wide steps run on that lane alone
+#define LBVH_WARP 1
+#define __shared__ static
+#define __launch_bounds__(n)
+static inline void __syncwarp() {}
+static inline bool __any_sync(unsigned, bool p) { return p; }
+static inline unsigned __ballot_sync(unsigned, bool p) { return p ? 1u : 0u; }
+template <class T> static inline T __shfl_sync(unsigned, T v, int) { return v; }
+template <class T> static inline T __shfl_xor_sync(unsigned, T v, int) { return v; }
 static inline int atomicAdd(int* p, int v) { int o = *p; *p += v; return o; }
 using std::min;
 using std::max;
@@ -358,3 +367,137 @@ def test_gpu_treelet_build_equals_cpu_run(spec, tmp_path):
     nodes, order, depth = cpu_build(s.triangles, tmp_path, treelet=True)
     assert lbvh.to_host_nodes(out["nodes"]).tobytes() == nodes.tobytes()
     assert np.array_equal(out["tri_order"].get(), order) and out["depth"] == depth
+
+
+# ---- the treelet search as the warp runs it (lbvh.cu's restructure_warp): 32 lanes, a subset's
+# partitions spread over a power-of-two group of lanes and min-reduced by xor shuffles. The CPU
+# run above has one lane a warp (every group of one); this mirror of the lane arithmetic checks
+# that 32 lanes find the serial search's costs and splits exactly, ties included.
+
+def _cu_subsets():
+    import re
+    from pathlib import Path
+
+    src = (Path(lbvh.__file__).parent / "lbvh.cu").read_text(encoding="utf-8")
+    body = re.search(r"SUBSETS_BY_SIZE\[[^\]]*\] = \{([^}]*)\}", src).group(1)
+    start = re.search(r"SUBSET_START\[[^\]]*\] = \{([^}]*)\}", src).group(1)
+    return [int(v) for v in body.split(",")], [int(v) for v in start.split(",")]
+
+
+def test_subset_table_is_by_size():
+    subsets, start = _cu_subsets()
+    assert subsets == sorted(range(1, 128), key=lambda v: (bin(v).count("1"), v))
+    for k in range(1, 8):
+        assert all(bin(v).count("1") == k for v in subsets[start[k]:start[k + 1]])
+
+
+def _pick_bits(i, bits):
+    r = 0
+    while bits:
+        b = bits & -bits
+        if i & 1:
+            r |= b
+        i >>= 1
+        bits ^= b
+    return r
+
+
+def _better(v, q, bv, bq):
+    return v < bv or (v == bv and q > bq)
+
+
+def _area(b):
+    f = np.float32
+    dx, dy, dz = f(b[3] - b[0]), f(b[4] - b[1]), f(b[5] - b[2])
+    return f(f(f(dx * dy) + f(dy * dz)) + f(dz * dx))
+
+
+def _finish(S, bv, lbox, lcnt, max_leaf):
+    ks = [k for k in range(len(lcnt)) if S >> k & 1]
+    b = [min(lbox[k][a] for k in ks) for a in range(3)] + [max(lbox[k][3 + a] for k in ks) for a in range(3)]
+    m = sum(lcnt[k] for k in ks)
+    A = _area(np.float32(b))
+    inner, leaf = np.float32(A + bv), np.float32(A * np.float32(m))
+    return leaf if (m <= max_leaf and leaf <= inner) else inner
+
+
+def _search_serial(lcost, lbox, lcnt, max_leaf):
+    """The search as one thread runs it (the form before the warp-wide one): every subset in
+    increasing order, its partitions downwards, the first strict minimum kept."""
+    nl = len(lcost)
+    C, P = np.zeros(128, np.float32), np.zeros(128, np.int64)
+    for S in range(1, 1 << nl):
+        if S & (S - 1) == 0:
+            C[S] = lcost[S.bit_length() - 1]
+            continue
+        low, best, bp = S & -S, np.float32(np.inf), 0
+        Q = (S - 1) & S
+        while Q > 0:
+            if Q & low:
+                v = np.float32(C[Q] + C[S ^ Q])
+                if v < best:
+                    best, bp = v, Q
+            Q = (Q - 1) & S
+        C[S], P[S] = _finish(S, best, lbox, lcnt, max_leaf), bp
+    return C, P
+
+
+def _search_warp(lcost, lbox, lcnt, max_leaf, lanes=32):
+    """restructure_warp's search, lane by lane: the same loops, the shuffles as exchanges."""
+    subsets, start = _cu_subsets()
+    nl = len(lcost)
+    full = (1 << nl) - 1
+    C, P = np.zeros(128, np.float32), np.zeros(128, np.int64)
+    for k in range(nl):
+        C[1 << k] = lcost[k]
+    for size in range(2, nl + 1):
+        first, count = start[size], start[size + 1] - start[size]
+        parts = (1 << (size - 1)) - 1
+        g = 1
+        while 2 * g * count <= lanes:
+            g *= 2
+        for item0 in range(0, count * g, lanes):
+            st = []
+            for lane in range(lanes):
+                item = item0 + lane
+                S = subsets[first + item // g] if item < count * g else 0
+                S = 0 if S & ~full else S
+                bv, bq = np.float32(np.inf), 0
+                if S:
+                    low = S & -S
+                    for i in range(item % g, parts, g):
+                        Q = low | _pick_bits(i, S ^ low)
+                        v = np.float32(C[Q] + C[S ^ Q])
+                        if _better(v, Q, bv, bq):
+                            bv, bq = v, Q
+                st.append([S, item % g, bv, bq])
+            off = g >> 1
+            while off > 0:
+                prev = [list(x) for x in st]
+                for lane in range(lanes):
+                    ov, oq = prev[lane ^ off][2], prev[lane ^ off][3]
+                    if _better(ov, oq, st[lane][2], st[lane][3]):
+                        st[lane][2], st[lane][3] = ov, oq
+                off >>= 1
+            for S, sub, bv, bq in st:
+                if S and sub == 0:
+                    C[S], P[S] = _finish(S, bv, lbox, lcnt, max_leaf), bq
+    return C, P
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_warp_search_equals_serial(seed):
+    rng = np.random.default_rng(seed)
+    nl = 7 if seed < 4 else 5 + seed % 2
+    lo = rng.random((nl, 3), np.float32)
+    lbox = np.concatenate([lo, lo + rng.random((nl, 3), np.float32)], axis=1).astype(np.float32)
+    if seed % 2:  # equal leaves and whole-number costs: ties between partitions everywhere
+        lbox[:] = lbox[0]
+        lcost = np.full(nl, 2.0, np.float32)
+    else:
+        lcost = rng.random(nl, np.float32) * 4
+    lcnt = rng.integers(1, 4, nl).tolist()
+    C1, P1 = _search_serial(lcost, lbox, lcnt, lbvh.MAX_LEAF)
+    for lanes in (1, 32):
+        C2, P2 = _search_warp(lcost, lbox, lcnt, lbvh.MAX_LEAF, lanes)
+        assert C2.tobytes() == C1.tobytes() and np.array_equal(P2, P1), lanes

@@ -12,7 +12,10 @@ Builders: "binned" / "thesis" (CPU, rtbench.core.bvh) or "lbvh" / "lbvh-treelet"
 tracers/cuda/lbvh.py), from ``FastBackend(builder=...)`` or ``prepare(..., builder=...)``.
 
 Timings: Prepared.timings build_ms (CPU builder, or the GPU LBVH), upload_ms (upload, the 4-wide
-layout made from the binary BVH, the triangles put in leaf order on the device); Frame.timings frame_ms (CUDA events around the frame's kernels,
+layout made from the binary BVH, the triangles put in leaf order on the device), prepare_ms (the
+whole prepare, wall clock); for the GPU LBVH also triangles_upload_ms, treelet_ms (GPU time of the
+treelet passes), stats_ms and collapse_ms (GPU time of the 4-wide collapse, node4_device: the
+LBVH's tree never comes to the host). Frame.timings frame_ms (CUDA events around the frame's kernels,
 launched behind a short GPU-side gate so Python's launch gaps are not timed), download_ms,
 end_to_end_ms. Counters hits and shadow_rays come from the timed frame (one atomic per warp);
 nodes_visited and tris_tested from a separately compiled -DCOUNTERS build, run after the timed
@@ -75,6 +78,30 @@ def unavailable() -> str | None:
 def kernel_options(counters: bool = False) -> tuple:
     """NVRTC options of fast.cu (and refine.cu): the counting twin is its only switch."""
     return ("-DCOUNTERS=1",) if counters else ()
+
+
+def node4_device(nodes32, level_sizes):
+    """rtbench.core.bvh.flatten.to_node4 on the device (upload.cu: node4_mark, a prefix sum,
+    node4_emit): the NODE4 records, byte for byte to_node4's, of a binary BVH on the device in
+    level order (nodes32: cupy (M, 8) float32, the BVH_NODE bytes; level_sizes: nodes per depth,
+    the LBVH's). Returns cupy (W, 28) float32. One host sync: the number of 4-wide nodes."""
+    import cupy
+
+    m = int(nodes32.shape[0])
+    sizes = np.asarray(level_sizes, np.int64)
+    if sizes.sum() != m or m == 0:
+        raise RtbenchError(f"the BVH's {m} nodes are not its levels' {int(sizes.sum())}")
+    starts = cupy.asarray(np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(I32))
+    mod = load_module("upload.cu")
+    grid = (-(-m // 256),)
+    wide = alloc(m, I32, "the 4-wide collapse")
+    mod.get_function("node4_mark")(grid, (256,), (nodes32, I32(m), starts, I32(len(sizes)), wide))
+    widx = cupy.cumsum(wide, dtype=cupy.int32)
+    w = int(widx[-1])
+    widx -= wide  # exclusive: the Node4 of each flagged node, in node order as to_node4 numbers them
+    out = alloc((w, 28), F32, "the 4-wide BVH")
+    mod.get_function("node4_emit")(grid, (256,), (nodes32, I32(m), wide, widx, out))
+    return out
 
 
 class FastBackend(Backend):
@@ -155,17 +182,21 @@ class FastBackend(Backend):
     def _prepare(self, scene, bvh, builder):
         import cupy
 
+        t_start = time.perf_counter()
         builder = self.builder or builder
         if builder not in BUILDERS:
             raise RtbenchError(f"unknown BVH builder '{builder}'; valid: {', '.join(BUILDERS)}")
         from .memory import check_fits, fast_bytes  # issue 18: refuse before anything is allocated
 
         check_fits(f"{scene.name} ({scene.n_triangles:,} triangles)", fast_bytes(scene.n_triangles, builder, bvh))
-        for c in (False, True):  # compile now, not inside a timed frame
+        for c in (False, True):  # compile now, not inside a timed frame (cupy caches them on disk)
             self._fn("trace_rays", c)
+        self._fn("render_mega")
+        load_module("upload.cu")
         _gate(0)  # compile util.cu now, not inside a timed frame
         cupy.cuda.Device().synchronize()
         data = {"n_tris": scene.n_triangles}
+        timings = {}
         if bvh is None and builder.startswith("lbvh"):
             from . import lbvh
 
@@ -176,7 +207,13 @@ class FastBackend(Backend):
             out = lbvh.build_device(tri3, treelet=builder == "lbvh-treelet")
             build_ms = out["build_ms"]
             nodes32, order = out["nodes"], out["tri_order"]
-            stats = lbvh.stats(out)
+            t0 = time.perf_counter()
+            stats = lbvh.stats(out)  # on the device: the tree never comes to the host
+            timings.update(triangles_upload_ms=up_tri, stats_ms=(time.perf_counter() - t0) * 1e3)
+            if builder == "lbvh-treelet":
+                timings["treelet_ms"] = float(out["phase_ms"]["treelet"])
+            # the LBVH's level order gives every node's depth: the 4-wide collapse runs on the device
+            data["level_sizes"] = list(out["level_sizes"])
             extra_up = up_tri
             t0 = time.perf_counter()
         else:
@@ -189,13 +226,21 @@ class FastBackend(Backend):
             tri3 = to_device(scene.triangles, f"the triangles of {scene.name}")
             nodes32 = to_device(bvh.nodes.view(F32).reshape(-1, 8), f"the BVH of {scene.name}")
             order = to_device(np.ascontiguousarray(bvh.tri_order, I32), "the leaf order")
+            # a host BVH (depth-first order) is collapsed where it is, then uploaded
+            data["nodes4"] = to_device(to_node4(bvh.nodes).view(F32).reshape(-1, 28), "the 4-wide BVH")
             extra_up = 0.0
         data.update(tri3=tri3, order=order, nodes32=nodes32, n_nodes=int(nodes32.shape[0]))
         self._tris(data)
+        ev = (cupy.cuda.Event(), cupy.cuda.Event())
+        ev[0].record()
         self._nodes4(data)
+        ev[1].record()
         cupy.cuda.Device().synchronize()
         upload_ms = (time.perf_counter() - t0) * 1e3 + extra_up
-        return Prepared(scene, data, {"build_ms": build_ms, "upload_ms": upload_ms}, stats)
+        if "level_sizes" in data:
+            timings["collapse_ms"] = float(cupy.cuda.get_elapsed_time(*ev))
+        timings.update(build_ms=build_ms, upload_ms=upload_ms, prepare_ms=(time.perf_counter() - t_start) * 1e3)
+        return Prepared(scene, data, timings, stats)
 
     def _tris(self, data):
         """Leaf-ordered TRI_VERTS triangles (v0 v1 v2, v0.w the id), the last of each leaf flagged."""
@@ -209,10 +254,10 @@ class FastBackend(Backend):
         return data["tris"]
 
     def _nodes4(self, data):
-        """NODE4 from the binary BVH (on the host: the GPU LBVH's comes back for it)."""
+        """NODE4 of the binary BVH: a host BVH's made by to_node4 in prepare; the GPU LBVH's made
+        on the device (node4_device), from its level order."""
         if "nodes4" not in data:
-            host = data["nodes32"].get().view(bvhmod.BVH_NODE).reshape(-1)
-            data["nodes4"] = to_device(to_node4(host).view(F32).reshape(-1, 28), "the 4-wide BVH")
+            data["nodes4"] = node4_device(data["nodes32"], data["level_sizes"])
         return data["nodes4"]
 
     def _scene_args(self, prep):

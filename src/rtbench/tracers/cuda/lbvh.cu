@@ -212,74 +212,159 @@ extern "C" __global__ void level_emit(const int* __restrict__ front, const int* 
 
 // ---- the quality pass: treelet restructuring (Karras & Aila 2013, "Fast parallel construction
 // of high-quality bounding volume hierarchies", section 3), treelets of 7 leaves; one launch is
-// a pass, lbvh.py runs TREELET_PASSES of them ----
+// a pass, lbvh.py runs TREELET_PASSES of them. Their parallel formulation: bottom-up with an
+// atomic per node as bottom_up (the second child's thread goes on), and a treelet's optimal
+// topology found by the whole warp (the 127 leaf subsets size by size, a subset's partitions
+// spread over lanes and reduced by shuffles), one treelet of the warp's lanes after another. ----
 
 #define TREELET 7
 #define LB_INF __int_as_float(0x7f800000)
 #define TREELET_SUBSETS (1 << TREELET)
+#ifndef LBVH_WARP
+#define LBVH_WARP 32  // lanes that restructure one treelet together (the CPU emulation runs one)
+#endif
+#define TREELET_BLOCK 256  // treelet_pass's block size: lbvh.py launches it with BLOCK = 256
+#define TREELET_WARPS (TREELET_BLOCK / LBVH_WARP)
+#define FULL_MASK 0xffffffffu
 
-// Rebuild the treelet under p (its subtree is final and touched by no other thread) with the
-// topology of least SAH cost over all binary trees on its <= 7 leaves (dynamic programming over
-// the 127 leaf subsets), when that is cheaper than the present one.
-__device__ void restructure(int p, int n, int* child, int* parent, int max_leaf, float* box, int* cnt, float* cost,
-                            int* collapse) {
-    int L[TREELET], I[TREELET - 1];
-    int nl = 2, ni = 1;
-    I[0] = p;
-    L[0] = __ldcg(child + 2 * p);
-    L[1] = __ldcg(child + 2 * p + 1);
-    while (nl < TREELET) {  // grow: open the treelet leaf of largest area
-        int best = -1;
-        float ba = -1.0f;
-        for (int k = 0; k < nl; ++k) {
-            int x = L[k];
-            if (x >= n - 1) continue;
-            const float* b = box + 6 * x;
-            float a = half_area(__ldcg(b), __ldcg(b + 1), __ldcg(b + 2), __ldcg(b + 3), __ldcg(b + 4), __ldcg(b + 5));
-            if (a > ba) { ba = a; best = k; }
-        }
-        if (best < 0) break;
-        int x = L[best];
-        I[ni++] = x;
-        L[best] = __ldcg(child + 2 * x);
-        L[nl++] = __ldcg(child + 2 * x + 1);
+// The 127 non-empty subsets of 7 leaves by size, then value (sorted(range(1, 128), key=(popcount,
+// value)); tests/test_lbvh.py checks it); size k starts at SUBSET_START[k].
+__device__ const unsigned char SUBSETS_BY_SIZE[TREELET_SUBSETS - 1] = {
+    1, 2, 4, 8, 16, 32, 64, 3, 5, 6, 9, 10, 12, 17, 18, 20, 24, 33, 34, 36, 40, 48, 65, 66, 68, 72, 80, 96, 7,
+    11, 13, 14, 19, 21, 22, 25, 26, 28, 35, 37, 38, 41, 42, 44, 49, 50, 52, 56, 67, 69, 70, 73, 74, 76, 81, 82,
+    84, 88, 97, 98, 100, 104, 112, 15, 23, 27, 29, 30, 39, 43, 45, 46, 51, 53, 54, 57, 58, 60, 71, 75, 77, 78,
+    83, 85, 86, 89, 90, 92, 99, 101, 102, 105, 106, 108, 113, 114, 116, 120, 31, 47, 55, 59, 61, 62, 79, 87,
+    91, 93, 94, 103, 107, 109, 110, 115, 117, 118, 121, 122, 124, 63, 95, 111, 119, 123, 125, 126, 127
+};
+__device__ const unsigned char SUBSET_START[TREELET + 2] = {0, 0, 7, 28, 63, 98, 119, 126, 127};
+
+// A warp's scratch for the treelet it is restructuring (shared memory).
+struct TreeletScratch {
+    float C[TREELET_SUBSETS];   // least SAH cost of a subtree over each leaf subset
+    float lbox[TREELET][6];     // the treelet leaves' boxes, costs, counts
+    float lcost[TREELET];
+    int lcnt[TREELET];
+    int L[TREELET];             // the treelet's leaves and internal nodes (I[0] = its root)
+    int I[TREELET - 1];
+    int nl;
+    unsigned char P[TREELET_SUBSETS];  // each subset's best split: the part holding its lowest leaf
+};
+
+// The subset of the bits of `bits` picked by the low bits of i (a software pdep).
+__device__ __forceinline__ int pick_bits(int i, int bits) {
+    int r = 0;
+    while (bits) {
+        int b = bits & -bits;
+        if (i & 1) r |= b;
+        i >>= 1;
+        bits ^= b;
     }
-    if (nl < 3) return;
-    float A[TREELET_SUBSETS], C[TREELET_SUBSETS];
-    unsigned char P[TREELET_SUBSETS];
-    int full = (1 << nl) - 1;
-    for (int S = 1; S <= full; ++S) {
-        float b[6] = {LB_INF, LB_INF, LB_INF, -LB_INF, -LB_INF, -LB_INF};
-        int m = 0;
-        for (int k = 0; k < nl; ++k) {
-            if (!(S >> k & 1)) continue;
-            const float* q = box + 6 * L[k];
-            for (int a = 0; a < 3; ++a) {
-                b[a] = fminf(b[a], __ldcg(q + a));
-                b[3 + a] = fmaxf(b[3 + a], __ldcg(q + 3 + a));
+    return r;
+}
+
+// (v, q) better than (bv, bq): a lower cost, equal costs the larger partition mask (the serial
+// search runs the masks downwards and keeps the first strict minimum: the same choice).
+__device__ __forceinline__ bool better(float v, int q, float bv, int bq) { return v < bv || (v == bv && q > bq); }
+
+// Form the treelet under p, find the topology of least SAH cost over all binary trees on its <= 7
+// leaves, and rebuild it so when that is strictly cheaper than the present one (p's subtree is
+// final and no other thread touches it). Every lane of the warp calls this with the same p.
+__device__ void restructure_warp(int p, int lane, TreeletScratch& w, int n, int* child, int* parent, int max_leaf,
+                                 float* box, int* cnt, float* cost, int* collapse) {
+    __syncwarp();  // the scratch's last treelet is done with
+    if (lane == 0) {  // grow: open the treelet leaf of largest area (primitives cannot open)
+        float area[TREELET];
+        int nl = 2;
+        w.I[0] = p;
+        w.L[0] = __ldcg(child + 2 * p);
+        w.L[1] = __ldcg(child + 2 * p + 1);
+        for (int k = 0; k < 2; ++k) {
+            const float* b = box + 6 * w.L[k];
+            for (int a = 0; a < 6; ++a) w.lbox[k][a] = __ldcg(b + a);
+        }
+        for (int k = 0; k < 2; ++k)
+            area[k] = w.L[k] >= n - 1 ? -1.0f : half_area(w.lbox[k][0], w.lbox[k][1], w.lbox[k][2], w.lbox[k][3],
+                                                           w.lbox[k][4], w.lbox[k][5]);
+        int ni = 1;
+        while (nl < TREELET) {
+            int best = -1;
+            float ba = -1.0f;
+            for (int k = 0; k < nl; ++k)
+                if (area[k] > ba) { ba = area[k]; best = k; }
+            if (best < 0) break;
+            int x = w.L[best];
+            w.I[ni++] = x;
+            int kid[2] = {__ldcg(child + 2 * x), __ldcg(child + 2 * x + 1)};
+            int at[2] = {best, nl++};
+            for (int h = 0; h < 2; ++h) {
+                int k = at[h];
+                w.L[k] = kid[h];
+                const float* b = box + 6 * kid[h];
+                for (int a = 0; a < 6; ++a) w.lbox[k][a] = __ldcg(b + a);
+                area[k] = kid[h] >= n - 1 ? -1.0f : half_area(w.lbox[k][0], w.lbox[k][1], w.lbox[k][2],
+                                                               w.lbox[k][3], w.lbox[k][4], w.lbox[k][5]);
             }
-            m += __ldcg(cnt + L[k]);
         }
-        A[S] = half_area(b[0], b[1], b[2], b[3], b[4], b[5]);
-        if ((S & (S - 1)) == 0) {  // one leaf: its subtree's cost
-            C[S] = __ldcg(cost + L[__ffs(S) - 1]);
-            P[S] = 0;
-            continue;
+        for (int k = 0; k < nl; ++k) {
+            w.lcost[k] = __ldcg(cost + w.L[k]);
+            w.lcnt[k] = __ldcg(cnt + w.L[k]);
         }
-        int low = S & -S;
-        float best = LB_INF;
-        int bp = 0;
-        for (int Q = (S - 1) & S; Q > 0; Q = (Q - 1) & S) {  // partitions {Q, S - Q}, Q holding the lowest leaf
-            if (!(Q & low)) continue;
-            float v = __fadd_rn(C[Q], C[S ^ Q]);
-            if (v < best) { best = v; bp = Q; }
-        }
-        float inner = __fadd_rn(A[S], best);
-        float leaf = __fmul_rn(A[S], (float)m);
-        C[S] = (m <= max_leaf && leaf <= inner) ? leaf : inner;
-        P[S] = (unsigned char)bp;
+        w.nl = nl;
     }
-    if (!(C[full] < __ldcg(cost + p))) return;  // keep the present treelet unless strictly better
+    __syncwarp();
+    const int nl = w.nl;
+    if (nl < 3) return;
+    const int full = (1 << nl) - 1;
+    for (int k = lane; k < nl; k += LBVH_WARP) {  // one leaf: its subtree's cost
+        w.C[1 << k] = w.lcost[k];
+        w.P[1 << k] = 0;
+    }
+    __syncwarp();
+    for (int size = 2; size <= nl; ++size) {  // every subset of this size sees its smaller ones final
+        const int first = SUBSET_START[size], count = SUBSET_START[size + 1] - first;
+        const int parts = (1 << (size - 1)) - 1;  // splits {Q, S - Q}, Q holding S's lowest leaf
+        int g = 1;  // lanes a subset: a power of two, so a group is whole under shuffles
+        while (2 * g * count <= LBVH_WARP) g *= 2;
+        for (int item0 = 0; item0 < count * g; item0 += LBVH_WARP) {  // the same trip count on every lane
+            const int item = item0 + lane, sub = item % g;
+            int S = item < count * g ? SUBSETS_BY_SIZE[first + item / g] : 0;
+            if (S & ~full) S = 0;  // a subset of leaves the treelet does not have
+            float bv = LB_INF;
+            int bq = 0;
+            if (S) {
+                const int low = S & -S, rest = S ^ low;
+                for (int i = sub; i < parts; i += g) {
+                    const int Q = low | pick_bits(i, rest);
+                    const float v = __fadd_rn(w.C[Q], w.C[S ^ Q]);
+                    if (better(v, Q, bv, bq)) { bv = v; bq = Q; }
+                }
+            }
+            for (int off = g >> 1; off > 0; off >>= 1) {
+                const float ov = __shfl_xor_sync(FULL_MASK, bv, off);
+                const int oq = __shfl_xor_sync(FULL_MASK, bq, off);
+                if (better(ov, oq, bv, bq)) { bv = ov; bq = oq; }
+            }
+            if (S && sub == 0) {
+                float b[6] = {LB_INF, LB_INF, LB_INF, -LB_INF, -LB_INF, -LB_INF};
+                int m = 0;
+                for (int k = 0; k < nl; ++k) {
+                    if (!(S >> k & 1)) continue;
+                    for (int a = 0; a < 3; ++a) {
+                        b[a] = fminf(b[a], w.lbox[k][a]);
+                        b[3 + a] = fmaxf(b[3 + a], w.lbox[k][3 + a]);
+                    }
+                    m += w.lcnt[k];
+                }
+                const float A = half_area(b[0], b[1], b[2], b[3], b[4], b[5]);
+                const float inner = __fadd_rn(A, bv);
+                const float leaf = __fmul_rn(A, (float)m);
+                w.C[S] = (m <= max_leaf && leaf <= inner) ? leaf : inner;
+                w.P[S] = (unsigned char)bq;
+            }
+        }
+        __syncwarp();
+    }
+    if (lane != 0 || !(w.C[full] < __ldcg(cost + p))) return;  // keep the present treelet unless strictly better
     // Rebuild top-down with the same internal nodes (p stays the root), then refit bottom-up.
     int stackS[TREELET], stackN[TREELET], order[TREELET - 1];
     int sp = 0, used = 1, no = 0;
@@ -289,9 +374,9 @@ __device__ void restructure(int p, int n, int* child, int* parent, int max_leaf,
         --sp;
         int S = stackS[sp], id = stackN[sp];
         order[no++] = id;
-        int Q = P[S], R = S ^ Q;
-        int l = (Q & (Q - 1)) == 0 ? L[__ffs(Q) - 1] : I[used++];
-        int r = (R & (R - 1)) == 0 ? L[__ffs(R) - 1] : I[used++];
+        int Q = w.P[S], R = S ^ Q;
+        int l = (Q & (Q - 1)) == 0 ? w.L[__ffs(Q) - 1] : w.I[used++];
+        int r = (R & (R - 1)) == 0 ? w.L[__ffs(R) - 1] : w.I[used++];
         child[2 * id] = l;
         child[2 * id + 1] = r;
         parent[l] = id;
@@ -304,22 +389,45 @@ __device__ void restructure(int p, int n, int* child, int* parent, int max_leaf,
 }
 
 // The pass: one thread per leaf climbs as in bottom_up (flags zeroed again); every internal node
-// is refitted from its (possibly rebuilt) children, and those of >= 7 triangles restructured.
-extern "C" __global__ void treelet_pass(int n, int* __restrict__ child, int* __restrict__ parent, int max_leaf,
-                                        float* __restrict__ box, int* __restrict__ cnt, float* __restrict__ cost,
-                                        int* __restrict__ collapse, int* __restrict__ flags) {
+// is refitted from its (possibly rebuilt) children by the thread that arrives second, and those
+// of >= 7 triangles are then restructured by the thread's whole warp, one after another. Every
+// lane stays in the loop until the warp's last climber stops (the warp-wide steps need them all).
+extern "C" __global__ void __launch_bounds__(TREELET_BLOCK)
+    treelet_pass(int n, int* __restrict__ child, int* __restrict__ parent, int max_leaf, float* __restrict__ box,
+                 int* __restrict__ cnt, float* __restrict__ cost, int* __restrict__ collapse, int* __restrict__ flags) {
+    __shared__ TreeletScratch scratch[TREELET_WARPS];
+    TreeletScratch& w = scratch[threadIdx.x / LBVH_WARP];
+    const int lane = threadIdx.x % LBVH_WARP;
     int j = blockIdx.x * blockDim.x + threadIdx.x;
-    if (j >= n) return;
+    bool active = j < n;
     int node = (n - 1) + j;
-    while (node != 0) {
-        int p = __ldcg(parent + node);
+    while (__any_sync(FULL_MASK, active)) {
+        int p = -1;
+        if (active) {
+            if (node == 0) {
+                active = false;
+            } else {
+                int q = __ldcg(parent + node);
+                __threadfence();
+                if (atomicAdd(flags + q, 1) == 0) {
+                    active = false;  // the sibling is not done yet: its thread goes on
+                } else {
+                    __threadfence();
+                    refit(q, child, max_leaf, box, cnt, cost, collapse);
+                    p = q;
+                }
+            }
+        }
+        __threadfence();  // every lane's refit seen by the whole warp
+        unsigned todo = __ballot_sync(FULL_MASK, p >= 0 && __ldcg(cnt + p) >= TREELET);
+        while (todo) {
+            int src = __ffs(todo) - 1;
+            todo &= todo - 1;
+            restructure_warp(__shfl_sync(FULL_MASK, p, src), lane, w, n, child, parent, max_leaf, box, cnt, cost,
+                             collapse);
+        }
         __threadfence();
-        if (atomicAdd(flags + p, 1) == 0) return;
-        __threadfence();
-        refit(p, child, max_leaf, box, cnt, cost, collapse);
-        if (__ldcg(cnt + p) >= TREELET) restructure(p, n, child, parent, max_leaf, box, cnt, cost, collapse);
-        __threadfence();
-        node = p;
+        if (p >= 0) node = p;
     }
 }
 

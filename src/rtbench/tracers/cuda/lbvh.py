@@ -165,24 +165,46 @@ def _build_device(tri3, max_leaf, treelet):
             "phase_ms": phase}
 
 
-def stats(out: dict) -> dict:
-    """rtbench.core.bvh.stats.bvh_stats of a build_device result, vectorised: the level order gives
-    every node's depth (bvh_stats walks the nodes in Python, too slow for millions)."""
-    from rtbench.core.bvh.stats import sah_cost
+_SAH_TERM = None
 
-    nodes = to_host_nodes(out["nodes"])
-    depth = np.repeat(np.arange(len(out["level_sizes"])), out["level_sizes"])
-    leaf = nodes["count"] > 0
-    sizes = nodes["count"][leaf]
+
+def stats(out: dict) -> dict:
+    """rtbench.core.bvh.stats.bvh_stats of a build_device result, on the device (the tree is not
+    downloaded): the level order gives every node's depth; the SAH cost is sah_cost's sum (float64
+    areas, c_trav = c_tri = 1) in another order, equal to a few ulps."""
+    import cupy as cp
+
+    global _SAH_TERM
+    if _SAH_TERM is None:
+        _SAH_TERM = cp.ReductionKernel(
+            "float32 x0, float32 y0, float32 z0, float32 x1, float32 y1, float32 z1, int32 c", "float64 s",
+            "_rt_area(x0, y0, z0, x1, y1, z1) * (c > 0 ? (double)c : 1.0)", "a + b", "s = a", "0", "rtbench_sah",
+            preamble="""__device__ double _rt_area(float x0, float y0, float z0, float x1, float y1, float z1) {
+                double dx = fmax((double)x1 - x0, 0.0), dy = fmax((double)y1 - y0, 0.0), dz = fmax((double)z1 - z0, 0.0);
+                return dx * dy + dy * dz + dz * dx; }""")
+    nodes = out["nodes"]
+    f, c = nodes, nodes.view(cp.int32)[:, 7]
+    sizes = np.asarray(out["level_sizes"], np.int64)
+    ends = np.cumsum(sizes)
+    leaf = c > 0
+    leaves_upto = cp.cumsum(leaf, dtype=cp.int64)[cp.asarray(ends - 1)]  # leaves in levels 0..L
+    big = np.iinfo(np.int32).max
+    total = _SAH_TERM(f[:, 0], f[:, 1], f[:, 2], f[:, 4], f[:, 5], f[:, 6], c)
+    root = _SAH_TERM(f[:1, 0], f[:1, 1], f[:1, 2], f[:1, 4], f[:1, 5], f[:1, 6], cp.zeros(1, cp.int32))
+    vals = cp.stack([leaves_upto.astype(cp.float64)[-1], cp.where(leaf, c, big).min().astype(cp.float64),
+                     c.max().astype(cp.float64), c.sum(dtype=cp.int64).astype(cp.float64), total, root]).get()
+    per_level = np.diff(np.concatenate([[0], leaves_upto.get()]))
+    n_leaves, lmin, lmax, n_tris, tot, root_a = vals
+    depth_max = len(sizes) - 1
     return {
-        "nodes": int(len(nodes)),
-        "leaves": int(leaf.sum()),
-        "depth_max": int(depth.max()),
-        "depth_mean_leaf": float(depth[leaf].mean()),
-        "leaf_size_min": int(sizes.min()),
-        "leaf_size_mean": float(sizes.mean()),
-        "leaf_size_max": int(sizes.max()),
-        "sah_cost": sah_cost(nodes),
+        "nodes": int(nodes.shape[0]),
+        "leaves": int(n_leaves),
+        "depth_max": int(depth_max),
+        "depth_mean_leaf": float((per_level * np.arange(len(sizes))).sum() / n_leaves),
+        "leaf_size_min": int(lmin),
+        "leaf_size_mean": float(n_tris / n_leaves),
+        "leaf_size_max": int(lmax),
+        "sah_cost": float(tot / (root_a if root_a > 0 else 1.0)),
         "bytes": int(nodes.nbytes),
     }
 
