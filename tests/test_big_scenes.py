@@ -107,8 +107,14 @@ def test_derived_tables(tmp_path):
     out, _, tables, _ = run_tiny(tmp_path)
     df = pd.read_csv(out / "big_scenes.csv")
     got = kinds.get("big-scenes").tables(type("R", (), {"tables": {"big_scenes": df}})())
-    assert set(got) == {"big_scenes_fps", "big_scenes_build", "big_scenes_limits"}
+    assert set(got) == {"big_scenes_fps", "big_scenes_ttff", "big_scenes_build", "big_scenes_limits"}
     assert got["big_scenes_build"].sah_vs_binned.dropna().eq(1.0).all()
+    # time to first frame: every measured row, the binned build's wall time in it, every line a column
+    ok = df[df.status == "ok"]
+    assert (ok.ttff_ms > 0).all() and (ok.ttff_ms >= ok.prepare_wall_ms + ok.first_frame_wall_ms - 0.01).all()
+    binned = ok[ok.builder == "binned"]
+    assert (binned.ttff_ms >= binned.build_wall_ms - 0.01).all()
+    assert set(got["big_scenes_ttff"].columns) >= set(ok.backend + " (" + ok.builder + ")")
 
 
 def test_a_scene_that_does_not_fit_is_a_row_and_nothing_is_allocated(tmp_path, monkeypatch):

@@ -12,8 +12,11 @@ one row of the kind's table (``big_scenes.csv``): the build (``build_ms`` as the
 reports it: GPU time for the device builders, the numba build for binned, the library's call
 for ``own``; ``build_mtris_per_s``), the BVH (``bvh_bytes``, ``sah_cost``, where rtbench sees the
 tree: not inside Embree, OptiX or Warp), and the full frame (primary rays, shading, one shadow ray
-per lit hit: ``frame_ms`` median of ``repeats`` after ``warmup``, ``fps``). GPU rows carry the
-device's L2 size (``l2_bytes``, from the device's properties) for the figures.
+per lit hit: ``frame_ms`` median of ``repeats`` after ``warmup``, ``fps``), and the time a user waits
+from the loaded scene to its first image (``ttff_ms``, wall clock: the CPU build where the BVH is
+binned, ``prepare_wall_ms`` and ``first_frame_wall_ms``, the first render call with its image on
+the host; loading the scene is apart). GPU rows carry the device's L2 size (``l2_bytes``, from the
+device's properties) for the figures.
 
 Memory is estimated before anything is allocated (``estimate``: bytes a triangle of each part,
 upper bounds of the arrays the code allocates; ``est_*`` columns). A builder whose estimate does
@@ -238,19 +241,27 @@ class BigScenes(Kind):
                                    f"(> {BINNED_BUDGET_S:.0f} s, from this run's builds so far)")
                         return row
                     bvh = self._build_binned(s, row)
-                    memo["bvh"] = bvh
+                    memo["bvh"], memo["bvh_wall_ms"] = bvh, row["build_wall_ms"]
                     if n >= 1000:
                         ctx._memo["big-scenes-rate"] = max(ctx._memo.get("big-scenes-rate", 0.0),
                                                            bvh.build_s / (n * math.log2(n)))
+                t_prep = time.perf_counter()
                 prep = b.prepare(s, bvh=bvh)
             elif builder == "own":
+                t_prep = time.perf_counter()
                 prep = b.prepare(s)
             else:
+                t_prep = time.perf_counter()
                 prep = b.prepare(s, bvh=None, builder=builder)
+            row["prepare_wall_ms"] = (time.perf_counter() - t_prep) * 1e3
+            if builder == "binned":  # the user waits for the CPU build too (once a scene, shared)
+                row.setdefault("build_wall_ms", memo.get("bvh_wall_ms"))
             self._bvh_row(row, prep, n, builder)
             if b.kind == "gpu":
                 row["gpu_used_bytes"] = peers._gpu_used()
             self._frames(ctx, prep, row)
+            row["ttff_ms"] = ((row.get("build_wall_ms") or 0.0) if builder == "binned" else 0.0) + \
+                row["prepare_wall_ms"] + row["first_frame_wall_ms"]
         except Exception as e:  # noqa: BLE001  one builder's failure is its row, not the cell's
             from ..cells import why
 
@@ -283,6 +294,9 @@ class BigScenes(Kind):
         row["build_ms"] = float(ms) if ms is not None else None
         row["build_mtris_per_s"] = n / (ms * 1e3) if ms else None
         row["upload_ms"] = prep.timings.get("upload_ms")
+        for k in ("treelet_ms", "collapse_ms"):  # the cuda backend's GPU LBVH: GPU time of those steps
+            if prep.timings.get(k) is not None:
+                row[k] = float(prep.timings[k])
         st = prep.bvh_stats or {}
         row.update(bvh_bytes=st.get("bytes"), sah_cost=st.get("sah_cost"), bvh_nodes=st.get("nodes"),
                    bvh_depth=st.get("depth_max"), leaf_size_mean=st.get("leaf_size_mean"))
@@ -293,11 +307,14 @@ class BigScenes(Kind):
 
         c, b = ctx.cell, ctx.backend
         cam = frame(ctx.scene, c.width, c.height)
-        for _ in range(c.warmup):
+        t0 = time.perf_counter()
+        first = b.render(prep, cam, c.width, c.height)  # the first image, on the host: time to first frame
+        row["first_frame_wall_ms"] = (time.perf_counter() - t0) * 1e3
+        for _ in range(max(c.warmup - 1, 0)):
             b.render(prep, cam, c.width, c.height)
         ms, rays = [], None
-        for _ in range(c.repeats):
-            fr = b.render(prep, cam, c.width, c.height)
+        for i in range(c.repeats):
+            fr = first if i == 0 and c.warmup == 0 else b.render(prep, cam, c.width, c.height)
             ms.append(float(fr.timings["frame_ms"]))
             rays = fr.rays
         med = float(np.median(ms))
@@ -324,10 +341,16 @@ class BigScenes(Kind):
             fps = ok.pivot_table(index=["family", "triangles", "scene"], columns="line", values="fps", aggfunc="first")
             fps.columns.name = None
             out["big_scenes_fps"] = fps.reset_index().set_index("scene")
+            if "ttff_ms" in ok:
+                tt = ok.pivot_table(index=["family", "triangles", "scene"], columns="line", values="ttff_ms",
+                                    aggfunc="first")
+                tt.columns.name = None
+                out["big_scenes_ttff"] = tt.reset_index().set_index("scene")
             b = ok.drop_duplicates(["scene", "builder", "backend"])
             ref = b[b.builder == "binned"].drop_duplicates("scene").set_index("scene")["sah_cost"]
-            bt = b[["scene", "family", "triangles", "backend", "builder", "build_ms", "build_mtris_per_s", "bvh_bytes",
-                    "sah_cost"]].copy()
+            cols = ["scene", "family", "triangles", "backend", "builder", "build_ms", "build_mtris_per_s", "bvh_bytes",
+                    "sah_cost"] + [k for k in ("treelet_ms", "collapse_ms", "prepare_wall_ms", "ttff_ms") if k in b]
+            bt = b[cols].copy()
             bt["sah_vs_binned"] = bt.sah_cost / bt.scene.map(ref)
             out["big_scenes_build"] = bt.sort_values(["family", "triangles", "builder"]).set_index("scene")
         limits = self._limits(df)
@@ -359,6 +382,7 @@ class BigScenes(Kind):
             "fig_big_fps": lambda: fig_fps(ok, out / "fig_big_fps.png"),
             "fig_big_build": lambda: fig_build(ok, out / "fig_big_build.png"),
             "fig_big_sah": lambda: fig_sah(ok, out / "fig_big_sah.png"),
+            "fig_big_ttff": lambda: fig_ttff(ok, out / "fig_big_ttff.png"),
         })
 
     def sections(self, run, tables, figures) -> list:
@@ -374,9 +398,14 @@ class BigScenes(Kind):
                  "FPS against triangles per backend and builder (the dotted line: where the BVH outgrows the L2)")
         s.figure("fig_big_build", figures.get("fig_big_build"), "BVH build rate (million triangles a second)")
         s.figure("fig_big_sah", figures.get("fig_big_sah"), "SAH cost (relative to the binned build) against build time")
+        s.figure("fig_big_ttff", figures.get("fig_big_ttff"),
+                 "Time to first frame: from the loaded scene to its first image (build, prepare, first frame; wall clock)")
         s.table("big_scenes_limits", tables.get("big_scenes_limits"), "How far each backend and builder went")
         s.table("big_scenes_fps", tables.get("big_scenes_fps"), "FPS per scene, backend and builder")
-        s.table("big_scenes_build", tables.get("big_scenes_build"), "Builds: time, rate, BVH bytes, SAH cost")
+        s.table("big_scenes_ttff", tables.get("big_scenes_ttff"),
+                "Time to first frame (ms) per scene, backend and builder: the loaded scene to its first image")
+        s.table("big_scenes_build", tables.get("big_scenes_build"),
+                "Builds: time, rate, BVH bytes, SAH cost, and the time to first frame")
         return [s]
 
 
@@ -459,4 +488,23 @@ def fig_sah(ok: pd.DataFrame, path: Path) -> Path | None:
     ax.axhline(1.0, color="k", lw=0.6)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
+    return plots.save(fig, path)
+
+
+def fig_ttff(ok: pd.DataFrame, path: Path) -> Path | None:
+    """Time to first frame against triangles, one line per backend and builder."""
+    d = ok[pd.to_numeric(ok.get("ttff_ms"), errors="coerce") > 0] if "ttff_ms" in ok else ok.iloc[0:0]
+    if d.empty:
+        return None
+    d = _lines(d).drop_duplicates(["scene", "line"])
+    fig, ax = plots.plt.subplots(figsize=(7, 4.4))
+    for i, (ln, g) in enumerate(sorted(d.groupby("line"), key=lambda x: x[0])):
+        g = g.sort_values("triangles")
+        ax.plot(g.triangles, g.ttff_ms / 1e3, "-o", ms=3, color=f"C{i % 10}", label=ln)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("triangles")
+    ax.set_ylabel("time to first frame, s (wall clock)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7)
     return plots.save(fig, path)
