@@ -214,6 +214,7 @@ class FastBackend(Backend):
                 timings["treelet_ms"] = float(out["phase_ms"]["treelet"])
             # the LBVH's level order gives every node's depth: the 4-wide collapse runs on the device
             data["level_sizes"] = list(out["level_sizes"])
+            data["build_phase_ms"] = dict(out["phase_ms"])  # GPU ms of each build step (CUDA events)
             extra_up = up_tri
             t0 = time.perf_counter()
         else:
