@@ -426,7 +426,10 @@ extern "C" __global__ void __launch_bounds__(TREELET_BLOCK)
             restructure_warp(__shfl_sync(FULL_MASK, p, src), lane, w, n, child, parent, max_leaf, box, cnt, cost,
                              collapse);
         }
+        // lane 0's rebuilds reach memory before their owners climb on and release them (the
+        // owner's fence and atomic at the parent): fence, then the warp's barrier
         __threadfence();
+        __syncwarp();
         if (p >= 0) node = p;
     }
 }

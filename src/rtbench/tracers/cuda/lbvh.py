@@ -25,7 +25,7 @@ MAX_LEAF = 4  # as the binned builder
 # 1.054, 1.046. Two: the 10M grid's single pass was 1.087, over issue 18's 1.08; each pass costs
 # as much GPU time as the first.
 TREELET_PASSES = 2
-BLOCK = 256
+BLOCK = 256  # lbvh.cu's TREELET_BLOCK: treelet_pass's shared scratch is sized for it
 
 
 def _depth_error(depth):
