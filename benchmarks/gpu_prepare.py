@@ -168,8 +168,7 @@ def step_size(key: str, host_compare: bool) -> tuple[dict, str]:
     from rtbench.tracers.cuda.fast import FastBackend
 
     t0 = time.perf_counter()
-    scene = load_scene(SIZES[key])
-    scene.triangles  # noqa: B018  the (F, 3, 3) corners made now: loading, not prepare
+    scene = load_scene(SIZES[key])  # its vertices and faces: prepare gathers the corners on the device
     res = {"scene": SIZES[key], "triangles": int(scene.n_triangles), "load_s": time.perf_counter() - t0,
            "resolution": f"{W}x{H}", "builders": {}}
     cam = frame(scene, W, H)

@@ -80,6 +80,24 @@ def kernel_options(counters: bool = False) -> tuple:
     return ("-DCOUNTERS=1",) if counters else ()
 
 
+def upload_triangles(scene):
+    """scene.triangles on the device, bit for bit: the (F, 3, 3) float32 corners gathered there from
+    the indexed mesh (vertices by faces) where that is fewer bytes to send (a grid of a model: half),
+    else the corners sent as they are (a soup, whose vertices are not shared)."""
+    import cupy
+
+    v, f, n = scene.vertices, scene.faces, scene.n_triangles
+    indexed = (v.dtype == np.float32 and f.dtype == np.int32 and v.ndim == 2 and v.shape[1:] == (3,)
+               and f.shape == (n, 3) and v.nbytes + f.nbytes < 36 * n)
+    if not indexed:
+        return to_device(scene.triangles, f"the triangles of {scene.name}")
+    vd = to_device(np.ascontiguousarray(v), f"the vertices of {scene.name}")
+    fd = to_device(np.ascontiguousarray(f), f"the faces of {scene.name}")
+    tri3 = alloc((n, 3, 3), F32, f"the triangles of {scene.name}")
+    cupy.take(vd, fd, axis=0, out=tri3)  # the validated scene's indices are all in range
+    return tri3
+
+
 def node4_device(nodes32, level_sizes):
     """rtbench.core.bvh.flatten.to_node4 on the device (upload.cu: node4_mark, a prefix sum,
     node4_emit): the NODE4 records, byte for byte to_node4's, of a binary BVH on the device in
@@ -201,7 +219,7 @@ class FastBackend(Backend):
             from . import lbvh
 
             t0 = time.perf_counter()
-            tri3 = to_device(scene.triangles, f"the triangles of {scene.name}")
+            tri3 = upload_triangles(scene)
             cupy.cuda.Device().synchronize()
             up_tri = (time.perf_counter() - t0) * 1e3
             out = lbvh.build_device(tri3, treelet=builder == "lbvh-treelet")
@@ -224,7 +242,7 @@ class FastBackend(Backend):
             stats = bvh.stats
             cupy.cuda.Device().synchronize()
             t0 = time.perf_counter()
-            tri3 = to_device(scene.triangles, f"the triangles of {scene.name}")
+            tri3 = upload_triangles(scene)
             nodes32 = to_device(bvh.nodes.view(F32).reshape(-1, 8), f"the BVH of {scene.name}")
             order = to_device(np.ascontiguousarray(bvh.tri_order, I32), "the leaf order")
             # a host BVH (depth-first order) is collapsed where it is, then uploaded
