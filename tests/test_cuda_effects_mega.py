@@ -28,7 +28,8 @@ from test_cuda_fast import GXX, SHIM, SLURP_FN, host_layouts
 
 CASES = [("ao", 4, 0, None), ("soft-shadows", 4, 0, None), ("diffuse,shadows", 4, 0, None),
          ("diffuse", 3, 0, None), ("reflection,refraction,shadows", 1, 4, "glass,mirror"),
-         ("reflection,shadows", 1, 3, None), ("reflection,refraction,soft-shadows,ao,diffuse", 2, 4, None)]
+         ("reflection,shadows", 1, 3, None),
+         (",".join(e for e in effects.EFFECTS if e != "shadows"), 2, 4, None)]  # every effect (a new one too)
 
 DRIVER = '#include "effects_mega.cu"\n' + SLURP_FN + r"""
 int main(int argc, char** argv) {
@@ -99,7 +100,10 @@ class HostMega:
         (tmp / "shim.h").write_text(SHIM + EXTRA_SHIM, encoding="utf-8")
         (tmp / "drv.cpp").write_text(DRIVER, encoding="utf-8")
         self.exe = tmp / "drv"
-        r = subprocess.run([GXX, "-std=c++17", "-O1", "-ffp-contract=off", "-w", "-I", str(Path(fast.__file__).parent),
+        from rtbench.tracers.cuda import defines
+
+        r = subprocess.run([GXX, "-std=c++17", "-O1", "-ffp-contract=off", "-w", *defines("effects_mega.cu"),
+                            "-I", str(Path(fast.__file__).parent),
                             "-include", str(tmp / "shim.h"), "-o", str(self.exe), str(tmp / "drv.cpp")],
                            capture_output=True, text=True, timeout=300)
         assert r.returncode == 0, r.stderr[-3000:]

@@ -12,7 +12,10 @@ Builders: "binned" / "thesis" (CPU, rtbench.core.bvh) or "lbvh" / "lbvh-treelet"
 tracers/cuda/lbvh.py), from ``FastBackend(builder=...)`` or ``prepare(..., builder=...)``.
 
 Timings: Prepared.timings build_ms (CPU builder, or the GPU LBVH), upload_ms (upload, the 4-wide
-layout made from the binary BVH, the triangles put in leaf order on the device); Frame.timings frame_ms (CUDA events around the frame's kernels,
+layout made from the binary BVH, the triangles put in leaf order on the device), prepare_ms (the
+whole prepare, wall clock); for the GPU LBVH also triangles_upload_ms, treelet_ms (GPU time of the
+treelet passes), stats_ms and collapse_ms (GPU time of the 4-wide collapse, node4_device: the
+LBVH's tree never comes to the host). Frame.timings frame_ms (CUDA events around the frame's kernels,
 launched behind a short GPU-side gate so Python's launch gaps are not timed), download_ms,
 end_to_end_ms. Counters hits and shadow_rays come from the timed frame (one atomic per warp);
 nodes_visited and tris_tested from a separately compiled -DCOUNTERS build, run after the timed
@@ -32,7 +35,7 @@ from rtbench.core.errors import RtbenchError
 from rtbench.core.refine import check_step
 
 from ..base import Backend, Frame, Hits, Prepared
-from . import GATE_CYCLES, alloc, device_info, load_module, row_range, timed, to_device, upload_rays
+from . import GATE_CYCLES, alloc, block_shape, device_info, load_module, row_range, timed, to_device, upload_rays
 from . import gate as _gate
 from . import unavailable as _unavailable
 
@@ -63,13 +66,60 @@ EFFECTS_MODES = ("wavefront", "mega")
 DEFAULT_EFFECTS_MODE = "mega"
 
 
+# The kernels by the file of their job: fast.cu frames and rays, refine.cu coarse to fine,
+# upload.cu prepare's layout work (the traversal of all of them: traverse.cuh).
+KERNEL_FILES = {k: "refine.cu" for k in ("refine_coarse", "refine_fine", "refine_mark", "refine_trace")}
+
+
 def unavailable() -> str | None:
     return _unavailable()
 
 
 def kernel_options(counters: bool = False) -> tuple:
-    """NVRTC options of fast.cu: the counting twin is its only switch."""
+    """NVRTC options of fast.cu (and refine.cu): the counting twin is its only switch."""
     return ("-DCOUNTERS=1",) if counters else ()
+
+
+def upload_triangles(scene):
+    """scene.triangles on the device, bit for bit: the (F, 3, 3) float32 corners gathered there from
+    the indexed mesh (vertices by faces) where that is fewer bytes to send (a grid of a model: half),
+    else the corners sent as they are (a soup, whose vertices are not shared)."""
+    import cupy
+
+    v, f, n = scene.vertices, scene.faces, scene.n_triangles
+    indexed = (v.dtype == np.float32 and f.dtype == np.int32 and v.ndim == 2 and v.shape[1:] == (3,)
+               and f.shape == (n, 3) and v.nbytes + f.nbytes < 36 * n)
+    if not indexed:
+        return to_device(scene.triangles, f"the triangles of {scene.name}")
+    vd = to_device(np.ascontiguousarray(v), f"the vertices of {scene.name}")
+    fd = to_device(np.ascontiguousarray(f), f"the faces of {scene.name}")
+    tri3 = alloc((n, 3, 3), F32, f"the triangles of {scene.name}")
+    cupy.take(vd, fd, axis=0, out=tri3)  # the validated scene's indices are all in range
+    return tri3
+
+
+def node4_device(nodes32, level_sizes):
+    """rtbench.core.bvh.flatten.to_node4 on the device (upload.cu: node4_mark, a prefix sum,
+    node4_emit): the NODE4 records, byte for byte to_node4's, of a binary BVH on the device in
+    level order (nodes32: cupy (M, 8) float32, the BVH_NODE bytes; level_sizes: nodes per depth,
+    the LBVH's). Returns cupy (W, 28) float32. One host sync: the number of 4-wide nodes."""
+    import cupy
+
+    m = int(nodes32.shape[0])
+    sizes = np.asarray(level_sizes, np.int64)
+    if sizes.sum() != m or m == 0:
+        raise RtbenchError(f"the BVH's {m} nodes are not its levels' {int(sizes.sum())}")
+    starts = cupy.asarray(np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(I32))
+    mod = load_module("upload.cu")
+    grid = (-(-m // 256),)
+    wide = alloc(m, I32, "the 4-wide collapse")
+    mod.get_function("node4_mark")(grid, (256,), (nodes32, I32(m), starts, I32(len(sizes)), wide))
+    widx = cupy.cumsum(wide, dtype=cupy.int32)
+    w = int(widx[-1])
+    widx -= wide  # exclusive: the Node4 of each flagged node, in node order as to_node4 numbers them
+    out = alloc((w, 28), F32, "the 4-wide BVH")
+    mod.get_function("node4_emit")(grid, (256,), (nodes32, I32(m), wide, widx, out))
+    return out
 
 
 class FastBackend(Backend):
@@ -109,19 +159,13 @@ class FastBackend(Backend):
     # ---------------------------------------------------------------- kernels
 
     def _fn(self, name: str, counters: bool = False):
-        return load_module("fast.cu", kernel_options(counters)).get_function(name)
+        return load_module(KERNEL_FILES.get(name, "fast.cu"), kernel_options(counters)).get_function(name)
 
     def _util(self, name: str):
-        return load_module("fast.cu").get_function(name)
+        return load_module("upload.cu").get_function(name)
 
     def _block(self):
-        try:
-            bx, by = (int(v) for v in self.block)
-        except (TypeError, ValueError):
-            raise RtbenchError(f"block must be two whole numbers (bx, by), got {self.block!r}") from None
-        if bx <= 0 or by <= 0 or bx * by > 1024:
-            raise RtbenchError(f"block {bx}x{by}: each side must be positive and bx*by <= 1024")
-        return bx, by
+        return block_shape(self.block)
 
     def describe(self):
         info = device_info()
@@ -156,28 +200,39 @@ class FastBackend(Backend):
     def _prepare(self, scene, bvh, builder):
         import cupy
 
+        t_start = time.perf_counter()
         builder = self.builder or builder
         if builder not in BUILDERS:
             raise RtbenchError(f"unknown BVH builder '{builder}'; valid: {', '.join(BUILDERS)}")
         from .memory import check_fits, fast_bytes  # issue 18: refuse before anything is allocated
 
         check_fits(f"{scene.name} ({scene.n_triangles:,} triangles)", fast_bytes(scene.n_triangles, builder, bvh))
-        for c in (False, True):  # compile now, not inside a timed frame
+        for c in (False, True):  # compile now, not inside a timed frame (cupy caches them on disk)
             self._fn("trace_rays", c)
+        self._fn("render_mega")
+        load_module("upload.cu")
         _gate(0)  # compile util.cu now, not inside a timed frame
         cupy.cuda.Device().synchronize()
         data = {"n_tris": scene.n_triangles}
+        timings = {}
         if bvh is None and builder.startswith("lbvh"):
             from . import lbvh
 
             t0 = time.perf_counter()
-            tri3 = to_device(scene.triangles, f"the triangles of {scene.name}")
+            tri3 = upload_triangles(scene)
             cupy.cuda.Device().synchronize()
             up_tri = (time.perf_counter() - t0) * 1e3
             out = lbvh.build_device(tri3, treelet=builder == "lbvh-treelet")
             build_ms = out["build_ms"]
             nodes32, order = out["nodes"], out["tri_order"]
-            stats = lbvh.stats(out)
+            t0 = time.perf_counter()
+            stats = lbvh.stats(out)  # on the device: the tree never comes to the host
+            timings.update(triangles_upload_ms=up_tri, stats_ms=(time.perf_counter() - t0) * 1e3)
+            if builder == "lbvh-treelet":
+                timings["treelet_ms"] = float(out["phase_ms"]["treelet"])
+            # the LBVH's level order gives every node's depth: the 4-wide collapse runs on the device
+            data["level_sizes"] = list(out["level_sizes"])
+            data["build_phase_ms"] = dict(out["phase_ms"])  # GPU ms of each build step (CUDA events)
             extra_up = up_tri
             t0 = time.perf_counter()
         else:
@@ -187,16 +242,24 @@ class FastBackend(Backend):
             stats = bvh.stats
             cupy.cuda.Device().synchronize()
             t0 = time.perf_counter()
-            tri3 = to_device(scene.triangles, f"the triangles of {scene.name}")
+            tri3 = upload_triangles(scene)
             nodes32 = to_device(bvh.nodes.view(F32).reshape(-1, 8), f"the BVH of {scene.name}")
             order = to_device(np.ascontiguousarray(bvh.tri_order, I32), "the leaf order")
+            # a host BVH (depth-first order) is collapsed where it is, then uploaded
+            data["nodes4"] = to_device(to_node4(bvh.nodes).view(F32).reshape(-1, 28), "the 4-wide BVH")
             extra_up = 0.0
         data.update(tri3=tri3, order=order, nodes32=nodes32, n_nodes=int(nodes32.shape[0]))
         self._tris(data)
+        ev = (cupy.cuda.Event(), cupy.cuda.Event())
+        ev[0].record()
         self._nodes4(data)
+        ev[1].record()
         cupy.cuda.Device().synchronize()
         upload_ms = (time.perf_counter() - t0) * 1e3 + extra_up
-        return Prepared(scene, data, {"build_ms": build_ms, "upload_ms": upload_ms}, stats)
+        if "level_sizes" in data:
+            timings["collapse_ms"] = float(cupy.cuda.get_elapsed_time(*ev))
+        timings.update(build_ms=build_ms, upload_ms=upload_ms, prepare_ms=(time.perf_counter() - t_start) * 1e3)
+        return Prepared(scene, data, timings, stats)
 
     def _tris(self, data):
         """Leaf-ordered TRI_VERTS triangles (v0 v1 v2, v0.w the id), the last of each leaf flagged."""
@@ -210,10 +273,10 @@ class FastBackend(Backend):
         return data["tris"]
 
     def _nodes4(self, data):
-        """NODE4 from the binary BVH (on the host: the GPU LBVH's comes back for it)."""
+        """NODE4 of the binary BVH: a host BVH's made by to_node4 in prepare; the GPU LBVH's made
+        on the device (node4_device), from its level order."""
         if "nodes4" not in data:
-            host = data["nodes32"].get().view(bvhmod.BVH_NODE).reshape(-1)
-            data["nodes4"] = to_device(to_node4(host).view(F32).reshape(-1, 28), "the 4-wide BVH")
+            data["nodes4"] = node4_device(data["nodes32"], data["level_sizes"])
         return data["nodes4"]
 
     def _scene_args(self, prep):
@@ -272,7 +335,7 @@ class FastBackend(Backend):
 
     def render_refined(self, prep, camera, width, height, step: int = 4, tol: int = 12,
                        compact: bool | None = None) -> dict:
-        """Coarse to fine on the GPU (fast.cu refine_coarse, then refine_fine; compact: the pixels
+        """Coarse to fine on the GPU (refine.cu: refine_coarse, then refine_fine; compact: the pixels
         left to trace queued by refine_mark and traced densely by refine_trace), as
         rtbench.core.refine.render_refined does on the host: {'image', 'primary_rays', 'shadow_rays',
         'frame_ms' (every pass, CUDA events behind the gate), 'wall_ms'}."""
