@@ -17,7 +17,7 @@ set -u
 cd "$(dirname "$0")/.."
 OUT=${OUT:-$PWD/out} RUNS=${RUNS:-/tmp/rtbench-runs}
 mkdir -p "$OUT" "$RUNS"
-rt() { python3 -m rtbench.cli "$@"; }
+RT="python3 -m rtbench.cli"
 pack() { tar -czf "$OUT/runs.tar.gz" -C "$RUNS" . ; }
 best_warp() {
   python3 - "$OUT/gpu_race.json" "$RUNS/gpu_race.json" <<'PY'
@@ -38,9 +38,9 @@ for s in "$@"; do
     peers|effects|big)
       w=$(best_warp); [ -n "$w" ] && export RTBENCH_WARP_BVH=$w && echo "warp BVH: $w"
       case $s in
-        peers) timeout "${PEERS_S:-300}" rt run peers --out "$RUNS/gpu-peers" || rc=$? ;;
-        effects) timeout "${EFFECTS_S:-420}" rt run benchmarks/gpu-effects.toml --out "$RUNS/gpu-effects" || rc=$? ;;
-        big) timeout "${BIG_S:-420}" rt run big-scenes --backends cuda,warp,optix --out "$RUNS/gpu-big-scenes" || rc=$? ;;
+        peers) timeout "${PEERS_S:-300}" $RT run peers --out "$RUNS/gpu-peers" || rc=$? ;;
+        effects) timeout "${EFFECTS_S:-420}" $RT run benchmarks/gpu-effects.toml --out "$RUNS/gpu-effects" || rc=$? ;;
+        big) timeout "${BIG_S:-420}" $RT run big-scenes --backends cuda,warp,optix --out "$RUNS/gpu-big-scenes" || rc=$? ;;
       esac ;;
     *) echo "unknown step: $s" >&2; rc=2 ;;
   esac
