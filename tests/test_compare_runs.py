@@ -235,7 +235,7 @@ def test_cli_exit_codes_json_and_csv(tmp_path, capsys):
     capsys.readouterr()
     with pytest.raises(SystemExit):
         main(["compare-runs", "--help"])
-    assert "exit codes: 0" in capsys.readouterr().out
+    assert "Exits 1 when B is slower" in capsys.readouterr().out  # the codes themselves: rtbench --help
 
 
 def test_bad_inputs_are_one_line(tmp_path, capsys):

@@ -11,20 +11,104 @@ import errno
 import importlib
 import os
 import sys
+import textwrap
 
 from . import __version__
 from .core.errors import RtbenchError
 
 COMMAND_MODULES = [
     "rtbench.commands.core",  # backends, render, compare, fetch-models
-    "rtbench.commands.experiments",  # run, report, compare-runs
+    "rtbench.commands.experiments",  # run, report, compare-runs, export
     "rtbench.commands.profile",  # profile
     "rtbench.commands.view",  # view (the live view in the browser)
 ]
 
+# The scene grammar, exit codes and environment, written once: `rtbench --help` shows them and the
+# CLI reference (docs/cli.md) is generated from this parser.
+SCENES_HELP = """\
+scenes (--scene, and the scenes of experiment files):
+  plane:N            the thesis's square plane of N = 2*m^2 triangles (plane:8, plane:2000000)
+  sphere             a UV sphere
+  MODEL              a pinned model: {models} (rtbench fetch-models)
+  grid:MODEL:NxM     N x M copies of a model (or sphere) on a grid, one mesh (grid:cow:4x4)
+  soup:N             N long thin random triangles overlapping everywhere (the BVH's worst case)
+  PATH               a mesh file: .obj .ply .stl .glb .gltf .off
+  SCENE+floor        any of the above standing on a floor plane (cow+floor)
+"""
+
+EXIT_HELP = """\
+exit codes:
+  0    done
+  1    a check failed: compare's backend disagrees with the reference; run: a cell below its
+       check's threshold; compare-runs: B is slower than A; profile: a backend failed, others ran
+  2    bad input or environment (a bad option, a missing file, no such backend, a full disk; one
+       line on stderr); run: cells failed
+  3    the GPU failed (a kernel launch, a lost device); compare-runs: no cell slower, but B's
+       whole run shifted slower beyond the threshold and the commits differ
+  130  interrupted (Ctrl-C, SIGTERM); an interrupted run resumes with the same command
+  141  the reader of standard output went away (rtbench backends --json | head)
+"""
+
+ENV_HELP = """\
+environment:
+  RTBENCH_MODELS        a folder of models, searched after --models and before the cache
+  XDG_CACHE_HOME        the user cache (default ~/.cache); rtbench keeps rtbench/models,
+                        rtbench/scenes and rtbench/numba there
+  RTBENCH_SCENE_CACHE   the parsed-mesh cache folder (default $XDG_CACHE_HOME/rtbench/scenes),
+                        or off (also 0, no, false): parse every mesh file each time
+  NUMBA_CACHE_DIR       numba's compiled kernels (default $XDG_CACHE_HOME/rtbench/numba); the
+                        other NUMBA_* variables are numba's own (NUMBA_NUM_THREADS: CPU threads)
+  CUDA_VISIBLE_DEVICES  the GPUs the CUDA backends see; the first is the one a run records
+  RTBENCH_COMMIT        the commit a run records (else git's, else the build's)
+  RTBENCH_THESIS        a folder of the thesis's tables (default: the copy inside rtbench)
+  RTBENCH_EMBREE_LIB    a libembree4 to load instead of embreex's (the embree backend)
+  RTBENCH_NCU           the ncu executable for profile (else PATH, then $CUDA_HOME/bin)
+  CUDA_HOME             the CUDA toolkit (ncu, nvcc)
+"""
+
+
+class HelpFormatter(argparse.HelpFormatter):
+    """Prose wrapped to the terminal, tables (indented lines, headings ending in ':') as written,
+    and each option's default after its help unless the help already says it or the default is
+    no value (None, False)."""
+
+    def _fill_text(self, text, width, indent):
+        out, prose = [], []
+
+        def flush():
+            if prose:
+                out.extend(textwrap.wrap(" ".join(prose), width, initial_indent=indent, subsequent_indent=indent))
+                prose.clear()
+
+        for line in text.splitlines():
+            if not line.strip() or line[:1].isspace() or line.rstrip().endswith(":"):
+                flush()
+                out.append(indent + line if line.strip() else "")
+            else:
+                prose.append(line.strip())
+        flush()
+        return "\n".join(out)
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if ("default" in text or action.default in (None, False, argparse.SUPPRESS)
+                or not action.option_strings or action.required):
+            return text
+        return f"{text} (default: %(default)s)"
+
+
+def epilog() -> str:
+    from .core.models import MODEL_NAMES
+
+    return "\n".join([SCENES_HELP.format(models=", ".join(MODEL_NAMES)), EXIT_HELP, ENV_HELP])
+
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="rtbench", description="GPU ray-tracing benchmark harness")
+    """The whole command line (every verb, option, default and help text): what `rtbench` parses
+    and what the CLI reference is generated from. Imports no numerical library."""
+    p = argparse.ArgumentParser(prog="rtbench", formatter_class=HelpFormatter, epilog=epilog(),
+                                description="How much does a GPU speed up ray tracing? Render, check, "
+                                            "benchmark and report CPU and GPU ray-tracing backends.")
     p.add_argument("--version", action="version", version=f"rtbench {__version__}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
     for mod in COMMAND_MODULES:
@@ -35,6 +119,8 @@ def build_parser() -> argparse.ArgumentParser:
                 continue
             raise
         m.register(sub)
+    for verb in sub.choices.values():
+        verb.formatter_class = HelpFormatter
     return p
 
 

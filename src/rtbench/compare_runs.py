@@ -55,20 +55,11 @@ import numpy as np
 import pandas as pd
 
 from . import results
+from .compare_rule import ALPHA, EXIT_CODES, THRESHOLD  # noqa: F401  (the light module: the CLI shows them)
 from .core.errors import RtbenchError
 
 EXACT_MAX = 40  # n1 + n2 up to this: the exact U distribution, else the normal approximation
-THRESHOLD = 1.05
-ALPHA = 0.05
 DRIFT_MIN_CELLS = 4
-
-EXIT_CODES = {
-    0: "no cell of B is slower than A",
-    1: "B is slower than A: at least one cell, or one backend's cells together, significant and beyond the threshold",
-    2: "bad input (a missing run, no common cell, a bad option): one line on stderr",
-    3: "no cell slower, but B's whole run shifted slower beyond the threshold and the commits differ: "
-       "the machine or a change every cell shares (rerun A beside B to tell)",
-}
 
 
 # ---------------------------------------------------------------- tests

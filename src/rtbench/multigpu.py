@@ -283,15 +283,6 @@ def speedup(one_ms: float, n_ms: float) -> float | None:
     return one_ms / n_ms
 
 
-def add_gpus_arg(p) -> None:
-    """The ``--gpus N|all`` option of the verbs that render (thin-CLI helper)."""
-    p.add_argument("--gpus", default=None, metavar="N|all",
-                   help="split each frame across N GPUs (or all), for the backends that can (the CUDA ones)")
-    p.add_argument("--bands-per-gpu", type=int, default=1, help="row bands per GPU (finer = better balance)")
-    p.add_argument("--balance", default="static", choices=BALANCE,
-                   help="bands of equal height, or of equal cost from the previous frame's times")
-
-
 def resolve(backend: str, spec) -> int:
     """``--gpus`` for ``backend`` -> a device count (1 when not given)."""
     if spec is None:

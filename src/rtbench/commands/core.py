@@ -6,9 +6,13 @@ import argparse
 import json
 import statistics
 
-from ..core import models
 from ..core.errors import AgreementError, RtbenchError
 from ..tracers import REFERENCE
+
+SCENE_HELP = ("plane:N, sphere, a model name, grid:MODEL:NxM, soup:N or a mesh file (.obj .ply .stl .glb .gltf .off), "
+              "each with an optional +floor (the grammar: rtbench --help)")
+JSON_HELP = "print the result as JSON instead of text"
+BACKEND_HELP = "the backend that renders (rtbench backends lists them and whether they run here)"
 
 
 class BadValue(RtbenchError, argparse.ArgumentTypeError):
@@ -36,14 +40,24 @@ def models_folder(s):
 
 
 def add_scene_args(p, backend_default="numba"):
-    p.add_argument("--scene", required=True, help="plane:N, sphere, cow, a model name or an .obj path")
-    p.add_argument("--backend", default=backend_default)
-    p.add_argument("--width", default="640")
-    p.add_argument("--height", default="480")
+    p.add_argument("--scene", required=True, help=SCENE_HELP)
+    p.add_argument("--backend", default=backend_default, help=BACKEND_HELP)
+    p.add_argument("--width", default="640", help="image width in pixels")
+    p.add_argument("--height", default="480", help="image height in pixels")
     p.add_argument("--models", type=models_folder, default=None,
                    help="folder holding the models (else $RTBENCH_MODELS, else the cache)")
     p.add_argument("--builder", default="binned",
                    help="BVH builder: binned or thesis (on the CPU), or one the backend builds on its GPU (cuda: lbvh, lbvh-treelet)")
+
+
+def add_gpus_arg(p) -> None:
+    """``--gpus N|all`` of the verbs that render (rtbench.multigpu splits the frame)."""
+    p.add_argument("--gpus", default=None, metavar="N|all",
+                   help="split each frame across N GPUs (or all), for the backends that can (the CUDA ones; "
+                        "default: one device)")
+    p.add_argument("--bands-per-gpu", type=int, default=1, help="row bands per GPU (finer = better balance)")
+    p.add_argument("--balance", default="static", choices=("static", "adaptive"),  # multigpu.BALANCE
+                   help="bands of equal height, or of equal cost from the previous frame's times")
 
 
 def host_bvh(backend, scene, builder: str):
@@ -122,9 +136,17 @@ def cmd_render(args):
     med = statistics.median(ms)
     spread = f" (median of {len(ms)}: {ms[0]:.2f}-{ms[-1]:.2f})" if len(ms) > 1 else ""
     rate = f", {fr.rays / med / 1e3:.1f} M rays/s" if med else ""
-    print(f"{args.out}: {scene.name} ({scene.n_triangles} triangles) {w}x{h} on {backend.name}: "
-          f"{med:.2f} ms/frame{spread}, {1e3 / med if med else 0:.1f} FPS, {fr.rays} rays{rate}")
+    emit(args, {"out": args.out, "scene": scene.name, "triangles": scene.n_triangles, "width": w, "height": h,
+                "backend": backend.name, "frames_ms": ms, "median_ms": med, "fps": 1e3 / med if med else 0.0,
+                "rays": fr.rays, "mrays_per_s": fr.rays / med / 1e3 if med else 0.0},
+         f"{args.out}: {scene.name} ({scene.n_triangles} triangles) {w}x{h} on {backend.name}: "
+         f"{med:.2f} ms/frame{spread}, {1e3 / med if med else 0:.1f} FPS, {fr.rays} rays{rate}")
     return 0
+
+
+def emit(args, record: dict, text: str) -> None:
+    """A verb's result: ``text`` for a person, or ``record`` as JSON under --json."""
+    print(json.dumps(record, indent=2, default=str) if getattr(args, "json", False) else text)
 
 
 def _render_refined(args, backend, prep, scene, cam, w, h):
@@ -135,10 +157,12 @@ def _render_refined(args, backend, prep, scene, cam, w, h):
     refine.render_refined(backend, prep, cam, w, h, args.refine)  # warm-up (JIT, caches)
     (row,) = refine.compare_refined(backend, prep, cam, w, h, steps=(args.refine,), repeats=3)
     save_png(args.out, refine.render_refined(backend, prep, cam, w, h, args.refine)["image"])
-    print(f"{args.out}: {scene.name} {w}x{h} on {backend.name}, coarse to fine every {args.refine} pixels: "
-          f"{row['primary_rays'] + row['shadow_rays']} rays ({100 * row['ray_fraction']:.1f}% of the full frame's), "
-          f"{row['ms']:.2f} ms against {row['full_ms']:.2f} ms ({refine.TIMING_NAMES[row['timing']]}, x{row['speedup']:.2f}), "
-          f"PSNR {row['psnr_db']:.1f} dB against the full frame")
+    emit(args, {"out": args.out, "scene": scene.name, "width": w, "height": h, "backend": backend.name,
+                "refine": args.refine, **row},
+         f"{args.out}: {scene.name} {w}x{h} on {backend.name}, coarse to fine every {args.refine} pixels: "
+         f"{row['primary_rays'] + row['shadow_rays']} rays ({100 * row['ray_fraction']:.1f}% of the full frame's), "
+         f"{row['ms']:.2f} ms against {row['full_ms']:.2f} ms ({refine.TIMING_NAMES[row['timing']]}, x{row['speedup']:.2f}), "
+         f"PSNR {row['psnr_db']:.1f} dB against the full frame")
     return 0
 
 
@@ -164,9 +188,12 @@ def _render_split(args):
     save_png(args.out, fr.image)
     ms = statistics.median(times)
     per = ", ".join(f"GPU {d['device']} {d.get('frame_ms', 0.0):.2f} ms" for d in fr.devices)
-    print(f"{args.out}: {scene.name} ({scene.n_triangles} triangles) {w}x{h} on {args.backend} x{n} GPUs: "
-          f"{ms:.2f} ms/frame (median of {len(times)}), {1e3 / ms if ms else 0:.1f} FPS, {fr.rays} rays; "
-          f"last frame: {per}")
+    emit(args, {"out": args.out, "scene": scene.name, "triangles": scene.n_triangles, "width": w, "height": h,
+                "backend": args.backend, "gpus": n, "frames_ms": sorted(times), "median_ms": ms,
+                "fps": 1e3 / ms if ms else 0.0, "rays": fr.rays, "devices": fr.devices},
+         f"{args.out}: {scene.name} ({scene.n_triangles} triangles) {w}x{h} on {args.backend} x{n} GPUs: "
+         f"{ms:.2f} ms/frame (median of {len(times)}), {1e3 / ms if ms else 0:.1f} FPS, {fr.rays} rays; "
+         f"last frame: {per}")
     return 0
 
 
@@ -196,42 +223,57 @@ def cmd_compare(args):
 
 
 def cmd_fetch(args):
+    from pathlib import Path
+
+    from ..core import models
+
+    dirs = [Path(args.dest)] if args.dest else models.search_dirs()
+    before = {d / f for d in dirs for f in models.PINS if (d / f).is_file()}
     paths = models.fetch_models(args.dest, args.names or None)
-    for p in paths:
-        print(p)
+    rows = [{"path": str(p), "downloaded": p not in before} for p in paths]
+    got = sum(r["downloaded"] for r in rows)
+    lines = [f"{r['path']} ({'downloaded' if r['downloaded'] else 'already there'})" for r in rows]
+    lines.append(f"{got} of {len(rows)} models downloaded" if got else
+                 f"nothing downloaded: all {len(rows)} models are already here")
+    emit(args, {"models": rows, "downloaded": got}, "\n".join(lines))
     return 0
 
 
 def register(sub):
     p = sub.add_parser("backends", help="list backends and whether they can run here")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help=JSON_HELP)
     p.set_defaults(func=cmd_backends)
 
     p = sub.add_parser("render", help="render one frame to a PNG")
     add_scene_args(p)
-    from ..multigpu import add_gpus_arg
-
     add_gpus_arg(p)
     from .effects import add_effects_args
 
     add_effects_args(p)
     p.add_argument("--refine", type=positive_int, default=None, metavar="STEP",
-                   help="coarse to fine: trace every STEP-th pixel, then only the cells that differ (chapter 6)")
+                   help="coarse to fine: trace every STEP-th pixel, then only the cells that differ "
+                        "(chapter 6; default: every pixel)")
     p.add_argument("--frames", type=positive_int, default=5,
                    help="frames timed after one warm-up frame; their median is printed (default 5)")
-    p.add_argument("--out", required=True)
+    p.add_argument("--out", required=True, help="the PNG written (the last timed frame)")
+    p.add_argument("--json", action="store_true", help=JSON_HELP)
     p.set_defaults(func=cmd_render)
 
     p = sub.add_parser("compare", help="check a backend against a reference (Embree)")
     add_scene_args(p)
     p.add_argument("--reference", default=REFERENCE, help=f"the backend checked against (default {REFERENCE})")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help=JSON_HELP)
     from .effects import add_effects_args
 
     add_effects_args(p)
     p.set_defaults(func=cmd_compare)
 
-    p = sub.add_parser("fetch-models", help="download the pinned test models into the cache")
-    p.add_argument("--dest", default=None, help="folder (default: the user cache)")
+    p = sub.add_parser("fetch-models", help="download the pinned test models into the cache",
+                       description="Download the pinned test models (checked against their SHA-256) into the "
+                                   "cache. A model already found with its pin (--dest, else $RTBENCH_MODELS and "
+                                   "the cache) is kept where it is. Offline: copy the .obj files into a folder "
+                                   "and set RTBENCH_MODELS to it (or pass --models to each verb).")
+    p.add_argument("--dest", default=None, help="folder (default: the user cache, $XDG_CACHE_HOME/rtbench/models)")
     p.add_argument("names", nargs="*", help="models to fetch (default: all)")
+    p.add_argument("--json", action="store_true", help=JSON_HELP)
     p.set_defaults(func=cmd_fetch)

@@ -22,9 +22,12 @@ def _whole(minimum: int):
     return parse
 
 
-def add_effects_args(p):
-    from ..core.effects import EFFECTS, MATERIALS
+# as rtbench.core.effects names them (a test keeps them equal): the help imports no numerical library
+EFFECTS = ("shadows", "soft-shadows", "reflection", "refraction", "ao", "diffuse")
+MATERIALS = ("diffuse", "mirror", "glass")
 
+
+def add_effects_args(p):
     g = p.add_argument_group("effects (chapter 2's, past hard shadows)")
     g.add_argument("--effects", default=None, metavar="LIST",
                    help=f"comma-separated: {','.join(EFFECTS)} (default shadows: today's frame)")
@@ -63,9 +66,15 @@ def render(args, backend, prep, scene, cam, w, h, s):
     med = statistics.median(ms)
     rays = sum(fr["rays"].values())
     by = ", ".join(f"{k} {v}" for k, v in fr["rays"].items() if v)
-    print(f"{args.out}: {scene.name} ({scene.n_triangles} triangles) {w}x{h} on {backend.name}, {s.label()}: "
-          f"{med:.2f} ms/frame (median of {len(ms)}: {ms[0]:.2f}-{ms[-1]:.2f}), {1e3 / med if med else 0:.1f} FPS, "
-          f"{rays} rays ({by}), {rays / med / 1e3 if med else 0:.1f} M rays/s")
+    from .core import emit
+
+    emit(args, {"out": args.out, "scene": scene.name, "triangles": scene.n_triangles, "width": w, "height": h,
+                "backend": backend.name, "effects": s.label(), "frames_ms": ms, "median_ms": med,
+                "fps": 1e3 / med if med else 0.0, "rays": rays, "rays_by_type": fr["rays"],
+                "mrays_per_s": rays / med / 1e3 if med else 0.0},
+         f"{args.out}: {scene.name} ({scene.n_triangles} triangles) {w}x{h} on {backend.name}, {s.label()}: "
+         f"{med:.2f} ms/frame (median of {len(ms)}: {ms[0]:.2f}-{ms[-1]:.2f}), {1e3 / med if med else 0:.1f} FPS, "
+         f"{rays} rays ({by}), {rays / med / 1e3 if med else 0:.1f} M rays/s")
     return 0
 
 

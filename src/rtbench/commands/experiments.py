@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from .core import models_folder, positive_int
+from .core import JSON_HELP, emit, models_folder, positive_int
 
 # where a user's runs and reports go by default: a folder git ignores (.gitignore)
 RUNS = "runs"
@@ -21,8 +21,9 @@ def cmd_run(args):
                    models_dir=args.models, argv=["rtbench", *getattr(args, "argv", sys.argv[1:])], builder=args.builder,
                    scheduler=args.scheduler, workers=args.workers, rounds=args.rounds)
     outputs.make(out)  # the runner only measures: the tables and figures, from the cells
-    print(f"{out}: {s['ran']} cells measured, {s['kept']} kept from before, {len(s['failures'])} failed, "
-          f"{len(s['check_failures'])} below their checks' thresholds")
+    emit(args, {"out": out, **s},
+         f"{out}: {s['ran']} cells measured, {s['kept']} kept from before, {len(s['failures'])} failed, "
+         f"{len(s['check_failures'])} below their checks' thresholds")
     runner.check(s)
     return 0
 
@@ -35,18 +36,19 @@ def _dry_run(args):
 
     usable, skipped, cells, notes = runner.prepare_run(args.experiments, args.backends, args.quick, args.repeats,
                                                        args.models, args.builder, args.rounds)
-    for n, why in skipped.items():
-        print(f"skipped backend {n}: {why}")
-    for n in notes:
-        print(f"note: {n}")
     count = Counter((c.experiment, c.backend) for c in cells)
     frames = Counter()
     for c in cells:
         frames[(c.experiment, c.backend)] += c.warmup + c.repeats
-    for (e, b), n in count.items():
-        print(f"{e:<20} {b:<12} {n:>4} cells {frames[(e, b)]:>6} frames")
-    print(f"{len(cells)} cells, {sum(frames.values())} frames, "
-          f"{sum(c.cost for c in cells) / 1e6:.0f} M pixel-frames")
+    lines = [f"skipped backend {n}: {why}" for n, why in skipped.items()] + [f"note: {n}" for n in notes]
+    lines += [f"{e:<20} {b:<12} {n:>4} cells {frames[(e, b)]:>6} frames" for (e, b), n in count.items()]
+    lines.append(f"{len(cells)} cells, {sum(frames.values())} frames, "
+                 f"{sum(c.cost for c in cells) / 1e6:.0f} M pixel-frames")
+    emit(args, {"skipped": skipped, "notes": list(notes),
+                "groups": [{"experiment": e, "backend": b, "cells": n, "frames": frames[(e, b)]}
+                           for (e, b), n in count.items()],
+                "cells": len(cells), "frames": sum(frames.values()), "pixel_frames": sum(c.cost for c in cells)},
+         "\n".join(lines))
     return 0
 
 
@@ -56,8 +58,8 @@ def cmd_report(args):
     html, pdf = args.html, args.pdf
     if not html and not pdf:
         html = pdf = True
-    for p in report.write_report(args.run, args.out_dir, html=html, pdf=pdf):
-        print(p)
+    paths = [str(p) for p in report.write_report(args.run, args.out_dir, html=html, pdf=pdf)]
+    emit(args, {"run": args.run, "written": paths}, "\n".join(paths))
     return 0
 
 
@@ -118,13 +120,38 @@ def _ratio(s):
     return v
 
 
+def experiments_help() -> str:
+    """The experiments that ship with rtbench, one a line with its title (read from the TOML files,
+    importing nothing numerical)."""
+    import re
+    import textwrap
+    import tomllib
+    from importlib import resources
+
+    from .. import experiments
+
+    lines = ["experiments (EXPERIMENT; or a path to an experiment .toml file of one's own):"]
+    for name in experiments.names():
+        try:
+            title = tomllib.loads((resources.files(experiments.__name__) / f"{name}.toml").read_text("utf-8-sig")).get("title", "")
+        except (OSError, ValueError):
+            title = ""
+        title = re.sub(r"^Issue \d+: ", "", str(title))
+        title = title[:1].upper() + title[1:]
+        lines += textwrap.wrap(title, 96, initial_indent=f"  {name:<19}", subsequent_indent=" " * 21) or [f"  {name}"]
+    return "\n".join(lines)
+
+
 def register(sub):
-    p = sub.add_parser("run", help="run experiments (experiments/*.toml) into a results folder")
-    p.add_argument("experiments", nargs="+", help="a1-planes, a2-objects, flop-budget, block-size, embree-regression, all, ...")
+    p = sub.add_parser("run", help="run experiments into a results folder", epilog=experiments_help(),
+                       description="Measure the cells of one or more experiments into a results folder "
+                                   "(cells.jsonl, metadata.json, tables and figures). Re-running the same "
+                                   "command resumes: cells already measured are kept.")
+    p.add_argument("experiments", nargs="+", metavar="EXPERIMENT", help="the experiments to run (listed below)")
     p.add_argument("--backends", default=None, help="comma-separated (default: every backend available here)")
     p.add_argument("--out", default=None, help="results folder (default runs/EXPERIMENTS); re-running resumes")
     p.add_argument("--quick", action="store_true", help="the small variant of each experiment (CI, CPU-only machines)")
-    p.add_argument("--repeats", type=positive_int, default=None, help="timed frames per cell (overrides the experiment's)")
+    p.add_argument("--repeats", type=positive_int, default=None, help="timed frames per cell (default: the experiment's)")
     p.add_argument("--rounds", type=positive_int, default=1,
                    help="measure every timed cell K times, all cells then all again (between-round spread "
                         "for compare-runs; a resumed run can add rounds)")
@@ -133,8 +160,11 @@ def register(sub):
     p.add_argument("--builder", default="binned", help="BVH builder: binned or thesis")
     p.add_argument("--dry-run", action="store_true", help="list the cells per experiment and backend, run nothing")
     p.add_argument("--scheduler", default=None,
-                   help="run the cells on Dask: 'local' (a cluster here, a worker per GPU) or a scheduler address")
-    p.add_argument("--workers", type=positive_int, default=None, help="workers of a local Dask cluster")
+                   help="run the cells on Dask: 'local' (a cluster here, a worker per GPU) or a scheduler address "
+                        "(default: in this process)")
+    p.add_argument("--workers", type=positive_int, default=None,
+                   help="workers of a local Dask cluster (default: one per GPU, else one)")
+    p.add_argument("--json", action="store_true", help=JSON_HELP)
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("report", help="HTML and PDF report of a results folder")
@@ -142,12 +172,15 @@ def register(sub):
     p.add_argument("--html", action="store_true", help="only the HTML (default: both)")
     p.add_argument("--pdf", action="store_true", help="only the PDF (default: both)")
     p.add_argument("--out-dir", default=RUNS, help="where NAME.html and NAME.pdf go (default runs/)")
+    p.add_argument("--json", action="store_true", help=JSON_HELP)
     p.set_defaults(func=cmd_report)
 
-    from ..compare_runs import ALPHA, EXIT_CODES, THRESHOLD
+    from ..compare_rule import ALPHA, THRESHOLD
 
     p = sub.add_parser("compare-runs", help="per cell ratio of run B to run A, with significance and drift",
-                       epilog="exit codes: " + "; ".join(f"{k} {v}" for k, v in EXIT_CODES.items()))
+                       description="Per cell the frame-time ratio of run B to run A, whether it is significant, "
+                                   "and whether the whole run moved (drift). Exits 1 when B is slower, 3 when "
+                                   "only the whole run shifted (exit codes: rtbench --help).")
     p.add_argument("a", help="results/A (the baseline)")
     p.add_argument("b", help="results/B")
     p.add_argument("--threshold", type=_ratio, default=THRESHOLD,
@@ -157,7 +190,7 @@ def register(sub):
     p.add_argument("--no-drift", action="store_true",
                    help="test the raw ratios even when every cell of a device kind moved together")
     p.add_argument("--json", action="store_true", help="the comparison as JSON (rule, warnings, drift, cells)")
-    p.add_argument("--csv", default=None, help="also write the table to this CSV")
+    p.add_argument("--csv", default=None, help="also write the table to this CSV (default: no CSV)")
     p.set_defaults(func=cmd_compare_runs)
 
     p = sub.add_parser("export", help="a run for other tools: pyperf's JSON, the samples as CSV, or everything as JSON")

@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 from ..core.errors import RtbenchError
-from .core import models_folder
+from .core import JSON_HELP, SCENE_HELP, emit, models_folder
 
 
 def _count(s: str) -> int:
@@ -83,19 +83,20 @@ def cmd_profile(args):
         raise RtbenchError(f"{out}: no raw/ folder to re-parse")
     if len(failed) == len(backends):
         raise RtbenchError("no backend was profiled: " + "; ".join(failed))
-    for line in prof.write_outputs(out):
-        print(line)
-    print(f"profile written to {out}/ (summary.md, *.csv, *.png)")
+    lines = list(prof.write_outputs(out))
+    emit(args, {"out": str(out), "lines": lines, "failed": failed},
+         "\n".join([*lines, f"profile written to {out}/ (summary.md, *.csv, *.png)"]))
     return 1 if failed else 0
 
 
 def register(sub):
     p = sub.add_parser("profile", help="Nsight Compute profile of a CUDA backend's frame (thesis 5.3), heat maps")
-    p.add_argument("--scene", default="cow", help="plane:N, sphere, cow, a model name or an .obj path")
-    p.add_argument("--backend", default="cuda-thesis", help="one or more, comma-separated")
-    p.add_argument("--width", default="1024")
-    p.add_argument("--height", default="768")
-    p.add_argument("--models", type=models_folder, default=None)
+    p.add_argument("--scene", default="cow", help=SCENE_HELP)
+    p.add_argument("--backend", default="cuda-thesis", help="one or more backends, comma-separated")
+    p.add_argument("--width", default="1024", help="image width in pixels")
+    p.add_argument("--height", default="768", help="image height in pixels")
+    p.add_argument("--models", type=models_folder, default=None,
+                   help="folder holding the models (else $RTBENCH_MODELS, else the cache)")
     p.add_argument("--builder", default="binned",
                    help="BVH builder: binned or thesis (on the CPU), or one the backend builds on its GPU (cuda: lbvh, lbvh-treelet)")
     p.add_argument("--out", default="runs/profile", help="profile folder (default runs/profile)")
@@ -103,8 +104,8 @@ def register(sub):
     p.add_argument("--warmup", type=_count, default=2, help="frames rendered before (default 2)")
     p.add_argument("--kernel", default=None, help="regex of kernel names to profile (default: all in the frame)")
     p.add_argument("--launch-skip", type=int, default=None,
-                   help="profile from the start and skip this many matching launches (instead of the frame range)")
-    p.add_argument("--launch-count", type=_count, default=None, help="profile this many matching launches")
+                   help="profile from the start and skip this many matching launches (default: profile the frame range)")
+    p.add_argument("--launch-count", type=_count, default=None, help="profile this many matching launches (default: all that match)")
     p.add_argument("--clock-control", default="none", choices=["none", "base"],
                    help="ncu clock control (default none: the GPU's own clocks, as in timed runs)")
     p.add_argument("--set", default="full", help="ncu section set (default full)")
@@ -114,4 +115,5 @@ def register(sub):
     p.add_argument("--heatmap-only", action="store_true",
                    help="no ncu: render one frame and draw its BVH cost heat map (any backend that counts)")
     p.add_argument("--reparse", action="store_true", help="rebuild tables, plots and summary from DIR/raw/")
+    p.add_argument("--json", action="store_true", help=JSON_HELP)
     p.set_defaults(func=cmd_profile)

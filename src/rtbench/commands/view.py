@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sys
 
-from .core import models_folder
+from .core import BACKEND_HELP, SCENE_HELP, models_folder
 
 
 def port_number(s):
@@ -78,11 +78,11 @@ def cmd_view(args):
 
 def register(sub):
     p = sub.add_parser("view", help="show a backend's frames live in the browser and steer the camera")
-    p.add_argument("--scene", required=True, help="plane:N, sphere, cow, a model name or an .obj path")
-    p.add_argument("--backend", default="numba")
-    p.add_argument("--width", default="640")
-    p.add_argument("--height", default="480")
-    p.add_argument("--port", type=port_number, default=8765, help="default 8765; 0: any free port")
+    p.add_argument("--scene", required=True, help=SCENE_HELP)
+    p.add_argument("--backend", default="numba", help=BACKEND_HELP + "; the page offers the others available")
+    p.add_argument("--width", default="640", help="image width in pixels")
+    p.add_argument("--height", default="480", help="image height in pixels")
+    p.add_argument("--port", type=port_number, default=8765, help="the port to listen on (default 8765; 0: any free port)")
     p.add_argument("--host", default="127.0.0.1",
                    help="address to listen on (default 127.0.0.1: this machine only)")
     p.add_argument("--no-browser", action="store_true", help="print the address, open no browser")

@@ -9,7 +9,6 @@ from __future__ import annotations
 import hashlib
 import os
 import tempfile
-import urllib.request
 from pathlib import Path
 
 from .errors import RtbenchError
@@ -80,7 +79,7 @@ def sha256(path: Path) -> str:
     return h.hexdigest()
 
 
-def fetch_models(dest: Path | None = None, names=None, opener=urllib.request.urlopen) -> list[Path]:
+def fetch_models(dest: Path | None = None, names=None, opener=None) -> list[Path]:
     """Download the pinned models into ``dest`` (the cache by default), refusing a changed file.
     Without ``dest`` a model already found with its pin ($RTBENCH_MODELS, the cache) is kept where
     it is: an offline machine with the models at hand needs no network."""
@@ -112,6 +111,10 @@ def fetch_models(dest: Path | None = None, names=None, opener=urllib.request.url
 
 
 def _download(fname: str, pin: str, dest: Path, opener, made: list) -> Path:
+    if opener is None:
+        import urllib.request  # here: it costs `rtbench --help` a tenth of a second
+
+        opener = urllib.request.urlopen
     url = BASE_URL + fname
     try:
         with opener(url, timeout=60) as r:

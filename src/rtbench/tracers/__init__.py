@@ -10,7 +10,6 @@ What a backend is (GPU or CPU, its own BVH, its abilities) is declared on its cl
 from __future__ import annotations
 
 import importlib
-from importlib.metadata import entry_points
 
 from rtbench.core.errors import RtbenchError
 
@@ -36,6 +35,8 @@ def plugins() -> dict:
     """name -> entry point, of the installed packages' backends (a built-in name is not overridden)."""
     global _plugins
     if _plugins is None:
+        from importlib.metadata import entry_points  # here: `rtbench --help` needs no package metadata
+
         found = {}
         try:
             eps = entry_points(group=ENTRY_POINT_GROUP)

@@ -1,0 +1,7 @@
+"""python -m rtbench: the rtbench command."""
+
+import sys
+
+from rtbench.cli import main
+
+sys.exit(main())
