@@ -7,11 +7,14 @@ Errors of the user's making (RtbenchError) print one line and exit non-zero.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import errno
 import importlib
 import os
+import signal
 import sys
 import textwrap
+import threading
 
 from . import __version__
 from .core.errors import RtbenchError
@@ -132,7 +135,8 @@ def main(argv=None) -> int:
         parser.print_help()
         return 2
     try:
-        rc = int(args.func(args) or 0)
+        with _prompt_interrupt(10.0 if args.command == "run" else 0.8):
+            rc = int(args.func(args) or 0)
         sys.stdout.flush()  # inside the try: a reader gone away shows here, not at exit
         return rc
     except BrokenPipeError:  # `rtbench backends --json | head`: the reader left, as with any tool
@@ -158,6 +162,57 @@ def main(argv=None) -> int:
         if not _device_error(e):
             raise
         return _gpu_failure(e)
+
+
+@contextlib.contextmanager
+def _prompt_interrupt(grace: float):
+    """Ctrl-C (or SIGTERM) ends the command within ``grace`` seconds at any moment. Python runs its
+    handler only between bytecodes, so while the main thread sits in a compiler's C code (numba's
+    LLVM passes: 14 s once) or waits on a worker thread, KeyboardInterrupt comes late. The signal's
+    wakeup byte reaches a watcher thread at once; it allows the orderly stop (a run writes its
+    metadata) ``grace`` seconds, then ends the process with 130."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    r, w = os.pipe()
+    os.set_blocking(w, False)
+    try:
+        old = signal.set_wakeup_fd(w, warn_on_full_buffer=False)
+    except (ValueError, OSError):  # not the main interpreter: no watcher
+        os.close(r)
+        os.close(w)
+        yield
+        return
+    stops = {int(signal.SIGINT), int(getattr(signal, "SIGTERM", 15))}
+    finished = threading.Event()
+
+    def watch():
+        while True:
+            try:
+                got = os.read(r, 64)
+            except OSError:
+                return
+            if not got:
+                return  # the command ended: its pipe closed
+            if stops & set(got):
+                if finished.wait(grace):
+                    return
+                try:
+                    sys.stderr.write("rtbench: interrupted\n")
+                    sys.stderr.flush()
+                finally:
+                    os._exit(130)
+
+    t = threading.Thread(target=watch, name="rtbench-interrupt", daemon=True)
+    t.start()
+    try:
+        yield
+    finally:
+        finished.set()
+        signal.set_wakeup_fd(old)
+        os.close(w)  # the watcher reads end of file and returns
+        t.join(1.0)
+        os.close(r)
 
 
 def _gpu_failure(e: Exception) -> int:

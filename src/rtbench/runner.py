@@ -185,16 +185,26 @@ class Progress:
         self.stream = stream or sys.stderr
         self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
         self.width = width
+        self.current = ""
+        from .core import compiling
+
+        self.compiled0 = compiling.seconds()
 
     def line(self, current: str) -> str:
+        from .core import compiling
+
         el = time.perf_counter() - self.t0
+        comp = min(compiling.seconds() - self.compiled0, el)  # one-time: no measure of the cells to come
+        work = el - comp
         frac = self.cost_done / self.cost_total
-        left = "?" if self.cost_done == 0 else _hms(el / frac - el)
+        left = "?" if self.cost_done == 0 or work <= 0 else _hms(work / frac - work)
         n = int(self.width * self.done / max(self.total, 1))
+        spent = f" ({_hms(comp)} of it compiling)" if comp >= 1 else ""
         return (f"[{'#' * n}{'.' * (self.width - n)}] {self.done}/{self.total} cells, "
-                f"{_hms(el)} elapsed, ~{left} left | {current}")
+                f"{_hms(el)} elapsed{spent}, ~{left} left | {current}")
 
     def show(self, current: str):
+        self.current = current
         s = self.line(current)
         if self.tty:
             self.stream.write("\r\033[K" + s)
@@ -205,6 +215,12 @@ class Progress:
     def step(self, cell: Cell):
         self.done += 1
         self.cost_done += cell.cost
+
+    def compiling(self, msg: str):
+        """A one-time compile began inside the current cell: the line says so while it runs."""
+        s = f"{self.line(self.current)} | {msg}"
+        self.stream.write(("\r\033[K" + s) if self.tty else s + "\n")
+        self.stream.flush()
 
     def close(self):
         if self.tty:
@@ -224,6 +240,10 @@ def _load():
 
 def _run_here(todo, out, prog, meta, models_dir, builder) -> list[dict]:
     """The cells in this process, one CellRunner for the run; returns the failures."""
+    from .core import compiling
+
+    compiling.watch("run")
+    compiling.notify = prog.compiling
     cr = CellRunner(models_dir, builder)
     failures = []
     try:
@@ -237,6 +257,7 @@ def _run_here(todo, out, prog, meta, models_dir, builder) -> list[dict]:
             meta.setdefault("backend_info", {}).update(cr.backend_info)
             prog.step(c)
     finally:
+        compiling.notify = None
         cr.close()
     return failures
 

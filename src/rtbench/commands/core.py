@@ -118,6 +118,9 @@ def cmd_render(args):
     check_out(args.out)  # a bad --out is refused before the scene loads, not after the frames
     if getattr(args, "gpus", None):
         return _render_split(args)
+    from ..core import compiling
+
+    compiling.watch("render --effects" if fx is not None else "render --refine" if args.refine else "render")
     backend, scene, w, h = _setup(args)
     prep = backend.prepare(scene, bvh=host_bvh(backend, scene, args.builder), builder=args.builder)
     cam = frame(scene, w, h)
@@ -204,7 +207,10 @@ def cmd_compare(args):
 
     from . import effects as effects_cli
 
+    from ..core import compiling
+
     fx = effects_cli.settings_from(args)
+    compiling.watch("compare")
     backend, scene, w, h = _setup(args)
     reference = tracers.get(args.reference)
     if fx is not None:

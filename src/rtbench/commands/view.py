@@ -44,10 +44,15 @@ def cmd_view(args):
     if args.backend not in offered:
         offered.insert(0, args.backend)
     print(f"rtbench view: preparing {args.scene} for {args.backend} ...", file=sys.stderr, flush=True)
+    from ..core import compiling
+
+    compiling.watch("view")
     renderer = Renderer(scene, args.scene, offered, instances={args.backend: backend}, builder=args.builder)
     server = None
     try:
         view = LiveView(renderer, width, height, args.backend)
+        # the first frame before the address: its one-time compile is not the page's first wait
+        renderer.render(args.backend, view.state.effect, view.state.camera, width, height)
         server = ViewServer(view, args.host, args.port, exit_when_closed=None if args.keep else 3.0)
 
         async def main():

@@ -1,0 +1,150 @@
+"""One-time kernel compiles, told apart from the work: numba compiles a kernel on its first call
+(then loads it from its on-disk cache), a GPU library builds its module once. While one runs the
+user is told ("compiling kernels (first run only, about N s)"), and progress estimates leave the
+time out (``seconds()``): a rate measured over a compile says nothing about the cells after it.
+
+``watch(label)`` hooks numba's compile events (numba.core.event; fired on a cache miss only) for
+the rest of the process; a backend that compiles by other means wraps it in ``section()``. How long
+a label's compiles took is kept in the user cache, so that "about N s" is this machine's figure;
+before the first compile here it is the figure measured on a 2-core machine (DEFAULTS).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import threading
+import time
+from contextlib import contextmanager
+from pathlib import Path
+
+# seconds the first compile took on a 2-core machine (numba 0.6x), by what compiles
+DEFAULTS = {"render": 15.0, "render --refine": 100.0, "render --effects": 25.0, "compare": 25.0,
+            "view": 20.0, "run": 40.0, "profile": 15.0}
+
+_lock = threading.Lock()
+_state = {"label": None, "total": 0.0, "depth": 0, "t0": None, "announced": False, "installed": False}
+notify = None  # callable(message) replacing the default line on stderr (rtbench run's progress)
+
+
+def _store() -> Path:
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "rtbench" / "compile-seconds.json"
+
+
+def _recorded() -> dict:
+    try:
+        return json.loads(_store().read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return {}
+
+
+def estimate(label: str | None) -> float | None:
+    """About how long ``label``'s compiles take here (None: no figure)."""
+    if label is None:
+        return None
+    got = _recorded().get(label)
+    return float(got) if isinstance(got, (int, float)) and got > 0 else DEFAULTS.get(label)
+
+
+def _hms(s: float) -> str:
+    s = int(round(s))
+    return f"{s} s" if s < 120 else f"{round(s / 60)} min"
+
+
+def message() -> str:
+    est = estimate(_state["label"])
+    return "compiling kernels (first run only" + (f", about {_hms(est)})" if est else ")")
+
+
+def seconds() -> float:
+    """Compile time spent in this process so far (a compile still running counts to now)."""
+    with _lock:
+        t = _state["total"]
+        if _state["t0"] is not None:
+            t += time.perf_counter() - _state["t0"]
+        return t
+
+
+def compiling() -> bool:
+    return _state["t0"] is not None
+
+
+def _start():
+    with _lock:
+        _state["depth"] += 1
+        if _state["depth"] > 1:
+            return
+        _state["t0"] = time.perf_counter()
+        first = not _state["announced"]
+        _state["announced"] = True
+    if first:
+        msg = message()
+        if notify is not None:
+            notify(msg)
+        else:
+            print(f"rtbench: {msg} ...", file=sys.stderr, flush=True)
+
+
+def _end():
+    with _lock:
+        _state["depth"] = max(0, _state["depth"] - 1)
+        if _state["depth"] == 0 and _state["t0"] is not None:
+            _state["total"] += time.perf_counter() - _state["t0"]
+            _state["t0"] = None
+
+
+@contextmanager
+def section():
+    """A compile by other means than numba (a GPU module build): timed and announced the same way."""
+    _start()
+    try:
+        yield
+    finally:
+        _end()
+
+
+def watch(label: str) -> None:
+    """Announce and time this process's compiles as ``label``'s; what they took is recorded at exit."""
+    _state["label"] = label
+    if _state["installed"]:
+        return
+    _state["installed"] = True
+    import atexit
+
+    atexit.register(_record)
+    try:
+        from numba.core import event
+    except ImportError:  # no numba: nothing compiles behind our back
+        return
+
+    class Listener(event.Listener):
+        def on_start(self, ev):
+            _start()
+
+        def on_end(self, ev):
+            _end()
+
+    event.register("numba:compile", Listener())  # for the rest of the process
+
+
+def _record() -> None:
+    """Keep this process's compile time for its label: a partial compile (part cached) never
+    lowers the figure below half of it."""
+    label, took = _state["label"], seconds()
+    if label is None or took < 1.0:
+        return
+    rec = _recorded()
+    old = rec.get(label)
+    if isinstance(old, (int, float)) and took < 0.5 * old:
+        return
+    rec[label] = round(took, 1)
+    try:
+        p = _store()
+        p.parent.mkdir(parents=True, exist_ok=True)
+        tmp = p.with_name(f"{p.name}.{os.getpid()}.tmp")
+        tmp.write_text(json.dumps(rec, indent=1, sort_keys=True), encoding="utf-8")
+        os.replace(tmp, p)
+    except OSError:
+        pass
