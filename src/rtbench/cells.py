@@ -141,7 +141,7 @@ _commit: dict = {}
 
 
 def code_commit() -> dict:
-    """The commit of the code measuring here ({"commit", "dirty"}), asked of git once per process."""
+    """The code measuring here ({"commit", "dirty", "from", "version"}: rtbench.buildinfo), once per process."""
     key = os.environ.get("RTBENCH_COMMIT")
     if key not in _commit:
         _commit[key] = results.git_commit()

@@ -19,7 +19,6 @@ import hashlib
 import json
 import os
 import platform
-import subprocess
 import tempfile
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
@@ -189,20 +188,11 @@ def _cpu_model() -> str:
 
 
 def git_commit() -> dict:
-    # Named by the caller first: the device machine's copy of the tree carries a stale .git whose
-    # HEAD is not the commit that was sent (it reported an older commit, "dirty").
-    if os.environ.get("RTBENCH_COMMIT"):
-        return {"commit": os.environ["RTBENCH_COMMIT"], "dirty": None, "from": "RTBENCH_COMMIT"}
-    root = Path(__file__).resolve().parents[1]
-    try:
-        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=10)
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
-                               capture_output=True, text=True, timeout=10)
-        if head.returncode == 0:
-            return {"commit": head.stdout.strip(), "dirty": bool(dirty.stdout.strip())}
-    except (OSError, subprocess.SubprocessError):
-        pass
-    return {"commit": None, "dirty": None}  # no git here, and no commit named
+    """{"commit", "dirty", "from", "version"} of the code measuring (rtbench.buildinfo): git's in a
+    checkout, the build's when installed, else commit None and "not from a git checkout"."""
+    from .buildinfo import code
+
+    return code()
 
 
 def gpu_info() -> dict | None:
