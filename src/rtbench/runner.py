@@ -13,7 +13,6 @@ The cell loop's body is rtbench.cells.CellRunner, the same here and on a Dask wo
 
 from __future__ import annotations
 
-import fcntl
 import hashlib
 import json
 import os
@@ -140,8 +139,9 @@ def resolve_backends(requested: str | None):
 # ---------------------------------------------------------------- lock, progress
 
 class RunLock:
-    """An flock on OUT/.lock: a second run into the same folder refuses at once. The kernel drops
-    the lock when the process dies, so a killed run never leaves the folder locked."""
+    """A lock on OUT/.lock: a second run into the same folder refuses at once. An OS lock (flock on
+    POSIX, msvcrt's byte lock on Windows): the system drops it when the process dies, so a killed
+    run never leaves the folder locked."""
 
     def __init__(self, out: Path):
         self.path = out / ".lock"
@@ -150,10 +150,13 @@ class RunLock:
     def __enter__(self):
         self.f = open(self.path, "a+", encoding="utf-8")
         try:
-            fcntl.flock(self.f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            self.f.seek(0)
-            who = self.f.read().strip() or "another process"
+            _lock_file(self.f)
+        except OSError:  # held by another process (BlockingIOError on POSIX, PermissionError on Windows)
+            try:
+                self.f.seek(0)
+                who = self.f.read().strip() or "another process"
+            except OSError:  # Windows: the locked byte cannot be read
+                who = "another process"
             self.f.close()
             raise RtbenchError(f"{self.path.parent}: another rtbench run ({who}) is writing into this folder; "
                                "wait for it or choose another --out") from None
@@ -164,8 +167,36 @@ class RunLock:
         return self
 
     def __exit__(self, *a):
-        fcntl.flock(self.f, fcntl.LOCK_UN)
+        _unlock_file(self.f)
         self.f.close()
+
+
+def _lock_file(f) -> None:
+    """Lock ``f`` without waiting; OSError when another process holds it."""
+    try:
+        import fcntl
+    except ImportError:  # Windows
+        import msvcrt
+
+        f.seek(0)
+        msvcrt.locking(f.fileno(), msvcrt.LK_NBLCK, 1)  # the first byte: enough for one lock
+        return
+    fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+
+
+def _unlock_file(f) -> None:
+    try:
+        import fcntl
+    except ImportError:
+        import msvcrt
+
+        f.seek(0)
+        try:
+            msvcrt.locking(f.fileno(), msvcrt.LK_UNLCK, 1)
+        except OSError:
+            pass
+        return
+    fcntl.flock(f, fcntl.LOCK_UN)
 
 
 def _hms(s: float) -> str:

@@ -212,7 +212,7 @@ def cmd_compare(args):
     fx = effects_cli.settings_from(args)
     compiling.watch("compare")
     backend, scene, w, h = _setup(args)
-    reference = tracers.get(args.reference)
+    reference = tracers.get(_reference(args))
     if fx is not None:
         return effects_cli.compare(args, backend, reference, scene, w, h, fx,
                                    None if backend.own_bvh else build(scene, args.builder))
@@ -226,6 +226,26 @@ def cmd_compare(args):
     if not res["passed"]:
         raise AgreementError(f"{backend.name} disagrees with {reference.name}: " + "; ".join(res["failures"]))
     return 0
+
+
+def _reference(args) -> str:
+    """--reference, else Embree; where Embree cannot run (no embreex wheel for this platform) a
+    backend is checked against numba, rtbench's own CPU tracer, and the line says so."""
+    import sys
+
+    from rtbench import tracers
+
+    if args.reference is not None:
+        return args.reference
+    why = tracers.availability(REFERENCE)
+    if why is None:
+        return REFERENCE
+    if args.backend == "numba" or tracers.availability("numba") is not None:
+        raise RtbenchError(f"the reference backend '{REFERENCE}' is unavailable here ({why}); "
+                           "name another with --reference")
+    print(f"rtbench compare: note: '{REFERENCE}' is unavailable here ({why.split(';')[0]}); "
+          "checking against numba instead", file=sys.stderr)
+    return "numba"
 
 
 def cmd_fetch(args):
@@ -267,7 +287,8 @@ def register(sub):
 
     p = sub.add_parser("compare", help="check a backend against a reference (Embree)")
     add_scene_args(p)
-    p.add_argument("--reference", default=REFERENCE, help=f"the backend checked against (default {REFERENCE})")
+    p.add_argument("--reference", default=None,
+                   help=f"the backend checked against (default {REFERENCE}; where it cannot run, numba)")
     p.add_argument("--json", action="store_true", help=JSON_HELP)
     from .effects import add_effects_args
 

@@ -36,7 +36,9 @@ def _embreex_missing() -> str | None:
         import embreex.mesh_construction  # noqa: F401
         import embreex.rtcore_scene  # noqa: F401
     except ImportError as e:
-        return f"needs the Python package 'embreex' ({str(e).splitlines()[0]})"
+        return (f"needs the Python package 'embreex' ({str(e).splitlines()[0]}); it has wheels for Linux x86-64, "
+                "macOS and Windows x86-64, elsewhere `pip install embreex` builds it from source; numba is the "
+                "CPU backend meanwhile")
     return None
 
 
