@@ -1,4 +1,4 @@
-"""Results for programs: rtbench.load_run (pandas frames) and `rtbench export` (pyperf, csv, json)."""
+"""Results for programs: rtbench.load_run (pandas frames) and `rtbench export` (pyperf, csv, json; pytest-benchmark and asv: test_export_formats.py)."""
 
 from __future__ import annotations
 

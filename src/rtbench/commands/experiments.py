@@ -84,7 +84,10 @@ def cmd_compare_runs(args):
 def cmd_export(args):
     from .. import api
 
-    text = api.export(args.run, args.format)
+    text = api.export(args.run, args.format, out_dir=args.out if args.format == "asv" else None)
+    if args.format == "asv":  # a folder, written: the text lists its files
+        sys.stdout.write(text)
+        return 0
     if args.out:
         from ..results import atomic_write
 
@@ -193,12 +196,16 @@ def register(sub):
     p.add_argument("--csv", default=None, help="also write the table to this CSV (default: no CSV)")
     p.set_defaults(func=cmd_compare_runs)
 
-    p = sub.add_parser("export", help="a run for other tools: pyperf's JSON, the samples as CSV, or everything as JSON")
+    p = sub.add_parser("export", help="a run for other tools: pyperf, pytest-benchmark, asv, CSV or JSON")
     p.add_argument("run", help="results/NAME")
-    p.add_argument("--format", choices=["pyperf", "csv", "json"], default="json",
-                   help="pyperf: pyperf's JSON (python -m pyperf compare_to a.json b.json); csv: samples; "
-                        "json: metadata, samples, summary, machine state, tables (default)")
-    p.add_argument("--out", default=None, help="write to this file (default: standard output)")
+    p.add_argument("--format", choices=["pyperf", "pytest-benchmark", "asv", "csv", "json"], default="json",
+                   help="pyperf: pyperf's JSON (python -m pyperf compare_to a.json b.json); pytest-benchmark: "
+                        "its JSON (pytest-benchmark compare, github-action-benchmark, Bencher); asv: asv's results "
+                        "folder (asv publish), written into --out; csv: samples; json: metadata, samples, summary, "
+                        "machine state, tables (default). Warm-up frames are kept and marked where the format "
+                        "has a place (pyperf's warmups, pytest-benchmark's extra_info.warmup_values)")
+    p.add_argument("--out", default=None,
+                   help="write to this file (default: standard output); for asv the results folder (needed)")
     p.set_defaults(func=cmd_export)
 
     p = sub.add_parser("compact", help="pack a finished run's cells/*.json into one compressed RUN/cells.npz "

@@ -53,8 +53,12 @@ class Thesis(Kind):
         try:
             prep = ctx.prepared()
             cam = frame(ctx.scene, c.width, c.height)
-            for _ in range(c.warmup):
-                b.render(prep, cam, c.width, c.height)
+            warm = []  # the warm-up frames' times, kept apart from the timed ones (exports mark them)
+            for i in range(c.warmup):
+                fr = b.render(prep, cam, c.width, c.height)
+                warm.append({"experiment": c.experiment, "backend": b.name, "kind": b.kind, "scene": c.scene,
+                             "width": c.width, "height": c.height, "block": c.block, "warmup": i,
+                             "frame_ms": float(fr.timings.get("frame_ms", float("nan")))})
             rows = []
             for r in range(c.repeats):
                 fr = b.render(prep, cam, c.width, c.height)
@@ -63,7 +67,7 @@ class Thesis(Kind):
                 d = ctx.out / "renders"
                 d.mkdir(exist_ok=True)
                 save_png(d / f"{b.name}__{file_part(c.scene)}__{c.width}x{c.height}.png", fr.image)
-            return {"samples": rows}
+            return {"samples": rows, "warmup": warm} if warm else {"samples": rows}
         finally:
             if c.block:
                 b.block = old_block
