@@ -58,6 +58,10 @@ def cmd_profile(args):
                 prof.check_profilable(b)
         else:
             from rtbench import tracers
+
+            from ..core import compiling
+
+            compiling.watch("profile")  # the heat map's frame compiles on first use
             for b in backends:
                 why = tracers.availability(b)
                 if why is not None:
