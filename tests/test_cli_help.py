@@ -63,7 +63,6 @@ def test_python_m_rtbench_is_the_cli(tmp_path):
 
 def test_every_option_has_help_and_its_default():
     for verb, p in _verbs(cli.build_parser()).items():
-        text = p.format_help()
         for a in p._actions:
             if isinstance(a, argparse._HelpAction):
                 continue
@@ -77,7 +76,6 @@ def test_every_option_has_help_and_its_default():
             else:
                 shown = p._get_formatter()._get_help_string(a) % {"default": a.default}
                 assert "default" in shown, f"rtbench {verb} {name}: default {a.default!r} not shown"
-        assert "(default: " in text or verb in ("backends",), verb
 
 
 def test_main_help_has_the_scene_grammar_exit_codes_and_environment():

@@ -1,6 +1,6 @@
 """Every platform that can: rtbench installs and runs without embreex (no wheel for Linux
-aarch64), no POSIX-only module at the top of any module, a clean sdist (the tests with their
-conftest and data; the commit it was made from, carried to the wheel built from it)."""
+aarch64), no POSIX-only module at the top of any module, a clean sdist (the tests with what they
+read; the commit it was made from, carried to the wheel built from it)."""
 
 from __future__ import annotations
 
@@ -121,10 +121,11 @@ def test_the_sdist_is_clean_and_carries_its_commit(tmp_path):
         names = {n.split("/", 1)[1] for n in t.getnames() if "/" in n}
         top = next(iter(t.getnames())).split("/")[0]
         info = json.loads(t.extractfile(f"{top}/src/rtbench/_build_info.json").read())
-    tracked = subprocess.run(["git", "-C", str(ROOT), "ls-files", "tests"], capture_output=True, text=True)
+    tracked = subprocess.run(["git", "-C", str(ROOT), "ls-files", "tests", "results", "benchmarks", "docs"],
+                             capture_output=True, text=True)
     want = set(tracked.stdout.split()) if tracked.returncode == 0 else {"tests/conftest.py"}
-    assert "tests/conftest.py" in want and want <= names, sorted(want - names)[:5]
-    assert not any(n.startswith(("results/", "reports/", "scripts/", ".ci/")) or "__pycache__" in n for n in names)
+    assert "tests/conftest.py" in want and want <= names, sorted(want - names)[:5]  # what the tests read
+    assert not any(n.startswith(("runs/", "reports/", ".ci/")) or "__pycache__" in n for n in names)
     head = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
     assert info["commit"] == head
     r = subprocess.run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", str(sdist), "-w", str(tmp_path)],

@@ -65,6 +65,8 @@ environment:
   RTBENCH_COMMIT        the commit a run records (else git's, else the build's)
   RTBENCH_THESIS        a folder of the thesis's tables (default: the copy inside rtbench)
   RTBENCH_EMBREE_LIB    a libembree4 to load instead of embreex's (the embree backend)
+  RTBENCH_WARP_BVH      the warp backend's BVH constructor: sah, median, lbvh or cubql (default:
+                        Warp's own for the device)
   RTBENCH_NCU           the ncu executable for profile (else PATH, then $CUDA_HOME/bin)
   CUDA_HOME             the CUDA toolkit (ncu, nvcc)
 """
