@@ -13,7 +13,6 @@ The cell loop's body is rtbench.cells.CellRunner, the same here and on a Dask wo
 
 from __future__ import annotations
 
-import fcntl
 import hashlib
 import json
 import os
@@ -140,8 +139,9 @@ def resolve_backends(requested: str | None):
 # ---------------------------------------------------------------- lock, progress
 
 class RunLock:
-    """An flock on OUT/.lock: a second run into the same folder refuses at once. The kernel drops
-    the lock when the process dies, so a killed run never leaves the folder locked."""
+    """A lock on OUT/.lock: a second run into the same folder refuses at once. An OS lock (flock on
+    POSIX, msvcrt's byte lock on Windows): the system drops it when the process dies, so a killed
+    run never leaves the folder locked."""
 
     def __init__(self, out: Path):
         self.path = out / ".lock"
@@ -150,10 +150,13 @@ class RunLock:
     def __enter__(self):
         self.f = open(self.path, "a+", encoding="utf-8")
         try:
-            fcntl.flock(self.f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            self.f.seek(0)
-            who = self.f.read().strip() or "another process"
+            _lock_file(self.f)
+        except OSError:  # held by another process (BlockingIOError on POSIX, PermissionError on Windows)
+            try:
+                self.f.seek(0)
+                who = self.f.read().strip() or "another process"
+            except OSError:  # Windows: the locked byte cannot be read
+                who = "another process"
             self.f.close()
             raise RtbenchError(f"{self.path.parent}: another rtbench run ({who}) is writing into this folder; "
                                "wait for it or choose another --out") from None
@@ -164,8 +167,36 @@ class RunLock:
         return self
 
     def __exit__(self, *a):
-        fcntl.flock(self.f, fcntl.LOCK_UN)
+        _unlock_file(self.f)
         self.f.close()
+
+
+def _lock_file(f) -> None:
+    """Lock ``f`` without waiting; OSError when another process holds it."""
+    try:
+        import fcntl
+    except ImportError:  # Windows
+        import msvcrt
+
+        f.seek(0)
+        msvcrt.locking(f.fileno(), msvcrt.LK_NBLCK, 1)  # the first byte: enough for one lock
+        return
+    fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+
+
+def _unlock_file(f) -> None:
+    try:
+        import fcntl
+    except ImportError:
+        import msvcrt
+
+        f.seek(0)
+        try:
+            msvcrt.locking(f.fileno(), msvcrt.LK_UNLCK, 1)
+        except OSError:
+            pass
+        return
+    fcntl.flock(f, fcntl.LOCK_UN)
 
 
 def _hms(s: float) -> str:
@@ -185,16 +216,26 @@ class Progress:
         self.stream = stream or sys.stderr
         self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
         self.width = width
+        self.current = ""
+        from .core import compiling
+
+        self.compiled0 = compiling.seconds()
 
     def line(self, current: str) -> str:
+        from .core import compiling
+
         el = time.perf_counter() - self.t0
+        comp = min(compiling.seconds() - self.compiled0, el)  # one-time: no measure of the cells to come
+        work = el - comp
         frac = self.cost_done / self.cost_total
-        left = "?" if self.cost_done == 0 else _hms(el / frac - el)
+        left = "?" if self.cost_done == 0 or work <= 0 else _hms(work / frac - work)
         n = int(self.width * self.done / max(self.total, 1))
+        spent = f" ({_hms(comp)} of it compiling)" if comp >= 1 else ""
         return (f"[{'#' * n}{'.' * (self.width - n)}] {self.done}/{self.total} cells, "
-                f"{_hms(el)} elapsed, ~{left} left | {current}")
+                f"{_hms(el)} elapsed{spent}, ~{left} left | {current}")
 
     def show(self, current: str):
+        self.current = current
         s = self.line(current)
         if self.tty:
             self.stream.write("\r\033[K" + s)
@@ -205,6 +246,12 @@ class Progress:
     def step(self, cell: Cell):
         self.done += 1
         self.cost_done += cell.cost
+
+    def compiling(self, msg: str):
+        """A one-time compile began inside the current cell: the line says so while it runs."""
+        s = f"{self.line(self.current)} | {msg}"
+        self.stream.write(("\r\033[K" + s) if self.tty else s + "\n")
+        self.stream.flush()
 
     def close(self):
         if self.tty:
@@ -224,6 +271,10 @@ def _load():
 
 def _run_here(todo, out, prog, meta, models_dir, builder) -> list[dict]:
     """The cells in this process, one CellRunner for the run; returns the failures."""
+    from .core import compiling
+
+    compiling.watch("run")
+    compiling.notify = prog.compiling
     cr = CellRunner(models_dir, builder)
     failures = []
     try:
@@ -237,6 +288,7 @@ def _run_here(todo, out, prog, meta, models_dir, builder) -> list[dict]:
             meta.setdefault("backend_info", {}).update(cr.backend_info)
             prog.step(c)
     finally:
+        compiling.notify = None
         cr.close()
     return failures
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sys
 
-from .core import models_folder
+from .core import BACKEND_HELP, SCENE_HELP, models_folder
 
 
 def port_number(s):
@@ -44,10 +44,15 @@ def cmd_view(args):
     if args.backend not in offered:
         offered.insert(0, args.backend)
     print(f"rtbench view: preparing {args.scene} for {args.backend} ...", file=sys.stderr, flush=True)
+    from ..core import compiling
+
+    compiling.watch("view")
     renderer = Renderer(scene, args.scene, offered, instances={args.backend: backend}, builder=args.builder)
     server = None
     try:
         view = LiveView(renderer, width, height, args.backend)
+        # the first frame before the address: its one-time compile is not the page's first wait
+        renderer.render(args.backend, view.state.effect, view.state.camera, width, height)
         server = ViewServer(view, args.host, args.port, exit_when_closed=None if args.keep else 3.0)
 
         async def main():
@@ -78,11 +83,11 @@ def cmd_view(args):
 
 def register(sub):
     p = sub.add_parser("view", help="show a backend's frames live in the browser and steer the camera")
-    p.add_argument("--scene", required=True, help="plane:N, sphere, cow, a model name or an .obj path")
-    p.add_argument("--backend", default="numba")
-    p.add_argument("--width", default="640")
-    p.add_argument("--height", default="480")
-    p.add_argument("--port", type=port_number, default=8765, help="default 8765; 0: any free port")
+    p.add_argument("--scene", required=True, help=SCENE_HELP)
+    p.add_argument("--backend", default="numba", help=BACKEND_HELP + "; the page offers the others available")
+    p.add_argument("--width", default="640", help="image width in pixels")
+    p.add_argument("--height", default="480", help="image height in pixels")
+    p.add_argument("--port", type=port_number, default=8765, help="the port to listen on (default 8765; 0: any free port)")
     p.add_argument("--host", default="127.0.0.1",
                    help="address to listen on (default 127.0.0.1: this machine only)")
     p.add_argument("--no-browser", action="store_true", help="print the address, open no browser")
