@@ -12,7 +12,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 # the folder is the import name: src/rtbench is the package rtbench
 FOLDERS = {"rtbench": ROOT / "src" / "rtbench"}
-CLI = ("rtbench.cli", "rtbench.commands")
+CLI = ("rtbench.cli", "rtbench.commands", "rtbench.__main__")  # __main__: `python -m rtbench`, the CLI itself
 # Circles that were in the tree when this test came (issue 13), each to be broken by the code's
 # owners; any other circle fails at once, and test_no_import_circles_at_all lists these as XFAIL.
 KNOWN_CIRCLES: set[tuple[str, ...]] = set()  # none left: the parts of core.scenes build on core.scenes.scene,

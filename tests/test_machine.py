@@ -9,7 +9,7 @@ import types
 
 import pandas as pd
 
-from rtbench import machine, runner
+from rtbench import machine, results, runner
 
 
 def test_static_host_facts():
@@ -103,7 +103,7 @@ def test_a_run_records_state_per_cell_apart_from_samples(tmp_path):
     for r in recs:
         assert set(r["state"]) == {"start", "end"} and r["state"]["start"]["time"] <= r["state"]["end"]["time"]
         assert "cpu" in r["state"]["start"] and "gpu" in r["state"]["start"]
-    t = machine.state_table(out)
+    t = results.state_table(out)
     assert len(t) == 4 and sorted(t["round"].unique()) == [0, 1] and (t.throttled == "").all()
     from rtbench import outputs
 

@@ -184,5 +184,5 @@ def test_report_names_cells_measured_while_throttled(toy, tmp_path):
     assert f"Throttled: 1 of" in text and f"{c['backend']} {c['scene']} {c['width']}x{c['height']}" in text
     assert "sw_power_cap,sw_thermal_slowdown" in text
     assert "SM clock 1410-1410 MHz (maximum 1980 MHz)" in text and "84-84 C" in text
-    summary = report.state_summary(__import__("rtbench.machine", fromlist=["x"]).state_table(run))
+    summary = report.state_summary(__import__("rtbench.results", fromlist=["x"]).state_table(run))
     assert int(summary.set_index("backend").loc["numba", "throttled cells"]) == 1

@@ -49,15 +49,13 @@ class RunData:
 def load_run(path) -> RunData:
     """The run folder ``path`` (what `rtbench run --out` wrote) as pandas frames; raises
     RtbenchError (one line) for a folder that is not a run."""
-    from . import machine
-
     path = results.run_folder(path)
     run = results.Run(path)
     samples = run.samples.copy()
     if not samples.empty and "round" not in samples.columns:
         samples["round"] = 0
     tables = {k: v for k, v in run.frames.items() if k not in ("samples", "summary")}
-    return RunData(path, run.meta, samples, run.summary.copy(), machine.state_table(path), tables)
+    return RunData(path, run.meta, samples, run.summary.copy(), results.state_table(path), tables)
 
 
 # ---------------------------------------------------------------- export

@@ -46,9 +46,12 @@ def built() -> dict | None:
 
 
 def version() -> str:
-    from rtbench import __version__
+    """rtbench.__version__, read from the package's __init__.py as text: this module must not
+    import rtbench (setup.py loads it before rtbench is importable, and rtbench imports it)."""
+    import re
 
-    return __version__
+    m = re.search(r'^__version__ = "([^"]+)"', (PKG / "__init__.py").read_text(encoding="utf-8"), re.M)
+    return m.group(1) if m else "unknown"
 
 
 def code() -> dict:

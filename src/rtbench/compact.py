@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import io
 import json
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -187,37 +186,3 @@ def read(run) -> list[tuple[Path, dict]]:
     if not p.is_file():
         return []
     return [(Path(run) / "cells" / name, rec) for name, rec in unpack(p)]
-
-
-# ---------------------------------------------------------------- the verb
-
-def compact(run, drop_images: bool = False) -> dict:
-    """Packs RUN/cells/*.json (and any cells.npz already there) into RUN/cells.npz, checks that it
-    reads back as the same records, then removes cells/ and what is rebuilt from the cells
-    (REBUILT), and with ``drop_images`` the measured images (IMAGES). Returns what it did."""
-    from . import results
-
-    run = results.run_folder(run)
-    good, bad = results.read_cells(run)  # already compacted cells included
-    if not good:
-        raise RtbenchError(f"{run}: no finished cells to compact")
-    records = [(f.name, rec) for f, rec in good]
-    data = pack(records)
-    back = unpack(data)
-    if json.dumps(back, sort_keys=True) != json.dumps(records, sort_keys=True):
-        raise RtbenchError(f"{run}: the packed cells do not read back the same; nothing removed")
-    before = _size(run)
-    results.write_tables(run)  # the summary tables, from the cells, before the cell files go
-    results.atomic_write(path(run), data)
-    gone = [run / "cells"] + [run / n for n in REBUILT] + ([run / n for n in IMAGES] if drop_images else [])
-    for p in gone:
-        if p.is_dir():
-            shutil.rmtree(p)
-        elif p.exists():
-            p.unlink()
-    return {"cells": len(records), "not_whole": len(bad), "bytes_before": before, "bytes_after": _size(run),
-            "file": path(run)}
-
-
-def _size(run: Path) -> int:
-    return sum(p.stat().st_size for p in run.rglob("*") if p.is_file())

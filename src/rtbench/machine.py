@@ -273,36 +273,3 @@ def optix_caveat(gpu: dict | None) -> str | None:
         return None
     short = NO_RT_CORES_NAMES.search(name)
     return f"{short.group(1) if short else name or 'this GPU'} has no RT cores: OptiX runs its software traversal there"
-
-
-def state_table(run) -> "pd.DataFrame":
-    """One row per measured cell of a run folder: its start and end state side by side
-    (cells/KEY.json's "state"; cells from before this was recorded have none and are left out)."""
-    import pandas as pd
-
-    from . import results
-
-    rows = []
-    for _, rec in results.read_cells(run)[0]:  # cells/*.json or a compacted cells.npz
-        st, c = rec.get("state"), rec.get("cell") or {}
-        if not isinstance(st, dict) or not c:
-            continue
-        row = {k: c.get(k) for k in ("experiment", "backend", "scene", "width", "height", "block")}
-        row["round"] = int(c.get("round", 0) or 0)
-        for when in ("start", "end"):
-            snap = st.get(when) or {}
-            cpu, gpu = snap.get("cpu") or {}, snap.get("gpu") or {}
-            row[f"cpu_mhz_{when}"] = cpu.get("mhz_mean")
-            row[f"gpu_sm_mhz_{when}"] = gpu.get("sm_mhz")
-            row[f"gpu_mem_mhz_{when}"] = gpu.get("mem_mhz")
-            row[f"gpu_power_w_{when}"] = gpu.get("power_w")
-            row[f"gpu_temp_c_{when}"] = gpu.get("temperature_c")
-        row["governor"] = ((st.get("start") or {}).get("cpu") or {}).get("governor")
-        row["load1_start"] = ((st.get("start") or {}).get("cpu") or {}).get("load1")
-        row["gpu_sm_max_mhz"] = (((st.get("start") or {}).get("gpu") or {}).get("sm_max_mhz")
-                                 or ((st.get("end") or {}).get("gpu") or {}).get("sm_max_mhz"))
-        row["gpu"] = "unavailable: " + str(((st.get("start") or {}).get("gpu") or {}).get("unavailable")) \
-            if "unavailable" in ((st.get("start") or {}).get("gpu") or {}) else "nvml"
-        row["throttled"] = ",".join(throttled(st))
-        rows.append(row)
-    return pd.DataFrame(rows)

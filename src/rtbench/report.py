@@ -87,9 +87,7 @@ def _measured(st: pd.DataFrame, cols: list[str]) -> pd.Series:
 def state_lines(run: Path, gpu_run: bool = True) -> list[str]:
     """What the machine did while the cells ran (rtbench.machine, each cell's start and end):
     the range of clocks, temperature and power, and every cell measured while throttled."""
-    from . import machine
-
-    st = machine.state_table(run)
+    st = results.state_table(run)
     if st.empty:
         return []
     out = []
@@ -166,9 +164,7 @@ def build_sections(run: Path, meta: dict, tables: dict | None = None, figures: d
     keep = {k: meta.get(k) for k in ("machine", "backend_info", "versions", "git", "commits", "command", "invocations",
                                      "start", "end", "schema_version", "quick", "repeats_override")
             if k != "commits" or meta.get(k)}
-    from . import machine
-
-    st = machine.state_table(run)
+    st = results.state_table(run)
     if not st.empty:
         s.table("machine_state", state_summary(st), "The machine while each backend's cells ran (at each cell's start "
                 "and end; every cell's in cells/*.json and `rtbench export RUN`): ranges, and the cells throttled")

@@ -4,7 +4,7 @@ Layout of results/NAME/:
   metadata.json          schema version, machine, versions, git commit(s), command lines, start/end
   cells/*.json           one file per finished cell (the unit of resume), written atomically, each
                          with the commit of the code that measured it
-  cells.npz              or all of them in one file (`rtbench compact`, rtbench.compact)
+  cells.npz              or all of them in one file (`rtbench compact`: results.compact_run, the format rtbench.compact)
   samples.csv            one row per timed repeat (rebuilt from cells/)
   summary.csv            one row per cell: median and spread
   <table>.csv            every other table the cells wrote (regression.csv, peers.csv, ...)
@@ -19,6 +19,7 @@ import hashlib
 import json
 import os
 import platform
+import shutil
 import tempfile
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
@@ -501,3 +502,66 @@ def write_tables(run) -> dict[str, Path]:
         if name != "samples" and not df.empty:
             written[name] = write_csv(run / f"{name}.csv", df)
     return written
+
+
+# ---------------------------------------------------------------- compacting a run (rtbench compact)
+
+def compact_run(run, drop_images: bool = False) -> dict:
+    """Packs RUN/cells/*.json (and any cells.npz already there) into RUN/cells.npz, checks that it
+    reads back as the same records, then removes cells/ and what is rebuilt from the cells
+    (REBUILT), and with ``drop_images`` the measured images (IMAGES). Returns what it did."""
+    run = run_folder(run)
+    good, bad = read_cells(run)  # already compacted cells included
+    if not good:
+        raise RtbenchError(f"{run}: no finished cells to compact")
+    records = [(f.name, rec) for f, rec in good]
+    data = compact.pack(records)
+    back = compact.unpack(data)
+    if json.dumps(back, sort_keys=True) != json.dumps(records, sort_keys=True):
+        raise RtbenchError(f"{run}: the packed cells do not read back the same; nothing removed")
+    before = _size(run)
+    write_tables(run)  # the summary tables, from the cells, before the cell files go
+    atomic_write(compact.path(run), data)
+    gone = [run / "cells"] + [run / n for n in compact.REBUILT] + ([run / n for n in compact.IMAGES] if drop_images else [])
+    for p in gone:
+        if p.is_dir():
+            shutil.rmtree(p)
+        elif p.exists():
+            p.unlink()
+    return {"cells": len(records), "not_whole": len(bad), "bytes_before": before, "bytes_after": _size(run),
+            "file": compact.path(run)}
+
+
+def _size(run: Path) -> int:
+    return sum(p.stat().st_size for p in run.rglob("*") if p.is_file())
+
+
+def state_table(run) -> "pd.DataFrame":
+    """One row per measured cell of a run folder: its start and end state side by side
+    (cells/KEY.json's "state"; cells from before this was recorded have none and are left out)."""
+    from . import machine
+
+    rows = []
+    for _, rec in read_cells(run)[0]:  # cells/*.json or a compacted cells.npz
+        st, c = rec.get("state"), rec.get("cell") or {}
+        if not isinstance(st, dict) or not c:
+            continue
+        row = {k: c.get(k) for k in ("experiment", "backend", "scene", "width", "height", "block")}
+        row["round"] = int(c.get("round", 0) or 0)
+        for when in ("start", "end"):
+            snap = st.get(when) or {}
+            cpu, gpu = snap.get("cpu") or {}, snap.get("gpu") or {}
+            row[f"cpu_mhz_{when}"] = cpu.get("mhz_mean")
+            row[f"gpu_sm_mhz_{when}"] = gpu.get("sm_mhz")
+            row[f"gpu_mem_mhz_{when}"] = gpu.get("mem_mhz")
+            row[f"gpu_power_w_{when}"] = gpu.get("power_w")
+            row[f"gpu_temp_c_{when}"] = gpu.get("temperature_c")
+        row["governor"] = ((st.get("start") or {}).get("cpu") or {}).get("governor")
+        row["load1_start"] = ((st.get("start") or {}).get("cpu") or {}).get("load1")
+        row["gpu_sm_max_mhz"] = (((st.get("start") or {}).get("gpu") or {}).get("sm_max_mhz")
+                                 or ((st.get("end") or {}).get("gpu") or {}).get("sm_max_mhz"))
+        row["gpu"] = "unavailable: " + str(((st.get("start") or {}).get("gpu") or {}).get("unavailable")) \
+            if "unavailable" in ((st.get("start") or {}).get("gpu") or {}) else "nvml"
+        row["throttled"] = ",".join(machine.throttled(st))
+        rows.append(row)
+    return pd.DataFrame(rows)

@@ -8,6 +8,7 @@ import statistics
 
 from ..core.errors import AgreementError, RtbenchError
 from ..tracers import REFERENCE
+from .output import emit  # noqa: F401  (the verbs' one way to print a result)
 
 SCENE_HELP = ("plane:N, sphere, a model name, grid:MODEL:NxM, soup:N or a mesh file (.obj .ply .stl .glb .gltf .off), "
               "each with an optional +floor (the grammar: rtbench --help)")
@@ -147,9 +148,6 @@ def cmd_render(args):
     return 0
 
 
-def emit(args, record: dict, text: str) -> None:
-    """A verb's result: ``text`` for a person, or ``record`` as JSON under --json."""
-    print(json.dumps(record, indent=2, default=str) if getattr(args, "json", False) else text)
 
 
 def _render_refined(args, backend, prep, scene, cam, w, h):

@@ -66,7 +66,7 @@ def render(args, backend, prep, scene, cam, w, h, s):
     med = statistics.median(ms)
     rays = sum(fr["rays"].values())
     by = ", ".join(f"{k} {v}" for k, v in fr["rays"].items() if v)
-    from .core import emit
+    from .output import emit
 
     emit(args, {"out": args.out, "scene": scene.name, "triangles": scene.n_triangles, "width": w, "height": h,
                 "backend": backend.name, "effects": s.label(), "frames_ms": ms, "median_ms": med,

@@ -104,10 +104,10 @@ def cmd_export(args):
 
 
 def cmd_compact(args):
-    from .. import compact
+    from .. import results
 
     for run in args.runs:
-        d = compact.compact(run, drop_images=args.drop_images)
+        d = results.compact_run(run, drop_images=args.drop_images)
         print(f"{run}: {d['cells']} cells into {d['file']}; {d['bytes_before'] / 1e6:.2f} MB -> "
               f"{d['bytes_after'] / 1e6:.2f} MB")
     return 0

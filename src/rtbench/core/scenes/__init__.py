@@ -16,9 +16,20 @@ The parts, each building on scene.py:
 - cache.py     validated big files kept as memory-mapped arrays, keyed by the file's SHA-256.
 """
 
-from .loader import SCENE_HELP, load_scene, scene_kind
-from .scene import DEFAULT_COLOR, Scene, from_arrays
-from .shapes import COLORS, FLOOR_COLOR, FLOOR_SUFFIX, plane, sphere, with_floor
+# Names resolve on first use: the CLI reads models.MODEL_NAMES and SCENE_HELP while building its
+# parser, which must not import numpy (`rtbench --help` stays fast).
+_FROM = {"SCENE_HELP": "loader", "load_scene": "loader", "scene_kind": "loader",
+         "DEFAULT_COLOR": "scene", "Scene": "scene", "from_arrays": "scene",
+         "COLORS": "shapes", "FLOOR_COLOR": "shapes", "FLOOR_SUFFIX": "shapes", "plane": "shapes",
+         "sphere": "shapes", "with_floor": "shapes"}
+__all__ = sorted(_FROM)
 
-__all__ = ["COLORS", "DEFAULT_COLOR", "FLOOR_COLOR", "FLOOR_SUFFIX", "SCENE_HELP", "Scene", "from_arrays",
-           "load_scene", "plane", "scene_kind", "sphere", "with_floor"]
+
+def __getattr__(name):
+    if name in _FROM:
+        import importlib
+
+        value = getattr(importlib.import_module(f".{_FROM[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
