@@ -9,7 +9,7 @@
 #            Warp BVH constructor is used by the runs after it (RTBENCH_WARP_BVH)
 #   peers    rtbench run peers     -> gpu-peers   (cuda, cuda-thesis, warp, optix)
 #   effects  rtbench run benchmarks/gpu-effects.toml -> gpu-effects (two scenes, two resolutions)
-#   big      rtbench run big-scenes -> gpu-big-scenes (the GPU backends)
+#   big      rtbench run benchmarks/gpu-big-scenes.toml -> gpu-big-scenes (to 153M triangles, GPU builds)
 # Run folders live in $RUNS (default /tmp/rtbench-runs, kept between back-to-back calls on one
 # machine); after every step they are packed into $OUT/runs.tar.gz (a call cut short keeps them).
 # Limits per step: RACE_S PEERS_S EFFECTS_S BIG_S (seconds).
@@ -40,7 +40,7 @@ for s in "$@"; do
       case $s in
         peers) timeout "${PEERS_S:-300}" $RT run peers --out "$RUNS/gpu-peers" || rc=$? ;;
         effects) timeout "${EFFECTS_S:-420}" $RT run benchmarks/gpu-effects.toml --out "$RUNS/gpu-effects" || rc=$? ;;
-        big) timeout "${BIG_S:-420}" $RT run big-scenes --backends cuda,warp,optix --out "$RUNS/gpu-big-scenes" || rc=$? ;;
+        big) timeout "${BIG_S:-420}" $RT run benchmarks/gpu-big-scenes.toml --out "$RUNS/gpu-big-scenes" || rc=$? ;;
       esac ;;
     *) echo "unknown step: $s" >&2; rc=2 ;;
   esac
