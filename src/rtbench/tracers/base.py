@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -32,6 +33,32 @@ class Frame:
     heat: np.ndarray | None = None  # (H, W) per-pixel nodes visited + triangles tested, if counted
 
 
+class LazyStats(Mapping):
+    """A BVH's statistics (SAH cost, depth, bytes ...), computed on first use: they describe the
+    tree for the tables, and a first frame must not wait for them (225 ms of prepare at 71M
+    triangles on an H100 when they were computed inside it)."""
+
+    def __init__(self, compute):
+        self._compute, self._d = compute, None
+
+    def _get(self) -> dict:
+        if self._d is None:
+            self._d, self._compute = dict(self._compute()), None
+        return self._d
+
+    def __getitem__(self, k):
+        return self._get()[k]
+
+    def __iter__(self):
+        return iter(self._get())
+
+    def __len__(self):
+        return len(self._get())
+
+    def __repr__(self):
+        return f"LazyStats({self._d!r})" if self._d is not None else "LazyStats(<not computed yet>)"
+
+
 @dataclass
 class Prepared:
     """A scene made ready for one backend; ``timings`` holds build/upload ms."""
@@ -39,7 +66,7 @@ class Prepared:
     scene: object
     data: object
     timings: dict = field(default_factory=dict)
-    bvh_stats: dict = field(default_factory=dict)
+    bvh_stats: Mapping = field(default_factory=dict)  # a dict, or LazyStats
 
 
 class Backend:

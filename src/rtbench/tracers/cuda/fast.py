@@ -14,8 +14,8 @@ tracers/cuda/lbvh.py), from ``FastBackend(builder=...)`` or ``prepare(..., build
 Timings: Prepared.timings build_ms (CPU builder, or the GPU LBVH), upload_ms (upload, the 4-wide
 layout made from the binary BVH, the triangles put in leaf order on the device), prepare_ms (the
 whole prepare, wall clock); for the GPU LBVH also triangles_upload_ms, treelet_ms (GPU time of the
-treelet passes), stats_ms and collapse_ms (GPU time of the 4-wide collapse, node4_device: the
-LBVH's tree never comes to the host). Frame.timings frame_ms (CUDA events around the frame's kernels,
+treelet passes) and collapse_ms (GPU time of the 4-wide collapse, node4_device: the
+LBVH's tree never comes to the host; its statistics are computed on the device when first read, after the first frame). Frame.timings frame_ms (CUDA events around the frame's kernels,
 launched behind a short GPU-side gate so Python's launch gaps are not timed), download_ms,
 end_to_end_ms. Counters hits and shadow_rays come from the timed frame (one atomic per warp);
 nodes_visited and tris_tested from a separately compiled -DCOUNTERS build, run after the timed
@@ -34,7 +34,7 @@ from rtbench.core.camera import AMBIENT, BACKGROUND, check_resolution
 from rtbench.core.errors import RtbenchError
 from rtbench.core.refine import check_step
 
-from ..base import Backend, Frame, Hits, Prepared
+from ..base import Backend, Frame, Hits, LazyStats, Prepared
 from . import GATE_CYCLES, alloc, block_shape, device_info, load_module, row_range, timed, to_device, upload_rays
 from . import gate as _gate
 from . import unavailable as _unavailable
@@ -225,9 +225,11 @@ class FastBackend(Backend):
             out = lbvh.build_device(tri3, treelet=builder == "lbvh-treelet")
             build_ms = out["build_ms"]
             nodes32, order = out["nodes"], out["tri_order"]
-            t0 = time.perf_counter()
-            stats = lbvh.stats(out)  # on the device: the tree never comes to the host
-            timings.update(triangles_upload_ms=up_tri, stats_ms=(time.perf_counter() - t0) * 1e3)
+            # on the device when first asked for (the tree never comes to the host), after the
+            # first frame: the statistics are for the tables, not for tracing
+            tree = {"nodes": nodes32, "level_sizes": out["level_sizes"]}
+            stats = LazyStats(lambda: lbvh.stats(tree))
+            timings.update(triangles_upload_ms=up_tri)
             if builder == "lbvh-treelet":
                 timings["treelet_ms"] = float(out["phase_ms"]["treelet"])
             # the LBVH's level order gives every node's depth: the 4-wide collapse runs on the device
