@@ -238,12 +238,13 @@ def _reference(args) -> str:
     why = tracers.availability(REFERENCE)
     if why is None:
         return REFERENCE
-    if args.backend == "numba" or tracers.availability("numba") is not None:
+    fallback = tracers.FALLBACK_REFERENCE
+    if args.backend == fallback or tracers.availability(fallback) is not None:
         raise RtbenchError(f"the reference backend '{REFERENCE}' is unavailable here ({why}); "
                            "name another with --reference")
     print(f"rtbench compare: note: '{REFERENCE}' is unavailable here ({why.split(';')[0]}); "
-          "checking against numba instead", file=sys.stderr)
-    return "numba"
+          f"checking against {fallback} instead", file=sys.stderr)
+    return fallback
 
 
 def cmd_fetch(args):

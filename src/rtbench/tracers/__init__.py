@@ -26,6 +26,8 @@ REGISTRY = {
 ENTRY_POINT_GROUP = "rtbench.backends"
 # The backend every other is checked against, unless a command is told another (--reference).
 REFERENCE = "embree"
+# checks against this where the reference cannot run (no embreex wheel for the platform)
+FALLBACK_REFERENCE = "numba"
 
 _cache: dict = {}  # name -> (class or None, why it cannot be loaded or run here, or None)
 _plugins: dict | None = None
