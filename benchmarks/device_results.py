@@ -1,0 +1,154 @@
+"""Put what a GPU call brought back under results/, each run with its README (GPU, driver,
+versions, commit, command, caveats), so that every figure quoted can be traced to its run.
+
+    python benchmarks/device_results.py /work/.device/N/runs.tar.gz [...more files]
+
+Each argument is a file from the device's $OUT: a tarball of run folders (benchmarks/gpu_runs.sh's
+runs.tar.gz, or any .tgz holding folders named after a run in RUNS), gpu_race.json,
+gpu_prepare.json (given as NAME=PATH to name its file), or a roofline tarball (roof/). A run folder
+replaces the one of its name under results/. The README of each is written from its metadata; the
+caveats are the fixed text of RUNS below (what the run is and is not), never a figure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import gzip
+import json
+import shutil
+import sys
+import tarfile
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+OPTIX = ("The H100 has no RT cores: OptiX runs its software traversal there, so ratios against "
+         "`optix` here are not ratios against RT-core hardware.")
+# results/NAME: (what it is, how it was made, caveats)
+RUNS = {
+    "gpu-headline": ("The thesis's cow and sphere frames on every backend, GPU and CPU on one machine.",
+                     "bash benchmarks/gpu_runs.sh headline",
+                     [OPTIX, "`embree` and `numba` use the 16 host cores of the same machine; their frame is the "
+                             "host pipeline's (rays, trace, shading), the GPU backends' frames are GPU time."]),
+    "gpu-peers": ("The GPU backends side by side: full frames, primary rays alone, shadow rays alone.",
+                  "bash benchmarks/gpu_runs.sh peers", [OPTIX]),
+    "gpu-effects": ("Chapter 2's effects on every GPU backend, every cell, with the race by ray type "
+                    "(table_race.csv, effects_race.csv) beside cuda's megakernel frame.",
+                    "bash benchmarks/gpu_runs.sh effects",
+                    [OPTIX, "`fps` is each backend's frame through the one device pipeline; cuda's megakernel "
+                            "(`fps_mega`) is rtbench's own best frame and never a peer ratio."]),
+    "gpu-race": ("Traversal engines on identical rays, by ray type (gpu_race.json): every backend traces "
+                 "the same device ray sets in place, GPU time by each one's CUDA events.",
+                 "bash benchmarks/gpu_runs.sh race", [OPTIX]),
+    "gpu-big-scenes": ("Scenes of real size: the bunny grid to 153M triangles with the GPU builders; "
+                       "time to first frame (prepare + the first image on the host) per backend.",
+                       "bash benchmarks/gpu_runs.sh big",
+                       [OPTIX, "A backend's first prepare in a process also grows its memory pool: "
+                               "`ttff_ms` of the first builder of a scene is the cold figure a user feels first."]),
+    "gpu-prepare": ("cuda's prepare with its GPU LBVH, from a loaded scene to its first frame, cold and warm, "
+                    "with the GPU collapse checked against the host's (bytes and hits).",
+                    "bash benchmarks/gpu_runs.sh prepare", []),
+    "gpu-roofline": ("Nsight Compute over the four headline frames of `cuda`: limits.csv (registers, "
+                     "occupancy and its limiter, warp efficiency, stalls), roofline.csv and roofline.png.",
+                     "bash benchmarks/gpu_runs.sh roofline",
+                     ["Profiled frames run under ncu's replay: their times are ncu's, not the timed runs'."]),
+}
+
+
+def _meta_of(folder: Path) -> dict:
+    for name in ("metadata.json", "gpu_race.json", "gpu_prepare.json", "status.json"):
+        p = folder / name
+        if p.is_file():
+            try:
+                return json.loads(p.read_text(encoding="utf-8"))
+            except ValueError:
+                pass
+    return {}
+
+
+def _find(d, *keys):
+    """The first value of any of ``keys`` anywhere in ``d`` (nested dicts)."""
+    if isinstance(d, dict):
+        for k in keys:
+            if d.get(k) not in (None, "", {}):
+                return d[k]
+        for v in d.values():
+            got = _find(v, *keys)
+            if got is not None:
+                return got
+    return None
+
+
+def readme(name: str, folder: Path, extra_meta: dict | None = None) -> str:
+    what, how, caveats = RUNS[name]
+    m = {**_meta_of(folder), **(extra_meta or {})}
+    gpu = _find(m, "gpu") or "?"
+    if isinstance(gpu, dict):
+        gpu = gpu.get("gpu") or gpu.get("name") or "?"
+    driver = _find(m, "nvidia_driver", "driver_version") or "?"
+    commit = _find(m.get("git") or {}, "commit") or _find(m, "commit") or "?"
+    vers = m.get("versions") or {}
+    keep = ("python", "rtbench", "numpy", "numba", "cupy", "embreex", "warp-lang", "mitsuba", "drjit")
+    v = ", ".join(f"{k} {vers[k]}" for k in keep if isinstance(vers, dict) and vers.get(k))
+    cmd = m.get("command") or how
+    lines = [f"# {name}", "", what, "",
+             f"- GPU: {gpu} (driver {driver}); host: {_find(m, 'label') or _find(m, 'cpu') or '?'}",
+             f"- Commit: {commit}", f"- Versions: {v or 'see the JSON'}",
+             f"- Made by: `{how}` (in it: `{cmd}`)" if cmd != how else f"- Made by: `{how}`"]
+    lines += [f"- {c}" for c in caveats]
+    return "\n".join(lines) + "\n"
+
+
+def place(name: str, src: Path) -> Path:
+    dest = ROOT / "results" / name
+    if dest.exists():
+        shutil.rmtree(dest)
+    shutil.copytree(src, dest)
+    return dest
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("files", nargs="+", help="files from the device's $OUT (NAME=PATH for a JSON of run NAME)")
+    a = ap.parse_args(argv)
+    for spec in a.files:
+        name, _, path = spec.rpartition("=") if "=" in spec else ("", "", spec)
+        p = Path(path)
+        if not p.is_file():
+            print(f"device_results: {p}: not a file", file=sys.stderr)
+            return 2
+        if p.suffix == ".json":
+            name = name or {"gpu_race.json": "gpu-race"}.get(p.name, "")
+            if name not in RUNS:
+                print(f"device_results: {p}: name its run (NAME={p}, NAME one of {', '.join(RUNS)})", file=sys.stderr)
+                return 2
+            dest = ROOT / "results" / name
+            dest.mkdir(parents=True, exist_ok=True)
+            # several calls' JSON of one run (gpu_prepare.json of each step) keep their call's folder name
+            out = dest / (p.name if name == "gpu-race" else f"{p.stem}-{p.parent.name}{p.suffix}")
+            shutil.copy(p, out)
+            (dest / "README.md").write_text(readme(name, dest, json.loads(out.read_text(encoding="utf-8"))),
+                                            encoding="utf-8")
+            print(f"results/{name}/{out.name}")
+            continue
+        with tempfile.TemporaryDirectory() as tmp, tarfile.open(p) as tar:
+            tar.extractall(tmp, filter="data")
+            for d in sorted(Path(tmp).iterdir()):
+                key = "gpu-roofline" if d.name == "roof" else d.name
+                if d.is_dir() and key in RUNS:
+                    dest = place(key, d)
+                    for big in dest.glob("raw/*/ncu_*"):  # ncu's exports and logs: kept gzipped
+                        if big.suffix in (".csv", ".txt") and big.stat().st_size > 200_000:
+                            with big.open("rb") as f, gzip.open(f"{big}.gz", "wb") as g:
+                                shutil.copyfileobj(f, g)
+                            big.unlink()
+                    (dest / "README.md").write_text(readme(key, dest), encoding="utf-8")
+                    print(f"results/{key}/")
+                elif d.name == "gpu_race.json":
+                    main([str(d)])
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
