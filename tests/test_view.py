@@ -4,16 +4,19 @@ orbit of the `interactive` experiment and the `rtbench view` command's errors.""
 
 import asyncio
 import json
+import math
 import socket
 import threading
 import time
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 aiohttp = pytest.importorskip("aiohttp")
 
-from rtbench.core.camera import frame, orbit  # noqa: E402
+from rtbench.core.camera import PAN_LIMIT, ZOOM_RANGE, frame, orbit  # noqa: E402
 from rtbench.core.errors import RtbenchError  # noqa: E402
 from rtbench.core.scenes import sphere  # noqa: E402
 from rtbench.view import bench, protocol  # noqa: E402
@@ -48,6 +51,86 @@ def test_parse_camera():
 def test_parse_bad(raw):
     with pytest.raises(BadMessage):
         protocol.parse(raw)
+
+
+BIG = 10**400  # json.dumps writes it in full; float() of it overflows
+
+
+def _short(v):
+    return repr(v)[:16]
+
+
+@pytest.mark.parametrize("field", ["yaw", "pitch", "zoom"])
+@pytest.mark.parametrize("value", [BIG, -BIG, 1e308 * 10, float("nan"), "1", None, [], {}, True], ids=_short)
+def test_parse_refuses_any_odd_number(field, value):
+    with pytest.raises(BadMessage):
+        protocol.parse(json.dumps({**json.loads(cam_msg()), field: value}))
+
+
+@pytest.mark.parametrize("msg", [
+    {"pan": [BIG, 0]}, {"pan": [0, -BIG]}, {"pan": [0, "x"]}, {"pan": [[], 0]}, {"pan": None}, {"pan": {}},
+    {"seq": BIG}, {"seq": -BIG}, {"seq": "1"}, {"seq": None}, {"seq": 1e300}, {"t": ["camera"]}, {"t": None},
+    {"t": BIG},
+], ids=_short)
+def test_parse_refuses_odd_camera_fields(msg):
+    with pytest.raises(BadMessage):
+        protocol.parse(json.dumps({**json.loads(cam_msg()), **msg}))
+
+
+@pytest.mark.parametrize("key", protocol.SET_KEYS)
+@pytest.mark.parametrize("value", [BIG, 1.5, float("nan"), None, [], {}, True, ["a"], "x" * 65], ids=_short)
+def test_parse_refuses_odd_set_values(key, value):
+    with pytest.raises(BadMessage):
+        protocol.parse(json.dumps({"t": "set", key: value}))
+
+
+_json = st.recursive(
+    st.none() | st.booleans() | st.integers() | st.sampled_from([10**309, -10**400, 2**1024, 2**53, 2**64])
+    | st.floats(allow_nan=True, allow_infinity=True) | st.text(max_size=20),
+    lambda kids: st.lists(kids, max_size=4) | st.dictionaries(st.text(max_size=8), kids, max_size=4),
+    max_leaves=12)
+_odd = st.sampled_from([10**309, -10**400, 2**1024, float("nan"), float("inf"), -1e308, 0, -0.0, 2**53])
+_field = _odd | _json | st.sampled_from(["camera", "set", "shadows", "640x480"])
+
+
+@st.composite
+def _messages(draw):
+    """Mostly messages shaped like the real ones, any field replaced or left out, or anything."""
+    kind = draw(st.sampled_from(["camera", "set", "any"]))
+    if kind == "any":
+        m = draw(_json)
+    elif kind == "camera":
+        m = json.loads(cam_msg(draw(st.integers(0, 2**60))))
+        for k in sorted(m):
+            how = draw(st.sampled_from(["keep", "keep", "keep", "replace", "drop"]))
+            if how == "replace":
+                m[k] = draw(_field if k != "pan" else _field | st.lists(_field, min_size=2, max_size=2))
+            elif how == "drop":
+                del m[k]
+    else:
+        m = {"t": "set", draw(st.sampled_from([*protocol.SET_KEYS, "scene"])): draw(_field)}
+    return json.dumps(m, allow_nan=True)
+
+
+@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(raw=_messages() | st.text(max_size=200) | st.binary(max_size=50))
+def test_parse_property_any_message_is_a_state_or_bad_message(raw):
+    """Whatever arrives: a camera state the camera accepts, one 'set' of a short string, or
+    BadMessage; never another exception (an OverflowError once locked the view out)."""
+    try:
+        what, value = protocol.parse(raw)
+    except BadMessage as e:
+        assert str(e) and "\n" not in str(e)
+        return
+    if what == "camera":
+        assert isinstance(value.seq, int) and 0 <= value.seq <= protocol.MAX_SEQ
+        for v in (value.yaw, value.pitch, value.zoom, *value.pan):
+            assert isinstance(v, float) and math.isfinite(v)
+        assert -180 <= value.yaw <= 180 and ZOOM_RANGE[0] <= value.zoom <= ZOOM_RANGE[1]
+        assert all(-PAN_LIMIT <= p <= PAN_LIMIT for p in value.pan)
+    else:
+        k, v = value
+        assert what == "set" and k in protocol.SET_KEYS and isinstance(v, str) and len(v) <= 64
 
 
 def test_frame_packing():
@@ -264,6 +347,70 @@ def test_server_drops_and_counts_bad_messages(server):
     assert c.bad_messages == len(bad) + 2  # + the oversized one that closed its connection
     assert c.rejected == 2
     assert server.view.state.effect == "shadows" and server.view.state.backend == "fake-a"
+
+
+async def _text_until(ws, pred, timeout=60):
+    end = time.monotonic() + timeout
+    while True:
+        msg = await ws.receive(timeout=max(0.01, end - time.monotonic()))
+        if msg.type == aiohttp.WSMsgType.TEXT:
+            m = json.loads(msg.data)
+            if pred(m):
+                return m
+        elif msg.type != aiohttp.WSMsgType.BINARY:
+            raise AssertionError(f"connection closed: {msg.type}")
+
+
+def test_server_refuses_odd_messages_in_one_line_and_never_locks_the_view_out(server, monkeypatch):
+    """A 400-digit yaw once raised OverflowError in the handler and kept the page's slot taken:
+    every page after it got 409 until a restart. Each odd message gets a one-line refusal on its
+    socket; the slot is released however the handler ends."""
+    odd = [cam_msg(1, yaw=BIG), cam_msg(1, pitch=-BIG), cam_msg(1, zoom=BIG), cam_msg(1, pan=[BIG, 0]),
+           cam_msg(BIG), json.dumps({"t": "set", "backend": BIG}), json.dumps({"t": BIG}),
+           cam_msg(1).replace("10.0", "1e999")]
+
+    async def main():
+        session, ws = await _ws(server.url)
+        await ws.receive()
+        for raw in odd:
+            await ws.send_str(raw)
+            m = await _text_until(ws, lambda m: m["t"] == "notice")
+            assert m["message"].startswith("message refused: ") and "\n" not in m["message"], m
+        await ws.send_str(cam_msg(5, yaw=1.0))
+        await _until_frame(ws, lambda h: h["seq"] == 5)  # the socket still works
+        # a fault of the server's own while handling a message: refused too, the socket lives
+        monkeypatch.setattr(server.view, "set_camera", lambda *a: 1 / 0)
+        await ws.send_str(cam_msg(6))
+        m = await _text_until(ws, lambda m: m["t"] == "notice")
+        assert m["message"] == "message refused: ZeroDivisionError", m
+        monkeypatch.undo()
+        await ws.close()
+        await session.close()
+        for _ in range(3):  # the next pages are let in, one at a time
+            session, ws = await _ws(server.url)
+            assert json.loads((await ws.receive()).data)["t"] == "hello"
+            await ws.close()
+            await session.close()
+
+    asyncio.run(main())
+    assert server.view.counters.bad_messages == len(odd) + 1
+
+
+def test_the_slot_is_released_however_the_handler_ends(server, monkeypatch):
+    """A handler that ends in an exception (here: the hello cannot be sent) frees the slot."""
+    async def main():
+        monkeypatch.setattr(server.view, "hello", lambda: 1 / 0)
+        session, ws = await _ws(server.url)
+        msg = await ws.receive(timeout=60)
+        assert msg.type in (aiohttp.WSMsgType.CLOSE, aiohttp.WSMsgType.CLOSED, aiohttp.WSMsgType.CLOSING)
+        await session.close()
+        monkeypatch.undo()
+        session, ws = await _ws(server.url)
+        assert json.loads((await ws.receive(timeout=60)).data)["t"] == "hello"
+        await ws.close()
+        await session.close()
+
+    asyncio.run(main())
 
 
 def test_server_refuses_foreign_pages_and_a_second_page(server):

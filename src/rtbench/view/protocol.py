@@ -53,7 +53,10 @@ class CameraState:
 def _number(v, what) -> float:
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         raise BadMessage(f"{what} is not a number")
-    v = float(v)
+    try:
+        v = float(v)
+    except OverflowError:  # an integer of hundreds of digits
+        raise BadMessage(f"{what} is out of range") from None
     if not math.isfinite(v):
         raise BadMessage(f"{what} is not finite")
     return v

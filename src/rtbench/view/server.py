@@ -348,42 +348,66 @@ class ViewServer:
         await ws.prepare(request)
         self._ws, self._closed_at = ws, None
         counters = self.view.counters
-        sender = Sender(ws.send_bytes, counters)
-        self._sender = sender
-        task = asyncio.ensure_future(sender.run())
-        await ws.send_str(json.dumps(self.view.hello()))
-        with self.view._cv:  # a fresh page gets a frame of the present state at once
-            self.view.state.received = time.perf_counter()
-            self.view.state.version += 1
-            self.view._cv.notify_all()
-        try:
+        task = None
+        try:  # whatever happens from here on, the page's slot is given back (finally)
+            sender = Sender(ws.send_bytes, counters)
+            self._sender = sender
+            task = asyncio.ensure_future(sender.run())
+            await ws.send_str(json.dumps(self.view.hello()))
+            with self.view._cv:  # a fresh page gets a frame of the present state at once
+                self.view.state.received = time.perf_counter()
+                self.view.state.version += 1
+                self.view._cv.notify_all()
             async for msg in ws:
                 if msg.type == WSMsgType.TEXT:
-                    self._on_text(msg.data)
+                    if why := self._on_text(msg.data):
+                        await ws.send_str(json.dumps({"t": "notice", "message": f"message refused: {why}"}))
                 elif msg.type == WSMsgType.BINARY:
                     counters.bad("binary message")
+                    await ws.send_str(json.dumps({"t": "notice", "message": "message refused: binary message"}))
                 elif msg.type == WSMsgType.ERROR:
                     counters.bad("transport error")
                     break
+        except ConnectionError:
+            pass  # the page went away mid-send
+        except Exception as e:  # noqa: BLE001  a fault here must not end the server or keep the slot
+            counters.bad(f"server error: {type(e).__name__}")
         finally:
-            task.cancel()
+            if task is not None:
+                task.cancel()
             self._sender = None
             if ws.close_code == 1009:  # aiohttp's answer to a message over TRANSPORT_MAX
                 counters.bad(f"message over {TRANSPORT_MAX} bytes")
+            if not ws.closed:
+                try:
+                    await ws.close()
+                except Exception:  # noqa: BLE001  a transport already gone
+                    pass
+            if self._ws is ws:
+                self._ws = None
             self._closed_at = time.monotonic()
         return ws
 
-    def _on_text(self, raw: str):
+    def _on_text(self, raw: str) -> str | None:
+        """Hand a text message on; the one line why it was refused, or None."""
         now = time.perf_counter()
         try:
             what, value = protocol.parse(raw)
         except BadMessage as e:
             self.view.counters.bad(str(e))
-            return
-        if what == "camera":
-            self.view.set_camera(value, now)
-        else:
-            self.view.choose(*value)
+            return str(e)
+        except Exception as e:  # noqa: BLE001  the parser's own fault: refused, never raised
+            self.view.counters.bad(type(e).__name__)
+            return type(e).__name__
+        try:
+            if what == "camera":
+                self.view.set_camera(value, now)
+            else:
+                self.view.choose(*value)
+        except Exception as e:  # noqa: BLE001
+            self.view.counters.bad(type(e).__name__)
+            return type(e).__name__
+        return None
 
     # ------------------------------------------------------------ frames and notices from threads
     def _packet(self, p):
