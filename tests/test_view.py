@@ -436,6 +436,93 @@ def test_server_refuses_foreign_pages_and_a_second_page(server):
     asyncio.run(main())
 
 
+def _raw_request(port, head: bytes) -> bytes:
+    with socket.create_connection(("127.0.0.1", port), timeout=30) as s:
+        s.sendall(head)
+        data = b""
+        while b"\r\n\r\n" not in data:
+            chunk = s.recv(4096)
+            if not chunk:
+                break
+            data += chunk
+        return data
+
+
+def test_an_oversized_request_header_is_one_line_on_the_terminal_at_most(server, capfd):
+    """A 20 KB header gets aiohttp's 400; the view's terminal once showed a full traceback for each."""
+    for _ in range(5):
+        got = _raw_request(server.port, b"GET / HTTP/1.1\r\nHost: 127.0.0.1\r\nX-Big: " + b"a" * 20000 + b"\r\n\r\n")
+        assert got.startswith(b"HTTP/1.") and b" 400 " in got.split(b"\r\n")[0]
+    time.sleep(0.2)
+    err = capfd.readouterr().err
+    assert "Traceback" not in err
+    lines = [x for x in err.splitlines() if x.strip()]
+    assert len(lines) == 1 and "refused a request" in lines[0] and "400" in lines[0], err
+    assert len(lines[0]) < 300
+
+
+def _security_headers_ok(r):
+    assert r.headers.get("X-Frame-Options") == "DENY", dict(r.headers)
+    assert "frame-ancestors 'none'" in r.headers.get("Content-Security-Policy", ""), dict(r.headers)
+
+
+def test_every_response_forbids_framing(server):
+    async def main():
+        async with aiohttp.ClientSession() as s:
+            for path, headers, status in [("", {}, 200), ("view.js", {}, 200), ("nope", {}, 404),
+                                          ("", {"Host": "evil.example"}, 403), ("ws", {}, 400)]:
+                async with s.get(server.url + path, headers=headers) as r:
+                    assert r.status == status, (path, r.status)
+                    _security_headers_ok(r)
+            ws = await s.ws_connect(server.url.replace("http", "ws") + "ws")
+            async with s.get(server.url + "ws", headers={"Upgrade": "websocket", "Connection": "Upgrade",
+                                                          "Sec-WebSocket-Version": "13",
+                                                          "Sec-WebSocket-Key": "dGhlIHNhbXBsZSBub25jZQ=="}) as r:
+                assert r.status == 409
+                _security_headers_ok(r)
+            await ws.close()
+
+    asyncio.run(main())
+
+
+def test_the_host_check_holds_on_every_address():
+    """Listening on 0.0.0.0 once turned the Host check off: a DNS-rebinding page (Host
+    evil.example, its own Origin) was served. The allow-list: localhost names, the machine's own
+    names and addresses, and what --allow-host names."""
+    view = LiveView(FakeRenderer(), 64, 48, "fake-a", resolutions=("32x24",), encode_threads=1)
+    with Background(ViewServer(view, "0.0.0.0", 0, allow_hosts=["view.lan", "Rig.Example."])) as srv:
+        port = srv.port
+
+        async def main():
+            async with aiohttp.ClientSession() as s:
+                def get(host, origin=None):
+                    h = {"Host": host, **({"Origin": origin} if origin else {})}
+                    return s.get(f"http://127.0.0.1:{port}/", headers=h)
+
+                for host in (f"evil.example:{port}", "evil.example", f"127.0.0.1.evil.example:{port}",
+                             f"view.lan.evil:{port}", f"view.lan:{port + 1}", "", f"localhost:{port}@evil"):
+                    async with get(host, f"http://{host}") as r:
+                        assert r.status == 403, host
+                for host in (f"127.0.0.1:{port}", f"localhost:{port}", "localhost", f"view.lan:{port}",
+                             f"VIEW.LAN:{port}", f"rig.example:{port}", f"{socket.gethostname()}:{port}"):
+                    async with get(host, f"http://{host}") as r:
+                        assert r.status == 200, host
+                        _security_headers_ok(r)
+                with pytest.raises(aiohttp.WSServerHandshakeError) as e:
+                    await s.ws_connect(f"ws://127.0.0.1:{port}/ws",
+                                       headers={"Host": f"evil.example:{port}", "Origin": f"http://evil.example:{port}"})
+                assert e.value.status == 403
+
+        asyncio.run(main())
+
+
+def test_allow_host_names_are_checked():
+    view = LiveView(FakeRenderer(), 64, 48, "fake-a", resolutions=("32x24",), encode_threads=1)
+    for bad in ("", "a b", "evil.example/x", "x:80", "-x"):
+        with pytest.raises(RtbenchError, match="--allow-host"):
+            ViewServer(view, "0.0.0.0", 0, allow_hosts=[bad])
+
+
 def test_slow_page_gets_fewer_fresher_frames():
     """A page that does not read while the camera moves: no queue builds up (the frames, ~0.5 MB
     each, soon fill the socket's buffers); when it reads again it gets the newest camera's frame
@@ -536,6 +623,9 @@ def test_view_command_errors(capsys):
         assert err[-1] == f"rtbench: error: port {port} on 127.0.0.1 is in use; choose another with --port"
     assert main(["view", "--scene", "sphere", "--no-browser", "--width", "0"]) != 0
     assert "resolution" in capsys.readouterr().err
+    assert main(["view", "--scene", "sphere", "--no-browser", "--port", "0", "--allow-host", "evil.example/x"]) != 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--allow-host: 'evil.example/x' is not a host name" in err[0], err
 
 
 # ---------------------------------------------------------------- backends' frames for the view

@@ -26,7 +26,7 @@ def cmd_view(args):
     from ..core.camera import check_resolution
     from ..core.scenes import load_scene
     from ..view.render import Renderer
-    from ..view.server import LOCAL_HOSTS, LiveView, ViewServer
+    from ..view.server import LOCAL_HOSTS, LiveView, ViewServer, host_name
 
     from ..core.bvh import BUILDERS
     from ..core.errors import RtbenchError
@@ -39,6 +39,8 @@ def cmd_view(args):
         print(f"rtbench view: warning: listening on {args.host}: anyone who can reach this machine on port "
               f"{args.port} can watch and steer the view", file=sys.stderr)
     ViewServer.check_port(args.host, args.port)
+    for name in args.allow_host:
+        host_name(name)  # a name that cannot be a Host: one line, before the scene loads
     scene = load_scene(args.scene, args.models)
     offered = [n for n in tracers.available()]
     if args.backend not in offered:
@@ -53,7 +55,8 @@ def cmd_view(args):
         view = LiveView(renderer, width, height, args.backend)
         # the first frame before the address: its one-time compile is not the page's first wait
         renderer.render(args.backend, view.state.effect, view.state.camera, width, height)
-        server = ViewServer(view, args.host, args.port, exit_when_closed=None if args.keep else 3.0)
+        server = ViewServer(view, args.host, args.port, exit_when_closed=None if args.keep else 3.0,
+                            allow_hosts=args.allow_host)
 
         async def main():
             await server.start()
@@ -90,6 +93,9 @@ def register(sub):
     p.add_argument("--port", type=port_number, default=8765, help="the port to listen on (default 8765; 0: any free port)")
     p.add_argument("--host", default="127.0.0.1",
                    help="address to listen on (default 127.0.0.1: this machine only)")
+    p.add_argument("--allow-host", action="append", default=[], metavar="NAME",
+                   help="a name the page may be reached by (the Host it sends), besides localhost and this "
+                        "machine's own names and addresses; repeatable")
     p.add_argument("--no-browser", action="store_true", help="print the address, open no browser")
     p.add_argument("--keep", action="store_true", help="keep serving when the page is closed")
     p.add_argument("--models", type=models_folder, default=None,

@@ -18,9 +18,13 @@ from __future__ import annotations
 
 import asyncio
 import errno
+import ipaddress
 import json
+import logging
 import os
+import re
 import socket
+import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -34,6 +38,83 @@ from .protocol import BadMessage, CameraState
 RESOLUTIONS = ("320x240", "640x480", "1024x768", "1280x720", "1920x1080")
 TRANSPORT_MAX = 64 * 1024  # aiohttp closes a connection that sends a message larger than this
 LOCAL_HOSTS = ("127.0.0.1", "localhost", "::1")
+ANY_ADDRESS = ("0.0.0.0", "::")
+# every response: no other site may frame the page (clickjacking the camera's controls)
+NO_FRAMING = {"X-Frame-Options": "DENY", "Content-Security-Policy": "frame-ancestors 'none'",
+              "X-Content-Type-Options": "nosniff"}
+PAGE_CSP = ("default-src 'self'; img-src 'self' blob:; connect-src 'self'; style-src 'self' 'unsafe-inline'; "
+            "frame-ancestors 'none'")
+_HOSTNAME = re.compile(r"(?=.{1,253}$)([a-z0-9_]([a-z0-9_-]{0,61}[a-z0-9_])?)(\.[a-z0-9_]([a-z0-9_-]{0,61}[a-z0-9_])?)*")
+
+
+def host_name(name: str) -> str:
+    """A name or address for --allow-host, as the Host check compares it (lower case, no final dot)."""
+    n = str(name).strip().lower().rstrip(".")
+    try:
+        return str(ipaddress.ip_address(n.strip("[]")))
+    except ValueError:
+        pass
+    if not _HOSTNAME.fullmatch(n) or n.startswith("-"):
+        raise RtbenchError(f"--allow-host: '{name}' is not a host name or address (no port, no path)")
+    return n
+
+
+def _split_host(value: str) -> tuple[str, int | None] | None:
+    """A Host header as (name, port or None), the name as host_name() writes it; None if malformed."""
+    m = re.fullmatch(r"(\[[0-9a-fA-F:.]+\]|[^:\[\]]+)(?::([0-9]{1,5}))?", value or "")
+    if not m:
+        return None
+    try:
+        return host_name(m.group(1)), int(m.group(2)) if m.group(2) else None
+    except RtbenchError:
+        return None
+
+
+def own_names() -> set:
+    """This machine's names and the addresses they resolve to (a page reached from the network)."""
+    names = set()
+    for n in {socket.gethostname(), socket.getfqdn()}:
+        try:
+            names.add(host_name(n))
+            names |= {str(ipaddress.ip_address(i[4][0].split("%")[0])) for i in socket.getaddrinfo(n, None)}
+        except (RtbenchError, OSError, ValueError):
+            pass
+    return names
+
+
+class OneLineLog(logging.Handler):
+    """aiohttp's log of a request it refused (a 20 KB header, bad HTTP) as at most one line per
+    ``every`` seconds on stderr, never a traceback; the lines left out are counted in the next."""
+
+    def __init__(self, every: float = 10.0):
+        super().__init__(logging.ERROR)
+        self.every = every
+        self._last = None
+        self.left_out = 0
+
+    def emit(self, record):
+        now = time.monotonic()
+        if self._last is not None and now - self._last < self.every:
+            self.left_out += 1
+            return
+        self._last = now
+        e = record.exc_info[1] if record.exc_info else None
+        why = (f"{getattr(e, 'code', '')} {getattr(e, 'message', None) or e}".strip() if e is not None
+               else record.getMessage())
+        why = " ".join(str(why).split())[:160]
+        more = f" ({self.left_out} more refused since the last line)" if self.left_out else ""
+        self.left_out = 0
+        try:
+            print(f"rtbench view: refused a request: {why}{more}", file=sys.stderr, flush=True)
+        except (OSError, ValueError):
+            pass
+
+
+def http_logger() -> logging.Logger:
+    """A logger of one server's own (not in logging's tree: nothing propagates to the root's)."""
+    log = logging.Logger("rtbench.view.http")
+    log.addHandler(OneLineLog())
+    return log
 
 
 class Slot:
@@ -292,9 +373,11 @@ class ViewServer:
     """The page, its script and /ws on host:port; one page connected at a time."""
 
     def __init__(self, view: LiveView, host: str = "127.0.0.1", port: int = 8765,
-                 exit_when_closed: float | None = None):
+                 exit_when_closed: float | None = None, allow_hosts=()):
         self.view = view
         self.host, self.port = host, port
+        self.allow_hosts = {host_name(n) for n in allow_hosts}  # --allow-host: names a page may use
+        self._names = None
         self.exit_when_closed = exit_when_closed
         self.loop = None
         self.runner = None
@@ -304,25 +387,39 @@ class ViewServer:
         self._closed_at = None
 
     # ------------------------------------------------------------ http
-    def _allowed_hosts(self) -> set:
-        names = set(LOCAL_HOSTS) | {self.host}
-        out = set()
-        for n in names:
-            n = f"[{n}]" if ":" in n else n
-            out |= {n, f"{n}:{self.port}"}
-        return out
+    def _allowed_names(self, request) -> set:
+        if self._names is None:
+            names = {host_name(n) for n in LOCAL_HOSTS} | self.allow_hosts
+            if self.host in ANY_ADDRESS:
+                names |= own_names()
+            else:
+                names.add(host_name(self.host))
+            self._names = names
+        names = set(self._names)
+        sock = request.transport.get_extra_info("sockname") if request.transport else None
+        if sock:  # the address this request reached: the machine's own, whatever the interface
+            try:
+                names.add(str(ipaddress.ip_address(str(sock[0]).split("%")[0])))
+            except ValueError:
+                pass
+        return names
 
     def _check_request(self, request) -> str | None:
-        """Why a request is refused (DNS rebinding: a foreign Host; another site's page: a foreign
-        Origin), or None. A client that sends no Origin (not a browser) is allowed."""
-        if self.host in ("0.0.0.0", "::"):
-            return None if request.headers.get("Origin") in (None, f"http://{request.host}") else "foreign origin"
-        if request.host not in self._allowed_hosts():
+        """Why a request is refused (DNS rebinding: a Host not on the allow-list, in every mode;
+        another site's page: a foreign Origin), or None. A client that sends no Origin (not a
+        browser) is allowed."""
+        host = _split_host(request.headers.get("Host", ""))
+        if host is None or host[0] not in self._allowed_names(request) or host[1] not in (None, self.port):
             return "foreign host"
         origin = request.headers.get("Origin")
         if origin is not None and origin != f"http://{request.host}":
             return "foreign origin"
         return None
+
+    @staticmethod
+    async def _headers(request, response):
+        for k, v in NO_FRAMING.items():
+            response.headers.setdefault(k, v)
 
     async def _static(self, request):
         from aiohttp import web
@@ -333,9 +430,7 @@ class ViewServer:
         body = resources.files("rtbench.view").joinpath(name).read_bytes()
         ctype = "text/html" if name.endswith(".html") else "text/javascript"
         return web.Response(body=body, content_type=ctype, charset="utf-8",
-                            headers={"Cache-Control": "no-store", "X-Content-Type-Options": "nosniff",
-                                     "Content-Security-Policy": "default-src 'self'; img-src 'self' blob:; "
-                                                                "connect-src 'self'; style-src 'self' 'unsafe-inline'"})
+                            headers={"Cache-Control": "no-store", "Content-Security-Policy": PAGE_CSP})
 
     async def _ws_handler(self, request):
         from aiohttp import WSMsgType, web
@@ -436,10 +531,11 @@ class ViewServer:
         self.loop = asyncio.get_running_loop()
         self.stopped = asyncio.Event()
         app = web.Application(client_max_size=4096)
+        app.on_response_prepare.append(self._headers)
         app.router.add_get("/", self._static)
         app.router.add_get("/view.js", self._static)
         app.router.add_get("/ws", self._ws_handler)
-        self.runner = web.AppRunner(app, access_log=None, handle_signals=False)
+        self.runner = web.AppRunner(app, access_log=None, handle_signals=False, logger=http_logger())
         await self.runner.setup()
         site = web.TCPSite(self.runner, self.host, self.port, reuse_address=False)
         try:
