@@ -91,7 +91,7 @@ def test_a_cell_file_that_is_not_a_whole_record_is_measured_again(tmp_path, dama
     err = io.StringIO()
     s = run([exp], out, stream=err)
     assert s["kept"] == 1 and s["ran"] == 1, "a damaged cell is not done"
-    assert "not a whole record" in err.getvalue() and victim.name in err.getvalue()
+    assert "not a whole valid record" in err.getvalue() and victim.name in err.getvalue()
     assert victim.with_name(victim.name + ".corrupt").is_file(), "the damaged file is kept aside"
     assert len(pd.read_csv(out / "samples.csv")) == 2 * 2, "every cell's samples are in the tables"
 

@@ -341,3 +341,95 @@ def test_width_not_a_number_names_it(tmp_path, capsys):
     rc, _, err = cli(["render", "--scene", "sphere", "--width", "abc", "--out", tmp_path / "x.png"], capsys)
     msg = one_line(rc, err, "width must be a whole number, got 'abc'")
     assert "abcx" not in msg
+
+
+# ---------------------------------------------------------------- issue 30: cell files failing the schema
+
+def _damage(path, how):
+    """Overwrite one sample (or the record) of the cell file ``path`` as ``how`` says."""
+    rec = json.loads(path.read_text())
+    s = rec["tables"]["samples"][0]
+    if how == "list":
+        path.write_text("[1, 2, 3]")
+        return
+    if how.startswith("cell."):
+        k, v = how[5:].split("=")
+        rec["cell"][k] = json.loads(v)
+    elif how.startswith("state"):
+        rec["state"] = {"start": {"gpu": {"throttle_reasons": 5}}} if how == "state-reasons" else "hot"
+    else:
+        k, v = how.split("=")
+        s[k] = json.loads(v)
+    path.write_text(json.dumps(rec, allow_nan=True))
+
+
+DAMAGES = ['frame_ms="fast"', "frame_ms=-1e308", "frame_ms=NaN", "frame_ms=Infinity", "frame_ms=0", "frame_ms=null",
+           "build_ms=-3", "rays=-5", "rays=2.5", "hits=true", 'tris_tested="9"', "fps=-1", 'scene=7',
+           "cell.width=0", 'cell.round=-1', 'cell.backend=""', "state", "state-reasons", "list"]
+
+
+@pytest.mark.parametrize("how", DAMAGES)
+def test_a_cell_failing_its_schema_is_left_out_with_one_warning_and_measured_again(tmp_path, capsys, finished, how):
+    """A wrong-typed value once crashed report and every resume (frame_ms "fast": pandas'
+    TypeError; a cell that is [1,2,3]: AttributeError); an impossible one (-1e308, NaN) entered
+    summary.csv as its minimum, or vanished silently. Every loader leaves such a cell out with one
+    warning line; a resume sets it aside and measures it again."""
+    from rtbench import api
+
+    run = copy_run(finished, tmp_path)
+    victim = sorted((run / "cells").glob("*.json"))[0]
+    _damage(victim, how)
+    capsys.readouterr()
+    data = api.load_run(run)
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and victim.name in err and "left out" in err and "again" in err, err
+    assert len(data.summary) == 1 and (data.samples.frame_ms > 0).all() and data.samples.frame_ms.max() < 1e6
+    results._warned.clear()  # once per run folder and process: each command below is a process of its own
+    rc, out, err = cli(["export", run, "--format", "csv"], capsys)
+    assert rc == 0 and "Traceback" not in err and err.count("warning") == 1, err
+    results._warned.clear()
+    rc, out, err = cli(["compare-runs", finished, run], capsys)
+    assert rc in (0, 1, 3) and "Traceback" not in err and err.count("warning") == 1, err
+    # resume: set aside under a name saying why, reported once, measured again
+    log = io.StringIO()
+    s = runner.run([str(finished.parent / "tiny.toml")], run, backends="numba", stream=log,
+                   argv=["rtbench", "run", str(finished.parent / "tiny.toml")])
+    assert s["kept"] == 1 and s["ran"] == 1, log.getvalue()
+    suffix = ".corrupt" if how == "list" else ".invalid"
+    assert victim.with_name(victim.name + suffix).is_file() and victim.is_file()
+    assert log.getvalue().count(victim.name) == 1, log.getvalue()
+    assert results.read_cells(run)[1] == []
+
+
+@pytest.mark.parametrize("how", ['frame_ms="fast"', "frame_ms=-1e308", "list"])
+def test_report_leaves_out_an_invalid_cell_in_one_line(tmp_path, capsys, finished, how):
+    import pandas as pd
+
+    run = copy_run(finished, tmp_path)
+    victim = sorted((run / "cells").glob("*.json"))[0]
+    _damage(victim, how)
+    rc, _, err = cli(["report", run, "--out-dir", tmp_path / "rep", "--html"], capsys)
+    assert rc == 0 and "Traceback" not in err, err
+    lines = [x for x in err.splitlines() if x.strip()]
+    assert len(lines) == 1 and victim.name in lines[0] and "warning" in lines[0], err
+    summary = pd.read_csv(run / "summary.csv")
+    assert len(summary) == 1 and summary.frame_ms_min.min() > 0 and summary.spread_pct.abs().max() < 1e3
+
+
+def test_an_impossible_measurement_fails_its_cell_and_is_never_written(tmp_path, monkeypatch):
+    """A backend reporting a negative frame time: the cell fails (one line) rather than keep it."""
+    from rtbench.kinds import thesis
+
+    real = thesis.sample_row
+
+    def negative(*a, **kw):
+        row = real(*a, **kw)
+        row["frame_ms"] = -1.0
+        return row
+
+    monkeypatch.setattr(thesis, "sample_row", negative)
+    exp = tmp_path / "tiny.toml"
+    exp.write_text(TINY)
+    s = runner.run([str(exp)], tmp_path / "run", backends="numba", stream=io.StringIO())
+    assert len(s["failures"]) == 2 and not list((tmp_path / "run" / "cells").glob("*.json"))
+    assert all("not valid" in f["error"] and "frame_ms" in f["error"] for f in s["failures"]), s["failures"]

@@ -23,7 +23,7 @@ from pathlib import Path
 
 from rtbench.tracers import REFERENCE  # the default reference: a setting, not a behaviour
 
-from . import kinds, results
+from . import kinds, results, schema
 from .core.errors import RtbenchError
 # a cell file's identity is read by results (run_status) too, so it lives there (no import circle)
 from .results import identity_hash
@@ -209,8 +209,11 @@ class CellRunner:
             if self.ctx is not None:
                 self.ctx._prep.clear()
             return {"error": why(e)}
-        return {"cell": dict(cell.__dict__), "seconds": time.perf_counter() - t0, "tables": tables,
-                "git": code_commit(), "state": state}
+        rec = {"cell": dict(cell.__dict__), "seconds": time.perf_counter() - t0, "tables": tables,
+               "git": code_commit(), "state": state}
+        if bad := schema.problem(rec):  # an impossible value (a negative time): failed, not kept
+            return {"error": f"the measurement is not valid: {bad}"}
+        return rec
 
     def close(self):
         self.ctx = None

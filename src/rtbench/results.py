@@ -20,14 +20,16 @@ import json
 import os
 import platform
 import shutil
+import sys
 import tempfile
+from dataclasses import dataclass
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from . import compact
+from . import compact, schema
 from .core.errors import RtbenchError
 
 SCHEMA_VERSION = 1
@@ -250,40 +252,80 @@ def new_metadata(argv, experiments, backends, skipped, quick, repeats) -> dict:
 
 # ---------------------------------------------------------------- loading a run
 
-def read_cell(path) -> dict | None:
-    """A cell file's record, or None where it is not a whole record: unreadable, not JSON (a
-    truncated or empty file), not an object, or without its cell and its tables' rows. Only a
-    whole record counts as done (issue 14.7: a truncated file was never re-measured and its
-    samples vanished from the tables)."""
+@dataclass(frozen=True)
+class BadCell:
+    """A cell file that does not count as done: ``why`` (one line), and the suffix it is moved
+    aside with on resume (.corrupt: not a whole record; .invalid: a record failing the schema)."""
+
+    path: Path
+    why: str
+    suffix: str
+
+
+def check_cell(path) -> tuple[dict | None, BadCell | None]:
+    """(record, None) for a whole, valid cell file; else (None, BadCell). Whole: readable JSON, an
+    object with its cell and its tables' rows (issue 14.7: a truncated file was never re-measured
+    and its samples vanished from the tables); valid: rtbench.schema's check (a wrong-typed or
+    impossible value once crashed report and every resume, or entered the tables)."""
+    path = Path(path)
     try:
-        c = json.loads(Path(path).read_bytes().decode("utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError):
-        return None
-    if not isinstance(c, dict) or not isinstance(c.get("cell"), dict):
-        return None
-    tables = c.get("tables")
-    if not isinstance(tables, dict) or not any(isinstance(r, list) and r for r in tables.values()):
-        return None  # a kind's record holds rows; one without any lost them
-    for rows in tables.values():
-        if not isinstance(rows, list) or not all(isinstance(r, dict) for r in rows):
-            return None
-    return c
+        c = json.loads(path.read_bytes().decode("utf-8"))
+    except OSError as e:
+        return None, BadCell(path, f"cannot be read ({e.strerror or e})", ".corrupt")
+    except UnicodeDecodeError:
+        return None, BadCell(path, "not UTF-8 text", ".corrupt")
+    except (json.JSONDecodeError, RecursionError):
+        return None, BadCell(path, "not whole JSON (cut short or empty)", ".corrupt")
+    try:
+        schema.check_record(c)
+    except schema.Invalid as e:
+        return None, BadCell(path, str(e), ".corrupt" if isinstance(e, schema.NotWhole) else ".invalid")
+    return c, None
 
 
-def read_cells(run) -> tuple[list[tuple[Path, dict]], list[Path]]:
-    """([(file, record)] of every whole cell file, [files that are not whole records]); a
-    compacted run's records (RUN/cells.npz, rtbench.compact) come first, as if files."""
-    good, bad = list(compact.read(run)), []
+def read_cell(path) -> dict | None:
+    """A cell file's record, or None where it is not a whole, valid record (check_cell)."""
+    return check_cell(path)[0]
+
+
+_warned: set = set()
+
+
+def read_cells(run, warn: bool = True) -> tuple[list[tuple[Path, dict]], list[BadCell]]:
+    """([(file, record)] of every whole, valid cell, [BadCell of the others]); a compacted run's
+    records (RUN/cells.npz, rtbench.compact) come first, as if files, checked alike. With
+    ``warn``, the cells left out are one warning line on stderr, once per run folder and process
+    (report, compare-runs, export and load_run read the cells several times)."""
+    good, bad = [], []
+    for f, rec in compact.read(run):
+        try:
+            schema.check_record(rec)
+        except schema.Invalid as e:
+            bad.append(BadCell(f, str(e), ".invalid"))
+        else:
+            good.append((f, rec))
     cells = Path(run) / "cells"
     for f in sorted(cells.glob("*.json")) if cells.is_dir() else []:
-        rec = read_cell(f)
-        (bad.append(f) if rec is None else good.append((f, rec)))
+        rec, b = check_cell(f)
+        (bad.append(b) if rec is None else good.append((f, rec)))
+    if bad and warn:
+        key = (str(cells.resolve()), tuple(b.path.name for b in bad))
+        if key not in _warned:
+            _warned.add(key)
+            print(f"rtbench: warning: {run}: {skipped_line(bad)}", file=sys.stderr)
     return good, bad
 
 
 def has_cells(run) -> bool:
     """Whether the run keeps its cells: cells/ or a compacted cells.npz."""
     return (Path(run) / "cells").is_dir() or compact.path(run).is_file()
+
+
+def skipped_line(bad: list[BadCell]) -> str:
+    first = f"{bad[0].path.name}: {bad[0].why}"
+    more = f", and {len(bad) - 1} more" if len(bad) > 1 else ""
+    return (f"{len(bad)} cell {'file' if len(bad) == 1 else 'files'} left out, not a whole valid record "
+            f"({first}{more}); resuming the run measures {'it' if len(bad) == 1 else 'them'} again")
 
 
 def cell_frames(run) -> dict[str, pd.DataFrame]:

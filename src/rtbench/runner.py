@@ -472,18 +472,21 @@ def _check_same_machine(out: Path, meta: dict) -> None:
 
 
 def _done_cells(out: Path, stream) -> set:
-    """Identities of the cells with a whole record in cells/. A file that is not one (truncated,
-    empty, not a record) is moved aside as NAME.corrupt and its cell measured again."""
-    good, bad = results.read_cells(out)
+    """Identities of the cells with a whole, valid record in cells/. A file that is not one
+    (truncated, empty, not a record: NAME.corrupt; a record failing rtbench.schema, e.g. a
+    frame_ms of "fast" or -1e308: NAME.invalid) is moved aside, said once, and measured again."""
+    good, bad = results.read_cells(out, warn=False)
     if bad and stream is not None:
-        for f in bad:
+        for b in bad:
             try:
-                f.replace(f.with_name(f.name + ".corrupt"))
+                b.path.replace(b.path.with_name(b.path.name + b.suffix))
             except OSError:
                 pass
-        stream.write(f"note: {len(bad)} cell {'file is' if len(bad) == 1 else 'files are'} not a whole record "
-                     f"({', '.join(f.name for f in bad[:3])}{', ...' if len(bad) > 3 else ''}): moved aside "
-                     "as .corrupt, measured again\n")
+        suffixes = " or ".join(sorted({b.suffix for b in bad}))
+        first = f"{bad[0].path.name}: {bad[0].why}"
+        stream.write(f"note: {len(bad)} cell {'file is' if len(bad) == 1 else 'files are'} not a whole valid record "
+                     f"({first}{f', and {len(bad) - 1} more' if len(bad) > 1 else ''}): moved aside "
+                     f"as {suffixes}, measured again\n")
     return {i for i in (identity_of(rec["cell"]) for _, rec in good) if i is not None}
 
 
