@@ -433,3 +433,16 @@ def test_an_impossible_measurement_fails_its_cell_and_is_never_written(tmp_path,
     s = runner.run([str(exp)], tmp_path / "run", backends="numba", stream=io.StringIO())
     assert len(s["failures"]) == 2 and not list((tmp_path / "run" / "cells").glob("*.json"))
     assert all("not valid" in f["error"] and "frame_ms" in f["error"] for f in s["failures"]), s["failures"]
+
+
+# ---------------------------------------------------------------- issue 30.9: no finished cell
+
+def test_report_and_compare_runs_refuse_a_run_with_no_finished_cell_alike(tmp_path, capsys, finished):
+    run = copy_run(finished, tmp_path)
+    for f in (run / "cells").glob("*.json"):
+        f.unlink()
+    rc_r, _, err_r = cli(["report", run, "--out-dir", tmp_path / "rep"], capsys)
+    rc_c, _, err_c = cli(["compare-runs", finished, run], capsys)
+    line = one_line(rc_r, err_r, "no finished cell")
+    assert rc_r == rc_c == 2 and one_line(rc_c, err_c, "no finished cell") == line
+    assert not (tmp_path / "rep").exists() or not list((tmp_path / "rep").iterdir())

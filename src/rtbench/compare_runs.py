@@ -192,6 +192,7 @@ def _samples(run) -> pd.DataFrame:
     run = Path(run)
     if not run.is_dir():
         raise RtbenchError(f"{run}: no such run folder")
+    results.require_cells(run)  # as report: one line for a run with no finished cell
     df = None
     if results.has_cells(run):
         df = results.cell_frames(run).get("samples")

@@ -491,6 +491,7 @@ def write_report(run, out_dir="runs", html=True, pdf=True) -> list[Path]:
     meta = results.load_run(run)
     if not results.has_cells(run) and not (run / "samples.csv").is_file():
         raise RtbenchError(f"{run}: no cells/ and no samples.csv: not a finished run folder")
+    results.require_cells(run)  # as compare-runs: a run with no finished cell is refused, not reported empty
     out_dir = _writable_folder(Path(out_dir))  # refused before the tables are made
     name = run.resolve().name
     with _work_folder(run) as work:

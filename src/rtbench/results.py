@@ -328,6 +328,15 @@ def skipped_line(bad: list[BadCell]) -> str:
             f"({first}{more}); resuming the run measures {'it' if len(bad) == 1 else 'them'} again")
 
 
+def require_cells(run) -> None:
+    """Refuse (one line) a run folder holding no finished cell: report and compare-runs alike."""
+    run = Path(run)
+    if not has_cells(run) or read_cells(run)[0]:
+        return  # a folder of tables only (no cells): its samples.csv is checked where it is read
+    raise RtbenchError(f"{run}: no finished cell (none measured yet, or every one failed or was set aside); "
+                       "nothing to report or compare")
+
+
 def cell_frames(run) -> dict[str, pd.DataFrame]:
     """Every table the cells wrote ("samples", "regression", ...) as one DataFrame each; every row
     carries its cell's ``round`` (0 for runs made before rounds). A file that is not a whole
