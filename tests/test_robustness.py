@@ -310,10 +310,8 @@ def test_backends_empty_or_repeated(tmp_path, capsys):
     one_line(rc, err, "no backend named in --backends")
     rc, _, err = cli(["run", exp, "--backends", " , ", "--out", tmp_path / "r"], capsys)
     one_line(rc, err, "no backend named in --backends")
-    usable, _ = runner.resolve_backends("numba,numba, numba")
-    assert usable == ["numba"]
     rc, out, err = cli(["run", exp, "--backends", "numba,numba", "--dry-run"], capsys)
-    assert rc == 0 and "2 cells" in out, out
+    one_line(rc, err, "--backends", "'numba' is named twice")
 
 
 @pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="no FIFOs here")
@@ -446,3 +444,84 @@ def test_report_and_compare_runs_refuse_a_run_with_no_finished_cell_alike(tmp_pa
     line = one_line(rc_r, err_r, "no finished cell")
     assert rc_r == rc_c == 2 and one_line(rc_c, err_c, "no finished cell") == line
     assert not (tmp_path / "rep").exists() or not list((tmp_path / "rep").iterdir())
+
+
+# ---------------------------------------------------------------- issue 30.4: every count has a bound
+
+COUNT_ARGS = [  # (argv before the value, option, a value past its bound)
+    (["render", "--scene", "sphere", "--width", "8", "--height", "8"], "--frames", "1000000000"),
+    (["render", "--scene", "sphere", "--width", "8", "--height", "8"], "--refine", "100000"),
+    (["render", "--scene", "sphere", "--width", "8", "--height", "8"], "--bands-per-gpu", "100000"),
+    (["render", "--scene", "sphere", "--width", "8", "--height", "8"], "--bands-per-gpu", "-1"),
+    (["render", "--scene", "sphere", "--width", "8", "--height", "8"], "--spp", "100000"),
+    (["render", "--scene", "sphere", "--width", "8", "--height", "8"], "--depth", "17"),
+    (["render", "--scene", "sphere", "--width", "8", "--height", "8"], "--seed", str(2**32)),
+    (["run", "a1-planes", "--dry-run"], "--repeats", "1000000000"),
+    (["run", "a1-planes", "--dry-run"], "--rounds", "1000000"),
+    (["run", "a1-planes", "--dry-run"], "--workers", "100000"),
+    (["profile", "--scene", "sphere"], "--frames", "1000000"),
+    (["profile", "--scene", "sphere"], "--warmup", "1000000"),
+    (["profile", "--scene", "sphere"], "--launch-skip", "-1"),
+    (["profile", "--scene", "sphere"], "--launch-count", "1000000"),
+    (["profile", "--scene", "sphere"], "--timeout", "100000000"),
+    (["view", "--scene", "sphere", "--no-browser"], "--port", "70000"),
+]
+
+
+@pytest.mark.parametrize("argv, opt, value", COUNT_ARGS, ids=[f"{a[0]}{o}={v}" for a, o, v in COUNT_ARGS])
+def test_every_count_has_a_bound_and_a_one_line_error(tmp_path, capsys, argv, opt, value):
+    rc, _, err = cli([*argv, opt, value, *(["--out", tmp_path / "x.png"] if argv[0] == "render" else [])], capsys)
+    assert rc == 2 and "Traceback" not in err, err
+    errors = [x for x in err.splitlines() if "error" in x]
+    assert len(errors) == 1 and opt in errors[0] and ".." in errors[0], err
+    assert not (tmp_path / "x.png").exists()
+
+
+def test_the_bounds_are_one_table_and_library_calls_meet_them_too():
+    from rtbench.core import effects, limits
+
+    assert effects.MAX_SPP == limits.COUNTS["spp"][1] and effects.MAX_DEPTH == limits.COUNTS["depth"][1]
+    for name, (lo, hi) in limits.COUNTS.items():
+        assert limits.check(name, lo) == lo and limits.check(name, hi) == hi and limits.check(name, str(hi)) == hi
+        for bad in (lo - 1, hi + 1, "x", 1.5, True, None, float("nan")):
+            with pytest.raises(RtbenchError, match=f"{name} must be a whole number in {lo}..{hi}"):
+                limits.check(name, bad)
+    with pytest.raises(RtbenchError, match="repeats must be a whole number in 1..10000"):
+        runner.prepare_run(["a1-planes"], "numba", repeats=10**9)
+    with pytest.raises(RtbenchError, match="rounds must be a whole number"):
+        runner.prepare_run(["a1-planes"], "numba", rounds=10**9)
+
+
+@pytest.mark.parametrize("key, value", [("repeats", "1000000000"), ("warmup", "1000000"), ("repeats", "0"),
+                                        ("warmup", "-1"), ("repeats", "2.0")])
+def test_experiment_file_counts_have_the_same_bounds(tmp_path, capsys, key, value):
+    exp = tmp_path / "e.toml"
+    exp.write_text(TINY.replace(f"{key} = ", f"{key} = {value}\n# ") )
+    rc, _, err = cli(["run", exp, "--dry-run"], capsys)
+    lo, hi = __import__("rtbench.core.limits", fromlist=["COUNTS"]).COUNTS[key]
+    one_line(rc, err, f"'{key}' must be a whole number in {lo}..{hi}")
+
+
+# ---------------------------------------------------------------- issue 30: comma lists
+
+@pytest.mark.parametrize("argv, opt", [
+    (["render", "--scene", "sphere", "--width", "8", "--height", "8"], "--effects"),
+    (["compare", "--scene", "sphere", "--width", "8", "--height", "8"], "--effects"),
+    (["run", "a1-planes", "--dry-run"], "--backends"),
+    (["profile", "--scene", "sphere", "--heatmap-only"], "--backend"),
+])
+@pytest.mark.parametrize("value, words", [("ao,ao,,shadows", "empty item"), ("ao,,shadows", "empty item"),
+                                          ("ao,", "empty item"), ("numba,numba", "named twice"),
+                                          ("ao, ao", "named twice")])
+def test_a_comma_list_with_an_empty_or_repeated_item_is_an_error(tmp_path, capsys, argv, opt, value, words):
+    extra = ["--out", tmp_path / "x.png"] if argv[0] in ("render", "profile") else []
+    rc, _, err = cli([*argv, opt, value, *extra], capsys)
+    one_line(rc, err, opt, words)
+    assert not (tmp_path / "x.png").exists()
+
+
+def test_an_experiment_list_with_an_item_twice_is_an_error(tmp_path, capsys):
+    exp = tmp_path / "e.toml"
+    exp.write_text(TINY.replace('scenes = ["sphere", "plane:8"]', 'scenes = ["sphere", "plane:8", "sphere"]'))
+    rc, _, err = cli(["run", exp, "--dry-run"], capsys)
+    one_line(rc, err, "'scenes'", "'sphere' is listed twice")

@@ -29,7 +29,9 @@ from pathlib import Path
 from rtbench import experiments as exps
 from . import kinds, results
 from .cells import Cell, CellRunner, Context, code_commit, write_record  # noqa: F401  Context: for callers
+from .core import limits
 from .core.errors import AgreementError, RtbenchError
+from .core.limits import comma_list
 from .results import identity_hash, identity_of
 
 # ---------------------------------------------------------------- expanding experiments
@@ -108,8 +110,9 @@ def prepare_run(names, backends, quick=False, repeats=None, models_dir=None, bui
     if not usable:
         raise RtbenchError("no backend can run here: " + "; ".join(f"{n}: {w}" for n, w in skipped.items())
                            if skipped else "no backend named (--backends is empty)")
-    if int(rounds) < 1:
-        raise RtbenchError(f"--rounds must be 1 or more, got {rounds}")
+    rounds = limits.check("rounds", rounds, "--")
+    if repeats is not None:
+        repeats = limits.check("repeats", repeats, "--")
     cells, notes = plan(names, usable, quick, repeats, models_dir, int(rounds))
     return usable, skipped, cells, notes
 
@@ -119,11 +122,10 @@ def resolve_backends(requested: str | None):
     from rtbench import tracers
     if requested is None:
         names = tracers.names()
-    else:  # "" is no backend (it once meant all), "numba,numba" one (it once measured each cell twice)
-        names = list(dict.fromkeys(n.strip() for n in requested.split(",") if n.strip()))
-        if not names:
-            raise RtbenchError(f"no backend named in --backends (got '{requested}'); valid: {', '.join(tracers.names())}, "
-                               "or leave --backends out for every backend available here")
+    else:  # "" is no backend (it once meant all); "numba,numba" an error (it once measured each cell twice)
+        names = comma_list(requested, "--backends",
+                           none=f"no backend named in --backends (got '{requested}'); valid: {', '.join(tracers.names())}, "
+                                "or leave --backends out for every backend available here")
     usable, skipped = [], {}
     for n in names:
         if n not in tracers.names():

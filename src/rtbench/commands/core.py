@@ -6,6 +6,7 @@ import argparse
 import json
 import statistics
 
+from ..core import limits
 from ..core.errors import AgreementError, RtbenchError
 from ..tracers import REFERENCE
 from .output import emit  # noqa: F401  (the verbs' one way to print a result)
@@ -56,7 +57,7 @@ def add_gpus_arg(p) -> None:
     p.add_argument("--gpus", default=None, metavar="N|all",
                    help="split each frame across N GPUs (or all), for the backends that can (the CUDA ones; "
                         "default: one device)")
-    p.add_argument("--bands-per-gpu", type=int, default=1, help="row bands per GPU (finer = better balance)")
+    p.add_argument("--bands-per-gpu", type=limits.arg("bands-per-gpu"), default=1, help="row bands per GPU (finer = better balance)")
     p.add_argument("--balance", default="static", choices=("static", "adaptive"),  # multigpu.BALANCE
                    help="bands of equal height, or of equal cost from the previous frame's times")
 
@@ -274,10 +275,10 @@ def register(sub):
     from .effects import add_effects_args
 
     add_effects_args(p)
-    p.add_argument("--refine", type=positive_int, default=None, metavar="STEP",
+    p.add_argument("--refine", type=limits.arg("refine"), default=None, metavar="STEP",
                    help="coarse to fine: trace every STEP-th pixel, then only the cells that differ "
                         "(chapter 6; default: every pixel)")
-    p.add_argument("--frames", type=positive_int, default=5,
+    p.add_argument("--frames", type=limits.arg("frames"), default=5,
                    help="frames timed after one warm-up frame; their median is printed (default 5)")
     p.add_argument("--out", required=True, help="the PNG written (the last timed frame)")
     p.add_argument("--json", action="store_true", help=JSON_HELP)

@@ -2,24 +2,8 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 import statistics
-
-
-def _whole(minimum: int):
-    """An argparse type: a whole number >= minimum (a bad one is argparse's one-line usage error)."""
-
-    def parse(s):
-        try:
-            v = int(s)
-        except (TypeError, ValueError):
-            raise argparse.ArgumentTypeError(f"expected a whole number, got '{s}'") from None
-        if v < minimum:
-            raise argparse.ArgumentTypeError(f"expected {minimum} or more, got {v}")
-        return v
-
-    return parse
 
 
 # as rtbench.core.effects names them (a test keeps them equal): the help imports no numerical library
@@ -28,14 +12,16 @@ MATERIALS = ("diffuse", "mirror", "glass")
 
 
 def add_effects_args(p):
+    from ..core import limits
+
     g = p.add_argument_group("effects (chapter 2's, past hard shadows)")
     g.add_argument("--effects", default=None, metavar="LIST",
                    help=f"comma-separated: {','.join(EFFECTS)} (default shadows: today's frame)")
-    g.add_argument("--spp", type=_whole(1), default=None, help="samples a pixel: soft shadows, AO, diffuse (default 4)")
-    g.add_argument("--depth", type=_whole(0), default=None, help="reflection/refraction bounces (default 4)")
+    g.add_argument("--spp", type=limits.arg("spp"), default=None, help="samples a pixel: soft shadows, AO, diffuse (default 4)")
+    g.add_argument("--depth", type=limits.arg("depth"), default=None, help="reflection/refraction bounces (default 4)")
     g.add_argument("--material", default=None, metavar="MODEL[,FLOOR]",
                    help=f"of {'|'.join(MATERIALS)} (default: what the effects need to show)")
-    g.add_argument("--seed", type=_whole(0), default=None, help="random-number seed (default 0)")
+    g.add_argument("--seed", type=limits.arg("seed"), default=None, help="random-number seed (default 0)")
 
 
 def settings_from(args):

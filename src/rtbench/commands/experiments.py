@@ -5,7 +5,8 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from .core import JSON_HELP, emit, models_folder, positive_int
+from ..core import limits
+from .core import JSON_HELP, emit, models_folder
 
 # where a user's runs and reports go by default: a folder git ignores (.gitignore)
 RUNS = "runs"
@@ -154,8 +155,8 @@ def register(sub):
     p.add_argument("--backends", default=None, help="comma-separated (default: every backend available here)")
     p.add_argument("--out", default=None, help="results folder (default runs/EXPERIMENTS); re-running resumes")
     p.add_argument("--quick", action="store_true", help="the small variant of each experiment (CI, CPU-only machines)")
-    p.add_argument("--repeats", type=positive_int, default=None, help="timed frames per cell (default: the experiment's)")
-    p.add_argument("--rounds", type=positive_int, default=1,
+    p.add_argument("--repeats", type=limits.arg("repeats"), default=None, help="timed frames per cell (default: the experiment's)")
+    p.add_argument("--rounds", type=limits.arg("rounds"), default=1,
                    help="measure every timed cell K times, all cells then all again (between-round spread "
                         "for compare-runs; a resumed run can add rounds)")
     p.add_argument("--models", type=models_folder, default=None,
@@ -165,7 +166,7 @@ def register(sub):
     p.add_argument("--scheduler", default=None,
                    help="run the cells on Dask: 'local' (a cluster here, a worker per GPU) or a scheduler address "
                         "(default: in this process)")
-    p.add_argument("--workers", type=positive_int, default=None,
+    p.add_argument("--workers", type=limits.arg("workers"), default=None,
                    help="workers of a local Dask cluster (default: one per GPU, else one)")
     p.add_argument("--json", action="store_true", help=JSON_HELP)
     p.set_defaults(func=cmd_run)

@@ -3,30 +3,18 @@ per-pixel BVH cost heat map of any backend that counts (--heatmap-only, CPU too)
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from pathlib import Path
 
+from ..core import limits
 from ..core.errors import RtbenchError
+from ..core.limits import comma_list
 from .core import JSON_HELP, SCENE_HELP, emit, models_folder
 
 
-def _count(s: str) -> int:
-    try:
-        v = int(s)
-    except ValueError:
-        v = 0
-    if v <= 0:
-        raise argparse.ArgumentTypeError(f"expected a positive whole number, got '{s}'")
-    return v
-
-
 def _backends(s: str) -> list[str]:
-    names = [b.strip() for b in s.split(",") if b.strip()]
-    if not names:
-        raise RtbenchError("--backend needs at least one backend name")
-    return names
+    return comma_list(s, "--backend", none="--backend needs at least one backend name")
 
 
 def _heatmap(args, backend, raw: Path, w, h):
@@ -104,16 +92,16 @@ def register(sub):
     p.add_argument("--builder", default="binned",
                    help="BVH builder: binned or thesis (on the CPU), or one the backend builds on its GPU (cuda: lbvh, lbvh-treelet)")
     p.add_argument("--out", default="runs/profile", help="profile folder (default runs/profile)")
-    p.add_argument("--frames", type=_count, default=1, help="frames profiled (default 1)")
-    p.add_argument("--warmup", type=_count, default=2, help="frames rendered before (default 2)")
+    p.add_argument("--frames", type=limits.arg("profile-frames"), default=1, help="frames profiled (default 1)")
+    p.add_argument("--warmup", type=limits.arg("profile-warmup"), default=2, help="frames rendered before (default 2)")
     p.add_argument("--kernel", default=None, help="regex of kernel names to profile (default: all in the frame)")
-    p.add_argument("--launch-skip", type=int, default=None,
+    p.add_argument("--launch-skip", type=limits.arg("launch-skip"), default=None,
                    help="profile from the start and skip this many matching launches (default: profile the frame range)")
-    p.add_argument("--launch-count", type=_count, default=None, help="profile this many matching launches (default: all that match)")
+    p.add_argument("--launch-count", type=limits.arg("launch-count"), default=None, help="profile this many matching launches (default: all that match)")
     p.add_argument("--clock-control", default="none", choices=["none", "base"],
                    help="ncu clock control (default none: the GPU's own clocks, as in timed runs)")
     p.add_argument("--set", default="full", help="ncu section set (default full)")
-    p.add_argument("--timeout", type=_count, default=540, help="seconds one ncu run may take (default 540)")
+    p.add_argument("--timeout", type=limits.arg("timeout"), default=540, help="seconds one ncu run may take (default 540)")
     p.add_argument("--keep-report", action="store_true",
                    help="keep ncu's binary report as raw/<backend>/profile.ncu-rep (for the GUI; large)")
     p.add_argument("--heatmap-only", action="store_true",

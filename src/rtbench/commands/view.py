@@ -8,14 +8,16 @@ from .core import BACKEND_HELP, SCENE_HELP, models_folder
 
 
 def port_number(s):
+    from ..core.limits import COUNTS
     from .core import BadValue
 
     try:
         v = int(s)
     except (TypeError, ValueError):
         raise BadValue(f"expected a port number, got '{s}'") from None
-    if not 0 <= v <= 65535:
-        raise BadValue(f"a port is 0..65535, got {v}")
+    lo, hi = COUNTS["port"]
+    if not lo <= v <= hi:
+        raise BadValue(f"a port is {lo}..{hi}, got {v}")
     return v
 
 

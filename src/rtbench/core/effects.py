@@ -51,6 +51,8 @@ import numpy as np
 from . import rng
 from .camera import AMBIENT, BACKGROUND
 from .errors import RtbenchError
+from .limits import COUNTS, comma_list
+from .limits import check as check_count
 
 F32 = np.float32
 
@@ -99,8 +101,8 @@ ZENITH = (0.12, 0.20, 0.40)
 GROUND = (0.06, 0.055, 0.05)
 _DIMS = {e.name: e.dim for e in TABLE}
 DIM_SOFT, DIM_AO, DIM_DIFFUSE = _DIMS["soft-shadows"], _DIMS["ao"], _DIMS["diffuse"]
-MAX_SPP = 1024
-MAX_DEPTH = 16
+MAX_SPP = COUNTS["spp"][1]  # the bounds live in rtbench.core.limits, with every other count's
+MAX_DEPTH = COUNTS["depth"][1]
 
 
 @dataclass(frozen=True)
@@ -125,10 +127,7 @@ class Settings:
 
 def parse_effects(text) -> frozenset:
     """'ao,diffuse' -> frozenset; an unknown name is a one-line error."""
-    items = [e.strip() for e in (text.split(",") if isinstance(text, str) else text)]
-    items = [e for e in items if e]
-    if not items:
-        raise RtbenchError(f"no effects given; valid: {', '.join(EFFECTS)}")
+    items = comma_list(text, "--effects", none=f"no effects given; valid: {', '.join(EFFECTS)}")
     bad = [e for e in items if e not in EFFECTS]
     if bad:
         raise RtbenchError(f"unknown effect '{bad[0]}'; valid: {', '.join(EFFECTS)}")
@@ -162,9 +161,10 @@ def settings(effects="shadows", spp: int = 4, depth: int = 4, material: str | No
     floor), reflection without refraction -> a mirror model on a mirror floor, else diffuse.
     'glass,mirror' is the glass cow on a mirror floor."""
     eff = parse_effects(effects) if not isinstance(effects, frozenset) else effects
-    for name, v, hi in (("spp", spp, MAX_SPP), ("depth", depth, MAX_DEPTH)):
-        if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or not (0 if name == "depth" else 1) <= v <= hi:
-            raise RtbenchError(f"{name} must be a whole number in {0 if name == 'depth' else 1}..{hi}, got {v!r}")
+    for name, v in (("spp", spp), ("depth", depth)):
+        if not isinstance(v, (int, np.integer)) or isinstance(v, bool):
+            raise RtbenchError(f"{name} must be a whole number in {'..'.join(map(str, COUNTS[name]))}, got {v!r}")
+        check_count(name, v)
     if material is None:
         model = "glass" if "refraction" in eff else ("mirror" if "reflection" in eff else "diffuse")
         floor = "mirror" if "reflection" in eff and "refraction" not in eff else "diffuse"
@@ -175,8 +175,7 @@ def settings(effects="shadows", spp: int = 4, depth: int = 4, material: str | No
         model, floor = parts[0], parts[1] if len(parts) == 2 else "diffuse"
     if ao_radius is not None and not (np.isfinite(ao_radius) and ao_radius > 0):
         raise RtbenchError(f"AO radius must be a positive number, got {ao_radius!r}")
-    if not 0 <= int(seed) <= 0xFFFFFFFF:
-        raise RtbenchError(f"seed must be in 0..{0xFFFFFFFF}, got {seed}")
+    seed = check_count("seed", seed)
     return Settings(eff, int(spp), int(depth), model, floor, int(seed), ao_radius)
 
 

@@ -28,6 +28,7 @@ from importlib import resources
 from pathlib import Path
 
 from rtbench.core.errors import RtbenchError
+from rtbench.core.limits import COUNTS
 
 
 def names() -> list[str]:
@@ -97,9 +98,9 @@ def validate(spec: dict, label: str, table: str = "") -> None:
             if not isinstance(value, str):
                 raise RtbenchError(f"{where}'{key}' must be a string, got {value!r}")
         elif key in ("repeats", "warmup"):
-            low = 1 if key == "repeats" else 0
-            if isinstance(value, bool) or not isinstance(value, int) or value < low:
-                raise RtbenchError(f"{where}'{key}' must be a whole number >= {low}, got {value!r}")
+            lo, hi = COUNTS[key]
+            if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
+                raise RtbenchError(f"{where}'{key}' must be a whole number in {lo}..{hi}, got {value!r}")
         elif key == "quick":
             if not isinstance(value, dict):
                 raise RtbenchError(f"{where}'quick' must be a table ([quick]), got {value!r}")
@@ -107,6 +108,9 @@ def validate(spec: dict, label: str, table: str = "") -> None:
         else:  # lists of strings
             if not isinstance(value, list) or not value or not all(isinstance(v, str) for v in value):
                 raise RtbenchError(f"{where}'{key}' must be a non-empty list of strings, got {value!r}")
+            twice = next((v for i, v in enumerate(value) if v.strip() in [w.strip() for w in value[:i]]), None)
+            if twice is not None:
+                raise RtbenchError(f"{where}'{key}': '{twice.strip()}' is listed twice")
             for v in value:
                 if key in ("resolutions", "renders", "blocks"):
                     m = re.fullmatch(r"(\d+)x(\d+)", v.strip())
