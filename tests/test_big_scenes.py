@@ -229,7 +229,8 @@ def test_binned_rate_comes_from_the_run_folders_cells(tmp_path):
 
     (tmp_path / "cells").mkdir()
     rows = [{"builder": "binned", "build_ms": 2000.0, "triangles": 10**6}, {"builder": "own", "build_ms": 9e9, "triangles": 10**6}]
-    (tmp_path / "cells" / "a.json").write_text(json.dumps({"tables": {bs.TABLE: rows}}), encoding="utf-8")
+    cell = {"experiment": "e", "kind": "big-scenes", "backend": "numba", "scene": "soup:1000", "width": 8, "height": 8}
+    (tmp_path / "cells" / "a.json").write_text(json.dumps({"cell": cell, "tables": {bs.TABLE: rows}}), encoding="utf-8")
     (tmp_path / "cells" / "torn.json").write_text("{", encoding="utf-8")
     ctx = Context(None, None, None, None, tmp_path)
     assert bs.binned_rate(ctx) == pytest.approx(2.0 / (1e6 * math.log2(1e6)))

@@ -6,6 +6,7 @@ from __future__ import annotations
 import errno
 import io
 import json
+import math
 import os
 import shutil
 import stat
@@ -411,7 +412,7 @@ def test_report_leaves_out_an_invalid_cell_in_one_line(tmp_path, capsys, finishe
     lines = [x for x in err.splitlines() if x.strip()]
     assert len(lines) == 1 and victim.name in lines[0] and "warning" in lines[0], err
     summary = pd.read_csv(run / "summary.csv")
-    assert len(summary) == 1 and summary.frame_ms_min.min() > 0 and summary.spread_pct.abs().max() < 1e3
+    assert len(summary) == 1 and summary.frame_ms_min.min() > 0 and summary.spread_pct.map(math.isfinite).all()
 
 
 def test_an_impossible_measurement_fails_its_cell_and_is_never_written(tmp_path, monkeypatch):

@@ -37,7 +37,6 @@ scene's cells one after another); the cell loop builds none for this kind (``bui
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from pathlib import Path
@@ -45,7 +44,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .. import plots
+from .. import plots, results
 from ..section import Section
 from .base import Kind
 
@@ -137,14 +136,10 @@ def binned_rate(ctx) -> float:
     else from BINNED_S_PER_TRI at 10^6 triangles."""
     if "big-scenes-rate" not in ctx._memo:
         rate = BINNED_S_PER_TRI / math.log2(1e6)
-        cells = Path(ctx.out) / "cells" if ctx.out is not None else None
-        if cells is not None and cells.is_dir():
+        if ctx.out is not None:
             seen = []
-            for f in cells.glob("*.json"):
-                try:
-                    rows = json.loads(f.read_text(encoding="utf-8")).get("tables", {}).get(TABLE, [])
-                except (OSError, ValueError, AttributeError):
-                    continue
+            for _, rec in results.read_cells(ctx.out, warn=False)[0]:  # valid records only (rtbench.schema)
+                rows = rec["tables"].get(TABLE, [])
                 seen += [r["build_ms"] / 1e3 / (r["triangles"] * math.log2(r["triangles"])) for r in rows
                          if r.get("builder") == "binned" and r.get("build_ms") and r.get("triangles", 0) >= 1000]
             if seen:

@@ -127,7 +127,8 @@ async def orbit(url: str, steps: int = STEPS, window: int = WINDOW, warmup: int 
     shown = {}
     for _, h in frames:
         shown.setdefault(h["seq"], h)
-    transfer = [answered[s] - h["server_ms"] for s, h in shown.items() if s in answered]
+    # never below 0: server_ms is rounded to the microsecond, the page's time is not
+    transfer = [max(0.0, answered[s] - h["server_ms"]) for s, h in shown.items() if s in answered]
     col = lambda k: [h[k] for _, h in frames]  # noqa: E731
     fps = len(frames) / elapsed if elapsed > 0 else None
     p95 = _pct(lat, 95)
