@@ -526,3 +526,13 @@ def test_an_experiment_list_with_an_item_twice_is_an_error(tmp_path, capsys):
     exp.write_text(TINY.replace('scenes = ["sphere", "plane:8"]', 'scenes = ["sphere", "plane:8", "sphere"]'))
     rc, _, err = cli(["run", exp, "--dry-run"], capsys)
     one_line(rc, err, "'scenes'", "'sphere' is listed twice")
+
+
+def test_every_committed_run_meets_the_schema():
+    """The schema refuses only what no measurement makes: every cell of the committed runs passes."""
+    root = Path(__file__).resolve().parents[1] / "results"
+    runs = [d for d in sorted(root.glob("*/")) if results.has_cells(d)]
+    assert runs
+    for d in runs:
+        good, bad = results.read_cells(d, warn=False)
+        assert good and not bad, (d.name, bad[:1])

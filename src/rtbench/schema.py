@@ -7,8 +7,9 @@ values are checked by their column's name, in every table:
 
   times     *_ms, *_s (not *_per_s)        absent/null, or a finite number >= 0
   frame_ms  of a "samples" row             a finite number > 0 (every timed frame has one)
-  counts    COUNTS, *_bytes                absent/null, or a whole number >= 0 (width, height >= 1)
+  counts    COUNTS                         absent/null, or a whole number >= 0 (width, height >= 1)
   rates     *_per_s, fps, *_fps            absent/null, or a finite number >= 0
+  sizes     *_bytes                        absent/null, or a finite number >= 0 (a median may be x.5)
   names     NAMES                          absent/null, or text
 """
 
@@ -51,7 +52,11 @@ def _rate(name: str) -> bool:
 
 
 def _count(name: str) -> bool:
-    return name in COUNTS or name.endswith("_bytes")
+    return name in COUNTS
+
+
+def _size(name: str) -> bool:
+    return name.endswith("_bytes")
 
 
 def check_value(name: str, v, where: str, required_positive: bool = False) -> None:
@@ -64,7 +69,8 @@ def check_value(name: str, v, where: str, required_positive: bool = False) -> No
         if not isinstance(v, str):
             raise Invalid(f"{where}: {name} is {_show(v)}, not text")
         return
-    kind = "time" if _time(name) else "rate" if _rate(name) else "count" if _count(name) else None
+    kind = ("time" if _time(name) else "rate" if _rate(name) else "count" if _count(name)
+            else "size" if _size(name) else None)
     if kind is None:
         return
     if not _is_number(v):
