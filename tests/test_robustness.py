@@ -6,6 +6,7 @@ from __future__ import annotations
 import errno
 import io
 import json
+import math
 import os
 import shutil
 import stat
@@ -310,10 +311,8 @@ def test_backends_empty_or_repeated(tmp_path, capsys):
     one_line(rc, err, "no backend named in --backends")
     rc, _, err = cli(["run", exp, "--backends", " , ", "--out", tmp_path / "r"], capsys)
     one_line(rc, err, "no backend named in --backends")
-    usable, _ = runner.resolve_backends("numba,numba, numba")
-    assert usable == ["numba"]
     rc, out, err = cli(["run", exp, "--backends", "numba,numba", "--dry-run"], capsys)
-    assert rc == 0 and "2 cells" in out, out
+    one_line(rc, err, "--backends", "'numba' is named twice")
 
 
 @pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="no FIFOs here")
@@ -341,3 +340,199 @@ def test_width_not_a_number_names_it(tmp_path, capsys):
     rc, _, err = cli(["render", "--scene", "sphere", "--width", "abc", "--out", tmp_path / "x.png"], capsys)
     msg = one_line(rc, err, "width must be a whole number, got 'abc'")
     assert "abcx" not in msg
+
+
+# ---------------------------------------------------------------- issue 30: cell files failing the schema
+
+def _damage(path, how):
+    """Overwrite one sample (or the record) of the cell file ``path`` as ``how`` says."""
+    rec = json.loads(path.read_text())
+    s = rec["tables"]["samples"][0]
+    if how == "list":
+        path.write_text("[1, 2, 3]")
+        return
+    if how.startswith("cell."):
+        k, v = how[5:].split("=")
+        rec["cell"][k] = json.loads(v)
+    elif how.startswith("state"):
+        rec["state"] = {"start": {"gpu": {"throttle_reasons": 5}}} if how == "state-reasons" else "hot"
+    else:
+        k, v = how.split("=")
+        s[k] = json.loads(v)
+    path.write_text(json.dumps(rec, allow_nan=True))
+
+
+DAMAGES = ['frame_ms="fast"', "frame_ms=-1e308", "frame_ms=NaN", "frame_ms=Infinity", "frame_ms=0", "frame_ms=null",
+           "build_ms=-3", "rays=-5", "rays=2.5", "hits=true", 'tris_tested="9"', "fps=-1", 'scene=7',
+           "cell.width=0", 'cell.round=-1', 'cell.backend=""', "state", "state-reasons", "list"]
+
+
+@pytest.mark.parametrize("how", DAMAGES)
+def test_a_cell_failing_its_schema_is_left_out_with_one_warning_and_measured_again(tmp_path, capsys, finished, how):
+    """A wrong-typed value once crashed report and every resume (frame_ms "fast": pandas'
+    TypeError; a cell that is [1,2,3]: AttributeError); an impossible one (-1e308, NaN) entered
+    summary.csv as its minimum, or vanished silently. Every loader leaves such a cell out with one
+    warning line; a resume sets it aside and measures it again."""
+    from rtbench import api
+
+    run = copy_run(finished, tmp_path)
+    victim = sorted((run / "cells").glob("*.json"))[0]
+    _damage(victim, how)
+    capsys.readouterr()
+    data = api.load_run(run)
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and victim.name in err and "left out" in err and "again" in err, err
+    assert len(data.summary) == 1 and (data.samples.frame_ms > 0).all() and data.samples.frame_ms.max() < 1e6
+    results._warned.clear()  # once per run folder and process: each command below is a process of its own
+    rc, out, err = cli(["export", run, "--format", "csv"], capsys)
+    assert rc == 0 and "Traceback" not in err and err.count("warning") == 1, err
+    results._warned.clear()
+    rc, out, err = cli(["compare-runs", finished, run], capsys)
+    assert rc in (0, 1, 3) and "Traceback" not in err and err.count("warning") == 1, err
+    # resume: set aside under a name saying why, reported once, measured again
+    log = io.StringIO()
+    s = runner.run([str(finished.parent / "tiny.toml")], run, backends="numba", stream=log,
+                   argv=["rtbench", "run", str(finished.parent / "tiny.toml")])
+    assert s["kept"] == 1 and s["ran"] == 1, log.getvalue()
+    suffix = ".corrupt" if how == "list" else ".invalid"
+    assert victim.with_name(victim.name + suffix).is_file() and victim.is_file()
+    assert log.getvalue().count(victim.name) == 1, log.getvalue()
+    assert results.read_cells(run)[1] == []
+
+
+@pytest.mark.parametrize("how", ['frame_ms="fast"', "frame_ms=-1e308", "list"])
+def test_report_leaves_out_an_invalid_cell_in_one_line(tmp_path, capsys, finished, how):
+    import pandas as pd
+
+    run = copy_run(finished, tmp_path)
+    victim = sorted((run / "cells").glob("*.json"))[0]
+    _damage(victim, how)
+    rc, _, err = cli(["report", run, "--out-dir", tmp_path / "rep", "--html"], capsys)
+    assert rc == 0 and "Traceback" not in err, err
+    lines = [x for x in err.splitlines() if x.strip()]
+    assert len(lines) == 1 and victim.name in lines[0] and "warning" in lines[0], err
+    summary = pd.read_csv(run / "summary.csv")
+    assert len(summary) == 1 and summary.frame_ms_min.min() > 0 and summary.spread_pct.map(math.isfinite).all()
+
+
+def test_an_impossible_measurement_fails_its_cell_and_is_never_written(tmp_path, monkeypatch):
+    """A backend reporting a negative frame time: the cell fails (one line) rather than keep it."""
+    from rtbench.kinds import thesis
+
+    real = thesis.sample_row
+
+    def negative(*a, **kw):
+        row = real(*a, **kw)
+        row["frame_ms"] = -1.0
+        return row
+
+    monkeypatch.setattr(thesis, "sample_row", negative)
+    exp = tmp_path / "tiny.toml"
+    exp.write_text(TINY)
+    s = runner.run([str(exp)], tmp_path / "run", backends="numba", stream=io.StringIO())
+    assert len(s["failures"]) == 2 and not list((tmp_path / "run" / "cells").glob("*.json"))
+    assert all("not valid" in f["error"] and "frame_ms" in f["error"] for f in s["failures"]), s["failures"]
+
+
+# ---------------------------------------------------------------- issue 30.9: no finished cell
+
+def test_report_and_compare_runs_refuse_a_run_with_no_finished_cell_alike(tmp_path, capsys, finished):
+    run = copy_run(finished, tmp_path)
+    for f in (run / "cells").glob("*.json"):
+        f.unlink()
+    rc_r, _, err_r = cli(["report", run, "--out-dir", tmp_path / "rep"], capsys)
+    rc_c, _, err_c = cli(["compare-runs", finished, run], capsys)
+    line = one_line(rc_r, err_r, "no finished cell")
+    assert rc_r == rc_c == 2 and one_line(rc_c, err_c, "no finished cell") == line
+    assert not (tmp_path / "rep").exists() or not list((tmp_path / "rep").iterdir())
+
+
+# ---------------------------------------------------------------- issue 30.4: every count has a bound
+
+COUNT_ARGS = [  # (argv before the value, option, a value past its bound)
+    (["render", "--scene", "sphere", "--width", "8", "--height", "8"], "--frames", "1000000000"),
+    (["render", "--scene", "sphere", "--width", "8", "--height", "8"], "--refine", "100000"),
+    (["render", "--scene", "sphere", "--width", "8", "--height", "8"], "--bands-per-gpu", "100000"),
+    (["render", "--scene", "sphere", "--width", "8", "--height", "8"], "--bands-per-gpu", "-1"),
+    (["render", "--scene", "sphere", "--width", "8", "--height", "8"], "--spp", "100000"),
+    (["render", "--scene", "sphere", "--width", "8", "--height", "8"], "--depth", "17"),
+    (["render", "--scene", "sphere", "--width", "8", "--height", "8"], "--seed", str(2**32)),
+    (["run", "a1-planes", "--dry-run"], "--repeats", "1000000000"),
+    (["run", "a1-planes", "--dry-run"], "--rounds", "1000000"),
+    (["run", "a1-planes", "--dry-run"], "--workers", "100000"),
+    (["profile", "--scene", "sphere"], "--frames", "1000000"),
+    (["profile", "--scene", "sphere"], "--warmup", "1000000"),
+    (["profile", "--scene", "sphere"], "--launch-skip", "-1"),
+    (["profile", "--scene", "sphere"], "--launch-count", "1000000"),
+    (["profile", "--scene", "sphere"], "--timeout", "100000000"),
+    (["view", "--scene", "sphere", "--no-browser"], "--port", "70000"),
+]
+
+
+@pytest.mark.parametrize("argv, opt, value", COUNT_ARGS, ids=[f"{a[0]}{o}={v}" for a, o, v in COUNT_ARGS])
+def test_every_count_has_a_bound_and_a_one_line_error(tmp_path, capsys, argv, opt, value):
+    rc, _, err = cli([*argv, opt, value, *(["--out", tmp_path / "x.png"] if argv[0] == "render" else [])], capsys)
+    assert rc == 2 and "Traceback" not in err, err
+    errors = [x for x in err.splitlines() if "error" in x]
+    assert len(errors) == 1 and opt in errors[0] and ".." in errors[0], err
+    assert not (tmp_path / "x.png").exists()
+
+
+def test_the_bounds_are_one_table_and_library_calls_meet_them_too():
+    from rtbench.core import effects, limits
+
+    assert effects.MAX_SPP == limits.COUNTS["spp"][1] and effects.MAX_DEPTH == limits.COUNTS["depth"][1]
+    for name, (lo, hi) in limits.COUNTS.items():
+        assert limits.check(name, lo) == lo and limits.check(name, hi) == hi and limits.check(name, str(hi)) == hi
+        for bad in (lo - 1, hi + 1, "x", 1.5, True, None, float("nan")):
+            with pytest.raises(RtbenchError, match=f"{name} must be a whole number in {lo}..{hi}"):
+                limits.check(name, bad)
+    with pytest.raises(RtbenchError, match="repeats must be a whole number in 1..10000"):
+        runner.prepare_run(["a1-planes"], "numba", repeats=10**9)
+    with pytest.raises(RtbenchError, match="rounds must be a whole number"):
+        runner.prepare_run(["a1-planes"], "numba", rounds=10**9)
+
+
+@pytest.mark.parametrize("key, value", [("repeats", "1000000000"), ("warmup", "1000000"), ("repeats", "0"),
+                                        ("warmup", "-1"), ("repeats", "2.0")])
+def test_experiment_file_counts_have_the_same_bounds(tmp_path, capsys, key, value):
+    exp = tmp_path / "e.toml"
+    exp.write_text(TINY.replace(f"{key} = ", f"{key} = {value}\n# ") )
+    rc, _, err = cli(["run", exp, "--dry-run"], capsys)
+    lo, hi = __import__("rtbench.core.limits", fromlist=["COUNTS"]).COUNTS[key]
+    one_line(rc, err, f"'{key}' must be a whole number in {lo}..{hi}")
+
+
+# ---------------------------------------------------------------- issue 30: comma lists
+
+@pytest.mark.parametrize("argv, opt", [
+    (["render", "--scene", "sphere", "--width", "8", "--height", "8"], "--effects"),
+    (["compare", "--scene", "sphere", "--width", "8", "--height", "8"], "--effects"),
+    (["run", "a1-planes", "--dry-run"], "--backends"),
+    (["profile", "--scene", "sphere", "--heatmap-only"], "--backend"),
+])
+@pytest.mark.parametrize("value, words", [("ao,ao,,shadows", "empty item"), ("ao,,shadows", "empty item"),
+                                          ("ao,", "empty item"), ("numba,numba", "named twice"),
+                                          ("ao, ao", "named twice")])
+def test_a_comma_list_with_an_empty_or_repeated_item_is_an_error(tmp_path, capsys, argv, opt, value, words):
+    extra = ["--out", tmp_path / "x.png"] if argv[0] in ("render", "profile") else []
+    rc, _, err = cli([*argv, opt, value, *extra], capsys)
+    one_line(rc, err, opt, words)
+    assert not (tmp_path / "x.png").exists()
+
+
+def test_an_experiment_list_with_an_item_twice_is_an_error(tmp_path, capsys):
+    exp = tmp_path / "e.toml"
+    exp.write_text(TINY.replace('scenes = ["sphere", "plane:8"]', 'scenes = ["sphere", "plane:8", "sphere"]'))
+    rc, _, err = cli(["run", exp, "--dry-run"], capsys)
+    one_line(rc, err, "'scenes'", "'sphere' is listed twice")
+
+
+def test_every_committed_run_meets_the_schema():
+    """The schema refuses only what no measurement makes: every cell of the committed runs passes."""
+    root = Path(__file__).resolve().parents[1] / "results"
+    runs = [d for d in sorted(root.glob("*/")) if results.has_cells(d)]
+    assert runs
+    for d in runs:
+        good, bad = results.read_cells(d, warn=False)
+        assert good and not bad, (d.name, bad[:1])

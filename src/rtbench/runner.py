@@ -29,7 +29,9 @@ from pathlib import Path
 from rtbench import experiments as exps
 from . import kinds, results
 from .cells import Cell, CellRunner, Context, code_commit, write_record  # noqa: F401  Context: for callers
+from .core import limits
 from .core.errors import AgreementError, RtbenchError
+from .core.limits import comma_list
 from .results import identity_hash, identity_of
 
 # ---------------------------------------------------------------- expanding experiments
@@ -108,8 +110,9 @@ def prepare_run(names, backends, quick=False, repeats=None, models_dir=None, bui
     if not usable:
         raise RtbenchError("no backend can run here: " + "; ".join(f"{n}: {w}" for n, w in skipped.items())
                            if skipped else "no backend named (--backends is empty)")
-    if int(rounds) < 1:
-        raise RtbenchError(f"--rounds must be 1 or more, got {rounds}")
+    rounds = limits.check("rounds", rounds, "--")
+    if repeats is not None:
+        repeats = limits.check("repeats", repeats, "--")
     cells, notes = plan(names, usable, quick, repeats, models_dir, int(rounds))
     return usable, skipped, cells, notes
 
@@ -119,11 +122,10 @@ def resolve_backends(requested: str | None):
     from rtbench import tracers
     if requested is None:
         names = tracers.names()
-    else:  # "" is no backend (it once meant all), "numba,numba" one (it once measured each cell twice)
-        names = list(dict.fromkeys(n.strip() for n in requested.split(",") if n.strip()))
-        if not names:
-            raise RtbenchError(f"no backend named in --backends (got '{requested}'); valid: {', '.join(tracers.names())}, "
-                               "or leave --backends out for every backend available here")
+    else:  # "" is no backend (it once meant all); "numba,numba" an error (it once measured each cell twice)
+        names = comma_list(requested, "--backends",
+                           none=f"no backend named in --backends (got '{requested}'); valid: {', '.join(tracers.names())}, "
+                                "or leave --backends out for every backend available here")
     usable, skipped = [], {}
     for n in names:
         if n not in tracers.names():
@@ -472,18 +474,21 @@ def _check_same_machine(out: Path, meta: dict) -> None:
 
 
 def _done_cells(out: Path, stream) -> set:
-    """Identities of the cells with a whole record in cells/. A file that is not one (truncated,
-    empty, not a record) is moved aside as NAME.corrupt and its cell measured again."""
-    good, bad = results.read_cells(out)
+    """Identities of the cells with a whole, valid record in cells/. A file that is not one
+    (truncated, empty, not a record: NAME.corrupt; a record failing rtbench.schema, e.g. a
+    frame_ms of "fast" or -1e308: NAME.invalid) is moved aside, said once, and measured again."""
+    good, bad = results.read_cells(out, warn=False)
     if bad and stream is not None:
-        for f in bad:
+        for b in bad:
             try:
-                f.replace(f.with_name(f.name + ".corrupt"))
+                b.path.replace(b.path.with_name(b.path.name + b.suffix))
             except OSError:
                 pass
-        stream.write(f"note: {len(bad)} cell {'file is' if len(bad) == 1 else 'files are'} not a whole record "
-                     f"({', '.join(f.name for f in bad[:3])}{', ...' if len(bad) > 3 else ''}): moved aside "
-                     "as .corrupt, measured again\n")
+        suffixes = " or ".join(sorted({b.suffix for b in bad}))
+        first = f"{bad[0].path.name}: {bad[0].why}"
+        stream.write(f"note: {len(bad)} cell {'file is' if len(bad) == 1 else 'files are'} not a whole valid record "
+                     f"({first}{f', and {len(bad) - 1} more' if len(bad) > 1 else ''}): moved aside "
+                     f"as {suffixes}, measured again\n")
     return {i for i in (identity_of(rec["cell"]) for _, rec in good) if i is not None}
 
 
