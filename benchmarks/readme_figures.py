@@ -23,7 +23,18 @@ ROOT = Path(__file__).resolve().parents[1]
 RUNS = {
     "full": "results/gpu-full",  # `rtbench run all`, every backend on one machine
     "peers": "results/gpu-peers",  # `rtbench run peers`: the GPU backends on the same rays
+    "race": "results/gpu-race",  # benchmarks/gpu_race.py: traversal engines on identical rays, by ray type
+    "big": "results/gpu-big-scenes",  # benchmarks/gpu-big-scenes.toml: to 153M triangles
 }
+# The race table: (case of gpu_race.json, ray types in it, label), in this order.
+RACE_ROWS = [("shadows", "primary", "cow 1024x768, primary"), ("shadows", "shadow", "cow 1024x768, shadow"),
+             ("ao", "ao", "AO 16 spp, stanford-bunny+floor 1920x1080"),
+             ("diffuse", "diffuse", "diffuse 16 spp, stanford-bunny+floor 1920x1080"),
+             ("glass-on-mirror", "reflection", "glass cow on a mirror floor, reflection"),
+             ("glass-on-mirror", "refraction", "glass cow on a mirror floor, refraction")]
+# The big-scenes table: these scenes' rows, per (backend, builder).
+BIG_SCENES = ["grid:stanford-bunny:32x32", "grid:stanford-bunny:47x47"]
+BIG_BUILDS = [("cuda", "lbvh"), ("cuda", "lbvh-treelet"), ("warp", "own"), ("optix", "own")]
 
 # The headline: the thesis's cow frame, from the `full` run, in this row order.
 HEADLINE = {"experiment": "a2-objects", "scene": "cow", "width": 1024, "height": 768}
@@ -35,6 +46,7 @@ THESIS_TABLE = "src/rtbench/thesis_data/table_a2_objects_fps.csv"  # Table A.2, 
 
 OPTIX_NOTE = ("† H100 and H200 have no RT cores: OptiX runs its software traversal there, so a "
               "ratio against `optix` on these cards is not one against RT-core hardware.")
+OPTIX_AGAIN = "† H100/H200: no RT cores, OptiX runs its software traversal."
 
 MARK = re.compile(r"(<!-- figures:(?P<name>[\w-]+) -->\n)(?P<body>.*?)(<!-- /figures -->)", re.S)
 
@@ -151,11 +163,66 @@ def peers() -> str:
         out.append(f"| {scene} {w}x{h} | {_fps(f)} | {_ratio(f / float(o['fps']))} | {_ratio(f / float(wp['fps']))} "
                    f"| {_rate(pr)} | {_ratio(pr / float(o['primary_rays_per_s']))} |")
     out += ["", f"From `{RUNS['peers']}/peers.csv`, one run on an {_gpu(meta)}; full frames (primary rays, "
-            f"Lambert shading, one shadow ray per lit hit), every backend GPU-timed. {OPTIX_NOTE}"]
+            f"Lambert shading, one shadow ray per lit hit), every backend GPU-timed. {OPTIX_AGAIN}"]
     return "\n".join(out) + "\n"
 
 
-TABLES = {"headline": headline, "peers": peers}
+def _race_json() -> dict:
+    p = ROOT / RUNS["race"] / "gpu_race.json"
+    if not p.is_file():
+        raise FiguresError(f"{RUNS['race']}/gpu_race.json: missing")
+    return json.loads(p.read_text(encoding="utf-8"))
+
+
+def race() -> str:
+    d = _race_json()
+    cases = d["steps"]["race"]["cases"]
+    vers = {r["backend"]: r.get("version", r["backend"]) for c in cases.values() for r in c["rows"] if r.get("version")}
+    peers = [b for b in ("warp", "optix") if b in vers]
+    label = {b: f"`{b}` " + vers[b].replace(f"{b} ", "").replace("mitsuba", "Mitsuba").split(", drjit")[0]
+             + ("†" if b == "optix" else "") for b in peers}
+    out = ["| rays (identical for every backend) | rays | `cuda` Grays/s | "
+           + " | ".join(f"{label[b]} Grays/s | × `{b}`" for b in peers) + " |",
+           "|---|---:|---:|" + "---:|---:|" * len(peers)]
+    for case, rt, label in RACE_ROWS:
+        rows = {r["backend"]: r for r in cases[case]["rows"] if r["ray_type"] == rt}
+        c = rows["cuda"]
+        cells = [f"{label}", f"{c['rays']:,}", f"{c['grays_per_s']:.2f}"]
+        for b in peers:
+            g = rows[b]["grays_per_s"]
+            cells += [f"{g:.2f}", _ratio(c["grays_per_s"] / g)]
+        out.append("| " + " | ".join(cells) + " |")
+    mega = {k: next(r for r in c["rows"] if r["ray_type"] == "frame (megakernel)") for k, c in cases.items()}
+    gpu = d.get("gpu", {}).get("gpu", "?") if isinstance(d.get("gpu"), dict) else d.get("gpu", "?")
+    out += ["", f"From `{RUNS['race']}/gpu_race.json` ({gpu}): one device pipeline makes each case's rays once; every "
+            "backend traces the same device arrays in place, GPU time by its own CUDA events (median of "
+            f"{d.get('repeats')}), every backend agreeing with Embree on every set. Beside the race, `cuda`'s own "
+            "best frame, its megakernel (all bounces in one kernel, never a peer ratio): AO "
+            f"{mega['ao']['gpu_ms']:.2f} ms, diffuse {mega['diffuse']['gpu_ms']:.2f} ms, the glass cow "
+            f"{1e3 / mega['glass-on-mirror']['gpu_ms']:,.0f} FPS, the cow's shadowed frame "
+            f"{1e3 / mega['shadows']['gpu_ms']:,.0f} FPS. {OPTIX_AGAIN}"]
+    return "\n".join(out) + "\n"
+
+
+def big() -> str:
+    meta = _meta("big")
+    rows = _rows(ROOT / RUNS["big"] / "big_scenes.csv")
+    out = ["| scene | triangles | backend (BVH) | build ms | time to first frame ms | FPS 1920x1080 |",
+           "|---|---:|---|---:|---:|---:|"]
+    for scene in BIG_SCENES:
+        for b, builder in BIG_BUILDS:
+            r = _pick(rows, scene=scene, backend=b, builder=builder)
+            name = f"`{b}` ({builder})" if builder != "own" else f"`{b}` (its own)"
+            out.append(f"| {scene} | {int(r['triangles']):,} | {name}{'†' if b == 'optix' else ''} "
+                       f"| {float(r['build_ms']):,.0f} | {float(r['ttff_ms']):,.0f} | {_fps(float(r['fps']))} |")
+    out += ["", f"From `{RUNS['big']}/big_scenes.csv` ({_gpu(meta)}): build is GPU time where the backend "
+            "reports it; time to first frame is prepare (upload, build, layout) plus the first image on the host, "
+            "wall clock, the scene's loading apart; the first builder of a scene also pays the memory pool's "
+            f"growth. {OPTIX_AGAIN}"]
+    return "\n".join(out) + "\n"
+
+
+TABLES = {"headline": headline, "peers": peers, "race": race, "big": big}
 
 
 def render(text: str) -> str:

@@ -137,7 +137,7 @@ def main(argv=None) -> int:
         parser.print_help()
         return 2
     try:
-        with _prompt_interrupt(10.0 if args.command == "run" else 0.8):
+        with _prompt_interrupt(10.0 if getattr(args, "command", None) == "run" else 0.8):
             rc = int(args.func(args) or 0)
         sys.stdout.flush()  # inside the try: a reader gone away shows here, not at exit
         return rc

@@ -137,7 +137,7 @@ def experiments_help() -> str:
     lines = ["experiments (EXPERIMENT; or a path to an experiment .toml file of one's own):"]
     for name in experiments.names():
         try:
-            title = tomllib.loads((resources.files(experiments.__name__) / f"{name}.toml").read_text("utf-8-sig")).get("title", "")
+            title = tomllib.loads((resources.files(experiments.__name__) / f"{name}.toml").read_text(encoding="utf-8-sig")).get("title", "")
         except (OSError, ValueError):
             title = ""
         title = re.sub(r"^Issue \d+: ", "", str(title))
