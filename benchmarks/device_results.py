@@ -57,13 +57,15 @@ RUNS = {
 
 
 def _meta_of(folder: Path) -> dict:
-    for name in ("metadata.json", "gpu_race.json", "gpu_prepare.json", "status.json"):
-        p = folder / name
-        if p.is_file():
-            try:
-                return json.loads(p.read_text(encoding="utf-8"))
-            except ValueError:
-                pass
+    """The run's own record: its metadata.json, else the JSON a benchmark script wrote (in the
+    folder or one below it: gpu_prepare.json of each step, a profiled frame's target.json)."""
+    for name in ("metadata.json", "gpu_race.json", "gpu_prepare.json", "target.json"):
+        for p in [folder / name, *sorted(folder.glob(f"*/{name}")), *sorted(folder.glob(f"*/*/{name}"))]:
+            if p.is_file():
+                try:
+                    return json.loads(p.read_text(encoding="utf-8"))
+                except ValueError:
+                    pass
     return {}
 
 

@@ -10,15 +10,25 @@
 #   peers    rtbench run peers     -> gpu-peers   (cuda, cuda-thesis, warp, optix)
 #   effects  rtbench run benchmarks/gpu-effects.toml -> gpu-effects (two scenes, two resolutions)
 #   big      rtbench run benchmarks/gpu-big-scenes.toml -> gpu-big-scenes (to 153M triangles, GPU builds)
+#   headline rtbench run benchmarks/gpu-headline.toml -> gpu-headline (the thesis's frames, every backend)
+#   prepare  benchmarks/gpu_prepare.py at 71M and 10M triangles -> gpu-prepare
+#   roofline benchmarks/gpu_roofline.py, ncu over the four headline frames -> roof
 # Run folders live in $RUNS (default /tmp/rtbench-runs, kept between back-to-back calls on one
-# machine); after every step they are packed into $OUT/runs.tar.gz (a call cut short keeps them).
+# machine); after every step they are packed into $OUT/runs.tar.gz, each run compacted and without
+# its images (a call cut short keeps what finished; benchmarks/device_results.py unpacks it here).
 # Limits per step: RACE_S PEERS_S EFFECTS_S BIG_S (seconds).
 set -u
 cd "$(dirname "$0")/.."
 OUT=${OUT:-$PWD/out} RUNS=${RUNS:-/tmp/rtbench-runs}
 mkdir -p "$OUT" "$RUNS"
 RT="python3 -m rtbench.cli"
-pack() { tar -czf "$OUT/runs.tar.gz" -C "$RUNS" . ; }
+pack() {
+  rm -rf /tmp/rtbench-pack && cp -r "$RUNS" /tmp/rtbench-pack
+  for d in /tmp/rtbench-pack/*/; do
+    [ -f "$d/metadata.json" ] && $RT compact "$d" --drop-images >/dev/null 2>&1
+  done
+  tar -czf "$OUT/runs.tar.gz" -C /tmp/rtbench-pack .
+}
 best_warp() {
   python3 - "$OUT/gpu_race.json" "$RUNS/gpu_race.json" <<'PY'
 import json, sys
@@ -35,12 +45,17 @@ for s in "$@"; do
   case $s in
     race) timeout "${RACE_S:-300}" python3 benchmarks/gpu_race.py --repeats 10 --warmup 3 || rc=$?
           cp "$OUT/gpu_race.json" "$RUNS/" 2>/dev/null ;;
-    peers|effects|big)
+    prepare) mkdir -p "$RUNS/gpu-prepare"
+             timeout "${PREPARE_S:-150}" python3 benchmarks/gpu_prepare.py --steps 71m --no-host-check --out "$RUNS/gpu-prepare/p71" || rc=$?
+             timeout "${PREPARE_S:-150}" python3 benchmarks/gpu_prepare.py --steps 10m --out "$RUNS/gpu-prepare/p10" || rc=$? ;;
+    roofline) timeout "${ROOF_S:-200}" python3 benchmarks/gpu_roofline.py --out "$RUNS/roof" --timeout 70 || rc=$? ;;
+    peers|effects|big|headline)
       w=$(best_warp); [ -n "$w" ] && export RTBENCH_WARP_BVH=$w && echo "warp BVH: $w"
       case $s in
         peers) timeout "${PEERS_S:-300}" $RT run peers --out "$RUNS/gpu-peers" || rc=$? ;;
         effects) timeout "${EFFECTS_S:-420}" $RT run benchmarks/gpu-effects.toml --out "$RUNS/gpu-effects" || rc=$? ;;
         big) timeout "${BIG_S:-420}" $RT run benchmarks/gpu-big-scenes.toml --out "$RUNS/gpu-big-scenes" || rc=$? ;;
+        headline) timeout "${HEADLINE_S:-300}" $RT run benchmarks/gpu-headline.toml --out "$RUNS/gpu-headline" || rc=$? ;;
       esac ;;
     *) echo "unknown step: $s" >&2; rc=2 ;;
   esac
