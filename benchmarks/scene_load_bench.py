@@ -10,6 +10,14 @@ fast OBJ path, validation, the cache written) and warm (from the cache, a memory
 same with the cache off; the same scene as PLY cold and warm, as STL and GLB, as OFF cold, warm and
 through trimesh's own reader (the general path, as before OFF's fast reader), and as ASCII PLY
 and ASCII STL through the fast readers of rtbench.core.scenes.formats and through trimesh's readers.
+
+    python benchmarks/scene_load_bench.py --big grid:stanford-bunny:47x47 --out results/cpu-big-scenes/loading-150m.json
+
+With --big: that scene only, written as a binary PLY (float32 x y z, ``list uchar int``
+triangles; under --tmp, deleted after) and loaded by rtbench's binary reader, by rtbench's general
+path (trimesh's reader, as before that reader) and by ``trimesh.load(path, process=False)`` alone,
+each in a fresh process under a --limit-gib address-space limit (a load past it is a row saying it
+does not fit, not a machine swapping).
 """
 
 from __future__ import annotations
@@ -27,6 +35,9 @@ CHILD = r"""
 import gc, json, os, sys, time
 spec, cache, path = sys.argv[1], sys.argv[2], sys.argv[3]
 os.environ["RTBENCH_SCENE_CACHE"] = cache
+import resource
+if len(sys.argv) > 4:  # an address-space limit, bytes: a MemoryError, not a machine swapping
+    resource.setrlimit(resource.RLIMIT_AS, (int(sys.argv[4]),) * 2)
 import tempfile
 import numpy as np
 from rtbench.core import scenes
@@ -41,8 +52,16 @@ for reader, text in ((off, b"OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n"),
         tiny.write(text)
         tiny.flush()
         reader.read_file(tiny.name)
+if path in ("general", "trimesh", "binary"):  # trimesh and the PLY readers loaded before the baseline too
+    import trimesh
+    from rtbench.core.scenes.formats import ply
+    with tempfile.TemporaryDirectory() as d:
+        tiny = ply.write_binary(os.path.join(d, "t.ply"), np.eye(3), [[0, 1, 2]])
+        trimesh.load(str(tiny), process=False)
+        scenes.load_scene(str(tiny))
 if path == "general":  # the general readers alone (trimesh's, rtbench's OBJ parser): the before
     formats.FAST_TEXT_BYTES = 1 << 62
+    ply.read_binary = lambda path, label: None
 scenes.load_scene("cow")
 gc.collect()
 def status(key):
@@ -53,24 +72,83 @@ with open("/proc/self/clear_refs", "wb") as f:  # the peak (VmHWM) starts again 
     f.write(b"5")
 base = status("VmRSS")
 t = time.perf_counter()
-s = scenes.load_scene(spec)
+try:
+    if path == "trimesh":
+        s = trimesh.load(spec, process=False)
+        nt, nv, nbytes = len(s.faces), len(s.vertices), s.vertices.nbytes + s.faces.nbytes
+    else:
+        s = scenes.load_scene(spec)
+        nt, nv, nbytes = int(s.n_triangles), int(s.vertices.shape[0]), s.vertices.nbytes + s.faces.nbytes
+except MemoryError:
+    print(json.dumps({"spec": spec, "error": f"does not fit in {int(sys.argv[4]) / 2**30:g} GiB of address space",
+                      "seconds_until_refused": time.perf_counter() - t, "peak_bytes_over_baseline": status("VmHWM") - base}))
+    sys.exit(0)
 dt = time.perf_counter() - t
 peak = status("VmHWM")
-print(json.dumps({"spec": spec, "seconds": dt, "triangles": int(s.n_triangles), "vertices": int(s.vertices.shape[0]),
-                  "peak_bytes_over_baseline": int(peak - base), "bytes_per_triangle": (peak - base) / s.n_triangles,
-                  "array_bytes_per_triangle": (s.vertices.nbytes + s.faces.nbytes) / s.n_triangles}))
+print(json.dumps({"spec": spec, "seconds": dt, "triangles": nt, "vertices": nv,
+                  "peak_bytes_over_baseline": int(peak - base), "bytes_per_triangle": (peak - base) / nt,
+                  "array_bytes_per_triangle": nbytes / nt, "array_dtypes": [str(s.vertices.dtype), str(s.faces.dtype)]}))
 """
 
 
-def child(spec: str, cache: str, path: str = "fast") -> dict:
-    r = subprocess.run([sys.executable, "-c", CHILD, spec, cache, path], capture_output=True, text=True, check=True)
+def child(spec: str, cache: str, path: str = "fast", limit: int | None = None) -> dict:
+    r = subprocess.run([sys.executable, "-c", CHILD, spec, cache, path, *([str(limit)] if limit else [])],
+                       capture_output=True, text=True)
+    if r.returncode != 0:  # killed (the kernel's OOM killer) or a crash: its last line, not the bench's end
+        return {"spec": spec, "error": f"exit {r.returncode}: " + (r.stderr.strip().splitlines() or [""])[-1][:300]}
     return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def big(spec: str, tmp: str, limit_gib: float) -> dict:
+    """The --big run: ``spec`` as a binary PLY, loaded three ways (see the module's doc)."""
+    from rtbench.core.scenes import load_scene
+    from rtbench.core.scenes.formats import ply
+
+    limit = int(limit_gib * 2**30)
+    with tempfile.TemporaryDirectory(dir=tmp) as d:
+        t = time.perf_counter()
+        s = load_scene(spec)
+        gen = time.perf_counter() - t
+        path = Path(d) / (spec.replace(":", "-") + ".ply")
+        t = time.perf_counter()
+        ply.write_binary(path, s.vertices, s.faces)
+        write = time.perf_counter() - t
+        nt = int(s.n_triangles)
+        del s
+        rows = []
+        for label, how in [("rtbench load_scene, binary PLY reader (rtbench.core.scenes.formats.ply.read_binary)", "binary"),
+                           ("rtbench load_scene, general path (trimesh's reader, then validation)", "general"),
+                           ("trimesh.load(path, process=False) alone", "trimesh")]:
+            r = child(str(path), "off", how, limit)
+            r.update(what=label, reader=how, file_bytes=path.stat().st_size)
+            rows.append(r)
+            print(f"{label}: " + (f"{r['seconds']:.2f} s, {r['bytes_per_triangle']:.1f} B/tri" if "seconds" in r
+                                  else r["error"]), file=sys.stderr)
+    return {"scene": spec, "triangles": nt, "generate_seconds": gen, "write_ply_seconds": write,
+            "address_space_limit_bytes": limit, "rows": rows}
 
 
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", required=True)
+    ap.add_argument("--big", metavar="SPEC", help="only this scene, as a binary PLY, rtbench's readers against trimesh's")
+    ap.add_argument("--tmp", default=tempfile.gettempdir(), help="where --big writes its PLY (deleted after)")
+    ap.add_argument("--limit-gib", type=float, default=20.0, help="address-space limit of each --big load")
     a = ap.parse_args()
+    if a.big:
+        import platform
+
+        import numpy
+        import trimesh
+
+        from rtbench import results
+
+        versions = {"python": platform.python_version(), "numpy": numpy.__version__, "trimesh": trimesh.__version__}
+        out = {"versions": versions, "command": " ".join(sys.argv), "when": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+               "git": results.git_commit(), "machine": results.machine_metadata(), **big(a.big, a.tmp, a.limit_gib),
+               "load_avg": os.getloadavg()}
+        results.write_json(a.out, out)
+        return 0
     import trimesh
 
     from rtbench import results
