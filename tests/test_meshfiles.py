@@ -351,6 +351,109 @@ def test_big_text_files_go_the_fast_path_and_load_as_trimesh_does(tmp_path, noca
     assert np.array_equal(fast.vertices, slow.vertices) and np.array_equal(fast.faces, slow.faces)
 
 
+BIN_NP = {"float": "<f4", "float32": "<f4", "double": "<f8", "uchar": "u1", "char": "i1", "uint8": "u1",
+          "int": "<i4", "int32": "<i4", "uint": "<u4", "uint32": "<u4"}
+
+
+@st.composite
+def binary_ply(draw):
+    """A binary little-endian PLY of the plain layout (x y z float or double, ``list <count>
+    <index> vertex_indices``) with at most one fault drawn in: a polygon, an index out of range, a
+    non-finite or huge number, the file cut or lengthened, a count off by one."""
+    nv, nf = draw(st.integers(3, 6)), draw(st.integers(1, 5))
+    vt = [draw(st.sampled_from(["float", "float32", "double"])) for _ in "xyz"]
+    ct, it = draw(st.sampled_from(["uchar", "uint8", "char"])), draw(st.sampled_from(["int", "int32", "uint", "uint32"]))
+    num = st.sampled_from([0.0, 1.0, -1.0, 0.1, 1 / 3, 1e-7, 3.5e5, -2.25, 1e-40, 0.30000001192092896])
+    verts = [[draw(num) for _ in range(3)] for _ in range(nv)]
+    faces = [[draw(st.integers(0, nv - 1)) for _ in range(3)] for _ in range(nf)]
+    counts = [3] * nf
+    fault = draw(st.sampled_from([None, None, "polygon", "index", "number", "cut", "long", "head"]))
+    i, j = draw(st.integers(0, nv - 1)), draw(st.integers(0, nf - 1))
+    hv, hf = nv, nf
+    if fault == "polygon":
+        counts[j] = draw(st.sampled_from([2, 4]))
+        faces[j] = faces[j][:counts[j]] + [0] * (counts[j] - 3)
+    elif fault == "index":
+        faces[j][draw(st.integers(0, 2))] = draw(st.sampled_from([nv, nv + 7] + ([2**31, 2**32 - 1] if "u" in it else [-1])))
+    elif fault == "number":
+        verts[i][draw(st.integers(0, 2))] = draw(st.sampled_from([float("nan"), float("inf"), 1e35, 1e39]))
+    elif fault == "head":
+        hv, hf = (hv + draw(st.sampled_from([1, -1])), hf) if draw(st.booleans()) else (hv, hf + 1)
+    head = ("ply\nformat binary_little_endian 1.0\n" + draw(st.sampled_from(["", "comment drawn\n"]))
+            + f"element vertex {hv}\n" + "".join(f"property {t} {c}\n" for t, c in zip(vt, "xyz"))
+            + f"element face {hf}\nproperty list {ct} {it} {draw(st.sampled_from(['vertex_indices', 'vertex_index']))}\n"
+            + "end_header\n").encode()
+    with np.errstate(over="ignore"):  # 1e39 as a float: inf
+        body = b"".join(np.array(v[k], BIN_NP[vt[k]]).tobytes() for v in verts for k in range(3))
+    body += b"".join(np.array(c, BIN_NP[ct]).tobytes() + np.array(f, BIN_NP[it]).tobytes()
+                     for c, f in zip(counts, faces))
+    if fault == "cut":
+        body = body[:-draw(st.integers(1, 5))]
+    elif fault == "long":
+        body += b"\0" * draw(st.integers(1, 5))
+    return head + body
+
+
+def test_binary_ply_whenever_it_reads_a_file_trimesh_reads_the_same(tmp_path_factory, monkeypatch):
+    """read_binary's promise: None, a one-line refusal of a file trimesh refuses too (its size is
+    not its header's), or exactly what trimesh makes of it; and through load_scene, the same
+    Scene or the same one-line error as the general path (trimesh's reader, then validation)."""
+    monkeypatch.setenv("RTBENCH_SCENE_CACHE", "off")
+    accepted = []
+
+    def load(p):
+        try:
+            s = formats.load_mesh(p)
+            return s.vertices.view(np.uint32).tolist(), s.faces.tolist()
+        except RtbenchError as e:
+            return str(e)
+
+    @given(binary_ply())
+    @settings(max_examples=300, deadline=None, derandomize=True, suppress_health_check=list(HealthCheck))
+    def run(data):
+        p = tmp_path_factory.mktemp("bply") / "x.ply"
+        p.write_bytes(data)
+        ref = trimesh_read(p, "ply")
+        try:
+            got = ply.read_binary(p, str(p))
+        except RtbenchError as e:
+            # trimesh refuses it too, or (cut before the faces) finds no faces
+            assert (ref is None or not len(ref[1])) and "\n" not in str(e) and "binary PLY" in str(e), (data, str(e))
+            return
+        if got is None:
+            return
+        accepted.append(1)
+        assert ref is not None, data
+        assert got[0].dtype == np.float32 and got[1].dtype == np.int32 and got[0].flags.c_contiguous
+        assert np.array_equal(got[0].view(np.uint32), ref[0].astype(np.float32).view(np.uint32)), data
+        assert got[1].tolist() == ref[1].tolist(), data
+        fast = load(p)
+        with monkeypatch.context() as m:
+            m.setattr(ply, "read_binary", lambda path, label: None)
+            assert load(p) == fast, data
+
+    run()
+    assert len(accepted) > 60  # a quarter of the drawn files are plain: the promise is tested, not skipped
+
+
+def test_binary_ply_takes_the_numpy_path_at_any_size(tmp_path, nocache, monkeypatch):
+    """A saved scene (trimesh writes the plain layout) and write_binary's file load without
+    trimesh, bit for bit; a cut or lengthened one is one line naming both sizes."""
+    from rtbench.core.scenes.formats import general
+
+    s = load_scene("grid:cow:2x1")
+    monkeypatch.setattr(general, "load", lambda *a: pytest.fail("trimesh's reader used"))
+    for p in (formats.save(s, tmp_path / "g.ply"), ply.write_binary(tmp_path / "w.ply", s.vertices, s.faces)):
+        t = load_scene(str(p))
+        assert np.array_equal(t.vertices, s.vertices) and np.array_equal(t.faces, s.faces)
+    data = (tmp_path / "w.ply").read_bytes()
+    for name, cut, says in [("cut.ply", data[:-1], "truncated binary PLY"), ("long.ply", data + b"\0", "binary PLY of the wrong size")]:
+        (tmp_path / name).write_bytes(cut)
+        msg = _err(tmp_path / name)
+        assert msg.startswith(f"{tmp_path / name}: {says}: its header promises {len(s.vertices)} vertices and "
+                              f"{s.n_triangles} faces ({len(data)} bytes), the file has {len(cut)} bytes"), msg
+
+
 def test_truncated_ascii_ply_and_binary_stl_are_one_line(tmp_path, nocache):
     """trimesh's ASCII PLY reader drops the rows a cut file lacks; a cut binary STL it tries as text."""
     import trimesh

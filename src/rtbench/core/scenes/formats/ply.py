@@ -90,8 +90,9 @@ def _header(data: bytes, form: bytes = b"ascii", types: bool = False):
 
 def read_binary(path: Path, label: str) -> tuple[np.ndarray, np.ndarray] | None:
     """(vertices float32 (V, 3), faces int32 (F, 3)) of a plain binary little-endian PLY, as
-    trimesh reads it; a one-line error for one whose size is not its header's counts' (trimesh:
-    "PLY is unexpected length!"); None for anything else: trimesh reads it, and words the errors."""
+    trimesh reads it; a one-line error for one whose size is not its header's counts' with
+    triangles (trimesh: "PLY is unexpected length!"); None for anything else: trimesh reads it,
+    and words the errors."""
     with open(path, "rb") as f:
         got = _header(f.read(HEADER_MAX), b"binary_little_endian", types=True)
         if got is None:
@@ -104,6 +105,10 @@ def read_binary(path: Path, label: str) -> tuple[np.ndarray, np.ndarray] | None:
         want = start + nv * vdt.itemsize + nf * fdt.itemsize
         size = os.fstat(f.fileno()).st_size
         if size != want:
+            f.seek(start + nv * vdt.itemsize)
+            first = f.read(fdt["n"].itemsize)  # trimesh sizes every face by the first one's count
+            if len(first) == fdt["n"].itemsize and np.frombuffer(first, fdt["n"])[0] != 3:
+                return None
             what = "truncated binary PLY" if size < want else "binary PLY of the wrong size"
             raise RtbenchError(f"{label}: {what}: its header promises {nv} vertices and {nf} faces "
                                f"({want} bytes), the file has {size} bytes")
