@@ -16,6 +16,7 @@ import pytest
 
 import rtbench
 from rtbench import buildinfo, results
+import support
 
 ROOT = Path(__file__).resolve().parents[1]
 SHOW = "import json; from rtbench import results; print(json.dumps(results.git_commit()))"
@@ -39,11 +40,7 @@ def _show(site: Path, cwd: Path) -> dict:
 @pytest.fixture(scope="module")
 def wheel(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("wheel")
-    r = subprocess.run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", str(ROOT), "-w", str(tmp)],
-                       capture_output=True, text=True, timeout=600)
-    if r.returncode != 0:
-        pytest.skip(f"cannot build the wheel here: {r.stderr.strip().splitlines()[-1:]}")
-    (whl,) = tmp.glob("rtbench-*.whl")
+    whl = support.build_wheel(tmp)
     return whl
 
 

@@ -14,7 +14,7 @@ import pandas as pd
 import pytest
 
 from rtbench import api, compact, compare_runs, outputs, results, runner
-from rtbench.cli import main
+from support import cli
 
 ROOT = Path(__file__).resolve().parents[1]
 MAX_TRACKED_OUTPUTS = 8_000_000  # bytes under results/
@@ -29,13 +29,6 @@ repeats = 3
 """
 
 
-def cli(args, capsys):
-    try:
-        rc = main([str(a) for a in args])
-    except SystemExit as e:
-        rc = e.code
-    out, err = capsys.readouterr()
-    return rc, out, err
 
 
 @pytest.fixture(scope="module")

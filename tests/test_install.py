@@ -12,6 +12,7 @@ import zipfile
 from pathlib import Path
 
 import pytest
+import support
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -30,11 +31,7 @@ cam.rays(8, 6)  # the parallel cache=True kernel
 @pytest.fixture(scope="module")
 def installed(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("wheel")
-    r = subprocess.run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", str(ROOT), "-w", str(tmp)],
-                       capture_output=True, text=True, timeout=600)
-    if r.returncode != 0:
-        pytest.skip(f"cannot build the wheel here: {r.stderr.strip().splitlines()[-1:]}")
-    (whl,) = tmp.glob("rtbench-*.whl")
+    whl = support.build_wheel(tmp)
     site = tmp / "site"
     zipfile.ZipFile(whl).extractall(site)
     return site

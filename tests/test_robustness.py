@@ -18,9 +18,9 @@ from pathlib import Path
 import pytest
 
 from rtbench import outputs, results, runner
-from rtbench.cli import main
 from rtbench.core import memory
 from rtbench.core.errors import RtbenchError
+from support import cli
 
 TINY = """
 title = "tiny"
@@ -33,13 +33,6 @@ repeats = 3
 TRI = "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n"
 
 
-def cli(args, capsys):
-    try:
-        rc = main([str(a) for a in args])
-    except SystemExit as e:
-        rc = e.code
-    out, err = capsys.readouterr()
-    return rc, out, err
 
 
 def one_line(rc, err, *words):
