@@ -1,11 +1,11 @@
-"""Write README.md's figure tables from the committed run folders named below.
+"""Write the figure tables of README.md and the docs pages in PAGES from the run folders in RUNS.
 
     python benchmarks/readme_figures.py          # rewrite the tables between the marker comments
-    python benchmarks/readme_figures.py --check  # exit 1 when README.md and the runs disagree
+    python benchmarks/readme_figures.py --check  # exit 1 when a page and the runs disagree
 
-Each table sits between `<!-- figures:NAME -->` and `<!-- /figures -->` in README.md and is made
-only from the runs' summary CSVs and metadata.json, never typed. To quote new runs, point RUNS at
-their folders and run the script; tests/test_readme.py fails while README.md is stale.
+Each table sits between `<!-- figures:NAME -->` and `<!-- /figures -->` and is made only from the
+runs' CSVs, JSON and metadata.json, never typed. To quote new runs, point RUNS at their folders
+and run the script; tests/test_readme.py fails while a page is stale.
 """
 
 from __future__ import annotations
@@ -25,7 +25,12 @@ RUNS = {
     "peers": "results/gpu-peers",  # `rtbench run peers`: the GPU backends on the same rays
     "race": "results/gpu-race",  # benchmarks/gpu_race.py: traversal engines on identical rays, by ray type
     "big": "results/gpu-big-scenes",  # benchmarks/gpu-big-scenes.toml: to 153M triangles
+    "effects": "results/gpu-effects",  # benchmarks/gpu-effects.toml: chapter 2's effects, every GPU backend
 }
+# The pages whose figures are generated, and the blocks each holds.
+PAGES = {"README.md": ("headline", "peers", "race", "big"),
+         "docs/effects.md": ("effects",), "docs/big-scenes.md": ("big-all",)}
+EFFECT_CASES = ["shadows", "soft-shadows", "reflection", "refraction", "glass-on-mirror", "ao", "diffuse", "all"]
 # The race table: (case of gpu_race.json, ray types in it, label), in this order.
 RACE_ROWS = [("shadows", "primary", "cow 1024x768, primary"), ("shadows", "shadow", "cow 1024x768, shadow"),
              ("ao", "ao", "AO 16 spp, stanford-bunny+floor 1920x1080"),
@@ -204,12 +209,14 @@ def race() -> str:
     return "\n".join(out) + "\n"
 
 
-def big() -> str:
+def _big_table(scenes: list[str] | None) -> str:
     meta = _meta("big")
     rows = _rows(ROOT / RUNS["big"] / "big_scenes.csv")
+    if scenes is None:
+        scenes = list(dict.fromkeys(r["scene"] for r in sorted(rows, key=lambda r: int(r["triangles"]))))
     out = ["| scene | triangles | backend (BVH) | build ms | time to first frame ms | FPS 1920x1080 |",
            "|---|---:|---|---:|---:|---:|"]
-    for scene in BIG_SCENES:
+    for scene in scenes:
         for b, builder in BIG_BUILDS:
             r = _pick(rows, scene=scene, backend=b, builder=builder)
             name = f"`{b}` ({builder})" if builder != "own" else f"`{b}` (its own)"
@@ -222,47 +229,86 @@ def big() -> str:
     return "\n".join(out) + "\n"
 
 
-TABLES = {"headline": headline, "peers": peers, "race": race, "big": big}
+def big() -> str:
+    return _big_table(BIG_SCENES)
 
 
-def render(text: str) -> str:
-    """`text` with every marked table rewritten from the runs; an unknown marker is an error."""
+def big_all() -> str:
+    return _big_table(None)
+
+
+def effects() -> str:
+    meta = _meta("effects")
+    rows = _rows(ROOT / RUNS["effects"] / "effects.csv")
+    ver = versions(meta)
+    out = []
+    for scene, w, h in sorted({(r["scene"], int(r["width"]), int(r["height"])) for r in rows}, key=lambda k: (k[1], k[0])):
+        out += [f"**{scene} {w}x{h}**", "",
+                "| effect | `cuda` megakernel FPS | `cuda` device pipeline | `cuda-thesis` | "
+                f"{ver.get('warp', '`warp`')} | {ver.get('optix', '`optix`')}† |",
+                "|---|---:|---:|---:|---:|---:|"]
+        for case in EFFECT_CASES:
+            at = {"scene": scene, "width": w, "height": h, "case": case}
+            c = _pick(rows, backend="cuda", **at)
+            cells = [case, _fps(float(c["fps"])), _fps(float(c["fps_wavefront"]))]
+            cells += [_fps(float(_pick(rows, backend=b, **at)["fps"])) for b in ("cuda-thesis", "warp", "optix")]
+            out.append("| " + " | ".join(cells) + " |")
+        out.append("")
+    passed = sum(r["passed"] == "True" for r in rows)
+    out += [f"From `{RUNS['effects']}/effects.csv` ({_gpu(meta)}; {passed} of {len(rows)} cases passing the Embree "
+            "check per ray type and by the image). The megakernel is one launch a frame; the other columns "
+            "run the one device pipeline (cupy kernels with a host sync per compaction) with each backend "
+            f"tracing, so the gap between the two measures rtbench's pipeline, not the engines. {OPTIX_NOTE}"]
+    return "\n".join(out) + "\n"
+
+
+TABLES = {"headline": headline, "peers": peers, "race": race, "big": big, "big-all": big_all, "effects": effects}
+
+
+def render(text: str, page: str = "README.md") -> str:
+    """`text` (of PAGES' ``page``) with every marked table rewritten from the runs; a marker
+    unknown or missing on that page is an error."""
     seen = set()
 
     def sub(m):
         name = m.group("name")
-        if name not in TABLES:
-            raise FiguresError(f"README.md: unknown figures block {name!r} (known: {', '.join(TABLES)})")
+        if name not in PAGES[page]:
+            raise FiguresError(f"{page}: unknown figures block {name!r} (known here: {', '.join(PAGES[page])})")
         seen.add(name)
         return m.group(1) + TABLES[name]() + m.group(4)
 
     new = MARK.sub(sub, text)
-    missing = set(TABLES) - seen
+    missing = set(PAGES[page]) - seen
     if missing:
-        raise FiguresError(f"README.md: no <!-- figures:{sorted(missing)[0]} --> block")
+        raise FiguresError(f"{page}: no <!-- figures:{sorted(missing)[0]} --> block")
     return new
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--check", action="store_true", help="only check: exit 1 when README.md is stale")
-    ap.add_argument("--readme", type=Path, default=ROOT / "README.md")
+    ap.add_argument("--check", action="store_true", help="only check: exit 1 when a page is stale")
+    ap.add_argument("--readme", type=Path, default=None,
+                    help="one file to treat as README.md (default: every page of PAGES in this checkout)")
     a = ap.parse_args(argv)
-    try:
-        text = a.readme.read_text(encoding="utf-8")
-        new = render(text)
-    except (FiguresError, OSError, ValueError, KeyError) as e:
-        print(f"readme_figures: {e}", file=sys.stderr)
-        return 2
-    if new == text:
-        return 0
-    if a.check:
-        print(f"{a.readme}: its figures differ from the runs; run python benchmarks/readme_figures.py",
-              file=sys.stderr)
-        return 1
-    a.readme.write_text(new, encoding="utf-8")
-    print(f"wrote {a.readme}")
-    return 0
+    files = {"README.md": a.readme} if a.readme else {page: ROOT / page for page in PAGES}
+    stale = 0
+    for page, path in files.items():
+        try:
+            text = path.read_text(encoding="utf-8")
+            new = render(text, page)
+        except (FiguresError, OSError, ValueError, KeyError) as e:
+            print(f"readme_figures: {e}", file=sys.stderr)
+            return 2
+        if new == text:
+            continue
+        if a.check:
+            print(f"{path}: its figures differ from the runs; run python benchmarks/readme_figures.py",
+                  file=sys.stderr)
+            stale = 1
+            continue
+        path.write_text(new, encoding="utf-8")
+        print(f"wrote {path}")
+    return stale
 
 
 if __name__ == "__main__":

@@ -24,11 +24,14 @@ def _figures():
     return mod
 
 
-def test_readme_figures_are_the_runs():
-    """Every figure table of the README is what the script makes from the runs it names."""
+@pytest.mark.parametrize("page", ["README.md", "docs/effects.md", "docs/big-scenes.md"])
+def test_figures_are_the_runs(page):
+    """Every figure table of the README and of the docs pages that quote GPU runs is what the
+    script makes from the runs it names."""
     fig = _figures()
-    text = README.read_text(encoding="utf-8")
-    assert text == fig.render(text), "README.md's figures differ from the runs: python benchmarks/readme_figures.py"
+    assert page in fig.PAGES
+    text = (ROOT / page).read_text(encoding="utf-8")
+    assert text == fig.render(text, page), f"{page}'s figures differ from the runs: python benchmarks/readme_figures.py"
 
 
 def test_readme_figures_check_notices_a_changed_figure(tmp_path):
@@ -45,10 +48,11 @@ def test_readme_figures_check_notices_a_changed_figure(tmp_path):
 
 def test_every_optix_ratio_carries_the_rt_core_caveat():
     fig = _figures()
-    for name, block in re.findall(r"<!-- figures:([\w-]+) -->\n(.*?)<!-- /figures -->",
-                                  README.read_text(encoding="utf-8"), re.S):
-        if "optix" in block:
-            assert "no RT cores" in block, f"figures:{name} quotes optix without the RT-core caveat"
+    for page in fig.PAGES:
+        for name, block in re.findall(r"<!-- figures:([\w-]+) -->\n(.*?)<!-- /figures -->",
+                                      (ROOT / page).read_text(encoding="utf-8"), re.S):
+            if "optix" in block:
+                assert "no RT cores" in block, f"{page} figures:{name} quotes optix without the RT-core caveat"
     assert "no RT cores" in fig.OPTIX_NOTE
 
 
