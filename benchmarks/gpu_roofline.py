@@ -2,6 +2,7 @@
 
     python benchmarks/gpu_roofline.py                 # all four frames into $OUT (default ./out)
     python benchmarks/gpu_roofline.py --frames ao16-bunny-floor,cow --set full
+    python benchmarks/gpu_roofline.py --sweep --out OUT  # the memory-bound sweep (below)
 
 On a GPU machine with ncu. Each frame is one ncu run of `python -m rtbench.profile.target` that
 profiles one launch of the frame's kernel (effects_mega: the effects megakernel; render_mega:
@@ -13,6 +14,13 @@ against FLOP per byte at DRAM and L2 under the roofs ncu measured), the thesis's
 summary.md; status.json says how each frame went. A frame that fails (no ncu, a kernel that
 crashes, a timeout) is written down and the next one runs. Exit 0: every frame profiled, 1: some,
 2: none.
+
+``--sweep``: instead, `cuda`'s primary + shadow frame (render_mega, the GPU's lbvh build) on the
+bunny grid from one copy (69,451 triangles) to 47x47 (153M) at 1920x1080, each with a few metrics
+and no section set (rtbench.profile.membound.METRICS: L2 and L1 hit rate, DRAM bytes and throughput,
+duration, the L2 size), so a frame takes seconds; OUT then holds raw/<frame>/, memory_bound.csv and
+memory_bound.png (rtbench.profile.membound), the profile the big-scenes report shows from
+RUN/memory-bound/.
 """
 
 from __future__ import annotations
@@ -45,6 +53,11 @@ FRAMES = [
      "scene": "cow", "width": 1024, "height": 768, "effects": None, "kernel": "render_mega"},
 ]
 
+# The memory-bound sweep (--sweep): today's frame as the scene outgrows the L2, the BVH built on the GPU.
+SWEEP = [{"name": f"bunny-grid-{n}x{n}-1920x1080", "label": f"grid:stanford-bunny:{n}x{n} 1920x1080, primary + shadow",
+          "scene": f"grid:stanford-bunny:{n}x{n}", "width": 1920, "height": 1080, "effects": None,
+          "kernel": "render_mega", "builder": "lbvh"} for n in (1, 4, 12, 32, 47)]
+
 
 def _write_json(path: Path, data) -> None:
     tmp = path.with_name(f".{path.name}.tmp")
@@ -56,9 +69,13 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--out", default=os.environ.get("OUT", "out"), help="output folder (default $OUT or ./out)")
     p.add_argument("--frames", default=None, help="comma-separated frame names (default all): "
-                   + ", ".join(f["name"] for f in FRAMES))
+                   + ", ".join(f["name"] for f in FRAMES) + "; with --sweep: "
+                   + ", ".join(f["name"] for f in SWEEP))
+    p.add_argument("--sweep", action="store_true", help="the memory-bound sweep: the bunny grid's sizes, "
+                   "a few metrics each (memory_bound.csv, memory_bound.png)")
     p.add_argument("--backend", default="cuda")
-    p.add_argument("--set", default="full", help="ncu section set (default full: stalls and source counters)")
+    p.add_argument("--set", default=None, help="ncu section set (default full: stalls and source counters; "
+                   "with --sweep none, only its metrics)")
     p.add_argument("--timeout", type=int, default=150, help="seconds one frame's ncu run may take (default 150)")
     p.add_argument("--models", default=os.environ.get("RTBENCH_MODELS"))
     a = p.parse_args(argv)
@@ -66,15 +83,20 @@ def main(argv=None) -> int:
     from rtbench import profile as prof
     from rtbench.core.errors import RtbenchError
 
-    frames = FRAMES
+    from rtbench.profile import membound
+
+    frames = SWEEP if a.sweep else FRAMES
+    section_set = a.set or (None if a.sweep else "full")
+    metrics = membound.METRICS if a.sweep else None
+    write_outputs = membound.write_outputs if a.sweep else prof.write_outputs
     if a.frames:
         want = [n.strip() for n in a.frames.split(",") if n.strip()]
-        bad = [n for n in want if n not in {f["name"] for f in FRAMES}]
+        bad = [n for n in want if n not in {f["name"] for f in frames}]
         if bad:
-            print(f"gpu_roofline: error: unknown frame '{bad[0]}'; valid: {', '.join(f['name'] for f in FRAMES)}",
+            print(f"gpu_roofline: error: unknown frame '{bad[0]}'; valid: {', '.join(f['name'] for f in frames)}",
                   file=sys.stderr)
             return 2
-        frames = [f for f in FRAMES if f["name"] in want]
+        frames = [f for f in frames if f["name"] in want]
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     status = {}
@@ -83,9 +105,10 @@ def main(argv=None) -> int:
         name = f"{a.backend}-{f['name']}"
         try:
             prof.profile_backend(a.backend, f["scene"], f["width"], f["height"], out / "raw" / name, models=a.models,
-                                 warmup=2, frames=1, kernel_regex=f"^{f['kernel']}$", launch_count=1,
-                                 from_start=False, section_set=a.set, timeout=a.timeout, effects=f["effects"],
-                                 label=f["label"])
+                                 builder=f.get("builder", "binned"), warmup=2, frames=1,
+                                 kernel_regex=f"^{f['kernel']}$", launch_count=1, from_start=False,
+                                 section_set=section_set, timeout=a.timeout, effects=f["effects"],
+                                 label=f["label"], metrics=metrics)
             status[name] = {"status": "profiled"}
         except RtbenchError as e:
             status[name] = {"status": f"failed: {e}"}
@@ -94,13 +117,14 @@ def main(argv=None) -> int:
         status[name]["seconds"] = round(time.perf_counter() - t0, 1)
         print(f"gpu_roofline: {name}: {status[name]['status']} ({status[name]['seconds']} s)", flush=True)
         try:  # every table and figure of what is there so far
-            for line in prof.write_outputs(out):
+            for line in write_outputs(out):
                 print("  " + line, flush=True)
         except Exception as e:
             status[name]["outputs"] = f"failed: {type(e).__name__}: {e}"
         _write_json(out / "status.json", status)
     ok = sum(s["status"] == "profiled" for s in status.values())
-    print(f"gpu_roofline: {ok} of {len(status)} frames profiled; tables, roofline.png and summary.md in {out}/")
+    made = "memory_bound.csv and memory_bound.png" if a.sweep else "tables, roofline.png and summary.md"
+    print(f"gpu_roofline: {ok} of {len(status)} frames profiled; {made} in {out}/")
     return 0 if ok == len(status) else (1 if ok else 2)
 
 

@@ -151,7 +151,7 @@ def _ncu_error(r) -> str:
 def profile_backend(backend: str, scene: str, width: int, height: int, raw_dir, *, builder="binned",
                     models=None, warmup=2, frames=1, kernel_regex=None, clock_control="none",
                     section_set="full", launch_skip=None, launch_count=None, timeout=540,
-                    keep_report=False, effects=None, from_start=None, label=None) -> Path:
+                    keep_report=False, effects=None, from_start=None, label=None, metrics=None) -> Path:
     """Runs ncu on the frames of ``python -m rtbench.profile.target`` and stores raw/<backend>/; returns it.
     The binary report (for the Nsight Compute GUI) is kept as raw/<backend>/profile.ncu-rep only
     with ``keep_report``: it is large, and every table comes from the CSV exports.
@@ -161,7 +161,10 @@ def profile_backend(backend: str, scene: str, width: int, height: int, raw_dir, 
     it as ``render_effects`` does (cuda: its megakernel). ``from_start``: watch the whole run
     (True) or only the profiled frames' range (False) whatever launch_skip/launch_count say;
     None: the whole run exactly when either is given. ``label``: a name for the frame in the
-    tables (target.json 'frame'; default the folder's name)."""
+    tables (target.json 'frame'; default the folder's name). ``metrics``: collect only these
+    metrics (names ncu does not list are dropped; device attributes are tried first, then
+    dropped) instead of EXTRA_METRICS, and only the raw page is exported: a frame in seconds
+    (pass ``section_set=None`` for no section set at all)."""
     import tempfile
 
     with tempfile.TemporaryDirectory(prefix="rtbench-ncu-") as tmp:
@@ -170,7 +173,7 @@ def profile_backend(backend: str, scene: str, width: int, height: int, raw_dir, 
                                 kernel_regex=kernel_regex, clock_control=clock_control,
                                 section_set=section_set, launch_skip=launch_skip, launch_count=launch_count,
                                 timeout=timeout, keep_report=keep_report, effects=effects, from_start=from_start,
-                                label=label)
+                                label=label, metrics=metrics)
 
 
 def target_effects_args(effects) -> list:
@@ -189,7 +192,7 @@ def target_effects_args(effects) -> list:
 
 def _profile_backend(backend, scene, width, height, raw_dir, rep, *, builder, models, warmup, frames,
                      kernel_regex, clock_control, section_set, launch_skip, launch_count, timeout, keep_report,
-                     effects=None, from_start=None, label=None):
+                     effects=None, from_start=None, label=None, metrics=None):
     ncu = find_ncu()
     check_profilable(backend)
     raw = Path(raw_dir)
@@ -206,13 +209,20 @@ def _profile_backend(backend, scene, width, height, raw_dir, rep, *, builder, mo
     if label:
         target += ["--label", label]
     with open(raw / "ncu_log.txt", "w", encoding="utf-8") as log:
-        extras = usable_metrics(EXTRA_METRICS, query_metrics(ncu))
+        if metrics is None:
+            extras = usable_metrics(EXTRA_METRICS, query_metrics(ncu))
+            attempts = (extras + SASS_METRICS, extras, [])
+        else:  # device attributes may be missing from --query-metrics: tried, then left out
+            known = query_metrics(ncu)
+            extras = [m for m in metrics if m.startswith("device__") or m in usable_metrics([m], known)]
+            attempts = (extras, [m for m in extras if not m.startswith("device__")])
         # Default: every kernel between cudaProfilerStart/Stop. With launch_skip/launch_count the
         # whole run is watched and ncu counts launches itself (for a target that can't mark a range).
         by_count = launch_skip is not None or launch_count is not None
         if from_start is not None:
             by_count = bool(from_start)
-        base = [ncu, "--set", section_set, "--profile-from-start", "on" if by_count else "off",
+        base = [ncu] + (["--set", section_set] if section_set else []) + [
+                "--profile-from-start", "on" if by_count else "off",
                 "--target-processes", "all", "--clock-control", clock_control,
                 "--export", rep.with_suffix(""), "--force-overwrite"]
         if kernel_regex:
@@ -222,7 +232,7 @@ def _profile_backend(backend, scene, width, height, raw_dir, rep, *, builder, mo
         if launch_count is not None:
             base += ["--launch-count", launch_count]
         # One unknown metric fails the whole run: fall back to fewer extras, then the set alone.
-        for attempt in (extras + SASS_METRICS, extras, []):
+        for attempt in attempts:
             r = _run(base + (["--metrics", ",".join(attempt)] if attempt else []) + target, log, timeout)
             # ncu may name an unknown metric and still exit 0, without a report: try again then.
             if (r.returncode == 0 and rep.exists()) or ERROR_PREFIX in r.stderr:
@@ -245,15 +255,16 @@ def _profile_backend(backend, scene, width, height, raw_dir, rep, *, builder, mo
         if r.returncode != 0 or '"ID"' not in r.stdout:
             raise RtbenchError(f"ncu --import failed: {_ncu_error(r)}")
         (raw / "ncu_raw.csv").write_text(r.stdout, encoding="utf-8")
-        r = _run(imp + ["--page", "raw", "--print-metric-instances", "details"], log, 300)
-        if r.returncode == 0 and '"ID"' in r.stdout:
-            (raw / "ncu_instances.csv").write_text(r.stdout, encoding="utf-8")
-        r = _run(imp + ["--page", "source", "--print-source", "sass"], log, 300)
-        if r.returncode == 0 and r.stdout.strip():
-            (raw / "ncu_source.csv").write_text(r.stdout, encoding="utf-8")
-        r = _run(imp + ["--page", "details"], log, 300)
-        if r.returncode == 0 and r.stdout.strip():
-            (raw / "ncu_details.csv").write_text(r.stdout, encoding="utf-8")
+        if metrics is None:  # a metrics-only run has no instances, source or sections to export
+            r = _run(imp + ["--page", "raw", "--print-metric-instances", "details"], log, 300)
+            if r.returncode == 0 and '"ID"' in r.stdout:
+                (raw / "ncu_instances.csv").write_text(r.stdout, encoding="utf-8")
+            r = _run(imp + ["--page", "source", "--print-source", "sass"], log, 300)
+            if r.returncode == 0 and r.stdout.strip():
+                (raw / "ncu_source.csv").write_text(r.stdout, encoding="utf-8")
+            r = _run(imp + ["--page", "details"], log, 300)
+            if r.returncode == 0 and r.stdout.strip():
+                (raw / "ncu_details.csv").write_text(r.stdout, encoding="utf-8")
         if keep_report:
             shutil.copyfile(rep, raw / "profile.ncu-rep")
     meta = json.loads((raw / "target.json").read_text(encoding="utf-8")) if (raw / "target.json").exists() else {}

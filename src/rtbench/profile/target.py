@@ -118,6 +118,9 @@ def render_frames(scene_name, backend_name, width, height, builder="binned", mod
             from rtbench.tracers.cuda import device_info
 
             info["device"] = device_info()
+            import cupy  # the L2 size: where a BVH stops fitting the cache (rtbench.profile.membound)
+
+            info["device"]["l2_bytes"] = int(cupy.cuda.runtime.getDeviceProperties(cupy.cuda.Device().id)["l2CacheSize"])
         except Exception as e:  # the frames rendered, so the device facts are a nice-to-have
             info["device_error"] = str(e).splitlines()[0]
         try:
