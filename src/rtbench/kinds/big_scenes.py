@@ -33,6 +33,12 @@ with none of them is not planned.
 
 The binned BVH is built once per scene and shared by the cell's backends (CellRunner runs a
 scene's cells one after another); the cell loop builds none for this kind (``builds_bvh``).
+
+The memory-bound profile: where the run folder holds ``RUN/memory-bound/memory_bound.csv`` (the
+output folder of ``python benchmarks/gpu_roofline.py --sweep``: `cuda`'s frame under Nsight Compute
+per grid size, rtbench.profile.membound), the section shows its figure (L2 hit rate and DRAM
+throughput against triangles, the L2 size marked; redrawn from the CSV as fig_big_memory_bound)
+with a caption made from the table, and the table as ``big_scenes_memory_bound``.
 """
 
 from __future__ import annotations
@@ -49,6 +55,9 @@ from ..section import Section
 from .base import Kind
 
 TABLE = "big_scenes"  # RUN/big_scenes.csv, rows of every experiment of this kind (column experiment)
+MEMORY_BOUND = Path("memory-bound") / "memory_bound.csv"  # gpu_roofline.py --sweep's table, in RUN
+MEMORY_BOUND_COLUMNS = ["scene", "triangles", "bvh_bytes", "bvh_over_l2", "l2_hit_pct", "l1_hit_pct", "dram_gb_per_s",
+                        "dram_pct_of_peak", "kernel_ms", "frame_ms"]
 BINNED_BUDGET_S = 300.0  # a CPU build predicted to take longer is skipped (one device command is 10 min)
 BINNED_S_PER_TRI = 4e-6  # at 10^6 triangles, before this run has measured one (2-core VM: 4.3 us)
 
@@ -325,12 +334,33 @@ class BigScenes(Kind):
         df = tables.get(TABLE)
         return None if df is None or df.empty else df
 
+    @staticmethod
+    def _memory_bound(run) -> pd.DataFrame | None:
+        """RUN/memory-bound/memory_bound.csv, or None."""
+        path = getattr(run, "path", None)
+        if path is None or not (Path(path) / MEMORY_BOUND).is_file():
+            return None
+        df = results.read_csv(Path(path) / MEMORY_BOUND)
+        return None if df.empty or "triangles" not in df else df.sort_values("triangles")
+
+    @staticmethod
+    def _bvh_bytes_per_triangle(df) -> float | None:
+        """The GPU builds' median BVH bytes a triangle (the L2 line where the profile has none)."""
+        if df is None or "bvh_bytes" not in df:
+            return None
+        g = df[(df.status == "ok") & (df.kind == "gpu")]
+        bpt = (pd.to_numeric(g.bvh_bytes, errors="coerce") / g.triangles).dropna()
+        return float(bpt[bpt > 0].median()) if (bpt > 0).any() else None
+
     def tables(self, run) -> dict:
         df = self._frame(run.tables)
-        if df is None:
-            return {}
-        ok = df[df.status == "ok"].copy()
+        mb = self._memory_bound(run)
         out = {}
+        if mb is not None:
+            out["big_scenes_memory_bound"] = mb[[c for c in MEMORY_BOUND_COLUMNS if c in mb]].set_index("scene")
+        if df is None:
+            return out
+        ok = df[df.status == "ok"].copy()
         if not ok.empty:
             ok["line"] = ok.backend + " (" + ok.builder + ")"
             fps = ok.pivot_table(index=["family", "triangles", "scene"], columns="line", values="fps", aggfunc="first")
@@ -369,20 +399,30 @@ class BigScenes(Kind):
         return pd.DataFrame(rows).set_index("backend")
 
     def figures(self, run, tables, out) -> dict:
+        from ..profile import membound
+
         df = self._frame(tables)
-        if df is None:
-            return {}
-        ok = df[df.status == "ok"]
-        return plots.draw_each({
-            "fig_big_fps": lambda: fig_fps(ok, out / "fig_big_fps.png"),
-            "fig_big_build": lambda: fig_build(ok, out / "fig_big_build.png"),
-            "fig_big_sah": lambda: fig_sah(ok, out / "fig_big_sah.png"),
-            "fig_big_ttff": lambda: fig_ttff(ok, out / "fig_big_ttff.png"),
-        })
+        mb = self._memory_bound(run)
+        makers = {}
+        if mb is not None:
+            bpt = self._bvh_bytes_per_triangle(df)
+            makers["fig_big_memory_bound"] = lambda: membound.plot(mb, out / "fig_big_memory_bound.png", bpt)
+        if df is not None:
+            ok = df[df.status == "ok"]
+            makers.update({
+                "fig_big_fps": lambda: fig_fps(ok, out / "fig_big_fps.png"),
+                "fig_big_build": lambda: fig_build(ok, out / "fig_big_build.png"),
+                "fig_big_sah": lambda: fig_sah(ok, out / "fig_big_sah.png"),
+                "fig_big_ttff": lambda: fig_ttff(ok, out / "fig_big_ttff.png"),
+            })
+        return plots.draw_each(makers) if makers else {}
 
     def sections(self, run, tables, figures) -> list:
+        from ..profile import membound
+
         df = self._frame(tables)
-        if df is None:
+        mb = self._memory_bound(run)
+        if df is None and mb is None:
             return []
         s = Section("Scenes of real size: 10^3 to 10^8 triangles", "big-scenes")
         s.p("Generated families (README: grid:MODEL:NxM, copies of a model; soup:N, thin random triangles) "
@@ -401,6 +441,13 @@ class BigScenes(Kind):
                 "Time to first frame (ms) per scene, backend and builder: the loaded scene to its first image")
         s.table("big_scenes_build", tables.get("big_scenes_build"),
                 "Builds: time, rate, BVH bytes, SAH cost, and the time to first frame")
+        if mb is not None:
+            s.figure("fig_big_memory_bound", figures.get("fig_big_memory_bound"),
+                     "Where frames turn memory-bound (Nsight Compute): "
+                     + membound.caption(mb, self._bvh_bytes_per_triangle(df)))
+            s.table("big_scenes_memory_bound", tables.get("big_scenes_memory_bound"),
+                    "The memory-bound profile: `cuda`'s frame per scene size under Nsight Compute "
+                    "(L2 and L1 hit %, DRAM GB/s and % of peak, the kernel's ms under ncu, the unprofiled frame's ms)")
         return [s]
 
 

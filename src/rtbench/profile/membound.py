@@ -157,6 +157,7 @@ def plot(df, path, bytes_per_triangle=None):
     names = {str(g) for g in d.gpu.dropna()} if "gpu" in d else set()
     ax.set_title(f"{d.kernel.iloc[0] if 'kernel' in d else 'frame'} at {', '.join(sorted(names)) or 'the GPU'}: "
                  "L2 and DRAM against scene size", fontsize=9)
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
     return plots._save(fig, path)
 
 
