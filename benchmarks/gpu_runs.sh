@@ -13,6 +13,7 @@
 #   headline rtbench run benchmarks/gpu-headline.toml -> gpu-headline (the thesis's frames, every backend)
 #   prepare  benchmarks/gpu_prepare.py at 71M and 10M triangles -> gpu-prepare
 #   roofline benchmarks/gpu_roofline.py, ncu over the four headline frames -> roof
+#   membound benchmarks/gpu_roofline.py --sweep, cuda's frame per grid size under ncu -> gpu-big-scenes/memory-bound
 # Run folders live in $RUNS (default /tmp/rtbench-runs, kept between back-to-back calls on one
 # machine); after every step they are packed into $OUT/runs.tar.gz, each run compacted and without
 # its images (a call cut short keeps what finished; benchmarks/device_results.py unpacks it here).
@@ -49,6 +50,8 @@ for s in "$@"; do
              timeout "${PREPARE_S:-150}" python3 benchmarks/gpu_prepare.py --steps 71m --no-host-check --out "$RUNS/gpu-prepare/p71" || rc=$?
              timeout "${PREPARE_S:-150}" python3 benchmarks/gpu_prepare.py --steps 10m --out "$RUNS/gpu-prepare/p10" || rc=$? ;;
     roofline) timeout "${ROOF_S:-200}" python3 benchmarks/gpu_roofline.py --out "$RUNS/roof" --timeout 70 || rc=$? ;;
+    membound) timeout "${MEMBOUND_S:-180}" python3 benchmarks/gpu_roofline.py --sweep --timeout 90 \
+                --out "$RUNS/gpu-big-scenes/memory-bound" || rc=$? ;;
     peers|effects|big|headline)
       w=$(best_warp); [ -n "$w" ] && export RTBENCH_WARP_BVH=$w && echo "warp BVH: $w"
       case $s in
