@@ -65,6 +65,18 @@ def test_a_compile_is_announced_once_with_this_machine_s_figure(fresh, capsys):
     assert compiling.estimate("render --refine") == 42.0
 
 
+def test_a_gpu_module_from_the_disk_cache_is_not_announced(fresh, capsys):
+    """section(announce_after=): a module load that ends before the delay (cupy's disk cache) says
+    nothing; one that lasts (NVRTC compiling) says it once."""
+    compiling.watch("render")
+    with compiling.section(announce_after=0.5):
+        pass
+    assert "compiling kernels" not in capsys.readouterr().err
+    with compiling.section(announce_after=0.05):
+        time.sleep(0.3)
+    assert capsys.readouterr().err.count("compiling kernels (first run only") == 1
+
+
 def test_run_s_progress_says_compiling_while_it_compiles(fresh):
     out = io.StringIO()
     prog = runner.Progress([_Cell(1)] * 3, out)

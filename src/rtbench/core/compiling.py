@@ -71,12 +71,18 @@ def compiling() -> bool:
     return _state["t0"] is not None
 
 
-def _start():
+def _start(announce: bool = True):
     with _lock:
         _state["depth"] += 1
         if _state["depth"] > 1:
             return
         _state["t0"] = time.perf_counter()
+    if announce:
+        _announce()
+
+
+def _announce():
+    with _lock:
         first = not _state["announced"]
         _state["announced"] = True
     if first:
@@ -96,12 +102,21 @@ def _end():
 
 
 @contextmanager
-def section():
-    """A compile by other means than numba (a GPU module build): timed and announced the same way."""
-    _start()
+def section(announce_after: float | None = None):
+    """A compile by other means than numba (a GPU module build): timed and announced the same way.
+    With ``announce_after`` the line waits that many seconds: a module found in its library's
+    on-disk cache loads in milliseconds and is no compile to tell anyone about."""
+    _start(announce=announce_after is None)
+    timer = None
+    if announce_after is not None:
+        timer = threading.Timer(announce_after, _announce)
+        timer.daemon = True
+        timer.start()
     try:
         yield
     finally:
+        if timer is not None:
+            timer.cancel()
         _end()
 
 

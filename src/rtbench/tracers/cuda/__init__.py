@@ -78,8 +78,14 @@ def load_module(name: str, options: tuple = ()):
     process (cupy also caches the binary on disk)."""
     import cupy
 
+    from rtbench.core import compiling
+
     try:
-        return cupy.RawModule(code=source(name), options=NVRTC_OPTIONS + defines(name) + tuple(options))
+        mod = cupy.RawModule(code=source(name), options=NVRTC_OPTIONS + defines(name) + tuple(options))
+        if hasattr(mod, "compile"):  # cupy >= 10; else it compiles at its first get_function
+            with compiling.section(announce_after=1.0):  # NVRTC on a first run; cupy's disk cache after
+                mod.compile()
+        return mod
     except cupy.cuda.compiler.CompileException as e:
         raise RtbenchError(f"{name}: CUDA compile failed: {str(e).splitlines()[0]}") from None
 
