@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import io
 import json
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -52,15 +51,10 @@ def test_pyperf_reads_the_warmups(run, tmp_path):
 
 
 def _pytest_benchmark():
-    exe = shutil.which("pytest-benchmark")
-    try:
-        import pytest_benchmark  # noqa: F401
-
-        return [sys.executable, "-c", "import sys; from pytest_benchmark.cli import main; sys.exit(main())"]
-    except ImportError:
-        if exe:
-            return [exe]
-    pytest.skip("pytest-benchmark is not installed")
+    """This interpreter's pytest-benchmark (another Python's on PATH would load this checkout's
+    conftest without rtbench installed)."""
+    pytest.importorskip("pytest_benchmark", reason="pytest-benchmark is not installed")
+    return [sys.executable, "-c", "import sys; from pytest_benchmark.cli import main; sys.exit(main())"]
 
 
 def test_pytest_benchmark_compare_reads_it(run, tmp_path):
@@ -68,7 +62,8 @@ def test_pytest_benchmark_compare_reads_it(run, tmp_path):
     assert main(["export", str(run), "--format", "pytest-benchmark", "--out", str(a)]) == 0
     assert main(["export", str(NOISE / "same-1"), "--format", "pytest-benchmark", "--out", str(b)]) == 0
     r = subprocess.run([*_pytest_benchmark(), "compare", str(a), str(b), "--group-by", "name",
-                        "--columns", "min,max,mean,median,rounds"], capture_output=True, text=True, timeout=300)
+                        "--columns", "min,max,mean,median,rounds"], capture_output=True, text=True, timeout=300,
+                       cwd=tmp_path)  # not the checkout: its conftest is no part of the comparison
     assert r.returncode == 0, r.stderr[-2000:]
     assert "t/numba/sphere/16x12" in r.stdout and "noise/embree/cow/160x120" in r.stdout
 
