@@ -183,7 +183,7 @@ def step_size(key: str, host_compare: bool) -> tuple[dict, str]:
             bufs = be.frame_buffers(prep, cam, W, H)
             ms = [timed(lambda: be.launch_frame(prep, bufs)) for _ in range(5)]
             r["frame_gpu_ms_median"] = float(np.median(ms))
-            r["bvh_stats"] = prep.bvh_stats
+            r["bvh_stats"] = dict(prep.bvh_stats)  # a LazyStats: computed here, after the timed first frame
             best = min(r["cold"]["ttff_ms"], r["warm"]["ttff_ms"])
             r["ttff_target_ms"] = TARGET_TTFF_MS[b]
             r["ttff_within_target"] = best <= TARGET_TTFF_MS[b] if key == "71m" else None
