@@ -21,7 +21,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 # The runs the README quotes: name -> folder (relative to the repository root).
 RUNS = {
-    "full": "results/gpu-full",  # `rtbench run all`, every backend on one machine
+    "full": "results/gpu-headline",  # benchmarks/gpu-headline.toml: the thesis frames on every backend, one machine
     "peers": "results/gpu-peers",  # `rtbench run peers`: the GPU backends on the same rays
     "race": "results/gpu-race",  # benchmarks/gpu_race.py: traversal engines on identical rays, by ray type
     "big": "results/gpu-big-scenes",  # benchmarks/gpu-big-scenes.toml: to 153M triangles
@@ -42,7 +42,7 @@ BIG_SCENES = ["grid:stanford-bunny:32x32", "grid:stanford-bunny:47x47"]
 BIG_BUILDS = [("cuda", "lbvh"), ("cuda", "lbvh-treelet"), ("warp", "own"), ("optix", "own")]
 
 # The headline: the thesis's cow frame, from the `full` run, in this row order.
-HEADLINE = {"experiment": "a2-objects", "scene": "cow", "width": 1024, "height": 768}
+HEADLINE = {"experiment": "gpu-headline", "scene": "cow", "width": 1024, "height": 768}
 HEADLINE_BACKENDS = ["cuda", "cuda-thesis", "warp", "optix", "numba", "embree"]
 GPU_BACKENDS = {"cuda", "cuda-thesis", "warp", "optix"}
 # The frames of the peers table, from the `peers` run.
@@ -101,7 +101,8 @@ def _short(name: str) -> str:
 
 
 def _gpu(meta: dict) -> str:
-    return _short((meta.get("machine", {}).get("gpu") or {}).get("gpu", "no GPU"))
+    """'NVIDIA H100 80GB HBM3' -> 'H100' (the model, not its memory)."""
+    return _short((meta.get("machine", {}).get("gpu") or {}).get("gpu", "no GPU")).split()[0]
 
 
 def _cpu(meta: dict) -> str:
@@ -114,8 +115,9 @@ def versions(meta: dict) -> dict:
     info = meta.get("backend_info", {})
     ver = meta.get("versions", {})
     warp = (info.get("warp") or {}).get("warp") or ver.get("warp-lang")
+    bvh = (info.get("warp") or {}).get("bvh_constructor")
     mitsuba = (info.get("optix") or {}).get("mitsuba") or ver.get("mitsuba")
-    return {"warp": f"`warp` {warp}" if warp else "`warp`",
+    return {"warp": (f"`warp` {warp}" + (f" ({bvh})" if bvh else "")) if warp else "`warp`",
             "optix": f"`optix` (Mitsuba {mitsuba})" if mitsuba else "`optix`"}
 
 
@@ -216,10 +218,12 @@ def _big_table(scenes: list[str] | None) -> str:
         scenes = list(dict.fromkeys(r["scene"] for r in sorted(rows, key=lambda r: int(r["triangles"]))))
     out = ["| scene | triangles | backend (BVH) | build ms | time to first frame ms | FPS 1920x1080 |",
            "|---|---:|---|---:|---:|---:|"]
+    warp_bvh = ((meta.get("backend_info") or {}).get("warp") or {}).get("bvh_constructor")
     for scene in scenes:
         for b, builder in BIG_BUILDS:
             r = _pick(rows, scene=scene, backend=b, builder=builder)
-            name = f"`{b}` ({builder})" if builder != "own" else f"`{b}` (its own)"
+            own = f"its own: {warp_bvh}" if b == "warp" and warp_bvh else "its own"
+            name = f"`{b}` ({builder})" if builder != "own" else f"`{b}` ({own})"
             out.append(f"| {scene} | {int(r['triangles']):,} | {name}{'†' if b == 'optix' else ''} "
                        f"| {float(r['build_ms']):,.0f} | {float(r['ttff_ms']):,.0f} | {_fps(float(r['fps']))} |")
     out += ["", f"From `{RUNS['big']}/big_scenes.csv` ({_gpu(meta)}): build is GPU time where the backend "
