@@ -140,6 +140,8 @@ def main(argv=None) -> int:
                 key = "gpu-roofline" if d.name == "roof" else d.name
                 if d.is_dir() and key in RUNS:
                     dest = place(key, d)
+                    for heat in dest.glob("memory-bound/raw/*/heat.npz"):  # the sweep reads no heat map
+                        heat.unlink()
                     for big in dest.glob("raw/*/ncu_*"):  # ncu's exports and logs: kept gzipped
                         if big.suffix in (".csv", ".txt") and big.stat().st_size > 200_000:
                             with big.open("rb") as f, gzip.open(f"{big}.gz", "wb") as g:
