@@ -29,7 +29,7 @@ RUNS = {
 }
 # The pages whose figures are generated, and the blocks each holds.
 PAGES = {"README.md": ("headline", "peers", "race", "big"),
-         "docs/effects.md": ("effects",), "docs/big-scenes.md": ("big-all",)}
+         "docs/effects.md": ("effects",), "docs/big-scenes.md": ("big-all", "membound")}
 EFFECT_CASES = ["shadows", "soft-shadows", "reflection", "refraction", "glass-on-mirror", "ao", "diffuse", "all"]
 # The race table: (case of gpu_race.json, ray types in it, label), in this order.
 RACE_ROWS = [("shadows", "primary", "cow 1024x768, primary"), ("shadows", "shadow", "cow 1024x768, shadow"),
@@ -266,7 +266,22 @@ def effects() -> str:
     return "\n".join(out) + "\n"
 
 
-TABLES = {"headline": headline, "peers": peers, "race": race, "big": big, "big-all": big_all, "effects": effects}
+def membound() -> str:
+    rows = _rows(ROOT / RUNS["big"] / "memory-bound" / "memory_bound.csv")
+    out = ["| scene | triangles | BVH / L2 | L2 hit | L1 hit | DRAM, % of peak | frame ms |",
+           "|---|---:|---:|---:|---:|---:|---:|"]
+    for r in sorted(rows, key=lambda r: int(r["triangles"])):
+        out.append(f"| {r['scene']} | {int(r['triangles']):,} | {float(r['bvh_over_l2']):.2f}× "
+                   f"| {float(r['l2_hit_pct']):.1f}% | {float(r['l1_hit_pct']):.1f}% "
+                   f"| {float(r['dram_pct_of_peak']):.1f}% | {float(r['frame_ms']):.3f} |")
+    l2 = int(float(rows[0]["l2_bytes"])) // 2**20
+    out += ["", f"From `{RUNS['big']}/memory-bound/memory_bound.csv` ({_short(rows[0]['gpu']).split()[0]}, "
+            f"L2 {l2} MiB; `cuda`'s primary + shadow frame at 1920x1080, BVH by `lbvh`; ncu's counters, the "
+            "frame's ms unprofiled)."]
+    return "\n".join(out) + "\n"
+
+
+TABLES = {"membound": membound, "headline": headline, "peers": peers, "race": race, "big": big, "big-all": big_all, "effects": effects}
 
 
 def render(text: str, page: str = "README.md") -> str:
