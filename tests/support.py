@@ -31,3 +31,46 @@ def build_wheel(folder: Path) -> Path:
         pytest.skip(f"cannot build the wheel here: {r.stderr.strip().splitlines()[-1:]}")
     (whl,) = folder.glob("rtbench-*.whl")
     return whl
+
+
+# A stand-in for Nsight Compute's ncu (the profile tests): it runs the target as ncu would, refuses
+# SASS metrics, answers --query-metrics with two names and --import with a stored CSV.
+FAKE_NCU = r'''#!{python}
+"""A stand-in for ncu: runs the target like ncu would, rejects SASS metrics, imports a stored CSV."""
+import os, subprocess, sys
+a = sys.argv[1:]
+if "--version" in a:
+    print("NVIDIA (R) Nsight Compute Command Line Profiler\nVersion 0.0 (fake)"); sys.exit(0)
+if "--query-metrics" in a:
+    print("dram__bytes_read  bytes\nsmsp__inst_executed  inst"); sys.exit(0)
+if "--import" in a:
+    page = a[a.index("--page") + 1]
+    if page == "raw":
+        print(open(os.environ["FAKE_NCU_CSV"]).read()); sys.exit(0)
+    sys.exit(1)
+if "--metrics" in a and "sass__" in a[a.index("--metrics") + 1]:
+    print("==ERROR== Failed to find metric sass__x"); sys.exit(1)
+with open(os.environ["FAKE_NCU_ARGS"], "a") as f:
+    f.write(" ".join(a) + "\n")
+t = a.index("rtbench.profile.target") - 2  # python -m rtbench.profile.target ...
+r = subprocess.run(a[t:])
+open(a[a.index("--export") + 1] + ".ncu-rep", "w").write("rep")
+sys.exit(r.returncode)
+'''
+
+
+def fake_ncu(tmp_path: Path, monkeypatch, stored_csv: str, text: str | None = None) -> Path:
+    """FAKE_NCU (or ``text``, an edited copy) as rtbench's ncu, importing ``stored_csv``; each call's
+    arguments land in tmp_path/args.txt. Returns the stored CSV's path."""
+    from rtbench.profile import ncu
+
+    fake = tmp_path / "ncu"
+    fake.write_text((text or FAKE_NCU).replace("{python}", sys.executable), encoding="utf-8")
+    fake.chmod(0o755)
+    csv_file = tmp_path / "stored.csv"
+    csv_file.write_text(stored_csv, encoding="utf-8")
+    monkeypatch.setenv("RTBENCH_NCU", str(fake))
+    monkeypatch.setenv("FAKE_NCU_CSV", str(csv_file))
+    monkeypatch.setenv("FAKE_NCU_ARGS", str(tmp_path / "args.txt"))
+    monkeypatch.setattr(ncu, "check_profilable", lambda name: None)
+    return csv_file

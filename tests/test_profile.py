@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import support
 
 from rtbench import profile as prof
 from rtbench.cli import main
@@ -272,44 +273,10 @@ def test_instance_export_joins_by_id_and_keeps_plain_scalars():
     assert mix == {"fp32 fma": 10, "int shift": 38, "load global": 9}
 
 
-FAKE_NCU = r'''#!{python}
-"""A stand-in for ncu: runs the target like ncu would, rejects SASS metrics, imports a stored CSV."""
-import os, subprocess, sys
-a = sys.argv[1:]
-if "--version" in a:
-    print("NVIDIA (R) Nsight Compute Command Line Profiler\nVersion 0.0 (fake)"); sys.exit(0)
-if "--query-metrics" in a:
-    print("dram__bytes_read  bytes\nsmsp__inst_executed  inst"); sys.exit(0)
-if "--import" in a:
-    page = a[a.index("--page") + 1]
-    if page == "raw":
-        print(open(os.environ["FAKE_NCU_CSV"]).read()); sys.exit(0)
-    sys.exit(1)
-if "--metrics" in a and "sass__" in a[a.index("--metrics") + 1]:
-    print("==ERROR== Failed to find metric sass__x"); sys.exit(1)
-with open(os.environ["FAKE_NCU_ARGS"], "a") as f:
-    f.write(" ".join(a) + "\n")
-t = a.index("rtbench.profile.target") - 2  # python -m rtbench.profile.target ...
-r = subprocess.run(a[t:])
-open(a[a.index("--export") + 1] + ".ncu-rep", "w").write("rep")
-sys.exit(r.returncode)
-'''
-
-
 def test_profile_backend_drives_ncu(tmp_path, monkeypatch):
     """The orchestration with a fake ncu: the target renders (numba stands in for a GPU backend),
     an unknown metric makes it retry with fewer, the raw CSV lands in raw/<backend>/."""
-    import sys
-
-    fake = tmp_path / "ncu"
-    fake.write_text(FAKE_NCU.replace("{python}", sys.executable))
-    fake.chmod(0o755)
-    csv_file = tmp_path / "stored.csv"
-    csv_file.write_text(_synthetic_csv())
-    monkeypatch.setenv("RTBENCH_NCU", str(fake))
-    monkeypatch.setenv("FAKE_NCU_CSV", str(csv_file))
-    monkeypatch.setenv("FAKE_NCU_ARGS", str(tmp_path / "args.txt"))
-    monkeypatch.setattr(ncu, "check_profilable", lambda name: None)
+    csv_file = support.fake_ncu(tmp_path, monkeypatch, _synthetic_csv())
     raw = ncu.profile_backend("numba", "sphere", 32, 24, tmp_path / "raw" / "numba", warmup=1)
     calls = (tmp_path / "args.txt").read_text().splitlines()
     assert len(calls) == 1 and "--profile-from-start off" in calls[0] and "--clock-control none" in calls[0]

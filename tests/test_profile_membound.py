@@ -8,12 +8,12 @@ import importlib.util
 import json
 import math
 import shutil
-import sys
 from pathlib import Path
 from types import SimpleNamespace
 
 import pandas as pd
 import pytest
+import support
 
 from rtbench.profile import membound, ncu
 
@@ -96,24 +96,13 @@ def test_big_scenes_section_without_the_profile(tmp_path):
 
 
 def _fake_ncu(tmp_path, monkeypatch, reject="sass__"):
-    spec = importlib.util.spec_from_file_location("_test_profile", Path(__file__).with_name("test_profile.py"))
-    tp = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(tp)
     known = "\\n".join(m.split(".")[0] + "  x" for m in membound.METRICS if not m.startswith("device__"))
-    text = (tp.FAKE_NCU.replace("{python}", sys.executable)
+    text = (support.FAKE_NCU
             .replace('print("dram__bytes_read  bytes\\nsmsp__inst_executed  inst")', f'print("{known}")')
             .replace('"sass__" in', f'"{reject}" in'))
     assert f'print("{known}")' in text
-    fake = tmp_path / "ncu"
-    fake.write_text(text, encoding="utf-8")
-    fake.chmod(0o755)
-    csv_file = tmp_path / "stored.csv"
-    csv_file.write_text((DATA / "raw" / "cuda-bunny-grid-1x1-1920x1080" / "ncu_raw.csv").read_text(encoding="utf-8"),
-                        encoding="utf-8")
-    monkeypatch.setenv("RTBENCH_NCU", str(fake))
-    monkeypatch.setenv("FAKE_NCU_CSV", str(csv_file))
-    monkeypatch.setenv("FAKE_NCU_ARGS", str(tmp_path / "args.txt"))
-    monkeypatch.setattr(ncu, "check_profilable", lambda name: None)
+    support.fake_ncu(tmp_path, monkeypatch, (DATA / "raw" / "cuda-bunny-grid-1x1-1920x1080" / "ncu_raw.csv")
+                     .read_text(encoding="utf-8"), text)
     ncu.query_metrics.cache_clear()
 
 

@@ -12,6 +12,7 @@ import shutil
 from pathlib import Path
 
 import pytest
+import support
 
 from rtbench.profile import ncu, roofline, tables, write_outputs
 
@@ -159,23 +160,10 @@ def test_device_script_frames():
 
 
 def test_profile_backend_passes_an_effects_frame_to_the_target(tmp_path, monkeypatch):
-    """With a fake ncu (tests/test_profile.py's): the effects frame reaches the target, one launch
+    """With the fake ncu (tests/support.py): the effects frame reaches the target, one launch
     of the named kernel inside the profiled range."""
-    import sys
-
-    spec = importlib.util.spec_from_file_location("_test_profile", Path(__file__).with_name("test_profile.py"))
-    tp = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(tp)
-    fake = tmp_path / "ncu"
-    fake.write_text(tp.FAKE_NCU.replace("{python}", sys.executable), encoding="utf-8")
-    fake.chmod(0o755)
-    csv_file = tmp_path / "stored.csv"
-    csv_file.write_text((HEADLINE / "raw" / "cuda-ao16-bunny-floor-1920x1080" / "ncu_raw.csv").read_text(encoding="utf-8"),
-                        encoding="utf-8")
-    monkeypatch.setenv("RTBENCH_NCU", str(fake))
-    monkeypatch.setenv("FAKE_NCU_CSV", str(csv_file))
-    monkeypatch.setenv("FAKE_NCU_ARGS", str(tmp_path / "args.txt"))
-    monkeypatch.setattr(ncu, "check_profilable", lambda name: None)
+    support.fake_ncu(tmp_path, monkeypatch, (HEADLINE / "raw" / "cuda-ao16-bunny-floor-1920x1080" / "ncu_raw.csv")
+                     .read_text(encoding="utf-8"))
     raw = ncu.profile_backend("numba", "sphere+floor", 16, 12, tmp_path / "p" / "raw" / "ao", warmup=1,
                               kernel_regex="^effects_mega$", launch_count=1, from_start=False,
                               effects={"effects": "ao", "spp": 2, "depth": 0}, label="AO frame")
