@@ -9,7 +9,7 @@ import statistics
 from ..core import limits
 from ..core.errors import AgreementError, RtbenchError
 from ..tracers import REFERENCE
-from .output import emit  # noqa: F401  (the verbs' one way to print a result)
+from .output import emit
 
 SCENE_HELP = ("plane:N, sphere, a model name, grid:MODEL:NxM, soup:N or a mesh file (.obj .ply .stl .glb .gltf .off), "
               "each with an optional +floor (the grammar: rtbench --help)")

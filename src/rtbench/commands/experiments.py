@@ -6,7 +6,8 @@ import sys
 from pathlib import Path
 
 from ..core import limits
-from .core import JSON_HELP, emit, models_folder
+from .core import JSON_HELP, models_folder
+from .output import emit
 
 # where a user's runs and reports go by default: a folder git ignores (.gitignore)
 RUNS = "runs"

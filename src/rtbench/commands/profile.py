@@ -10,7 +10,8 @@ from pathlib import Path
 from ..core import limits
 from ..core.errors import RtbenchError
 from ..core.limits import comma_list
-from .core import JSON_HELP, SCENE_HELP, emit, models_folder
+from .core import JSON_HELP, SCENE_HELP, models_folder
+from .output import emit
 
 
 def _backends(s: str) -> list[str]:
