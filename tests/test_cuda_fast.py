@@ -592,3 +592,20 @@ def test_gpu_collapse_equals_host_collapse(spec, builder):
                            prep.timings, prep.bvh_stats)
     ref = be.trace(host_prep, o, d)
     assert np.array_equal(gpu.tri, ref.tri) and np.array_equal(gpu.t, ref.t)
+
+
+@needs_gpu
+def test_made_by_the_registry_warm():
+    """tracers.get("cuda") pays the process's one-time costs: the first prepare of a scene with
+    either GPU builder compiles nothing (the big-scenes run's first time to first frame is the
+    scene's, not NVRTC's)."""
+    from rtbench.core import compiling
+    from rtbench.tracers.cuda import lbvh
+
+    b = tracers.get("cuda")
+    assert lbvh._WARM >= {False, True}
+    t = compiling.seconds()
+    s = load_scene("plane:512")
+    for builder in b.device_builders:
+        b.render(b.prepare(s, builder=builder), frame(s, 16, 16), 16, 16)
+    assert compiling.seconds() == t

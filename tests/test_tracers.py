@@ -215,3 +215,22 @@ def test_plane_grazing_and_flat_box(backend):
     d /= np.linalg.norm(d, axis=1)[:, None]
     h = backend.trace(prep, o.astype(np.float32), d.astype(np.float32))
     assert (h.tri >= 0).all()
+
+
+def test_registry_warms_what_declares_it(monkeypatch):
+    """tracers.get() calls warm_up() on a backend that declares warm_when_made, and only then."""
+    from rtbench.tracers.base import Backend
+
+    class Cold(Backend):
+        calls: list = []
+
+        def warm_up(self):
+            self.calls.append(type(self).__name__)
+
+    class Warm(Cold):
+        warm_when_made = True
+
+    monkeypatch.setitem(tracers._cache, "cold-x", (Cold, None))
+    monkeypatch.setitem(tracers._cache, "warm-x", (Warm, None))
+    tracers.get("cold-x"), tracers.get("warm-x")
+    assert Cold.calls == ["Warm"]

@@ -124,7 +124,10 @@ def get(name: str):
     cls, reason = _load(name)
     if reason is not None:
         raise RtbenchError(f"backend '{name}' unavailable: {reason}")
-    return cls()
+    b = cls()
+    if cls.warm_when_made:
+        b.warm_up()
+    return b
 
 
 def available() -> list[str]:

@@ -95,6 +95,8 @@ class Backend:
     split_gpus = False  # a frame can be split by rows across a host's GPUs (rtbench.multigpu)
     split_rows = False  # render(rows=(y0, y1)) renders only those rows, byte for byte the full frame's
     timed_occlusion = False  # occluded() sets last_occluded_ms: the GPU time of its launch
+    # rtbench.tracers.get() calls warm_up() on the new backend (a backend may warm in __init__)
+    warm_when_made = False
     # Effects (rtbench.core.effects, issue 17): render_effects() runs their frame on its device
     # (every bounce's rays made, traced and shaded there); else the host pipeline runs it through
     # trace/occluded. effects_unsupported: effect -> why not, one line each ({}: it does them all).
@@ -197,13 +199,14 @@ class Backend:
         the first scene's build_ms/mem_bytes or its first frame."""
         self._warm_up_triangle()
 
-    def _warm_up_triangle(self) -> Prepared:
-        """warm_up's work; returns the triangle's Prepared for a backend that warms more on it."""
+    def _warm_up_triangle(self, **prepare) -> Prepared:
+        """warm_up's work; returns the triangle's Prepared for a backend that warms more on it.
+        ``prepare``: options of prepare() (a builder of the backend's own)."""
         from rtbench.core.camera import frame
         from rtbench.core.scenes import from_arrays
 
         s = from_arrays("warm-up", [[-1, -1, 0], [1, -1, 0], [0, 1, 0]], [[0, 1, 2]])
-        prep = self.prepare(s)
+        prep = self.prepare(s, **prepare)
         self.render(prep, frame(s, 8, 8), 8, 8)
         self.occluded(prep, np.zeros((1, 3), np.float32), np.array([[0, 0, 1]], np.float32), np.ones(1, np.float32))
         return prep

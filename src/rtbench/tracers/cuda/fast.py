@@ -148,6 +148,7 @@ class FastBackend(Backend):
     split_gpus = True
     split_rows = True
     timed_occlusion = True
+    warm_when_made = True  # the first prepare of a run is a scene's, not NVRTC's (warm_up)
     # From rtbench.core.bvh.layout's NODE4 and TRI_VERTS and fast.cu's loads (no measurement).
     memory_note = ("the fast layout reads one 112-B 4-wide node (the four children's boxes and links, all "
                    "used) per inner node visited and a 48-B triangle of three float4 (v0, v1, v2; v0.w "
@@ -165,6 +166,17 @@ class FastBackend(Backend):
         self.builder = builder
         self.block = tuple(block)
         self.count = count
+
+    def warm_up(self) -> None:
+        """The one-time costs of the process when the registry makes the backend (warm_when_made),
+        not in the first scene's prepare: NVRTC's compile of every module (cupy's disk cache after the first run), the LBVH
+        builds' first kernels (cupy's sort and scans), the first frame's allocations. The warm-up
+        triangle goes through both GPU builders (no host build, no numba)."""
+        from rtbench.core import compiling
+
+        with compiling.section(announce_after=1.0, what="cuda"):
+            for builder in self.device_builders:
+                self._warm_up_triangle(builder=builder)
 
     # ---------------------------------------------------------------- kernels
 
