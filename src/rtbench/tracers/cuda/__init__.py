@@ -6,6 +6,7 @@ Only this package imports cupy, and only when a CUDA backend is asked for.
 from __future__ import annotations
 
 import functools
+import os
 import re
 from pathlib import Path
 
@@ -138,7 +139,9 @@ def _nvidia_driver() -> str | None:
 # which keeps them for the next upload: 128 MB held, whatever the array's size).
 STAGE_BYTES = 64 << 20
 STAGE_MIN = 2 * STAGE_BYTES  # smaller arrays: one pageable copy (no pinned allocation to pay for)
-STAGE_THREADS = 4  # host threads filling a buffer (numpy's copy releases the GIL); one is ~10 GB/s
+# host threads filling a buffer (numpy's copy releases the GIL): one thread copies at a few GB/s,
+# below PCIe's rate into pinned memory
+STAGE_THREADS = max(1, min(8, os.cpu_count() or 1))
 
 
 def stage_chunks(nbytes: int, chunk: int = STAGE_BYTES) -> list:
@@ -173,20 +176,23 @@ def np_copy(dst, src, threads: int = 1) -> None:
         return
     step = -(-src.nbytes // threads)
     parts = [(o, min(o + step, src.nbytes)) for o in range(0, src.nbytes, step)]
-    list(_pool().map(lambda ab: np.copyto(dst[ab[0]:ab[1]], src[ab[0]:ab[1]]), parts))
+    list(_pool(threads).map(lambda ab: np.copyto(dst[ab[0]:ab[1]], src[ab[0]:ab[1]]), parts))
 
 
-@functools.lru_cache(maxsize=1)
-def _pool():
+@functools.lru_cache(maxsize=None)
+def _pool(threads: int):
     from concurrent.futures import ThreadPoolExecutor
 
-    return ThreadPoolExecutor(STAGE_THREADS, thread_name_prefix="rtbench-stage")
+    return ThreadPoolExecutor(threads, thread_name_prefix="rtbench-stage")
 
 
-def _upload_staged(a, what: str):
-    """a (C-contiguous numpy, >= STAGE_MIN bytes) on the device through two pinned buffers; None
-    where pinned memory cannot be had (the caller sends it pageable)."""
-    import ctypes
+@functools.lru_cache(maxsize=None)
+def staging(device_id: int):
+    """The device's two pinned staging buffers, held for the process (a lock, the cupy pinned
+    pointers, their numpy views); None where pinned memory cannot be had. Allocating them costs
+    ~20 ms a buffer (cudaHostAlloc maps and locks every page), once: kept out of cupy's pinned
+    pool's reach, a scene's upload never pays it again (FastBackend.warm_up makes them)."""
+    import threading
 
     import cupy
     import numpy as np
@@ -195,8 +201,22 @@ def _upload_staged(a, what: str):
         mems = [cupy.cuda.alloc_pinned_memory(STAGE_BYTES) for _ in range(2)]
     except (cupy.cuda.memory.OutOfMemoryError, cupy.cuda.runtime.CUDARuntimeError):
         return None
+    return threading.Lock(), mems, [np.ndarray((STAGE_BYTES,), np.uint8, buffer=m) for m in mems]
+
+
+def _upload_staged(a, what: str, threads: int | None = None):
+    """a (C-contiguous numpy, >= STAGE_MIN bytes) on the device through the device's two pinned
+    buffers (staging()); None where pinned memory cannot be had (the caller sends it pageable)."""
+    import ctypes
+
+    import cupy
+    import numpy as np
+
+    st = staging(cupy.cuda.Device().id)
+    if st is None:
+        return None
+    lock, mems, bufs = st
     dst = alloc(a.shape, a.dtype, what)
-    bufs = [np.ndarray((STAGE_BYTES,), np.uint8, buffer=m) for m in mems]
     stream = cupy.cuda.get_current_stream()
     evs = [None, None]
 
@@ -211,11 +231,12 @@ def _upload_staged(a, what: str):
         evs[b] = cupy.cuda.Event(block=False, disable_timing=True)
         evs[b].record(stream)
 
-    staged_copy(a.reshape(-1).view(np.uint8), bufs, send, wait, record,
-                fill=lambda d, s: np_copy(d, s, STAGE_THREADS))
-    for e in evs:  # the buffers go back to the pool: nothing may still read them
-        if e is not None:
-            e.synchronize()
+    with lock:  # one upload at a time through a device's buffers
+        staged_copy(a.reshape(-1).view(np.uint8), bufs, send, wait, record,
+                    fill=lambda d, s: np_copy(d, s, threads or STAGE_THREADS))
+        for e in evs:  # the buffers are free for the next upload: nothing may still read them
+            if e is not None:
+                e.synchronize()
     return dst
 
 

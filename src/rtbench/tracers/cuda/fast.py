@@ -169,14 +169,22 @@ class FastBackend(Backend):
 
     def warm_up(self) -> None:
         """The one-time costs of the process when the registry makes the backend (warm_when_made),
-        not in the first scene's prepare: NVRTC's compile of every module (cupy's disk cache after the first run), the LBVH
-        builds' first kernels (cupy's sort and scans), the first frame's allocations. The warm-up
-        triangle goes through both GPU builders (no host build, no numba)."""
+        not in the first scene's prepare: NVRTC's compile of every module (cupy's disk cache after
+        the first run), the LBVH builds' first kernels (cupy's sort and scans), the pinned staging
+        buffers of big uploads, the first frame's allocations. The warm-up triangle goes through
+        both GPU builders (no host build, no numba). ``warm_up_ms``: its wall time (describe())."""
+        import cupy
+
         from rtbench.core import compiling
 
+        from . import staging
+
+        t0 = time.perf_counter()
         with compiling.section(announce_after=1.0, what="cuda"):
             for builder in self.device_builders:
                 self._warm_up_triangle(builder=builder)
+        staging(cupy.cuda.Device().id)
+        self.warm_up_ms = (time.perf_counter() - t0) * 1e3
 
     # ---------------------------------------------------------------- kernels
 
@@ -195,6 +203,8 @@ class FastBackend(Backend):
         info["variant"] = DEFAULT
         info["builder"] = self.builder or "binned"
         info["effects_mode"] = getattr(self, "effects_mode", DEFAULT_EFFECTS_MODE)
+        if getattr(self, "warm_up_ms", None) is not None:  # the backend's start-up, once a process
+            info["warm_up_ms"] = round(self.warm_up_ms, 1)
         return info
 
     def kernel_attributes(self) -> dict:
