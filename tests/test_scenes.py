@@ -152,3 +152,5 @@ def test_materialize_reads_a_cached_scene_in(tmp_path):
     s = Scene("mm", v, f)
     assert s.materialize() is s and "bounds" in s._cache
     assert s.bounds[1][0] == 3 * 4999
+    for a, m in ((s.vertices, v), (s.faces, f)):  # the process's own copy, the same bytes
+        assert type(a) is np.ndarray and a.flags.owndata and a.flags.c_contiguous and (a == m).all()

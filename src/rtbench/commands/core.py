@@ -102,7 +102,7 @@ def _setup(args):
 
     w, h = check_resolution(args.width, args.height)
     backend = tracers.get(args.backend)
-    scene = load_scene(args.scene, args.models)
+    scene = load_scene(args.scene, args.models).materialize()  # loading, not the first frame
     return backend, scene, w, h
 
 
@@ -177,7 +177,7 @@ def _render_split(args):
 
     w, h = check_resolution(args.width, args.height)
     n = multigpu.resolve(args.backend, args.gpus)
-    scene = load_scene(args.scene, args.models)
+    scene = load_scene(args.scene, args.models).materialize()  # loading, not the first frame
     cam = frame(scene, w, h)
     with multigpu.SplitRenderer(args.backend, scene, n, builder=args.builder,
                                 bands_per_device=args.bands_per_gpu, balance=args.balance) as r:

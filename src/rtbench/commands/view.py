@@ -43,7 +43,7 @@ def cmd_view(args):
     ViewServer.check_port(args.host, args.port)
     for name in args.allow_host:
         host_name(name)  # a name that cannot be a Host: one line, before the scene loads
-    scene = load_scene(args.scene, args.models)
+    scene = load_scene(args.scene, args.models).materialize()  # loading, not the first frame
     offered = [n for n in tracers.available()]
     if args.backend not in offered:
         offered.insert(0, args.backend)

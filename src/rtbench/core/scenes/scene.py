@@ -15,9 +15,6 @@ from ..errors import RtbenchError
 DEFAULT_COLOR = (0.80, 0.80, 0.80)
 
 
-PAGE = 4096  # bytes: Scene.materialize reads one byte of each
-
-
 @dataclass
 class Scene:
     name: str
@@ -63,12 +60,15 @@ class Scene:
         return self._cache["eps"]
 
     def materialize(self) -> "Scene":
-        """Every page of the mesh's arrays read in, and its bounds taken: a cached scene is
-        memory-mapped (rtbench.core.scenes.cache), so its pages would otherwise come in at first
-        use, inside whatever is timed next. Part of loading; returns self."""
-        for a in (self.vertices, self.faces):
-            if not a.flags.owndata and a.flags.c_contiguous and a.size:  # a mapping (np.memmap) or a view of one
-                int(a.reshape(-1).view(np.uint8)[::PAGE].max())  # one byte a page: the page-in, no pass of arithmetic
+        """The mesh's arrays in the process's own memory, and its bounds taken: a cached scene is
+        memory-mapped (rtbench.core.scenes.cache), and reading a mapping the first time costs
+        inside whatever is timed next: the first upload of a mapped 71M-triangle scene ran at a
+        quarter of the speed of the second, even with every page read in beforehand. One copy
+        (page cache to anonymous memory, at memcpy speed) is part of loading; returns self."""
+        for name in ("vertices", "faces"):
+            a = getattr(self, name)
+            if not a.flags.owndata and a.size:  # a mapping (np.memmap) or a view of one
+                setattr(self, name, np.array(a, order="C", subok=False))
         self.bounds  # noqa: B018  (cached)
         return self
 

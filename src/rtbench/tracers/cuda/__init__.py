@@ -139,9 +139,10 @@ def _nvidia_driver() -> str | None:
 # which keeps them for the next upload: 128 MB held, whatever the array's size).
 STAGE_BYTES = 64 << 20
 STAGE_MIN = 2 * STAGE_BYTES  # smaller arrays: one pageable copy (no pinned allocation to pay for)
-# host threads filling a buffer (numpy's copy releases the GIL): one thread copies at a few GB/s,
-# below PCIe's rate into pinned memory
-STAGE_THREADS = max(1, min(8, os.cpu_count() or 1))
+# host threads filling a buffer (numpy's copy releases the GIL). Measured on the 16-core GPU host,
+# 1.3 GB (a 71M-triangle scene) into the held buffers: 4 threads 8.8-10.8 GB/s, 8 12.1-13.5,
+# 16 15.3-16.6 (host memcpy alone 5.7 GB/s on one thread, 28.5 on 16; pinned H2D 45-49)
+STAGE_THREADS = max(1, min(16, os.cpu_count() or 1))
 
 
 def stage_chunks(nbytes: int, chunk: int = STAGE_BYTES) -> list:
