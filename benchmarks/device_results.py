@@ -23,7 +23,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
-OPTIX = ("The H100 has no RT cores: OptiX runs its software traversal there, so ratios against "
+OPTIX = ("The H100 and H200 have no RT cores: OptiX runs its software traversal there, so ratios against "
          "`optix` here are not ratios against RT-core hardware.")
 # results/NAME: (what it is, how it was made, caveats)
 RUNS = {
@@ -44,8 +44,11 @@ RUNS = {
     "gpu-big-scenes": ("Scenes of real size: the bunny grid to 153M triangles with the GPU builders; "
                        "time to first frame (prepare + the first image on the host) per backend.",
                        "bash benchmarks/gpu_runs.sh big",
-                       [OPTIX, "A backend's first prepare in a process also grows its memory pool: "
-                               "`ttff_ms` of the first builder of a scene is the cold figure a user feels first."]),
+                       [OPTIX, "Every builder's row starts from emptied GPU memory pools, as a user's first render of "
+                               "the scene does; a backend's start-up, once a process (CUDA context, kernels, `cuda`'s "
+                               "pinned staging buffers: `warm_up_ms` in metadata.json's backend_info), is not in `ttff_ms`.",
+                        "`memory-bound/` is a run of its own (`benchmarks/gpu_roofline.py --sweep`), kept when this "
+                        "run is remade: its GPU is the one its table names."]),
     "gpu-prepare": ("cuda's prepare with its GPU LBVH, from a loaded scene to its first frame, cold and warm, "
                     "with the GPU collapse checked against the host's (bytes and hits).",
                     "bash benchmarks/gpu_runs.sh prepare", []),
@@ -118,12 +121,22 @@ def place(name: str, src: Path) -> Path:
     """src's files replace results/<name>'s; a folder of it that src does not bring stays (a run
     of its own kept inside, e.g. gpu-big-scenes/memory-bound)."""
     dest = ROOT / "results" / name
+    kept = False
     if dest.exists():
         for p in dest.iterdir():
             if p.is_dir() and not (src / p.name).exists():
+                kept = True
                 continue
             shutil.rmtree(p) if p.is_dir() else p.unlink()
     shutil.copytree(src, dest, dirs_exist_ok=True)
+    if kept and (dest / "metadata.json").is_file():  # a kind's tables of the kept run (memory-bound's)
+        sys.path.insert(0, str(ROOT / "src"))
+        from rtbench import outputs
+
+        figures = (dest / "figures").exists()
+        outputs.make(dest)
+        if not figures:  # a compacted run comes without its images
+            shutil.rmtree(dest / "figures", ignore_errors=True)
     return dest
 
 

@@ -230,8 +230,8 @@ def _big_table(scenes: list[str] | None) -> str:
                        f"| {float(r['build_ms']):,.0f} | {float(r['ttff_ms']):,.0f} | {_fps(float(r['fps']))} |")
     out += ["", f"From `{RUNS['big']}/big_scenes.csv` ({_gpu(meta)}): build is GPU time where the backend "
             "reports it; time to first frame is prepare (upload, build, layout) plus the first image on the host, "
-            "wall clock, the scene's loading apart; the first builder of a scene also pays the memory pool's "
-            f"growth. {OPTIX_AGAIN}"]
+            "wall clock, the scene's loading and the backend's start-up apart, each row from emptied memory pools. "
+            f"{OPTIX_AGAIN}"]
     return "\n".join(out) + "\n"
 
 
