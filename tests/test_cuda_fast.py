@@ -609,3 +609,11 @@ def test_made_by_the_registry_warm():
     for builder in b.device_builders:
         b.render(b.prepare(s, builder=builder), frame(s, 16, 16), 16, 16)
     assert compiling.seconds() == t
+
+
+def test_warm_up_scene_goes_up_indexed():
+    """warm_up's plane:8 takes upload_triangles' indexed path (the corners gathered on the GPU), so
+    the gather's first compile is the warm-up's, not a scene's."""
+    from rtbench.core.scenes import plane
+
+    assert fast._indexed(plane(8))

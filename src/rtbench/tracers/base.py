@@ -199,13 +199,14 @@ class Backend:
         the first scene's build_ms/mem_bytes or its first frame."""
         self._warm_up_triangle()
 
-    def _warm_up_triangle(self, **prepare) -> Prepared:
+    def _warm_up_triangle(self, scene=None, **prepare) -> Prepared:
         """warm_up's work; returns the triangle's Prepared for a backend that warms more on it.
-        ``prepare``: options of prepare() (a builder of the backend's own)."""
+        ``scene``: another small scene instead of the triangle; ``prepare``: options of prepare()
+        (a builder of the backend's own)."""
         from rtbench.core.camera import frame
         from rtbench.core.scenes import from_arrays
 
-        s = from_arrays("warm-up", [[-1, -1, 0], [1, -1, 0], [0, 1, 0]], [[0, 1, 2]])
+        s = scene or from_arrays("warm-up", [[-1, -1, 0], [1, -1, 0], [0, 1, 0]], [[0, 1, 2]])
         prep = self.prepare(s, **prepare)
         self.render(prep, frame(s, 8, 8), 8, 8)
         self.occluded(prep, np.zeros((1, 3), np.float32), np.array([[0, 0, 1]], np.float32), np.ones(1, np.float32))

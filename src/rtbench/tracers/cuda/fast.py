@@ -172,17 +172,20 @@ class FastBackend(Backend):
         not in the first scene's prepare: NVRTC's compile of every module (cupy's disk cache after
         the first run), the LBVH builds' first kernels (cupy's sort and scans), the pinned staging
         buffers of big uploads, the first frame's allocations. The warm-up triangle goes through
-        both GPU builders (no host build, no numba). ``warm_up_ms``: its wall time (describe())."""
+        both GPU builders (no host build, no numba), as plane:8, a mesh that goes up indexed (cupy's
+        gather of the corners runs: a compile on a machine's first run that would otherwise land in
+        the first scene's upload). ``warm_up_ms``: its wall time (describe())."""
         import cupy
 
         from rtbench.core import compiling
+        from rtbench.core.scenes import plane
 
         from . import staging
 
         t0 = time.perf_counter()
         with compiling.section(announce_after=1.0, what="cuda"):
             for builder in self.device_builders:
-                self._warm_up_triangle(builder=builder)
+                self._warm_up_triangle(plane(8), builder=builder)
         staging(cupy.cuda.Device().id)
         self.warm_up_ms = (time.perf_counter() - t0) * 1e3
 
