@@ -135,10 +135,10 @@ def _nvidia_driver() -> str | None:
 # Host arrays this big go up through pinned staging buffers: a pageable copy runs at ~6 GB/s (the
 # driver stages it through its own small pinned buffers, one at a time: 211 ms for a 71M-triangle
 # scene's 1.3 GB); two pinned buffers, one filled on the host while the other's async copy runs,
-# go at the slower of PCIe and the host's memcpy. Each buffer STAGE_BYTES (from cupy's pinned pool,
-# which keeps them for the next upload: 128 MB held, whatever the array's size).
+# go at the slower of PCIe and the host's memcpy. Each buffer STAGE_BYTES, held for the process
+# (staging(): 128 MB a device, whatever the array's size).
 STAGE_BYTES = 64 << 20
-STAGE_MIN = 2 * STAGE_BYTES  # smaller arrays: one pageable copy (no pinned allocation to pay for)
+STAGE_MIN = 2 * STAGE_BYTES  # smaller arrays: one pageable copy (the staging would not pay)
 # host threads filling a buffer (numpy's copy releases the GIL). Measured on the 16-core GPU host,
 # 1.3 GB (a 71M-triangle scene) into the held buffers: 4 threads 8.8-10.8 GB/s, 8 12.1-13.5,
 # 16 15.3-16.6 (host memcpy alone 5.7 GB/s on one thread, 28.5 on 16; pinned H2D 45-49)
