@@ -14,7 +14,8 @@
 # call keeps its parts in $PARTS (outside the tree, so the next call still has them), and the set
 # is unpacked once its parts join into a whole archive. Packages stay in $SITE for later calls.
 # Environment: OUT (default ./out), SITE (/tmp/rtbench-site), PARTS (/tmp/rtbench-parts),
-# CHECK=0 to skip the GPU check, CHECK_S (its seconds, default 300), RTBENCH_COMMIT (the commit
+# CHECK=0 to skip the GPU check, CHECK_S (its seconds, default 450: on a machine with an empty kernel cache
+# the CUDA test files alone take over 150 s), RTBENCH_COMMIT (the commit
 # sent; else git's).
 set -u
 cd "$(dirname "$0")/.."
@@ -57,7 +58,7 @@ python3 -m rtbench.cli --version && python3 -m rtbench.cli backends
 
 rc=0
 if [ "${CHECK:-1}" != 0 ]; then
-  s=${CHECK_S:-300}
+  s=${CHECK_S:-450}
   timeout "$s" python3 benchmarks/gpu_check.py --out "$OUT/gpu-check.json" --budget $((s - 15)) --pytest-timeout $((s - 100)) || rc=$?
   echo "== gpu check: exit $rc ($OUT/gpu-check.json)"
 fi
