@@ -28,8 +28,7 @@ class _Cell:
 @pytest.fixture
 def fresh(monkeypatch, tmp_path):
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
-    monkeypatch.setattr(compiling, "_state", {"label": None, "total": 0.0, "depth": 0, "t0": None,
-                                              "announced": False, "installed": True})
+    monkeypatch.setattr(compiling, "_state", compiling.fresh_state(installed=True))
     monkeypatch.setattr(compiling, "notify", None)
     return tmp_path
 

@@ -26,8 +26,16 @@ DEFAULTS = {"render": 15.0, "render --refine": 100.0, "render --effects": 25.0, 
             "view": 20.0, "run": 40.0, "profile": 15.0}
 
 _lock = threading.Lock()
-_state = {"label": None, "total": 0.0, "depth": 0, "t0": None, "announced": False, "installed": False,
-          "what": None, "own": {}}
+
+
+def fresh_state(**over) -> dict:
+    """A process's compile bookkeeping before any compile (``over``: keys set otherwise, for tests).
+    what: the open section's name; own: seconds by section name; told: the names announced."""
+    return {"label": None, "total": 0.0, "depth": 0, "t0": None, "announced": False, "installed": False,
+            "what": None, "own": {}, "told": set(), **over}
+
+
+_state = fresh_state()
 notify = None  # callable(message) replacing the default line on stderr (rtbench run's progress)
 
 
@@ -57,7 +65,7 @@ def _hms(s: float) -> str:
 
 
 def message() -> str:
-    est = estimate(_state.get("what") or _state["label"])
+    est = estimate(_state["what"] or _state["label"])
     return "compiling kernels (first run only" + (f", about {_hms(est)})" if est else ")")
 
 
@@ -87,10 +95,9 @@ def _start(announce: bool = True, what: str | None = None):
 
 def _announce():
     with _lock:  # once a process, and once for each named section (Warp's after numba's)
-        what = _state.get("what")
-        told = _state.setdefault("told", set())
-        first = what not in told if what else not _state["announced"]
-        told.add(what)
+        what = _state["what"]
+        first = what not in _state["told"] if what else not _state["announced"]
+        _state["told"].add(what)
         _state["announced"] = True
     if first:
         msg = message()
@@ -106,10 +113,9 @@ def _end():
         if _state["depth"] == 0 and _state["t0"] is not None:
             took = time.perf_counter() - _state["t0"]
             _state["total"] += took
-            what = _state.get("what")
+            what = _state["what"]
             if what:
-                own = _state.setdefault("own", {})
-                own[what] = own.get(what, 0.0) + took
+                _state["own"][what] = _state["own"].get(what, 0.0) + took
             _state["t0"], _state["what"] = None, None
 
 
@@ -160,7 +166,7 @@ def watch(label: str) -> None:
 def _record() -> None:
     """Keep this process's compile time for its label (and each named section's under its name):
     a partial compile (part cached) never lowers a figure below half of it."""
-    own = dict(_state.get("own") or {})
+    own = dict(_state["own"])
     figures = dict(own)
     if _state["label"] is not None:
         figures[_state["label"]] = seconds() - sum(own.values())
