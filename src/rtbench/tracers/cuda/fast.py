@@ -266,7 +266,7 @@ class FastBackend(Backend):
             stats = LazyStats(lambda: lbvh.stats(tree))
             timings.update(triangles_upload_ms=up_tri)
             if builder == "lbvh-treelet":
-                timings["treelet_ms"] = float(out["phase_ms"].get("treelet", 0.0))  # none for one triangle
+                timings["treelet_ms"] = float(out["phase_ms"]["treelet"])
                 # GPU ms of each round (lbvh.TREELET_GAMMAS): where the pass's time goes
                 timings["treelet_rounds_ms"] = [float(v) for v in out["treelet_rounds_ms"]]
             # the LBVH's level order gives every node's depth: the 4-wide collapse runs on the device

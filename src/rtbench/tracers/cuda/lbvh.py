@@ -35,6 +35,8 @@ MAX_LEAF = 4  # as the binned builder
 # of GPU at 71M triangles on an H100 against the old pass's 457 (results/gpu-prepare/p71, whose
 # rounds step times the other schedules: benchmarks/gpu_prepare.py --steps rounds).
 TREELET_GAMMAS = (7, 14, 28)
+# the build's steps, each timed by CUDA events (build_device's phase_ms; all 0 for one triangle)
+PHASES = ("morton", "sort", "radix_tree", "bottom_up", "treelet", "emit")
 BLOCK = 256  # lbvh.cu's TREELET_BLOCK: treelet_pass's shared scratch is sized for it
 
 
@@ -83,7 +85,7 @@ def _build_device(tri3, max_leaf, treelet, gammas=None):
     i32 = np.int32
     grid = lambda m: ((m + BLOCK - 1) // BLOCK,)  # noqa: E731
     cp.cuda.Device().synchronize()
-    ev = [cp.cuda.Event() for _ in range(7)]
+    ev = [cp.cuda.Event() for _ in range(len(PHASES) + 1)]
     t0 = time.perf_counter()
     ev[0].record()
     if n == 1:
@@ -96,8 +98,8 @@ def _build_device(tri3, max_leaf, treelet, gammas=None):
         order = cp.zeros(1, cp.int32)
         cp.cuda.Device().synchronize()
         ms = (time.perf_counter() - t0) * 1e3
-        return {"nodes": nodes, "tri_order": order, "depth": 0, "level_sizes": [1], "build_ms": ms, "phase_ms": {},
-                "treelet_rounds_ms": []}
+        return {"nodes": nodes, "tri_order": order, "depth": 0, "level_sizes": [1], "build_ms": ms,
+                "phase_ms": dict.fromkeys(PHASES, 0.0), "treelet_rounds_ms": []}
     cent = alloc((3, n), np.float32, "LBVH centroids")
     mod.get_function("centroids")(grid(n), (BLOCK,), (tri3, i32(n), cent))
     bounds = cp.concatenate([cent.min(axis=1), cent.max(axis=1)])
@@ -176,8 +178,7 @@ def _build_device(tri3, max_leaf, treelet, gammas=None):
     depth = levels - 1
     if depth > MAX_DEPTH:
         raise _depth_error(depth)
-    names = ("morton", "sort", "radix_tree", "bottom_up", "treelet", "emit")
-    phase = {nm: cp.cuda.get_elapsed_time(ev[i], ev[i + 1]) for i, nm in enumerate(names)}
+    phase = {nm: cp.cuda.get_elapsed_time(ev[i], ev[i + 1]) for i, nm in enumerate(PHASES)}
     marks = [ev[4], *rounds]
     rounds_ms = [cp.cuda.get_elapsed_time(a, b) for a, b in zip(marks, marks[1:])]
     return {"nodes": nodes[:base], "tri_order": order, "depth": depth, "level_sizes": sizes, "build_ms": ms,
