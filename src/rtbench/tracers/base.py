@@ -197,12 +197,12 @@ class Backend:
         """One triangle prepared, rendered and shadow-traced, so that the one-time costs of the
         process (context, module or pipeline compilation, first allocations) land here, not in
         the first scene's build_ms/mem_bytes or its first frame."""
-        self._warm_up_triangle()
+        self._warm_up_frame()
 
-    def _warm_up_triangle(self, scene=None, **prepare) -> Prepared:
-        """warm_up's work; returns the triangle's Prepared for a backend that warms more on it.
-        ``scene``: another small scene instead of the triangle; ``prepare``: options of prepare()
-        (a builder of the backend's own)."""
+    def _warm_up_frame(self, scene=None, **prepare) -> Prepared:
+        """warm_up's work: one triangle (or ``scene``, another small one) prepared with ``prepare``'s
+        options (a builder of the backend's own), rendered and shadow-traced; returns its Prepared
+        for a backend that warms more on it."""
         from rtbench.core.camera import frame
         from rtbench.core.scenes import from_arrays
 

@@ -127,7 +127,7 @@ class OptixBackend(Backend):
         the device's context: their first launches compile (announced when they last)."""
         _context()
         with _first_launch(self.variant):
-            prep = self._warm_up_triangle()
+            prep = self._warm_up_frame()
             self.trace(prep, np.array([[0, 0, -1]], F32), np.array([[0, 0, 1]], F32))
 
     def describe(self):

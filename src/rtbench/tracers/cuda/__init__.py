@@ -205,7 +205,7 @@ def staging(device_id: int):
     return threading.Lock(), mems, [np.ndarray((STAGE_BYTES,), np.uint8, buffer=m) for m in mems]
 
 
-def _upload_staged(a, what: str, threads: int | None = None):
+def _upload_staged(a, what: str):
     """a (C-contiguous numpy, >= STAGE_MIN bytes) on the device through the device's two pinned
     buffers (staging()); None where pinned memory cannot be had (the caller sends it pageable)."""
     import ctypes
@@ -234,7 +234,7 @@ def _upload_staged(a, what: str, threads: int | None = None):
 
     with lock:  # one upload at a time through a device's buffers
         staged_copy(a.reshape(-1).view(np.uint8), bufs, send, wait, record,
-                    fill=lambda d, s: np_copy(d, s, threads or STAGE_THREADS))
+                    fill=lambda d, s: np_copy(d, s, STAGE_THREADS))
         for e in evs:  # the buffers are free for the next upload: nothing may still read them
             if e is not None:
                 e.synchronize()

@@ -149,6 +149,7 @@ class FastBackend(Backend):
     split_rows = True
     timed_occlusion = True
     warm_when_made = True  # the first prepare of a run is a scene's, not NVRTC's (warm_up)
+    warm_up_ms: float | None = None  # warm_up's wall time, once it ran (describe())
     # From rtbench.core.bvh.layout's NODE4 and TRI_VERTS and fast.cu's loads (no measurement).
     memory_note = ("the fast layout reads one 112-B 4-wide node (the four children's boxes and links, all "
                    "used) per inner node visited and a 48-B triangle of three float4 (v0, v1, v2; v0.w "
@@ -171,7 +172,7 @@ class FastBackend(Backend):
         """The one-time costs of the process when the registry makes the backend (warm_when_made),
         not in the first scene's prepare: NVRTC's compile of every module (cupy's disk cache after
         the first run), the LBVH builds' first kernels (cupy's sort and scans), the pinned staging
-        buffers of big uploads, the first frame's allocations. The warm-up triangle goes through
+        buffers of big uploads, the first frame's allocations. The warm-up frame goes through
         both GPU builders (no host build, no numba), as plane:8, a mesh that goes up indexed (cupy's
         gather of the corners runs: a compile on a machine's first run that would otherwise land in
         the first scene's upload). ``warm_up_ms``: its wall time (describe())."""
@@ -185,7 +186,7 @@ class FastBackend(Backend):
         t0 = time.perf_counter()
         with compiling.section(announce_after=1.0, what="cuda"):
             for builder in self.device_builders:
-                self._warm_up_triangle(plane(8), builder=builder)
+                self._warm_up_frame(plane(8), builder=builder)
         staging(cupy.cuda.Device().id)
         self.warm_up_ms = (time.perf_counter() - t0) * 1e3
 
@@ -206,7 +207,7 @@ class FastBackend(Backend):
         info["variant"] = DEFAULT
         info["builder"] = self.builder or "binned"
         info["effects_mode"] = getattr(self, "effects_mode", DEFAULT_EFFECTS_MODE)
-        if getattr(self, "warm_up_ms", None) is not None:  # the backend's start-up, once a process
+        if self.warm_up_ms is not None:  # the backend's start-up, once a process
             info["warm_up_ms"] = round(self.warm_up_ms, 1)
         return info
 
