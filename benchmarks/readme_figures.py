@@ -26,8 +26,8 @@ RUNS = {
     "race": "results/gpu-race",  # benchmarks/gpu_race.py: traversal engines on identical rays, by ray type
     "big": "results/gpu-big-scenes",  # benchmarks/gpu-big-scenes.toml: to 153M triangles
     "effects": "results/gpu-effects",  # benchmarks/gpu-effects.toml: chapter 2's effects, every GPU backend
-    "levers": "results/gpu-levers",
-    "prepare": "results/gpu-prepare",  # benchmarks/gpu_prepare.py (gpu_runs.sh prepare): cuda's prepare at 71M and 10M  # benchmarks/gpu_levers.py: cuda's levers on the headline frames (may be absent)
+    "levers": "results/gpu-levers",  # benchmarks/gpu_levers.py: cuda's levers on the headline frames (may be absent)
+    "prepare": "results/gpu-prepare",  # benchmarks/gpu_prepare.py (gpu_runs.sh prepare): cuda's prepare at 71M and 10M
 }
 # The pages whose figures are generated, and the blocks each holds.
 PAGES = {"README.md": ("headline", "peers", "race", "big"),
@@ -325,7 +325,8 @@ def prepare() -> str:
             "the JSON): to first frame is `prepare()` plus the first frame with its image "
             "on the host, wall clock, the scene loaded before; warm is a second prepare in the same process, cold the "
             "first (cupy's memory pool growing); triangles go up through pinned staging buffers; build includes the "
-            "treelet rounds (Karras and Aila's 7-leaf treelets, a warp each, on subtrees of at least 7, 14, 28 triangles)."]
+            "treelet rounds (Karras and Aila's 7-leaf treelets, a warp each"
+            + (f", on subtrees of at least {', '.join(map(str, rounds['default']))} triangles" if rounds else "") + ")."]
     if rounds:
         sch = rounds["schedules"]
         cells = "; ".join(f"{k}: {v['treelet_gpu_ms']:.0f} ms, SAH {v['sah_over_lbvh']:.3f}× lbvh" for k, v in sch.items())
