@@ -234,3 +234,21 @@ def test_registry_warms_what_declares_it(monkeypatch):
     monkeypatch.setitem(tracers._cache, "warm-x", (Warm, None))
     tracers.get("cold-x"), tracers.get("warm-x")
     assert Cold.calls == ["Warm"]
+
+
+def test_registry_leaves_a_backend_only_asked_about_cold(monkeypatch):
+    """tracers.get(name, warm=False) (rtbench backends) makes the backend without its warm-up."""
+    from rtbench.tracers.base import Backend
+
+    class Warm(Backend):
+        warm_when_made = True
+        calls: list = []
+
+        def warm_up(self):
+            self.calls.append(1)
+
+    monkeypatch.setitem(tracers._cache, "warm-y", (Warm, None))
+    tracers.get("warm-y", warm=False)
+    assert Warm.calls == []
+    tracers.get("warm-y")
+    assert Warm.calls == [1]

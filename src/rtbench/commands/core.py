@@ -78,7 +78,7 @@ def cmd_backends(args):
         info = {}
         if why is None:
             try:
-                b = tracers.get(name)
+                b = tracers.get(name, warm=False)  # described, not traced with: no warm-up
                 info = b.describe()
                 b.close()
             except RtbenchError as e:

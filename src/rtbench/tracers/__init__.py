@@ -120,12 +120,14 @@ def availability(name: str) -> str | None:
     return _load(name)[1]
 
 
-def get(name: str):
+def get(name: str, warm: bool = True):
+    """A new backend, warmed where its class declares warm_when_made; ``warm=False`` for one that
+    is only asked about (`rtbench backends`), never traced with."""
     cls, reason = _load(name)
     if reason is not None:
         raise RtbenchError(f"backend '{name}' unavailable: {reason}")
     b = cls()
-    if cls.warm_when_made:
+    if warm and cls.warm_when_made:
         b.warm_up()
     return b
 

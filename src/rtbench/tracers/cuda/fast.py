@@ -183,6 +183,8 @@ class FastBackend(Backend):
 
         from . import staging
 
+        if self.warm_up_ms is not None:  # once an instance (the view warms what the registry made)
+            return
         t0 = time.perf_counter()
         with compiling.section(announce_after=1.0, what="cuda"):
             for builder in self.device_builders:
