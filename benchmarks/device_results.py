@@ -130,7 +130,8 @@ def place(name: str, src: Path) -> Path:
             shutil.rmtree(p) if p.is_dir() else p.unlink()
     shutil.copytree(src, dest, dirs_exist_ok=True)
     if kept and (dest / "metadata.json").is_file():  # a kind's tables of the kept run (memory-bound's)
-        sys.path.insert(0, str(ROOT / "src"))
+        if str(ROOT / "src") not in sys.path:  # run as a plain script from a checkout
+            sys.path.insert(0, str(ROOT / "src"))
         from rtbench import outputs
 
         figures = (dest / "figures").exists()
