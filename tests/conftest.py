@@ -130,3 +130,14 @@ def check_against_brute(hits, tris, o, d):
             assert th == pytest.approx(t[k], rel=1e-4, abs=1e-4)
         if sure.any():
             assert th <= t[sure].min() + 1e-3, f"ray {i}: t {th} beyond the closest sure hit {t[sure].min()}"
+
+
+@pytest.fixture
+def fresh(monkeypatch, tmp_path):
+    """rtbench.core.compiling as in a new process, its recorded figures in tmp_path's own cache."""
+    from rtbench.core import compiling
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    monkeypatch.setattr(compiling, "_state", compiling.fresh_state(installed=True))
+    monkeypatch.setattr(compiling, "notify", None)
+    return tmp_path

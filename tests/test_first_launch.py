@@ -23,14 +23,6 @@ SRC = Path(__file__).resolve().parents[1] / "src"
 LINE = "compiling kernels (first run only"
 
 
-@pytest.fixture
-def fresh(monkeypatch, tmp_path):
-    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
-    monkeypatch.setattr(compiling, "_state", compiling.fresh_state(installed=True))
-    monkeypatch.setattr(compiling, "notify", None)
-    return tmp_path
-
-
 def test_a_named_section_has_its_own_figure_and_its_own_line(fresh, capsys):
     """Warp's build after numba's is told too, with Warp's figure; each kept under its own name."""
     compiling.watch("render")

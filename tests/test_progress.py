@@ -25,14 +25,6 @@ class _Cell:
         self.cost, self.label = cost, "cell"
 
 
-@pytest.fixture
-def fresh(monkeypatch, tmp_path):
-    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
-    monkeypatch.setattr(compiling, "_state", compiling.fresh_state(installed=True))
-    monkeypatch.setattr(compiling, "notify", None)
-    return tmp_path
-
-
 def test_the_estimate_leaves_out_compiles(fresh, monkeypatch):
     clock = [100.0]
     monkeypatch.setattr(time, "perf_counter", lambda: clock[0])
